@@ -1,0 +1,104 @@
+"""Pure geometry: rotations, frames, depth-buffer conversion and obstacle distances.
+
+Everything here is a function of arrays, batched over a leading axis where that is cheap,
+so the simulator, the scripted policy and the tests share one implementation.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def rotation_matrices(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Body-to-world rotations R = Rz(yaw) Ry(pitch) Rx(roll), shape [N, 3, 3]."""
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    cy, sy = np.cos(yaw), np.sin(yaw)
+    return np.stack(
+        [
+            np.stack([cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr], -1),
+            np.stack([sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr], -1),
+            np.stack([-sp, cp * sr, cp * cr], -1),
+        ],
+        -2,
+    )
+
+
+def world_to_heading(vectors: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """Express world vectors [N, 3] in each UAV's heading frame (x forward, z up, no tilt)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    x, y, z = vectors[..., 0], vectors[..., 1], vectors[..., 2]
+    return np.stack([c * x + s * y, -s * x + c * y, z], -1)
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2 * np.pi) - np.pi
+
+
+def quaternion_from_euler(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) quaternion of R = Rz(yaw) Ry(pitch) Rx(roll), as PyBullet expects."""
+    cr, sr = np.cos(roll / 2), np.sin(roll / 2)
+    cp, sp = np.cos(pitch / 2), np.sin(pitch / 2)
+    cy, sy = np.cos(yaw / 2), np.sin(yaw / 2)
+    return (
+        float(sr * cp * cy - cr * sp * sy),
+        float(cr * sp * cy + sr * cp * sy),
+        float(cr * cp * sy - sr * sp * cy),
+        float(cr * cp * cy + sr * sp * sy),
+    )
+
+
+def zbuffer_to_planar(zbuffer: np.ndarray, near: float, far: float) -> np.ndarray:
+    """OpenGL depth buffer in [0, 1] to distance along the optical axis (metres)."""
+    return far * near / (far - (far - near) * zbuffer)
+
+
+def ray_scale(height: int, width: int, fov_deg: float) -> np.ndarray:
+    """Per-pixel factor sqrt(1 + u^2 + v^2) turning planar depth into distance along the ray."""
+    tan_half = np.tan(np.radians(fov_deg) / 2)
+    u = (2 * (np.arange(width) + 0.5) / width - 1) * tan_half * width / height
+    v = (2 * (np.arange(height) + 0.5) / height - 1) * tan_half
+    return np.sqrt(1 + u[None, :] ** 2 + v[:, None] ** 2).astype(np.float32)
+
+
+def box_distance(local: np.ndarray, half_extents: np.ndarray) -> np.ndarray:
+    """Signed distance from points [..., 3] (box frame) to an axis-aligned box."""
+    q = np.abs(local) - half_extents
+    outside = np.linalg.norm(np.maximum(q, 0.0), axis=-1)
+    inside = np.minimum(q.max(axis=-1), 0.0)
+    return outside + inside
+
+
+def sphere_distance(local: np.ndarray, radius: float) -> np.ndarray:
+    return np.linalg.norm(local, axis=-1) - radius
+
+
+def cylinder_distance(local: np.ndarray, radius: float, half_height: float) -> np.ndarray:
+    """Signed distance to a z-axis cylinder centred at the origin."""
+    radial = np.linalg.norm(local[..., :2], axis=-1) - radius
+    axial = np.abs(local[..., 2]) - half_height
+    q = np.stack([radial, axial], -1)
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(q.max(axis=-1), 0.0)
+
+
+def convex_distance(local: np.ndarray, normals: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """Distance bound max_k(n_k . x - d_k) to a convex polytope of planes.
+
+    Exact inside and on faces; near edges and corners it underestimates the distance, so
+    crash checks with it are conservative by at most the collision radius.
+    """
+    return (local @ normals.T - offsets).max(axis=-1)
+
+
+def to_local(points: np.ndarray, centre: np.ndarray, yaw: float) -> np.ndarray:
+    """World points [..., 3] into an obstacle frame rotated by ``yaw`` about z."""
+    d = points - centre
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], d[..., 2]], -1)
+
+
+def pairwise_distances(points: np.ndarray) -> np.ndarray:
+    """[N, N] Euclidean distances, +inf on the diagonal."""
+    d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
+    np.fill_diagonal(d, np.inf)
+    return d

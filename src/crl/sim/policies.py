@@ -1,0 +1,73 @@
+"""Behaviour policies that need no training: scripted goal seeking with depth avoidance, random.
+
+Both act on the batched observation of ``MultiUAVEnv`` and return actions [N, 3] in [-1, 1].
+The collector and the evaluation reuse them; trained policies load through ``make_policy``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from crl.config import SimConfig
+from crl.errors import UserError
+
+
+class ScriptedPolicy:
+    """Fly at the goal; when the view ahead is blocked, slow down and turn to the freer side."""
+
+    name = "scripted"
+    caution_distance = 3.5  # m: start avoiding when something is this close ahead
+    stop_distance = 1.2  # m: slowest forward speed below this
+
+    def __init__(self, config: SimConfig, seed: int = 0):
+        self.config = config
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        cfg = self.config
+        frame = obs["depth"][:, -1]
+        h, w = frame.shape[-2:]
+        # The band around the horizon, where obstacles at flight height project (the ground is below).
+        band = frame[:, int(0.2 * h): int(0.55 * h)]
+        centre = band[:, :, int(0.3 * w): int(0.7 * w)]
+        ahead = centre.reshape(len(frame), -1).min(axis=1)
+        left_room = band[:, :, : w // 2].mean(axis=(1, 2))
+        right_room = band[:, :, w // 2:].mean(axis=(1, 2))
+        goal = obs["goal"]
+        bearing = np.arctan2(goal[:, 1], goal[:, 0])
+        distance = np.linalg.norm(goal, axis=1)
+        yaw = np.clip(2.0 * bearing / max(cfg.max_yaw_rate, 1e-6), -1, 1)
+        blocked = ahead < self.caution_distance
+        yaw = np.where(blocked, np.where(left_room >= right_room, 1.0, -1.0), yaw)
+        # Forward speed: slow when blocked or badly aligned, never past the goal.
+        clearance = np.clip((ahead - self.stop_distance) / (self.caution_distance - self.stop_distance), 0.05, 1)
+        alignment = np.clip(np.cos(bearing), 0.1, 1)
+        speed = cfg.max_forward_speed * np.minimum(clearance, alignment)
+        speed = np.minimum(speed, 1.5 * distance)
+        forward = 2 * speed / cfg.max_forward_speed - 1
+        vertical = np.clip(goal[:, 2] / max(cfg.max_vertical_speed, 1e-6) * 0.5, -1, 1)
+        return np.stack([forward, vertical, yaw], -1).astype(np.float32)
+
+
+class RandomPolicy:
+    """Uniform actions in [-1, 1]^3, seeded."""
+
+    name = "random"
+
+    def __init__(self, config: SimConfig, seed: int = 0):
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return self.rng.uniform(-1, 1, size=(len(obs["goal"]), 3)).astype(np.float32)
+
+
+def make_policy(name: str, config: SimConfig, seed: int = 0):
+    """``scripted``, ``random`` or the path of a policy checkpoint from ``crl finetune``."""
+    if name == "scripted":
+        return ScriptedPolicy(config, seed)
+    if name == "random":
+        return RandomPolicy(config, seed)
+    try:
+        from crl.finetune import load_policy
+    except ImportError:
+        raise UserError(f"unknown policy {name!r}; choose scripted, random or a policy checkpoint") from None
+    return load_policy(name, config)

@@ -1,0 +1,118 @@
+"""The world: seeded scene layout (starts, goals, obstacles) and geometric crash checks."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from crl.config import SimConfig
+from crl.errors import UserError
+from crl.sim import geometry
+from crl.sim.shapes import Shape, scene_shapes
+
+OUTCOMES = ("flying", "arrived", "obstacle", "uav", "floor", "out_of_volume", "timeout")
+CRASHES = ("obstacle", "uav", "floor", "out_of_volume")
+
+
+@dataclass
+class Scene:
+    starts: np.ndarray  # [N, 3]
+    goals: np.ndarray  # [N, 3]
+    start_yaws: np.ndarray  # [N], facing the goal
+    obstacle_positions: np.ndarray  # [M, 3]
+    obstacle_yaws: np.ndarray  # [M]
+    obstacle_shapes: list[str]  # flown shapes, one per obstacle
+
+    def obstacles(self, size: float) -> list[tuple[Shape, np.ndarray, float]]:
+        return [(Shape(name, size), pos, float(yaw))
+                for name, pos, yaw in zip(self.obstacle_shapes, self.obstacle_positions, self.obstacle_yaws)]
+
+
+def sample_scene(config: SimConfig, rng: np.random.Generator, max_tries: int = 2000) -> Scene:
+    """Starts, goals and obstacles inside the arena, every two points >= min_separation apart."""
+    half_x, half_y, height = config.arena[0] / 2, config.arena[1] / 2, config.arena[2]
+    low = np.array([-half_x, -half_y, config.min_altitude])
+    high = np.array([half_x, half_y, max(height - config.min_altitude, config.min_altitude)])
+    points: list[np.ndarray] = []
+
+    def far_enough(point, clearance):
+        return all(np.linalg.norm(point - q) >= clearance for q in points)
+
+    def fail(what):
+        raise UserError(
+            f"can't place {what} in a {config.arena} m arena with {config.min_separation} m separation; "
+            "use fewer UAVs or obstacles, or a larger arena")
+
+    starts, goals = [], []
+    for _ in range(config.num_uavs):
+        for _ in range(max_tries):
+            start = rng.uniform(low, high)
+            goal = rng.uniform(low, high)
+            distance = np.linalg.norm(goal - start)
+            if (config.min_separation <= distance <= config.max_start_goal_distance
+                    and far_enough(start, config.min_separation) and far_enough(goal, config.min_separation)):
+                break
+        else:
+            fail(f"{config.num_uavs} UAVs")
+        starts.append(start)
+        goals.append(goal)
+        points += [start, goal]
+
+    clearance = config.min_separation
+    obstacles = []
+    for _ in range(config.num_obstacles):
+        for attempt in range(max_tries):
+            if config.obstacles_on_paths and attempt < max_tries // 2:
+                i = rng.integers(config.num_uavs)
+                along = starts[i] + rng.uniform(0.3, 0.7) * (goals[i] - starts[i])
+                centre = np.clip(along + rng.normal(0, 0.4, 3) * [1, 1, 0.5], low, high)
+            else:
+                centre = rng.uniform(low, high)
+            if far_enough(centre, clearance) and all(np.linalg.norm(centre - o) >= clearance for o in obstacles):
+                break
+        else:
+            fail(f"{config.num_obstacles} obstacles")
+        obstacles.append(centre)
+    starts_arr, goals_arr = np.array(starts), np.array(goals)
+    heading = goals_arr - starts_arr
+    shape_rng = np.random.default_rng(rng.integers(2**63))
+    return Scene(
+        starts=starts_arr,
+        goals=goals_arr,
+        start_yaws=np.arctan2(heading[:, 1], heading[:, 0]),
+        obstacle_positions=np.array(obstacles).reshape(-1, 3),
+        obstacle_yaws=rng.uniform(-np.pi, np.pi, config.num_obstacles),
+        obstacle_shapes=scene_shapes(config.shape, config.num_obstacles, shape_rng),
+    )
+
+
+def detect_crashes(positions: np.ndarray, active: np.ndarray, scene: Scene, config: SimConfig) -> list[str]:
+    """Per UAV: '' if safe, else the crash kind (obstacle, uav, floor, out_of_volume)."""
+    radius = config.collision_radius
+    result = [""] * len(positions)
+    near_obstacle = np.zeros(len(positions), bool)
+    for shape, centre, yaw in scene.obstacles(config.obstacle_size):
+        near_obstacle |= shape.distance(geometry.to_local(positions, centre, yaw)) < radius
+    distances = geometry.pairwise_distances(np.where(active[:, None], positions, 1e9 * np.arange(1, len(positions) + 1)[:, None]))
+    near_uav = (distances < 2 * radius).any(axis=1)
+    half_x = config.arena[0] / 2 + config.volume_margin
+    half_y = config.arena[1] / 2 + config.volume_margin
+    outside = ((np.abs(positions[:, 0]) > half_x) | (np.abs(positions[:, 1]) > half_y)
+               | (positions[:, 2] > config.arena[2] + config.volume_margin))
+    floor = positions[:, 2] < radius
+    for i in np.flatnonzero(active):
+        for kind, hit in zip(CRASHES, (near_obstacle, near_uav, floor, outside)):
+            if hit[i]:
+                result[i] = kind
+                break
+    return result
+
+
+def step_reward(previous_distance: np.ndarray, distance: np.ndarray, arrived: np.ndarray, crashed: np.ndarray,
+                d_min: np.ndarray, config: SimConfig) -> np.ndarray:
+    """r = r_g + r_c (paper 3.2.4, authors' constants in the config)."""
+    r_goal = np.where(arrived, config.arrival_reward, config.goal_weight * (previous_distance - distance))
+    r_collision = np.where(crashed, config.collision_penalty,
+                           -config.avoid_weight * np.maximum(config.safe_distance - d_min, 0.0))
+    return (r_goal + r_collision).astype(np.float32)
