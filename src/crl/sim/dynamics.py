@@ -80,7 +80,10 @@ class QuadrotorDynamics:
     attitude_kp = 8.0  # attitude error (rad) -> body-rate set-point (rad/s)
     max_tilt = 0.6  # rad
     linear_drag = 0.1  # 1/s
-    integral_limit = 0.5  # anti-windup bound on the integrated velocity error (m)
+    integral_limit = 1.0  # anti-windup bound on the integrated velocity error (m)
+    # Two-degree-of-freedom PID: the proportional term sees 0.3 of the set-point, which keeps
+    # table 2's strong integral gain from overshooting by 40 % on a step command.
+    setpoint_weight = 0.3
 
     def __init__(self, config: SimConfig):
         self.config = config
@@ -94,7 +97,7 @@ class QuadrotorDynamics:
             config.mass, weight, self.thrust_to_weight * weight / 4, *self.inertia,
             config.velocity_kp, config.velocity_ki, config.velocity_kd, config.angular_kp,
             self.attitude_kp, self.max_tilt, config.max_angular_velocity, self.linear_drag,
-            self.integral_limit], dtype=np.float64)
+            self.integral_limit, self.setpoint_weight], dtype=np.float64)
 
     def reset(self) -> None:
         pass
@@ -112,6 +115,7 @@ def _integrate(pos, vel, euler, omega, integ, command, moving, dt, steps, params
     inertia = params[3:6]
     kp, ki, kd, rate_kp = params[6], params[7], params[8], params[9]
     att_kp, max_tilt, max_rate, drag, int_lim = params[10], params[11], params[12], params[13], params[14]
+    setpoint_weight = params[15]
     wrench = np.empty(4)
     rotor = np.empty(4)
     for i in range(pos.shape[0]):
@@ -122,14 +126,15 @@ def _integrate(pos, vel, euler, omega, integ, command, moving, dt, steps, params
             cy, sy = np.cos(yaw), np.sin(yaw)
             cr, sr = np.cos(roll), np.sin(roll)
             cp, sp = np.cos(pitch), np.sin(pitch)
-            # Velocity loop in the heading frame (table 2), ideal form u = Kp (e + Ki integral(e)), in g.
+            # Velocity loop in the heading frame (table 2): ideal-form PID, in g, with set-point weighting.
             vhx = cy * vel[i, 0] + sy * vel[i, 1]
             vhy = -sy * vel[i, 0] + cy * vel[i, 1]
-            err = (command[i, 0] - vhx, -vhy, command[i, 1] - vel[i, 2])
+            target = (command[i, 0], 0.0, command[i, 1])
+            measured = (vhx, vhy, vel[i, 2])
             u = np.empty(3)
             for a in range(3):
-                integ[i, a] = min(max(integ[i, a] + err[a] * dt, -int_lim), int_lim)
-                u[a] = kp * (err[a] + ki * integ[i, a])
+                integ[i, a] = min(max(integ[i, a] + (target[a] - measured[a]) * dt, -int_lim), int_lim)
+                u[a] = kp * (setpoint_weight * target[a] - measured[a] + ki * integ[i, a])
             # Tilt set-points: pitch forward to accelerate, roll against sideways drift.
             pitch_sp = min(max(np.arctan(u[0]), -max_tilt), max_tilt)
             roll_sp = min(max(-np.arctan(u[1]), -max_tilt), max_tilt)

@@ -38,8 +38,11 @@ class MultiUAVEnv:
         self.scene: Scene | None = None
 
     # ------------------------------------------------------------------ episode
-    def reset(self, seed: int | None = None) -> dict[str, np.ndarray]:
-        """Start an episode; the same ``seed`` gives the same episode bit for bit."""
+    def reset(self, seed: int | None = None, scene: Scene | None = None) -> dict[str, np.ndarray]:
+        """Start an episode; the same ``seed`` gives the same episode bit for bit.
+
+        ``scene`` replaces the sampled layout (hand-made test and evaluation scenes).
+        """
         cfg = self.config
         if seed is not None:  # later unseeded resets continue from this seed
             self._seed_rng = np.random.default_rng(int(seed))
@@ -47,8 +50,10 @@ class MultiUAVEnv:
         else:
             self.episode_seed = int(self._seed_rng.integers(2**31))
         self._episode_id += 1
-        self.scene = sample_scene(cfg, np.random.default_rng([self.episode_seed, 0]))
+        self.scene = scene or sample_scene(cfg, np.random.default_rng([self.episode_seed, 0]))
         n = self.num_uavs
+        if len(self.scene.starts) != n:
+            raise ValueError(f"scene has {len(self.scene.starts)} UAVs, the config {n}")
         euler = np.zeros((n, 3))
         euler[:, 2] = self.scene.start_yaws
         self.state = UAVState(self.scene.starts.copy(), np.zeros((n, 3)), euler)
