@@ -1,0 +1,72 @@
+"""The LightningDataModule: a paired dataset (folder or packed file) split by episode."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import lightning.pytorch as pl
+import torch
+from torch.utils.data import DataLoader
+
+from crl.data import PairedDepthDataset, open_dataset
+from crl.errors import UserError
+from crl.nets import EncoderSpec
+
+
+def input_spec(dataset: PairedDepthDataset, **architecture) -> EncoderSpec:
+    """The encoder spec for ``dataset``'s observations (its sim config's depth range and mode)."""
+    spec = EncoderSpec.from_sim(dataset.sim_config, **architecture)
+    return dataclasses.replace(spec, image_size=dataset.image_size, stack=dataset.stack)
+
+
+class PairedDataModule(pl.LightningDataModule):
+    """Train and validation loaders over ``PairedDepthDataset``; validation holds whole episodes.
+
+    Training batches drop the ragged last batch: the CRL terms standardise over the batch, and
+    a batch of one or two pairs has no meaningful per-dimension statistics.
+    """
+
+    def __init__(
+        self, path: str, stack: int | None, variants: list[str] | None = None, batch_size: int = 128,
+        num_workers: int = 2, val_fraction: float = 0.1, seed: int = 0, pin_memory: bool = False,
+        prefetch_factor: int | None = None, persistent_workers: bool = True,
+    ):
+        super().__init__()
+        if stack is None:
+            stack = int(open_dataset(path).manifest["config"]["sim"]["stack"])
+        self.path, self.stack, self.variants = path, stack, variants
+        self.batch_size, self.num_workers = batch_size, num_workers
+        self.val_fraction, self.seed = val_fraction, seed
+        self.pin_memory, self.prefetch_factor = pin_memory, prefetch_factor
+        self.persistent_workers = persistent_workers
+        # Opening is cheap (manifest + small fields); do it now so bad paths fail before training.
+        self.train_set = PairedDepthDataset(path, stack, variants, "train", val_fraction, seed)
+        self.val_set = PairedDepthDataset(path, stack, variants, "val", val_fraction, seed)
+        if len(self.train_set) < batch_size:
+            raise UserError(
+                f"batch size {batch_size} is larger than the {len(self.train_set)} training rows of "
+                f"{str(path)!r}; use --batch-size {max(2, len(self.train_set))} or less, or collect more episodes"
+            )
+
+    @property
+    def has_validation(self) -> bool:
+        return len(self.val_set) > 0
+
+    def _loader(self, dataset, shuffle: bool, drop_last: bool) -> DataLoader:
+        workers = self.num_workers
+        options = {}
+        if workers > 0:
+            options["persistent_workers"] = self.persistent_workers
+            if self.prefetch_factor is not None:
+                options["prefetch_factor"] = self.prefetch_factor
+        return DataLoader(
+            dataset, batch_size=self.batch_size, shuffle=shuffle, drop_last=drop_last,
+            num_workers=workers, pin_memory=self.pin_memory,
+            generator=torch.Generator().manual_seed(self.seed) if shuffle else None, **options,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.train_set, shuffle=True, drop_last=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader(self.val_set, shuffle=False, drop_last=len(self.val_set) >= self.batch_size)

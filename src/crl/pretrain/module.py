@@ -1,0 +1,79 @@
+"""The LightningModule: encoder + decoder trained with one objective (crl, rae, inv or decor).
+
+It holds the networks and the losses only; devices, precision, checkpoints and logs are the
+Trainer's. A batch is a ``PairedDepthDataset`` batch: ``depth`` [B, V, stack, H, W] in metres.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import lightning.pytorch as pl
+import torch
+
+from crl.errors import check_choice
+from crl.nets import Decoder, Encoder, EncoderSpec
+from crl.pretrain.losses import OBJECTIVES, LossWeights, objective_loss
+
+
+class PretrainModule(pl.LightningModule):
+    def __init__(
+        self, spec: dict, objective: str = "crl", weights: dict | None = None, lr: float = 1e-3,
+        decoder_weight_decay: float = 1e-7, instance_norm: bool = False,
+    ):
+        """``spec`` and ``weights`` are plain dicts so that checkpoints hold plain hyperparameters."""
+        super().__init__()
+        check_choice("objective", objective, OBJECTIVES)
+        self.save_hyperparameters()
+        self.spec = EncoderSpec.from_dict(spec)
+        self.objective = objective
+        self.weights = LossWeights(**(weights or {}))
+        self.lr = lr
+        self.decoder_weight_decay = decoder_weight_decay
+        self.instance_norm = instance_norm
+        self.encoder = Encoder(self.spec)
+        self.decoder = Decoder(self.spec)
+
+    def forward(self, depth: torch.Tensor) -> torch.Tensor:
+        """Depth in metres [B, stack, H, W] -> features [B, feature_dim]."""
+        return self.encoder(depth)
+
+    def losses(self, depth: torch.Tensor) -> dict[str, torch.Tensor]:
+        batch, variants = depth.shape[:2]
+        views = depth.flatten(0, 1)  # every variant through one encoder pass
+        features = self.encoder(views)
+        reconstruction = self.decoder(features)
+        target = self.encoder.normalise(views)
+        return objective_loss(
+            self.objective,
+            features.view(batch, variants, -1),
+            reconstruction.view(batch, variants, *reconstruction.shape[1:]),
+            target.view(batch, variants, *target.shape[1:]),
+            self.weights, self.instance_norm,
+        )
+
+    def training_step(self, batch: dict, batch_index: int) -> torch.Tensor:
+        parts = self.losses(batch["depth"])
+        self.log_dict({f"train/{k}": v for k, v in parts.items()}, prog_bar=False, batch_size=len(batch["depth"]))
+        self.log("loss", parts["loss"], prog_bar=True, logger=False, batch_size=len(batch["depth"]))
+        return parts["loss"]
+
+    def validation_step(self, batch: dict, batch_index: int) -> None:
+        parts = self.losses(batch["depth"])
+        self.log_dict(
+            {f"val/{k}": v for k, v in parts.items()}, batch_size=len(batch["depth"]), sync_dist=True,
+        )
+
+    def configure_optimizers(self):
+        # SAC+AE: the decoder alone carries a small weight decay.
+        return torch.optim.Adam([
+            {"params": self.encoder.parameters()},
+            {"params": self.decoder.parameters(), "weight_decay": self.decoder_weight_decay},
+        ], lr=self.lr)
+
+    @classmethod
+    def from_config(cls, cfg, spec: EncoderSpec) -> "PretrainModule":
+        weights = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(LossWeights)}
+        return cls(
+            spec.to_dict(), cfg.objective, weights, cfg.lr, cfg.decoder_weight_decay, cfg.instance_norm,
+        )

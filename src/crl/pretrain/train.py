@@ -1,0 +1,146 @@
+"""``pretrain(cfg)``: train the encoder with Lightning, export ``encoder.pt``, probe it.
+
+The run folder holds ``config.yaml``, ``checkpoints/`` (``last.ckpt`` and the best by
+validation loss), ``logs/`` (CSV) and ``tensorboard/``, the exported ``encoder.pt`` and the
+probes (``probe.json`` and PNGs) on the validation split.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import lightning.pytorch as pl
+import torch
+from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
+from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+
+import crl
+from crl.config import PretrainConfig, dump_yaml, to_dict
+from crl.data import PairedDepthDataset
+from crl.errors import UserError
+from crl.nets import save_encoder
+from crl.pretrain.datamodule import PairedDataModule, input_spec
+from crl.pretrain.losses import uses_invariance
+from crl.pretrain.module import PretrainModule
+from crl.pretrain.probes import ProbeResult, probe_encoder
+
+ENCODER_FILE = "encoder.pt"
+CHECKPOINTS = "checkpoints"
+
+
+@dataclass
+class PretrainResult:
+    out: Path
+    encoder_path: Path
+    checkpoint_path: Path | None
+    global_step: int
+    epochs: int
+    resumed_from: str | None
+    metrics: dict[str, float]
+    probe: ProbeResult | None
+
+
+def resolve_resume(resume: str | None, out: Path) -> str | None:
+    """``last`` means this run folder's last checkpoint; anything else is a checkpoint path."""
+    if resume is None:
+        return None
+    path = out / CHECKPOINTS / "last.ckpt" if resume == "last" else Path(resume)
+    if not path.is_file():
+        raise UserError(
+            f"checkpoint {str(path)!r} to resume from does not exist; pass a .ckpt path or 'last' "
+            f"(which looks in {str(out / CHECKPOINTS)!r})"
+        )
+    return str(path)
+
+
+def _devices(devices: str):
+    """Lightning takes 'auto', a count or a list of indices: '2' -> 2, '0,1' -> [0, 1]."""
+    text = str(devices).strip()
+    if text == "auto" or text == "-1":
+        return text if text == "auto" else -1
+    try:
+        if "," in text:
+            return [int(part) for part in text.split(",") if part.strip()]
+        return int(text)
+    except ValueError:
+        raise UserError(f"devices {devices!r} is not valid; use auto, a count such as 2, or indices such as 0,1") from None
+
+
+def _validate(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
+    if cfg.batch_size < 2:
+        raise UserError(f"batch size {cfg.batch_size} is not valid; the CRL terms need batches of >= 2 pairs")
+    if cfg.lr <= 0:
+        raise UserError(f"learning rate {cfg.lr} is not valid; need > 0")
+    if cfg.max_epochs < 1 and cfg.max_steps < 1:
+        raise UserError("give max_epochs >= 1 or max_steps >= 1")
+    if uses_invariance(cfg.objective) and len(dataset.variants) < 2:
+        raise UserError(
+            f"objective {cfg.objective!r} needs two or more obstacle variants; {str(cfg.data)!r} gives "
+            f"{dataset.variants} (choose --objective rae or decor, or collect with two variants)"
+        )
+
+
+def pretrain(cfg: PretrainConfig) -> PretrainResult:
+    out = Path(cfg.out)
+    pl.seed_everything(cfg.seed, workers=True, verbose=False)
+    accelerator_is_gpu = cfg.accelerator in ("gpu", "cuda") or (cfg.accelerator == "auto" and torch.cuda.is_available())
+    data = PairedDataModule(
+        cfg.data, cfg.stack, cfg.variants, cfg.batch_size, cfg.num_workers, cfg.val_fraction, cfg.seed,
+        pin_memory=accelerator_is_gpu,
+    )
+    _validate(cfg, data.train_set)
+    ckpt_path = resolve_resume(cfg.resume, out)
+    if ckpt_path is None and (out / CHECKPOINTS / "last.ckpt").exists():
+        raise UserError(
+            f"{str(out)!r} already holds a pretrain run; continue it with --resume last, "
+            "or choose another --out"
+        )
+    spec = input_spec(data.train_set, feature_dim=cfg.feature_dim)
+    module = PretrainModule.from_config(cfg, spec)
+
+    out.mkdir(parents=True, exist_ok=True)
+    dump_yaml(cfg, out / "config.yaml")
+    # The newest epoch's checkpoint plus last.ckpt (also written when max_steps stops mid-epoch).
+    checkpoints = ModelCheckpoint(
+        dirpath=out / CHECKPOINTS, filename="epoch{epoch:03d}-step{step:06d}", auto_insert_metric_name=False,
+        save_last=True,
+    )
+    steps_per_epoch = len(data.train_set) // cfg.batch_size
+    trainer = pl.Trainer(
+        default_root_dir=out,
+        accelerator=cfg.accelerator, devices=_devices(cfg.devices), num_nodes=cfg.num_nodes,
+        strategy=cfg.strategy, precision=cfg.precision,
+        max_epochs=cfg.max_epochs if cfg.max_epochs > 0 else None, max_steps=cfg.max_steps,
+        # One version folder per launch: a resumed run adds logs/version_1 beside version_0.
+        logger=[CSVLogger(out, name="logs"), TensorBoardLogger(out, name="tensorboard")],
+        callbacks=[checkpoints, TQDMProgressBar(refresh_rate=10)],
+        log_every_n_steps=min(50, max(1, steps_per_epoch // 5)),
+        limit_val_batches=None if data.has_validation else 0,
+        num_sanity_val_steps=0,
+        enable_model_summary=False,
+        deterministic=False,
+    )
+    trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
+
+    metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
+    encoder_path = out / ENCODER_FILE
+    probe_result = None
+    if trainer.is_global_zero:
+        encoder, decoder = module.encoder.float().cpu(), module.decoder.float().cpu()
+        metadata = {
+            "crl_version": crl.__version__, "objective": cfg.objective, "config": to_dict(cfg),
+            "global_step": int(trainer.global_step), "dataset": str(cfg.data), "variants": list(data.train_set.variants),
+        }
+        save_encoder(encoder_path, encoder, decoder, metadata)
+        probe_set = data.val_set if data.has_validation else data.train_set
+        probe_result = probe_encoder(
+            encoder, decoder, probe_set, out, str(encoder_path), "val" if data.has_validation else "train",
+            objective=cfg.objective, seed=cfg.seed,
+        )
+    return PretrainResult(
+        out=out, encoder_path=encoder_path,
+        checkpoint_path=Path(checkpoints.last_model_path) if checkpoints.last_model_path else None,
+        global_step=int(trainer.global_step), epochs=int(trainer.current_epoch), resumed_from=ckpt_path,
+        metrics=metrics, probe=probe_result,
+    )

@@ -1,0 +1,154 @@
+"""``crl pretrain`` end to end on the tiny real dataset: CLI runs, resume, export, probes, errors."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from crl.cli import app
+from crl.data import PairedDepthDataset
+from crl.config import PRESETS, PretrainConfig, SimConfig, build, merge
+from crl.errors import UserError
+from crl.nets import EncoderSpec, load_encoder, read_encoder_file
+
+SMOKE_SPEC = EncoderSpec.from_sim(merge(SimConfig(), PRESETS["smoke"]["sim"]))
+
+
+def run_cli(*args, timeout=120):
+    """``python -m crl ...`` in a subprocess: the real exit code and stderr."""
+    return subprocess.run([sys.executable, "-m", "crl", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.mark.parametrize("objective", ["crl", "rae", "inv", "decor"])
+def test_smoke_run_per_objective_through_cli(objective, smoke_dataset, tmp_path):
+    out = tmp_path / objective
+    result = CliRunner().invoke(app, [
+        "pretrain", str(smoke_dataset), "--out", str(out), "--preset", "smoke", "--objective", objective,
+        "--max-steps", "2",
+    ])
+    assert result.exit_code == 0, result.output
+    assert "probes: invariance ratio" in result.output
+    encoder = load_encoder(out / "encoder.pt", expected_spec=SMOKE_SPEC)
+    assert encoder(torch.rand(3, 4, 32, 32) * 20).shape == (3, 50)
+    assert read_encoder_file(out / "encoder.pt").metadata["objective"] == objective
+    assert (out / "checkpoints" / "last.ckpt").is_file()
+    assert (out / "config.yaml").is_file()
+    assert (out / "logs" / "version_0" / "metrics.csv").is_file()
+    assert any((out / "tensorboard" / "version_0").glob("events.out.tfevents.*"))
+    probe = json.loads((out / "probe.json").read_text())
+    assert probe["objective"] == objective and probe["shape_chance"] == 0.5
+    assert 0.0 <= probe["invariance_ratio"] and 0.0 <= probe["shape_probe_accuracy"] <= 1.0
+    assert (out / "probe_correlation.png").stat().st_size > 0
+    assert (out / "probe_reconstruction.png").stat().st_size > 0
+
+
+def test_resume_continues_from_checkpoint(smoke_dataset, tmp_path):
+    from crl.pretrain import pretrain
+
+    out = tmp_path / "run"
+    settings = dict(data=str(smoke_dataset), out=str(out), max_epochs=3)
+    first = pretrain(build(PretrainConfig, "smoke", max_steps=2, **settings))
+    assert first.global_step == 2
+    with pytest.raises(UserError, match="already holds a pretrain run"):
+        pretrain(build(PretrainConfig, "smoke", max_steps=4, **settings))
+    second = pretrain(build(PretrainConfig, "smoke", max_steps=4, resume="last", **settings))
+    assert second.global_step == 4 and second.resumed_from.endswith("last.ckpt")
+    resumed_steps = [int(line.split(",")[1]) for line in
+                     (out / "logs" / "version_1" / "metrics.csv").read_text().splitlines()[1:]]
+    assert min(resumed_steps) == 2  # picked up where the first run stopped, not from 0
+    with pytest.raises(UserError, match="does not exist"):
+        pretrain(build(PretrainConfig, "smoke", resume=str(tmp_path / "nope.ckpt"), **settings))
+
+
+def test_exported_encoder_matches_checkpoint(smoke_encoder):
+    from crl.pretrain.module import PretrainModule
+
+    module = PretrainModule.load_from_checkpoint(smoke_encoder.parent / "checkpoints" / "last.ckpt",
+                                                 map_location="cpu")
+    contents = read_encoder_file(smoke_encoder)
+    assert contents.spec == module.spec == SMOKE_SPEC
+    depth = torch.rand(4, 4, 32, 32) * 20
+    with torch.no_grad():
+        assert torch.equal(contents.encoder(depth), module.encoder.eval()(depth))
+        assert torch.equal(contents.decoder(contents.encoder(depth)), module.decoder(module.encoder(depth)))
+    assert contents.metadata["config"]["objective"] == "crl"
+
+
+def test_probe_command_writes_json_and_pictures(smoke_encoder, smoke_dataset, tmp_path):
+    result = CliRunner().invoke(app, ["pretrain", "probe", str(smoke_encoder), str(smoke_dataset),
+                                      "--out", str(tmp_path), "--split", "all"])
+    assert result.exit_code == 0, result.output
+    probe = json.loads((tmp_path / "probe.json").read_text())
+    assert probe["split"] == "all" and probe["variants"] == ["cube", "sphere"]
+    assert probe["samples"] == len(PairedDepthDataset(smoke_dataset, split="all"))
+    assert (tmp_path / "probe_correlation.png").is_file() and (tmp_path / "probe_reconstruction.png").is_file()
+
+
+def test_datamodule_batches_and_episode_split(smoke_dataset):
+    from crl.pretrain.datamodule import PairedDataModule
+
+    data = PairedDataModule(str(smoke_dataset), None, batch_size=4, num_workers=0)
+    assert data.stack == 4  # taken from the dataset's sim config
+    batch = next(iter(data.train_dataloader()))
+    assert batch["depth"].shape == (4, 2, 4, 32, 32) and batch["depth"].dtype == torch.float32
+    train_episodes = set(data.train_set.episodes.tolist())
+    assert train_episodes and train_episodes.isdisjoint(data.val_set.episodes.tolist())
+    with pytest.raises(UserError, match="batch size 1000 is larger"):
+        PairedDataModule(str(smoke_dataset), None, batch_size=1000, num_workers=0)
+
+
+def test_invariance_objective_needs_two_variants(smoke_dataset, tmp_path):
+    from crl.pretrain import pretrain
+
+    cfg = build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(tmp_path / "one"), variants="cube")
+    with pytest.raises(UserError, match="needs two or more obstacle variants"):
+        pretrain(cfg)
+
+
+def test_mismatched_spec_fails_with_both_specs(smoke_encoder, smoke_dataset, tmp_path):
+    # The encoder is 32 x 32; a dataset rendered at 40 x 40 must be refused by name.
+    from crl.collect import collect
+    from crl.config import CollectConfig
+
+    other = tmp_path / "forty"
+    collect(build(CollectConfig, "smoke", out=str(other), episodes=1, **{"sim.image_size": 40}), show_progress=False)
+    completed = run_cli("pretrain", "probe", smoke_encoder, other)
+    assert completed.returncode == 2, completed.stderr
+    message = completed.stderr.strip()
+    assert message.count("\n") == 0 and "Traceback" not in message
+    assert "32x32" in message and "40x40" in message and "image_size" in message
+
+
+@pytest.mark.parametrize("damage", ["missing", "foreign"])
+def test_missing_or_foreign_dataset_exits_2(damage, tmp_path):
+    data = tmp_path / "data"
+    if damage == "foreign":
+        data.mkdir()
+        (data / "notes.txt").write_text("not a dataset")
+    completed = run_cli("pretrain", data, "--out", tmp_path / "run", "--preset", "smoke")
+    assert completed.returncode == 2, completed.stderr
+    assert completed.stderr.startswith("error: ") and completed.stderr.count("\n") == 1
+    assert str(data) in completed.stderr
+    assert not (tmp_path / "run" / "checkpoints").exists()
+
+
+def test_foreign_encoder_file_exits_2(smoke_dataset, tmp_path):
+    fake = tmp_path / "encoder.pt"
+    shutil.copy(smoke_dataset / "manifest.json", fake)
+    completed = run_cli("pretrain", "probe", fake, smoke_dataset)
+    assert completed.returncode == 2 and "is not a crl encoder file" in completed.stderr
+
+
+def test_gpu_training_with_mixed_precision(require_gpu, smoke_dataset, tmp_path):
+    from crl.pretrain import pretrain
+
+    cfg = build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(tmp_path / "gpu"), max_steps=3,
+                accelerator="gpu", devices="1", precision="16-mixed")
+    result = pretrain(cfg)
+    assert result.global_step == 3
+    assert load_encoder(result.encoder_path, expected_spec=SMOKE_SPEC).fc.weight.dtype == torch.float32

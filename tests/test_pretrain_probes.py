@@ -1,0 +1,77 @@
+"""Probe math against hand-computed values."""
+
+import math
+
+import numpy as np
+import pytest
+
+from crl.pretrain.probes import (
+    correlation_matrix, fit_test_split, invariance_ratio, linear_classifier_accuracy, linear_r2,
+    mean_abs_off_diagonal, nearest_visible_bearing,
+)
+
+
+def test_invariance_ratio_zero_for_identical_views():
+    rng = np.random.default_rng(0)
+    h = rng.normal(size=(50, 1, 8))
+    ratio, intervention, random = invariance_ratio(np.concatenate([h, h], axis=1))
+    assert ratio == 0.0 and intervention == 0.0 and random > 0
+
+
+def test_invariance_ratio_near_one_when_views_are_unrelated():
+    features = np.random.default_rng(1).normal(size=(2000, 2, 8))
+    ratio, _, _ = invariance_ratio(features)
+    assert ratio == pytest.approx(1.0, abs=0.03)
+
+
+def test_invariance_ratio_by_hand():
+    # Two instants, views differ by 1 along x; instants differ by 10 along y: intervention = 1.
+    features = np.array([[[0, 0], [1, 0]], [[0, 10], [1, 10]]], dtype=float)
+    ratio, intervention, random = invariance_ratio(features)
+    assert intervention == 1.0
+    assert math.sqrt(100) <= random <= math.sqrt(101)  # random pairs cross instants: 10 or sqrt(101)
+    assert ratio == pytest.approx(1.0 / random)
+
+
+def test_linear_classifier_separable_and_chance():
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=(400, 5))
+    y = (x[:, 0] > 0).astype(int)
+    assert linear_classifier_accuracy(x[:200], y[:200], x[200:], y[200:], 2) > 0.95
+    noise_labels = rng.integers(0, 2, size=400)
+    assert abs(linear_classifier_accuracy(x[:200], noise_labels[:200], x[200:], noise_labels[200:], 2) - 0.5) < 0.1
+
+
+def test_linear_r2_exact_and_uninformative():
+    rng = np.random.default_rng(3)
+    x = rng.normal(size=(300, 4))
+    y = 2.0 * x[:, 1] - x[:, 3] + 5.0
+    assert linear_r2(x[:150], y[:150], x[150:], y[150:], ridge=0.0) == pytest.approx(1.0, abs=1e-9)
+    unrelated = rng.normal(size=300)
+    assert linear_r2(x[:150], unrelated[:150], x[150:], unrelated[150:]) < 0.05
+
+
+def test_correlation_matrix_by_hand():
+    a = np.array([1.0, -1.0, 1.0, -1.0])
+    features = np.stack([a, -a, np.ones(4)], axis=1)  # third dimension is constant
+    expected = np.array([[1, -1, 0], [-1, 1, 0], [0, 0, 0]], dtype=float)
+    assert np.allclose(correlation_matrix(features), expected)
+    assert mean_abs_off_diagonal(np.eye(3)) == 0.0
+
+
+def test_fit_test_split_by_episode_or_by_half():
+    episodes = np.array([3, 3, 5, 5, 7, 7, 9])
+    fit = fit_test_split(episodes)
+    assert set(episodes[fit]) == {3, 7} and set(episodes[~fit]) == {5, 9}
+    assert fit_test_split(np.zeros(5)).tolist() == [True, True, False, False, False]
+
+
+def test_nearest_visible_bearing_by_hand():
+    # UAV at the origin facing +y (yaw 90 deg), 90 deg field of view.
+    pose = np.array([[0, 0, 1, 0, 0, math.pi / 2]], dtype=float)
+    ahead_left = [-1.0, 3.0, 1.0]  # 3 m ahead, 1 m to the left: bearing +atan(1/3)
+    far_ahead = [0.0, 9.0, 1.0]
+    behind = [0.0, -1.0, 1.0]  # nearest, but outside the field of view
+    bearing = nearest_visible_bearing(pose, np.array([[far_ahead, ahead_left, behind]]), fov_deg=90)
+    assert bearing[0] == pytest.approx(math.atan2(1, 3))
+    assert np.isnan(nearest_visible_bearing(pose, np.array([[behind]]), fov_deg=90)[0])
