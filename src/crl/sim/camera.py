@@ -105,8 +105,9 @@ class DepthCamera:
         """z-buffer -> metres (planar or along the ray), clipped to [depth_min, depth_max]."""
         depth = geometry.zbuffer_to_planar(zbuffer, RENDER_NEAR, self.config.depth_max)
         if self.scale is not None:
-            depth = depth * self.scale
-        return np.clip(depth, self.config.depth_min, self.config.depth_max).astype(np.float32)
+            depth *= self.scale
+        np.minimum(depth, self.config.depth_max, out=depth)
+        return np.maximum(depth, self.config.depth_min, out=depth)
 
 
 @contextlib.contextmanager

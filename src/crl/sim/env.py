@@ -107,7 +107,10 @@ class MultiUAVEnv:
         self._visible = was_active
         self._new_instant()
         frame = self._frames(cfg.shape, was_active)
-        self._stack[was_active] = np.concatenate([self._stack[was_active, 1:], frame[was_active, None]], axis=1)
+        # A new array each step (never written in place), so observations can be handed out uncopied.
+        stack = np.concatenate([self._stack[:, 1:], frame[:, None]], axis=1)
+        stack[~was_active] = self._stack[~was_active]
+        self._stack = stack
         d_min = self._stack[:, -1].reshape(self.num_uavs, -1).min(axis=1)
         distance = np.linalg.norm(self.scene.goals - self.state.position, axis=1)
         reward = step_reward(self._goal_distance, distance, arrived, crashed, d_min, cfg) * was_active
@@ -178,7 +181,7 @@ class MultiUAVEnv:
     def _observation(self) -> dict[str, np.ndarray]:
         yaw = self.state.euler[:, 2]
         return {
-            "depth": self._stack.copy(),
+            "depth": self._stack,
             "velocity": geometry.world_to_heading(self.state.velocity, yaw).astype(np.float32),
             "goal": geometry.world_to_heading(self.scene.goals - self.state.position, yaw).astype(np.float32),
         }

@@ -7,6 +7,7 @@ size x size x 2 size (the paper's 0.1 x 0.1 x 0.2 m), the triangle prism has sid
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,6 +25,15 @@ class Shape:
     def half_height(self) -> float:
         return self.size if self.name == "cuboid" else self.size / 2
 
+    @functools.cached_property
+    def bounding_radius(self) -> float:
+        """Radius of the smallest centred sphere holding the shape (a cheap first crash test)."""
+        s = self.size
+        radii = {"cube": np.sqrt(3) / 2 * s, "cuboid": np.sqrt(1.5) * s, "sphere": s / 2, "cylinder": s / np.sqrt(2)}
+        if self.name in radii:
+            return float(radii[self.name])
+        return float(np.linalg.norm(self.mesh()[0], axis=1).max())
+
     def distance(self, local: np.ndarray) -> np.ndarray:
         """Signed distance from points [..., 3] in the obstacle frame to the surface."""
         s = self.size
@@ -35,8 +45,11 @@ class Shape:
             return geometry.sphere_distance(local, s / 2)
         if self.name == "cylinder":
             return geometry.cylinder_distance(local, s / 2, s / 2)
-        normals, offsets = _planes(*self.mesh())
-        return geometry.convex_distance(local, normals, offsets)
+        return geometry.convex_distance(local, *self._planes)
+
+    @functools.cached_property
+    def _planes(self) -> tuple[np.ndarray, np.ndarray]:
+        return _planes(*self.mesh())
 
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
         """Vertices [V, 3] and outward-wound triangles [T, 3] of the polytope shapes."""

@@ -25,8 +25,10 @@ class Scene:
     obstacle_shapes: list[str]  # flown shapes, one per obstacle
 
     def obstacles(self, size: float) -> list[tuple[Shape, np.ndarray, float]]:
-        return [(Shape(name, size), pos, float(yaw))
-                for name, pos, yaw in zip(self.obstacle_shapes, self.obstacle_positions, self.obstacle_yaws)]
+        if getattr(self, "_obstacles", (None, None))[0] != size:  # built once per scene: a hot path
+            self._obstacles = (size, [(Shape(name, size), pos, float(yaw)) for name, pos, yaw in
+                                      zip(self.obstacle_shapes, self.obstacle_positions, self.obstacle_yaws)])
+        return self._obstacles[1]
 
 
 def sample_scene(config: SimConfig, rng: np.random.Generator, max_tries: int = 2000) -> Scene:
@@ -92,8 +94,13 @@ def detect_crashes(positions: np.ndarray, active: np.ndarray, scene: Scene, conf
     radius = config.collision_radius
     result = [""] * len(positions)
     near_obstacle = np.zeros(len(positions), bool)
-    for shape, centre, yaw in scene.obstacles(config.obstacle_size):
-        near_obstacle |= shape.distance(geometry.to_local(positions, centre, yaw)) < radius
+    if len(scene.obstacle_positions):
+        centre_distance = np.linalg.norm(positions[:, None] - scene.obstacle_positions[None], axis=-1)
+        for j, (shape, centre, yaw) in enumerate(scene.obstacles(config.obstacle_size)):
+            close = np.flatnonzero(centre_distance[:, j] < shape.bounding_radius + radius)
+            if len(close):
+                hit = shape.distance(geometry.to_local(positions[close], centre, yaw)) < radius
+                near_obstacle[close[hit]] = True
     distances = geometry.pairwise_distances(np.where(active[:, None], positions, 1e9 * np.arange(1, len(positions) + 1)[:, None]))
     near_uav = (distances < 2 * radius).any(axis=1)
     half_x = config.arena[0] / 2 + config.volume_margin
