@@ -1,0 +1,43 @@
+"""The behaviour policy that flies the UAVs while the collector records them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable, Protocol
+
+import numpy as np
+
+from crl.config import SimConfig
+from crl.errors import UserError
+
+BUILT_IN = ("scripted", "random")
+
+
+class Policy(Protocol):
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray: ...
+
+
+def behaviour_policy(spec: str, sim: SimConfig) -> Callable[[int], Policy]:
+    """Check ``spec`` once, up front, and return ``for_episode(seed) -> policy``.
+
+    A fresh policy per episode, seeded from the episode's own seed, keeps each episode a function
+    of (base seed, episode index) alone, whichever worker or shard position it lands on.
+    """
+    from crl.sim.policies import make_policy
+
+    if spec not in BUILT_IN:
+        path = Path(spec)
+        if not path.is_file():
+            raise UserError(f"policy {spec!r} is neither {' nor '.join(BUILT_IN)} nor an existing checkpoint file")
+        try:
+            from crl.finetune import load_policy  # noqa: F401  present once crl finetune writes checkpoints
+        except ImportError:
+            raise UserError(
+                f"policy checkpoint {spec!r} can't be loaded: this crl has no crl.finetune.load_policy yet; "
+                f"use {' or '.join(BUILT_IN)}"
+            ) from None
+
+    def for_episode(seed: int) -> Policy:
+        return make_policy(spec, sim, seed)
+
+    return for_episode

@@ -1,0 +1,233 @@
+"""``collect(cfg)``: plan the shards, keep what is done, run the rest on processes or Ray.
+
+Shard n holds episodes [n * episodes_per_shard, ...) whatever the number of workers, and each
+episode is seeded from (seed, episode) alone, so any split of the work gives the same files.
+The manifest is written before the first shard and after each one, so an interrupted run can
+always be resumed by running the same command again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing
+import os
+import shutil
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
+
+from crl.collect.policies import behaviour_policy
+from crl.collect.worker import ShardInfo, ShardTask, collect_shard, episode_seeds, finished_shard, layout_for
+from crl.config import CollectConfig, to_dict, validate
+from crl.data.manifest import (MANIFEST_NAME, SHARDS_DIR, fingerprint, load_manifest, new_manifest, save_manifest,
+                               setting_differences)
+from crl.data.shard import TEMP_MARK
+from crl.errors import UserError
+
+SEED_RULE = "episode k: numpy SeedSequence([seed, k]).generate_state(2) -> (reset seed, policy seed)"
+
+
+@dataclass
+class CollectResult:
+    out: Path
+    episodes: int
+    rows: int
+    shards_written: int
+    shards_skipped: int
+    """Shards found complete from an earlier run and left as they were."""
+    rows_written: int
+    seconds: float
+    bytes_on_disk: int
+
+    @property
+    def rows_per_second(self) -> float:
+        return self.rows_written / max(self.seconds, 1e-9)
+
+    def summary(self) -> str:
+        return (f"{self.out}: {self.episodes} episodes, {self.rows} rows in {self.shards_written + self.shards_skipped} "
+                f"shards ({self.shards_skipped} kept from before), {self.bytes_on_disk / 2**20:.1f} MiB; "
+                f"wrote {self.rows_written} rows in {self.seconds:.1f} s ({self.rows_per_second:.0f} rows/s)")
+
+
+def collect(cfg: CollectConfig, show_progress: bool = True) -> CollectResult:
+    validate(cfg)
+    # The first variant is the one flown; the sim config stored with the data says so too.
+    config = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, shape=cfg.variants[0]))
+    behaviour_policy(config.policy, config.sim)  # refuse a bad policy before any work
+    settings = to_dict(config)
+    folder = Path(config.out)
+    tasks = plan_shards(config, fingerprint(settings))
+    seeds = {"base": config.seed, "rule": SEED_RULE,
+             "episodes": [list(episode_seeds(config.seed, k)) for k in range(config.episodes)]}
+    manifest = new_manifest(settings, layout_for(config), seeds, len(tasks))
+    manifest = prepare_folder(folder, manifest, config.overwrite)
+
+    listed = {entry["name"]: entry for entry in manifest["shards"]}
+    done: dict[str, ShardInfo] = {}
+    pending = []
+    for task in tasks:
+        info = finished_shard(task)
+        entry = listed.get(task.path.name)
+        if info is not None and (entry is None or entry == info.manifest_entry()):
+            done[info.name] = info
+        else:
+            task.path.unlink(missing_ok=True)  # damaged or foreign: made again, identically
+            pending.append(task)
+    skipped = len(done)
+
+    def record(info: ShardInfo | None = None) -> None:
+        if info is not None:
+            done[info.name] = info
+        manifest["shards"] = [done[name].manifest_entry() for name in sorted(done)]
+        manifest["rows"] = sum(info.rows for info in done.values())
+        manifest["complete"] = len(done) == len(tasks)
+        save_manifest(folder, manifest)
+
+    record()  # the manifest exists before the first new shard does
+
+    start = time.perf_counter()
+    with CollectProgress(config.episodes, sum(i.episodes for i in done.values()), show_progress) as progress:
+        if config.backend == "ray":
+            run_on_ray(pending, config, lambda info: (progress.advance(info.episodes, info.rows), record(info)))
+        else:
+            run_on_processes(pending, config.workers, progress.advance_episode, record)
+    seconds = time.perf_counter() - start
+    return CollectResult(folder, config.episodes, manifest["rows"], len(pending), skipped, progress.rows_written,
+                         seconds, sum(info.bytes for info in done.values()))
+
+
+def plan_shards(config: CollectConfig, data_fingerprint: str) -> list[ShardTask]:
+    per_shard = config.episodes_per_shard
+    return [ShardTask(config, data_fingerprint, config.out, index, first, min(per_shard, config.episodes - first))
+            for index, first in enumerate(range(0, config.episodes, per_shard))]
+
+
+def prepare_folder(folder: Path, manifest: dict, overwrite: bool) -> dict:
+    """Make ``folder`` ready: new, started over (``overwrite``) or resumed with the same settings.
+
+    Returns the manifest to keep: the new one, or the existing one when resuming.
+    """
+    if folder.exists() and not folder.is_dir():
+        raise UserError(f"--out {str(folder)!r} is a file; give a folder for the dataset")
+    has_manifest = (folder / MANIFEST_NAME).is_file()
+    if folder.is_dir() and any(folder.iterdir()) and not has_manifest:
+        raise UserError(f"--out {str(folder)!r} holds files but no {MANIFEST_NAME}; choose a new or empty folder")
+    if has_manifest and overwrite:
+        shutil.rmtree(folder / SHARDS_DIR, ignore_errors=True)
+        (folder / MANIFEST_NAME).unlink()
+        has_manifest = False
+    (folder / SHARDS_DIR).mkdir(parents=True, exist_ok=True)
+    for leftover in (folder / SHARDS_DIR).glob(f"*{TEMP_MARK}*"):  # partial shards of an interrupted run
+        leftover.unlink()
+    if not has_manifest:
+        return manifest
+    existing = load_manifest(folder)
+    if existing.get("fingerprint") != manifest["fingerprint"]:
+        changes = setting_differences(existing.get("config", {}), manifest["config"])
+        raise UserError(
+            f"{str(folder)!r} holds a dataset collected with other settings ({'; '.join(changes[:4]) or 'format'}); "
+            "rerun with --overwrite to start over, or choose another --out"
+        )
+    return {**manifest, "created": existing["created"], "shards": existing.get("shards", [])}
+
+
+class CollectProgress:
+    """A progress bar of episodes with rows, rows/s (this run) and ETA, on stderr."""
+
+    def __init__(self, episodes: int, already_done: int, show: bool):
+        self.rows_written = 0
+        self._start = time.perf_counter()
+        self._bar = Progress(
+            TextColumn("collect"), BarColumn(), MofNCompleteColumn(), TextColumn("episodes"),
+            TextColumn("{task.fields[rows]} rows"), TextColumn("{task.fields[rate]:.0f} rows/s"),
+            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
+            console=Console(stderr=True), disable=not show,
+        )
+        self._task = self._bar.add_task("collect", total=episodes, completed=already_done, rows=0, rate=0.0)
+
+    def advance_episode(self, rows: int) -> None:
+        self.advance(1, rows)
+
+    def advance(self, episodes: int, rows: int) -> None:
+        self.rows_written += rows
+        rate = self.rows_written / max(time.perf_counter() - self._start, 1e-9)
+        self._bar.update(self._task, advance=episodes, rows=self.rows_written, rate=rate)
+
+    def __enter__(self) -> "CollectProgress":
+        self._bar.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._bar.stop()
+
+
+# ---------------------------------------------------------------- backends
+_progress_queue = None
+
+
+def _init_pool_worker(queue) -> None:
+    global _progress_queue
+    _progress_queue = queue
+
+
+def _pool_task(task: ShardTask) -> ShardInfo:
+    return collect_shard(task, _progress_queue.put)
+
+
+def run_on_processes(tasks: list[ShardTask], workers: int, on_episode: Callable[[int], None],
+                     on_shard: Callable[[ShardInfo], None]) -> None:
+    """Shard tasks in ``workers`` processes (in this process for one worker)."""
+    if workers == 1 or len(tasks) <= 1:
+        for task in tasks:
+            on_shard(collect_shard(task, on_episode))
+        return
+    # spawn, not fork: PyBullet and torch state must not be copied into the workers.
+    context = multiprocessing.get_context("spawn")
+    queue = context.Queue()
+    pool = ProcessPoolExecutor(min(workers, len(tasks)), mp_context=context,
+                               initializer=_init_pool_worker, initargs=(queue,))
+
+    def drain() -> None:
+        while not queue.empty():
+            on_episode(queue.get())
+
+    try:
+        running = {pool.submit(_pool_task, task) for task in tasks}
+        while running:
+            finished, running = wait(running, timeout=0.2, return_when=FIRST_COMPLETED)
+            drain()
+            for future in finished:
+                on_shard(future.result())
+        drain()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def run_on_ray(tasks: list[ShardTask], config: CollectConfig, on_shard: Callable[[ShardInfo], None]) -> None:
+    """The same shard tasks as Ray tasks; retries are safe because a task skips a complete shard."""
+    try:
+        import ray
+    except ImportError:
+        raise UserError("backend 'ray' needs Ray: pip install 'crl[ray]', or use --backend process") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        address = config.ray_address or os.environ.get("RAY_ADDRESS")
+        try:
+            ray.init(address=address, num_cpus=None if address else config.workers,
+                     include_dashboard=False, log_to_driver=False)
+        except ConnectionError as error:
+            raise UserError(f"can't reach the Ray cluster at {address!r}: {error}".splitlines()[0]) from None
+    remote = ray.remote(num_cpus=1, max_retries=3)(collect_shard)
+    try:
+        running = [remote.remote(task) for task in tasks]
+        while running:
+            finished, running = ray.wait(running, num_returns=1)
+            on_shard(ray.get(finished[0]))
+    finally:
+        if started_here:
+            ray.shutdown()

@@ -1,0 +1,152 @@
+"""The rollout worker: fly episodes, render every instant once per variant, write one shard.
+
+A shard task is idempotent: if its shard is already complete on disk it is left alone, so
+rerunning a collection, or Ray retrying a task, never duplicates or changes data.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from crl.collect.policies import behaviour_policy
+from crl.config import CollectConfig, to_dict
+from crl.data import schema
+from crl.data.manifest import SHARDS_DIR, data_settings
+from crl.data.shard import ShardWriter, read_attrs, sha256_of, shard_name
+
+
+@dataclass(frozen=True)
+class ShardTask:
+    config: CollectConfig
+    """The effective config (``sim.shape`` is the first variant)."""
+    fingerprint: str
+    folder: str
+    index: int
+    first_episode: int
+    episodes: int
+
+    @property
+    def path(self) -> Path:
+        return Path(self.folder) / SHARDS_DIR / shard_name(self.index)
+
+
+@dataclass(frozen=True)
+class ShardInfo:
+    name: str
+    first_episode: int
+    episodes: int
+    rows: int
+    bytes: int
+    sha256: str
+
+    def manifest_entry(self) -> dict:
+        return dict(self.__dict__)
+
+
+def episode_seeds(seed: int, episode: int) -> tuple[int, int]:
+    """(env reset seed, policy seed) of episode ``episode``: a function of (seed, episode) alone."""
+    reset_seed, policy_seed = np.random.SeedSequence([seed, episode]).generate_state(2)
+    return int(reset_seed), int(policy_seed)
+
+
+def layout_for(config: CollectConfig) -> schema.Layout:
+    sim = config.sim
+    return schema.Layout(tuple(config.variants), sim.image_size, sim.num_uavs, sim.num_obstacles)
+
+
+def finished_shard(task: ShardTask) -> ShardInfo | None:
+    """The shard's info if a complete shard of this task is on disk, else None."""
+    path = task.path
+    if not path.is_file():
+        return None
+    try:
+        attrs = read_attrs(path)
+    except OSError:  # not even readable: a damaged file under the final name
+        return None
+    expected = {schema.ATTR_FORMAT: schema.FORMAT_NAME, schema.ATTR_VERSION: schema.FORMAT_VERSION,
+                schema.ATTR_FINGERPRINT: task.fingerprint, schema.ATTR_FIRST_EPISODE: task.first_episode,
+                schema.ATTR_EPISODE_COUNT: task.episodes}
+    if any(attrs.get(key) != value for key, value in expected.items()):
+        return None
+    return ShardInfo(path.name, task.first_episode, task.episodes, int(attrs[schema.ATTR_ROWS]),
+                     path.stat().st_size, sha256_of(path))
+
+
+def collect_shard(task: ShardTask, on_episode: Callable[[int], None] | None = None) -> ShardInfo:
+    """Write the shard of ``task`` (unless complete already); ``on_episode(rows)`` after each episode."""
+    finished = finished_shard(task)
+    if finished is not None:
+        return finished
+    from crl.sim import MultiUAVEnv
+
+    config = task.config
+    policy_for = behaviour_policy(config.policy, config.sim)
+    # Only the settings that decide the data: a shard's bytes don't depend on where or how it was made.
+    attrs = {schema.ATTR_CONFIG: json.dumps(data_settings(to_dict(config))), schema.ATTR_FINGERPRINT: task.fingerprint,
+             schema.ATTR_FIRST_EPISODE: task.first_episode}
+    with MultiUAVEnv(config.sim) as env, ShardWriter(task.path, layout_for(config), config.compression, attrs) as writer:
+        for episode in range(task.first_episode, task.first_episode + task.episodes):
+            rows, entry = rollout_episode(env, policy_for, config.variants, episode, config.seed)
+            writer.append_episode(rows, entry)
+            if on_episode is not None:
+                on_episode(len(rows["episode"]))
+    return ShardInfo(task.path.name, task.first_episode, task.episodes, writer.rows,
+                     task.path.stat().st_size, sha256_of(task.path))
+
+
+def rollout_episode(env, policy_for, variants: list[str], episode: int, seed: int) -> tuple[dict, dict]:
+    """Fly one episode; rows ordered by (agent, step) and the episode's table entry.
+
+    A row is one UAV at one instant while it is in the episode: what it saw (every variant),
+    where it was, what it did and what followed. Its last row is the step it arrived, crashed
+    or ran out of time on.
+    """
+    reset_seed, policy_seed = episode_seeds(seed, episode)
+    obs = env.reset(seed=reset_seed)
+    policy = policy_for(policy_seed)
+    steps: list[dict[str, np.ndarray]] = []
+    while env.active.any():
+        flying = env.active.copy()
+        frames = env.render_variants(variants)  # [V, N, H, W]
+        pose = env.pose()
+        actions = np.asarray(policy.act(obs), dtype=np.float32)
+        next_obs, reward, terminated, truncated, info = env.step(actions)
+        agents = np.flatnonzero(flying)
+        depth = schema.depth_to_millimetres(frames[:, agents].transpose(1, 0, 2, 3))
+        steps.append({
+            "agent": agents, "step": np.full(len(agents), env.step_count - 1),
+            "depth": depth, "d_min": schema.millimetres_to_metres(depth.reshape(*depth.shape[:2], -1).min(axis=2)),
+            "pose": pose[agents], "velocity": obs["velocity"][agents], "goal": obs["goal"][agents],
+            "action": actions[agents], "reward": reward[agents],
+            "terminal": terminated[agents], "truncated": truncated[agents],
+        })
+        obs = next_obs
+        if truncated.any():
+            break
+    rows = {name: np.concatenate([s[name] for s in steps]) for name in steps[0]}
+    order = np.lexsort((rows["step"], rows["agent"]))  # (agent, step): each UAV's frames contiguous
+    rows = {name: values[order] for name, values in rows.items()}
+    rows["episode"] = np.full(len(order), episode, dtype=np.int64)
+    return rows, episode_entry(env, variants, episode, reset_seed, policy_seed)
+
+
+def episode_entry(env, variants: list[str], episode: int, reset_seed: int, policy_seed: int) -> dict:
+    scene = env.scene_record()
+    records = env.records()
+    return {
+        "episode": episode, "reset_seed": reset_seed, "policy_seed": policy_seed, "steps": env.step_count,
+        "start": scene["starts"], "goal_position": scene["goals"],
+        "obstacle_position": np.asarray(scene["obstacle_positions"]).reshape(-1, 3),
+        "obstacle_yaw": scene["obstacle_yaws"],
+        # "none" has no obstacles; its row of the table says so per obstacle slot.
+        "obstacle_shape": [env.variant_shapes(name) or ["none"] * len(scene["obstacle_yaws"]) for name in variants],
+        "outcome": [r["outcome"] for r in records],
+        "path_length": [r["path_length"] for r in records],
+        "flight_time": [r["flight_time"] for r in records],
+        "start_goal_distance": [r["start_goal_distance"] for r in records],
+    }

@@ -1,0 +1,202 @@
+"""``crl data check``: validate schema, checksums, counts, ordering and pairing, naming each problem."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from crl.data import schema
+from crl.data.manifest import SHARDS_DIR, layout_of, load_manifest, open_dataset
+from crl.data.shard import TEMP_MARK, open_h5, sha256_of
+
+MANIFEST_KEYS = ("format", "version", "config", "fingerprint", "seeds", "variants", "image_size",
+                 "num_uavs", "num_obstacles", "episodes", "episodes_per_shard", "rows", "shard_count",
+                 "shards", "complete", "crl_version", "created")
+BLOCK_ROWS = 1024
+
+
+@dataclass
+class CheckReport:
+    path: Path
+    problems: list[str] = field(default_factory=list)
+    files_checked: int = 0
+    rows_checked: int = 0
+
+    @property
+    def ok(self) -> bool:
+        return not self.problems
+
+
+def check(path: str | Path) -> CheckReport:
+    """Check a dataset folder or packed file. Unreadable inputs raise UserError; damage is reported."""
+    path = Path(path)
+    if path.is_dir() or not path.exists():
+        return _check_folder(path)
+    return _check_packed(path)
+
+
+def _check_folder(folder: Path) -> CheckReport:
+    manifest = load_manifest(folder)
+    report = CheckReport(folder)
+    missing_keys = [key for key in MANIFEST_KEYS if key not in manifest]
+    if missing_keys:
+        report.problems.append(f"manifest lacks {', '.join(missing_keys)}")
+        return report
+    listed = manifest["shards"]
+    if not manifest["complete"] or len(listed) != manifest["shard_count"]:
+        report.problems.append(
+            f"collection unfinished: {len(listed)} of {manifest['shard_count']} shards complete"
+        )
+    next_episode = 0
+    for entry in sorted(listed, key=lambda e: e["name"]):
+        if entry["first_episode"] != next_episode:
+            report.problems.append(
+                f"{entry['name']} starts at episode {entry['first_episode']}, expected {next_episode}"
+            )
+        next_episode = entry["first_episode"] + entry["episodes"]
+        report.problems += _check_listed_shard(folder / SHARDS_DIR / entry["name"], entry, manifest, report)
+    report.problems += _unlisted_files(folder / SHARDS_DIR, {e["name"] for e in listed})
+    if manifest["complete"]:
+        report.problems += _check_totals(manifest, sum(e["episodes"] for e in listed), sum(e["rows"] for e in listed))
+    return report
+
+
+def _check_listed_shard(path: Path, entry: dict, manifest: dict, report: CheckReport) -> list[str]:
+    name = entry["name"]
+    if not path.is_file():
+        return [f"{name} is missing"]
+    size = path.stat().st_size
+    if size < entry["bytes"]:
+        return [f"{name} is truncated ({size} of {entry['bytes']} bytes)"]
+    if size > entry["bytes"]:
+        return [f"{name} is altered ({size} bytes, the manifest says {entry['bytes']})"]
+    if sha256_of(path) != entry["sha256"]:
+        return [f"{name} is altered (its sha256 differs from the manifest)"]
+    return _check_file(path, name, manifest, entry["first_episode"], entry["episodes"], entry["rows"], report)
+
+
+def _unlisted_files(shards: Path, listed: set[str]) -> list[str]:
+    problems = []
+    for path in sorted(shards.glob("*")) if shards.is_dir() else []:
+        if TEMP_MARK in path.name:
+            problems.append(f"{path.name} is a partial shard left by an interrupted collection")
+        elif path.name not in listed:
+            problems.append(f"{path.name} is in shards/ but not in the manifest")
+    return problems
+
+
+def _check_totals(manifest: dict, episodes: int, rows: int) -> list[str]:
+    problems = []
+    if episodes != manifest["episodes"]:
+        problems.append(f"shards hold {episodes} episodes, the manifest says {manifest['episodes']}")
+    if rows != manifest["rows"]:
+        problems.append(f"shards hold {rows} rows, the manifest says {manifest['rows']}")
+    return problems
+
+
+def _check_packed(path: Path) -> CheckReport:
+    dataset = open_dataset(path)
+    manifest = dataset.manifest
+    report = CheckReport(path)
+    report.problems += _check_file(path, path.name, manifest, 0, manifest["episodes"], manifest["rows"], report)
+    return report
+
+
+def _check_file(path: Path, name: str, manifest: dict, first_episode: int, episodes: int, rows: int,
+                report: CheckReport) -> list[str]:
+    """Schema, counts, ordering and pairing of one HDF5 file against what the manifest expects."""
+    try:
+        with open_h5(path) as handle:
+            problems = _check_open_file(handle, name, manifest, first_episode, episodes, rows)
+    except (OSError, KeyError, ValueError) as error:  # h5py's errors for damaged files and chunks
+        return [f"{name} cannot be read ({str(error).splitlines()[0]})"]
+    report.files_checked += 1
+    report.rows_checked += rows
+    return problems
+
+
+def _check_open_file(handle, name: str, manifest: dict, first_episode: int, episodes: int, rows: int) -> list[str]:
+    attrs = handle.attrs
+    if attrs.get(schema.ATTR_FORMAT) != schema.FORMAT_NAME:
+        return [f"{name} is not a {schema.FORMAT_NAME} file (format {attrs.get(schema.ATTR_FORMAT)!r})"]
+    version = int(attrs.get(schema.ATTR_VERSION, -1))
+    if version != manifest["version"]:
+        return [f"{name} has schema version {version}, the manifest says {manifest['version']}"]
+    problems = []
+    if list(attrs.get(schema.ATTR_VARIANTS, [])) != list(manifest["variants"]):
+        problems.append(f"{name} variants {list(attrs.get(schema.ATTR_VARIANTS, []))} differ from the manifest's")
+    if attrs.get(schema.ATTR_FINGERPRINT) != manifest["fingerprint"]:
+        problems.append(f"{name} was made with other settings than the manifest's (fingerprint differs)")
+    layout = layout_of(manifest)
+    problems += _check_shapes(handle, name, layout, rows, episodes)
+    if problems:
+        return problems
+    problems += _check_order(handle, name, first_episode, episodes)
+    problems += _check_pairing(handle, name, rows)
+    return problems
+
+
+def _check_shapes(handle, name: str, layout: schema.Layout, rows: int, episodes: int) -> list[str]:
+    expected = [(f.name, f.dtype, (rows, *f.shape(layout))) for f in schema.ROW_FIELDS]
+    expected += [(f"{schema.EPISODES_GROUP}/{f.name}", f.dtype, (episodes, *f.shape(layout)))
+                 for f in schema.EPISODE_FIELDS]
+    problems = []
+    for label, dtype, shape in expected:
+        if label not in handle:
+            problems.append(f"{name} lacks {label}")
+        elif handle[label].dtype != dtype or handle[label].shape != shape:
+            found = handle[label]
+            problems.append(f"{name} {label} is {found.dtype} {found.shape}, expected {dtype} {shape}")
+    return problems
+
+
+def _check_order(handle, name: str, first_episode: int, episodes: int) -> list[str]:
+    episode, agent, step = handle["episode"][:], handle["agent"][:], handle["step"][:]
+    terminal, truncated = handle["terminal"][:], handle["truncated"][:]
+    table = {key: handle[schema.EPISODES_GROUP][key][:] for key in ("episode", "row_start", "row_count")}
+    problems = []
+    expected = np.arange(first_episode, first_episode + episodes)
+    if not np.array_equal(table["episode"], expected):
+        problems.append(f"{name} episode table lists {_span(table['episode'])}, expected {_span(expected)}")
+    if len(episode) == 0:
+        return problems + ([f"{name} has no rows"] if episodes else [])
+    # A run is one UAV in one episode: a new run starts where the episode or the agent changes.
+    new_run = np.r_[True, (episode[1:] != episode[:-1]) | (agent[1:] != agent[:-1])]
+    run_id = np.cumsum(new_run) - 1
+    run_start = np.flatnonzero(new_run)
+    same_episode = episode[1:] == episode[:-1]
+    if np.any(episode[1:] < episode[:-1]) or np.any(same_episode & (agent[1:] < agent[:-1])):
+        problems.append(f"{name} rows are not ordered by (episode, agent)")
+    if not np.array_equal(step, np.arange(len(step)) - run_start[run_id]):
+        problems.append(f"{name} steps do not count 0, 1, 2, ... within each UAV's episode")
+    last_of_run = np.r_[new_run[1:], True]
+    ends = terminal | truncated
+    if not np.array_equal(ends, last_of_run):
+        bad = int(np.flatnonzero(ends != last_of_run)[0])
+        problems.append(f"{name} row {bad}: terminal/truncated must mark exactly each UAV's last row")
+    if not set(np.unique(episode)) <= set(expected.tolist()):
+        problems.append(f"{name} rows hold episodes {_span(np.unique(episode))}, expected {_span(expected)}")
+    episode_start = np.flatnonzero(np.r_[True, episode[1:] != episode[:-1]])
+    counts = np.diff(np.r_[episode_start, len(episode)])
+    if (len(episode_start) != len(table["episode"]) or not np.array_equal(table["row_start"], episode_start)
+            or not np.array_equal(table["row_count"], counts)):
+        problems.append(f"{name} episode table row_start/row_count disagree with the rows")
+    return problems
+
+
+def _check_pairing(handle, name: str, rows: int) -> list[str]:
+    """Every row holds one frame per variant, and d_min is the minimum of each variant's frame."""
+    depth, d_min = handle["depth"], handle["d_min"]
+    for start in range(0, rows, BLOCK_ROWS):
+        block = depth[start:start + BLOCK_ROWS]
+        expected = schema.millimetres_to_metres(block.reshape(*block.shape[:2], -1).min(axis=2))
+        bad = np.flatnonzero(~np.isclose(d_min[start:start + BLOCK_ROWS], expected, atol=1e-4).all(axis=1))
+        if len(bad):
+            return [f"{name} row {start + int(bad[0])}: d_min does not match its depth frames"]
+    return []
+
+
+def _span(values: np.ndarray) -> str:
+    return "none" if len(values) == 0 else f"{int(values[0])}..{int(values[-1])} ({len(values)})"

@@ -1,0 +1,80 @@
+"""``crl data info``: what a dataset holds, how big it is on disk, and the config it was made with."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from crl.data import schema
+from crl.data.manifest import open_dataset
+from crl.data.shard import open_h5
+
+
+@dataclass
+class DatasetInfo:
+    path: Path
+    packed: bool
+    manifest: dict
+    files: int
+    bytes_on_disk: int
+    raw_bytes: int
+    """What the row and episode arrays would take uncompressed."""
+    depth_bytes_on_disk: int
+    depth_raw_bytes: int
+
+    @property
+    def compression_ratio(self) -> float:
+        return self.raw_bytes / max(self.bytes_on_disk, 1)
+
+    @property
+    def depth_compression_ratio(self) -> float:
+        return self.depth_raw_bytes / max(self.depth_bytes_on_disk, 1)
+
+    def describe(self) -> str:
+        m = self.manifest
+        rows = max(m["rows"], 1)
+        done = len(m["shards"])
+        status = "complete" if m["complete"] else f"unfinished: {done} of {m['shard_count']} shards"
+        lines = [
+            f"dataset      {self.path}{' (packed)' if self.packed else ''}",
+            f"format       {m['format']} v{m['version']}, written by crl {m['crl_version']} at {m['created']}",
+            f"status       {status}",
+            f"rows         {m['rows']} (one UAV at one step)",
+            f"episodes     {m['episodes']} in {self.files} file(s), {m['num_uavs']} UAVs, {m['num_obstacles']} obstacles",
+            f"variants     {', '.join(m['variants'])} (first is the one flown)",
+            f"image size   {m['image_size']} x {m['image_size']} px, stored as uint16 mm",
+            f"on disk      {_size(self.bytes_on_disk)} ({self.bytes_on_disk / rows:.0f} B/row), "
+            f"raw {_size(self.raw_bytes)}",
+            f"compression  {m['compression']}: {self.compression_ratio:.2f}x overall, "
+            f"{self.depth_compression_ratio:.2f}x on depth",
+            f"seed         {m['seeds']['base']} ({m['seeds']['rule']})",
+            "config:",
+        ]
+        config = yaml.safe_dump(m["config"], sort_keys=False).rstrip().splitlines()
+        return "\n".join(lines + ["  " + line for line in config])
+
+
+def info(path: str | Path) -> DatasetInfo:
+    dataset = open_dataset(path, require_complete=False)
+    raw = depth_raw = depth_disk = disk = 0
+    for file in dataset.files:
+        if not file.is_file():
+            continue
+        disk += file.stat().st_size
+        with open_h5(file) as handle:
+            names = list(schema.ROW_FIELD_NAMES) + [f"{schema.EPISODES_GROUP}/{n}" for n in schema.EPISODE_FIELD_NAMES]
+            raw += sum(handle[name].nbytes for name in names if name in handle)
+            depth_raw += handle["depth"].nbytes
+            depth_disk += handle["depth"].id.get_storage_size()
+    return DatasetInfo(Path(path), dataset.packed, dataset.manifest, len(dataset.files), disk, raw, depth_disk, depth_raw)
+
+
+def _size(count: int) -> str:
+    size = float(count)
+    for unit in ("B", "KiB", "MiB"):
+        if size < 1024:
+            return f"{size:.0f} B" if unit == "B" else f"{size:.1f} {unit}"
+        size /= 1024
+    return f"{size:.1f} GiB"

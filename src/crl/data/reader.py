@@ -1,0 +1,135 @@
+"""``PairedDepthDataset``: paired depth stacks and the low-dimensional fields, for torch.
+
+The small per-row fields are read into memory once; depth is read lazily from HDF5 handles that
+each DataLoader worker opens for itself (h5py handles do not survive fork or pickling).
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+import torch
+
+from crl.config import CollectConfig, SimConfig, from_dict
+from crl.data import schema
+from crl.data.manifest import layout_of, open_dataset
+from crl.data.shard import open_h5
+from crl.errors import UserError, check_choice
+
+LOW_DIMENSIONAL = ("velocity", "goal", "action", "reward", "d_min", "episode", "agent", "step")
+SPLITS = ("train", "val", "all")
+
+
+def split_episodes(episodes: np.ndarray, split: str, val_fraction: float, seed: int) -> np.ndarray:
+    """The episodes of a split: a seeded shuffle, the first ``val_fraction`` of it is validation.
+
+    Validation gets at least one episode whenever there are two or more and ``val_fraction > 0``.
+    """
+    check_choice("split", split, SPLITS)
+    if not 0.0 <= val_fraction < 1.0:
+        raise UserError(f"val_fraction {val_fraction} is outside [0, 1)")
+    if split == "all":
+        return np.sort(episodes)
+    shuffled = np.random.default_rng(seed).permutation(np.sort(episodes))
+    val_count = int(round(val_fraction * len(shuffled)))
+    if val_fraction > 0 and len(shuffled) >= 2:
+        val_count = max(1, val_count)
+    chosen = shuffled[:val_count] if split == "val" else shuffled[val_count:]
+    return np.sort(chosen)
+
+
+class PairedDepthDataset(torch.utils.data.Dataset):
+    """Items are dicts: ``depth`` float32 [variants, stack, H, W] in metres, plus ``velocity``,
+    ``goal``, ``action`` [3], ``reward``, ``d_min`` [variants] and ``episode``, ``agent``, ``step``.
+
+    ``path`` is a dataset folder or a packed ``.h5``. ``variants`` picks and orders variants by name
+    (default: all, in stored order). Splits are by episode, never by row.
+    """
+
+    def __init__(self, path: str | Path, stack: int = 4, variants: list[str] | None = None,
+                 split: str = "train", val_fraction: float = 0.1, seed: int = 0):
+        dataset = open_dataset(path)
+        self.path = Path(path)
+        self.manifest = dataset.manifest
+        self.files = dataset.files
+        self.stack = int(stack)
+        if self.stack < 1:
+            raise UserError(f"stack {stack} is not valid; need a frame count >= 1")
+        stored = list(self.manifest["variants"])
+        self.variants = list(variants) if variants else stored
+        for name in self.variants:
+            check_choice("variant for this dataset", name, stored)
+        self._variant_index = np.array([stored.index(name) for name in self.variants])
+        self.image_size = int(self.manifest["image_size"])
+        self.layout = layout_of(self.manifest)
+        self.config: CollectConfig = from_dict(CollectConfig, self.manifest["config"])
+        self.sim_config: SimConfig = self.config.sim
+
+        fields, file_of_row, row_in_file = self._read_low_dimensional()
+        keep = np.isin(fields["episode"], split_episodes(np.unique(fields["episode"]), split, val_fraction, seed))
+        self._fields = {name: values[keep] for name, values in fields.items()}
+        self._file_of_row = file_of_row[keep]
+        self._row_in_file = row_in_file[keep]
+        self._handles: dict[int, h5py.File] = {}
+        self._pid = None
+
+    def _read_low_dimensional(self):
+        parts: dict[str, list[np.ndarray]] = {name: [] for name in LOW_DIMENSIONAL}
+        file_of_row, row_in_file = [], []
+        for index, path in enumerate(self.files):
+            with open_h5(path) as handle:
+                for name in LOW_DIMENSIONAL:
+                    parts[name].append(handle[name][:])
+                rows = handle["episode"].shape[0]
+            file_of_row.append(np.full(rows, index, dtype=np.int32))
+            row_in_file.append(np.arange(rows, dtype=np.int64))
+        fields = {name: np.concatenate(values) for name, values in parts.items()}
+        return fields, np.concatenate(file_of_row), np.concatenate(row_in_file)
+
+    @property
+    def episodes(self) -> np.ndarray:
+        return np.unique(self._fields["episode"])
+
+    def __len__(self) -> int:
+        return len(self._row_in_file)
+
+    def _handle(self, index: int) -> h5py.File:
+        if self._pid != os.getpid():  # a fresh process (DataLoader worker): inherited handles are unusable
+            self._handles, self._pid = {}, os.getpid()
+        if index not in self._handles:
+            self._handles[index] = open_h5(self.files[index])
+        return self._handles[index]
+
+    def depth_stack(self, item: int) -> np.ndarray:
+        """float32 [variants, stack, H, W] metres for dataset item ``item``."""
+        row, step = int(self._row_in_file[item]), int(self._fields["step"][item])
+        rows = schema.stack_rows(row, step, self.stack)
+        first = int(rows[0])
+        frames = self._handle(int(self._file_of_row[item]))["depth"][first:row + 1]  # one contiguous read
+        frames = frames[rows - first][:, self._variant_index]  # [stack, V, H, W]
+        return schema.millimetres_to_metres(frames.transpose(1, 0, 2, 3))
+
+    def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
+        if not -len(self) <= item < len(self):
+            raise IndexError(item)
+        item = item % len(self)
+        sample = {"depth": torch.from_numpy(self.depth_stack(item))}
+        for name, values in self._fields.items():
+            value = values[item]
+            if name == "d_min":
+                value = value[self._variant_index]
+            sample[name] = torch.as_tensor(np.asarray(value))
+        return sample
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state["_handles"], state["_pid"] = {}, None
+        return state
+
+    def close(self) -> None:
+        for handle in self._handles.values():
+            handle.close()
+        self._handles = {}

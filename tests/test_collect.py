@@ -1,0 +1,147 @@
+"""``collect`` on the real simulator: what a row holds, determinism, refusals and bad inputs."""
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import h5py
+import numpy as np
+import pytest
+
+from crl.collect import collect
+from crl.collect.worker import episode_seeds
+from crl.config import CollectConfig, build
+from crl.data import PairedDepthDataset, check
+from crl.errors import UserError
+from crl.sim import MultiUAVEnv
+from crl.sim.policies import make_policy
+
+
+def smoke_config(out, **overrides) -> CollectConfig:
+    return build(CollectConfig, "smoke", out=str(out), **overrides)
+
+
+def shard_digests(folder) -> list[str]:
+    manifest = json.loads((folder / "manifest.json").read_text())
+    return [(entry["name"], entry["sha256"]) for entry in manifest["shards"]]
+
+
+def test_smoke_dataset_is_complete_and_valid(smoke_dataset):
+    manifest = json.loads((smoke_dataset / "manifest.json").read_text())
+    assert manifest["complete"] and manifest["episodes"] == 2 and manifest["shard_count"] == 2
+    assert manifest["variants"] == ["cube", "sphere"] and manifest["config"]["sim"]["shape"] == "cube"
+    assert manifest["seeds"]["episodes"] == [list(episode_seeds(0, k)) for k in range(2)]
+    assert check(smoke_dataset).ok
+
+
+def test_rows_are_what_the_simulator_showed(smoke_dataset):
+    """Replay episode 1 by hand: every stored stack equals the env's observed stack (to the mm)."""
+    dataset = PairedDepthDataset(smoke_dataset, stack=4, split="all")
+    sim = dataset.sim_config
+    reset_seed, policy_seed = episode_seeds(0, 1)
+    env = MultiUAVEnv(sim)
+    obs = env.reset(seed=reset_seed)
+    policy = make_policy("scripted", sim, policy_seed)
+    items = {(int(a), int(s)): i for i, (e, a, s) in enumerate(zip(dataset._fields["episode"], dataset._fields["agent"],
+                                                                    dataset._fields["step"])) if e == 1}
+    compared = 0
+    while env.active.any():
+        flying = np.flatnonzero(env.active)
+        sphere = env.render_variants(["sphere"])[0]
+        actions = policy.act(obs)
+        for agent in flying:
+            sample = dataset[items[(agent, env.step_count)]]
+            np.testing.assert_allclose(sample["depth"][0].numpy(), obs["depth"][agent], atol=5e-4)
+            np.testing.assert_allclose(sample["depth"][1, -1].numpy(), sphere[agent], atol=5e-4)
+            np.testing.assert_allclose(sample["goal"].numpy(), obs["goal"][agent])
+            np.testing.assert_allclose(sample["action"].numpy(), actions[agent])
+            compared += 1
+        obs, reward, terminated, truncated, info = env.step(actions)
+        if truncated.any():
+            break
+    env.close()
+    assert compared == len(items)
+
+
+def test_workers_1_and_2_write_identical_shards(tmp_path):
+    one = collect(smoke_config(tmp_path / "one", episodes=3, workers=1), show_progress=False)
+    two = collect(smoke_config(tmp_path / "two", episodes=3, workers=2), show_progress=False)
+    assert one.rows == two.rows > 0
+    assert shard_digests(tmp_path / "one") == shard_digests(tmp_path / "two")
+    with h5py.File(tmp_path / "one/shards/shard-00002.h5") as a, h5py.File(tmp_path / "two/shards/shard-00002.h5") as b:
+        assert np.array_equal(a["depth"][:], b["depth"][:])
+
+
+def test_rerun_resumes_and_other_settings_are_refused(smoke_dataset, tmp_path):
+    import shutil
+
+    folder = tmp_path / "paired"
+    shutil.copytree(smoke_dataset, folder)
+    (folder / "shards" / "shard-00001.h5").unlink()
+    resumed = collect(smoke_config(folder), show_progress=False)
+    assert (resumed.shards_skipped, resumed.shards_written) == (1, 1)
+    assert shard_digests(folder) == shard_digests(smoke_dataset)
+
+    with pytest.raises(UserError, match=r"other settings \(sim.num_uavs: 2 -> 3\).*--overwrite"):
+        collect(smoke_config(folder, **{"sim.num_uavs": 3}), show_progress=False)
+    started_over = collect(smoke_config(folder, overwrite=True, **{"sim.num_uavs": 3}), show_progress=False)
+    assert started_over.shards_skipped == 0
+    assert json.loads((folder / "manifest.json").read_text())["num_uavs"] == 3
+
+
+def test_first_variant_is_flown_and_none_renders_no_obstacles(tmp_path):
+    config = smoke_config(tmp_path / "paired", episodes=1, variants=["sphere", "none"])
+    collect(config, show_progress=False)
+    dataset = PairedDepthDataset(tmp_path / "paired", stack=1, split="all")
+    assert dataset.sim_config.shape == "sphere" and dataset.variants == ["sphere", "none"]
+    with h5py.File(tmp_path / "paired/shards/shard-00000.h5") as handle:
+        shapes = handle["episodes/obstacle_shape"][0].astype(str).tolist()
+    assert shapes == [["sphere", "sphere"], ["none", "none"]]
+    # With no obstacles nothing can be nearer than with them.
+    assert (dataset._fields["d_min"][:, 1] >= dataset._fields["d_min"][:, 0]).all()
+
+
+def test_policy_checkpoint_without_a_loader_is_a_user_error(tmp_path):
+    import importlib.util
+
+    if importlib.util.find_spec("crl.finetune") and hasattr(__import__("crl.finetune").finetune, "load_policy"):
+        pytest.skip("crl.finetune provides load_policy; checkpoints are collectable")
+    checkpoint = tmp_path / "policy.pt"
+    checkpoint.write_bytes(b"not yet")
+    with pytest.raises(UserError, match="load_policy"):
+        collect(smoke_config(tmp_path / "paired", policy=str(checkpoint)), show_progress=False)
+
+
+@pytest.mark.parametrize("arguments, message", [
+    (["collect", "--variants", "cube,blob"], "unknown variant 'blob'"),
+    (["collect", "--variants", "none,cube"], "first variant 'none'"),
+    (["collect", "--episodes", "-3"], "episodes -3 is not valid"),
+    (["collect", "--image-size", "5"], "image size 5"),
+    (["collect", "--policy", "elsewhere/policy.pt"], "neither scripted nor random"),
+    (["data", "info", "{tmp}/missing"], "does not exist"),
+    (["data", "check", "{tmp}/foreign.txt"], "neither a dataset folder nor an HDF5 file"),
+    (["data", "info", "{tmp}/future"], "schema version 2, newer than this crl reads"),
+])
+def test_bad_inputs_give_one_line_and_exit_2(arguments, message, tmp_path):
+    (tmp_path / "foreign.txt").write_text("not a dataset")
+    (tmp_path / "future").mkdir()
+    (tmp_path / "future/manifest.json").write_text(json.dumps({"format": "crl-paired-depth", "version": 2}))
+    arguments = [a.format(tmp=tmp_path) for a in arguments]
+    if arguments[0] == "collect":
+        arguments += ["--preset", "smoke", "--out", str(tmp_path / "out")]
+    result = subprocess.run([sys.executable, "-m", "crl", *arguments], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2, result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.startswith("error:")]
+    assert len(lines) == 1 and message in lines[0], result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_collect_config_validation_names_the_value():
+    with pytest.raises(UserError, match="repeat"):
+        build(CollectConfig, "smoke", variants="cube,cube")
+    with pytest.raises(UserError, match="backend"):
+        build(CollectConfig, "smoke", backend="spark")
+    with pytest.raises(UserError, match="compression"):
+        build(CollectConfig, "smoke", compression="zip")
+    assert dataclasses.replace(build(CollectConfig, "smoke"), workers=2).workers == 2

@@ -1,0 +1,177 @@
+"""Writer -> reader on synthetic rows with known values (no simulator involved)."""
+
+import json
+import pickle
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from crl.config import CollectConfig, SimConfig, to_dict
+from crl.data import PairedDepthDataset, check, pack, schema
+from crl.data.manifest import new_manifest, save_manifest
+from crl.data.shard import ShardWriter, sha256_of, shard_name
+from crl.errors import UserError
+
+VARIANTS = ("cube", "sphere", "none")
+LAYOUT = schema.Layout(VARIANTS, image_size=16, num_uavs=2, num_obstacles=1)
+# Steps flown per (episode, agent); shard 0 holds episodes 0-1, shard 1 episode 2.
+LENGTHS = {0: (6, 3), 1: (2, 5), 2: (1, 7)}
+SHARDS = ((0, 1), (2,))
+
+
+def synthetic_episode(episode: int, rng: np.random.Generator) -> tuple[dict, dict]:
+    lengths = LENGTHS[episode]
+    agent = np.concatenate([np.full(n, a) for a, n in enumerate(lengths)])
+    step = np.concatenate([np.arange(n) for n in lengths])
+    count, size = len(step), LAYOUT.image_size
+    depth = rng.integers(200, 20000, (count, len(VARIANTS), size, size)).astype(np.uint16)
+    last = np.r_[np.diff(agent) != 0, True]
+    rows = {
+        "episode": np.full(count, episode), "agent": agent, "step": step, "depth": depth,
+        "d_min": schema.millimetres_to_metres(depth.reshape(count, len(VARIANTS), -1).min(axis=2)),
+        "pose": rng.normal(size=(count, 6)), "velocity": rng.normal(size=(count, 3)),
+        "goal": rng.normal(size=(count, 3)), "action": rng.uniform(-1, 1, (count, 3)),
+        "reward": rng.normal(size=count), "terminal": last & (agent == 0), "truncated": last & (agent == 1),
+    }
+    entry = {"episode": episode, "reset_seed": 100 + episode, "policy_seed": 200 + episode, "steps": max(lengths),
+             "start": rng.normal(size=(2, 3)), "goal_position": rng.normal(size=(2, 3)),
+             "obstacle_position": rng.normal(size=(1, 3)), "obstacle_yaw": [0.5],
+             "obstacle_shape": [["cube"], ["sphere"], ["none"]], "outcome": ["arrived", "timeout"],
+             "path_length": [1.0, 2.0], "flight_time": [1.2, 1.4], "start_goal_distance": [3.0, 4.0]}
+    return rows, entry
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    """(folder, every episode's rows) of a hand-made dataset in two shards."""
+    folder = tmp_path_factory.mktemp("synthetic") / "paired"
+    config = to_dict(CollectConfig(sim=SimConfig(num_uavs=2, num_obstacles=1, image_size=16),
+                                   variants=list(VARIANTS), episodes=3, episodes_per_shard=2))
+    manifest = new_manifest(config, LAYOUT, {"base": 0, "rule": "synthetic", "episodes": []}, len(SHARDS))
+    rng = np.random.default_rng(0)
+    written = {}
+    for index, episodes in enumerate(SHARDS):
+        path = folder / "shards" / shard_name(index)
+        attrs = {schema.ATTR_CONFIG: json.dumps(config), schema.ATTR_FINGERPRINT: manifest["fingerprint"],
+                 schema.ATTR_FIRST_EPISODE: episodes[0]}
+        with ShardWriter(path, LAYOUT, "gzip", attrs) as writer:
+            for episode in episodes:
+                written[episode] = synthetic_episode(episode, rng)[0]
+                writer.append_episode(written[episode], synthetic_episode(episode, np.random.default_rng(episode))[1])
+        manifest["shards"].append({"name": path.name, "first_episode": episodes[0], "episodes": len(episodes),
+                                   "rows": writer.rows, "bytes": path.stat().st_size, "sha256": sha256_of(path)})
+    manifest.update(rows=sum(s["rows"] for s in manifest["shards"]), complete=True)
+    save_manifest(folder, manifest)
+    rows = {name: np.concatenate([written[e][name] for e in sorted(written)]) for name in written[0]}
+    return folder, rows
+
+
+def test_synthetic_dataset_passes_check(synthetic):
+    report = check(synthetic[0])
+    assert report.ok, report.problems
+    assert report.files_checked == 2 and report.rows_checked == sum(map(sum, LENGTHS.values()))
+
+
+def test_round_trip_gives_back_every_field(synthetic):
+    folder, rows = synthetic
+    dataset = PairedDepthDataset(folder, stack=1, split="all")
+    assert len(dataset) == len(rows["step"])
+    assert dataset.variants == list(VARIANTS) and dataset.image_size == 16 and dataset.stack == 1
+    assert dataset.sim_config.num_uavs == 2
+    for item in range(len(dataset)):
+        sample = dataset[item]
+        assert sample["depth"].dtype == torch.float32
+        np.testing.assert_array_equal(sample["depth"][:, 0].numpy(), rows["depth"][item] / np.float32(1000))
+        for name in ("velocity", "goal", "action", "reward", "d_min"):
+            np.testing.assert_array_equal(sample[name].numpy(), rows[name][item].astype(np.float32))
+        for name in ("episode", "agent", "step"):
+            assert int(sample[name]) == rows[name][item]
+
+
+def test_stacks_repeat_the_first_frame_at_episode_start(synthetic):
+    folder, rows = synthetic
+    dataset = PairedDepthDataset(folder, stack=4, split="all")
+    frames = rows["depth"] / np.float32(1000)  # [rows, V, H, W]
+    # Episode 0, agent 1 flies 3 steps from row 6; episode 2, agent 0 flies 1 step.
+    for item, expected_rows in {6: [6, 6, 6, 6], 7: [6, 6, 6, 7], 8: [6, 6, 7, 8], 5: [2, 3, 4, 5]}.items():
+        stack = dataset[item]["depth"].numpy()
+        assert stack.shape == (3, 4, 16, 16)
+        np.testing.assert_array_equal(stack, frames[expected_rows].transpose(1, 0, 2, 3))
+    first_of_last_episode = len(rows["step"]) - 8
+    stack = dataset[first_of_last_episode]["depth"].numpy()
+    np.testing.assert_array_equal(stack, np.repeat(frames[first_of_last_episode][:, None], 4, axis=1))
+
+
+def test_variants_are_picked_and_ordered_by_name(synthetic):
+    folder, rows = synthetic
+    dataset = PairedDepthDataset(folder, stack=2, variants=["none", "cube"], split="all")
+    sample = dataset[3]
+    np.testing.assert_array_equal(sample["depth"][:, -1].numpy(), rows["depth"][3][[2, 0]] / np.float32(1000))
+    np.testing.assert_array_equal(sample["d_min"].numpy(), rows["d_min"][3][[2, 0]])
+    with pytest.raises(UserError, match="triangle"):
+        PairedDepthDataset(folder, variants=["triangle"])
+
+
+def test_splits_hold_whole_episodes(synthetic):
+    folder, _ = synthetic
+    train = PairedDepthDataset(folder, split="train", val_fraction=0.34, seed=1)
+    val = PairedDepthDataset(folder, split="val", val_fraction=0.34, seed=1)
+    everything = PairedDepthDataset(folder, split="all")
+    assert not set(train.episodes) & set(val.episodes)
+    assert len(train) + len(val) == len(everything)
+
+
+def test_dataloader_workers_open_their_own_files(synthetic):
+    folder, _ = synthetic
+    dataset = PairedDepthDataset(folder, stack=4, split="all")
+    dataset[0]  # a handle is open in this process now; workers must not reuse it
+    pickle.loads(pickle.dumps(dataset))  # handles are dropped when pickled
+
+    def batches(workers):
+        loader = torch.utils.data.DataLoader(dataset, batch_size=5, num_workers=workers)
+        return [batch["depth"] for batch in loader]
+
+    for serial, parallel in zip(batches(0), batches(2), strict=True):
+        assert torch.equal(serial, parallel)
+
+
+def test_packed_file_reads_and_checks_like_the_folder(synthetic, tmp_path):
+    folder, _ = synthetic
+    packed = pack(folder, tmp_path / "paired.h5")
+    assert check(packed).ok
+    from_folder = PairedDepthDataset(folder, split="all")
+    from_packed = PairedDepthDataset(packed, split="all")
+    assert len(from_folder) == len(from_packed)
+    for item in (0, 7, len(from_folder) - 1):
+        for name, value in from_folder[item].items():
+            assert torch.equal(value, from_packed[item][name]), name
+
+
+def test_plain_h5py_reads_a_paired_stack_without_crl(synthetic):
+    folder, rows = synthetic
+    shard = folder / "shards" / shard_name(0)
+    # The docs/dataset.md example, run where importing crl would be noticed.
+    snippet = f"""
+import sys, h5py, numpy as np
+with h5py.File({str(shard)!r}, "r") as f:
+    variants = [str(v) for v in f.attrs["variants"]]
+    row, step = 7, f["step"][7]
+    rows = np.maximum(np.arange(row - 3, row + 1), row - step)
+    stack = f["depth"][rows[0]:row + 1][rows - rows[0]] / 1000.0
+print(",".join(variants), stack.shape, rows.tolist(), float(stack[-1, 1, 0, 0]), "crl" in sys.modules)
+"""
+    output = subprocess.run([sys.executable, "-c", snippet], capture_output=True, text=True, check=True).stdout
+    expected = rows["depth"][7, 1, 0, 0] / 1000.0
+    assert output.split() == ["cube,sphere,none", "(4,", "3,", "16,", "16)", "[6,", "6,", "6,", "7]", str(expected), "False"]
+
+
+def test_a_failed_write_leaves_no_shard_behind(tmp_path):
+    path = tmp_path / "shards" / shard_name(0)
+    with pytest.raises(ValueError, match="shape"):
+        with ShardWriter(path, LAYOUT, "lzf", {}) as writer:
+            rows, entry = synthetic_episode(0, np.random.default_rng(0))
+            writer.append_episode({**rows, "pose": rows["pose"][:, :3]}, entry)
+    assert list(path.parent.iterdir()) == []
