@@ -152,3 +152,13 @@ def test_gpu_training_with_mixed_precision(require_gpu, smoke_dataset, tmp_path)
     result = pretrain(cfg)
     assert result.global_step == 3
     assert load_encoder(result.encoder_path, expected_spec=SMOKE_SPEC).fc.weight.dtype == torch.float32
+
+
+def test_bad_trainer_settings_are_one_line_user_errors(smoke_dataset, tmp_path):
+    from crl.pretrain import pretrain
+
+    cfg = build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(tmp_path / "bad"), precision="float7")
+    with pytest.raises(UserError, match="precision 'float7'") as error:
+        pretrain(cfg)
+    assert "\n" not in str(error.value)
+    assert not (tmp_path / "bad").exists()  # refused before anything was written

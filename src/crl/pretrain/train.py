@@ -12,6 +12,7 @@ from pathlib import Path
 
 import lightning.pytorch as pl
 import torch
+from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
 from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
@@ -57,8 +58,8 @@ def resolve_resume(resume: str | None, out: Path) -> str | None:
 def _devices(devices: str):
     """Lightning takes 'auto', a count or a list of indices: '2' -> 2, '0,1' -> [0, 1]."""
     text = str(devices).strip()
-    if text == "auto" or text == "-1":
-        return text if text == "auto" else -1
+    if text == "auto":
+        return text
     try:
         if "," in text:
             return [int(part) for part in text.split(",") if part.strip()]
@@ -99,28 +100,33 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     spec = input_spec(data.train_set, feature_dim=cfg.feature_dim)
     module = PretrainModule.from_config(cfg, spec)
 
-    out.mkdir(parents=True, exist_ok=True)
-    dump_yaml(cfg, out / "config.yaml")
     # The newest epoch's checkpoint plus last.ckpt (also written when max_steps stops mid-epoch).
     checkpoints = ModelCheckpoint(
         dirpath=out / CHECKPOINTS, filename="epoch{epoch:03d}-step{step:06d}", auto_insert_metric_name=False,
         save_last=True,
     )
     steps_per_epoch = len(data.train_set) // cfg.batch_size
-    trainer = pl.Trainer(
-        default_root_dir=out,
-        accelerator=cfg.accelerator, devices=_devices(cfg.devices), num_nodes=cfg.num_nodes,
-        strategy=cfg.strategy, precision=cfg.precision,
-        max_epochs=cfg.max_epochs if cfg.max_epochs > 0 else None, max_steps=cfg.max_steps,
-        # One version folder per launch: a resumed run adds logs/version_1 beside version_0.
-        logger=[CSVLogger(out, name="logs"), TensorBoardLogger(out, name="tensorboard")],
-        callbacks=[checkpoints, TQDMProgressBar(refresh_rate=10)],
-        log_every_n_steps=min(50, max(1, steps_per_epoch // 5)),
-        limit_val_batches=None if data.has_validation else 0,
-        num_sanity_val_steps=0,
-        enable_model_summary=False,
-        deterministic=False,
-    )
+    try:
+        trainer = pl.Trainer(
+            default_root_dir=out,
+            accelerator=cfg.accelerator, devices=_devices(cfg.devices), num_nodes=cfg.num_nodes,
+            strategy=cfg.strategy, precision=cfg.precision,
+            max_epochs=cfg.max_epochs if cfg.max_epochs > 0 else None, max_steps=cfg.max_steps,
+            # One version folder per launch: a resumed run adds logs/version_1 beside version_0.
+            logger=[CSVLogger(out, name="logs"), TensorBoardLogger(out, name="tensorboard")],
+            callbacks=[checkpoints, TQDMProgressBar(refresh_rate=10)],
+            log_every_n_steps=min(50, max(1, steps_per_epoch // 5)),
+            limit_val_batches=None if data.has_validation else 0,
+            num_sanity_val_steps=0,
+            enable_model_summary=False,
+        )
+    except (MisconfigurationException, ValueError) as error:
+        raise UserError(
+            f"Lightning refuses accelerator {cfg.accelerator!r}, devices {cfg.devices!r}, strategy "
+            f"{cfg.strategy!r}, precision {cfg.precision!r} here: {str(error).splitlines()[0]}"
+        ) from None
+    out.mkdir(parents=True, exist_ok=True)
+    dump_yaml(cfg, out / "config.yaml")
     trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
 
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
