@@ -102,15 +102,30 @@ def test_first_variant_is_flown_and_none_renders_no_obstacles(tmp_path):
     assert (dataset._fields["d_min"][:, 1] >= dataset._fields["d_min"][:, 0]).all()
 
 
-def test_policy_checkpoint_without_a_loader_is_a_user_error(tmp_path):
-    import importlib.util
+def test_a_trained_policy_flies_the_collection(smoke_policy, tmp_path):
+    from crl.data.shard import sha256_of
+    from crl.finetune import load_policy
 
-    if importlib.util.find_spec("crl.finetune") and hasattr(__import__("crl.finetune").finetune, "load_policy"):
-        pytest.skip("crl.finetune provides load_policy; checkpoints are collectable")
+    folder = tmp_path / "paired"
+    collect(smoke_config(folder, episodes=1, policy=str(smoke_policy)), show_progress=False)
+    assert check(folder).ok
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert manifest["policy_sha256"] == sha256_of(smoke_policy)
+    dataset = PairedDepthDataset(folder, split="all")
+    env = MultiUAVEnv(dataset.sim_config)
+    obs = env.reset(seed=episode_seeds(0, 0)[0])
+    first_actions = load_policy(smoke_policy, dataset.sim_config).act(obs)
+    env.close()
+    at_reset = np.flatnonzero(dataset._fields["step"] == 0)
+    np.testing.assert_allclose(dataset._fields["action"][at_reset], first_actions, atol=1e-6)
+
+
+def test_a_file_that_is_not_a_policy_is_refused_before_any_work(tmp_path):
     checkpoint = tmp_path / "policy.pt"
-    checkpoint.write_bytes(b"not yet")
-    with pytest.raises(UserError, match="load_policy"):
+    checkpoint.write_bytes(b"not a policy")
+    with pytest.raises(UserError, match="policy"):
         collect(smoke_config(tmp_path / "paired", policy=str(checkpoint)), show_progress=False)
+    assert not (tmp_path / "paired").exists()
 
 
 @pytest.mark.parametrize("arguments, message", [

@@ -2,8 +2,10 @@
 
 import json
 import pickle
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -150,22 +152,29 @@ def test_packed_file_reads_and_checks_like_the_folder(synthetic, tmp_path):
             assert torch.equal(value, from_packed[item][name]), name
 
 
+def docs_h5py_example() -> str:
+    text = (Path(__file__).parents[1] / "docs" / "dataset.md").read_text()
+    section = text[text.index("## Reading it with plain h5py"):]
+    return section[section.index("```python") + len("```python"):section.index("```", section.index("```python") + 9)]
+
+
 def test_plain_h5py_reads_a_paired_stack_without_crl(synthetic):
+    """The docs/dataset.md example, run where importing crl would be noticed."""
     folder, rows = synthetic
     shard = folder / "shards" / shard_name(0)
-    # The docs/dataset.md example, run where importing crl would be noticed.
-    snippet = f"""
-import sys, h5py, numpy as np
-with h5py.File({str(shard)!r}, "r") as f:
-    variants = [str(v) for v in f.attrs["variants"]]
-    row, step = 7, f["step"][7]
-    rows = np.maximum(np.arange(row - 3, row + 1), row - step)
-    stack = f["depth"][rows[0]:row + 1][rows - rows[0]] / 1000.0
-print(",".join(variants), stack.shape, rows.tolist(), float(stack[-1, 1, 0, 0]), "crl" in sys.modules)
-"""
+    example = docs_h5py_example()
+    assert len(example.strip().splitlines()) == 5
+    snippet = "import sys\n" + re.sub(r"\b100\b", "7", example.replace("data/paired/shards/shard-00000.h5", str(shard)))
+    snippet += '\nprint(",".join(map(str, variants)), stack.shape, rows.tolist(), float(stack[-1, 1, 0, 0]), "crl" in sys.modules)\n'
     output = subprocess.run([sys.executable, "-c", snippet], capture_output=True, text=True, check=True).stdout
     expected = rows["depth"][7, 1, 0, 0] / 1000.0
     assert output.split() == ["cube,sphere,none", "(4,", "3,", "16,", "16)", "[6,", "6,", "6,", "7]", str(expected), "False"]
+
+
+def test_docs_describe_every_stored_array():
+    text = (Path(__file__).parents[1] / "docs" / "dataset.md").read_text()
+    for field in schema.ROW_FIELDS + schema.EPISODE_FIELDS:
+        assert f"| `{field.name}` | {field.dtype.str.lstrip('|<>') if field.dtype == schema.TEXT else field.dtype} |" in text
 
 
 def test_a_failed_write_leaves_no_shard_behind(tmp_path):

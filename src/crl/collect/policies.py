@@ -30,14 +30,16 @@ def behaviour_policy(spec: str, sim: SimConfig) -> Callable[[int], Policy]:
         if not path.is_file():
             raise UserError(f"policy {spec!r} is neither {' nor '.join(BUILT_IN)} nor an existing checkpoint file")
         try:
-            from crl.finetune import load_policy  # noqa: F401  present once crl finetune writes checkpoints
+            from crl.finetune import load_policy  # noqa: F401
         except ImportError:
             raise UserError(
-                f"policy checkpoint {spec!r} can't be loaded: this crl has no crl.finetune.load_policy yet; "
+                f"policy checkpoint {spec!r} can't be loaded: this crl has no crl.finetune.load_policy; "
                 f"use {' or '.join(BUILT_IN)}"
             ) from None
 
     def for_episode(seed: int) -> Policy:
         return make_policy(spec, sim, seed)
 
+    if spec not in BUILT_IN:
+        for_episode(0)  # load it once now: a wrong file or a mismatched encoder fails before any work
     return for_episode

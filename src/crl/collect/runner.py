@@ -21,12 +21,12 @@ from typing import Callable
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
-from crl.collect.policies import behaviour_policy
+from crl.collect.policies import BUILT_IN, behaviour_policy
 from crl.collect.worker import ShardInfo, ShardTask, collect_shard, episode_seeds, finished_shard, layout_for
 from crl.config import CollectConfig, to_dict, validate
 from crl.data.manifest import (MANIFEST_NAME, SHARDS_DIR, fingerprint, load_manifest, new_manifest, save_manifest,
                                setting_differences)
-from crl.data.shard import TEMP_MARK
+from crl.data.shard import TEMP_MARK, sha256_of
 from crl.errors import UserError
 
 SEED_RULE = "episode k: numpy SeedSequence([seed, k]).generate_state(2) -> (reset seed, policy seed)"
@@ -60,11 +60,12 @@ def collect(cfg: CollectConfig, show_progress: bool = True) -> CollectResult:
     config = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, shape=cfg.variants[0]))
     behaviour_policy(config.policy, config.sim)  # refuse a bad policy before any work
     settings = to_dict(config)
+    policy_sha256 = sha256_of(config.policy) if config.policy not in BUILT_IN else None
     folder = Path(config.out)
-    tasks = plan_shards(config, fingerprint(settings))
+    tasks = plan_shards(config, fingerprint(settings, policy_sha256))
     seeds = {"base": config.seed, "rule": SEED_RULE,
              "episodes": [list(episode_seeds(config.seed, k)) for k in range(config.episodes)]}
-    manifest = new_manifest(settings, layout_for(config), seeds, len(tasks))
+    manifest = new_manifest(settings, layout_for(config), seeds, len(tasks), policy_sha256)
     manifest = prepare_folder(folder, manifest, config.overwrite)
 
     listed = {entry["name"]: entry for entry in manifest["shards"]}
@@ -129,6 +130,8 @@ def prepare_folder(folder: Path, manifest: dict, overwrite: bool) -> dict:
     existing = load_manifest(folder)
     if existing.get("fingerprint") != manifest["fingerprint"]:
         changes = setting_differences(existing.get("config", {}), manifest["config"])
+        if existing.get("policy_sha256") != manifest["policy_sha256"]:
+            changes.append("the policy checkpoint's contents")
         raise UserError(
             f"{str(folder)!r} holds a dataset collected with other settings ({'; '.join(changes[:4]) or 'format'}); "
             "rerun with --overwrite to start over, or choose another --out"

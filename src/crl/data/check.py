@@ -11,7 +11,7 @@ from crl.data import schema
 from crl.data.manifest import SHARDS_DIR, layout_of, load_manifest, open_dataset
 from crl.data.shard import TEMP_MARK, open_h5, sha256_of
 
-MANIFEST_KEYS = ("format", "version", "config", "fingerprint", "seeds", "variants", "image_size",
+MANIFEST_KEYS = ("format", "version", "config", "fingerprint", "policy_sha256", "seeds", "variants", "image_size",
                  "num_uavs", "num_obstacles", "episodes", "episodes_per_shard", "rows", "shard_count",
                  "shards", "complete", "crl_version", "created")
 BLOCK_ROWS = 1024

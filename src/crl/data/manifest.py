@@ -28,11 +28,14 @@ def data_settings(config: dict) -> dict:
     return {k: v for k, v in config.items() if k not in RUN_ONLY_SETTINGS}
 
 
-def fingerprint(config: dict) -> str:
+def fingerprint(config: dict, policy_sha256: str | None = None) -> str:
+    """sha256 of what decides the data: the data settings and, for a checkpoint policy, its bytes."""
     import hashlib
 
-    text = json.dumps(data_settings(config), sort_keys=True)
-    return hashlib.sha256(text.encode()).hexdigest()
+    identity = data_settings(config)
+    if policy_sha256 is not None:  # a checkpoint rewritten under the same path is another policy
+        identity = {**identity, "policy_sha256": policy_sha256}
+    return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
 
 
 def setting_differences(old: dict, new: dict, where: str = "") -> list[str]:
@@ -50,7 +53,8 @@ def setting_differences(old: dict, new: dict, where: str = "") -> list[str]:
     return changes
 
 
-def new_manifest(config: dict, layout: schema.Layout, seeds: dict, shard_count: int, created: str | None = None) -> dict:
+def new_manifest(config: dict, layout: schema.Layout, seeds: dict, shard_count: int,
+                 policy_sha256: str | None = None) -> dict:
     """The manifest of a dataset about to be collected; shards are added as they complete."""
     import crl
 
@@ -58,10 +62,11 @@ def new_manifest(config: dict, layout: schema.Layout, seeds: dict, shard_count: 
         "format": schema.FORMAT_NAME,
         "version": schema.FORMAT_VERSION,
         "crl_version": crl.__version__,
-        "created": created or now(),
+        "created": now(),
         "complete": False,
         "config": config,
-        "fingerprint": fingerprint(config),
+        "fingerprint": fingerprint(config, policy_sha256),
+        "policy_sha256": policy_sha256,
         "seeds": seeds,
         "variants": list(layout.variants),
         "image_size": layout.image_size,

@@ -108,12 +108,11 @@ ATTR_MANIFEST = "manifest"
 
 def depth_to_millimetres(depth_m: np.ndarray) -> np.ndarray:
     """Metres -> uint16 millimetres, rounded; refuses values uint16 can't hold instead of wrapping."""
-    depth_m = np.asarray(depth_m, dtype=np.float64)
-    if not np.isfinite(depth_m).all():
-        raise ValueError("depth holds NaN or infinite values")
-    millimetres = np.rint(depth_m * DEPTH_SCALE)
-    if millimetres.min(initial=0) < 0 or millimetres.max(initial=0) > np.iinfo(np.uint16).max:
-        raise ValueError(f"depth outside 0..65.535 m: [{depth_m.min()}, {depth_m.max()}]")
+    # float32 keeps millimetres exact to well under 0.01 mm up to 65 m; NaN fails both bounds.
+    millimetres = np.rint(np.asarray(depth_m, dtype=np.float32) * np.float32(DEPTH_SCALE))
+    low, high = (millimetres.min(), millimetres.max()) if millimetres.size else (0, 0)
+    if not (0 <= low and high <= np.iinfo(np.uint16).max):
+        raise ValueError(f"depth outside 0..65.535 m or not finite: [{low / DEPTH_SCALE}, {high / DEPTH_SCALE}]")
     return millimetres.astype(np.uint16)
 
 
