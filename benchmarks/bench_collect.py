@@ -11,7 +11,8 @@
     python benchmarks/bench_collect.py [--episodes 6] [--uavs 8] [--image-size 84]
 
 The machine's load average is printed too: on a shared 2-core machine, 2-worker numbers are
-only as good as the second core is free.
+only as good as the second core is free. torch is imported only for (d), so the collection
+workers (spawned processes that re-import this file) start as they would under ``crl collect``.
 """
 
 from __future__ import annotations
@@ -25,21 +26,21 @@ from pathlib import Path
 
 import h5py
 import numpy as np
-import torch
 
 from crl.collect import collect
 from crl.collect.worker import episode_seeds
 from crl.config import CollectConfig, SimConfig, build
-from crl.data import PairedDepthDataset, info, schema
-from crl.data.reader import open_h5
+from crl.data import info, schema
+from crl.data.shard import open_h5
 from crl.sim import MultiUAVEnv
 from crl.sim.policies import make_policy
 
 
-def render_only_rows_per_second(sim: SimConfig, variants: list[str], episodes: int, seed: int) -> float:
-    """Rows/s if collection did nothing but render each variant for every flying UAV."""
+def render_only_rows_per_second(sim: SimConfig, variants: list[str], episodes: int, seed: int) -> tuple[float, float]:
+    """(rows per wall second, rows per CPU second) if collection did nothing but render each
+    variant for every flying UAV."""
     env = MultiUAVEnv(sim)
-    rendered_rows, seconds = 0, 0.0
+    rendered_rows, wall, cpu = 0, 0.0, 0.0
     for episode in range(episodes):
         reset_seed, policy_seed = episode_seeds(seed, episode)
         obs = env.reset(seed=reset_seed)
@@ -47,25 +48,29 @@ def render_only_rows_per_second(sim: SimConfig, variants: list[str], episodes: i
         scenes = [env._render_scene(name) for name in variants]
         while env.active.any():
             flying = np.flatnonzero(env.active)
-            start = time.perf_counter()
+            wall_start, cpu_start = time.perf_counter(), time.process_time()
             views = env.camera.view_matrices(env.state.position, env.state.euler)
             for scene in scenes:
                 scene.sync(env.state.position, env.state.euler, env.active, env._pose_version)
                 for agent in flying:
                     env.camera.to_depth(scene.zbuffer(views[agent], env.camera.projection))
-            seconds += time.perf_counter() - start
+            wall += time.perf_counter() - wall_start
+            cpu += time.process_time() - cpu_start
             rendered_rows += len(flying)
             obs, _, _, truncated, _ = env.step(policy.act(obs))
             if truncated.any():
                 break
     env.close()
-    return rendered_rows / seconds
+    return rendered_rows / wall, rendered_rows / cpu
 
 
-def collect_rows_per_second(config: CollectConfig, workers: int, folder: Path) -> tuple[float, Path]:
+def collect_rows_per_second(config: CollectConfig, workers: int, folder: Path) -> tuple[float, float, Path]:
+    """(rows per wall second, rows per CPU second of this process, dataset folder); the CPU
+    figure means something for one worker, which runs in this process."""
     out = folder / f"workers{workers}"
+    cpu_start = time.process_time()
     result = collect(dataclasses.replace(config, out=str(out), workers=workers), show_progress=False)
-    return result.rows_per_second, out
+    return result.rows_per_second, result.rows_written / (time.process_time() - cpu_start), out
 
 
 COMPRESSION_OPTIONS = {
@@ -107,6 +112,11 @@ def compression_table(depth: np.ndarray, chunk_rows: int, folder: Path) -> list[
 
 
 def reader_stacks_per_second(folder: Path, workers: int, items: int) -> float:
+    import torch
+
+    from crl.data import PairedDepthDataset
+
+    torch.set_num_threads(1)
     dataset = PairedDepthDataset(folder, stack=4, split="all")
     sampler = torch.utils.data.RandomSampler(dataset, replacement=True, num_samples=items,
                                              generator=torch.Generator().manual_seed(0))
@@ -125,7 +135,6 @@ def main() -> None:
     parser.add_argument("--weathers", default="clear,rain", help="Weathers whose depth the compression table uses.")
     parser.add_argument("--reader-items", type=int, default=4000)
     args = parser.parse_args()
-    torch.set_num_threads(1)
     variants = args.variants.split(",")
     config = build(CollectConfig, "cpu", episodes=args.episodes, episodes_per_shard=1, variants=variants,
                    **{"sim.num_uavs": args.uavs, "sim.image_size": args.image_size})
@@ -135,12 +144,13 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as temp:
         folder = Path(temp)
-        limit = render_only_rows_per_second(config.sim, variants, args.episodes, config.seed)
-        one, one_folder = collect_rows_per_second(config, 1, folder)
-        two, _ = collect_rows_per_second(config, 2, folder)
-        print("\n(a, b) paired collection")
-        print(f"  render-only limit ({len(variants)} renders/row): {limit:8.1f} rows/s")
-        print(f"  collect, 1 worker:                {one:8.1f} rows/s   {one / limit:.2f} of the limit (target >= 0.7)")
+        limit, limit_cpu = render_only_rows_per_second(config.sim, variants, args.episodes, config.seed)
+        one, one_cpu, one_folder = collect_rows_per_second(config, 1, folder)
+        two, _, _ = collect_rows_per_second(config, 2, folder)
+        print("\n(a, b) paired collection (per CPU second: what other jobs on the machine can't skew)")
+        print(f"  render-only limit ({len(variants)} renders/row): {limit:8.1f} rows/s   {limit_cpu:8.1f} rows/CPU-s")
+        print(f"  collect, 1 worker:                {one:8.1f} rows/s   {one_cpu:8.1f} rows/CPU-s   "
+              f"{one / limit:.2f} (wall) {one_cpu / limit_cpu:.2f} (CPU) of the limit (target >= 0.7)")
         print(f"  collect, 2 workers:               {two:8.1f} rows/s   {two / one:.2f}x one worker (target >= 1.7)")
 
         summary = info(one_folder)
@@ -152,7 +162,7 @@ def main() -> None:
         for weather in args.weathers.split(","):
             weather_config = dataclasses.replace(config, episodes=min(args.episodes, 3),
                                                  sim=dataclasses.replace(config.sim, weather=weather))
-            _, weather_folder = collect_rows_per_second(weather_config, 1, folder / weather)
+            _, _, weather_folder = collect_rows_per_second(weather_config, 1, folder / weather)
             with open_h5(weather_folder / "shards" / "shard-00000.h5") as handle:
                 depth = handle["depth"][:]
             print(f"  depth compression, {weather} ({len(depth)} rows, {depth.nbytes / 1e6:.1f} MB raw):")

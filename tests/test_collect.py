@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import shutil
 import subprocess
 import sys
 
@@ -73,15 +74,21 @@ def test_workers_1_and_2_write_identical_shards(tmp_path):
         assert np.array_equal(a["depth"][:], b["depth"][:])
 
 
-def test_rerun_resumes_and_other_settings_are_refused(smoke_dataset, tmp_path):
-    import shutil
-
+def test_rerun_resumes_repairs_and_refuses_other_settings(smoke_dataset, tmp_path):
     folder = tmp_path / "paired"
     shutil.copytree(smoke_dataset, folder)
     (folder / "shards" / "shard-00001.h5").unlink()
     resumed = collect(smoke_config(folder), show_progress=False)
     assert (resumed.shards_skipped, resumed.shards_written) == (1, 1)
     assert shard_digests(folder) == shard_digests(smoke_dataset)
+
+    damaged = folder / "shards" / "shard-00000.h5"
+    data = bytearray(damaged.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    damaged.write_bytes(bytes(data))
+    repaired = collect(smoke_config(folder), show_progress=False)
+    assert (repaired.shards_skipped, repaired.shards_written) == (1, 1)
+    assert shard_digests(folder) == shard_digests(smoke_dataset) and check(folder).ok
 
     with pytest.raises(UserError, match=r"other settings \(sim.num_uavs: 2 -> 3\).*--overwrite"):
         collect(smoke_config(folder, **{"sim.num_uavs": 3}), show_progress=False)

@@ -139,3 +139,21 @@ def test_info_summarises_the_dataset(smoke_dataset):
     for expected in ("rows ", "episodes     2 in 2 file(s)", "variants     cube, sphere", "image size   32 x 32",
                      "compression  gzip", "num_uavs: 2"):
         assert expected in text
+
+
+def test_data_commands_on_a_good_dataset(smoke_dataset, tmp_path):
+    from typer.testing import CliRunner
+
+    from crl.cli import app
+
+    runner = CliRunner()
+    result = runner.invoke(app, ["data", "info", str(smoke_dataset)])
+    assert result.exit_code == 0 and "variants     cube, sphere" in result.output
+    result = runner.invoke(app, ["data", "check", str(smoke_dataset)])
+    assert result.exit_code == 0 and "ok (2 file(s)" in result.output
+    result = runner.invoke(app, ["data", "view", str(smoke_dataset), "--out", str(tmp_path / "pairs.png"), "--rows", "0,5"])
+    assert result.exit_code == 0 and (tmp_path / "pairs.png").read_bytes()[:4] == b"\x89PNG"
+    result = runner.invoke(app, ["data", "pack", str(smoke_dataset), str(tmp_path / "paired.h5")])
+    assert result.exit_code == 0 and check(tmp_path / "paired.h5").ok
+    result = runner.invoke(app, ["data", "info", str(tmp_path / "paired.h5")])
+    assert result.exit_code == 0 and "(packed)" in result.output

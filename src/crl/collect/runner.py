@@ -68,17 +68,7 @@ def collect(cfg: CollectConfig, show_progress: bool = True) -> CollectResult:
     manifest = new_manifest(settings, layout_for(config), seeds, len(tasks), policy_sha256)
     manifest = prepare_folder(folder, manifest, config.overwrite)
 
-    listed = {entry["name"]: entry for entry in manifest["shards"]}
-    done: dict[str, ShardInfo] = {}
-    pending = []
-    for task in tasks:
-        info = finished_shard(task)
-        entry = listed.get(task.path.name)
-        if info is not None and (entry is None or entry == info.manifest_entry()):
-            done[info.name] = info
-        else:
-            task.path.unlink(missing_ok=True)  # damaged or foreign: made again, identically
-            pending.append(task)
+    done, pending = sort_out_shards(tasks, manifest["shards"])
     skipped = len(done)
 
     def record(info: ShardInfo | None = None) -> None:
@@ -94,7 +84,11 @@ def collect(cfg: CollectConfig, show_progress: bool = True) -> CollectResult:
     start = time.perf_counter()
     with CollectProgress(config.episodes, sum(i.episodes for i in done.values()), show_progress) as progress:
         if config.backend == "ray":
-            run_on_ray(pending, config, lambda info: (progress.advance(info.episodes, info.rows), record(info)))
+            def record_ray_shard(info: ShardInfo) -> None:  # Ray reports whole shards, not episodes
+                progress.advance(info.episodes, info.rows)
+                record(info)
+
+            run_on_ray(pending, config, record_ray_shard)
         else:
             run_on_processes(pending, config.workers, progress.advance_episode, record)
     seconds = time.perf_counter() - start
@@ -106,6 +100,26 @@ def plan_shards(config: CollectConfig, data_fingerprint: str) -> list[ShardTask]
     per_shard = config.episodes_per_shard
     return [ShardTask(config, data_fingerprint, config.out, index, first, min(per_shard, config.episodes - first))
             for index, first in enumerate(range(0, config.episodes, per_shard))]
+
+
+def sort_out_shards(tasks: list[ShardTask], listed: list[dict]) -> tuple[dict[str, ShardInfo], list[ShardTask]]:
+    """Complete shards to keep (by name) and the tasks still to run.
+
+    A shard on disk is kept if its attributes match its task and its bytes match the manifest
+    (or the manifest missed it: killed between rename and manifest update); anything else there
+    is deleted and made again, identically.
+    """
+    entries = {entry["name"]: entry for entry in listed}
+    done, pending = {}, []
+    for task in tasks:
+        info = finished_shard(task)
+        entry = entries.get(task.path.name)
+        if info is not None and (entry is None or entry == info.manifest_entry()):
+            done[info.name] = info
+        else:
+            task.path.unlink(missing_ok=True)
+            pending.append(task)
+    return done, pending
 
 
 def prepare_folder(folder: Path, manifest: dict, overwrite: bool) -> dict:
