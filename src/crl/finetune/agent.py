@@ -10,6 +10,11 @@
 
 As in SAC+AE the actor has its own encoder head (fc + LayerNorm) on the critic's conv layers,
 which it never updates (``detach_conv``); the critic's target holds its own encoder copy.
+
+The table 7 baselines are SAC+RAE (``scratch``) plus one technique, chosen by ``method``:
+``autoaugment`` trains on augmented replay samples (observation and next observation),
+``drac`` adds Raileanu et al.'s regularisers (Q and the policy on an augmented observation
+pulled towards their values on the original), ``se`` puts squeeze-excitation blocks in the encoder.
 """
 
 from __future__ import annotations
@@ -23,8 +28,10 @@ from torch.nn import functional as F
 
 from crl.config import ENCODER_MODES
 from crl.errors import UserError
-from crl.nets import ACTION_DIM, Actor, Critic, Decoder, Encoder, EncoderSpec
-from crl.pretrain.losses import LossWeights, objective_loss
+from crl.finetune.augment import augment
+from crl.finetune.se import make_encoder
+from crl.nets import ACTION_DIM, Actor, Critic, Decoder, Encoder, EncoderSpec, policy_input
+from crl.pretrain.losses import LossWeights, objective_loss, uses_invariance
 
 DECODER_MODES = ("scratch", "online-crl")
 """Modes that train a decoder beside the encoder (the RAE term, plus CRL for online-crl)."""
@@ -45,6 +52,22 @@ def critic_loss(q1: torch.Tensor, q2: torch.Tensor, target_q: torch.Tensor) -> t
 def actor_loss(alpha: torch.Tensor, log_pi: torch.Tensor, q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     """KL(pi || exp(Q / alpha)) up to a constant: E[alpha * log pi - min Q]."""
     return (alpha * log_pi - torch.min(q1, q2)).mean()
+
+
+def drac_critic_term(q1_augmented, q2_augmented, q1, q2) -> torch.Tensor:
+    """DrAC's value regulariser for twin Q: Q on the augmented observation against the stopped Q on the original."""
+    return F.mse_loss(q1_augmented, q1.detach()) + F.mse_loss(q2_augmented, q2.detach())
+
+
+def gaussian_kl(mu_p, log_std_p, mu_q, log_std_q) -> torch.Tensor:
+    """KL(p || q) of diagonal Gaussians, summed over dimensions and averaged over the batch.
+
+    For the tanh-squashed policy this is also the KL of the squashed distributions: KL is
+    unchanged by the same invertible map applied to both.
+    """
+    variance_p, variance_q = (2 * log_std_p).exp(), (2 * log_std_q).exp()
+    kl = log_std_q - log_std_p + (variance_p + (mu_p - mu_q).pow(2)) / (2 * variance_q) - 0.5
+    return kl.sum(-1).mean()
 
 
 def temperature_loss(log_alpha: torch.Tensor, log_pi: torch.Tensor, target_entropy: float) -> torch.Tensor:
@@ -71,12 +94,14 @@ class SACAgent(nn.Module):
     def __init__(self, cfg, spec: EncoderSpec, encoder: Encoder | None = None, decoder: Decoder | None = None,
                  device: str | torch.device = "cpu"):
         super().__init__()
-        if cfg.encoder_mode not in ENCODER_MODES:
-            raise UserError(f"unknown encoder mode {cfg.encoder_mode!r}; choose one of: {', '.join(ENCODER_MODES)}")
-        self.cfg, self.spec, self.mode = cfg, spec, cfg.encoder_mode
+        self.cfg, self.spec, self.mode, self.method = cfg, spec, cfg.mode_name, cfg.method_name
+        if self.mode not in ENCODER_MODES:
+            raise UserError(f"unknown encoder mode {self.mode!r}; choose one of: {', '.join(ENCODER_MODES)}")
         self.target_entropy = -float(ACTION_DIM)
+        self.se_reduction = cfg.se_reduction if self.method == "se" else None
+        self.online_objective = cfg.online_objective or "crl"
 
-        self.encoder = Encoder(spec)
+        self.encoder = make_encoder(spec, self.se_reduction)
         if encoder is not None:
             self.encoder.load_state_dict(encoder.state_dict())
         if self.mode == "frozen":
@@ -85,7 +110,7 @@ class SACAgent(nn.Module):
             self.actor_encoder = self.encoder
             self.target_encoder = None
         else:
-            self.actor_encoder = Encoder(spec)
+            self.actor_encoder = make_encoder(spec, self.se_reduction)
             self.actor_encoder.load_state_dict(self.encoder.state_dict())
             self.actor_encoder.copy_conv_weights_from(self.encoder)
             self.target_encoder = copy.deepcopy(self.encoder)
@@ -108,14 +133,25 @@ class SACAgent(nn.Module):
         self.to(device)
         self.device = torch.device(device)
         self.optimizers = self._make_optimizers()
+        self.augmentation = None
+        """depth [B, S, H, W] -> augmented depth (autoaugment and drac); seeded, its state is checkpointed."""
+        if self.method in ("autoaugment", "drac"):
+            self.augment_generator = torch.Generator(device=self.device)
+            self.augment_generator.manual_seed(int(cfg.seed) + 1)
+            self.augmentation = lambda depth: augment(depth, self.augment_generator, spec.depth_min, spec.depth_max)
+
+    @property
+    def views_needed(self) -> bool:
+        """Whether updates need the intervention views (online-crl with an invariance term)."""
+        return self.mode == "online-crl" and uses_invariance(self.online_objective)
 
     # ---------------------------------------------------------------- setup
     def _make_optimizers(self) -> dict[str, torch.optim.Optimizer]:
         cfg = self.cfg
-        conv_ids = {id(p) for p in self.encoder.convs.parameters()}
+        shared = {id(p) for p in self.encoder.parameters()}
         actor_params = list(self.actor.parameters())
-        if self.mode != "frozen":  # the actor's own fc + LayerNorm; the convs are the critic's
-            actor_params += [p for p in self.actor_encoder.parameters() if id(p) not in conv_ids]
+        if self.mode != "frozen":  # the actor's own fc + LayerNorm; the conv trunk is the critic's
+            actor_params += [p for p in self.actor_encoder.parameters() if id(p) not in shared]
         critic_groups = [{"params": list(self.critic.parameters()), "lr": cfg.lr}]
         if self.mode != "frozen":
             encoder_lr = cfg.encoder_lr if self.mode == "slow" else cfg.lr
@@ -171,9 +207,16 @@ class SACAgent(nn.Module):
         features = self._features(batch, self.encoder)
         q1, q2 = self.critic(features, batch["goal"], batch["velocity"], batch["action"])
         loss = critic_loss(q1, q2, target_q)
+        logged = {}
+        if "augmented" in batch:  # DrAC
+            augmented = self.encoder(batch["augmented"])
+            q1_augmented, q2_augmented = self.critic(augmented, batch["goal"], batch["velocity"], batch["action"])
+            regulariser = drac_critic_term(q1_augmented, q2_augmented, q1, q2)
+            logged["drac_critic"] = regulariser.item()
+            loss = loss + self.cfg.drac_coef * regulariser
         check_finite("critic", loss)
         self._step("critic", loss)
-        return {"critic": loss.item(), "q": q1.mean().item()}
+        return {"critic": loss.item(), "q": q1.mean().item(), **logged}
 
     def update_actor_and_alpha(self, batch: dict) -> dict[str, float]:
         features = self._features(batch, self.actor_encoder, detach_conv=True)
@@ -181,26 +224,45 @@ class SACAgent(nn.Module):
         critic_features = self._features(batch, self.encoder, detach_conv=True).detach()
         q1, q2 = self.critic(critic_features, batch["goal"], batch["velocity"], pi)
         loss = actor_loss(self.alpha.detach(), log_pi, q1, q2)
+        logged = {}
+        if "augmented" in batch:  # DrAC: the policy on the augmented view pulled towards the original's
+            regulariser = self.policy_shift(features.detach(), self.actor_encoder(batch["augmented"], detach_conv=True),
+                                            batch["goal"], batch["velocity"])
+            logged["drac_actor"] = regulariser.item()
+            loss = loss + self.cfg.drac_coef * regulariser
         check_finite("actor", loss)
         alpha_loss = temperature_loss(self.log_alpha, log_pi, self.target_entropy)
         check_finite("temperature", alpha_loss)
         self._step("actor", loss)
         self._step("alpha", alpha_loss)
         entropy = -log_pi.mean().item()
-        return {"actor": loss.item(), "alpha_loss": alpha_loss.item(), "alpha": self.alpha.item(), "entropy": entropy}
+        return {"actor": loss.item(), "alpha_loss": alpha_loss.item(), "alpha": self.alpha.item(), "entropy": entropy,
+                **logged}
+
+    def policy_shift(self, features, augmented_features, goal, velocity) -> torch.Tensor:
+        """KL(pi(.|original), stopped || pi(.|augmented)) of the pre-squash Gaussians."""
+        def gaussian(h):
+            mu = self.actor.trunk(policy_input(h, goal, velocity)).chunk(2, dim=-1)[0]
+            _, _, _, log_std = self.actor(h, goal, velocity, compute_pi=False, compute_log_pi=False)
+            return mu, log_std
+
+        with torch.no_grad():
+            mu, log_std = gaussian(features)
+        mu_augmented, log_std_augmented = gaussian(augmented_features)
+        return gaussian_kl(mu, log_std, mu_augmented, log_std_augmented)
 
     def update_representation(self, batch: dict) -> dict[str, float]:
         """The RAE term (scratch) or RAE + CRL terms on the paired views (online-crl)."""
         depth = batch["depth"]
         views = depth[:, None]
-        if self.mode == "online-crl":
+        if self.views_needed:
             views = torch.cat([views, batch["variants"]], dim=1)
         size, variants = views.shape[:2]
         flat = views.flatten(0, 1)
         features = self.encoder(flat)
         reconstruction = self.decoder(features)
         target = self.encoder.normalise(flat)
-        objective = "crl" if self.mode == "online-crl" else "rae"
+        objective = self.online_objective if self.mode == "online-crl" else "rae"
         parts = objective_loss(
             objective, features.view(size, variants, -1), reconstruction.view(size, variants, *flat.shape[1:]),
             target.view(size, variants, *flat.shape[1:]), self.loss_weights)
@@ -211,7 +273,7 @@ class SACAgent(nn.Module):
         self.optimizers["encoder"].step()
         self.optimizers["decoder"].step()
         logged = {"representation": parts["loss"].item(), "rec": parts["rec"].item(), "latent": parts["latent"].item()}
-        if objective == "crl":
+        if objective != "rae":
             logged.update(inv=parts["inv"].item(), decor=parts["decor"].item())
         return logged
 
@@ -222,6 +284,11 @@ class SACAgent(nn.Module):
 
     def update(self, batch: dict, step: int) -> dict[str, float]:
         """One SAC+AE update; ``step`` counts updates from 0 and sets the actor and target cadence."""
+        if self.method == "autoaugment":
+            batch = {**batch, "depth": self.augmentation(batch["depth"]),
+                     "next_depth": self.augmentation(batch["next_depth"])}
+        elif self.method == "drac":
+            batch = {**batch, "augmented": self.augmentation(batch["depth"])}
         losses = self.update_critic(batch)
         if step % self.cfg.actor_update_every == 0:
             losses.update(self.update_actor_and_alpha(batch))
@@ -239,10 +306,15 @@ class SACAgent(nn.Module):
 
     # ---------------------------------------------------------------- state
     def training_state(self) -> dict:
-        return {"networks": self.state_dict(),
-                "optimizers": {name: opt.state_dict() for name, opt in self.optimizers.items()}}
+        state = {"networks": self.state_dict(),
+                 "optimizers": {name: opt.state_dict() for name, opt in self.optimizers.items()}}
+        if self.augmentation is not None:
+            state["augment_rng"] = self.augment_generator.get_state()
+        return state
 
     def load_training_state(self, state: dict) -> None:
         self.load_state_dict(state["networks"])
         for name, optimizer in self.optimizers.items():
             optimizer.load_state_dict(state["optimizers"][name])
+        if self.augmentation is not None:
+            self.augment_generator.set_state(state["augment_rng"])

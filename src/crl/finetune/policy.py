@@ -16,6 +16,7 @@ import torch
 
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.errors import UserError
+from crl.finetune.se import make_encoder
 from crl.nets import Actor, Encoder, EncoderSpec, check_spec
 
 POLICY_FORMAT = "crl-policy"
@@ -33,8 +34,9 @@ def save_policy(path: str | Path, agent, cfg: FinetuneConfig, metadata: dict[str
         "sim": to_dict(cfg.sim),
         "finetune": to_dict(cfg),
         "method": cfg.method_name,
-        "encoder_mode": cfg.encoder_mode,
+        "encoder_mode": cfg.mode_name,
         "hidden_dim": cfg.hidden_dim,
+        "se_reduction": agent.se_reduction,
         "log_std_bounds": [cfg.log_std_min, cfg.log_std_max],
         "encoder": {k: v.detach().cpu() for k, v in agent.actor_encoder.state_dict().items()},
         "actor": {k: v.detach().cpu() for k, v in agent.actor.state_dict().items()},
@@ -102,7 +104,7 @@ def load_policy(path: str | Path, sim_config: SimConfig | None = None,
     spec = EncoderSpec.from_dict(payload["spec"])
     if sim_config is not None:
         check_spec(spec, EncoderSpec.from_sim(sim_config), where=f"policy {str(path)!r}")
-    encoder = Encoder(spec)
+    encoder = make_encoder(spec, payload.get("se_reduction"))
     encoder.load_state_dict(payload["encoder"])
     log_std_min, log_std_max = payload["log_std_bounds"]
     actor = Actor(spec.feature_dim, hidden_dim=int(payload["hidden_dim"]), log_std_min=log_std_min,

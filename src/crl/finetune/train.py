@@ -45,7 +45,7 @@ EVALUATIONS_FILE = "evaluations.csv"
 CURVE_FILE = "learning_curve.png"
 
 LOSS_COLUMNS = ("critic", "q", "actor", "alpha_loss", "alpha", "entropy", "representation", "rec", "latent",
-                "inv", "decor")
+                "inv", "decor", "drac_critic", "drac_actor")
 METRIC_COLUMNS = ("episode", "uav_steps", "updates", "seconds", "return", "success_rate", "collision_rate",
                   "timeout_rate", "episode_steps", "random_actions", "uav_steps_per_s", "updates_per_s") + LOSS_COLUMNS
 EVALUATION_COLUMNS = ("episode", "success_rate", "collision_rate", "timeout_rate", "return", "episodes")
@@ -113,13 +113,22 @@ def resolve_device(name: str) -> torch.device:
 
 
 def load_pretrained(cfg: FinetuneConfig):
-    """(spec, encoder, decoder) for the run: the pretrained file's, checked against the sim, or a fresh spec."""
+    """(spec, encoder, decoder, metadata) for the run: the pretrained file's, checked against the sim, or a fresh spec."""
     expected = EncoderSpec.from_sim(cfg.sim, feature_dim=cfg.feature_dim)
     if not cfg.encoder:
-        return expected, None, None
+        return expected, None, None, {}
     loaded = read_encoder_file(cfg.encoder)
     check_spec(loaded.spec, expected, where=f"encoder {cfg.encoder!r}")
-    return loaded.spec, loaded.encoder, loaded.decoder
+    return loaded.spec, loaded.encoder, loaded.decoder, loaded.metadata
+
+
+def resolve(cfg: FinetuneConfig, encoder_metadata: dict) -> FinetuneConfig:
+    """The config with every default that depends on something else filled in, as checkpoints record it."""
+    objective = cfg.online_objective
+    if cfg.mode_name == "online-crl" and objective is None:
+        objective = encoder_metadata.get("objective", "crl")
+        cfg.check_variants(objective)
+    return dataclasses.replace(cfg, encoder_mode=cfg.mode_name, method=cfg.method_name, online_objective=objective)
 
 
 # ---------------------------------------------------------------- rollouts
@@ -314,14 +323,14 @@ class Finetuner:
     """The online loop's state: agent, replay, env, counters and RNGs; ``finetune`` drives it."""
 
     def __init__(self, cfg: FinetuneConfig):
-        self.cfg = cfg
         self.out = Path(cfg.out)
         self.device = resolve_device(cfg.device)
-        spec, encoder, decoder = load_pretrained(cfg)
+        spec, encoder, decoder, self.encoder_metadata = load_pretrained(cfg)
+        self.cfg = cfg = resolve(cfg, self.encoder_metadata)
         torch.manual_seed(cfg.seed)
         self.agent = SACAgent(cfg, spec, encoder, decoder, self.device)
         self.other_variants = []
-        if cfg.encoder_mode == "online-crl":
+        if self.agent.views_needed:
             self.other_variants = list(dict.fromkeys(v for v in cfg.intervention_variants if v != cfg.sim.shape))
         buffer_seed = int(np.random.SeedSequence([cfg.seed, 2]).generate_state(1)[0])
         if self.agent.uses_images:
@@ -372,7 +381,7 @@ class Finetuner:
     def save_policy(self) -> Path:
         return save_policy(self.out / POLICY_FILE, self.agent, self.cfg, {
             "episode": self.episode, "updates": self.updates, "encoder": self.cfg.encoder,
-            "crl_version": crl.__version__,
+            "encoder_objective": self.encoder_metadata.get("objective"), "crl_version": crl.__version__,
         })
 
     def load_checkpoint(self) -> None:
@@ -485,13 +494,13 @@ def _progress(enabled: bool):
 
 def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
     validate(cfg)
-    cfg = dataclasses.replace(cfg, method=cfg.method_name)
     out = Path(cfg.out)
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
     if not cfg.resume and _checkpoint_path(out).exists():
         raise UserError(f"{str(out)!r} already holds a finetune run; continue it with --resume, or choose another --out")
     runner = Finetuner(cfg)
+    cfg = runner.cfg  # with the defaults that depend on the encoder filled in
     resumed_from = None
     try:
         if cfg.resume:

@@ -1,0 +1,130 @@
+"""Table 7 baselines: depth augmentations, the DrAC terms, the SE encoder, a smoke run per method."""
+
+import dataclasses
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from crl.cli import app
+from crl.config import FinetuneConfig, SimConfig, build
+from crl.errors import UserError
+from crl.finetune import load_policy
+from crl.finetune.agent import SACAgent, gaussian_kl
+from crl.finetune.augment import OPERATIONS, augment, cutout, noise, rotate, shift, zoom
+from crl.finetune.se import SEEncoder
+from crl.nets import EncoderSpec
+
+SPEC = EncoderSpec(image_size=32, stack=4, feature_dim=8)
+OPERATION_FUNCTIONS = {"shift": shift, "zoom": zoom, "rotate": rotate, "noise": noise,
+                       "cutout": lambda d, m, g: cutout(d, m, g, 20.0)}
+
+
+def depth_batch(size=16, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    return 0.2 + 19.8 * torch.rand(size, 4, 32, 32, generator=g)
+
+
+def method_config(method: str, **changes) -> FinetuneConfig:
+    return dataclasses.replace(build(FinetuneConfig, "smoke", method=method), **changes)
+
+
+def test_augment_keeps_shape_dtype_range_and_is_seeded():
+    depth = depth_batch()
+    first = augment(depth, torch.Generator().manual_seed(1), 0.2, 20.0)
+    again = augment(depth, torch.Generator().manual_seed(1), 0.2, 20.0)
+    other = augment(depth, torch.Generator().manual_seed(2), 0.2, 20.0)
+    assert first.shape == depth.shape and first.dtype == depth.dtype
+    assert first.min() >= 0.2 and first.max() <= 20.0
+    assert torch.equal(first, again) and not torch.equal(first, other)
+    assert not torch.equal(first, depth)
+
+
+@pytest.mark.parametrize("name", OPERATIONS)
+def test_each_operation_keeps_the_stack_consistent(name):
+    depth = depth_batch(size=4)
+    stack_of_copies = depth[:, :1].repeat(1, 4, 1, 1)  # four identical frames
+    out = OPERATION_FUNCTIONS[name](stack_of_copies, torch.ones(4), torch.Generator().manual_seed(0))
+    assert out.shape == stack_of_copies.shape and out.dtype == stack_of_copies.dtype
+    if name != "noise":  # geometric operations move every frame of a stack alike
+        assert torch.allclose(out[:, 0], out[:, 3])
+    assert not torch.allclose(out, stack_of_copies)
+    identity = OPERATION_FUNCTIONS[name](depth, torch.zeros(4), torch.Generator().manual_seed(0))
+    assert torch.allclose(identity, depth, atol=1e-3)  # magnitude 0 does nothing (up to resampling)
+
+
+def test_cutout_reads_the_maximum_depth():
+    depth = depth_batch(size=8)
+    out = cutout(depth, torch.ones(8), torch.Generator().manual_seed(3), 20.0)
+    changed = out != depth
+    assert changed.any() and torch.all(out[changed] == 20.0)
+
+
+def test_drac_terms_vanish_for_the_identity_augmentation():
+    torch.manual_seed(0)
+    agent = SACAgent(method_config("drac"), SPEC)
+    agent.augmentation = lambda depth: depth.clone()
+    g = torch.Generator().manual_seed(0)
+    batch = {"depth": depth_batch(8), "next_depth": depth_batch(8, seed=1),
+             "goal": torch.randn(8, 3, generator=g), "velocity": torch.randn(8, 3, generator=g),
+             "action": torch.rand(8, 3, generator=g) * 2 - 1, "reward": torch.randn(8, 1, generator=g),
+             "not_done": torch.ones(8, 1), "next_goal": torch.randn(8, 3, generator=g),
+             "next_velocity": torch.randn(8, 3, generator=g)}
+    losses = agent.update(batch, 0)
+    assert losses["drac_critic"] == pytest.approx(0.0, abs=1e-10)
+    assert losses["drac_actor"] == pytest.approx(0.0, abs=1e-10)
+    agent.augmentation = lambda depth: depth.flip(-1)
+    losses = agent.update(batch, 2)
+    assert losses["drac_critic"] > 0 and losses["drac_actor"] > 0
+
+
+def test_gaussian_kl_matches_the_closed_form():
+    mu_p, log_std_p = torch.tensor([[0.0, 1.0]]), torch.tensor([[0.0, -0.5]])
+    mu_q, log_std_q = torch.tensor([[1.0, 1.0]]), torch.tensor([[0.0, 0.0]])
+    # dim 0: (1 + 1) / 2 - 0.5 = 0.5; dim 1: 0.5 + e^-1 / 2 - 0.5
+    assert gaussian_kl(mu_p, log_std_p, mu_q, log_std_q).item() == pytest.approx(0.5 + 0.5 + torch.e ** -1 / 2 - 0.5)
+    assert gaussian_kl(mu_p, log_std_p, mu_p, log_std_p).item() == 0.0
+
+
+def test_se_encoder_shape_sharing_and_critic_updates():
+    encoder = SEEncoder(SPEC, reduction=8)
+    assert encoder(depth_batch(3)).shape == (3, SPEC.feature_dim)
+    assert encoder.excitations[0].squeeze.out_features == 4  # 32 filters / 8
+    torch.manual_seed(0)
+    agent = SACAgent(method_config("se"), SPEC)
+    assert isinstance(agent.encoder, SEEncoder) and isinstance(agent.actor_encoder, SEEncoder)
+    assert all(a is b for a, b in zip(agent.actor_encoder.excitations.parameters(),
+                                      agent.encoder.excitations.parameters()))
+    before = [p.detach().clone() for p in agent.encoder.excitations.parameters()]
+    g = torch.Generator().manual_seed(0)
+    batch = {"depth": depth_batch(8), "next_depth": depth_batch(8, seed=1), "goal": torch.randn(8, 3, generator=g),
+             "velocity": torch.randn(8, 3, generator=g), "action": torch.rand(8, 3, generator=g) * 2 - 1,
+             "reward": torch.randn(8, 1, generator=g), "not_done": torch.ones(8, 1),
+             "next_goal": torch.randn(8, 3, generator=g), "next_velocity": torch.randn(8, 3, generator=g)}
+    agent.update_actor_and_alpha(batch)  # the actor never moves the shared trunk
+    assert all(torch.equal(b, p) for b, p in zip(before, agent.encoder.excitations.parameters()))
+    agent.update_critic(batch)
+    assert all(not torch.equal(b, p) for b, p in zip(before, agent.encoder.excitations.parameters()))
+
+
+def test_method_and_mode_must_agree():
+    assert build(FinetuneConfig, "smoke", method="drac").mode_name == "scratch"
+    assert build(FinetuneConfig, "smoke", encoder_mode="scratch").method_name == "rae"
+    with pytest.raises(UserError, match="method 'se' is SAC\\+RAE-based"):
+        build(FinetuneConfig, "smoke", method="se", encoder_mode="frozen", encoder="x.pt")
+    with pytest.raises(UserError, match="unknown method 'dropout'"):
+        build(FinetuneConfig, "smoke", method="dropout")
+
+
+@pytest.mark.parametrize("method", ["rae", "autoaugment", "drac", "se"])
+def test_smoke_run_per_method(method, tmp_path):
+    out = tmp_path / method
+    result = CliRunner().invoke(app, ["finetune", "--preset", "smoke", "--out", str(out), "--method", method,
+                                      "--no-progress"])
+    assert result.exit_code == 0, result.output
+    policy = load_policy(out / "policy.pt", build(SimConfig, "smoke"))
+    assert policy.method == method and policy.encoder_mode == "scratch"
+    assert isinstance(policy.encoder, SEEncoder) == (method == "se")
+    header = (out / "metrics.csv").read_text().splitlines()
+    last = dict(zip(header[0].split(","), header[-1].split(",")))
+    assert (last["drac_critic"] != "") == (method == "drac")
