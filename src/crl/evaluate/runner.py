@@ -1,0 +1,417 @@
+"""``evaluate(cfg)``: fly every policy through every scenario of a suite on the same episodes.
+
+The work is split into (scenario, evaluation seed) tasks; each task builds one env and flies
+each policy through the task's episodes, every episode reset from its own seed, so a method's
+trials do not depend on which other methods, workers or task order there were.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import multiprocessing
+import platform
+import time
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+import crl
+from crl.config import EvaluateConfig, SimConfig, to_dict, validate
+from crl.errors import UserError
+from crl.evaluate import metrics
+from crl.evaluate.suites import SEED_RULE, Scenario, episode_seeds, suite_scenarios
+from crl.sim.env import MultiUAVEnv
+
+BUILT_IN = ("scripted", "random")
+TRIALS_CSV = "trials.csv"
+METRICS_JSON = "metrics.json"
+TABLE_MD = "table.md"
+TRAJECTORIES_NPZ = "trajectories.npz"
+TRIAL_FIELDS = ("suite", "scenario", "seen", "policy", "checkpoint", "checkpoint_index", "eval_seed", "episode",
+                "reset_seed", "agent", "outcome", "success", "crashed", "path_length", "flight_time",
+                "start_goal_distance", "num_uavs", "num_obstacles", "shape", "weather")
+
+
+@dataclass(frozen=True)
+class PolicyEntry:
+    """One policy to evaluate: ``label`` names the method, ``index`` its training seed among its label."""
+
+    label: str
+    source: str
+    index: int = 0
+
+
+def parse_policies(specs: list[str]) -> list[PolicyEntry]:
+    """``scripted``, ``random``, ``PATH`` or ``LABEL=PATH``; a PATH alone is labelled by its run folder."""
+    entries, counts = [], {}
+    for spec in specs:
+        label, _, source = spec.rpartition("=") if "=" in spec else ("", "", spec)
+        source = source.strip()
+        if not label:
+            label = source if source in BUILT_IN else _label_for_path(Path(source))
+        label = label.strip()
+        if not label or not source:
+            raise UserError(f"policy {spec!r} is not valid; give scripted, random, PATH or LABEL=PATH")
+        entries.append(PolicyEntry(label, source, counts.get(label, 0)))
+        counts[label] = counts.get(label, 0) + 1
+    return entries
+
+
+def _label_for_path(path: Path) -> str:
+    # runs/repro/finetune/crl/policy.pt -> "crl": the run folder names the method better than the file.
+    return path.parent.name if path.parent.name not in ("", ".") else path.stem
+
+
+def check_policy(entry: PolicyEntry, sim: SimConfig) -> None:
+    """Fail before any episode if a checkpoint is missing or was trained for other observations."""
+    if entry.source in BUILT_IN:
+        return
+    if not Path(entry.source).is_file():
+        raise UserError(
+            f"policy checkpoint {entry.source!r} does not exist; pass scripted, random or the policy file "
+            "that `crl finetune` wrote")
+    from crl.finetune.policy import read_policy_file
+    from crl.nets import EncoderSpec
+    from crl.sim.policies import make_policy
+
+    trained = EncoderSpec.from_dict(read_policy_file(entry.source)["spec"])
+    rendered = EncoderSpec.from_sim(sim, feature_dim=trained.feature_dim)
+    differs = trained.input_mismatches(rendered)
+    if differs:
+        raise UserError(
+            f"policy {entry.source!r} was trained on {trained.describe()} but this evaluation renders "
+            f"{rendered.describe()} (differs in {', '.join(differs)}); evaluate at the preset it was trained with "
+            + (f"or pass --image-size {trained.image_size}" if "image_size" in differs else "or with its sim settings"))
+    make_policy(entry.source, sim, 0)  # the whole file loads
+
+
+@dataclass(frozen=True)
+class Task:
+    scenario: Scenario
+    sim: SimConfig
+    eval_seed: int
+    episodes: list[tuple[int, int]]
+    policies: list[PolicyEntry]
+    record_trajectory: bool
+
+
+@dataclass
+class TaskResult:
+    trials: list[dict]
+    trajectories: dict[str, dict[str, np.ndarray]]
+    """Per policy label: ``positions`` [T, N, 3], ``flying`` [T, N] and the scene of the recorded episode."""
+
+
+def fly_episode(env: MultiUAVEnv, policy, reset_seed: int, record: bool = False):
+    """Run one episode to its end; the trial records and, with ``record``, the flown positions."""
+    obs = env.reset(seed=reset_seed)
+    positions, flying = [env.state.position.copy()], [env.active.copy()]
+    while env.active.any():
+        was_active = env.active.copy()
+        obs, *_ = env.step(policy.act(obs))
+        if record:
+            positions.append(env.state.position.copy())
+            flying.append(was_active)  # the step that ended a flight still belongs to it
+    trajectory = None
+    if record:
+        scene = env.scene
+        trajectory = {"positions": np.array(positions), "flying": np.array(flying), "starts": scene.starts,
+                      "goals": scene.goals, "obstacle_positions": scene.obstacle_positions,
+                      "obstacle_shapes": np.array(scene.obstacle_shapes, dtype=str),
+                      "obstacle_size": np.array(env.config.obstacle_size)}
+    return env.records(), trajectory
+
+
+def run_task(task: Task, on_episode: Callable[[int], None] | None = None) -> TaskResult:
+    from crl.sim.policies import make_policy
+
+    cfg, scenario = task.sim, task.scenario
+    trials, trajectories = [], {}
+    with MultiUAVEnv(cfg) as env:
+        for entry in task.policies:
+            loaded = None if entry.source in BUILT_IN else make_policy(entry.source, cfg, task.episodes[0][1])
+            for k, (reset_seed, policy_seed) in enumerate(task.episodes):
+                if loaded is None:
+                    policy = make_policy(entry.source, cfg, policy_seed)  # a fresh, episode-seeded policy
+                else:
+                    policy = loaded
+                    if hasattr(policy, "reset"):
+                        policy.reset(policy_seed)
+                record = task.record_trajectory and k == 0 and entry.index == 0
+                records, trajectory = fly_episode(env, policy, reset_seed, record)
+                if trajectory is not None:
+                    trajectories[entry.label] = trajectory
+                for r in records:
+                    trials.append({
+                        "suite": scenario.suite, "scenario": scenario.name, "seen": scenario.seen,
+                        "policy": entry.label, "checkpoint": entry.source, "checkpoint_index": entry.index,
+                        "eval_seed": task.eval_seed, "episode": k, "reset_seed": reset_seed, "agent": r["agent"],
+                        "outcome": r["outcome"], "success": r["outcome"] == "arrived", "crashed": r["crashed"],
+                        "path_length": r["path_length"], "flight_time": r["flight_time"],
+                        "start_goal_distance": r["start_goal_distance"], "num_uavs": cfg.num_uavs,
+                        "num_obstacles": cfg.num_obstacles, "shape": cfg.shape, "weather": cfg.weather,
+                    })
+                if on_episode is not None:
+                    on_episode(1)
+    return TaskResult(trials, trajectories)
+
+
+def plan_tasks(cfg: EvaluateConfig, entries: list[PolicyEntry]) -> list[Task]:
+    scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts)
+    tasks = []
+    for s, scenario in enumerate(scenarios):
+        sim = scenario.config(cfg.sim)
+        for j in range(cfg.seeds):
+            tasks.append(Task(scenario, sim, j, episode_seeds(cfg.seed, j, cfg.episodes), entries,
+                              record_trajectory=(s == trajectory_scenario(scenarios) and j == 0)))
+    return tasks
+
+
+def trajectory_scenario(scenarios: list[Scenario]) -> int:
+    """Figure 8 shows an unseen scene: the first unseen scenario of the suite, else the first."""
+    return next((i for i, s in enumerate(scenarios) if s.seen is False), 0)
+
+
+_progress_queue = None
+
+
+def _init_worker(queue) -> None:
+    global _progress_queue
+    import torch
+
+    torch.set_num_threads(1)  # one core per worker: the workers are the parallelism
+    _progress_queue = queue
+
+
+def _worker_task(task: Task) -> TaskResult:
+    return run_task(task, _progress_queue.put)
+
+
+def run_tasks(tasks: list[Task], workers: int, on_episode: Callable[[int], None]) -> list[TaskResult]:
+    """Results in task order, from this process (one worker) or ``workers`` spawned processes."""
+    if workers == 1 or len(tasks) <= 1:
+        return [run_task(task, on_episode) for task in tasks]
+    context = multiprocessing.get_context("spawn")  # PyBullet and torch state must not be forked
+    queue = context.Queue()
+    results: dict[int, TaskResult] = {}
+    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=context, initializer=_init_worker,
+                             initargs=(queue,)) as pool:
+        running = {pool.submit(_worker_task, task): i for i, task in enumerate(tasks)}
+        pending = set(running)
+        while pending:
+            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            while not queue.empty():
+                on_episode(queue.get())
+            for future in finished:
+                results[running[future]] = future.result()
+        while not queue.empty():
+            on_episode(queue.get())
+    return [results[i] for i in range(len(tasks))]
+
+
+# ---------------------------------------------------------------- summaries
+
+
+def trial_key(r: dict) -> tuple:
+    return (r["scenario"], r["eval_seed"], r["episode"], r["agent"])
+
+
+def episode_key(r: dict) -> tuple:
+    # Shapes and weather scenarios share their layouts, so one episode index is one scene across them.
+    return (r["eval_seed"], r["episode"])
+
+
+def seed_key(r: dict) -> tuple:
+    return (r["checkpoint_index"], r["eval_seed"])
+
+
+def summarise_trials(trials: list[dict], labels: list[str], cfg: EvaluateConfig) -> dict:
+    """Per policy label: metrics over its trials, and its difference against the first label."""
+    options = dict(confidence=cfg.confidence, resamples=cfg.bootstrap_resamples, seed=cfg.seed)
+    by_label = {label: [t for t in trials if t["policy"] == label] for label in labels}
+    results = {}
+    for label, rows in by_label.items():
+        index: dict[tuple, int] = {}
+        groups = np.array([index.setdefault(episode_key(r), len(index)) for r in rows])
+        results[label] = metrics.summarise(rows, groups, seed_key, **options)
+    comparisons = {}
+    reference = labels[0]
+    for label in labels[1:]:
+        comparisons[label] = {
+            name: metrics.compare(by_label[label], by_label[reference], name, trial_key, episode_key, seed_key,
+                                  **options)
+            for name in ("success_rate", "spl")
+        }
+    return {"results": results, "comparisons": comparisons, "reference": reference}
+
+
+def summarise_suite(trials: list[dict], scenarios: list[Scenario], labels: list[str], cfg: EvaluateConfig) -> dict:
+    out = {"scenarios": [], "pooled": {}}
+    for scenario in scenarios:
+        rows = [t for t in trials if t["scenario"] == scenario.name]
+        out["scenarios"].append({"name": scenario.name, "label": scenario.label, "seen": scenario.seen,
+                                 "count": scenario.count, "sim": scenario.sim,
+                                 **summarise_trials(rows, labels, cfg)})
+    splits = {"seen": [s.name for s in scenarios if s.seen is True],
+              "unseen": [s.name for s in scenarios if s.seen is False]}
+    if all(splits.values()):  # pooling only means something where a suite has both (shapes, weather)
+        for split, names in splits.items():
+            rows = [t for t in trials if t["scenario"] in names]
+            out["pooled"][split] = {"scenarios": names, **summarise_trials(rows, labels, cfg)}
+    return out
+
+
+# ---------------------------------------------------------------- the stage
+
+
+@dataclass
+class EvaluateResult:
+    out: Path
+    suite: str
+    labels: list[str]
+    episodes: int
+    trials: int
+    seconds: float
+    files: list[Path]
+    metrics: dict
+
+    def summary(self) -> str:
+        lines = [f"{self.suite}: {self.trials} UAV trials ({self.episodes} episodes) in {self.seconds:.1f} s"]
+        for scenario in self.metrics["scenarios"]:
+            cells = [f"{label} {100 * scenario['results'][label]['success_rate']['mean']:.1f}%"
+                     for label in self.labels]
+            lines.append(f"  {scenario['name']}: success " + ", ".join(cells))
+        return "\n".join(lines)
+
+
+def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
+    from crl.evaluate import plots, report
+
+    validate(cfg)
+    entries = parse_policies(cfg.policies)
+    labels = list(dict.fromkeys(e.label for e in entries))
+    for entry in entries:
+        check_policy(entry, cfg.sim)
+    scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts)
+    tasks = plan_tasks(cfg, entries)
+    out = Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    total = len(tasks) * len(entries) * cfg.episodes
+
+    start = time.perf_counter()
+    with EpisodeProgress(total, f"evaluate {cfg.suite}", show_progress) as advance:
+        results = run_tasks(tasks, cfg.workers, advance)
+    seconds = time.perf_counter() - start
+    trials = [t for r in results for t in r.trials]
+    trajectories = {label: traj for r in results for label, traj in r.trajectories.items()}
+
+    summary = summarise_suite(trials, scenarios, labels, cfg)
+    document = {
+        "suite": cfg.suite, "policies": [dataclasses.asdict(e) for e in entries], "labels": labels,
+        "episodes_per_seed": cfg.episodes, "seeds": cfg.seeds, "seed_rule": SEED_RULE,
+        "trajectory_scenario": scenarios[trajectory_scenario(scenarios)].name,
+        "seconds": seconds, "versions": versions(), "config": to_dict(cfg), **summary,
+    }
+    files = [write_trials(trials, out / TRIALS_CSV)]
+    if trajectories:
+        np.savez_compressed(out / TRAJECTORIES_NPZ,
+                            **{f"{label}/{k}": v for label, traj in trajectories.items() for k, v in traj.items()})
+        files.append(out / TRAJECTORIES_NPZ)
+    figures = []
+    if cfg.plots:
+        figures += plots.suite_plots(document, trajectories, out)
+        if cfg.learning_curves:
+            figures.append(plots.plot_learning_curves(cfg.learning_curves, out / plots.LEARNING_CURVES_PNG))
+    document["figures"] = [f.name for f in figures]
+    (out / METRICS_JSON).write_text(json.dumps(_plain(document), indent=1, allow_nan=True))
+    (out / TABLE_MD).write_text(report.suite_markdown(document))
+    files += figures + [out / METRICS_JSON, out / TABLE_MD]
+    if cfg.video:
+        files.append(write_video(cfg, entries[0], tasks[0]))
+    return EvaluateResult(out, cfg.suite, labels, len(tasks) * len(entries) * cfg.episodes, len(trials), seconds,
+                          files, document)
+
+
+def write_video(cfg: EvaluateConfig, entry: PolicyEntry, task: Task) -> Path:
+    """The depth views and top-down map of the first policy's first episode in the first scenario."""
+    from crl.sim.policies import make_policy
+    from crl.sim.preview import record_video
+
+    reset_seed, policy_seed = task.episodes[0]
+    with MultiUAVEnv(task.sim) as env:
+        return record_video(env, make_policy(entry.source, task.sim, policy_seed), Path(cfg.video), seed=reset_seed)
+
+
+def write_trials(trials: list[dict], path: Path) -> Path:
+    temporary = path.with_name(path.name + ".tmp")
+    with temporary.open("w", newline="") as f:
+        writer = csv.DictWriter(f, TRIAL_FIELDS)
+        writer.writeheader()
+        writer.writerows(trials)
+    temporary.replace(path)
+    return path
+
+
+def read_trials(path: str | Path) -> list[dict]:
+    """Trial records back from ``trials.csv`` with their numeric and boolean fields typed."""
+    floats = ("path_length", "flight_time", "start_goal_distance")
+    ints = ("checkpoint_index", "eval_seed", "episode", "reset_seed", "agent", "num_uavs", "num_obstacles")
+    rows = []
+    with Path(path).open(newline="") as f:
+        for row in csv.DictReader(f):
+            for k in floats:
+                row[k] = float(row[k])
+            for k in ints:
+                row[k] = int(row[k])
+            for k in ("success", "crashed"):
+                row[k] = row[k] == "True"
+            row["seen"] = {"True": True, "False": False}.get(row["seen"])
+            rows.append(row)
+    return rows
+
+
+def versions() -> dict[str, str]:
+    from importlib.metadata import version
+
+    import torch
+
+    return {"crl": crl.__version__, "python": platform.python_version(), "torch": torch.__version__,
+            "numpy": np.__version__, "pybullet": version("pybullet"), "platform": platform.platform()}
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (np.floating, np.integer, np.bool_)):
+        return value.item()
+    return value
+
+
+class EpisodeProgress:
+    """A rich progress bar over episodes (or nothing), yielding ``advance(n)``."""
+
+    def __init__(self, total: int, description: str, show: bool):
+        self.total, self.description, self.show = total, description, show
+
+    def __enter__(self) -> Callable[[int], None]:
+        if not self.show:
+            return lambda n: None
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
+            TimeRemainingColumn
+
+        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
+                            TimeElapsedColumn(), TimeRemainingColumn(), transient=False)
+        self.bar.start()
+        task = self.bar.add_task(self.description, total=self.total)
+        return lambda n: self.bar.advance(task, n)
+
+    def __exit__(self, *exc) -> None:
+        if self.show:
+            self.bar.stop()

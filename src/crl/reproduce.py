@@ -1,0 +1,405 @@
+"""``reproduce(cfg)``: the whole study at one scale, written up in one ``REPORT.md``.
+
+collect the paired dataset -> pretrain each objective (crl, rae, inv, decor) per training seed
+-> finetune a policy on each encoder -> evaluate every suite -> REPORT.md.
+
+Each stage is the plain stage function (``collect``, ``pretrain``, ``finetune``, ``evaluate``)
+called with a config built from the preset (the stages' own preset sections) and the
+reproduce preset's reductions. A finished stage leaves ``stages/<id>.json`` holding its full
+config; a rerun skips a stage whose marker holds the same config, resumes an interrupted
+pretrain or finetune from its last checkpoint, and refuses a marker made with other settings.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import platform
+import shlex
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from crl.config import (CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, ReproduceConfig, build,
+                        dump_yaml, merge, to_dict, validate)
+from crl.errors import UserError
+
+STAGES_DIR = "stages"
+CONFIGS_DIR = "configs"
+REPORT = "REPORT.md"
+MAIN_METHODS = ("rae", "crl")
+"""The paper's comparison (tables 5, 6, figure 7): the other objectives fly only the ablation suite."""
+ABLATION_SUITES = ("cuboids",)
+REFERENCE_POLICIES = ("scripted",)
+"""Flown beside the trained policies in the ablation suite, to show what a hand-written controller reaches."""
+
+
+@dataclass
+class Stage:
+    id: str
+    kind: str
+    config: Any
+    describe: str
+    estimate_s: float
+    command: str
+
+
+@dataclass
+class ReproduceResult:
+    out: Path
+    report: Path | None
+    ran: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+    estimate_s: float = 0.0
+
+    def summary(self) -> str:
+        if self.report is None:
+            return f"dry run: {len(self.ran) + len(self.skipped)} stages, estimated {_duration(self.estimate_s)}"
+        return (f"{self.out}: ran {len(self.ran)} stage(s), skipped {len(self.skipped)} finished before, "
+                f"{_duration(sum(self.seconds.values()))}; report {self.report}")
+
+
+# ---------------------------------------------------------------- time model
+# CPU seconds per unit of work on one core of the 2-core machine this was sized on, at 84 x 84 px
+# (torch at one thread; process time, so that the machine's other users did not inflate them).
+# Rendering and convolutions scale with the pixel count. Measured in isolation: a CRL step on 128
+# pairs 2.6 s, on 64 pairs 1.0 s; a frozen-encoder SAC update at hidden 1024 50 ms, at 256 5.4 ms;
+# an online-crl update on 128 image stacks 3.4 s; an env step of 8 UAVs 3.2 ms. Checked against
+# whole runs at the cpu preset: finetune 8 episodes x 400 updates took 38.8 CPU-s (5.6 ms per update
+# plus 2.8 ms per flown UAV-step: env, policy, replay), evaluate 6 episodes 11.9 CPU-s (2.8-3.2 ms
+# per flown UAV-step; the policy acts for the whole batch of UAVs every step).
+SECONDS = {
+    "collect_row": 2.5e-3,
+    "pretrain_image": 2.6 / 256,  # per image (batch x variants) forward + backward
+    "pretrain_overhead": 15.0,  # Lightning start, validation, export, probes
+    "sac_latent_base": 2.0e-3,
+    "sac_latent_hidden": 48e-3,  # x (hidden / 1024)^2 x batch / 128
+    "sac_image": {"online-crl": 3.4, "scratch": 2.4, "slow": 1.5},  # per update of 128 stacks
+    "uav_step_trained": 2.8e-3,  # env + policy (+ replay while training), per flown UAV-step
+    "uav_step_scripted": 0.8e-3,
+    "run_overhead": 3.0,
+}
+FLIGHT_FRACTION = {"collect": 0.25, "finetune": 0.6, "evaluate": 0.55}
+"""Mean share of the step limit a UAV flies (measured: scripted collection 33 of 150 steps, an early
+finetune 0.54, an evaluated policy 0.52)."""
+
+
+def _pixels(sim) -> float:
+    return max((sim.image_size / 84) ** 2, 0.15)
+
+
+def estimate_collect(cfg: CollectConfig) -> float:
+    rows = cfg.episodes * cfg.sim.num_uavs * cfg.sim.max_steps * FLIGHT_FRACTION["collect"]
+    per_row = SECONDS["collect_row"] * _pixels(cfg.sim) * (0.6 + 0.4 * len(cfg.variants) / 2)
+    return SECONDS["run_overhead"] + rows * per_row / max(1, min(cfg.workers, os.cpu_count() or 1))
+
+
+def estimate_pretrain(cfg: PretrainConfig, collect: CollectConfig) -> float:
+    rows = collect.episodes * collect.sim.num_uavs * collect.sim.max_steps * FLIGHT_FRACTION["collect"]
+    steps_per_epoch = max(1, int(rows * (1 - cfg.val_fraction)) // cfg.batch_size)
+    steps = steps_per_epoch * cfg.max_epochs
+    if cfg.max_steps > 0:
+        steps = min(steps, cfg.max_steps)
+    variants = len(cfg.variants or collect.variants)
+    return SECONDS["pretrain_overhead"] + steps * cfg.batch_size * variants * SECONDS["pretrain_image"] * _pixels(
+        collect.sim) * (1 + cfg.val_fraction / 3)
+
+
+def estimate_finetune(cfg: FinetuneConfig) -> float:
+    mode = cfg.mode_name
+    if mode == "frozen":
+        update = (SECONDS["sac_latent_base"]
+                  + SECONDS["sac_latent_hidden"] * (cfg.hidden_dim / 1024) ** 2 * cfg.batch_size / 128)
+    else:
+        update = SECONDS["sac_image"][mode] * cfg.batch_size / 128 * _pixels(cfg.sim)
+    episodes = cfg.episodes + cfg.eval_episodes * (1 + (cfg.episodes // cfg.eval_every if cfg.eval_every else 0))
+    flying = episodes * cfg.sim.num_uavs * cfg.sim.max_steps * FLIGHT_FRACTION["finetune"]
+    return SECONDS["run_overhead"] + cfg.episodes * cfg.updates_per_episode * update + flying * SECONDS[
+        "uav_step_trained"] * _pixels(cfg.sim)
+
+
+def estimate_evaluate(cfg: EvaluateConfig) -> float:
+    from crl.evaluate.runner import BUILT_IN
+    from crl.evaluate.suites import suite_scenarios
+
+    total = 0.0
+    for scenario in suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts):
+        sim = scenario.config(cfg.sim)
+        uav_steps = cfg.episodes * cfg.seeds * sim.num_uavs * sim.max_steps * FLIGHT_FRACTION["evaluate"]
+        for policy in cfg.policies:
+            built_in = policy.rpartition("=")[2] in BUILT_IN
+            total += uav_steps * SECONDS["uav_step_scripted" if built_in else "uav_step_trained"] * _pixels(sim)
+    return SECONDS["run_overhead"] + total / max(1, min(cfg.workers, os.cpu_count() or 1))
+
+
+# ---------------------------------------------------------------- the plan
+
+
+def stage_config(cls, cfg: ReproduceConfig, overrides: dict[str, Any], **settings):
+    """The stage's config at the preset, with the reproduce reductions and this run's paths on top."""
+    from crl.config import preset_overrides
+
+    # Not build(): a stage's defaults alone need not be valid (finetune's frozen mode wants an encoder).
+    config = merge(merge(cls(), preset_overrides(cls, cfg.preset)), overrides, cls.section)
+    config = merge(config, settings)
+    validate(config)
+    return config
+
+
+def _config_file(cfg: ReproduceConfig, stage_id: str) -> str:
+    return str(Path(cfg.out) / CONFIGS_DIR / f"{stage_id}.yaml")
+
+
+def plan(cfg: ReproduceConfig) -> list[Stage]:
+    """Every stage of the study, in order, with its config and estimated time."""
+    validate(cfg)
+    out = Path(cfg.out)
+    stages = []
+    collect = stage_config(CollectConfig, cfg, cfg.collect, out=str(out / "data"), workers=cfg.workers)
+    stages.append(Stage("collect", "collect", collect,
+                        f"{collect.episodes} episodes x {collect.sim.num_uavs} UAVs, {collect.sim.image_size} px, "
+                        f"variants {','.join(collect.variants)}",
+                        estimate_collect(collect), f"crl collect --config {_config_file(cfg, 'collect')}"))
+    policies: dict[str, list[str]] = {}
+    for seed in range(cfg.seeds):
+        for objective in cfg.objectives:
+            name = f"{objective}-seed{seed}"
+            pretrain = stage_config(PretrainConfig, cfg, cfg.pretrain, data=collect.out,
+                                    out=str(out / "pretrain" / name), objective=objective, seed=seed)
+            steps = "" if pretrain.max_steps < 0 else f", at most {pretrain.max_steps} steps"
+            stages.append(Stage(f"pretrain-{name}", "pretrain", pretrain,
+                                f"{objective}, {pretrain.max_epochs} epochs{steps}, batch {pretrain.batch_size}",
+                                estimate_pretrain(pretrain, collect),
+                                f"crl pretrain {collect.out} --config {_config_file(cfg, f'pretrain-{name}')}"))
+            # Online, each objective keeps its own loss while SAC trains (rae: reconstruction only). The
+            # finetune method is "crl" for all four: a pretrained encoder; its objective is the label.
+            online = {"online_objective": objective} if cfg.encoder_mode == "online-crl" else {}
+            finetune = stage_config(
+                FinetuneConfig, cfg, cfg.finetune, out=str(out / "finetune" / name),
+                encoder=str(Path(pretrain.out) / "encoder.pt"), encoder_mode=cfg.encoder_mode, method="crl",
+                seed=seed, **online)
+            stages.append(Stage(f"finetune-{name}", "finetune", finetune,
+                                f"{objective}, {cfg.encoder_mode} encoder, {finetune.episodes} episodes x "
+                                f"{finetune.updates_per_episode} updates, hidden {finetune.hidden_dim}",
+                                estimate_finetune(finetune),
+                                f"crl finetune --config {_config_file(cfg, f'finetune-{name}')}"))
+            policies.setdefault(objective, []).append(f"{objective}={Path(finetune.out) / 'policy.pt'}")
+        for baseline in cfg.baselines:
+            name = f"{baseline}-seed{seed}"
+            finetune = stage_config(FinetuneConfig, cfg, cfg.finetune, out=str(out / "finetune" / name),
+                                    method=baseline, encoder_mode="scratch", seed=seed)
+            stages.append(Stage(f"finetune-{name}", "finetune", finetune,
+                                f"{baseline} (SAC+RAE from scratch), {finetune.episodes} episodes x "
+                                f"{finetune.updates_per_episode} updates, hidden {finetune.hidden_dim}",
+                                estimate_finetune(finetune),
+                                f"crl finetune --config {_config_file(cfg, f'finetune-{name}')}"))
+            policies.setdefault(baseline, []).append(f"{baseline}={Path(finetune.out) / 'policy.pt'}")
+    main = [o for o in cfg.objectives if o in MAIN_METHODS] or list(cfg.objectives)
+    for suite in cfg.suites:
+        methods = list(cfg.objectives) + list(cfg.baselines) if suite in ABLATION_SUITES else main
+        specs = [p for m in methods for p in policies[m]]
+        if suite in ABLATION_SUITES:
+            specs += list(REFERENCE_POLICIES)
+        evaluate = stage_config(EvaluateConfig, cfg, cfg.evaluate, suite=suite, policies=specs,
+                                episodes=cfg.eval_episodes, seeds=cfg.eval_seeds, workers=cfg.workers,
+                                out=str(out / "eval" / suite))
+        stages.append(Stage(f"evaluate-{suite}", "evaluate", evaluate,
+                            f"{', '.join(methods + (list(REFERENCE_POLICIES) if suite in ABLATION_SUITES else []))}; "
+                            f"{evaluate.episodes} episodes x {evaluate.seeds} seed(s) per scenario",
+                            estimate_evaluate(evaluate),
+                            f"crl evaluate --config {_config_file(cfg, f'evaluate-{suite}')}"))
+    return stages
+
+
+REPRODUCE_SCALE = ("seeds", "encoder_mode", "baselines", "eval_episodes", "eval_seeds")
+NOT_SCALE = ("out", "data", "encoder", "workers", "num_workers", "policies")
+"""Settings that are paths or machine choices, not the study's scale."""
+LISTED_ABOVE = {("evaluate", "episodes"), ("evaluate", "seeds"), ("finetune", "encoder_mode"),
+                ("finetune", "online_objective")}
+"""Stage settings that follow from a reproduce setting and need no second line."""
+
+
+def reductions(cfg: ReproduceConfig, stages: list[Stage]) -> list[tuple[str, Any, Any]]:
+    """(setting, the paper's scale, this run) for every setting this run changes against ``--preset paper``."""
+    paper = build(ReproduceConfig, "paper", out=cfg.out, objectives=cfg.objectives, suites=cfg.suites,
+                  workers=cfg.workers)
+    rows = [(f"reproduce.{name}", getattr(paper, name), getattr(cfg, name))
+            for name in REPRODUCE_SCALE if getattr(paper, name) != getattr(cfg, name)]
+    paper_stages = {s.id: s for s in plan(paper)}
+    compared = set()
+    for stage in stages:
+        reference = paper_stages.get(stage.id)
+        if reference is None or stage.kind in compared:  # one stage of each kind says it all
+            continue
+        compared.add(stage.kind)
+        for key, (ours, theirs) in _differences(to_dict(stage.config), to_dict(reference.config)).items():
+            leaf = key.split(".")[-1]
+            if leaf in NOT_SCALE or (stage.kind, leaf) in LISTED_ABOVE:
+                continue
+            rows.append((f"{stage.kind}.{key}", theirs, ours))
+    return rows
+
+
+def _differences(ours: dict, theirs: dict, prefix: str = "") -> dict[str, tuple[Any, Any]]:
+    out = {}
+    for key, value in ours.items():
+        other = theirs.get(key)
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and isinstance(other, dict):
+            out.update(_differences(value, other, name + "."))
+        elif value != other:
+            out[name] = (value, other)
+    return out
+
+
+# ---------------------------------------------------------------- markers
+
+
+def _marker(out: Path, stage: Stage) -> Path:
+    return out / STAGES_DIR / f"{stage.id}.json"
+
+
+def _relative(settings: dict, out: str) -> dict:
+    """The settings with the run folder's path written as ``<out>``, so that a moved folder still matches."""
+    return json.loads(json.dumps(settings).replace(json.dumps(str(out))[1:-1], "<out>"))
+
+
+def finished(out: Path, stage: Stage) -> bool:
+    """Whether the stage finished before with this very config; a marker with another config is an error."""
+    marker = _marker(out, stage)
+    if not marker.is_file():
+        return False
+    recorded = json.loads(marker.read_text())
+    before = _relative(recorded["config"], recorded.get("out", str(out)))
+    now = _relative(to_dict(stage.config), str(out))
+    if json.dumps(before, sort_keys=True) != json.dumps(now, sort_keys=True):
+        differs = sorted(_differences(now, before))
+        raise UserError(
+            f"stage {stage.id} in {str(out)!r} finished with other settings (differs in {', '.join(differs[:5])}); "
+            f"choose another --out, or delete {str(marker)!r} to run it again")
+    return True
+
+
+def _mark(out: Path, stage: Stage, seconds: float, summary: str) -> None:
+    marker = _marker(out, stage)
+    marker.parent.mkdir(parents=True, exist_ok=True)
+    temporary = marker.with_name(marker.name + ".tmp")
+    temporary.write_text(json.dumps({"id": stage.id, "seconds": seconds, "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
+                                     "summary": summary, "out": str(out), "config": to_dict(stage.config)}, indent=1))
+    temporary.replace(marker)
+
+
+def run_stage(stage: Stage, show_progress: bool) -> str:
+    """Call the stage function; an interrupted pretrain or finetune continues from its last checkpoint."""
+    config = stage.config
+    if stage.kind == "collect":
+        from crl.collect import collect
+
+        return collect(config, show_progress=show_progress).summary()
+    if stage.kind == "pretrain":
+        from crl.pretrain import pretrain
+
+        if (Path(config.out) / "checkpoints" / "last.ckpt").is_file():
+            config = dataclasses.replace(config, resume="last")
+        result = pretrain(config)
+        return f"{result.encoder_path} (step {result.global_step})"
+    if stage.kind == "finetune":
+        from crl.finetune import finetune
+
+        if (Path(config.out) / "checkpoints" / "last.pt").is_file():
+            config = dataclasses.replace(config, resume=True)
+        return finetune(config, show_progress=show_progress).summary()
+    from crl.evaluate import evaluate
+
+    return evaluate(config, show_progress=show_progress).summary()
+
+
+# ---------------------------------------------------------------- the stage
+
+
+def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> str:
+    lines = [f"crl reproduce --preset {cfg.preset} --out {cfg.out}: {len(stages)} stages"]
+    width = max(len(s.id) for s in stages)
+    for i, stage in enumerate(stages, 1):
+        status = "done" if stage.id in done else f"~{_duration(stage.estimate_s)}"
+        lines.append(f"  {i:2d}. {stage.id:<{width}}  {status:>9}  {stage.describe}")
+    remaining = sum(s.estimate_s for s in stages if s.id not in done)
+    lines.append(f"estimated time left: {_duration(remaining)} on a free 2-core machine like the one it was sized on "
+                 f"(a model of measured CPU costs per unit of work, torch on one core, collection and evaluation in "
+                 f"{cfg.workers} worker(s); not a measurement of this run)")
+    if any(s.kind == "finetune" and s.config.mode_name != "frozen" and s.id not in done for s in stages):
+        lines.append("  (SAC on images, the online-crl and scratch stages, is modelled at CPU speed: it wants a GPU, "
+                     "and its time there is not modelled)")
+    rows = reductions(cfg, stages)
+    if rows:
+        lines.append(f"reduced against the paper's scale ({len(rows)} settings):")
+        lines += [f"  {name}: paper {paper!r} -> {ours!r}" for name, paper, ours in rows]
+    else:
+        lines.append("the paper's scale: nothing reduced")
+    return "\n".join(lines)
+
+
+def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print) -> ReproduceResult:
+    stages = plan(cfg)
+    out = Path(cfg.out)
+    done = {s.id for s in stages if finished(out, s)}
+    echo(format_plan(cfg, stages, done))
+    result = ReproduceResult(out, None, estimate_s=sum(s.estimate_s for s in stages if s.id not in done))
+    if cfg.dry_run:
+        result.ran = [s.id for s in stages if s.id not in done]
+        result.skipped = sorted(done)
+        return result
+    out.mkdir(parents=True, exist_ok=True)
+    dump_yaml(cfg, out / "reproduce.yaml")
+    (out / CONFIGS_DIR).mkdir(exist_ok=True)
+    for stage in stages:
+        dump_yaml(stage.config, out / CONFIGS_DIR / f"{stage.id}.yaml")
+    for i, stage in enumerate(stages, 1):
+        if stage.id in done:
+            echo(f"[{i}/{len(stages)}] {stage.id}: finished before, skipped")
+            result.skipped.append(stage.id)
+            result.seconds[stage.id] = json.loads(_marker(out, stage).read_text())["seconds"]
+            continue
+        echo(f"[{i}/{len(stages)}] {stage.id}: {stage.describe} (estimated {_duration(stage.estimate_s)})")
+        start = time.perf_counter()
+        summary = run_stage(stage, show_progress)
+        seconds = time.perf_counter() - start
+        _mark(out, stage, seconds, summary)
+        result.ran.append(stage.id)
+        result.seconds[stage.id] = seconds
+        echo(f"[{i}/{len(stages)}] {stage.id}: done in {_duration(seconds)}")
+    from crl.evaluate.study import write_report
+
+    result.report = write_report(cfg, stages, result, reductions(cfg, stages), command_line())
+    return result
+
+
+def command_line() -> str:
+    return "crl " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if Path(sys.argv[0]).name in ("crl", "__main__.py") \
+        else "crl reproduce"
+
+
+def git_commit() -> str | None:
+    try:
+        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
+                              cwd=Path(__file__).parent).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def machine() -> str:
+    return f"{platform.node()}: {platform.platform()}, {os.cpu_count()} CPU(s), Python {platform.python_version()}"
+
+
+def _duration(seconds: float) -> str:
+    seconds = float(seconds)
+    if seconds < 90:
+        return f"{seconds:.0f} s"
+    if seconds < 5400:
+        return f"{seconds / 60:.0f} min"
+    return f"{seconds / 3600:.1f} h"
