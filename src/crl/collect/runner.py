@@ -21,6 +21,7 @@ from typing import Callable
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
+from crl.collect.interrupt import install_handler, interrupt_at_safe_points, raise_if_interrupted
 from crl.collect.policies import BUILT_IN, behaviour_policy
 from crl.collect.worker import ShardInfo, ShardTask, collect_shard, episode_seeds, finished_shard, layout_for
 from crl.config import CollectConfig, to_dict, validate
@@ -82,7 +83,8 @@ def collect(cfg: CollectConfig, show_progress: bool = True) -> CollectResult:
     record()  # the manifest exists before the first new shard does
 
     start = time.perf_counter()
-    with CollectProgress(config.episodes, sum(i.episodes for i in done.values()), show_progress) as progress:
+    with (interrupt_at_safe_points(),
+          CollectProgress(config.episodes, sum(i.episodes for i in done.values()), show_progress) as progress):
         if config.backend == "ray":
             def record_ray_shard(info: ShardInfo) -> None:  # Ray reports whole shards, not episodes
                 progress.advance(info.episodes, info.rows)
@@ -190,6 +192,7 @@ _progress_queue = None
 def _init_pool_worker(queue) -> None:
     global _progress_queue
     _progress_queue = queue
+    install_handler()  # Ctrl-C reaches the whole process group: workers stop at a safe point too
 
 
 def _pool_task(task: ShardTask) -> ShardInfo:
@@ -218,6 +221,7 @@ def run_on_processes(tasks: list[ShardTask], workers: int, on_episode: Callable[
         while running:
             finished, running = wait(running, timeout=0.2, return_when=FIRST_COMPLETED)
             drain()
+            raise_if_interrupted()
             for future in finished:
                 on_shard(future.result())
         drain()
@@ -243,8 +247,10 @@ def run_on_ray(tasks: list[ShardTask], config: CollectConfig, on_shard: Callable
     try:
         running = [remote.remote(task) for task in tasks]
         while running:
-            finished, running = ray.wait(running, num_returns=1)
-            on_shard(ray.get(finished[0]))
+            finished, running = ray.wait(running, num_returns=1, timeout=0.2)
+            raise_if_interrupted()
+            if finished:
+                on_shard(ray.get(finished[0]))
     finally:
         if started_here:
             ray.shutdown()

@@ -13,6 +13,7 @@ from typing import Callable
 
 import numpy as np
 
+from crl.collect.interrupt import raise_if_interrupted
 from crl.collect.policies import behaviour_policy
 from crl.config import CollectConfig, to_dict
 from crl.data import schema
@@ -126,6 +127,7 @@ def rollout_episode(env, policy_for, variants: list[str], episode: int, seed: in
             "terminal": terminated[agents], "truncated": truncated[agents],
         })
         obs = next_obs
+        raise_if_interrupted()
         if truncated.any():
             break
     rows = {name: np.concatenate([s[name] for s in steps]) for name in steps[0]}

@@ -33,16 +33,22 @@ class ShardWriter:
         # A unique temporary name: two attempts at the same shard (Ray retries) never share a file.
         self.temp_path = self.path.with_name(f"{self.path.name}{TEMP_MARK}{uuid.uuid4().hex[:12]}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = h5py.File(self.temp_path, "w")
         self._rows = 0
         self._episodes: list[dict] = []
-        self._create_row_datasets(compression)
-        for key, value in {**attrs, schema.ATTR_FORMAT: schema.FORMAT_NAME,
-                           schema.ATTR_VERSION: schema.FORMAT_VERSION,
-                           schema.ATTR_VARIANTS: list(layout.variants),
-                           schema.ATTR_COMPRESSION: compression,
-                           schema.ATTR_CRL_VERSION: crl.__version__}.items():
-            self._file.attrs[key] = value
+        self._file = None
+        # Ctrl-C can land anywhere: whatever stops the writer early deletes its temporary file.
+        try:
+            self._file = h5py.File(self.temp_path, "w")
+            self._create_row_datasets(compression)
+            for key, value in {**attrs, schema.ATTR_FORMAT: schema.FORMAT_NAME,
+                               schema.ATTR_VERSION: schema.FORMAT_VERSION,
+                               schema.ATTR_VARIANTS: list(layout.variants),
+                               schema.ATTR_COMPRESSION: compression,
+                               schema.ATTR_CRL_VERSION: crl.__version__}.items():
+                self._file.attrs[key] = value
+        except BaseException:
+            self.abort()
+            raise
 
     def _create_row_datasets(self, compression: str) -> None:
         options = schema.dataset_options(compression)
@@ -76,21 +82,29 @@ class ShardWriter:
 
     def close(self) -> None:
         """Write the episode table, flush to disk and rename to the final name."""
-        group = self._file.create_group(schema.EPISODES_GROUP)
-        for field in schema.EPISODE_FIELDS:
-            shape = (len(self._episodes), *field.shape(self.layout))
-            values = np.array([e[field.name] for e in self._episodes], dtype=field.dtype).reshape(shape)
-            group.create_dataset(field.name, data=values)
-        self._file.attrs[schema.ATTR_ROWS] = self._rows
-        self._file.attrs[schema.ATTR_EPISODE_COUNT] = len(self._episodes)
-        self._file.close()
-        with open(self.temp_path, "rb") as handle:
-            os.fsync(handle.fileno())
-        os.replace(self.temp_path, self.path)
+        try:
+            group = self._file.create_group(schema.EPISODES_GROUP)
+            for field in schema.EPISODE_FIELDS:
+                shape = (len(self._episodes), *field.shape(self.layout))
+                values = np.array([e[field.name] for e in self._episodes], dtype=field.dtype).reshape(shape)
+                group.create_dataset(field.name, data=values)
+            self._file.attrs[schema.ATTR_ROWS] = self._rows
+            self._file.attrs[schema.ATTR_EPISODE_COUNT] = len(self._episodes)
+            self._file.close()
+            with open(self.temp_path, "rb") as handle:
+                os.fsync(handle.fileno())
+            os.replace(self.temp_path, self.path)
+        except BaseException:
+            self.abort()
+            raise
 
     def abort(self) -> None:
-        if self._file.id.valid:
-            self._file.close()
+        """Drop the temporary file (the final name is never touched)."""
+        if self._file is not None and self._file.id.valid:
+            try:
+                self._file.close()
+            except Exception:  # a half-written file may not close cleanly; it is deleted either way
+                pass
         self.temp_path.unlink(missing_ok=True)
 
     def __enter__(self) -> "ShardWriter":
