@@ -135,10 +135,37 @@ class CollectConfig:
     policy: str = "scripted"
     """``scripted``, ``random`` or a policy checkpoint from ``crl finetune``."""
     backend: str = "process"
+    """``process`` (local worker processes) or ``ray`` (the same shard tasks on a Ray cluster)."""
     ray_address: str | None = None
+    """Ray cluster address; unset means ``RAY_ADDRESS`` from the environment, else a local Ray."""
     compression: str = "gzip"
+    """Depth compression: gzip (+shuffle), lzf, zstd (Blosc, needs hdf5plugin) or none; see docs/dataset.md."""
     seed: int = 0
+    """Base seed: episode k is seeded from (seed, k) alone."""
     overwrite: bool = False
+    """Delete a dataset already in ``out`` and start over (else a rerun resumes it)."""
+
+    def validate(self) -> None:
+        _positive("episodes", self.episodes, "at least 1 episode")
+        _positive("episodes_per_shard", self.episodes_per_shard, "at least 1 episode per shard")
+        _positive("workers", self.workers, "at least 1 worker")
+        if not self.variants:
+            raise UserError("variants is empty; give at least one, e.g. cube,sphere")
+        for name in self.variants:
+            check_choice("variant", name, VARIANT_SHAPES)
+        if len(set(self.variants)) != len(self.variants):
+            raise UserError(f"variants {','.join(self.variants)} repeat a name; give each once")
+        if self.variants[0] not in SCENE_SHAPES:
+            raise UserError(
+                f"first variant {self.variants[0]!r} is the one the UAVs fly with; "
+                f"choose one of: {', '.join(SCENE_SHAPES)}"
+            )
+        check_choice("backend", self.backend, ("process", "ray"))
+        from crl.data.schema import COMPRESSIONS
+
+        check_choice("compression", self.compression, COMPRESSIONS)
+        if self.seed < 0:
+            raise UserError(f"seed {self.seed} is not valid; need an integer >= 0")
 
 
 @dataclass
@@ -152,7 +179,9 @@ class PretrainConfig:
     objective: str = "crl"
     """``crl`` (rec + inv + decor), ``rae`` (rec only), ``inv`` or ``decor`` (table 8 ablations)."""
     variants: list[str] | None = None
-    stack: int = 4
+    """Variants to pair (default: all the dataset has); inv and crl need two or more."""
+    stack: int | None = None
+    """Frames per observation; None takes the dataset's ``sim.stack`` so finetune's spec matches."""
     feature_dim: int = 50
     max_epochs: int = 20
     max_steps: int = -1
@@ -178,6 +207,15 @@ class PretrainConfig:
     seed: int = 0
 
 
+ENCODER_MODES = ("frozen", "slow", "scratch", "online-crl")
+PRETRAINED_ENCODER_MODES = ("frozen", "slow")
+"""Encoder modes that need ``--encoder``; ``online-crl`` may start from one, ``scratch`` never does."""
+METHODS = ("crl", "rae", "autoaugment", "drac", "se")
+BASELINE_METHODS = ("rae", "autoaugment", "drac", "se")
+"""SAC+RAE and the table 7 techniques added to it: each trains its encoder from scratch."""
+ONLINE_OBJECTIVES = ("crl", "rae", "inv", "decor")
+
+
 @dataclass
 class FinetuneConfig:
     """``crl finetune``: online SAC for every UAV on top of a (pretrained) encoder. Table 4 defaults."""
@@ -185,31 +223,243 @@ class FinetuneConfig:
     section: ClassVar[str] = "finetune"
 
     sim: SimConfig = field(default_factory=SimConfig)
+    """The training scene: cube obstacles and clear weather by default, as the paper trains."""
     out: str = "runs/finetune"
     encoder: str | None = None
-    encoder_mode: str = "frozen"
-    method: str = "crl"
+    """``encoder.pt`` from ``crl pretrain``: needed by ``frozen`` and ``slow``, optional for ``online-crl``."""
+    encoder_mode: str | None = None
+    """``frozen`` (features in the replay), ``slow``, ``scratch`` (SAC+RAE) or ``online-crl`` (algorithm 1);
+    unset: ``scratch`` for the baseline methods, else ``frozen``."""
+    method: str | None = None
+    """``crl``, or a table 7 baseline: ``rae`` (SAC+RAE), ``autoaugment``, ``drac`` or ``se`` (SAC+RAE plus
+    augmented replay, the DrAC regulariser or squeeze-excitation blocks); unset: ``rae`` for scratch, else ``crl``."""
+    online_objective: str | None = None
+    """online-crl: the representation loss kept online, ``crl``, ``rae``, ``inv`` or ``decor``; unset: the
+    pretrained encoder's own objective (``crl`` without an encoder)."""
+    drac_coef: float = 0.1
+    """drac: weight of its critic and actor regularisers."""
+    se_reduction: int = 8
+    """se: channel reduction of each squeeze-excitation block (32 filters -> 4)."""
+    feature_dim: int = 50
+    """Feature size of a scratch encoder (a pretrained encoder brings its own)."""
     episodes: int = 150
     updates_per_episode: int = 400
+    """Table 4 "update times": SAC updates after each episode."""
     batch_size: int = 128
     replay_capacity: int = 20_000
     warmup_episodes: int = 5
+    """Episodes flown with uniform random actions before the policy acts (updates run from the first)."""
     gamma: float = 0.99
     lr: float = 1e-3
+    """Actor and critic learning rate; also the encoder's and decoder's in scratch and online-crl (SAC+AE)."""
     encoder_lr: float = 1e-4
+    """The ``slow`` mode's encoder learning rate."""
     alpha_lr: float = 1e-4
     init_temperature: float = 0.1
     tau_q: float = 0.01
     tau_encoder: float = 0.05
     critic_target_update_every: int = 2
     actor_update_every: int = 2
+    log_std_min: float = -10.0
+    log_std_max: float = 2.0
     hidden_dim: int = 1024
+    latent_weight: float = 1e-6
+    """RAE: weight of 0.5 ||h||^2 (SAC+AE)."""
+    decoder_weight_decay: float = 1e-7
+    beta: float = 0.1
+    """online-crl: weight of the CRL term, beta * (inv_weight * L_inv + decor_lambda * L_decor)."""
+    inv_weight: float = 1.0
+    decor_lambda: float = 1e-3
     intervention_variants: list[str] = field(default_factory=lambda: ["cube", "sphere"])
+    """online-crl: shapes every instant is rendered with; the flown shape's view is the observation itself."""
+    eval_every: int = 0
+    """Greedy evaluation every this many episodes (and before the first and after the last); 0: only after."""
+    eval_episodes: int = 10
+    """Episodes per evaluation (their own seeds, never trained on); 0 turns evaluation off."""
     checkpoint_every: int = 10
     save_replay: bool = False
+    """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
     device: str = "cpu"
+    """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
+    torch_threads: int = 1
+    """CPU threads for torch (0: torch's default). One is fastest here: the simulator and the small
+    networks alternate, and extra threads on a busy 2-core machine made an encoder pass ~10x slower."""
     resume: bool = False
+    """Continue the run in ``out`` from its last checkpoint."""
     seed: int = 0
+
+    def validate(self) -> None:
+        if self.encoder_mode is not None:
+            check_choice("encoder mode", self.encoder_mode, ENCODER_MODES)
+        if self.method is not None:
+            check_choice("method", self.method, METHODS)
+        mode, method = self.mode_name, self.method_name
+        if method in BASELINE_METHODS and mode != "scratch":
+            raise UserError(
+                f"method {method!r} is SAC+RAE-based and trains its encoder from scratch, but encoder mode is "
+                f"{mode!r}; drop --encoder-mode (or give scratch), or choose --method crl"
+            )
+        if method == "crl" and mode == "scratch":
+            raise UserError("encoder mode 'scratch' is the SAC+RAE baseline; give --method rae (or leave it out), "
+                            "or choose frozen, slow or online-crl for crl")
+        if self.online_objective is not None:
+            check_choice("online objective", self.online_objective, ONLINE_OBJECTIVES)
+        if mode in PRETRAINED_ENCODER_MODES and not self.encoder:
+            raise UserError(
+                f"encoder mode {mode!r} needs --encoder PATH (the encoder.pt from `crl pretrain`); "
+                "or choose --encoder-mode scratch or online-crl"
+            )
+        if mode == "scratch" and self.encoder:
+            raise UserError(
+                f"encoder mode 'scratch' starts from random weights but --encoder {self.encoder!r} was given; "
+                "drop --encoder or choose frozen, slow or online-crl"
+            )
+        for name in ("episodes", "updates_per_episode", "batch_size", "replay_capacity", "feature_dim",
+                     "hidden_dim", "checkpoint_every", "critic_target_update_every", "actor_update_every"):
+            _positive(name, getattr(self, name), "an integer >= 1")
+        for name in ("warmup_episodes", "eval_every", "eval_episodes", "seed", "torch_threads"):
+            _at_least(name, getattr(self, name), 0)
+        for name in ("lr", "encoder_lr", "alpha_lr", "init_temperature", "se_reduction"):
+            _positive(name, getattr(self, name), "a value > 0")
+        for name in ("gamma", "tau_q", "tau_encoder"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise UserError(f"{name} {getattr(self, name)} is outside [0, 1]")
+        if self.batch_size > self.replay_capacity:
+            raise UserError(f"batch size {self.batch_size} is larger than the replay capacity {self.replay_capacity}")
+        if not self.log_std_min < self.log_std_max:
+            raise UserError(f"log-std bounds [{self.log_std_min}, {self.log_std_max}] must satisfy min < max")
+        for name in self.intervention_variants:
+            check_choice("intervention variant", name, VARIANT_SHAPES)
+        if self.drac_coef < 0:
+            raise UserError(f"drac_coef {self.drac_coef} is not valid; need a weight >= 0")
+        objective = self.online_objective or (None if self.encoder else "crl")  # else: the encoder file's
+        if mode == "online-crl" and objective is not None:
+            self.check_variants(objective)
+        if not (self.device in ("cpu", "cuda", "auto") or self.device.startswith("cuda:")):
+            raise UserError(f"unknown device {self.device!r}; choose cpu, cuda, cuda:N or auto")
+
+    def check_variants(self, objective: str) -> None:
+        """The invariance term compares the flown shape with at least one other."""
+        if objective in ("crl", "inv") and not [v for v in self.intervention_variants if v != self.sim.shape]:
+            raise UserError(
+                f"online objective {objective!r} needs an intervention variant other than the flown shape "
+                f"{self.sim.shape!r}; e.g. --variants {self.sim.shape},sphere"
+            )
+
+    @property
+    def mode_name(self) -> str:
+        if self.encoder_mode is not None:
+            return self.encoder_mode
+        return "scratch" if self.method in BASELINE_METHODS else "frozen"
+
+    @property
+    def method_name(self) -> str:
+        return self.method or ("rae" if self.mode_name == "scratch" else "crl")
+
+
+@dataclass
+class EvaluateConfig:
+    """``crl evaluate``: policies x a scenario suite -> trial records, metrics, tables, plots."""
+
+    section: ClassVar[str] = "evaluate"
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    """The base world; each scenario of the suite overrides a few fields (shape, weather, counts)."""
+    policies: list[str] = field(default_factory=list)
+    """``scripted``, ``random`` or policy checkpoints, each optionally ``LABEL=PATH``. The first is the
+    reference the tables compare against; checkpoints sharing a label are that method's training seeds."""
+    suite: str = "shapes"
+    """shapes (table 5), weather (table 6), cuboids (tables 7-8), scale-uavs or scale-obstacles (figure 7)."""
+    episodes: int = 50
+    """Episodes per scenario and evaluation seed; every method meets the same ones."""
+    seeds: int = 3
+    """Evaluation seeds: each is its own set of ``episodes`` episodes (spread over seeds)."""
+    seed: int = 0
+    """Base seed: episode k of evaluation seed j is seeded from (seed, j, k) alone."""
+    out: str = "runs/eval"
+    video: str | None = None
+    """Also write an MP4 of the first policy's first episode in the first scenario."""
+    uav_counts: list[int] = field(default_factory=lambda: [2, 4, 6, 8, 10, 12, 14])
+    obstacle_counts: list[int] = field(default_factory=lambda: [2, 4, 6, 8])
+    workers: int = 1
+    """Processes running (scenario, seed) tasks side by side."""
+    confidence: float = 0.95
+    bootstrap_resamples: int = 2000
+    learning_curves: list[str] = field(default_factory=list)
+    """Finetune run folders (or their CSV logs) to plot as learning curves."""
+    plots: bool = True
+
+    def validate(self) -> None:
+        from crl.evaluate.suites import SUITES
+
+        check_choice("suite", self.suite, SUITES)
+        if not self.policies:
+            raise UserError("no policy given; pass --policy scripted, random or a policy checkpoint")
+        _positive("episodes", self.episodes, "at least 1 episode")
+        _positive("seeds", self.seeds, "at least 1 evaluation seed")
+        _positive("workers", self.workers, "at least 1 worker")
+        _positive("bootstrap_resamples", self.bootstrap_resamples, "at least 1 resample")
+        if not 0 < self.confidence < 1:
+            raise UserError(f"confidence {self.confidence} is not valid; need a level in (0, 1) such as 0.95")
+        for name, counts, least in (("uav_counts", self.uav_counts, 1), ("obstacle_counts", self.obstacle_counts, 0)):
+            try:
+                ok = bool(counts) and all(int(c) >= least for c in counts)
+            except ValueError:
+                ok = False
+            if not ok:
+                raise UserError(f"{name} {counts} is not valid; need a list of counts >= {least} such as 2,4,6,8")
+
+
+@dataclass
+class ReproduceConfig:
+    """``crl reproduce``: collect, pretrain four objectives, finetune each, evaluate every suite, report."""
+
+    section: ClassVar[str] = "reproduce"
+
+    preset: str = "paper"
+    """Scale of every stage's config (the stages' own preset sections), reduced further by the dicts below."""
+    out: str = "runs/repro"
+    objectives: list[str] = field(default_factory=lambda: ["rae", "crl", "inv", "decor"])
+    """Pretrain objectives, one policy each; the first is the baseline every table compares against."""
+    baselines: list[str] = field(default_factory=lambda: ["autoaugment", "drac", "se"])
+    """Table 7's techniques on SAC+RAE, finetuned from scratch (image replay) and flown in the cuboids suite."""
+    seeds: int = 3
+    """Training seeds: pretrain and finetune once per seed (the paper's scale uses 3)."""
+    encoder_mode: str = "online-crl"
+    """Finetune encoder mode: the paper's online CRL (each objective's terms kept online), or ``frozen``."""
+    suites: list[str] = field(default_factory=lambda: ["shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles"])
+    eval_episodes: int = 50
+    eval_seeds: int = 1
+    """Evaluation seeds per trained policy (episode sets); seed-to-seed spread comes from the training seeds."""
+    workers: int = 1
+    """Collection and evaluation processes."""
+    collect: dict[str, Any] = field(default_factory=dict)
+    """Overrides on the preset's CollectConfig (e.g. fewer episodes)."""
+    pretrain: dict[str, Any] = field(default_factory=dict)
+    finetune: dict[str, Any] = field(default_factory=dict)
+    evaluate: dict[str, Any] = field(default_factory=dict)
+    dry_run: bool = False
+    """Print the plan and its estimated time; run nothing."""
+
+    def validate(self) -> None:
+        from crl.evaluate.suites import SUITES
+
+        check_choice("preset", self.preset, PRESETS)
+        if not self.objectives:
+            raise UserError("objectives is empty; give e.g. rae,crl,inv,decor")
+        for name in self.objectives:
+            check_choice("objective", name, ("crl", "rae", "inv", "decor"))
+        if len(set(self.objectives)) != len(self.objectives):
+            raise UserError(f"objectives {','.join(self.objectives)} repeat a name; give each once")
+        for name in self.baselines:
+            check_choice("baseline", name, ("autoaugment", "drac", "se"))
+        for name in self.suites:
+            check_choice("suite", name, SUITES)
+        check_choice("encoder mode", self.encoder_mode, ("frozen", "slow", "online-crl"))
+        _positive("seeds", self.seeds, "at least 1 training seed")
+        _positive("eval_episodes", self.eval_episodes, "at least 1 episode")
+        _positive("eval_seeds", self.eval_seeds, "at least 1 evaluation seed")
+        _positive("workers", self.workers, "at least 1 worker")
 
 
 # Presets: the same scale for every command. ``paper`` is the defaults.
@@ -219,13 +469,21 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "collect": {"episodes": 2, "episodes_per_shard": 1},
         "pretrain": {"max_epochs": 1, "max_steps": 4, "batch_size": 8, "num_workers": 0},
         "finetune": {"episodes": 2, "updates_per_episode": 2, "batch_size": 8, "warmup_episodes": 1,
-                     "hidden_dim": 32, "checkpoint_every": 1, "replay_capacity": 1000},
+                     "hidden_dim": 32, "checkpoint_every": 1, "replay_capacity": 1000, "eval_episodes": 1},
+        "evaluate": {"episodes": 2, "seeds": 1, "uav_counts": [2, 4], "obstacle_counts": [1, 2],
+                     "bootstrap_resamples": 200},
+        "reproduce": {"preset": "smoke", "seeds": 1, "encoder_mode": "frozen", "eval_episodes": 1, "eval_seeds": 1},
     },
     "cpu": {
         "sim": {"image_size": 84},
         "collect": {"episodes": 60, "episodes_per_shard": 10},
         "pretrain": {"max_epochs": 8, "batch_size": 128},
-        "finetune": {"episodes": 150},
+        "finetune": {"episodes": 150, "hidden_dim": 256, "eval_every": 50, "eval_episodes": 6},
+        "evaluate": {"episodes": 20, "seeds": 2},
+        # Sized to finish on 2 cores in under 2.5 h: one training seed, frozen encoders, short pretraining, and
+        # no table 7 baselines (SAC on images from scratch is ~2.4 s per update on a CPU core).
+        "reproduce": {"preset": "cpu", "seeds": 1, "encoder_mode": "frozen", "baselines": [], "eval_episodes": 20,
+                      "eval_seeds": 1, "workers": 2, "pretrain": {"max_steps": 400, "batch_size": 64}},
     },
     "paper": {},
 }
