@@ -151,6 +151,16 @@ def stage_config(cls, cfg: ReproduceConfig, overrides: dict[str, Any], **setting
     return config
 
 
+def finetune_stage(cfg: ReproduceConfig, label: str, seed: int, what: str, **settings) -> Stage:
+    name = f"{label}-seed{seed}"
+    finetune = stage_config(FinetuneConfig, cfg, cfg.finetune, out=str(Path(cfg.out) / "finetune" / name), seed=seed,
+                            **settings)
+    return Stage(f"finetune-{name}", "finetune", finetune,
+                 f"{what}, {finetune.episodes} episodes x {finetune.updates_per_episode} updates, "
+                 f"hidden {finetune.hidden_dim}", estimate_finetune(finetune),
+                 f"crl finetune --config {_config_file(cfg, f'finetune-{name}')}")
+
+
 def _config_file(cfg: ReproduceConfig, stage_id: str) -> str:
     return str(Path(cfg.out) / CONFIGS_DIR / f"{stage_id}.yaml")
 
@@ -165,7 +175,6 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                         f"{collect.episodes} episodes x {collect.sim.num_uavs} UAVs, {collect.sim.image_size} px, "
                         f"variants {','.join(collect.variants)}",
                         estimate_collect(collect), f"crl collect --config {_config_file(cfg, 'collect')}"))
-    policies: dict[str, list[str]] = {}
     for seed in range(cfg.seeds):
         for objective in cfg.objectives:
             name = f"{objective}-seed{seed}"
@@ -179,26 +188,17 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
             # Online, each objective keeps its own loss while SAC trains (rae: reconstruction only). The
             # finetune method is "crl" for all four: a pretrained encoder; its objective is the label.
             online = {"online_objective": objective} if cfg.encoder_mode == "online-crl" else {}
-            finetune = stage_config(
-                FinetuneConfig, cfg, cfg.finetune, out=str(out / "finetune" / name),
-                encoder=str(Path(pretrain.out) / "encoder.pt"), encoder_mode=cfg.encoder_mode, method="crl",
-                seed=seed, **online)
-            stages.append(Stage(f"finetune-{name}", "finetune", finetune,
-                                f"{objective}, {cfg.encoder_mode} encoder, {finetune.episodes} episodes x "
-                                f"{finetune.updates_per_episode} updates, hidden {finetune.hidden_dim}",
-                                estimate_finetune(finetune),
-                                f"crl finetune --config {_config_file(cfg, f'finetune-{name}')}"))
-            policies.setdefault(objective, []).append(f"{objective}={Path(finetune.out) / 'policy.pt'}")
+            stages.append(finetune_stage(cfg, objective, seed, f"{objective}, {cfg.encoder_mode} encoder",
+                                         encoder=str(Path(pretrain.out) / "encoder.pt"),
+                                         encoder_mode=cfg.encoder_mode, method="crl", **online))
         for baseline in cfg.baselines:
-            name = f"{baseline}-seed{seed}"
-            finetune = stage_config(FinetuneConfig, cfg, cfg.finetune, out=str(out / "finetune" / name),
-                                    method=baseline, encoder_mode="scratch", seed=seed)
-            stages.append(Stage(f"finetune-{name}", "finetune", finetune,
-                                f"{baseline} (SAC+RAE from scratch), {finetune.episodes} episodes x "
-                                f"{finetune.updates_per_episode} updates, hidden {finetune.hidden_dim}",
-                                estimate_finetune(finetune),
-                                f"crl finetune --config {_config_file(cfg, f'finetune-{name}')}"))
-            policies.setdefault(baseline, []).append(f"{baseline}={Path(finetune.out) / 'policy.pt'}")
+            stages.append(finetune_stage(cfg, baseline, seed, f"{baseline} (SAC+RAE from scratch)",
+                                         method=baseline, encoder_mode="scratch"))
+    policies: dict[str, list[str]] = {}
+    for stage in stages:
+        if stage.kind == "finetune":
+            label = stage.id.removeprefix("finetune-").rpartition("-seed")[0]
+            policies.setdefault(label, []).append(f"{label}={Path(stage.config.out) / 'policy.pt'}")
     main = [o for o in cfg.objectives if o in MAIN_METHODS] or list(cfg.objectives)
     for suite in cfg.suites:
         methods = list(cfg.objectives) + list(cfg.baselines) if suite in ABLATION_SUITES else main
@@ -375,13 +375,16 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print) -> R
         echo(f"[{i}/{len(stages)}] {stage.id}: done in {_duration(seconds)}")
     from crl.evaluate.study import write_report
 
-    result.report = write_report(cfg, stages, result, reductions(cfg, stages), command_line())
+    result.report = write_report(cfg, stages, result, reductions(cfg, stages), command_lines(cfg))
     return result
 
 
-def command_line() -> str:
-    return "crl " + " ".join(shlex.quote(a) for a in sys.argv[1:]) if Path(sys.argv[0]).name in ("crl", "__main__.py") \
-        else "crl reproduce"
+def command_lines(cfg: ReproduceConfig) -> str:
+    """The command as typed (when it came from the CLI) and its exact equivalent from the saved config."""
+    exact = f"crl reproduce --preset {cfg.preset} --config {shlex.quote(str(Path(cfg.out) / 'reproduce.yaml'))}"
+    if Path(sys.argv[0]).name in ("crl", "__main__.py") and "reproduce" in sys.argv[1:2]:
+        return "crl " + " ".join(shlex.quote(a) for a in sys.argv[1:]) + "\n" + exact
+    return exact
 
 
 def git_commit() -> str | None:

@@ -116,8 +116,10 @@ def plot_scalability(docs: list[dict], path: Path) -> Path:
             high = 100 * np.array([s["ci_high"] for s in stats], dtype=float)
             line, = ax.plot(counts, mean, "o-", label=method_name(label))
             ax.fill_between(counts, low, high, color=line.get_color(), alpha=0.15)
-        ax.set_xlabel(f"Number of {FIRST_COLUMN[doc['suite']].lower()}")
+        ax.set_xlabel({"scale-uavs": "Number of UAVs", "scale-obstacles": "Number of obstacles"}.get(
+            doc["suite"], FIRST_COLUMN[doc["suite"]]))
         ax.set_ylabel("Success rate (%)")
+        ax.set_ylim(-2, 102)
         ax.set_xticks(counts)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
