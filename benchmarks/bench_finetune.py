@@ -10,7 +10,8 @@
     python benchmarks/bench_finetune.py [--preset cpu] [--hidden-dim N] [--steps 40] [--updates 30]
 
 The load average is printed: on a shared 2-core machine the numbers are only as good as the
-cores are free. ``--threads`` sets torch's CPU threads (default: torch's own choice).
+cores are free. ``--threads`` sets torch's CPU threads (default: the preset's ``torch_threads``, as
+``crl finetune`` does).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from crl.sim import MultiUAVEnv
 def bare_uav_steps_per_second(cfg: FinetuneConfig, episodes: int) -> float:
     env = MultiUAVEnv(cfg.sim)
     rng = np.random.default_rng(0)
+    env.reset(seed=episode_seed(cfg.seed, episodes))  # untimed: builds the scene
     steps, seconds = 0, 0.0
     for k in range(episodes):
         env.reset(seed=episode_seed(cfg.seed, k))
@@ -50,6 +52,7 @@ def bare_uav_steps_per_second(cfg: FinetuneConfig, episodes: int) -> float:
 def measure_mode(cfg: FinetuneConfig, episodes: int, updates: int, device: str | None) -> dict[str, float]:
     runner = Finetuner(cfg)
     try:
+        runner.rollout.run(episode_seed(cfg.seed, episodes))  # untimed: builds the scenes, warms torch up
         steps, seconds = 0, 0.0
         for k in range(episodes):
             start = time.perf_counter()
@@ -98,8 +101,6 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=30)
     parser.add_argument("--threads", type=int, default=None)
     args = parser.parse_args()
-    if args.threads:
-        torch.set_num_threads(args.threads)
     device = "cuda" if torch.cuda.is_available() else None
 
     with tempfile.TemporaryDirectory() as folder:
@@ -109,6 +110,9 @@ def main() -> None:
                                                     "sim.num_uavs": args.uavs})
         if args.hidden_dim:
             base = dataclasses.replace(base, hidden_dim=args.hidden_dim)
+        threads = base.torch_threads if args.threads is None else args.threads
+        if threads:
+            torch.set_num_threads(threads)
         print(f"preset {args.preset}: {args.uavs} UAVs, 84x84, stack {base.sim.stack}, hidden {base.hidden_dim}, "
               f"batch {base.batch_size}, episodes of <= {args.steps} steps; torch threads {torch.get_num_threads()}, "
               f"load average {os.getloadavg()[0]:.2f}" + (f"; GPU {torch.cuda.get_device_name()}" if device else ""))
