@@ -5,9 +5,12 @@
     actions over the same scenes and steps: prints rollout / bare;
 (b) SAC updates/s of batch ``--batch-size`` on a replay filled by (a), against the ``frozen`` mode
     (updates on stored latents): prints mode / frozen. On a machine with CUDA the updates are
-    measured there too, with the CPU/GPU ratio.
+    measured there too, with the CPU/GPU ratio;
+(c) the table 7 methods' updates/s (autoaugment, drac, se) against plain SAC+RAE (``rae``) on one
+    shared replay: prints method / rae, the cost of each technique.
 
     python benchmarks/bench_finetune.py [--preset cpu] [--hidden-dim N] [--steps 40] [--updates 30]
+                                        [--modes frozen,slow,...] [--methods rae,autoaugment,drac,se]
 
 The load average is printed: on a shared 2-core machine the numbers are only as good as the
 cores are free. ``--threads`` sets torch's CPU threads (default: the preset's ``torch_threads``, as
@@ -62,13 +65,20 @@ def measure_mode(cfg: FinetuneConfig, episodes: int, updates: int, device: str |
         result = {"uav_steps_per_s": steps / seconds, "replay": len(runner.buffer)}
         result["updates_per_s"] = _updates_per_second(runner, cfg, updates)
         if device is not None:
-            gpu_cfg = dataclasses.replace(cfg, device=device)
-            gpu = Finetuner(gpu_cfg)
-            gpu.buffer.arrays = runner.buffer.arrays
-            gpu.buffer.size, gpu.buffer.position = runner.buffer.size, runner.buffer.position
-            result["gpu_updates_per_s"] = _updates_per_second(gpu, gpu_cfg, updates)
-            gpu.close()
+            result["gpu_updates_per_s"] = updates_on_shared_replay(dataclasses.replace(cfg, device=device), runner,
+                                                                   updates)
         return result
+    finally:
+        runner.close()
+
+
+def updates_on_shared_replay(cfg: FinetuneConfig, filled: Finetuner, updates: int) -> float:
+    """Updates/s of ``cfg``'s agent sampling the replay that ``filled`` collected."""
+    runner = Finetuner(cfg)
+    try:
+        runner.buffer.arrays = filled.buffer.arrays
+        runner.buffer.size, runner.buffer.position = filled.buffer.size, filled.buffer.position
+        return _updates_per_second(runner, cfg, updates)
     finally:
         runner.close()
 
@@ -92,7 +102,8 @@ def _updates_per_second(runner: Finetuner, cfg: FinetuneConfig, updates: int) ->
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--preset", default="cpu")
-    parser.add_argument("--modes", default=",".join(ENCODER_MODES))
+    parser.add_argument("--modes", default=",".join(ENCODER_MODES), help="empty: skip (a) and (b)")
+    parser.add_argument("--methods", default="rae,autoaugment,drac,se", help="empty: skip (c); rae is the baseline")
     parser.add_argument("--hidden-dim", type=int, default=None, help="default: the preset's")
     parser.add_argument("--batch-size", type=int, default=128)
     parser.add_argument("--uavs", type=int, default=8)
@@ -119,7 +130,7 @@ def main() -> None:
         bare = bare_uav_steps_per_second(base, args.episodes)
         print(f"bare simulator, random actions: {bare:8.1f} UAV-steps/s")
         results = {}
-        for mode in args.modes.split(","):
+        for mode in filter(None, args.modes.split(",")):
             cfg = dataclasses.replace(base, encoder_mode=mode,
                                       encoder=None if mode == "scratch" else str(encoder_path))
             results[mode] = r = measure_mode(cfg, args.episodes, args.updates, device)
@@ -130,6 +141,18 @@ def main() -> None:
             if "gpu_updates_per_s" in r:
                 line += f"  GPU {r['gpu_updates_per_s']:7.2f}/s ({r['gpu_updates_per_s'] / r['updates_per_s']:5.1f} x CPU)"
             print(line, flush=True)
+        methods = [m for m in args.methods.split(",") if m]
+        if methods:
+            plain = dataclasses.replace(base, method="rae", encoder_mode="scratch", encoder=None)
+            filled = Finetuner(plain)
+            filled.rollout.run(episode_seed(plain.seed, 0))
+            rates = {}
+            for method in dict.fromkeys(["rae"] + methods):
+                rates[method] = updates_on_shared_replay(dataclasses.replace(plain, method=method), filled,
+                                                         args.updates)
+                print(f"{method:>11}: updates {rates[method]:7.2f}/s ({rates[method] / rates['rae']:5.3f} x rae)",
+                      flush=True)
+            filled.close()
         print(f"load average at the end {os.getloadavg()[0]:.2f}")
 
 
