@@ -283,6 +283,13 @@ class EncoderFile:
     metadata: dict[str, Any]
 
 
+def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:
+    """torch.save under a temporary name, then rename: a crash never leaves half a file at ``path``."""
+    temporary = path.with_name(path.name + ".tmp")
+    torch.save(payload, temporary)
+    temporary.replace(path)
+
+
 def save_encoder(
     path: str | Path, encoder: Encoder, decoder: Decoder | None = None, metadata: dict[str, Any] | None = None,
 ) -> Path:
@@ -297,9 +304,7 @@ def save_encoder(
         "decoder": None if decoder is None else {k: v.detach().cpu() for k, v in decoder.state_dict().items()},
         "metadata": metadata or {},
     }
-    temporary = path.with_name(path.name + ".tmp")
-    torch.save(payload, temporary)
-    temporary.replace(path)
+    atomic_torch_save(payload, path)
     return path
 
 

@@ -17,7 +17,7 @@ import torch
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.errors import UserError
 from crl.finetune.se import make_encoder
-from crl.nets import Actor, Encoder, EncoderSpec, check_spec
+from crl.nets import Actor, Encoder, EncoderSpec, atomic_torch_save, check_spec
 
 POLICY_FORMAT = "crl-policy"
 POLICY_FORMAT_VERSION = 1
@@ -42,9 +42,7 @@ def save_policy(path: str | Path, agent, cfg: FinetuneConfig, metadata: dict[str
         "actor": {k: v.detach().cpu() for k, v in agent.actor.state_dict().items()},
         "metadata": metadata or {},
     }
-    temporary = path.with_name(path.name + ".tmp")
-    torch.save(payload, temporary)
-    temporary.replace(path)
+    atomic_torch_save(payload, path)
     return path
 
 
