@@ -55,9 +55,9 @@ def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path):
     assert result.returncode == 0, result.stderr
     assert "estimated time left" in result.stdout and "reduced against the paper's scale" in result.stdout
     assert "reproduce.seeds: paper 3 -> 1" in result.stdout
-    assert "reproduce.baselines: paper ['autoaugment', 'drac', 'se'] -> []" in result.stdout
+    assert "reproduce.baseline_finetune: paper {} -> {'episodes': 20" in result.stdout
     for stage in STAGES:
-        assert (stage in result.stdout) == ("autoaugment" not in stage and "drac" not in stage and "-se-" not in stage)
+        assert stage in result.stdout
     assert not (tmp_path / "never").exists()
 
 
@@ -65,7 +65,11 @@ def test_cpu_preset_is_sized_under_two_and_a_half_hours():
     # The time model (measured unit costs) must keep the cpu study inside one working session.
     stages = plan(build(ReproduceConfig, "cpu", out="unused"))
     assert sum(s.estimate_s for s in stages) < 2.5 * 3600
-    assert all(s.config.mode_name == "frozen" for s in stages if s.kind == "finetune")
+    finetunes = {s.id: s.config for s in stages if s.kind == "finetune"}
+    for baseline in ("autoaugment", "drac", "se"):  # table 7's rows: from scratch, on a reduced budget
+        config = finetunes.pop(f"finetune-{baseline}-seed0")
+        assert config.mode_name == "scratch" and config.episodes == 20 and config.updates_per_episode == 25
+    assert all(config.mode_name == "frozen" for config in finetunes.values())
 
 
 def test_smoke_reproduce_writes_every_table_and_figure(smoke_run):

@@ -437,6 +437,8 @@ class ReproduceConfig:
     """Overrides on the preset's CollectConfig (e.g. fewer episodes)."""
     pretrain: dict[str, Any] = field(default_factory=dict)
     finetune: dict[str, Any] = field(default_factory=dict)
+    baseline_finetune: dict[str, Any] = field(default_factory=dict)
+    """Overrides for the table 7 baselines' finetune, on top of ``finetune`` (they learn from images: slow on CPUs)."""
     evaluate: dict[str, Any] = field(default_factory=dict)
     dry_run: bool = False
     """Print the plan and its estimated time; run nothing."""
@@ -481,9 +483,12 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "finetune": {"episodes": 150, "hidden_dim": 256, "eval_every": 50, "eval_episodes": 6},
         "evaluate": {"episodes": 20, "seeds": 2},
         # Sized to finish on 2 cores in under 2.5 h: one training seed, frozen encoders, short pretraining, and
-        # no table 7 baselines (SAC on images from scratch is ~2.4 s per update on a CPU core).
-        "reproduce": {"preset": "cpu", "seeds": 1, "encoder_mode": "frozen", "baselines": [], "eval_episodes": 20,
-                      "eval_seeds": 1, "workers": 2, "pretrain": {"max_steps": 400, "batch_size": 64}},
+        # table 7 baselines cut to 20 episodes x 25 updates of batch 32 (SAC on images from scratch costs
+        # ~2.4 s per batch-128 update on a CPU core), so their rows show barely trained policies.
+        "reproduce": {"preset": "cpu", "seeds": 1, "encoder_mode": "frozen", "eval_episodes": 20,
+                      "eval_seeds": 1, "workers": 2, "pretrain": {"max_steps": 400, "batch_size": 64},
+                      "baseline_finetune": {"episodes": 20, "updates_per_episode": 25, "batch_size": 32,
+                                            "warmup_episodes": 2}},
     },
     "paper": {},
 }

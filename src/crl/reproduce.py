@@ -151,10 +151,11 @@ def stage_config(cls, cfg: ReproduceConfig, overrides: dict[str, Any], **setting
     return config
 
 
-def finetune_stage(cfg: ReproduceConfig, label: str, seed: int, what: str, **settings) -> Stage:
+def finetune_stage(cfg: ReproduceConfig, label: str, seed: int, what: str,
+                   overrides: dict[str, Any] | None = None, **settings) -> Stage:
     name = f"{label}-seed{seed}"
-    finetune = stage_config(FinetuneConfig, cfg, cfg.finetune, out=str(Path(cfg.out) / "finetune" / name), seed=seed,
-                            **settings)
+    finetune = stage_config(FinetuneConfig, cfg, {**cfg.finetune, **(overrides or {})},
+                            out=str(Path(cfg.out) / "finetune" / name), seed=seed, **settings)
     return Stage(f"finetune-{name}", "finetune", finetune,
                  f"{what}, {finetune.episodes} episodes x {finetune.updates_per_episode} updates, "
                  f"hidden {finetune.hidden_dim}", estimate_finetune(finetune),
@@ -193,7 +194,7 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                                          encoder_mode=cfg.encoder_mode, method="crl", **online))
         for baseline in cfg.baselines:
             stages.append(finetune_stage(cfg, baseline, seed, f"{baseline} (SAC+RAE from scratch)",
-                                         method=baseline, encoder_mode="scratch"))
+                                         overrides=cfg.baseline_finetune, method=baseline, encoder_mode="scratch"))
     policies: dict[str, list[str]] = {}
     for stage in stages:
         if stage.kind == "finetune":
@@ -216,7 +217,7 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
     return stages
 
 
-REPRODUCE_SCALE = ("seeds", "encoder_mode", "baselines", "eval_episodes", "eval_seeds")
+REPRODUCE_SCALE = ("seeds", "encoder_mode", "baselines", "baseline_finetune", "eval_episodes", "eval_seeds")
 NOT_SCALE = ("out", "data", "encoder", "workers", "num_workers", "policies")
 """Settings that are paths or machine choices, not the study's scale."""
 LISTED_ABOVE = {("evaluate", "episodes"), ("evaluate", "seeds"), ("finetune", "encoder_mode"),
