@@ -19,7 +19,8 @@ import time
 import torch
 
 from crl.config import PretrainConfig
-from crl.pretrain.datamodule import PairedDataModule, input_spec
+from crl.nets import EncoderSpec
+from crl.pretrain.datamodule import PairedDataModule
 from crl.pretrain.module import PretrainModule
 
 
@@ -70,7 +71,7 @@ def main() -> None:
     torch.manual_seed(0)
 
     base = PairedDataModule(args.data, None, batch_size=args.batch_size, num_workers=0)
-    spec = input_spec(base.train_set)
+    spec = EncoderSpec.for_dataset(base.train_set)
     module = PretrainModule.from_config(PretrainConfig(), spec)
     print(f"data {args.data}: {len(base.train_set)} training rows, {base.train_set.variants}, {spec.describe()}")
     print(f"batch {args.batch_size} pairs, {args.steps} timed steps, torch threads {torch.get_num_threads()}")

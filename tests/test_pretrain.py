@@ -42,6 +42,7 @@ def test_smoke_run_per_objective_through_cli(objective, smoke_dataset, tmp_path)
     assert any((out / "tensorboard" / "version_0").glob("events.out.tfevents.*"))
     probe = json.loads((out / "probe.json").read_text())
     assert probe["objective"] == objective and probe["shape_chance"] == 0.5
+    assert probe["split"] == "val" and probe["probes_fit_on"] == "train split"
     assert 0.0 <= probe["invariance_ratio"] and 0.0 <= probe["shape_probe_accuracy"] <= 1.0
     assert (out / "probe_correlation.png").stat().st_size > 0
     assert (out / "probe_reconstruction.png").stat().st_size > 0
@@ -85,6 +86,7 @@ def test_probe_command_writes_json_and_pictures(smoke_encoder, smoke_dataset, tm
     assert result.exit_code == 0, result.output
     probe = json.loads((tmp_path / "probe.json").read_text())
     assert probe["split"] == "all" and probe["variants"] == ["cube", "sphere"]
+    assert probe["probes_fit_on"] == "half of the all split"
     assert probe["samples"] == len(PairedDepthDataset(smoke_dataset, split="all"))
     assert (tmp_path / "probe_correlation.png").is_file() and (tmp_path / "probe_reconstruction.png").is_file()
 
@@ -100,6 +102,17 @@ def test_datamodule_batches_and_episode_split(smoke_dataset):
     assert train_episodes and train_episodes.isdisjoint(data.val_set.episodes.tolist())
     with pytest.raises(UserError, match="batch size 1000 is larger"):
         PairedDataModule(str(smoke_dataset), None, batch_size=1000, num_workers=0)
+
+
+def test_datamodule_reads_a_packed_file_like_the_folder(smoke_dataset, tmp_path):
+    from crl.data import pack
+    from crl.pretrain.datamodule import PairedDataModule
+
+    packed = pack(smoke_dataset, tmp_path / "smoke.h5")
+    from_folder = PairedDataModule(str(smoke_dataset), None, batch_size=4, num_workers=0)
+    from_file = PairedDataModule(str(packed), None, batch_size=4, num_workers=0)
+    assert len(from_file.train_set) == len(from_folder.train_set)
+    assert torch.equal(from_file.val_set[3]["depth"], from_folder.val_set[3]["depth"])
 
 
 def test_invariance_objective_needs_two_variants(smoke_dataset, tmp_path):

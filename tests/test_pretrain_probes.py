@@ -75,3 +75,24 @@ def test_nearest_visible_bearing_by_hand():
     bearing = nearest_visible_bearing(pose, np.array([[far_ahead, ahead_left, behind]]), fov_deg=90)
     assert bearing[0] == pytest.approx(math.atan2(1, 3))
     assert np.isnan(nearest_visible_bearing(pose, np.array([[behind]]), fov_deg=90)[0])
+
+
+def test_linear_probes_on_invariant_features_that_carry_d_min():
+    import torch
+
+    from crl.pretrain.probes import Embeddings, linear_probes
+
+    def embeddings(seed, n=300):
+        rng = np.random.default_rng(seed)
+        d_min = rng.uniform(0.5, 5.0, size=n)
+        bearing = np.where(rng.random(n) < 0.8, rng.uniform(-0.7, 0.7, size=n), np.nan)
+        view = np.stack([d_min, np.nan_to_num(bearing), rng.normal(size=n)], axis=1)
+        features = np.stack([view, view], axis=1)  # both variants identical: shape is undecodable
+        index = np.arange(n)
+        return Embeddings(features, np.stack([d_min, d_min], 1), index, index, index, torch.zeros(1), bearing)
+
+    result = linear_probes(embeddings(0), embeddings(1))
+    assert result["d_min_r2"] == pytest.approx(1.0, abs=1e-3)
+    assert result["bearing_r2"] == pytest.approx(1.0, abs=1e-3)
+    assert result["shape_probe_accuracy"] == pytest.approx(0.5, abs=0.05)
+    assert result["bearing_samples"] == int(np.isfinite(embeddings(1).bearing).sum())

@@ -204,7 +204,27 @@ class PretrainConfig:
     strategy: str = "auto"
     precision: str = "32-true"
     resume: str | None = None
+    """A Lightning ``.ckpt`` to continue, or ``last`` for ``out``'s newest."""
     seed: int = 0
+
+    OBJECTIVES: ClassVar[tuple[str, ...]] = ("crl", "rae", "inv", "decor")
+
+    def validate(self) -> None:
+        check_choice("objective", self.objective, self.OBJECTIVES)
+        if self.batch_size is None or self.batch_size < 2:
+            raise UserError(f"batch size {self.batch_size} is not valid; the CRL terms need batches of >= 2 pairs")
+        _positive("lr", self.lr, "a learning rate > 0")
+        _positive("feature_dim", self.feature_dim, "a feature count >= 1")
+        if self.stack is not None:
+            _positive("stack", self.stack, "a frame count >= 1 (or leave it unset for the dataset's)")
+        if self.max_epochs < 1 and self.max_steps < 1:
+            raise UserError(f"max_epochs {self.max_epochs} and max_steps {self.max_steps}: give one >= 1")
+        _at_least("num_workers", self.num_workers, 0)
+        _positive("num_nodes", self.num_nodes, "a node count >= 1")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise UserError(f"val_fraction {self.val_fraction} is outside [0, 1)")
+        for name in ("rec_weight", "latent_weight", "beta", "inv_weight", "decor_lambda", "decoder_weight_decay"):
+            _at_least(name, getattr(self, name), 0.0)
 
 
 ENCODER_MODES = ("frozen", "slow", "scratch", "online-crl")

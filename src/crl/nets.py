@@ -59,6 +59,12 @@ class EncoderSpec:
         )
 
     @classmethod
+    def for_dataset(cls, dataset, **architecture) -> "EncoderSpec":
+        """The spec for a ``PairedDepthDataset``'s stacks (its sim config's depth range and mode)."""
+        spec = cls.from_sim(dataset.sim_config, **architecture)
+        return dataclasses.replace(spec, image_size=int(dataset.image_size), stack=int(dataset.stack))
+
+    @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "EncoderSpec":
         known = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})

@@ -2,21 +2,12 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import lightning.pytorch as pl
 import torch
 from torch.utils.data import DataLoader
 
 from crl.data import PairedDepthDataset, open_dataset
 from crl.errors import UserError
-from crl.nets import EncoderSpec
-
-
-def input_spec(dataset: PairedDepthDataset, **architecture) -> EncoderSpec:
-    """The encoder spec for ``dataset``'s observations (its sim config's depth range and mode)."""
-    spec = EncoderSpec.from_sim(dataset.sim_config, **architecture)
-    return dataclasses.replace(spec, image_size=dataset.image_size, stack=dataset.stack)
 
 
 class PairedDataModule(pl.LightningDataModule):

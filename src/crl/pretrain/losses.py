@@ -15,7 +15,9 @@ from itertools import combinations
 import torch
 from torch.nn import functional as F
 
-OBJECTIVES = ("crl", "rae", "inv", "decor")
+from crl.config import PretrainConfig
+
+OBJECTIVES = PretrainConfig.OBJECTIVES
 """crl = rec + inv + decor; rae = rec only (SAC+RAE); inv and decor are the table 8 ablations."""
 
 EPSILON = 1e-5  # keeps a constant dimension from dividing by zero

@@ -9,7 +9,8 @@
   episodes' obstacle centres);
 - pictures: the feature correlation heatmap and a grid of inputs beside reconstructions.
 
-Probes fit on half of the chosen split's episodes and score on the other half.
+The linear probes fit on the training split and score on the validation split (the episodes the
+encoder never saw); probing any other split fits on half of its episodes and scores on the rest.
 """
 
 from __future__ import annotations
@@ -24,8 +25,7 @@ import torch
 
 from crl.data import PairedDepthDataset
 from crl.errors import UserError
-from crl.nets import Decoder, Encoder, check_spec, read_encoder_file
-from crl.pretrain.datamodule import input_spec
+from crl.nets import Decoder, Encoder, EncoderSpec, check_spec, read_encoder_file
 
 PROBE_FILE = "probe.json"
 CORRELATION_PNG = "probe_correlation.png"
@@ -145,6 +145,19 @@ class Embeddings:
     agent: np.ndarray
     step: np.ndarray
     examples: torch.Tensor  # [k, V, stack, H, W] metres, for the reconstruction grid
+    bearing: np.ndarray | None = None
+    """[N] rad of the nearest obstacle in view (NaN where none is), None if the data can't tell."""
+
+    def subset(self, rows: np.ndarray) -> "Embeddings":
+        return Embeddings(
+            self.features[rows], self.d_min[rows], self.episode[rows], self.agent[rows], self.step[rows],
+            self.examples, None if self.bearing is None else self.bearing[rows],
+        )
+
+
+def sample_indices(length: int, max_samples: int) -> np.ndarray:
+    """At most ``max_samples`` evenly spaced items, so every episode of the split is represented."""
+    return np.unique(np.linspace(0, length - 1, min(max_samples, length)).round().astype(int))
 
 
 def embed(encoder: Encoder, dataset: PairedDepthDataset, indices: np.ndarray, batch_size: int = 256,
@@ -165,7 +178,9 @@ def embed(encoder: Encoder, dataset: PairedDepthDataset, indices: np.ndarray, ba
             if sum(len(k) for k in kept) < examples:
                 kept.append(depth[: examples - sum(len(k) for k in kept)])
     joined = {name: np.concatenate(values) for name, values in parts.items()}
-    return Embeddings(examples=torch.cat(kept), **joined)
+    embeddings = Embeddings(examples=torch.cat(kept), **joined)
+    embeddings.bearing = bearings_for(dataset, embeddings)
+    return embeddings
 
 
 def bearings_for(dataset: PairedDepthDataset, embeddings: Embeddings) -> np.ndarray | None:
@@ -190,6 +205,34 @@ def bearings_for(dataset: PairedDepthDataset, embeddings: Embeddings) -> np.ndar
     return nearest_visible_bearing(pose, obstacles, dataset.sim_config.fov_deg)
 
 
+def linear_probes(fitting: Embeddings, scoring: Embeddings) -> dict:
+    """Shape accuracy, d_min R^2 and bearing R^2 of linear probes fit on one set, scored on the other."""
+    variants, d = fitting.features.shape[1:]
+
+    def flat(e: Embeddings):  # [n, V, d] -> [n * V, d], rows ordered (instant, variant)
+        return e.features.reshape(-1, d)
+
+    def labels(e: Embeddings):
+        return np.tile(np.arange(variants), len(e.features))
+
+    result = {
+        "shape_probe_accuracy": linear_classifier_accuracy(
+            flat(fitting), labels(fitting), flat(scoring), labels(scoring), variants),
+        "d_min_r2": linear_r2(flat(fitting), fitting.d_min.reshape(-1), flat(scoring), scoring.d_min.reshape(-1)),
+        "bearing_r2": None, "bearing_samples": 0,
+    }
+    if fitting.bearing is not None and scoring.bearing is not None:
+        fit_seen, score_seen = np.isfinite(fitting.bearing), np.isfinite(scoring.bearing)
+        result["bearing_samples"] = int(score_seen.sum())
+        if fit_seen.sum() >= 8 and score_seen.sum() >= 8:
+            # Every variant sees the same bearing: fit on all of them.
+            result["bearing_r2"] = linear_r2(
+                fitting.features[fit_seen].reshape(-1, d), np.repeat(fitting.bearing[fit_seen], variants),
+                scoring.features[score_seen].reshape(-1, d), np.repeat(scoring.bearing[score_seen], variants),
+            )
+    return result
+
+
 # ---------------------------------------------------------------- the probe stage
 
 
@@ -199,6 +242,7 @@ class ProbeResult:
     data: str
     split: str
     samples: int
+    probes_fit_on: str
     variants: list[str]
     invariance_ratio: float
     intervention_distance: float
@@ -238,19 +282,25 @@ def probe(
     seed = training.get("seed", 0) if seed is None else seed
     variants = training.get("variants")
     dataset = PairedDepthDataset(data_path, loaded.spec.stack, variants, split, val_fraction, seed)
-    check_spec(loaded.spec, input_spec(dataset), where=f"encoder {str(encoder_path)!r}")
+    check_spec(loaded.spec, EncoderSpec.for_dataset(dataset), where=f"encoder {str(encoder_path)!r}")
+    fit_dataset = None
+    if split == "val":  # fit the linear probes on the episodes the encoder trained on
+        fit_dataset = PairedDepthDataset(data_path, loaded.spec.stack, variants, "train", val_fraction, seed)
     out = Path(out) if out is not None else Path(encoder_path).parent
     return probe_encoder(
         loaded.encoder, loaded.decoder, dataset, out, str(encoder_path), split, max_samples, batch_size,
-        device, loaded.metadata.get("objective"), seed,
+        device, loaded.metadata.get("objective"), seed, fit_dataset,
     )
 
 
 def probe_encoder(
     encoder: Encoder, decoder: Decoder | None, dataset: PairedDepthDataset, out: Path, encoder_name: str,
     split: str, max_samples: int = 4096, batch_size: int = 256, device: str = "cpu",
-    objective: str | None = None, seed: int = 0,
+    objective: str | None = None, seed: int = 0, fit_dataset: PairedDepthDataset | None = None,
+    fit_split: str = "train",
 ) -> ProbeResult:
+    """Probe ``encoder`` on ``dataset``; the linear probes fit on ``fit_dataset`` if given, else on
+    half of ``dataset``'s episodes."""
     variants = len(dataset.variants)
     if len(dataset) < 4:
         raise UserError(
@@ -259,36 +309,17 @@ def probe_encoder(
         )
     if variants < 2:
         raise UserError(f"probes compare obstacle variants; {str(dataset.path)!r} has only {dataset.variants}")
-    count = min(max_samples, len(dataset))
-    indices = np.unique(np.linspace(0, len(dataset) - 1, count).round().astype(int))
-    embeddings = embed(encoder, dataset, indices, batch_size, device=device)
+    embeddings = embed(encoder, dataset, sample_indices(len(dataset), max_samples), batch_size, device=device)
     features = embeddings.features
     ratio, intervention, random = invariance_ratio(features, seed)
-
-    fit = fit_test_split(embeddings.episode)
-    test = ~fit
-    d = features.shape[2]
-
-    def by_variant(rows):  # [n, V, d] -> [n * V, d] with labels 0..V-1
-        return features[rows].reshape(-1, d), np.tile(np.arange(variants), int(rows.sum()))
-
-    x_fit, y_fit = by_variant(fit)
-    x_test, y_test = by_variant(test)
-    shape_accuracy = linear_classifier_accuracy(x_fit, y_fit, x_test, y_test, variants)
-    d_min_r2 = linear_r2(x_fit, embeddings.d_min[fit].reshape(-1), x_test, embeddings.d_min[test].reshape(-1))
-
-    bearing_r2, bearing_samples = None, 0
-    bearing = bearings_for(dataset, embeddings)
-    if bearing is not None:
-        seen = np.isfinite(bearing)
-        bearing_samples = int(seen.sum())
-        if (fit & seen).sum() >= 8 and (test & seen).sum() >= 8:
-            # Every variant sees the same bearing: fit on all of them.
-            bearing_r2 = linear_r2(
-                features[fit & seen].reshape(-1, d), np.repeat(bearing[fit & seen], variants),
-                features[test & seen].reshape(-1, d), np.repeat(bearing[test & seen], variants),
-            )
-    correlation = correlation_matrix(features.reshape(-1, d))
+    if fit_dataset is not None and len(fit_dataset) >= 4:
+        fitting = embed(encoder, fit_dataset, sample_indices(len(fit_dataset), max_samples), batch_size, device=device)
+        scoring, fit_on = embeddings, f"{fit_split} split"
+    else:
+        half = fit_test_split(embeddings.episode)
+        fitting, scoring, fit_on = embeddings.subset(half), embeddings.subset(~half), f"half of the {split} split"
+    task = linear_probes(fitting, scoring)
+    correlation = correlation_matrix(features.reshape(-1, features.shape[2]))
 
     out.mkdir(parents=True, exist_ok=True)
     files = [str(out / CORRELATION_PNG)]
@@ -297,10 +328,9 @@ def probe_encoder(
         plot_reconstructions(encoder, decoder, embeddings.examples, dataset.variants, out / RECONSTRUCTION_PNG, device)
         files.append(str(out / RECONSTRUCTION_PNG))
     result = ProbeResult(
-        encoder=encoder_name, data=str(dataset.path), split=split, samples=len(indices),
+        encoder=encoder_name, data=str(dataset.path), split=split, samples=len(features), probes_fit_on=fit_on,
         variants=list(dataset.variants), invariance_ratio=ratio, intervention_distance=intervention,
-        random_distance=random, shape_probe_accuracy=shape_accuracy, shape_chance=1.0 / variants,
-        d_min_r2=d_min_r2, bearing_r2=bearing_r2, bearing_samples=bearing_samples,
+        random_distance=random, shape_chance=1.0 / variants, **task,
         mean_abs_correlation=mean_abs_off_diagonal(correlation), objective=objective,
         files=files + [str(out / PROBE_FILE)],
     )

@@ -1,30 +1,24 @@
 """``pretrain(cfg)``: train the encoder with Lightning, export ``encoder.pt``, probe it.
 
-The run folder holds ``config.yaml``, ``checkpoints/`` (``last.ckpt`` and the best by
-validation loss), ``logs/`` (CSV) and ``tensorboard/``, the exported ``encoder.pt`` and the
-probes (``probe.json`` and PNGs) on the validation split.
+The run folder holds ``config.yaml``, ``checkpoints/`` (``last.ckpt`` and the newest epoch's),
+``logs/version_N/metrics.csv`` and ``tensorboard/version_N/`` (one version per launch), the
+exported ``encoder.pt`` and the probes (``probe.json`` and PNGs) on the validation split.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-
-import lightning.pytorch as pl
-import torch
-from lightning.fabric.utilities.exceptions import MisconfigurationException
-from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
-from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+from typing import TYPE_CHECKING
 
 import crl
 from crl.config import PretrainConfig, dump_yaml, to_dict
-from crl.data import PairedDepthDataset
+from crl.data import open_dataset
 from crl.errors import UserError
-from crl.nets import save_encoder
-from crl.pretrain.datamodule import PairedDataModule, input_spec
-from crl.pretrain.losses import uses_invariance
-from crl.pretrain.module import PretrainModule
-from crl.pretrain.probes import ProbeResult, probe_encoder
+
+if TYPE_CHECKING:
+    from crl.data import PairedDepthDataset
+    from crl.pretrain.probes import ProbeResult
 
 ENCODER_FILE = "encoder.pt"
 CHECKPOINTS = "checkpoints"
@@ -68,13 +62,9 @@ def _devices(devices: str):
         raise UserError(f"devices {devices!r} is not valid; use auto, a count such as 2, or indices such as 0,1") from None
 
 
-def _validate(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
-    if cfg.batch_size < 2:
-        raise UserError(f"batch size {cfg.batch_size} is not valid; the CRL terms need batches of >= 2 pairs")
-    if cfg.lr <= 0:
-        raise UserError(f"learning rate {cfg.lr} is not valid; need > 0")
-    if cfg.max_epochs < 1 and cfg.max_steps < 1:
-        raise UserError("give max_epochs >= 1 or max_steps >= 1")
+def _check_variants(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
+    from crl.pretrain.losses import uses_invariance
+
     if uses_invariance(cfg.objective) and len(dataset.variants) < 2:
         raise UserError(
             f"objective {cfg.objective!r} needs two or more obstacle variants; {str(cfg.data)!r} gives "
@@ -84,20 +74,32 @@ def _validate(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
 
 def pretrain(cfg: PretrainConfig) -> PretrainResult:
     out = Path(cfg.out)
+    open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported
+    import lightning.pytorch as pl
+    import torch
+    from lightning.fabric.utilities.exceptions import MisconfigurationException
+    from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
+    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+
+    from crl.nets import EncoderSpec, save_encoder
+    from crl.pretrain.datamodule import PairedDataModule
+    from crl.pretrain.module import PretrainModule
+    from crl.pretrain.probes import probe_encoder
+
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     accelerator_is_gpu = cfg.accelerator in ("gpu", "cuda") or (cfg.accelerator == "auto" and torch.cuda.is_available())
     data = PairedDataModule(
         cfg.data, cfg.stack, cfg.variants, cfg.batch_size, cfg.num_workers, cfg.val_fraction, cfg.seed,
         pin_memory=accelerator_is_gpu,
     )
-    _validate(cfg, data.train_set)
+    _check_variants(cfg, data.train_set)
     ckpt_path = resolve_resume(cfg.resume, out)
     if ckpt_path is None and (out / CHECKPOINTS / "last.ckpt").exists():
         raise UserError(
             f"{str(out)!r} already holds a pretrain run; continue it with --resume last, "
             "or choose another --out"
         )
-    spec = input_spec(data.train_set, feature_dim=cfg.feature_dim)
+    spec = EncoderSpec.for_dataset(data.train_set, feature_dim=cfg.feature_dim)
     module = PretrainModule.from_config(cfg, spec)
 
     # The newest epoch's checkpoint plus last.ckpt (also written when max_steps stops mid-epoch).
@@ -139,10 +141,13 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
             "global_step": int(trainer.global_step), "dataset": str(cfg.data), "variants": list(data.train_set.variants),
         }
         save_encoder(encoder_path, encoder, decoder, metadata)
-        probe_set = data.val_set if data.has_validation else data.train_set
+        if data.has_validation:  # linear probes fit on the training episodes, score on the held-out ones
+            probe_set, probe_split, fit_set = data.val_set, "val", data.train_set
+        else:
+            probe_set, probe_split, fit_set = data.train_set, "train", None
         probe_result = probe_encoder(
-            encoder, decoder, probe_set, out, str(encoder_path), "val" if data.has_validation else "train",
-            objective=cfg.objective, seed=cfg.seed,
+            encoder, decoder, probe_set, out, str(encoder_path), probe_split,
+            objective=cfg.objective, seed=cfg.seed, fit_dataset=fit_set,
         )
     return PretrainResult(
         out=out, encoder_path=encoder_path,
