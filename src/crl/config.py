@@ -190,9 +190,14 @@ class PretrainConfig:
     rec_weight: float = 1.0
     latent_weight: float = 1e-6
     beta: float = 0.1
-    """Weight of the CRL term: beta * (inv + decor_lambda * decor) (authors' code)."""
-    inv_weight: float = 1.0
-    decor_lambda: float = 1e-3
+    """Weight of the CRL term: beta * (inv_weight * inv + decor_lambda * decor) (authors' code: 0.1)."""
+    inv_weight: float = 0.1
+    """Measured on a cpu-preset dataset (docs/pretrain.md, 3 epochs): at 1.0 the invariance term makes the encoder
+    drop the obstacles altogether (d_min R^2 0.46 against RAE's 0.57); 0.1 keeps them (0.53) while
+    the invariance ratio stays well below RAE's (0.16 against 0.25)."""
+    decor_lambda: float = 0.0066
+    """The authors' 1e-3 was for C = z^T z / d; with C = z^T z / N it is about 1e-3 * (N / d)^2 at
+    their batch 128 and d = 50, which gives the same pressure on the off-diagonal correlations."""
     decoder_weight_decay: float = 1e-7
     instance_norm: bool = False
     """The paper's per-instance normalisation (eq. 9) instead of per-dimension batch standardising."""

@@ -73,11 +73,11 @@ def latent_penalty(h: torch.Tensor) -> torch.Tensor:
 class LossWeights:
     """L = rec_weight * L_rec + latent_weight * latent + beta * (inv_weight * L_inv + decor_lambda * L_decor)."""
 
-    rec_weight: float = 1.0
-    latent_weight: float = 1e-6
-    beta: float = 0.1
-    inv_weight: float = 1.0
-    decor_lambda: float = 1e-3
+    rec_weight: float = PretrainConfig.rec_weight
+    latent_weight: float = PretrainConfig.latent_weight
+    beta: float = PretrainConfig.beta
+    inv_weight: float = PretrainConfig.inv_weight
+    decor_lambda: float = PretrainConfig.decor_lambda
 
 
 def uses_invariance(objective: str) -> bool:
