@@ -8,7 +8,7 @@ import torch
 from crl.errors import UserError
 from crl.nets import (
     Actor, Critic, Decoder, Encoder, EncoderSpec, conv_output_size, load_encoder, normalise_depth,
-    read_encoder_file, save_encoder,
+    read_encoder_file, save_encoder, torch_threads,
 )
 
 
@@ -129,3 +129,20 @@ def test_spec_from_sim_config():
     assert spec.feature_dim == 16
     assert spec.input_mismatches(EncoderSpec(image_size=32)) == []
     assert spec.input_mismatches(EncoderSpec(image_size=32, depth_mode="planar")) == ["depth_mode"]
+
+
+def test_torch_threads_restores_the_callers_setting():
+    before = torch.get_num_threads()
+    with torch_threads(1):
+        assert torch.get_num_threads() == 1
+    assert torch.get_num_threads() == before
+
+
+def test_actor_gaussian_is_the_pre_squash_distribution_of_forward():
+    torch.manual_seed(0)
+    actor = Actor(feature_dim=6, hidden_dim=16)
+    features, goal, velocity = torch.randn(4, 6), torch.randn(4, 3), torch.randn(4, 3)
+    mu, log_std = actor.gaussian(features, goal, velocity)
+    mean_action, _, _, forward_log_std = actor(features, goal, velocity, compute_pi=False, compute_log_pi=False)
+    torch.testing.assert_close(mean_action, torch.tanh(mu))
+    torch.testing.assert_close(forward_log_std, log_std)

@@ -12,6 +12,7 @@ caller will feed (``load_encoder(path, expected_spec)``).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 from dataclasses import dataclass
@@ -229,10 +230,7 @@ class Actor(nn.Module):
         compute_pi: bool = True, compute_log_pi: bool = True,
     ) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor | None, torch.Tensor]:
         """Returns (mean action, sampled action, log-prob of the sample [B, 1], log-std)."""
-        mu, log_std = self.trunk(policy_input(features, goal, velocity)).chunk(2, dim=-1)
-        # Squash log-std smoothly into [log_std_min, log_std_max] (SAC+AE).
-        log_std = torch.tanh(log_std)
-        log_std = self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (log_std + 1)
+        mu, log_std = self.gaussian(features, goal, velocity)
         pi = log_pi = None
         if compute_pi or compute_log_pi:
             noise = torch.randn_like(mu)
@@ -241,6 +239,15 @@ class Actor(nn.Module):
                 log_pi = gaussian_log_prob(noise, log_std)
         mu, pi, log_pi = squash(mu, pi, log_pi)
         return mu, pi, log_pi, log_std
+
+    def gaussian(
+        self, features: torch.Tensor, goal: torch.Tensor, velocity: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The pre-squash Gaussian (mean, log-std): what DrAC's policy KL compares."""
+        mu, log_std = self.trunk(policy_input(features, goal, velocity)).chunk(2, dim=-1)
+        # Squash log-std smoothly into [log_std_min, log_std_max] (SAC+AE).
+        log_std = torch.tanh(log_std)
+        return mu, self.log_std_min + 0.5 * (self.log_std_max - self.log_std_min) * (log_std + 1)
 
 
 def gaussian_log_prob(noise: torch.Tensor, log_std: torch.Tensor) -> torch.Tensor:
@@ -287,6 +294,22 @@ class EncoderFile:
     encoder: Encoder
     decoder: Decoder | None
     metadata: dict[str, Any]
+
+
+@contextlib.contextmanager
+def torch_threads(count: int = 1):
+    """Run a block on ``count`` torch threads, then restore the caller's setting.
+
+    A policy acts on a few small images between simulator steps: extra threads only contend with
+    the simulator and with other workers (an 8-UAV encoder pass on a busy 2-core machine took 55 ms
+    on one thread and 595 ms on two). Switching costs no measurable time.
+    """
+    before = torch.get_num_threads()
+    torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:

@@ -182,10 +182,7 @@ _progress_queue = None
 
 def _init_worker(queue) -> None:
     global _progress_queue
-    import torch
-
-    torch.set_num_threads(1)  # one core per worker: the workers are the parallelism
-    _progress_queue = queue
+    _progress_queue = queue  # torch threads: trained policies act on one thread (crl.nets.torch_threads)
 
 
 def _worker_task(task: Task) -> TaskResult:

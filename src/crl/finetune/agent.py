@@ -30,7 +30,7 @@ from crl.config import ENCODER_MODES
 from crl.errors import UserError
 from crl.finetune.augment import augment
 from crl.finetune.se import make_encoder
-from crl.nets import ACTION_DIM, Actor, Critic, Decoder, Encoder, EncoderSpec, policy_input
+from crl.nets import ACTION_DIM, Actor, Critic, Decoder, Encoder, EncoderSpec
 from crl.pretrain.losses import LossWeights, objective_loss, uses_invariance
 
 DECODER_MODES = ("scratch", "online-crl")
@@ -241,14 +241,9 @@ class SACAgent(nn.Module):
 
     def policy_shift(self, features, augmented_features, goal, velocity) -> torch.Tensor:
         """KL(pi(.|original), stopped || pi(.|augmented)) of the pre-squash Gaussians."""
-        def gaussian(h):
-            mu = self.actor.trunk(policy_input(h, goal, velocity)).chunk(2, dim=-1)[0]
-            _, _, _, log_std = self.actor(h, goal, velocity, compute_pi=False, compute_log_pi=False)
-            return mu, log_std
-
         with torch.no_grad():
-            mu, log_std = gaussian(features)
-        mu_augmented, log_std_augmented = gaussian(augmented_features)
+            mu, log_std = self.actor.gaussian(features, goal, velocity)
+        mu_augmented, log_std_augmented = self.actor.gaussian(augmented_features, goal, velocity)
         return gaussian_kl(mu, log_std, mu_augmented, log_std_augmented)
 
     def update_representation(self, batch: dict) -> dict[str, float]:

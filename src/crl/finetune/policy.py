@@ -8,6 +8,7 @@ maps a ``MultiUAVEnv`` observation to deterministic actions [N, 3] in [-1, 1].
 
 from __future__ import annotations
 
+import contextlib
 from pathlib import Path
 from typing import Any
 
@@ -17,7 +18,7 @@ import torch
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.errors import UserError
 from crl.finetune.se import make_encoder
-from crl.nets import Actor, Encoder, EncoderSpec, atomic_torch_save, check_spec
+from crl.nets import Actor, Encoder, EncoderSpec, atomic_torch_save, check_spec, torch_threads
 
 POLICY_FORMAT = "crl-policy"
 POLICY_FORMAT_VERSION = 1
@@ -69,7 +70,8 @@ class TrainedPolicy:
                 f"{self.spec.image_size}, got {tuple(depth.shape[1:])}")
         goal = torch.as_tensor(np.asarray(obs["goal"]), dtype=torch.float32, device=self.device)
         velocity = torch.as_tensor(np.asarray(obs["velocity"]), dtype=torch.float32, device=self.device)
-        mu, _, _, _ = self.actor(self.encoder(depth), goal, velocity, compute_pi=False, compute_log_pi=False)
+        with torch_threads(1) if self.device.type == "cpu" else contextlib.nullcontext():
+            mu, _, _, _ = self.actor(self.encoder(depth), goal, velocity, compute_pi=False, compute_log_pi=False)
         return mu.cpu().numpy().astype(np.float32)
 
 
