@@ -505,7 +505,9 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "sim": {"image_size": 84},
         "collect": {"episodes": 60, "episodes_per_shard": 10},
         "pretrain": {"max_epochs": 8, "batch_size": 128},
-        "finetune": {"episodes": 150, "hidden_dim": 256, "eval_every": 50, "eval_episodes": 6},
+        # lr 3e-4, not table 4's 1e-3: at 1e-3 two of five frozen-CRL runs diverged (Q 50 -> 110, then a
+        # hovering policy that times out); with 3e-4 the same seed trained (docs/finetune.md).
+        "finetune": {"episodes": 150, "hidden_dim": 256, "lr": 3e-4, "eval_every": 50, "eval_episodes": 6},
         "evaluate": {"episodes": 20, "seeds": 2},
         # Sized to finish on 2 cores in under 2.5 h: one training seed, frozen encoders, short pretraining, and
         # table 7 baselines cut to 20 episodes x 25 updates of batch 32 (SAC on images from scratch costs
