@@ -8,7 +8,7 @@
     real depth (ratio, write MB/s, read MB/s of raw depth), per weather;
 (d) ``PairedDepthDataset`` stacks/s through a shuffled DataLoader with 0 and 2 workers.
 
-    python benchmarks/bench_collect.py [--episodes 6] [--uavs 8] [--image-size 84]
+    python benchmarks/bench_collect.py [--episodes 24] [--uavs 8] [--image-size 84]
 
 The machine's load average is printed too: on a shared 2-core machine, 2-worker numbers are
 only as good as the second core is free. torch is imported only for (d), so the collection
@@ -128,7 +128,8 @@ def reader_stacks_per_second(folder: Path, workers: int, items: int) -> float:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--episodes", type=int, default=6)
+    parser.add_argument("--episodes", type=int, default=24,
+                        help="Fewer make worker start-up (~1 s) dominate the 2-worker figure.")
     parser.add_argument("--uavs", type=int, default=8)
     parser.add_argument("--image-size", type=int, default=84)
     parser.add_argument("--variants", default="cube,sphere")

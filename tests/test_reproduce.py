@@ -10,6 +10,7 @@ import pytest
 
 from crl.config import ReproduceConfig, build
 from crl.evaluate.report import TITLES
+from crl.evaluate.study import outcome_summary
 from crl.reproduce import plan, reproduce
 
 STAGES = ["collect"] + [f"{kind}-{o}-seed0" for o in ("rae", "crl", "inv", "decor") for kind in ("pretrain", "finetune")] \
@@ -77,7 +78,8 @@ def test_smoke_reproduce_writes_every_table_and_figure(smoke_run):
     report = (out / "REPORT.md").read_text()
     for title in TITLES.values():
         assert title in report
-    for heading in ("Does CRL beat RAE on unseen shapes?", "**Verdict.**", "Reduced against the paper's scale",
+    for heading in ("Does CRL beat RAE on unseen shapes?", "**Verdict.**", "**How those trials ended**",
+                    "Reduced against the paper's scale",
                     "Difference against SAC + RAE", "How the trials ended", "Running it again",
                     "SAC + RAE + DrAC", "Encoders after pretraining"):
         assert heading in report, heading
@@ -130,3 +132,9 @@ def test_bad_reproduce_inputs_exit_2(tmp_path):
         assert result.returncode == 2, args
         (line,) = result.stderr.strip().splitlines()
         assert expected in line
+
+
+def test_outcome_summary_lists_the_largest_outcomes_first():
+    summary = outcome_summary({"arrived": 0.29, "obstacle": 0.015, "uav": 0.0, "floor": 0.45, "out_of_volume": 0.004,
+                               "timeout": 0.245})
+    assert summary == "floor 45%, arrived 29%, timeout 24%, obstacle 2%"

@@ -44,6 +44,9 @@ def answer(docs: dict[str, dict]) -> list[str]:
                      f"difference **{100 * c['difference']:+.1f} pp**, 95% bootstrap interval "
                      f"[{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp (paired, episodes resampled); "
                      f"{spread}. The paper: {paper[metric]:+.1f} pp (table 5, mean of its unseen rows).")
+    lines.append("- **How those trials ended**, which says whether obstacles (where shape could matter) are what "
+                 "separates the methods: " + "; ".join(
+                     f"{label.upper()} {outcome_summary(results[label]['outcomes'])}" for label in ("rae", "crl")) + ".")
     sr = comparison["success_rate"]
     if not _finite(sr["difference"]):
         verdict = "No difference could be computed."
@@ -61,6 +64,12 @@ def answer(docs: dict[str, dict]) -> list[str]:
     if seeds.get("groups", 0) > 1 and _finite(seeds.get("std")) and abs(sr["difference"]) <= seeds["std"]:
         verdict += " The seed-to-seed spread is as large as the difference itself."
     return lines + ["", f"**Verdict.** {verdict}"]
+
+
+def outcome_summary(outcomes: dict[str, float]) -> str:
+    """'arrived 83%, obstacle 2%, ...', largest first, leaving out outcomes under 0.5 %."""
+    parts = sorted(outcomes.items(), key=lambda item: -item[1])
+    return ", ".join(f"{name.replace('_', ' ')} {100 * share:.0f}%" for name, share in parts if share >= 0.005)
 
 
 def stage_table(stages, result) -> list[str]:
