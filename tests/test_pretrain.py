@@ -14,6 +14,7 @@ from crl.data import PairedDepthDataset
 from crl.config import PRESETS, PretrainConfig, SimConfig, build, merge
 from crl.errors import UserError
 from crl.nets import EncoderSpec, load_encoder, read_encoder_file
+from crl.pretrain.train import loader_workers
 
 SMOKE_SPEC = EncoderSpec.from_sim(merge(SimConfig(), PRESETS["smoke"]["sim"]))
 
@@ -175,3 +176,9 @@ def test_bad_trainer_settings_are_one_line_user_errors(smoke_dataset, tmp_path):
         pretrain(cfg)
     assert "\n" not in str(error.value)
     assert not (tmp_path / "bad").exists()  # refused before anything was written
+
+
+def test_loader_workers_auto_is_none_on_the_cpu_and_two_on_a_gpu():
+    assert loader_workers(-1, gpu=False) == 0
+    assert loader_workers(-1, gpu=True) == 2
+    assert loader_workers(3, gpu=False) == 3

@@ -218,7 +218,7 @@ def pretrain_command(
     instance_norm: Optional[bool] = typer.Option(
         None, "--instance-norm/--batch-norm", help="Per-instance (paper eq. 9) or per-dimension batch standardising.",
     ),
-    num_workers: Optional[int] = typer.Option(None, "--num-workers", help="DataLoader worker processes."),
+    num_workers: Optional[int] = typer.Option(None, "--num-workers", help="DataLoader worker processes (-1: 0 on the CPU, 2 on a GPU)."),
     accelerator: Optional[str] = typer.Option(None, "--accelerator", help="auto, cpu or gpu."),
     devices: Optional[str] = typer.Option(None, "--devices", help="auto, a count, or indices such as 0,1."),
     num_nodes: Optional[int] = typer.Option(None, "--num-nodes"),

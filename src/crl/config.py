@@ -202,7 +202,10 @@ class PretrainConfig:
     instance_norm: bool = False
     """The paper's per-instance normalisation (eq. 9) instead of per-dimension batch standardising."""
     val_fraction: float = 0.1
-    num_workers: int = 2
+    num_workers: int = -1
+    """DataLoader worker processes; -1: 0 when training on the CPU (the loader alone is ~14x faster than
+    training, and workers take cores from it: a/b 0.95 with 0 workers, 0.73 with 2 on 2 cores,
+    benchmarks/bench_pretrain.py), 2 on a GPU."""
     accelerator: str = "auto"
     devices: str = "auto"
     num_nodes: int = 1
@@ -224,7 +227,7 @@ class PretrainConfig:
             _positive("stack", self.stack, "a frame count >= 1 (or leave it unset for the dataset's)")
         if self.max_epochs < 1 and self.max_steps < 1:
             raise UserError(f"max_epochs {self.max_epochs} and max_steps {self.max_steps}: give one >= 1")
-        _at_least("num_workers", self.num_workers, 0)
+        _at_least("num_workers", self.num_workers, -1)
         _positive("num_nodes", self.num_nodes, "a node count >= 1")
         if not 0.0 <= self.val_fraction < 1.0:
             raise UserError(f"val_fraction {self.val_fraction} is outside [0, 1)")

@@ -49,6 +49,13 @@ def resolve_resume(resume: str | None, out: Path) -> str | None:
     return str(path)
 
 
+def loader_workers(requested: int, gpu: bool) -> int:
+    """-1 (auto): no worker processes on the CPU, where they only take cores from training; 2 on a GPU."""
+    if requested >= 0:
+        return requested
+    return 2 if gpu else 0
+
+
 def _devices(devices: str):
     """Lightning takes 'auto', a count or a list of indices: '2' -> 2, '0,1' -> [0, 1]."""
     text = str(devices).strip()
@@ -89,7 +96,8 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     accelerator_is_gpu = cfg.accelerator in ("gpu", "cuda") or (cfg.accelerator == "auto" and torch.cuda.is_available())
     data = PairedDataModule(
-        cfg.data, cfg.stack, cfg.variants, cfg.batch_size, cfg.num_workers, cfg.val_fraction, cfg.seed,
+        cfg.data, cfg.stack, cfg.variants, cfg.batch_size, loader_workers(cfg.num_workers, accelerator_is_gpu),
+        cfg.val_fraction, cfg.seed,
         pin_memory=accelerator_is_gpu,
     )
     _check_variants(cfg, data.train_set)
