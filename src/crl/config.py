@@ -508,7 +508,7 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "sim": {"image_size": 84},
         "collect": {"episodes": 60, "episodes_per_shard": 10},
         "pretrain": {"max_epochs": 8, "batch_size": 128},
-        # lr 3e-4, not table 4's 1e-3: at 1e-3 two of five frozen-CRL runs diverged (Q 50 -> 110, then a
+        # lr 3e-4, not table 4's 1e-3: at 1e-3 two of five frozen-CRL runs diverged (in the cpu study Q 37 -> 115, then a
         # hovering policy that times out); with 3e-4 the same seed trained (docs/finetune.md).
         "finetune": {"episodes": 150, "hidden_dim": 256, "lr": 3e-4, "eval_every": 50, "eval_episodes": 6},
         "evaluate": {"episodes": 20, "seeds": 2},
