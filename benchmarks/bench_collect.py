@@ -33,7 +33,7 @@ from crl.config import CollectConfig, SimConfig, build
 from crl.data import info, schema
 from crl.data.shard import open_h5
 from crl.sim import MultiUAVEnv
-from crl.sim.policies import make_policy
+from crl.finetune.policy_file import make_policy
 
 
 def render_only_rows_per_second(sim: SimConfig, variants: list[str], episodes: int, seed: int) -> tuple[float, float]:

@@ -16,7 +16,7 @@ from crl.config import CollectConfig, build
 from crl.data import PairedDepthDataset, check
 from crl.errors import UserError
 from crl.sim import MultiUAVEnv
-from crl.sim.policies import make_policy
+from crl.finetune.policy_file import make_policy
 
 
 def smoke_config(out, **overrides) -> CollectConfig:
@@ -159,11 +159,14 @@ def test_bad_inputs_give_one_line_and_exit_2(arguments, message, tmp_path):
     assert "Traceback" not in result.stderr
 
 
-def test_collect_config_validation_names_the_value():
+def test_collect_config_validation_names_the_value(tmp_path):
     with pytest.raises(UserError, match="repeat"):
         build(CollectConfig, "smoke", variants="cube,cube")
     with pytest.raises(UserError, match="backend"):
         build(CollectConfig, "smoke", backend="spark")
-    with pytest.raises(UserError, match="compression"):
-        build(CollectConfig, "smoke", compression="zip")
+    # Names owned by other layers (compressions: crl.data; shapes: crl.sim) are checked as collect starts.
+    for settings, word in (({"compression": "zip"}, "compression"), ({"variants": "cube,torus"}, "torus")):
+        with pytest.raises(UserError, match=word):
+            collect(build(CollectConfig, "smoke", out=str(tmp_path / "never"), **settings), show_progress=False)
+        assert not (tmp_path / "never").exists()
     assert dataclasses.replace(build(CollectConfig, "smoke"), workers=2).workers == 2

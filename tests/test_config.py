@@ -32,7 +32,6 @@ def test_yaml_round_trip(tmp_path):
 
 
 @pytest.mark.parametrize("overrides, words", [
-    ({"shape": "torus"}, ["torus", "cube"]),
     ({"num_obstacles": -1}, ["num_obstacles"]),
     ({"weather_intensity": 2.0}, ["2.0", "[0, 1]"]),
     ({"colour": "red"}, ["colour", "num_uavs"]),
@@ -42,6 +41,17 @@ def test_bad_values_name_themselves(overrides, words):
     with pytest.raises(UserError) as error:
         build(SimConfig, "paper", None, **overrides)
     assert all(w in str(error.value) for w in words)
+
+
+def test_registered_names_are_checked_by_their_owner():
+    """The config layer imports no simulator: a shape or weather name is checked by crl.sim."""
+    from crl.sim import check_sim
+
+    for overrides, words in (({"shape": "torus"}, ["torus", "cube"]), ({"weather": "hail"}, ["hail", "fog"]),
+                             ({"mixed_shapes": ["cube", "torus"]}, ["torus", "cuboid"])):
+        with pytest.raises(UserError) as error:
+            check_sim(build(SimConfig, "paper", None, **overrides))
+        assert all(w in str(error.value) for w in words)
 
 
 def test_unknown_preset():

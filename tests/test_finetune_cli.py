@@ -61,7 +61,7 @@ def test_smoke_run_through_the_cli(mode, smoke_encoder, tmp_path):
 
 
 def test_policy_checkpoint_flies_in_collect_and_checks_the_spec(smoke_policy):
-    from crl.sim.policies import make_policy
+    from crl.finetune.policy_file import make_policy
 
     sim = build(SimConfig, "smoke")
     policy = make_policy(str(smoke_policy), sim, seed=0)

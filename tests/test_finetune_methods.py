@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 from crl.cli import app
 from crl.config import FinetuneConfig, SimConfig, build
 from crl.errors import UserError
-from crl.finetune import load_policy
+from crl.finetune import finetune, load_policy
 from crl.finetune.agent import SACAgent, gaussian_kl
 from crl.finetune.augment import OPERATIONS, augment, cutout, noise, rotate, shift, zoom
 from crl.finetune.se import SEEncoder
@@ -107,13 +107,14 @@ def test_se_encoder_shape_sharing_and_critic_updates():
     assert all(not torch.equal(b, p) for b, p in zip(before, agent.encoder.excitations.parameters()))
 
 
-def test_method_and_mode_must_agree():
+def test_method_and_mode_must_agree(tmp_path):
     assert build(FinetuneConfig, "smoke", method="drac").mode_name == "scratch"
     assert build(FinetuneConfig, "smoke", encoder_mode="scratch").method_name == "rae"
     with pytest.raises(UserError, match="method 'se' is SAC\\+RAE-based"):
         build(FinetuneConfig, "smoke", method="se", encoder_mode="frozen", encoder="x.pt")
-    with pytest.raises(UserError, match="unknown method 'dropout'"):
-        build(FinetuneConfig, "smoke", method="dropout")
+    with pytest.raises(UserError, match="unknown method 'dropout'"):  # the method registry's check, as finetune starts
+        finetune(build(FinetuneConfig, "smoke", method="dropout", out=str(tmp_path / "never")), show_progress=False)
+    assert not (tmp_path / "never").exists()
 
 
 @pytest.mark.parametrize("method", ["rae", "autoaugment", "drac", "se"])

@@ -9,7 +9,7 @@ import sys
 import pytest
 
 from crl.config import ReproduceConfig, build
-from crl.evaluate.report import TITLES
+from crl.evaluate.suites import SUITES
 from crl.evaluate.study import outcome_summary
 from crl.reproduce import plan, reproduce
 
@@ -76,7 +76,7 @@ def test_cpu_preset_is_sized_under_two_and_a_half_hours():
 def test_smoke_reproduce_writes_every_table_and_figure(smoke_run):
     out, stdout = smoke_run
     report = (out / "REPORT.md").read_text()
-    for title in TITLES.values():
+    for title in (SUITES.get(name).title for name in SUITES):
         assert title in report
     for heading in ("Does CRL beat RAE on unseen shapes?", "**Verdict.**", "**How those trials ended**",
                     "Reduced against the paper's scale",

@@ -3,9 +3,10 @@
 import numpy as np
 import pytest
 
-from crl.config import WEATHERS, SimConfig
+from crl.config import SimConfig
 from crl.sim import MultiUAVEnv
-from crl.sim.policies import ScriptedPolicy
+from crl.sim.builtin_policies import ScriptedPolicy
+from crl.sim.weather import WEATHERS
 from crl.sim.world import Scene
 
 CAMERA_AHEAD = 0.2413 / 2 + 0.01  # the camera sits at the nose

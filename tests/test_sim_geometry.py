@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-from crl.config import SHAPES, SimConfig
+from crl.config import SimConfig
 from crl.sim import geometry
-from crl.sim.shapes import Shape
+from crl.sim.shapes import SHAPES, make_shape
 from crl.sim.world import sample_scene, step_reward
 
 
@@ -35,15 +35,18 @@ def test_world_to_heading_puts_the_goal_ahead():
 
 @pytest.mark.parametrize("name", SHAPES)
 def test_shapes_have_comparable_size_and_a_surface(name):
-    shape = Shape(name, 1.0)
+    shape = make_shape(name, 1.0)
     assert shape.distance(np.zeros((1, 3)))[0] < 0  # centre is inside
     assert shape.distance(np.array([[3.0, 0, 0]]))[0] > 1.5  # far point is outside
-    below = np.array([[0, 0, -(shape.half_height + 0.3)]])  # under the flat bottom of every shape
-    assert shape.distance(below)[0] == pytest.approx(0.3, abs=1e-9)
+    # Straight below the centre every shape's surface is a horizontal face (or the sphere's pole):
+    # going 0.3 m further down adds exactly 0.3 m.
+    below = shape.distance(np.array([[0, 0, -1.5], [0, 0, -1.8]]))
+    assert below[0] > 0 and below[1] - below[0] == pytest.approx(0.3, abs=1e-9)
+    assert shape.bounding_radius >= np.abs(shape.distance(np.zeros((1, 3))))[0]
 
 
 def test_box_and_sphere_distances_are_exact():
-    cube, sphere = Shape("cube", 1.0), Shape("sphere", 1.0)
+    cube, sphere = make_shape("cube", 1.0), make_shape("sphere", 1.0)
     assert cube.distance(np.array([[1.5, 1.5, 0.0]]))[0] == pytest.approx(np.sqrt(2))
     assert sphere.distance(np.array([[0.0, 2.0, 0.0]]))[0] == pytest.approx(1.5)
 

@@ -23,6 +23,8 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from crl.files import atomic_write
+
 from crl.errors import UserError
 
 ENCODER_FORMAT = "crl-encoder"
@@ -314,9 +316,7 @@ def torch_threads(count: int = 1):
 
 def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:
     """torch.save under a temporary name, then rename: a crash never leaves half a file at ``path``."""
-    temporary = path.with_name(path.name + ".tmp")
-    torch.save(payload, temporary)
-    temporary.replace(path)
+    atomic_write(path, lambda temporary: torch.save(payload, temporary))
 
 
 def save_encoder(

@@ -15,22 +15,32 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import platform
 import shlex
-import subprocess
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from crl.collect import collect
 from crl.config import (CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, ReproduceConfig, build,
-                        dump_yaml, merge, to_dict, validate)
-from crl.errors import UserError
+                        dump_yaml, merge, preset_overrides, to_dict, validate)
+from crl.errors import UserError, check_choice
+from crl.evaluate import evaluate
+from crl.evaluate.runner import BUILT_IN
+from crl.evaluate.study import write_report
+from crl.evaluate.suites import SUITES, suite_scenarios
+from crl.files import atomic_write_text
+from crl.finetune import finetune
+from crl.finetune.methods import baseline_names
+from crl.pretrain import pretrain
+from crl.pretrain.objectives import get_objective
+from crl.provenance import git_commit, machine  # noqa: F401 (re-exported: tests and notebooks read them here)
+from crl.run_files import (CHECKPOINTS_DIR, CONFIGS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, POLICY_PT, REPORT_MD,
+                           REPRODUCE_YAML, STAGES_DIR)
+from crl.sim.env import check_sim
 
-STAGES_DIR = "stages"
-CONFIGS_DIR = "configs"
-REPORT = "REPORT.md"
+REPORT = REPORT_MD
 MAIN_METHODS = ("rae", "crl")
 """The paper's comparison (tables 5, 6, figure 7): the other objectives fly only the ablation suite."""
 ABLATION_SUITES = ("cuboids",)
@@ -124,9 +134,6 @@ def estimate_finetune(cfg: FinetuneConfig) -> float:
 
 
 def estimate_evaluate(cfg: EvaluateConfig) -> float:
-    from crl.evaluate.runner import BUILT_IN
-    from crl.evaluate.suites import suite_scenarios
-
     total = 0.0
     for scenario in suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts):
         sim = scenario.config(cfg.sim)
@@ -142,8 +149,6 @@ def estimate_evaluate(cfg: EvaluateConfig) -> float:
 
 def stage_config(cls, cfg: ReproduceConfig, overrides: dict[str, Any], **settings):
     """The stage's config at the preset, with the reproduce reductions and this run's paths on top."""
-    from crl.config import preset_overrides
-
     # Not build(): a stage's defaults alone need not be valid (finetune's frozen mode wants an encoder).
     config = merge(merge(cls(), preset_overrides(cls, cfg.preset)), overrides, cls.section)
     config = merge(config, settings)
@@ -169,9 +174,16 @@ def _config_file(cfg: ReproduceConfig, stage_id: str) -> str:
 def plan(cfg: ReproduceConfig) -> list[Stage]:
     """Every stage of the study, in order, with its config and estimated time."""
     validate(cfg)
+    for name in cfg.objectives:
+        get_objective(name)
+    for name in cfg.baselines:
+        check_choice("baseline", name, baseline_names())
+    for name in cfg.suites:
+        SUITES.check(name)
     out = Path(cfg.out)
     stages = []
     collect = stage_config(CollectConfig, cfg, cfg.collect, out=str(out / "data"), workers=cfg.workers)
+    check_sim(collect.sim, collect.variants)
     stages.append(Stage("collect", "collect", collect,
                         f"{collect.episodes} episodes x {collect.sim.num_uavs} UAVs, {collect.sim.image_size} px, "
                         f"variants {','.join(collect.variants)}",
@@ -190,7 +202,7 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
             # finetune method is "crl" for all four: a pretrained encoder; its objective is the label.
             online = {"online_objective": objective} if cfg.encoder_mode == "online-crl" else {}
             stages.append(finetune_stage(cfg, objective, seed, f"{objective}, {cfg.encoder_mode} encoder",
-                                         encoder=str(Path(pretrain.out) / "encoder.pt"),
+                                         encoder=str(Path(pretrain.out) / ENCODER_PT),
                                          encoder_mode=cfg.encoder_mode, method="crl", **online))
         for baseline in cfg.baselines:
             stages.append(finetune_stage(cfg, baseline, seed, f"{baseline} (SAC+RAE from scratch)",
@@ -199,7 +211,7 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
     for stage in stages:
         if stage.kind == "finetune":
             label = stage.id.removeprefix("finetune-").rpartition("-seed")[0]
-            policies.setdefault(label, []).append(f"{label}={Path(stage.config.out) / 'policy.pt'}")
+            policies.setdefault(label, []).append(f"{label}={Path(stage.config.out) / POLICY_PT}")
     main = [o for o in cfg.objectives if o in MAIN_METHODS] or list(cfg.objectives)
     for suite in cfg.suites:
         methods = list(cfg.objectives) + list(cfg.baselines) if suite in ABLATION_SUITES else main
@@ -289,34 +301,25 @@ def finished(out: Path, stage: Stage) -> bool:
 def _mark(out: Path, stage: Stage, seconds: float, summary: str) -> None:
     marker = _marker(out, stage)
     marker.parent.mkdir(parents=True, exist_ok=True)
-    temporary = marker.with_name(marker.name + ".tmp")
-    temporary.write_text(json.dumps({"id": stage.id, "seconds": seconds, "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
-                                     "summary": summary, "out": str(out), "config": to_dict(stage.config)}, indent=1))
-    temporary.replace(marker)
+    atomic_write_text(marker, json.dumps({"id": stage.id, "seconds": seconds,
+                                          "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"), "summary": summary,
+                                          "out": str(out), "config": to_dict(stage.config)}, indent=1))
 
 
 def run_stage(stage: Stage, show_progress: bool) -> str:
     """Call the stage function; an interrupted pretrain or finetune continues from its last checkpoint."""
     config = stage.config
     if stage.kind == "collect":
-        from crl.collect import collect
-
         return collect(config, show_progress=show_progress).summary()
     if stage.kind == "pretrain":
-        from crl.pretrain import pretrain
-
-        if (Path(config.out) / "checkpoints" / "last.ckpt").is_file():
+        if (Path(config.out) / CHECKPOINTS_DIR / LAST_CKPT).is_file():
             config = dataclasses.replace(config, resume="last")
         result = pretrain(config)
         return f"{result.encoder_path} (step {result.global_step})"
     if stage.kind == "finetune":
-        from crl.finetune import finetune
-
-        if (Path(config.out) / "checkpoints" / "last.pt").is_file():
+        if (Path(config.out) / CHECKPOINTS_DIR / LAST_PT).is_file():
             config = dataclasses.replace(config, resume=True)
         return finetune(config, show_progress=show_progress).summary()
-    from crl.evaluate import evaluate
-
     return evaluate(config, show_progress=show_progress).summary()
 
 
@@ -356,7 +359,7 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print) -> R
         result.skipped = sorted(done)
         return result
     out.mkdir(parents=True, exist_ok=True)
-    dump_yaml(cfg, out / "reproduce.yaml")
+    dump_yaml(cfg, out / REPRODUCE_YAML)
     (out / CONFIGS_DIR).mkdir(exist_ok=True)
     for stage in stages:
         dump_yaml(stage.config, out / CONFIGS_DIR / f"{stage.id}.yaml")
@@ -374,30 +377,16 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print) -> R
         result.ran.append(stage.id)
         result.seconds[stage.id] = seconds
         echo(f"[{i}/{len(stages)}] {stage.id}: done in {_duration(seconds)}")
-    from crl.evaluate.study import write_report
-
     result.report = write_report(cfg, stages, result, reductions(cfg, stages), command_lines(cfg))
     return result
 
 
 def command_lines(cfg: ReproduceConfig) -> str:
     """The command as typed (when it came from the CLI) and its exact equivalent from the saved config."""
-    exact = f"crl reproduce --preset {cfg.preset} --config {shlex.quote(str(Path(cfg.out) / 'reproduce.yaml'))}"
+    exact = f"crl reproduce --preset {cfg.preset} --config {shlex.quote(str(Path(cfg.out) / REPRODUCE_YAML))}"
     if Path(sys.argv[0]).name in ("crl", "__main__.py") and "reproduce" in sys.argv[1:2]:
         return "crl " + " ".join(shlex.quote(a) for a in sys.argv[1:]) + "\n" + exact
     return exact
-
-
-def git_commit() -> str | None:
-    try:
-        return subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
-                              cwd=Path(__file__).parent).stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        return None
-
-
-def machine() -> str:
-    return f"{platform.node()}: {platform.platform()}, {os.cpu_count()} CPU(s), Python {platform.python_version()}"
 
 
 def _duration(seconds: float) -> str:

@@ -9,11 +9,9 @@ always be resumed by running the same command again.
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing
 import os
 import shutil
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -22,13 +20,16 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 
 from crl.collect.interrupt import install_handler, interrupt_at_safe_points, raise_if_interrupted
-from crl.collect.policies import BUILT_IN, behaviour_policy
+from crl.collect.behaviour import BUILT_IN, behaviour_policy
 from crl.collect.worker import ShardInfo, ShardTask, collect_shard, episode_seeds, finished_shard, layout_for
 from crl.config import CollectConfig, to_dict, validate
 from crl.data.manifest import (MANIFEST_NAME, SHARDS_DIR, fingerprint, load_manifest, new_manifest, save_manifest,
                                setting_differences)
+from crl.data.schema import COMPRESSIONS
 from crl.data.shard import TEMP_MARK, sha256_of
-from crl.errors import UserError
+from crl.errors import UserError, check_choice
+from crl.pool import run_tasks
+from crl.sim.env import check_sim
 
 SEED_RULE = "episode k: numpy SeedSequence([seed, k]).generate_state(2) -> (reset seed, policy seed)"
 
@@ -57,6 +58,8 @@ class CollectResult:
 
 def collect(cfg: CollectConfig, show_progress: bool = True) -> CollectResult:
     validate(cfg)
+    check_sim(cfg.sim, cfg.variants)
+    check_choice("compression", cfg.compression, COMPRESSIONS)
     # The first variant is the one flown; the sim config stored with the data says so too.
     config = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, shape=cfg.variants[0]))
     behaviour_policy(config.policy, config.sim)  # refuse a bad policy before any work
@@ -186,47 +189,17 @@ class CollectProgress:
 
 
 # ---------------------------------------------------------------- backends
-_progress_queue = None
 
 
-def _init_pool_worker(queue) -> None:
-    global _progress_queue
-    _progress_queue = queue
+def _start_worker() -> None:
     install_handler()  # Ctrl-C reaches the whole process group: workers stop at a safe point too
-
-
-def _pool_task(task: ShardTask) -> ShardInfo:
-    return collect_shard(task, _progress_queue.put)
 
 
 def run_on_processes(tasks: list[ShardTask], workers: int, on_episode: Callable[[int], None],
                      on_shard: Callable[[ShardInfo], None]) -> None:
     """Shard tasks in ``workers`` processes (in this process for one worker)."""
-    if workers == 1 or len(tasks) <= 1:
-        for task in tasks:
-            on_shard(collect_shard(task, on_episode))
-        return
-    # spawn, not fork: PyBullet and torch state must not be copied into the workers.
-    context = multiprocessing.get_context("spawn")
-    queue = context.Queue()
-    pool = ProcessPoolExecutor(min(workers, len(tasks)), mp_context=context,
-                               initializer=_init_pool_worker, initargs=(queue,))
-
-    def drain() -> None:
-        while not queue.empty():
-            on_episode(queue.get())
-
-    try:
-        running = {pool.submit(_pool_task, task) for task in tasks}
-        while running:
-            finished, running = wait(running, timeout=0.2, return_when=FIRST_COMPLETED)
-            drain()
-            raise_if_interrupted()
-            for future in finished:
-                on_shard(future.result())
-        drain()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    run_tasks(collect_shard, tasks, workers, on_episode, lambda index, info: on_shard(info),
+              worker_setup=_start_worker, poll=raise_if_interrupted)
 
 
 def run_on_ray(tasks: list[ShardTask], config: CollectConfig, on_shard: Callable[[ShardInfo], None]) -> None:

@@ -14,11 +14,12 @@ from typing import Callable
 import numpy as np
 
 from crl.collect.interrupt import raise_if_interrupted
-from crl.collect.policies import behaviour_policy
+from crl.collect.behaviour import behaviour_policy
 from crl.config import CollectConfig, to_dict
 from crl.data import schema
 from crl.data.manifest import SHARDS_DIR, data_settings
 from crl.data.shard import ShardWriter, read_attrs, sha256_of, shard_name
+from crl.seeds import derive
 
 
 @dataclass(frozen=True)
@@ -51,8 +52,7 @@ class ShardInfo:
 
 def episode_seeds(seed: int, episode: int) -> tuple[int, int]:
     """(env reset seed, policy seed) of episode ``episode``: a function of (seed, episode) alone."""
-    reset_seed, policy_seed = np.random.SeedSequence([seed, episode]).generate_state(2)
-    return int(reset_seed), int(policy_seed)
+    return derive(seed, episode, count=2)
 
 
 def layout_for(config: CollectConfig) -> schema.Layout:

@@ -8,7 +8,6 @@ shard and rewrites it (atomically) as shards complete, so a folder with shards a
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -17,6 +16,7 @@ import h5py
 
 from crl.data import schema
 from crl.errors import UserError
+from crl.files import atomic_write_text
 
 MANIFEST_NAME = "manifest.json"
 SHARDS_DIR = "shards"
@@ -87,10 +87,7 @@ def now() -> str:
 
 
 def save_manifest(folder: str | Path, manifest: dict) -> None:
-    path = Path(folder) / MANIFEST_NAME
-    temp = path.with_name(f"{MANIFEST_NAME}.tmp-{os.getpid()}")
-    temp.write_text(json.dumps(manifest, indent=2) + "\n")
-    os.replace(temp, path)
+    atomic_write_text(Path(folder) / MANIFEST_NAME, json.dumps(manifest, indent=2) + "\n")
 
 
 def load_manifest(folder: str | Path) -> dict:

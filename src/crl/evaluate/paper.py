@@ -8,6 +8,8 @@ reference for the shape of the result, not numbers ours should equal.
 
 from __future__ import annotations
 
+from crl.pretrain.objectives import OBJECTIVES
+
 PAPER = {'source': 'Lin, Han, Wu et al., Sensors 2025, 25(11), 3303, tables 5-8 and section 4.4 (AirSim, 8 UAVs, 4 '
            'obstacles). Metrics: success rate %, SPL %, extra distance m (mean, std), average velocity m/s (mean, '
            'std).',
@@ -70,11 +72,9 @@ COLUMNS = tuple(PAPER["columns"])
 
 # Our method labels -> the paper's row keys.
 MAIN_METHODS = {"rae": "sac_rae", "sac_rae": "sac_rae", "crl": "crl"}
-ABLATION_METHODS = {"rae": "neither", "decor": "decorrelation", "inv": "invariance", "crl": "both"}
 TABLE7_BASELINES = {"autoaugment": "SAC + RAE + AutoAugment", "drac": "SAC + RAE + DrAC", "se": "SAC + RAE + SE"}
-"""Table 7's other techniques; a report prints the paper's row alone for those not evaluated."""
-METHOD_NAMES = {"rae": "SAC + RAE", "sac_rae": "SAC + RAE", "crl": "CRL (ours)", "inv": "Invariance only",
-                "decor": "Decorrelation only", "scripted": "Scripted", "random": "Random", **TABLE7_BASELINES}
+"""Table 7's other techniques as the paper names them; a report prints the paper's row alone for those not
+evaluated. (Our own policies' names come from the objective and finetune-method registries.)"""
 
 
 def paper_row(suite: str, scenario: str, label: str) -> list[float] | None:
@@ -88,7 +88,7 @@ def paper_row(suite: str, scenario: str, label: str) -> list[float] | None:
     if suite == "cuboids":
         if label in TABLE7_BASELINES:
             return PAPER["table7_methods_four_cuboids"][label]
-        method = ABLATION_METHODS.get(label)
+        method = OBJECTIVES.get(label).paper_ablation_row if label in OBJECTIVES else None
         return PAPER["table8_ablation"].get(method) if method else None
     return None
 

@@ -10,23 +10,33 @@ from __future__ import annotations
 
 import math
 
-from crl.evaluate.paper import METHOD_NAMES, PAPER, TABLE7_BASELINES, paper_row, paper_success_at
+from crl.evaluate.paper import PAPER, TABLE7_BASELINES, paper_row, paper_success_at
+from crl.evaluate.suites import SUITES
+from crl.finetune.methods import METHODS
+from crl.pretrain.objectives import OBJECTIVES
+from crl.sim.builtin_policies import BUILT_IN_POLICIES
 
-FIRST_COLUMN = {"shapes": "Obstacle shape", "weather": "Weather", "cuboids": "Scene", "scale-uavs": "UAVs",
-                "scale-obstacles": "Obstacles"}
-TITLES = {
-    "shapes": "Obstacle shapes, clear weather (paper table 5)",
-    "weather": "Weather, cube obstacles (paper table 6)",
-    "cuboids": "Four unseen cuboids: methods and loss ablation (paper tables 7 and 8)",
-    "scale-uavs": "Number of UAVs, four cuboids (paper figure 7, left)",
-    "scale-obstacles": "Number of obstacles, cuboids (paper figure 7, right)",
-}
 OUTCOME_NAMES = {"arrived": "Arrived", "obstacle": "Obstacle", "uav": "UAV", "floor": "Floor",
                  "out_of_volume": "Out of volume", "timeout": "Timeout"}
 
 
 def method_name(label: str) -> str:
-    return METHOD_NAMES.get(label, label)
+    """A policy label as tables name it: the registered objective's or finetune method's label, else itself."""
+    if label in OBJECTIVES:
+        return OBJECTIVES.get(label).label or label
+    if label in METHODS:
+        return METHODS.get(label).label
+    if label in BUILT_IN_POLICIES:
+        return label.capitalize()
+    return label
+
+
+def first_column(suite: str) -> str:
+    return SUITES.get(suite).first_column if suite in SUITES else "Scenario"
+
+
+def title(suite: str) -> str:
+    return SUITES.get(suite).title if suite in SUITES else suite
 
 
 def _finite(x) -> bool:
@@ -81,7 +91,7 @@ def _paper_cells(row: list[float] | None) -> list[str]:
 def main_table(doc: dict) -> list[str]:
     """The paper-layout table: one row per scenario and method."""
     suite, labels = doc["suite"], doc["labels"]
-    header = [FIRST_COLUMN[suite], "Seen/Unseen", "Method", "Success rate (%)", "SPL (%)", "Extra distance (m)",
+    header = [first_column(suite), "Seen/Unseen", "Method", "Success rate (%)", "SPL (%)", "Extra distance (m)",
               "Average velocity (m/s)", "Paper: success (%)", "Paper: SPL (%)", "Paper: extra distance (m)",
               "Paper: velocity (m/s)"]
     rows = []
@@ -113,7 +123,7 @@ def comparison_table(doc: dict) -> list[str]:
     if len(labels) < 2:
         return []
     reference = method_name(labels[0])
-    header = [FIRST_COLUMN[doc["suite"]], "Method", f"Δ success vs {reference} (pp) [95% CI]",
+    header = [first_column(doc["suite"]), "Method", f"Δ success vs {reference} (pp) [95% CI]",
               f"Δ SPL vs {reference} (pp) [95% CI]", "Δ success over seeds (pp, mean/std)", "Seeds",
               "Interval excludes 0"]
     blocks = [(s["label"], s) for s in doc["scenarios"]]
@@ -140,7 +150,7 @@ def _difference_cell(comparison: dict) -> str:
 
 def seeds_table(doc: dict) -> list[str]:
     """Each metric per seed (training seed x evaluation seed), then mean/std over seeds."""
-    header = [FIRST_COLUMN[doc["suite"]], "Method", "Seeds", "Success rate (%)", "SPL (%)", "Extra distance (m)",
+    header = [first_column(doc["suite"]), "Method", "Seeds", "Success rate (%)", "SPL (%)", "Extra distance (m)",
               "Average velocity (m/s)"]
     rows = []
     for scenario in doc["scenarios"]:
@@ -157,7 +167,7 @@ def seeds_table(doc: dict) -> list[str]:
 
 def outcome_table(doc: dict) -> list[str]:
     """How the trials ended: arrival, each crash kind, the step limit (% of trials)."""
-    header = [FIRST_COLUMN[doc["suite"]], "Method", "Trials", *OUTCOME_NAMES.values()]
+    header = [first_column(doc["suite"]), "Method", "Trials", *OUTCOME_NAMES.values()]
     rows = []
     for scenario in doc["scenarios"]:
         for label in doc["labels"]:
@@ -185,7 +195,7 @@ def notes(doc: dict) -> list[str]:
 def suite_sections(doc: dict, level: int = 2, with_notes: bool = True) -> list[str]:
     """Every table of one suite, headed, as markdown lines (``with_notes``: how to read them, below)."""
     h = "#" * level
-    lines = [f"{h} {TITLES[doc['suite']]}", "", *main_table(doc), ""]
+    lines = [f"{h} {title(doc['suite'])}", "", *main_table(doc), ""]
     if with_notes:
         lines += [f"- {n}" for n in notes(doc)] + [""]
     comparison = comparison_table(doc)

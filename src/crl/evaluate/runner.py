@@ -10,28 +10,28 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
-import multiprocessing
-import platform
 import time
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
-import crl
 from crl.config import EvaluateConfig, SimConfig, to_dict, validate
 from crl.errors import UserError
-from crl.evaluate import metrics
-from crl.evaluate.suites import SEED_RULE, Scenario, episode_seeds, suite_scenarios
-from crl.sim.env import MultiUAVEnv
+from crl.evaluate import metrics, plots, report
+from crl.evaluate.suites import SEED_RULE, SUITES, Scenario, episode_seeds, suite_scenarios
+from crl.files import atomic_path, atomic_write_text
+from crl.finetune.policy_file import make_policy, read_policy_file
+from crl.nets import EncoderSpec
+from crl.pool import run_tasks
+from crl.provenance import versions
+from crl.run_files import METRICS_JSON, TABLE_MD, TRAJECTORIES_NPZ, TRIALS_CSV
+from crl.sim.builtin_policies import BUILT_IN_POLICIES
+from crl.sim.env import MultiUAVEnv, check_sim
+from crl.sim.preview import record_video
 
-BUILT_IN = ("scripted", "random")
-TRIALS_CSV = "trials.csv"
-METRICS_JSON = "metrics.json"
-TABLE_MD = "table.md"
-TRAJECTORIES_NPZ = "trajectories.npz"
+BUILT_IN = tuple(BUILT_IN_POLICIES)
 TRIAL_FIELDS = ("suite", "scenario", "seen", "policy", "checkpoint", "checkpoint_index", "eval_seed", "episode",
                 "reset_seed", "agent", "outcome", "success", "crashed", "path_length", "flight_time",
                 "start_goal_distance", "num_uavs", "num_obstacles", "shape", "weather")
@@ -75,10 +75,6 @@ def check_policy(entry: PolicyEntry, sim: SimConfig) -> None:
         raise UserError(
             f"policy checkpoint {entry.source!r} does not exist; pass scripted, random or the policy file "
             "that `crl finetune` wrote")
-    from crl.finetune.policy import read_policy_file
-    from crl.nets import EncoderSpec
-    from crl.sim.policies import make_policy
-
     trained = EncoderSpec.from_dict(read_policy_file(entry.source)["spec"])
     rendered = EncoderSpec.from_sim(sim, feature_dim=trained.feature_dim)
     differs = trained.input_mismatches(rendered)
@@ -128,8 +124,6 @@ def fly_episode(env: MultiUAVEnv, policy, reset_seed: int, record: bool = False)
 
 
 def run_task(task: Task, on_episode: Callable[[int], None] | None = None) -> TaskResult:
-    from crl.sim.policies import make_policy
-
     cfg, scenario = task.sim, task.scenario
     trials, trajectories = [], {}
     with MultiUAVEnv(cfg) as env:
@@ -177,38 +171,12 @@ def trajectory_scenario(scenarios: list[Scenario]) -> int:
     return next((i for i, s in enumerate(scenarios) if s.seen is False), 0)
 
 
-_progress_queue = None
+def run_tasks_on(tasks: list[Task], workers: int, on_episode: Callable[[int], None]) -> list[TaskResult]:
+    """Results in task order, from this process (one worker) or ``workers`` spawned processes.
 
-
-def _init_worker(queue) -> None:
-    global _progress_queue
-    _progress_queue = queue  # torch threads: trained policies act on one thread (crl.nets.torch_threads)
-
-
-def _worker_task(task: Task) -> TaskResult:
-    return run_task(task, _progress_queue.put)
-
-
-def run_tasks(tasks: list[Task], workers: int, on_episode: Callable[[int], None]) -> list[TaskResult]:
-    """Results in task order, from this process (one worker) or ``workers`` spawned processes."""
-    if workers == 1 or len(tasks) <= 1:
-        return [run_task(task, on_episode) for task in tasks]
-    context = multiprocessing.get_context("spawn")  # PyBullet and torch state must not be forked
-    queue = context.Queue()
-    results: dict[int, TaskResult] = {}
-    with ProcessPoolExecutor(min(workers, len(tasks)), mp_context=context, initializer=_init_worker,
-                             initargs=(queue,)) as pool:
-        running = {pool.submit(_worker_task, task): i for i, task in enumerate(tasks)}
-        pending = set(running)
-        while pending:
-            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
-            while not queue.empty():
-                on_episode(queue.get())
-            for future in finished:
-                results[running[future]] = future.result()
-        while not queue.empty():
-            on_episode(queue.get())
-    return [results[i] for i in range(len(tasks))]
+    Trained policies act on one torch thread in the workers (``crl.nets.torch_threads``).
+    """
+    return run_tasks(run_task, tasks, workers, on_episode)
 
 
 # ---------------------------------------------------------------- summaries
@@ -287,9 +255,9 @@ class EvaluateResult:
 
 
 def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
-    from crl.evaluate import plots, report
-
     validate(cfg)
+    SUITES.check(cfg.suite)
+    check_sim(cfg.sim)
     entries = parse_policies(cfg.policies)
     labels = list(dict.fromkeys(e.label for e in entries))
     for entry in entries:
@@ -302,7 +270,7 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
 
     start = time.perf_counter()
     with EpisodeProgress(total, f"evaluate {cfg.suite}", show_progress) as advance:
-        results = run_tasks(tasks, cfg.workers, advance)
+        results = run_tasks_on(tasks, cfg.workers, advance)
     seconds = time.perf_counter() - start
     trials = [t for r in results for t in r.trials]
     trajectories = {label: traj for r in results for label, traj in r.trajectories.items()}
@@ -316,8 +284,9 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
     }
     files = [write_trials(trials, out / TRIALS_CSV)]
     if trajectories:
-        np.savez_compressed(out / TRAJECTORIES_NPZ,
-                            **{f"{label}/{k}": v for label, traj in trajectories.items() for k, v in traj.items()})
+        with atomic_path(out / TRAJECTORIES_NPZ, suffix=".npz") as temporary:
+            np.savez_compressed(temporary, **{f"{label}/{k}": v for label, traj in trajectories.items()
+                                              for k, v in traj.items()})
         files.append(out / TRAJECTORIES_NPZ)
     figures = []
     if cfg.plots:
@@ -325,8 +294,8 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
         if cfg.learning_curves:
             figures.append(plots.plot_learning_curves(cfg.learning_curves, out / plots.LEARNING_CURVES_PNG))
     document["figures"] = [f.name for f in figures]
-    (out / METRICS_JSON).write_text(json.dumps(_plain(document), indent=1, allow_nan=True))
-    (out / TABLE_MD).write_text(report.suite_markdown(document))
+    atomic_write_text(out / METRICS_JSON, json.dumps(_plain(document), indent=1, allow_nan=True))
+    atomic_write_text(out / TABLE_MD, report.suite_markdown(document))
     files += figures + [out / METRICS_JSON, out / TABLE_MD]
     if cfg.video:
         files.append(write_video(cfg, entries[0], tasks[0]))
@@ -336,21 +305,16 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
 
 def write_video(cfg: EvaluateConfig, entry: PolicyEntry, task: Task) -> Path:
     """The depth views and top-down map of the first policy's first episode in the first scenario."""
-    from crl.sim.policies import make_policy
-    from crl.sim.preview import record_video
-
     reset_seed, policy_seed = task.episodes[0]
     with MultiUAVEnv(task.sim) as env:
         return record_video(env, make_policy(entry.source, task.sim, policy_seed), Path(cfg.video), seed=reset_seed)
 
 
 def write_trials(trials: list[dict], path: Path) -> Path:
-    temporary = path.with_name(path.name + ".tmp")
-    with temporary.open("w", newline="") as f:
+    with atomic_path(path) as temporary, temporary.open("w", newline="") as f:
         writer = csv.DictWriter(f, TRIAL_FIELDS)
         writer.writeheader()
         writer.writerows(trials)
-    temporary.replace(path)
     return path
 
 
@@ -370,15 +334,6 @@ def read_trials(path: str | Path) -> list[dict]:
             row["seen"] = {"True": True, "False": False}.get(row["seen"])
             rows.append(row)
     return rows
-
-
-def versions() -> dict[str, str]:
-    from importlib.metadata import version
-
-    import torch
-
-    return {"crl": crl.__version__, "python": platform.python_version(), "torch": torch.__version__,
-            "numpy": np.__version__, "pybullet": version("pybullet"), "platform": platform.platform()}
 
 
 def _plain(value):

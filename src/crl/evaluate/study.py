@@ -11,9 +11,12 @@ from pathlib import Path
 from crl.evaluate import plots
 from crl.evaluate.paper import PAPER
 from crl.evaluate.report import _finite, _table, notes, suite_sections
-from crl.evaluate.suites import SHAPE_ROWS
-
-FIGURES_DIR = "figures"
+from crl.evaluate.suites import SUITES
+from crl.files import atomic_write_text
+from crl.provenance import git_commit, machine, versions
+from crl.run_files import FIGURES_DIR, METRICS_CSV, METRICS_JSON, PROBE_JSON, REPORT_MD
+from crl.sim.shapes import seen_shapes
+from crl.sim.weather import seen_weathers
 
 
 def paper_unseen_difference() -> dict[str, float]:
@@ -88,7 +91,7 @@ def stage_table(stages, result) -> list[str]:
 def probe_table(stages) -> list[str]:
     rows = []
     for stage in stages:
-        path = Path(stage.config.out) / "probe.json" if stage.kind == "pretrain" else None
+        path = Path(stage.config.out) / PROBE_JSON if stage.kind == "pretrain" else None
         if path is None or not path.is_file():
             continue
         p = json.loads(path.read_text())
@@ -104,16 +107,13 @@ def probe_table(stages) -> list[str]:
 
 def write_report(cfg, stages, result, reductions, command: str) -> Path:
     """Write ``REPORT.md`` (and the combined figures) into the run folder."""
-    from crl.evaluate.runner import versions
-    from crl.reproduce import git_commit, machine
-
     out = Path(cfg.out)
     figures = out / FIGURES_DIR
     figures.mkdir(parents=True, exist_ok=True)
     docs = {}
     for stage in stages:
         if stage.kind == "evaluate":
-            docs[stage.config.suite] = json.loads((Path(stage.config.out) / "metrics.json").read_text())
+            docs[stage.config.suite] = json.loads((Path(stage.config.out) / METRICS_JSON).read_text())
 
     def rel(path: Path) -> str:
         return os.path.relpath(path, out)
@@ -141,7 +141,7 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
     lines += ["## Tables", ""]
     if docs:
         lines += [f"- {n}" for n in notes(next(iter(docs.values())))] + [""]
-    for suite in ("shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles"):
+    for suite in SUITES:
         if suite in docs:
             lines += suite_sections(docs[suite], level=3, with_notes=False)
 
@@ -161,7 +161,7 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
         if path is not None and path.is_file():
             lines += [f"Figure 9 ({suite}): extra distance and average velocity of the successful trials.", "",
                       f"![distance and speed, {suite}]({rel(path)})", ""]
-    runs = [s for s in stages if s.kind == "finetune" and (Path(s.config.out) / "metrics.csv").is_file()]
+    runs = [s for s in stages if s.kind == "finetune" and (Path(s.config.out) / METRICS_CSV).is_file()]
     if runs:
         path = plots.plot_learning_curves([s.config.out for s in runs], figures / plots.LEARNING_CURVES_PNG,
                                           labels=[s.id.removeprefix("finetune-") for s in runs])
@@ -179,9 +179,5 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
               "(every method meets the same episodes).",
               f"- Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform"),
               f"- Commit: {git_commit() or 'unknown'}; machine: {machine()}.",
-              f"- Shapes seen in training: {', '.join(SHAPE_ROWS[:2])}; weather seen: clear, rain.", ""]
-    path = out / "REPORT.md"
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text("\n".join(lines).rstrip() + "\n")
-    temporary.replace(path)
-    return path
+              f"- Shapes seen in training: {', '.join(seen_shapes())}; weather seen: {', '.join(seen_weathers())}.", ""]
+    return atomic_write_text(out / REPORT_MD, "\n".join(lines).rstrip() + "\n")

@@ -1,10 +1,13 @@
-"""Scenario suites (paper 4.3, tables 5-8, figure 7) and the episode seeds every method meets.
+"""Scenario suites (paper 4.3, tables 5-8, figure 7), registered by name, and the episode seeds every method meets.
 
 A scenario is a name and a few ``SimConfig`` overrides on top of the preset's world. Episode k
 of evaluation seed j is seeded from (base seed, j, k) alone, never from the method or the
 scenario, so every method meets exactly the same episodes, and the scenarios of one suite that
 keep the UAV and obstacle counts (shapes, weather) share the same layouts too: only the obstacle
 shape or the weather differs between them.
+
+A new suite is one function decorated with ``@register_suite(name, title, first_column)`` that
+returns its scenarios (see docs/extending.md).
 """
 
 from __future__ import annotations
@@ -13,16 +16,16 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
+from typing import Callable
 
-from crl.config import SEEN_SHAPES, SEEN_WEATHERS, SimConfig, validate
-from crl.errors import check_choice
+from crl.config import SimConfig, validate
+from crl.registry import Registry
+from crl.seeds import derive
+from crl.sim.shapes import SHAPES
+from crl.sim.weather import WEATHERS
 
-SUITES = ("shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles")
 SEED_RULE = "episode k of evaluation seed j: numpy SeedSequence([seed, j, k]).generate_state(2) -> (reset seed, policy seed)"
 
-SHAPE_ROWS = ("cube", "sphere", "triangle", "cylinder", "pentahedron", "cuboid", "mixed")  # table 5's order
-WEATHER_ROWS = ("rain", "snow", "dust", "fog")  # table 6's order
 UAV_COUNTS = (2, 4, 6, 8, 10, 12, 14)
 OBSTACLE_COUNTS = (2, 4, 6, 8)
 PLAYGROUND_OBSTACLES = 4  # "a playground scene that includes four unseen cuboid obstacles" (paper 4.3.3, 4.3.5)
@@ -46,27 +49,76 @@ class Scenario:
         return config
 
 
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    scenarios: Callable[..., list[Scenario]]
+    """``scenarios(uav_counts=..., obstacle_counts=...) -> [Scenario]`` in the table's row order."""
+    title: str
+    """The heading of its tables."""
+    first_column: str
+    """What its rows vary, heading the tables' first column."""
+
+
+SUITES: Registry[Suite] = Registry("suite")
+
+
+def register_suite(name: str, title: str, first_column: str):
+    """Decorator: ``scenarios(uav_counts, obstacle_counts)`` becomes suite ``name``."""
+
+    def add(scenarios):
+        SUITES.register(name, Suite(name, scenarios, title, first_column))
+        return scenarios
+
+    return add
+
+
 def suite_scenarios(suite: str, uav_counts=UAV_COUNTS, obstacle_counts=OBSTACLE_COUNTS) -> list[Scenario]:
     """The scenarios of one suite, in the paper's row order."""
-    check_choice("suite", suite, SUITES)
-    if suite == "shapes":
-        return [Scenario(suite, shape, shape.capitalize(), shape in SEEN_SHAPES, {"shape": shape, "weather": "clear"})
-                for shape in SHAPE_ROWS]
-    if suite == "weather":
-        return [Scenario(suite, name, name.capitalize(), name in SEEN_WEATHERS, {"shape": "cube", "weather": name})
-                for name in WEATHER_ROWS]
-    cuboids = {"shape": "cuboid", "weather": "clear"}
-    if suite == "cuboids":
-        return [Scenario(suite, "cuboids", "Four cuboids", False, {**cuboids, "num_obstacles": PLAYGROUND_OBSTACLES})]
-    if suite == "scale-uavs":
-        return [Scenario(suite, f"uavs-{n}", f"{n} UAVs", False,
-                         {**cuboids, "num_uavs": int(n), "num_obstacles": PLAYGROUND_OBSTACLES}, int(n))
-                for n in uav_counts]
-    return [Scenario(suite, f"obstacles-{n}", f"{n} obstacles", False, {**cuboids, "num_obstacles": int(n)}, int(n))
+    return SUITES.get(suite).scenarios(uav_counts=uav_counts, obstacle_counts=obstacle_counts)
+
+
+def shape_rows() -> tuple[str, ...]:
+    """Table 5's rows: every registered shape (the paper's six first), then ``mixed``."""
+    return SHAPES.names() + ("mixed",)
+
+
+@register_suite("shapes", "Obstacle shapes, clear weather (paper table 5)", "Obstacle shape")
+def shapes(**counts) -> list[Scenario]:
+    return [Scenario("shapes", shape, shape.capitalize(), shape in SHAPES and SHAPES.get(shape).seen,
+                     {"shape": shape, "weather": "clear"})
+            for shape in shape_rows()]
+
+
+@register_suite("weather", "Weather, cube obstacles (paper table 6)", "Weather")
+def weather(**counts) -> list[Scenario]:
+    """Table 6's rows: every registered weather but clear (the base world's)."""
+    return [Scenario("weather", name, name.capitalize(), model.seen, {"shape": "cube", "weather": name})
+            for name, model in WEATHERS.items() if name != "clear"]
+
+
+CUBOIDS = {"shape": "cuboid", "weather": "clear"}
+
+
+@register_suite("cuboids", "Four unseen cuboids: methods and loss ablation (paper tables 7 and 8)", "Scene")
+def cuboids(**counts) -> list[Scenario]:
+    return [Scenario("cuboids", "cuboids", "Four cuboids", False, {**CUBOIDS, "num_obstacles": PLAYGROUND_OBSTACLES})]
+
+
+@register_suite("scale-uavs", "Number of UAVs, four cuboids (paper figure 7, left)", "UAVs")
+def scale_uavs(uav_counts=UAV_COUNTS, **counts) -> list[Scenario]:
+    return [Scenario("scale-uavs", f"uavs-{n}", f"{n} UAVs", False,
+                     {**CUBOIDS, "num_uavs": int(n), "num_obstacles": PLAYGROUND_OBSTACLES}, int(n))
+            for n in uav_counts]
+
+
+@register_suite("scale-obstacles", "Number of obstacles, cuboids (paper figure 7, right)", "Obstacles")
+def scale_obstacles(obstacle_counts=OBSTACLE_COUNTS, **counts) -> list[Scenario]:
+    return [Scenario("scale-obstacles", f"obstacles-{n}", f"{n} obstacles", False,
+                     {**CUBOIDS, "num_obstacles": int(n)}, int(n))
             for n in obstacle_counts]
 
 
 def episode_seeds(seed: int, eval_seed: int, episodes: int) -> list[tuple[int, int]]:
     """(reset seed, policy seed) of each episode of one evaluation seed: a function of (seed, j, k) alone."""
-    return [tuple(int(s) for s in np.random.SeedSequence([seed, eval_seed, k]).generate_state(2))
-            for k in range(episodes)]
+    return [derive(seed, eval_seed, k, count=2) for k in range(episodes)]

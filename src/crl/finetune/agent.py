@@ -11,10 +11,11 @@
 As in SAC+AE the actor has its own encoder head (fc + LayerNorm) on the critic's conv layers,
 which it never updates (``detach_conv``); the critic's target holds its own encoder copy.
 
-The table 7 baselines are SAC+RAE (``scratch``) plus one technique, chosen by ``method``:
-``autoaugment`` trains on augmented replay samples (observation and next observation),
-``drac`` adds Raileanu et al.'s regularisers (Q and the policy on an augmented observation
-pulled towards their values on the original), ``se`` puts squeeze-excitation blocks in the encoder.
+The table 7 baselines are SAC+RAE (``scratch``) plus one technique, chosen by ``method`` (the
+registry in ``crl.finetune.methods``): ``autoaugment`` trains on augmented replay samples
+(observation and next observation), ``drac`` adds Raileanu et al.'s regularisers (Q and the policy
+on an augmented observation pulled towards their values on the original), ``se`` puts
+squeeze-excitation blocks in the encoder.
 """
 
 from __future__ import annotations
@@ -29,9 +30,10 @@ from torch.nn import functional as F
 from crl.config import ENCODER_MODES
 from crl.errors import UserError
 from crl.finetune.augment import augment
-from crl.finetune.se import make_encoder
+from crl.finetune.methods import get_method
 from crl.nets import ACTION_DIM, Actor, Critic, Decoder, Encoder, EncoderSpec
-from crl.pretrain.losses import LossWeights, objective_loss, uses_invariance
+from crl.pretrain.losses import LossWeights, logged_terms, objective_loss
+from crl.pretrain.objectives import needs_views
 
 DECODER_MODES = ("scratch", "online-crl")
 """Modes that train a decoder beside the encoder (the RAE term, plus CRL for online-crl)."""
@@ -98,10 +100,11 @@ class SACAgent(nn.Module):
         if self.mode not in ENCODER_MODES:
             raise UserError(f"unknown encoder mode {self.mode!r}; choose one of: {', '.join(ENCODER_MODES)}")
         self.target_entropy = -float(ACTION_DIM)
-        self.se_reduction = cfg.se_reduction if self.method == "se" else None
+        self.technique = get_method(self.method)
+        self.se_reduction = cfg.se_reduction if self.method == "se" else None  # recorded in policy files
         self.online_objective = cfg.online_objective or "crl"
 
-        self.encoder = make_encoder(spec, self.se_reduction)
+        self.encoder = self.make_encoder()
         if encoder is not None:
             self.encoder.load_state_dict(encoder.state_dict())
         if self.mode == "frozen":
@@ -110,7 +113,7 @@ class SACAgent(nn.Module):
             self.actor_encoder = self.encoder
             self.target_encoder = None
         else:
-            self.actor_encoder = make_encoder(spec, self.se_reduction)
+            self.actor_encoder = self.make_encoder()
             self.actor_encoder.load_state_dict(self.encoder.state_dict())
             self.actor_encoder.copy_conv_weights_from(self.encoder)
             self.target_encoder = copy.deepcopy(self.encoder)
@@ -135,7 +138,7 @@ class SACAgent(nn.Module):
         self.optimizers = self._make_optimizers()
         self.augmentation = None
         """depth [B, S, H, W] -> augmented depth (autoaugment and drac); seeded, its state is checkpointed."""
-        if self.method in ("autoaugment", "drac"):
+        if self.technique.augments:
             self.augment_generator = torch.Generator(device=self.device)
             self.augment_generator.manual_seed(int(cfg.seed) + 1)
             self.augmentation = lambda depth: augment(depth, self.augment_generator, spec.depth_min, spec.depth_max)
@@ -143,7 +146,11 @@ class SACAgent(nn.Module):
     @property
     def views_needed(self) -> bool:
         """Whether updates need the intervention views (online-crl with an invariance term)."""
-        return self.mode == "online-crl" and uses_invariance(self.online_objective)
+        return self.mode == "online-crl" and needs_views(self.online_objective)
+
+    def make_encoder(self) -> Encoder:
+        build = self.technique.build_encoder
+        return Encoder(self.spec) if build is None else build(self.spec, self.cfg)
 
     # ---------------------------------------------------------------- setup
     def _make_optimizers(self) -> dict[str, torch.optim.Optimizer]:
@@ -267,10 +274,7 @@ class SACAgent(nn.Module):
         parts["loss"].backward()
         self.optimizers["encoder"].step()
         self.optimizers["decoder"].step()
-        logged = {"representation": parts["loss"].item(), "rec": parts["rec"].item(), "latent": parts["latent"].item()}
-        if objective != "rae":
-            logged.update(inv=parts["inv"].item(), decor=parts["decor"].item())
-        return logged
+        return {"representation": parts["loss"].item(), **{name: parts[name].item() for name in logged_terms(objective)}}
 
     def update_targets(self) -> None:
         soft_update(self.critic_target, self.critic, self.cfg.tau_q)
@@ -279,11 +283,8 @@ class SACAgent(nn.Module):
 
     def update(self, batch: dict, step: int) -> dict[str, float]:
         """One SAC+AE update; ``step`` counts updates from 0 and sets the actor and target cadence."""
-        if self.method == "autoaugment":
-            batch = {**batch, "depth": self.augmentation(batch["depth"]),
-                     "next_depth": self.augmentation(batch["next_depth"])}
-        elif self.method == "drac":
-            batch = {**batch, "augmented": self.augmentation(batch["depth"])}
+        if self.technique.prepare_batch is not None:
+            batch = self.technique.prepare_batch(self, batch)
         losses = self.update_critic(batch)
         if step % self.cfg.actor_update_every == 0:
             losses.update(self.update_actor_and_alpha(batch))

@@ -22,6 +22,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from crl.files import atomic_write
+
 MILLIMETRES = 1000.0
 
 
@@ -86,11 +88,8 @@ class ReplayBuffer:
 
     def save(self, path: str | Path) -> Path:
         """Write the filled part of the ring to ``path`` (.npz, written under a temporary name first)."""
-        path = Path(path)
-        temporary = path.with_name(path.name + ".tmp.npz")
-        np.savez(temporary, **{name: array[: self.size] for name, array in self.arrays.items()})
-        temporary.replace(path)
-        return path
+        return atomic_write(path, lambda temporary: np.savez(
+            temporary, **{name: array[: self.size] for name, array in self.arrays.items()}), suffix=".npz")
 
     def load(self, path: str | Path) -> None:
         with np.load(path) as stored:

@@ -1,4 +1,4 @@
-"""The LightningModule: encoder + decoder trained with one objective (crl, rae, inv or decor).
+"""The LightningModule: encoder + decoder trained with one registered objective (crl, rae, inv, decor, ...).
 
 It holds the networks and the losses only; devices, precision, checkpoints and logs are the
 Trainer's. A batch is a ``PairedDepthDataset`` batch: ``depth`` [B, V, stack, H, W] in metres.
@@ -11,9 +11,9 @@ import dataclasses
 import lightning.pytorch as pl
 import torch
 
-from crl.errors import check_choice
 from crl.nets import Decoder, Encoder, EncoderSpec
-from crl.pretrain.losses import OBJECTIVES, LossWeights, objective_loss
+from crl.pretrain.losses import LossWeights, objective_loss
+from crl.pretrain.objectives import get_objective
 
 
 class PretrainModule(pl.LightningModule):
@@ -23,7 +23,7 @@ class PretrainModule(pl.LightningModule):
     ):
         """``spec`` and ``weights`` are plain dicts so that checkpoints hold plain hyperparameters."""
         super().__init__()
-        check_choice("objective", objective, OBJECTIVES)
+        get_objective(objective)  # an unknown name fails here, before any network is built
         self.save_hyperparameters()
         self.spec = EncoderSpec.from_dict(spec)
         self.objective = objective
@@ -39,6 +39,8 @@ class PretrainModule(pl.LightningModule):
         return self.encoder(depth)
 
     def losses(self, depth: torch.Tensor) -> dict[str, torch.Tensor]:
+        if get_objective(self.objective).views == "flown":
+            depth = depth[:, :1]
         batch, variants = depth.shape[:2]
         views = depth.flatten(0, 1)  # every variant through one encoder pass
         features = self.encoder(views)

@@ -23,11 +23,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from crl.run_files import PROBE_JSON
 from crl.data import PairedDepthDataset
 from crl.errors import UserError
 from crl.nets import Decoder, Encoder, EncoderSpec, check_spec, read_encoder_file
 
-PROBE_FILE = "probe.json"
+PROBE_FILE = PROBE_JSON
 CORRELATION_PNG = "probe_correlation.png"
 RECONSTRUCTION_PNG = "probe_reconstruction.png"
 

@@ -12,16 +12,16 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import crl
-from crl.config import PretrainConfig, dump_yaml, to_dict
+from crl.config import PretrainConfig, dump_yaml, to_dict, validate
 from crl.data import open_dataset
 from crl.errors import UserError
+from crl.pretrain.objectives import get_objective
+from crl.run_files import CHECKPOINTS_DIR, CONFIG_YAML, ENCODER_PT, LAST_CKPT
 
 if TYPE_CHECKING:
     from crl.data import PairedDepthDataset
     from crl.pretrain.probes import ProbeResult
 
-ENCODER_FILE = "encoder.pt"
-CHECKPOINTS = "checkpoints"
 
 
 @dataclass
@@ -40,11 +40,11 @@ def resolve_resume(resume: str | None, out: Path) -> str | None:
     """``last`` means this run folder's last checkpoint; anything else is a checkpoint path."""
     if resume is None:
         return None
-    path = out / CHECKPOINTS / "last.ckpt" if resume == "last" else Path(resume)
+    path = out / CHECKPOINTS_DIR / LAST_CKPT if resume == "last" else Path(resume)
     if not path.is_file():
         raise UserError(
             f"checkpoint {str(path)!r} to resume from does not exist; pass a .ckpt path or 'last' "
-            f"(which looks in {str(out / CHECKPOINTS)!r})"
+            f"(which looks in {str(out / CHECKPOINTS_DIR)!r})"
         )
     return str(path)
 
@@ -70,9 +70,7 @@ def _devices(devices: str):
 
 
 def _check_variants(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
-    from crl.pretrain.losses import uses_invariance
-
-    if uses_invariance(cfg.objective) and len(dataset.variants) < 2:
+    if len(dataset.variants) < get_objective(cfg.objective).min_views:
         raise UserError(
             f"objective {cfg.objective!r} needs two or more obstacle variants; {str(cfg.data)!r} gives "
             f"{dataset.variants} (choose --objective rae or decor, or collect with two variants)"
@@ -80,6 +78,8 @@ def _check_variants(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
 
 
 def pretrain(cfg: PretrainConfig) -> PretrainResult:
+    validate(cfg)
+    get_objective(cfg.objective)
     out = Path(cfg.out)
     open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported
     import lightning.pytorch as pl
@@ -102,7 +102,7 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     )
     _check_variants(cfg, data.train_set)
     ckpt_path = resolve_resume(cfg.resume, out)
-    if ckpt_path is None and (out / CHECKPOINTS / "last.ckpt").exists():
+    if ckpt_path is None and (out / CHECKPOINTS_DIR / LAST_CKPT).exists():
         raise UserError(
             f"{str(out)!r} already holds a pretrain run; continue it with --resume last, "
             "or choose another --out"
@@ -112,7 +112,7 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
 
     # The newest epoch's checkpoint plus last.ckpt (also written when max_steps stops mid-epoch).
     checkpoints = ModelCheckpoint(
-        dirpath=out / CHECKPOINTS, filename="epoch{epoch:03d}-step{step:06d}", auto_insert_metric_name=False,
+        dirpath=out / CHECKPOINTS_DIR, filename="epoch{epoch:03d}-step{step:06d}", auto_insert_metric_name=False,
         save_last=True,
     )
     steps_per_epoch = len(data.train_set) // cfg.batch_size
@@ -136,11 +136,11 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
             f"{cfg.strategy!r}, precision {cfg.precision!r} here: {str(error).splitlines()[0]}"
         ) from None
     out.mkdir(parents=True, exist_ok=True)
-    dump_yaml(cfg, out / "config.yaml")
+    dump_yaml(cfg, out / CONFIG_YAML)
     trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
 
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
-    encoder_path = out / ENCODER_FILE
+    encoder_path = out / ENCODER_PT
     probe_result = None
     if trainer.is_global_zero:
         encoder, decoder = module.encoder.float().cpu(), module.decoder.float().cpu()

@@ -1,8 +1,8 @@
 """The multi-UAV PyBullet world: shapes, dynamics, depth camera, weather, reward, envs."""
 
-from crl.sim.env import MultiUAVEnv
+from crl.sim.env import MultiUAVEnv, check_sim
 
-__all__ = ["MultiUAVEnv", "gymnasium_env", "parallel_env"]
+__all__ = ["MultiUAVEnv", "check_sim", "gymnasium_env", "parallel_env"]
 
 
 def gymnasium_env(**sim_options):

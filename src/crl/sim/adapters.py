@@ -11,7 +11,7 @@ from pettingzoo import ParallelEnv
 
 from crl.config import SimConfig, merge
 from crl.sim.env import MultiUAVEnv
-from crl.sim.policies import ScriptedPolicy
+from crl.sim.builtin_policies import ScriptedPolicy
 
 
 def _observation_space(config: SimConfig) -> spaces.Dict:

@@ -9,13 +9,31 @@ from __future__ import annotations
 
 import numpy as np
 
-from crl.config import VARIANT_SHAPES, SimConfig, validate
-from crl.errors import check_choice
+from crl.config import SimConfig, validate
+from crl.errors import UserError, check_choice
 from crl.sim import geometry, weather
 from crl.sim.camera import DepthCamera, VariantScene
 from crl.sim.dynamics import UAVState, make_dynamics, scale_actions
-from crl.sim.shapes import scene_shapes
+from crl.sim.shapes import SHAPES, scene_shapes, variant_names
 from crl.sim.world import CRASHES, Scene, detect_crashes, sample_scene, step_reward
+
+
+MIXED_DRAW_STREAM = 6
+"""Seed stream of a variant's shape draw (only ``mixed`` draws): a constant, so that registering a shape
+shifts nothing (it was the position of ``mixed`` among the six paper shapes, kept so old datasets regenerate)."""
+
+
+def check_sim(config: SimConfig, variants=()) -> None:
+    """The registered names a world needs: its shape, ``mixed_shapes``, weather and any obstacle variants."""
+    validate(config)
+    check_choice("shape", config.shape, SHAPES.names() + ("mixed",))
+    for name in config.mixed_shapes:
+        SHAPES.check(name)
+    weather.WEATHERS.check(config.weather)
+    for name in variants:
+        check_choice("variant", name, variant_names())
+    if variants and variants[0] == "none":
+        raise UserError("first variant 'none' is the one the UAVs fly with, and has no obstacles; put a shape first")
 
 
 class MultiUAVEnv:
@@ -25,7 +43,7 @@ class MultiUAVEnv:
 
     def __init__(self, config: SimConfig | None = None):
         self.config = config or SimConfig()
-        validate(self.config)
+        check_sim(self.config)
         self.num_uavs = self.config.num_uavs
         self.dynamics = make_dynamics(self.config)
         self.camera = DepthCamera(self.config)
@@ -132,7 +150,7 @@ class MultiUAVEnv:
         episode repeat their last frame.
         """
         for name in variants:
-            check_choice("variant", name, VARIANT_SHAPES)
+            check_choice("variant", name, variant_names())
         out = np.empty((len(variants), self.num_uavs) + self._stack.shape[2:], np.float32)
         for v, name in enumerate(variants):
             out[v] = self._frames(name, self._visible)
@@ -141,11 +159,11 @@ class MultiUAVEnv:
 
     def variant_shapes(self, variant: str) -> list[str]:
         """Obstacle shapes of this episode's scene under ``variant`` (same poses)."""
-        check_choice("variant", variant, VARIANT_SHAPES)
+        check_choice("variant", variant, variant_names())
         if variant == self.config.shape:
             return list(self.scene.obstacle_shapes)
-        rng = np.random.default_rng([self.episode_seed, 2, VARIANT_SHAPES.index(variant)])
-        return scene_shapes(variant, len(self.scene.obstacle_shapes), rng)
+        rng = np.random.default_rng([self.episode_seed, 2, MIXED_DRAW_STREAM])
+        return scene_shapes(variant, len(self.scene.obstacle_shapes), rng, self.config.mixed_shapes)
 
     # ------------------------------------------------------------------ state
     def pose(self) -> np.ndarray:

@@ -9,7 +9,7 @@ import numpy as np
 from crl.config import SimConfig
 from crl.errors import UserError
 from crl.sim.env import MultiUAVEnv
-from crl.sim.policies import ScriptedPolicy
+from crl.sim.builtin_policies import ScriptedPolicy
 
 
 def draw_frame(env: MultiUAVEnv, obs: dict[str, np.ndarray], trails: list[np.ndarray] | None = None):

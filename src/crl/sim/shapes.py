@@ -1,50 +1,57 @@
-"""The six obstacle shapes at a comparable size: their geometry and their PyBullet visuals.
+"""Obstacle shapes at a comparable size: their geometry and their PyBullet visuals, registered by name.
 
 ``size`` is the cube's side; the sphere and cylinder have that diameter, the cuboid is
 size x size x 2 size (the paper's 0.1 x 0.1 x 0.2 m), the triangle prism has sides and height
 ``size``, the pentahedron (square pyramid) a size x size base and height ``size``.
+
+A new shape is one class decorated with ``@register_shape("name")``: a convex polytope gives
+only ``mesh`` (distance, bounding radius and visual follow from it); a curved shape gives
+``distance``, ``bounding_radius`` and ``create_visual``. Registering a shape changes no existing
+scene: ``mixed`` draws from the names in ``SimConfig.mixed_shapes``, not from this registry.
 """
 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from typing import ClassVar
 
 import numpy as np
 
-from crl.config import UNSEEN_SHAPES
+from crl.registry import Registry
 from crl.sim import geometry
 
+NAME_BYTES = 16
+"""Datasets store shape names as 16 ASCII bytes (``crl.data.schema.TEXT``): longer names are refused."""
 
-@dataclass(frozen=True)
+SCENE_VARIANTS = ("mixed", "none")
+"""Scene variants beside the shapes: ``mixed`` draws one of ``SimConfig.mixed_shapes`` per obstacle, ``none``
+renders no obstacles."""
+
+
+def _check_shape_name(name: str) -> None:
+    if name in SCENE_VARIANTS:
+        raise ValueError(f"shape name {name!r} is taken by a scene variant ({', '.join(SCENE_VARIANTS)})")
+    if not name.isascii() or len(name.encode()) > NAME_BYTES:
+        raise ValueError(f"shape name {name!r} must be ASCII of at most {NAME_BYTES} bytes (datasets store it so)")
+
+
 class Shape:
-    name: str
-    size: float
+    """One obstacle of extent ``size`` metres in its own frame (centred, yawed about z)."""
 
-    @property
-    def half_height(self) -> float:
-        return self.size if self.name == "cuboid" else self.size / 2
+    name: ClassVar[str] = ""
+    seen: ClassVar[bool] = False
+    """Whether the paper's training meets this shape (cube and sphere); the shapes suite labels rows by it."""
+
+    def __init__(self, size: float):
+        self.size = float(size)
 
     @functools.cached_property
     def bounding_radius(self) -> float:
         """Radius of the smallest centred sphere holding the shape (a cheap first crash test)."""
-        s = self.size
-        radii = {"cube": np.sqrt(3) / 2 * s, "cuboid": np.sqrt(1.5) * s, "sphere": s / 2, "cylinder": s / np.sqrt(2)}
-        if self.name in radii:
-            return float(radii[self.name])
         return float(np.linalg.norm(self.mesh()[0], axis=1).max())
 
     def distance(self, local: np.ndarray) -> np.ndarray:
         """Signed distance from points [..., 3] in the obstacle frame to the surface."""
-        s = self.size
-        if self.name == "cube":
-            return geometry.box_distance(local, np.full(3, s / 2))
-        if self.name == "cuboid":
-            return geometry.box_distance(local, np.array([s / 2, s / 2, s]))
-        if self.name == "sphere":
-            return geometry.sphere_distance(local, s / 2)
-        if self.name == "cylinder":
-            return geometry.cylinder_distance(local, s / 2, s / 2)
         return geometry.convex_distance(local, *self._planes)
 
     @functools.cached_property
@@ -52,35 +59,13 @@ class Shape:
         return _planes(*self.mesh())
 
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
-        """Vertices [V, 3] and outward-wound triangles [T, 3] of the polytope shapes."""
-        s = self.size
-        if self.name == "triangle":
-            r = s / np.sqrt(3)  # circumradius of the equilateral triangle
-            angles = np.radians([90, 210, 330])
-            ring = np.stack([r * np.cos(angles), r * np.sin(angles)], -1)
-            vertices = np.concatenate([np.c_[ring, np.full(3, -s / 2)], np.c_[ring, np.full(3, s / 2)]])
-            faces = np.array([[0, 2, 1], [3, 4, 5], [0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4], [2, 0, 3], [2, 3, 5]])
-            return vertices, faces
-        if self.name == "pentahedron":
-            h = s / 2
-            vertices = np.array([[-h, -h, -h], [h, -h, -h], [h, h, -h], [-h, h, -h], [0, 0, h]])
-            faces = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
-            return vertices, faces
+        """Vertices [V, 3] and outward-wound triangles [T, 3] of a polytope shape."""
         raise ValueError(f"{self.name} has an analytic shape, not a mesh")
 
     def create_visual(self, client) -> int:
         """A PyBullet visual shape (no collision: crashes are checked geometrically)."""
         import pybullet as p
 
-        s = self.size
-        if self.name == "cube":
-            return client.createVisualShape(p.GEOM_BOX, halfExtents=[s / 2] * 3)
-        if self.name == "cuboid":
-            return client.createVisualShape(p.GEOM_BOX, halfExtents=[s / 2, s / 2, s])
-        if self.name == "sphere":
-            return client.createVisualShape(p.GEOM_SPHERE, radius=s / 2)
-        if self.name == "cylinder":
-            return client.createVisualShape(p.GEOM_CYLINDER, radius=s / 2, length=s)
         vertices, faces = self.mesh()
         # One copy of each vertex per face, so every triangle gets its own flat normal.
         corners = vertices[faces.reshape(-1)]
@@ -93,6 +78,32 @@ class Shape:
         )
 
 
+SHAPES: Registry[type[Shape]] = Registry("shape", check_name=_check_shape_name)
+
+
+def register_shape(name: str, seen: bool = False):
+    """Class decorator: register a ``Shape`` subclass under ``name``."""
+
+    def add(cls: type[Shape]) -> type[Shape]:
+        cls.name, cls.seen = name, seen
+        return SHAPES.register(name, cls)
+
+    return add
+
+
+def make_shape(name: str, size: float) -> Shape:
+    return SHAPES.get(name)(size)
+
+
+def seen_shapes() -> tuple[str, ...]:
+    return tuple(name for name, cls in SHAPES.items() if cls.seen)
+
+
+def variant_names() -> tuple[str, ...]:
+    """What an obstacle variant may be: every registered shape, ``mixed`` and ``none``."""
+    return SHAPES.names() + SCENE_VARIANTS
+
+
 def _planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit outward normals and offsets of a convex mesh's faces."""
     a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
@@ -101,10 +112,98 @@ def _planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.nda
     return normals, np.einsum("ij,ij->i", normals, a)
 
 
-def scene_shapes(variant: str, count: int, rng: np.random.Generator) -> list[str]:
-    """Shape names of ``count`` obstacles for a scene variant; ``mixed`` draws unseen shapes."""
+class _Box(Shape):
+    def half_extents(self) -> np.ndarray:
+        raise NotImplementedError
+
+    @functools.cached_property
+    def bounding_radius(self) -> float:
+        return float(np.linalg.norm(self.half_extents()))
+
+    def distance(self, local: np.ndarray) -> np.ndarray:
+        return geometry.box_distance(local, self.half_extents())
+
+    def create_visual(self, client) -> int:
+        import pybullet as p
+
+        return client.createVisualShape(p.GEOM_BOX, halfExtents=self.half_extents().tolist())
+
+
+@register_shape("cube", seen=True)
+class Cube(_Box):
+    def half_extents(self) -> np.ndarray:
+        return np.full(3, self.size / 2)
+
+    @functools.cached_property
+    def bounding_radius(self) -> float:
+        return float(np.sqrt(3) / 2 * self.size)
+
+
+@register_shape("sphere", seen=True)
+class Sphere(Shape):
+    @functools.cached_property
+    def bounding_radius(self) -> float:
+        return self.size / 2
+
+    def distance(self, local: np.ndarray) -> np.ndarray:
+        return geometry.sphere_distance(local, self.size / 2)
+
+    def create_visual(self, client) -> int:
+        import pybullet as p
+
+        return client.createVisualShape(p.GEOM_SPHERE, radius=self.size / 2)
+
+
+@register_shape("triangle")
+class TrianglePrism(Shape):
+    def mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        s = self.size
+        r = s / np.sqrt(3)  # circumradius of the equilateral triangle
+        angles = np.radians([90, 210, 330])
+        ring = np.stack([r * np.cos(angles), r * np.sin(angles)], -1)
+        vertices = np.concatenate([np.c_[ring, np.full(3, -s / 2)], np.c_[ring, np.full(3, s / 2)]])
+        faces = np.array([[0, 2, 1], [3, 4, 5], [0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4], [2, 0, 3], [2, 3, 5]])
+        return vertices, faces
+
+
+@register_shape("cylinder")
+class Cylinder(Shape):
+    @functools.cached_property
+    def bounding_radius(self) -> float:
+        return float(self.size / np.sqrt(2))
+
+    def distance(self, local: np.ndarray) -> np.ndarray:
+        return geometry.cylinder_distance(local, self.size / 2, self.size / 2)
+
+    def create_visual(self, client) -> int:
+        import pybullet as p
+
+        return client.createVisualShape(p.GEOM_CYLINDER, radius=self.size / 2, length=self.size)
+
+
+@register_shape("pentahedron")
+class SquarePyramid(Shape):
+    def mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        h = self.size / 2
+        vertices = np.array([[-h, -h, -h], [h, -h, -h], [h, h, -h], [-h, h, -h], [0, 0, h]])
+        faces = np.array([[0, 2, 1], [0, 3, 2], [0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4]])
+        return vertices, faces
+
+
+@register_shape("cuboid")
+class Cuboid(_Box):
+    def half_extents(self) -> np.ndarray:
+        return np.array([self.size / 2, self.size / 2, self.size])
+
+    @functools.cached_property
+    def bounding_radius(self) -> float:
+        return float(np.sqrt(1.5) * self.size)
+
+
+def scene_shapes(variant: str, count: int, rng: np.random.Generator, mixed_shapes) -> list[str]:
+    """Shape names of ``count`` obstacles for a scene variant; ``mixed`` draws from ``mixed_shapes``."""
     if variant == "mixed":
-        return [str(s) for s in rng.choice(UNSEEN_SHAPES, size=count)]
+        return [str(s) for s in rng.choice(tuple(mixed_shapes), size=count)]
     if variant == "none":
         return []
     return [variant] * count

@@ -1,46 +1,94 @@
-"""Seeded depth-sensor corruption models for rain, snow, dust and fog.
+"""Seeded depth-sensor corruption models for rain, snow, dust and fog, registered by name.
 
 A model is split in two pure steps: ``sample_noise`` draws the random fields of one instant
 (independent of the scene), ``corrupt`` applies them pixel by pixel. Applying the same fields
 to every obstacle variant keeps the variants identical wherever the obstacles do not project.
 Intensity 0 is the identity for every model.
+
+A new weather is one function decorated with ``@register_weather("name")`` that draws its
+fields (``gain``, ``dropout_u``/``dropout_scale``, ``visibility``, ``particles``) from ``rng``.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+from typing import Callable
+
 import numpy as np
 
-from crl.config import WEATHERS
-from crl.errors import check_choice
+from crl.registry import Registry
+
+NoiseModel = Callable[[np.random.Generator, tuple, float, dict], None]
+"""``model(rng, shape, intensity, noise)`` adds its random fields to ``noise`` (which may hold sensor gain)."""
+
+
+@dataclass(frozen=True)
+class Weather:
+    name: str
+    sample: NoiseModel
+    seen: bool = False
+    """Whether the paper's training meets this weather (clear and rain); the weather suite labels rows by it."""
+
+
+WEATHERS: Registry[Weather] = Registry("weather")
+
+
+def register_weather(name: str, seen: bool = False):
+    def add(model: NoiseModel) -> NoiseModel:
+        WEATHERS.register(name, Weather(name, model, seen))
+        return model
+
+    return add
+
+
+def seen_weathers() -> tuple[str, ...]:
+    return tuple(name for name, w in WEATHERS.items() if w.seen)
 
 
 def sample_noise(weather: str, intensity: float, sensor_noise: float, shape: tuple[int, ...],
                  rng: np.random.Generator) -> dict[str, np.ndarray]:
     """Random fields for images of ``shape`` ([..., H, W]); empty when nothing is corrupted."""
-    check_choice("weather", weather, WEATHERS)
+    model = WEATHERS.get(weather)
     noise: dict[str, np.ndarray] = {}
     if sensor_noise > 0:
         noise["gain"] = 1 + sensor_noise * rng.standard_normal(shape, dtype=np.float32)
-    if weather == "clear" or intensity <= 0:
-        return noise
-    if weather == "rain":
-        # Falling drops: short vertical streaks close to the lens.
-        noise["particles"] = _streaks(rng, shape, density=0.012 * intensity, length=5, near=0.3, far=3.0)
-        noise["gain"] = noise.get("gain", 1) * (1 + 0.01 * intensity * rng.standard_normal(shape, dtype=np.float32))
-    elif weather == "snow":
-        # Flakes: more, rounder, spread over a larger range of distances.
-        noise["particles"] = _blobs(rng, shape, density=0.02 * intensity, near=0.5, far=8.0)
-    elif weather == "dust":
-        # Grainy returns and range-dependent dropouts (no return reads as the far limit).
-        noise["gain"] = noise.get("gain", 1) * (1 + 0.05 * intensity * rng.standard_normal(shape, dtype=np.float32))
-        noise["dropout_u"] = rng.random(shape, dtype=np.float32)
-        noise["dropout_scale"] = np.float32(0.6 * intensity)
-    elif weather == "fog":
-        # Backscatter caps the range at a visibility that varies smoothly over the image.
-        visibility = 20.0 - 17.0 * intensity
-        coarse = rng.standard_normal(shape[:-2] + (6, 6)).astype(np.float32)
-        noise["visibility"] = visibility * (1 + 0.1 * _upsample(coarse, shape[-2:]))
+    if intensity > 0:
+        model.sample(rng, shape, intensity, noise)
     return noise
+
+
+@register_weather("clear", seen=True)
+def clear(rng, shape, intensity, noise) -> None:
+    """Nothing but the sensor's own noise."""
+
+
+@register_weather("rain", seen=True)
+def rain(rng, shape, intensity, noise) -> None:
+    # Falling drops: short vertical streaks close to the lens.
+    noise["particles"] = _streaks(rng, shape, density=0.012 * intensity, length=5, near=0.3, far=3.0)
+    noise["gain"] = noise.get("gain", 1) * (1 + 0.01 * intensity * rng.standard_normal(shape, dtype=np.float32))
+
+
+@register_weather("snow")
+def snow(rng, shape, intensity, noise) -> None:
+    # Flakes: more, rounder, spread over a larger range of distances.
+    noise["particles"] = _blobs(rng, shape, density=0.02 * intensity, near=0.5, far=8.0)
+
+
+@register_weather("dust")
+def dust(rng, shape, intensity, noise) -> None:
+    # Grainy returns and range-dependent dropouts (no return reads as the far limit).
+    noise["gain"] = noise.get("gain", 1) * (1 + 0.05 * intensity * rng.standard_normal(shape, dtype=np.float32))
+    noise["dropout_u"] = rng.random(shape, dtype=np.float32)
+    noise["dropout_scale"] = np.float32(0.6 * intensity)
+
+
+@register_weather("fog")
+def fog(rng, shape, intensity, noise) -> None:
+    # Backscatter caps the range at a visibility that varies smoothly over the image.
+    visibility = 20.0 - 17.0 * intensity
+    coarse = rng.standard_normal(shape[:-2] + (6, 6)).astype(np.float32)
+    noise["visibility"] = visibility * (1 + 0.1 * _upsample(coarse, shape[-2:]))
 
 
 def corrupt(depth: np.ndarray, noise: dict[str, np.ndarray], depth_min: float, depth_max: float) -> np.ndarray:

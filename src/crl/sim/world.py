@@ -9,7 +9,7 @@ import numpy as np
 from crl.config import SimConfig
 from crl.errors import UserError
 from crl.sim import geometry
-from crl.sim.shapes import Shape, scene_shapes
+from crl.sim.shapes import Shape, make_shape, scene_shapes
 
 OUTCOMES = ("flying", "arrived", "obstacle", "uav", "floor", "out_of_volume", "timeout")
 CRASHES = ("obstacle", "uav", "floor", "out_of_volume")
@@ -26,7 +26,7 @@ class Scene:
 
     def obstacles(self, size: float) -> list[tuple[Shape, np.ndarray, float]]:
         if getattr(self, "_obstacles", (None, None))[0] != size:  # built once per scene: a hot path
-            self._obstacles = (size, [(Shape(name, size), pos, float(yaw)) for name, pos, yaw in
+            self._obstacles = (size, [(make_shape(name, size), pos, float(yaw)) for name, pos, yaw in
                                       zip(self.obstacle_shapes, self.obstacle_positions, self.obstacle_yaws)])
         return self._obstacles[1]
 
@@ -85,7 +85,7 @@ def sample_scene(config: SimConfig, rng: np.random.Generator, max_tries: int = 2
         start_yaws=np.arctan2(heading[:, 1], heading[:, 0]),
         obstacle_positions=np.array(obstacles).reshape(-1, 3),
         obstacle_yaws=rng.uniform(-np.pi, np.pi, config.num_obstacles),
-        obstacle_shapes=scene_shapes(config.shape, config.num_obstacles, shape_rng),
+        obstacle_shapes=scene_shapes(config.shape, config.num_obstacles, shape_rng, config.mixed_shapes),
     )
 
 

@@ -1,7 +1,8 @@
-"""Behaviour policies that need no training: scripted goal seeking with depth avoidance, random.
+"""Policies that need no training: scripted goal seeking with depth avoidance, and random.
 
 Both act on the batched observation of ``MultiUAVEnv`` and return actions [N, 3] in [-1, 1].
-The collector and the evaluation reuse them; trained policies load through ``make_policy``.
+The collector and the evaluation fly them by name; trained policies are policy files
+(``crl.finetune.policy_file``), and ``crl.finetune.policy_file.make_policy`` resolves either.
 """
 
 from __future__ import annotations
@@ -60,14 +61,12 @@ class RandomPolicy:
         return self.rng.uniform(-1, 1, size=(len(obs["goal"]), 3)).astype(np.float32)
 
 
-def make_policy(name: str, config: SimConfig, seed: int = 0):
-    """``scripted``, ``random`` or the path of a policy checkpoint from ``crl finetune``."""
-    if name == "scripted":
-        return ScriptedPolicy(config, seed)
-    if name == "random":
-        return RandomPolicy(config, seed)
-    try:
-        from crl.finetune import load_policy
-    except ImportError:
-        raise UserError(f"unknown policy {name!r}; choose scripted, random or a policy checkpoint") from None
-    return load_policy(name, config)
+BUILT_IN_POLICIES = {"scripted": ScriptedPolicy, "random": RandomPolicy}
+"""Policy names that are not files."""
+
+
+def builtin_policy(name: str, config: SimConfig, seed: int = 0):
+    """A fresh built-in policy seeded with ``seed``."""
+    if name not in BUILT_IN_POLICIES:
+        raise UserError(f"unknown policy {name!r}; choose {' or '.join(BUILT_IN_POLICIES)}, or a policy file")
+    return BUILT_IN_POLICIES[name](config, seed)

@@ -9,8 +9,9 @@ import numpy as np
 
 from crl.config import SimConfig
 from crl.errors import UserError
+from crl.sim.builtin_policies import BUILT_IN_POLICIES, builtin_policy
 
-BUILT_IN = ("scripted", "random")
+BUILT_IN = tuple(BUILT_IN_POLICIES)
 
 
 class Policy(Protocol):
@@ -23,22 +24,15 @@ def behaviour_policy(spec: str, sim: SimConfig) -> Callable[[int], Policy]:
     A fresh policy per episode, seeded from the episode's own seed, keeps each episode a function
     of (base seed, episode index) alone, whichever worker or shard position it lands on.
     """
-    from crl.sim.policies import make_policy
-
-    if spec not in BUILT_IN:
-        path = Path(spec)
-        if not path.is_file():
-            raise UserError(f"policy {spec!r} is neither {' nor '.join(BUILT_IN)} nor an existing checkpoint file")
-        try:
-            from crl.finetune import load_policy  # noqa: F401
-        except ImportError:
-            raise UserError(
-                f"policy checkpoint {spec!r} can't be loaded: this crl has no crl.finetune.load_policy; "
-                f"use {' or '.join(BUILT_IN)}"
-            ) from None
+    if spec not in BUILT_IN and not Path(spec).is_file():
+        raise UserError(f"policy {spec!r} is neither {' nor '.join(BUILT_IN)} nor an existing checkpoint file")
 
     def for_episode(seed: int) -> Policy:
-        return make_policy(spec, sim, seed)
+        if spec in BUILT_IN:
+            return builtin_policy(spec, sim, seed)
+        from crl.finetune.policy_file import load_policy  # torch only where a trained policy flies: not a circle
+
+        return load_policy(spec, sim)
 
     if spec not in BUILT_IN:
         for_episode(0)  # load it once now: a wrong file or a mismatched encoder fails before any work

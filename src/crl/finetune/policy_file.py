@@ -1,9 +1,10 @@
-"""Policy checkpoints: what ``crl evaluate`` and ``crl collect --policy`` fly.
+"""Policy files (``policy.pt``): what ``crl evaluate`` and ``crl collect --policy`` fly.
 
 A policy file holds the actor and the actor's encoder (weights only), the encoder spec, the
 simulator config it was trained in and the finetune settings that made it. ``load_policy``
 checks the spec against the observations it will get and returns an object whose ``act``
-maps a ``MultiUAVEnv`` observation to deterministic actions [N, 3] in [-1, 1].
+maps a ``MultiUAVEnv`` observation to deterministic actions [N, 3] in [-1, 1]. ``make_policy``
+resolves a policy by name: a built-in one (``crl.sim.builtin_policies``) or a policy file.
 """
 
 from __future__ import annotations
@@ -17,8 +18,9 @@ import torch
 
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.errors import UserError
-from crl.finetune.se import make_encoder
+from crl.finetune.methods import get_method
 from crl.nets import Actor, Encoder, EncoderSpec, atomic_torch_save, check_spec, torch_threads
+from crl.sim.builtin_policies import BUILT_IN_POLICIES, builtin_policy
 
 POLICY_FORMAT = "crl-policy"
 POLICY_FORMAT_VERSION = 1
@@ -104,7 +106,8 @@ def load_policy(path: str | Path, sim_config: SimConfig | None = None,
     spec = EncoderSpec.from_dict(payload["spec"])
     if sim_config is not None:
         check_spec(spec, EncoderSpec.from_sim(sim_config), where=f"policy {str(path)!r}")
-    encoder = make_encoder(spec, payload.get("se_reduction"))
+    build = get_method(payload["method"]).build_encoder
+    encoder = Encoder(spec) if build is None else build(spec, from_dict(FinetuneConfig, payload["finetune"]))
     encoder.load_state_dict(payload["encoder"])
     log_std_min, log_std_max = payload["log_std_bounds"]
     actor = Actor(spec.feature_dim, hidden_dim=int(payload["hidden_dim"]), log_std_min=log_std_min,
@@ -113,3 +116,10 @@ def load_policy(path: str | Path, sim_config: SimConfig | None = None,
     return TrainedPolicy(
         encoder.to(device), actor.to(device), spec, from_dict(SimConfig, payload["sim"]), payload["finetune"],
         payload["method"], payload["encoder_mode"], dict(payload.get("metadata") or {}), Path(path), device)
+
+
+def make_policy(name: str, config: SimConfig, seed: int = 0):
+    """``scripted``, ``random`` (fresh, seeded with ``seed``) or the path of a policy file from ``crl finetune``."""
+    if name in BUILT_IN_POLICIES:
+        return builtin_policy(name, config, seed)
+    return load_policy(name, config)

@@ -1,0 +1,22 @@
+"""Typed configs, presets and YAML round-trip: the one source of defaults.
+
+One module per stage's settings (``sim``, ``collect``, ``pretrain``, ``finetune``, ``evaluate``,
+``reproduce``), the presets (``presets``) and the merge/YAML engine (``engine``). The config layer
+sits at the bottom: it imports no stage and no simulator, so names of registered plug-ins are
+checked by their owners (see ``crl.registry``). ``from crl.config import X`` works for all of them.
+"""
+
+from crl.config.collect import CollectConfig
+from crl.config.engine import build, dump_yaml, from_dict, load_yaml, merge, preset_overrides, to_dict, validate
+from crl.config.evaluate import EvaluateConfig
+from crl.config.finetune import ENCODER_MODES, PRETRAINED_ENCODER_MODES, PRETRAINED_METHOD, FinetuneConfig
+from crl.config.presets import PRESETS
+from crl.config.pretrain import PretrainConfig
+from crl.config.reproduce import ReproduceConfig
+from crl.config.sim import SimConfig
+
+__all__ = [
+    "CollectConfig", "ENCODER_MODES", "EvaluateConfig", "FinetuneConfig", "PRESETS", "PRETRAINED_ENCODER_MODES",
+    "PRETRAINED_METHOD", "PretrainConfig", "ReproduceConfig", "SimConfig", "build", "dump_yaml", "from_dict",
+    "load_yaml", "merge", "preset_overrides", "to_dict", "validate",
+]

@@ -1,0 +1,52 @@
+"""``crl collect``'s settings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from crl.config.checks import positive
+from crl.config.sim import SimConfig
+from crl.errors import UserError, check_choice
+
+
+@dataclass
+class CollectConfig:
+    """``crl collect``: roll out a behaviour policy and record paired depth views."""
+
+    section: ClassVar[str] = "collect"
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    out: str = "data/paired"
+    episodes: int = 20
+    episodes_per_shard: int = 10
+    workers: int = 1
+    variants: list[str] = field(default_factory=lambda: ["cube", "sphere"])
+    """Obstacle variants rendered at every instant; the first is the one the UAVs fly with."""
+    policy: str = "scripted"
+    """``scripted``, ``random`` or a policy checkpoint from ``crl finetune``."""
+    backend: str = "process"
+    """``process`` (local worker processes) or ``ray`` (the same shard tasks on a Ray cluster)."""
+    ray_address: str | None = None
+    """Ray cluster address; unset means ``RAY_ADDRESS`` from the environment, else a local Ray."""
+    compression: str = "gzip"
+    """Depth compression: gzip (+shuffle), lzf, zstd (Blosc, needs hdf5plugin) or none; see docs/dataset.md."""
+    seed: int = 0
+    """Base seed: episode k is seeded from (seed, k) alone."""
+    overwrite: bool = False
+    """Delete a dataset already in ``out`` and start over (else a rerun resumes it)."""
+
+    def validate(self) -> None:
+        positive("episodes", self.episodes, "at least 1 episode")
+        positive("episodes_per_shard", self.episodes_per_shard, "at least 1 episode per shard")
+        positive("workers", self.workers, "at least 1 worker")
+        if not self.variants:
+            raise UserError("variants is empty; give at least one, e.g. cube,sphere")
+        if len(set(self.variants)) != len(self.variants):
+            raise UserError(f"variants {','.join(self.variants)} repeat a name; give each once")
+        if self.variants[0] == "none":
+            raise UserError("first variant 'none' is the one the UAVs fly with, and has no obstacles; "
+                            "put a shape first, e.g. cube,none")
+        check_choice("backend", self.backend, ("process", "ray"))
+        if self.seed < 0:
+            raise UserError(f"seed {self.seed} is not valid; need an integer >= 0")

@@ -1,0 +1,61 @@
+"""``crl evaluate``'s settings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from crl.config.checks import positive
+from crl.config.sim import SimConfig
+from crl.errors import UserError
+
+
+@dataclass
+class EvaluateConfig:
+    """``crl evaluate``: policies x a scenario suite -> trial records, metrics, tables, plots."""
+
+    section: ClassVar[str] = "evaluate"
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    """The base world; each scenario of the suite overrides a few fields (shape, weather, counts)."""
+    policies: list[str] = field(default_factory=list)
+    """``scripted``, ``random`` or policy checkpoints, each optionally ``LABEL=PATH``. The first is the
+    reference the tables compare against; checkpoints sharing a label are that method's training seeds."""
+    suite: str = "shapes"
+    """A registered suite (``crl.evaluate.suites``): shapes (table 5), weather (table 6), cuboids (tables 7-8),
+    scale-uavs or scale-obstacles (figure 7)."""
+    episodes: int = 50
+    """Episodes per scenario and evaluation seed; every method meets the same ones."""
+    seeds: int = 3
+    """Evaluation seeds: each is its own set of ``episodes`` episodes (spread over seeds)."""
+    seed: int = 0
+    """Base seed: episode k of evaluation seed j is seeded from (seed, j, k) alone."""
+    out: str = "runs/eval"
+    video: str | None = None
+    """Also write an MP4 of the first policy's first episode in the first scenario."""
+    uav_counts: list[int] = field(default_factory=lambda: [2, 4, 6, 8, 10, 12, 14])
+    obstacle_counts: list[int] = field(default_factory=lambda: [2, 4, 6, 8])
+    workers: int = 1
+    """Processes running (scenario, seed) tasks side by side."""
+    confidence: float = 0.95
+    bootstrap_resamples: int = 2000
+    learning_curves: list[str] = field(default_factory=list)
+    """Finetune run folders (or their CSV logs) to plot as learning curves."""
+    plots: bool = True
+
+    def validate(self) -> None:
+        if not self.policies:
+            raise UserError("no policy given; pass --policy scripted, random or a policy checkpoint")
+        positive("episodes", self.episodes, "at least 1 episode")
+        positive("seeds", self.seeds, "at least 1 evaluation seed")
+        positive("workers", self.workers, "at least 1 worker")
+        positive("bootstrap_resamples", self.bootstrap_resamples, "at least 1 resample")
+        if not 0 < self.confidence < 1:
+            raise UserError(f"confidence {self.confidence} is not valid; need a level in (0, 1) such as 0.95")
+        for name, counts, least in (("uav_counts", self.uav_counts, 1), ("obstacle_counts", self.obstacle_counts, 0)):
+            try:
+                ok = bool(counts) and all(int(c) >= least for c in counts)
+            except ValueError:
+                ok = False
+            if not ok:
+                raise UserError(f"{name} {counts} is not valid; need a list of counts >= {least} such as 2,4,6,8")

@@ -1,0 +1,143 @@
+"""``crl finetune``'s settings (paper table 4)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from crl.config.checks import at_least, positive
+from crl.config.sim import SimConfig
+from crl.errors import UserError, check_choice
+
+
+ENCODER_MODES = ("frozen", "slow", "scratch", "online-crl")
+PRETRAINED_ENCODER_MODES = ("frozen", "slow")
+"""Encoder modes that need ``--encoder``; ``online-crl`` may start from one, ``scratch`` never does."""
+PRETRAINED_METHOD = "crl"
+"""The method that flies a pretrained (or online-CRL) encoder; every other registered finetune method
+(``crl.finetune.methods``: SAC+RAE and the table 7 techniques on it) trains its encoder from scratch."""
+
+
+@dataclass
+class FinetuneConfig:
+    """``crl finetune``: online SAC for every UAV on top of a (pretrained) encoder. Table 4 defaults."""
+
+    section: ClassVar[str] = "finetune"
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    """The training scene: cube obstacles and clear weather by default, as the paper trains."""
+    out: str = "runs/finetune"
+    encoder: str | None = None
+    """``encoder.pt`` from ``crl pretrain``: needed by ``frozen`` and ``slow``, optional for ``online-crl``."""
+    encoder_mode: str | None = None
+    """``frozen`` (features in the replay), ``slow``, ``scratch`` (SAC+RAE) or ``online-crl`` (algorithm 1);
+    unset: ``scratch`` for the baseline methods, else ``frozen``."""
+    method: str | None = None
+    """A registered finetune method: ``crl``, or a table 7 baseline: ``rae`` (SAC+RAE), ``autoaugment``, ``drac`` or
+    ``se`` (SAC+RAE plus augmented replay, the DrAC regulariser or squeeze-excitation blocks); unset: ``rae`` for
+    scratch, else ``crl``."""
+    online_objective: str | None = None
+    """online-crl: the representation loss kept online, ``crl``, ``rae``, ``inv`` or ``decor``; unset: the
+    pretrained encoder's own objective (``crl`` without an encoder)."""
+    drac_coef: float = 0.1
+    """drac: weight of its critic and actor regularisers."""
+    se_reduction: int = 8
+    """se: channel reduction of each squeeze-excitation block (32 filters -> 4)."""
+    feature_dim: int = 50
+    """Feature size of a scratch encoder (a pretrained encoder brings its own)."""
+    episodes: int = 150
+    updates_per_episode: int = 400
+    """Table 4 "update times": SAC updates after each episode."""
+    batch_size: int = 128
+    replay_capacity: int = 20_000
+    warmup_episodes: int = 5
+    """Episodes flown with uniform random actions before the policy acts (updates run from the first)."""
+    gamma: float = 0.99
+    lr: float = 1e-3
+    """Actor and critic learning rate; also the encoder's and decoder's in scratch and online-crl (SAC+AE)."""
+    encoder_lr: float = 1e-4
+    """The ``slow`` mode's encoder learning rate."""
+    alpha_lr: float = 1e-4
+    init_temperature: float = 0.1
+    tau_q: float = 0.01
+    tau_encoder: float = 0.05
+    critic_target_update_every: int = 2
+    actor_update_every: int = 2
+    log_std_min: float = -10.0
+    log_std_max: float = 2.0
+    hidden_dim: int = 1024
+    latent_weight: float = 1e-6
+    """RAE: weight of 0.5 ||h||^2 (SAC+AE)."""
+    decoder_weight_decay: float = 1e-7
+    beta: float = 0.1
+    """online-crl: weight of the CRL term, beta * (inv_weight * L_inv + decor_lambda * L_decor)."""
+    inv_weight: float = 1.0
+    decor_lambda: float = 1e-3
+    intervention_variants: list[str] = field(default_factory=lambda: ["cube", "sphere"])
+    """online-crl: shapes every instant is rendered with; the flown shape's view is the observation itself."""
+    eval_every: int = 0
+    """Greedy evaluation every this many episodes (and before the first and after the last); 0: only after."""
+    eval_episodes: int = 10
+    """Episodes per evaluation (their own seeds, never trained on); 0 turns evaluation off."""
+    checkpoint_every: int = 10
+    save_replay: bool = False
+    """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
+    device: str = "cpu"
+    """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
+    torch_threads: int = 1
+    """CPU threads for torch (0: torch's default). One is fastest here: the simulator and the small
+    networks alternate, and extra threads on a busy 2-core machine made an encoder pass ~10x slower."""
+    resume: bool = False
+    """Continue the run in ``out`` from its last checkpoint."""
+    seed: int = 0
+
+    def validate(self) -> None:
+        if self.encoder_mode is not None:
+            check_choice("encoder mode", self.encoder_mode, ENCODER_MODES)
+        mode, method = self.mode_name, self.method_name
+        if method != PRETRAINED_METHOD and mode != "scratch":
+            raise UserError(
+                f"method {method!r} is SAC+RAE-based and trains its encoder from scratch, but encoder mode is "
+                f"{mode!r}; drop --encoder-mode (or give scratch), or choose --method crl"
+            )
+        if method == PRETRAINED_METHOD and mode == "scratch":
+            raise UserError("encoder mode 'scratch' is the SAC+RAE baseline; give --method rae (or leave it out), "
+                            "or choose frozen, slow or online-crl for crl")
+        if mode in PRETRAINED_ENCODER_MODES and not self.encoder:
+            raise UserError(
+                f"encoder mode {mode!r} needs --encoder PATH (the encoder.pt from `crl pretrain`); "
+                "or choose --encoder-mode scratch or online-crl"
+            )
+        if mode == "scratch" and self.encoder:
+            raise UserError(
+                f"encoder mode 'scratch' starts from random weights but --encoder {self.encoder!r} was given; "
+                "drop --encoder or choose frozen, slow or online-crl"
+            )
+        for name in ("episodes", "updates_per_episode", "batch_size", "replay_capacity", "feature_dim",
+                     "hidden_dim", "checkpoint_every", "critic_target_update_every", "actor_update_every"):
+            positive(name, getattr(self, name), "an integer >= 1")
+        for name in ("warmup_episodes", "eval_every", "eval_episodes", "seed", "torch_threads"):
+            at_least(name, getattr(self, name), 0)
+        for name in ("lr", "encoder_lr", "alpha_lr", "init_temperature", "se_reduction"):
+            positive(name, getattr(self, name), "a value > 0")
+        for name in ("gamma", "tau_q", "tau_encoder"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise UserError(f"{name} {getattr(self, name)} is outside [0, 1]")
+        if self.batch_size > self.replay_capacity:
+            raise UserError(f"batch size {self.batch_size} is larger than the replay capacity {self.replay_capacity}")
+        if not self.log_std_min < self.log_std_max:
+            raise UserError(f"log-std bounds [{self.log_std_min}, {self.log_std_max}] must satisfy min < max")
+        if self.drac_coef < 0:
+            raise UserError(f"drac_coef {self.drac_coef} is not valid; need a weight >= 0")
+        if not (self.device in ("cpu", "cuda", "auto") or self.device.startswith("cuda:")):
+            raise UserError(f"unknown device {self.device!r}; choose cpu, cuda, cuda:N or auto")
+
+    @property
+    def mode_name(self) -> str:
+        if self.encoder_mode is not None:
+            return self.encoder_mode
+        return "frozen" if self.method in (None, PRETRAINED_METHOD) else "scratch"
+
+    @property
+    def method_name(self) -> str:
+        return self.method or ("rae" if self.mode_name == "scratch" else PRETRAINED_METHOD)

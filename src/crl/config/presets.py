@@ -1,0 +1,36 @@
+"""Presets: the same scale for every command, as small dicts of overrides per config section."""
+
+from __future__ import annotations
+
+from typing import Any
+
+# Presets: the same scale for every command. ``paper`` is the defaults.
+PRESETS: dict[str, dict[str, dict[str, Any]]] = {
+    "smoke": {
+        "sim": {"num_uavs": 2, "num_obstacles": 2, "image_size": 32, "max_steps": 12},
+        "collect": {"episodes": 2, "episodes_per_shard": 1},
+        "pretrain": {"max_epochs": 1, "max_steps": 4, "batch_size": 8, "num_workers": 0},
+        "finetune": {"episodes": 2, "updates_per_episode": 2, "batch_size": 8, "warmup_episodes": 1,
+                     "hidden_dim": 32, "checkpoint_every": 1, "replay_capacity": 1000, "eval_episodes": 1},
+        "evaluate": {"episodes": 2, "seeds": 1, "uav_counts": [2, 4], "obstacle_counts": [1, 2],
+                     "bootstrap_resamples": 200},
+        "reproduce": {"preset": "smoke", "seeds": 1, "encoder_mode": "frozen", "eval_episodes": 1, "eval_seeds": 1},
+    },
+    "cpu": {
+        "sim": {"image_size": 84},
+        "collect": {"episodes": 60, "episodes_per_shard": 10},
+        "pretrain": {"max_epochs": 8, "batch_size": 128},
+        # lr 3e-4, not table 4's 1e-3: at 1e-3 two of five frozen-CRL runs diverged (in the cpu study Q 37 -> 115, then a
+        # hovering policy that times out); with 3e-4 the same seed trained (docs/finetune.md).
+        "finetune": {"episodes": 150, "hidden_dim": 256, "lr": 3e-4, "eval_every": 50, "eval_episodes": 6},
+        "evaluate": {"episodes": 20, "seeds": 2},
+        # Sized to finish on 2 cores in under 2.5 h: one training seed, frozen encoders, short pretraining, and
+        # table 7 baselines cut to 20 episodes x 25 updates of batch 32 (SAC on images from scratch costs
+        # ~2.4 s per batch-128 update on a CPU core), so their rows show barely trained policies.
+        "reproduce": {"preset": "cpu", "seeds": 1, "encoder_mode": "frozen", "eval_episodes": 20,
+                      "eval_seeds": 1, "workers": 2, "pretrain": {"max_steps": 400, "batch_size": 64},
+                      "baseline_finetune": {"episodes": 20, "updates_per_episode": 25, "batch_size": 32,
+                                            "warmup_episodes": 2}},
+    },
+    "paper": {},
+}

@@ -1,0 +1,74 @@
+"""``crl pretrain``'s settings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from crl.config.checks import at_least, positive
+from crl.errors import UserError
+
+
+@dataclass
+class PretrainConfig:
+    """``crl pretrain``: the CRL encoder (or an ablation) trained offline on a paired dataset."""
+
+    section: ClassVar[str] = "pretrain"
+
+    data: str = "data/paired"
+    out: str = "runs/pretrain"
+    objective: str = "crl"
+    """A registered objective (``crl.pretrain.objectives``): ``crl`` (rec + inv + decor), ``rae`` (rec only),
+    ``inv`` or ``decor`` (table 8 ablations)."""
+    variants: list[str] | None = None
+    """Variants to pair (default: all the dataset has); inv and crl need two or more."""
+    stack: int | None = None
+    """Frames per observation; None takes the dataset's ``sim.stack`` so finetune's spec matches."""
+    feature_dim: int = 50
+    max_epochs: int = 20
+    max_steps: int = -1
+    batch_size: int = 128
+    lr: float = 1e-3
+    rec_weight: float = 1.0
+    latent_weight: float = 1e-6
+    beta: float = 0.1
+    """Weight of the CRL term: beta * (inv_weight * inv + decor_lambda * decor) (authors' code: 0.1)."""
+    inv_weight: float = 0.1
+    """Measured on a cpu-preset dataset (docs/pretrain.md, 3 epochs): at 1.0 the invariance term makes the encoder
+    drop the obstacles altogether (d_min R^2 0.46 against RAE's 0.57); 0.1 keeps them (0.53) while
+    the invariance ratio stays well below RAE's (0.16 against 0.25)."""
+    decor_lambda: float = 0.0066
+    """The authors' 1e-3 was for C = z^T z / d; with C = z^T z / N it is about 1e-3 * (N / d)^2 at
+    their batch 128 and d = 50, which gives the same pressure on the off-diagonal correlations."""
+    decoder_weight_decay: float = 1e-7
+    instance_norm: bool = False
+    """The paper's per-instance normalisation (eq. 9) instead of per-dimension batch standardising."""
+    val_fraction: float = 0.1
+    num_workers: int = -1
+    """DataLoader worker processes; -1: 0 when training on the CPU (the loader alone is ~14x faster than
+    training, and workers take cores from it: a/b 0.95 with 0 workers, 0.73 with 2 on 2 cores,
+    benchmarks/bench_pretrain.py), 2 on a GPU."""
+    accelerator: str = "auto"
+    devices: str = "auto"
+    num_nodes: int = 1
+    strategy: str = "auto"
+    precision: str = "32-true"
+    resume: str | None = None
+    """A Lightning ``.ckpt`` to continue, or ``last`` for ``out``'s newest."""
+    seed: int = 0
+
+    def validate(self) -> None:
+        if self.batch_size is None or self.batch_size < 2:
+            raise UserError(f"batch size {self.batch_size} is not valid; the CRL terms need batches of >= 2 pairs")
+        positive("lr", self.lr, "a learning rate > 0")
+        positive("feature_dim", self.feature_dim, "a feature count >= 1")
+        if self.stack is not None:
+            positive("stack", self.stack, "a frame count >= 1 (or leave it unset for the dataset's)")
+        if self.max_epochs < 1 and self.max_steps < 1:
+            raise UserError(f"max_epochs {self.max_epochs} and max_steps {self.max_steps}: give one >= 1")
+        at_least("num_workers", self.num_workers, -1)
+        positive("num_nodes", self.num_nodes, "a node count >= 1")
+        if not 0.0 <= self.val_fraction < 1.0:
+            raise UserError(f"val_fraction {self.val_fraction} is outside [0, 1)")
+        for name in ("rec_weight", "latent_weight", "beta", "inv_weight", "decor_lambda", "decoder_weight_decay"):
+            at_least(name, getattr(self, name), 0.0)

@@ -1,0 +1,104 @@
+"""The multi-UAV world's settings (paper tables 2-3, the authors' code)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import ClassVar
+
+from crl.config.checks import at_least, positive
+from crl.errors import UserError, check_choice
+
+
+@dataclass
+class SimConfig:
+    """The multi-UAV world. Defaults follow the paper (tables 2-3) and the authors' code."""
+
+    section: ClassVar[str] = "sim"
+
+    num_uavs: int = 8
+    num_obstacles: int = 4
+    shape: str = "cube"
+    """Obstacle shape the UAVs fly with: a registered shape, or ``mixed`` (one of ``mixed_shapes`` per obstacle)."""
+    mixed_shapes: list[str] = field(default_factory=lambda: ["triangle", "cylinder", "pentahedron", "cuboid"])
+    """What ``mixed`` draws from: the paper's unseen shapes. Named here, not taken from the shape registry, so
+    registering a new shape changes no ``mixed`` scene, dataset or seed."""
+    obstacle_size: float = 1.0
+    """Side (cube), diameter (sphere) or comparable extent in metres; the paper's 0.1 m is 2 px at 2 m."""
+    arena: tuple[float, float, float] = (16.0, 16.0, 4.0)
+    """Starts, goals and obstacles are drawn inside this x, y, z box (metres, centred at x=y=0, z from 0)."""
+    volume_margin: float = 2.0
+    """Leaving the arena by more than this (or above its ceiling) is a crash."""
+    max_start_goal_distance: float = 12.0
+    min_separation: float = 2.0
+    """Minimum distance between any two starts, goals and obstacle centres (authors' code)."""
+    min_altitude: float = 1.0
+    """Lowest start, goal and obstacle-centre height."""
+    obstacles_on_paths: bool = True
+    """Place obstacles near the start-goal lines so that they are in the way (else uniform)."""
+    dynamics: str = "quadrotor"
+    """``quadrotor`` (rigid body, rotor thrusts, cascaded PID at 240 Hz) or ``kinematic`` (tests)."""
+    physics_hz: int = 240
+    control_period: float = 0.2
+    max_forward_speed: float = 2.0
+    max_vertical_speed: float = 0.5
+    max_yaw_rate: float = 0.5
+    velocity_kp: float = 0.2
+    """Table 2: outer velocity loop gains (acceleration command per m/s of error)."""
+    velocity_ki: float = 2.0
+    velocity_kd: float = 0.0
+    angular_kp: float = 0.25
+    mass: float = 0.8
+    body_size: tuple[float, float, float] = (0.2413, 0.1143, 0.0762)
+    max_angular_velocity: float = 2.5
+    collision_radius: float = 0.15
+    """Sphere around the UAV used for crash checks against obstacles, UAVs and the floor."""
+    image_size: int = 84
+    stack: int = 4
+    fov_deg: float = 90.0
+    depth_min: float = 0.2
+    depth_max: float = 20.0
+    depth_mode: str = "perspective"
+    """``perspective``: distance along each pixel's ray (AirSim DepthPerspective); ``planar``: along the axis."""
+    renderer: str = "tiny"
+    """``tiny`` (CPU TinyRenderer) or ``egl`` (hardware OpenGL where available, else an error)."""
+    weather: str = "clear"
+    weather_intensity: float = 0.5
+    sensor_noise: float = 0.0
+    """Std of multiplicative Gaussian depth noise; 0 means none."""
+    max_steps: int = 150
+    arrival_radius: float = 0.5
+    arrival_reward: float = 50.0
+    goal_weight: float = 3.0
+    collision_penalty: float = -10.0
+    avoid_weight: float = 0.05
+    safe_distance: float = 5.0
+    seed: int = 0
+
+    def validate(self) -> None:
+        check_choice("dynamics", self.dynamics, ("quadrotor", "kinematic"))
+        check_choice("depth mode", self.depth_mode, ("perspective", "planar"))
+        check_choice("renderer", self.renderer, ("tiny", "egl"))
+        positive("num_uavs", self.num_uavs, "at least 1 UAV")
+        at_least("num_obstacles", self.num_obstacles, 0)
+        positive("obstacle_size", self.obstacle_size, "a size in metres > 0")
+        positive("stack", self.stack, "a frame count >= 1")
+        positive("max_steps", self.max_steps, "a step count >= 1")
+        positive("physics_hz", self.physics_hz, "a rate in Hz > 0")
+        positive("control_period", self.control_period, "seconds > 0")
+        if not 16 <= self.image_size <= 512:
+            raise UserError(
+                f"image size {self.image_size} can't be made by the camera and encoder; "
+                "choose 16..512 pixels (84 is the paper's)"
+            )
+        if not 0.0 <= self.weather_intensity <= 1.0:
+            raise UserError(f"weather intensity {self.weather_intensity} is outside [0, 1]")
+        if not 0 < self.depth_min < self.depth_max:
+            raise UserError(f"depth range [{self.depth_min}, {self.depth_max}] must satisfy 0 < min < max")
+        if not 1.0 <= self.fov_deg <= 170.0:
+            raise UserError(f"field of view {self.fov_deg} deg must be within 1..170")
+        if self.sensor_noise < 0:
+            raise UserError(f"sensor noise {self.sensor_noise} must be >= 0")
+        if not self.mixed_shapes or "mixed" in self.mixed_shapes or "none" in self.mixed_shapes:
+            raise UserError(f"mixed_shapes {self.mixed_shapes} is not valid; name one or more shapes, e.g. triangle,cuboid")
+        if any(a <= 0 for a in self.arena):
+            raise UserError(f"arena {self.arena} must be positive in x, y and z")

@@ -1,0 +1,94 @@
+"""A finetune run's checkpoint (``checkpoints/last.pt``): everything a resumed run needs to continue exactly.
+
+It holds the agent and its optimizers, the counters, every RNG state and the replay buffer's
+counters; with ``save_replay`` the buffer's contents go beside it (``replay-NNNNN.npz``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+import crl
+from crl.config import FinetuneConfig, to_dict
+from crl.errors import UserError
+from crl.files import atomic_write
+from crl.finetune.policy_file import read_torch_file
+from crl.run_files import CHECKPOINTS_DIR, LAST_PT
+
+CHECKPOINT_FORMAT = "crl-finetune-checkpoint"
+CHECKPOINT_FORMAT_VERSION = 1
+
+RESUME_MAY_CHANGE = ("episodes", "resume", "device", "torch_threads", "checkpoint_every", "save_replay", "eval_every",
+                     "eval_episodes")
+"""Settings a resumed run may change; anything else must match the checkpoint."""
+
+
+def checkpoint_path(out: Path) -> Path:
+    return Path(out) / CHECKPOINTS_DIR / LAST_PT
+
+
+def read_checkpoint(path: Path) -> dict:
+    return read_torch_file(path, CHECKPOINT_FORMAT, CHECKPOINT_FORMAT_VERSION, "crl finetune checkpoint",
+                           "start a new run in another --out")
+
+
+def check_resumable(cfg: FinetuneConfig, state: dict) -> None:
+    stored, current = state["config"], to_dict(cfg)
+    differing = [key for key in current if key not in RESUME_MAY_CHANGE and stored.get(key) != current[key]]
+    if differing:
+        raise UserError(
+            f"--resume: the run in {cfg.out!r} was made with other settings ({', '.join(differing)}); "
+            "resume it with the same ones, or start a new run in another --out"
+        )
+
+
+def write_checkpoint(runner) -> Path:
+    """Write ``runner``'s (a ``Finetuner``) state; only the replay file that ``last.pt`` names is kept."""
+    folder = runner.out / CHECKPOINTS_DIR
+    folder.mkdir(parents=True, exist_ok=True)
+    replay_file = None
+    if runner.cfg.save_replay:
+        replay_file = f"replay-{runner.episode:05d}.npz"
+        runner.buffer.save(folder / replay_file)
+    state = {
+        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_FORMAT_VERSION, "crl_version": crl.__version__,
+        "config": to_dict(runner.cfg), "spec": runner.agent.spec.to_dict(),
+        "agent": runner.agent.training_state(),
+        "episode": runner.episode, "updates": runner.updates, "uav_steps": runner.uav_steps,
+        "seconds": runner.seconds, "recent_success": list(runner.recent_success),
+        "evaluations": list(runner.evaluations),
+        "rng": {"torch": torch.get_rng_state(), "random_actions": runner.random_actions.bit_generator.state,
+                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []},
+        "buffer": runner.buffer.state(), "replay_file": replay_file,
+    }
+    path = atomic_write(checkpoint_path(runner.out), lambda temporary: torch.save(state, temporary))
+    for old in folder.glob("replay-*.npz"):
+        if old.name != replay_file:
+            old.unlink()
+    return path
+
+
+def restore_checkpoint(runner) -> None:
+    """Load ``runner``'s last checkpoint after checking that it was made with the same settings."""
+    path = checkpoint_path(runner.out)
+    if not path.is_file():
+        raise UserError(f"--resume: {str(runner.out)!r} holds no checkpoint ({str(path)!r} is missing); "
+                        "run without --resume to start")
+    state = read_checkpoint(path)
+    check_resumable(runner.cfg, state)
+    runner.agent.load_training_state(state["agent"])
+    runner.episode, runner.updates = int(state["episode"]), int(state["updates"])
+    runner.uav_steps, runner.seconds = int(state["uav_steps"]), float(state["seconds"])
+    runner.recent_success = list(state["recent_success"])
+    runner.evaluations = list(state["evaluations"])
+    torch.set_rng_state(state["rng"]["torch"])
+    if state["rng"]["cuda"] and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["rng"]["cuda"])
+    runner.random_actions.bit_generator.state = state["rng"]["random_actions"]
+    runner.buffer.load_state(state["buffer"])
+    if state["replay_file"]:
+        runner.buffer.load(path.parent / state["replay_file"])
+    else:  # no replay kept: refill from scratch, sampling still seeded
+        runner.buffer.position = runner.buffer.size = 0

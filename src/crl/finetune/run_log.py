@@ -1,0 +1,80 @@
+"""A finetune run's logs: ``metrics.csv`` (one row per episode), ``evaluations.csv`` and TensorBoard.
+
+The loss columns come from the registries: SAC's own, the representation total, every
+registered pretraining loss term and every finetune method's extra columns, so a new term or
+method is never silently missing from ``metrics.csv``.
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+from crl.finetune.methods import METHODS
+from crl.pretrain.losses import LOSS_TERMS
+from crl.run_files import EVALUATIONS_CSV, METRICS_CSV, TENSORBOARD_DIR
+
+SAC_COLUMNS = ("critic", "q", "actor", "alpha_loss", "alpha", "entropy")
+EPISODE_COLUMNS = ("episode", "uav_steps", "updates", "seconds", "return", "success_rate", "collision_rate",
+                   "timeout_rate", "episode_steps", "random_actions", "uav_steps_per_s", "updates_per_s")
+EVALUATION_COLUMNS = ("episode", "success_rate", "collision_rate", "timeout_rate", "return", "episodes")
+
+
+def loss_columns() -> tuple[str, ...]:
+    """Every loss an update may report, in a fixed order (registration order of terms and methods)."""
+    extra = tuple(column for _, method in METHODS.items() for column in method.log_columns)
+    return SAC_COLUMNS + ("representation",) + LOSS_TERMS.names() + extra
+
+
+def metric_columns() -> tuple[str, ...]:
+    return EPISODE_COLUMNS + loss_columns()
+
+
+def read_csv(path: Path) -> list[dict]:
+    if not path.exists():
+        return []
+    with path.open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+class RunLog:
+    """metrics.csv, evaluations.csv and TensorBoard; a resumed run drops rows after its checkpoint."""
+
+    def __init__(self, out: Path, resume_episode: int | None):
+        from torch.utils.tensorboard import SummaryWriter  # tensorboard only where a run logs
+
+        self.metric_columns, self.loss_columns = metric_columns(), loss_columns()
+        self.metrics_path, self.evaluations_path = out / METRICS_CSV, out / EVALUATIONS_CSV
+        for path, columns in ((self.metrics_path, self.metric_columns), (self.evaluations_path, EVALUATION_COLUMNS)):
+            kept = []
+            if resume_episode is not None and path.exists():
+                kept = [row for row in read_csv(path) if int(row["episode"]) <= resume_episode]
+            with path.open("w", newline="") as handle:
+                writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
+                writer.writeheader()
+                writer.writerows(kept)
+        purge = None if resume_episode is None else resume_episode + 1
+        self.tensorboard = SummaryWriter(str(out / TENSORBOARD_DIR), purge_step=purge)
+
+    def _append(self, path: Path, columns, row: dict) -> None:
+        with path.open("a", newline="") as handle:
+            csv.DictWriter(handle, fieldnames=columns).writerow({k: row.get(k, "") for k in columns})
+
+    def episode(self, row: dict) -> None:
+        self._append(self.metrics_path, self.metric_columns, row)
+        step = int(row["episode"])
+        for key in ("return", "success_rate", "collision_rate", "timeout_rate", "episode_steps", "uav_steps_per_s",
+                    "updates_per_s"):
+            self.tensorboard.add_scalar(f"train/{key}", row[key], step)
+        for key in self.loss_columns:
+            if row.get(key, "") != "":
+                self.tensorboard.add_scalar(f"loss/{key}", row[key], step)
+
+    def evaluation(self, row: dict) -> None:
+        self._append(self.evaluations_path, EVALUATION_COLUMNS, row)
+        for key in ("success_rate", "collision_rate", "return"):
+            self.tensorboard.add_scalar(f"eval/{key}", row[key], int(row["episode"]))
+
+    def close(self) -> None:
+        self.tensorboard.flush()
+        self.tensorboard.close()

@@ -1,0 +1,105 @@
+"""Learning curves from training logs (finetune's ``metrics.csv``, Lightning's CSV logs): the one plotter.
+
+Finetune draws each run's ``learning_curve.png`` with it, ``crl evaluate --learning-curves`` and
+the reproduce report draw several runs together (``crl.evaluate.plots`` names the methods).
+"""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from crl.errors import UserError
+from crl.run_files import EVALUATIONS_CSV, METRICS_CSV
+
+
+def pyplot():
+    import matplotlib  # matplotlib only where a figure is drawn
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path: Path) -> Path:
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return Path(path)
+
+
+def read_log(path: Path) -> dict[str, np.ndarray]:
+    """Numeric columns of a CSV log (empty cells, as Lightning's CSVLogger leaves them, are NaN)."""
+    with Path(path).open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    columns: dict[str, list[float]] = {}
+    for row in rows:
+        for key, value in row.items():
+            try:
+                columns.setdefault(key, []).append(float(value) if value not in ("", None) else np.nan)
+            except ValueError:
+                columns.setdefault(key, []).append(np.nan)
+    return {k: np.array(v) for k, v in columns.items() if np.isfinite(np.array(v)).any()}
+
+
+def find_log(source: str | Path) -> Path:
+    """A CSV log itself, or the newest ``*.csv`` under a run folder."""
+    source = Path(source)
+    if source.is_file():
+        return source
+    if (source / METRICS_CSV).is_file():  # a finetune run folder
+        return source / METRICS_CSV
+    logs = sorted(source.rglob("*.csv"), key=lambda p: p.stat().st_mtime) if source.is_dir() else []
+    if not logs:
+        raise UserError(f"learning curves: {str(source)!r} is not a CSV log nor a folder holding one")
+    return logs[-1]
+
+
+CURVE_X = ("episode", "step", "global_step", "epoch")
+CURVE_Y = ("success_rate", "return", "critic", "actor")  # columns of finetune's metrics.csv
+CURVE_WINDOW = 10  # episodes in the moving mean drawn over each noisy per-episode curve
+
+
+def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str] | None = None,
+                         name: Callable[[str], str] = str) -> Path:
+    """One panel per logged quantity (success, return, losses) over episodes, one line per run:
+    each episode as a dot and the moving mean of ``CURVE_WINDOW`` episodes as the line. A finetune
+    run folder's greedy evaluations (``evaluations.csv``) are drawn on its success panel as circles.
+    ``name`` turns a run's label into the legend's text."""
+    plt = pyplot()
+    logs = [read_log(find_log(s)) for s in sources]
+    labels = labels or [Path(s).name for s in sources]
+    evaluations = {label: read_log(Path(s) / EVALUATIONS_CSV) for s, label in zip(sources, labels)
+                   if (Path(s) / EVALUATIONS_CSV).is_file()}
+    present = [y for y in CURVE_Y if any(y in log for log in logs)]
+    if not present:  # some other log: plot whatever it holds
+        present = sorted({k for log in logs for k in log if k not in CURVE_X})[:4]
+    fig, axes = plt.subplots(1, max(1, len(present)), figsize=(4.5 * max(1, len(present)), 3.5), dpi=90,
+                             squeeze=False)
+    for ax, quantity in zip(axes[0], present):
+        for log, label in zip(logs, labels):
+            if quantity not in log:
+                continue
+            x_name = next((x for x in CURVE_X if x in log), None)
+            y = log[quantity]
+            x = log[x_name] if x_name else np.arange(len(y))
+            keep = np.isfinite(y) & np.isfinite(x)
+            x, y = x[keep], y[keep]
+            smooth = np.array([y[max(0, i - CURVE_WINDOW + 1): i + 1].mean() for i in range(len(y))])
+            line, = ax.plot(x, smooth, label=name(label), lw=1.4)
+            ax.plot(x, y, ".", color=line.get_color(), alpha=0.25, ms=3)
+            ax.set_xlabel(x_name or "row")
+            greedy = evaluations.get(label, {})
+            if quantity in greedy and "episode" in greedy:
+                ax.plot(greedy["episode"], greedy[quantity], "o", color=line.get_color(), mfc="none",
+                        label=f"{name(label)}: greedy evaluation")
+        ax.set_title(quantity.replace("_", " "), fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    return save_figure(fig, path)

@@ -1,0 +1,71 @@
+"""Run independent tasks in worker processes, with progress reported from inside them.
+
+Collection (shards) and evaluation (scenario x seed) share this: one worker runs in this
+process; more are spawned (never forked: PyBullet and torch state must not be copied). A task
+is ``run(task, report)``, where ``report(n)`` forwards progress to the parent's ``on_progress``
+through a queue; ``on_result(index, result)`` is called as each task finishes.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from typing import Any, Callable, Sequence
+
+_report = None
+_run = None
+
+
+def _start_worker(queue, run, setup) -> None:
+    global _report, _run
+    _report, _run = queue.put, run
+    if setup is not None:
+        setup()
+
+
+def _run_in_worker(task):
+    return _run(task, _report)
+
+
+def run_tasks(run: Callable[[Any, Callable[[int], None]], Any], tasks: Sequence, workers: int,
+              on_progress: Callable[[int], None], on_result: Callable[[int, Any], None] | None = None,
+              worker_setup: Callable[[], None] | None = None, poll: Callable[[], None] | None = None) -> list:
+    """Every task's result, in task order. ``run`` and ``worker_setup`` must be module-level functions.
+
+    ``poll()`` is called about every 0.2 s while workers run (e.g. to stop on Ctrl-C); an exception
+    from it or from a task cancels the tasks not yet started.
+    """
+    results: dict[int, Any] = {}
+
+    def finish(index: int, result) -> None:
+        results[index] = result
+        if on_result is not None:
+            on_result(index, result)
+
+    if workers == 1 or len(tasks) <= 1:
+        for index, task in enumerate(tasks):
+            finish(index, run(task, on_progress))
+        return [results[i] for i in range(len(tasks))]
+    context = multiprocessing.get_context("spawn")
+    queue = context.Queue()
+    pool = ProcessPoolExecutor(min(workers, len(tasks)), mp_context=context, initializer=_start_worker,
+                               initargs=(queue, run, worker_setup))
+
+    def drain() -> None:
+        while not queue.empty():
+            on_progress(queue.get())
+
+    try:
+        running = {pool.submit(_run_in_worker, task): index for index, task in enumerate(tasks)}
+        pending = set(running)
+        while pending:
+            finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
+            drain()
+            if poll is not None:
+                poll()
+            for future in finished:
+                finish(running[future], future.result())
+        drain()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    return [results[i] for i in range(len(tasks))]

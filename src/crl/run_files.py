@@ -1,0 +1,37 @@
+"""The names of the files and folders every stage writes into its run folder, in one place.
+
+Stages write them, and the stages, reports and tests that read another stage's output find them
+here instead of restating the strings.
+"""
+
+CONFIG_YAML = "config.yaml"
+"""The full config a run was made with (every stage)."""
+CHECKPOINTS_DIR = "checkpoints"
+
+# pretrain
+ENCODER_PT = "encoder.pt"
+LAST_CKPT = "last.ckpt"
+"""Lightning's newest checkpoint, inside ``CHECKPOINTS_DIR``."""
+PROBE_JSON = "probe.json"
+
+# finetune
+POLICY_PT = "policy.pt"
+LAST_PT = "last.pt"
+"""The finetune checkpoint, inside ``CHECKPOINTS_DIR``."""
+METRICS_CSV = "metrics.csv"
+EVALUATIONS_CSV = "evaluations.csv"
+LEARNING_CURVE_PNG = "learning_curve.png"
+TENSORBOARD_DIR = "tensorboard"
+
+# evaluate
+TRIALS_CSV = "trials.csv"
+METRICS_JSON = "metrics.json"
+TABLE_MD = "table.md"
+TRAJECTORIES_NPZ = "trajectories.npz"
+
+# reproduce
+REPORT_MD = "REPORT.md"
+REPRODUCE_YAML = "reproduce.yaml"
+STAGES_DIR = "stages"
+CONFIGS_DIR = "configs"
+FIGURES_DIR = "figures"
