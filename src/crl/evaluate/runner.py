@@ -25,6 +25,7 @@ from crl.config import EvaluateConfig, SimConfig, to_dict, validate
 from crl.errors import UserError
 from crl.evaluate import metrics
 from crl.evaluate.suites import SEED_RULE, Scenario, episode_seeds, suite_scenarios
+from crl.integrations import SB3_PREFIX
 from crl.sim.env import MultiUAVEnv
 
 BUILT_IN = ("scripted", "random")
@@ -47,16 +48,17 @@ class PolicyEntry:
 
 
 def parse_policies(specs: list[str]) -> list[PolicyEntry]:
-    """``scripted``, ``random``, ``PATH`` or ``LABEL=PATH``; a PATH alone is labelled by its run folder."""
+    """``scripted``, ``random``, ``PATH``, ``sb3:PATH`` or ``LABEL=`` one of those; a PATH alone is labelled
+    by its run folder."""
     entries, counts = [], {}
     for spec in specs:
         label, _, source = spec.rpartition("=") if "=" in spec else ("", "", spec)
         source = source.strip()
         if not label:
-            label = source if source in BUILT_IN else _label_for_path(Path(source))
+            label = source if source in BUILT_IN else _label_for_path(Path(source.removeprefix(SB3_PREFIX)))
         label = label.strip()
         if not label or not source:
-            raise UserError(f"policy {spec!r} is not valid; give scripted, random, PATH or LABEL=PATH")
+            raise UserError(f"policy {spec!r} is not valid; give scripted, random, PATH, sb3:PATH or LABEL=PATH")
         entries.append(PolicyEntry(label, source, counts.get(label, 0)))
         counts[label] = counts.get(label, 0) + 1
     return entries
@@ -70,6 +72,11 @@ def _label_for_path(path: Path) -> str:
 def check_policy(entry: PolicyEntry, sim: SimConfig) -> None:
     """Fail before any episode if a checkpoint is missing or was trained for other observations."""
     if entry.source in BUILT_IN:
+        return
+    if entry.source.startswith(SB3_PREFIX):
+        from crl.sim.policies import make_policy
+
+        make_policy(entry.source, sim, 0)  # loads the model and checks its observation space
         return
     if not Path(entry.source).is_file():
         raise UserError(

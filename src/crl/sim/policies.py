@@ -10,6 +10,7 @@ import numpy as np
 
 from crl.config import SimConfig
 from crl.errors import UserError
+from crl.integrations import SB3_PREFIX
 
 
 class ScriptedPolicy:
@@ -61,11 +62,16 @@ class RandomPolicy:
 
 
 def make_policy(name: str, config: SimConfig, seed: int = 0):
-    """``scripted``, ``random`` or the path of a policy checkpoint from ``crl finetune``."""
+    """``scripted``, ``random``, ``sb3:PATH`` of a Stable-Baselines3 model or the path of a policy
+    checkpoint from ``crl finetune``."""
     if name == "scripted":
         return ScriptedPolicy(config, seed)
     if name == "random":
         return RandomPolicy(config, seed)
+    if name.startswith(SB3_PREFIX):
+        from crl.integrations.sb3 import load_sb3_policy
+
+        return load_sb3_policy(name, config)
     try:
         from crl.finetune import load_policy
     except ImportError:

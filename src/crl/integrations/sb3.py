@@ -1,0 +1,131 @@
+"""Stable-Baselines3 with crl: a features extractor that loads ``encoder.pt``, and SB3 policies flown
+by ``crl evaluate --policy sb3:PATH`` (and ``crl collect --policy sb3:PATH``).
+
+    from stable_baselines3 import SAC
+    model = SAC("MultiInputPolicy", gymnasium.make("crl/SingleUAV-v0"),
+                policy_kwargs={"features_extractor_class": EncoderFeaturesExtractor,
+                               "features_extractor_kwargs": {"encoder_path": "runs/crl/encoder.pt"}})
+
+Needs ``pip install 'crl[rl]'``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+
+import numpy as np
+import torch
+from gymnasium import spaces
+
+from crl.errors import UserError
+from crl.integrations import SB3_PREFIX
+from crl.nets import Encoder, EncoderSpec, load_encoder, policy_input, torch_threads
+
+try:
+    from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+except ImportError:  # pragma: no cover - the message names the extra
+    raise UserError("crl.integrations.sb3 needs Stable-Baselines3: pip install 'crl[rl]'") from None
+
+OBSERVATION_KEYS = ("depth", "goal", "velocity")
+
+
+def observation_spec(observation_space: spaces.Dict, **architecture) -> EncoderSpec:
+    """The encoder input the env gives: stack and image size from the depth shape, range from its bounds."""
+    if not isinstance(observation_space, spaces.Dict) or set(observation_space.spaces) != set(OBSERVATION_KEYS):
+        raise UserError(f"the encoder extractor takes crl's Dict observation {OBSERVATION_KEYS}, "
+                        f"not {observation_space}; make the env with observation='dict'")
+    depth = observation_space["depth"]
+    stack, height, width = depth.shape
+    if height != width:
+        raise UserError(f"depth images must be square, got {height} x {width}")
+    low = float(depth.low.min())  # 0 under black death (empty observations): keep the default range then
+    return EncoderSpec(image_size=int(height), stack=int(stack), depth_min=low if low > 0 else EncoderSpec.depth_min,
+                       depth_max=float(depth.high.max()), **architecture)
+
+
+class EncoderFeaturesExtractor(BaseFeaturesExtractor):
+    """[encoder(depth), goal, velocity], the input crl's own SAC heads get (``crl.nets.policy_input``).
+
+    ``encoder_path``: an ``encoder.pt`` from ``crl pretrain`` (its image size and stack must match
+    the env's); None starts from a fresh encoder. ``frozen``: the encoder's weights take no
+    gradient (the paper's frozen-CRL arm); otherwise they train with the SB3 policy.
+    """
+
+    def __init__(self, observation_space: spaces.Dict, encoder_path: str | None = None, frozen: bool = True):
+        spec = observation_spec(observation_space)
+        if encoder_path is None:
+            encoder = Encoder(spec)
+        else:
+            encoder = load_encoder(encoder_path)
+            mismatched = [name for name in ("image_size", "stack") if getattr(encoder.spec, name) != getattr(spec, name)]
+            if mismatched:
+                raise UserError(f"encoder {str(encoder_path)!r} expects {encoder.spec.describe()} but the env gives "
+                                f"{spec.stack} x {spec.image_size} px depth (differs in {', '.join(mismatched)})")
+        super().__init__(observation_space, features_dim=encoder.feature_dim + 6)
+        self.encoder, self.frozen = encoder, bool(frozen)
+        if self.frozen:
+            self.encoder.requires_grad_(False)
+
+    def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        with torch.no_grad() if self.frozen else contextlib.nullcontext():
+            features = self.encoder(observations["depth"])
+        return policy_input(features, observations["goal"], observations["velocity"])
+
+
+def load_model(path: str | Path):
+    """An SB3 model zip, its algorithm read from the saved policy class (SAC, PPO, TD3, ...)."""
+    import stable_baselines3
+    from stable_baselines3.common.save_util import load_from_zip_file
+
+    path = Path(path)
+    hint = "pass sb3:PATH of a model saved with model.save(PATH)"
+    if not path.is_file():
+        raise UserError(f"SB3 model {str(path)!r} does not exist; {hint}")
+    try:
+        data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
+    except Exception as error:  # zip, JSON or pickle errors all mean "not an SB3 model"
+        raise UserError(f"{str(path)!r} is not an SB3 model ({type(error).__name__}); {hint}") from None
+    module = getattr(data.get("policy_class"), "__module__", "")  # stable_baselines3.sac.policies
+    name = module.split(".")[1].upper() if module.startswith("stable_baselines3.") else ""
+    algorithm = getattr(stable_baselines3, name, None)
+    if algorithm is None:
+        raise UserError(f"can't tell the SB3 algorithm of {str(path)!r} (policy from {module or 'unknown'}); {hint}")
+    return algorithm.load(path, device="cpu")
+
+
+class SB3Policy:
+    """An SB3 model flying every UAV on its own observation, deterministically (crl's ``act`` protocol)."""
+
+    def __init__(self, model, path: Path):
+        self.model, self.path, self.name = model, path, f"{SB3_PREFIX}{path}"
+        self.boxed = isinstance(model.observation_space, spaces.Box)
+
+    def check_observations(self, observation_space: spaces.Dict) -> None:
+        """Refuse before flying if the model was trained on other observations than the sim gives."""
+        expected = spaces.flatten_space(observation_space) if self.boxed else observation_space
+        if self.boxed:
+            same = expected.shape == self.model.observation_space.shape
+        else:
+            same = all(expected[key].shape == self.model.observation_space[key].shape for key in OBSERVATION_KEYS)
+        if not same:
+            raise UserError(f"SB3 model {str(self.path)!r} was trained on observations {self.model.observation_space}, "
+                            f"this evaluation gives {expected}; evaluate at the settings it was trained with")
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        batch = {key: np.asarray(obs[key], np.float32) for key in OBSERVATION_KEYS}
+        if self.boxed:  # gymnasium.spaces.flatten's order: depth, goal, velocity
+            batch = np.concatenate([batch[key].reshape(len(batch["goal"]), -1) for key in OBSERVATION_KEYS], axis=1)
+        with torch_threads(1):
+            actions, _ = self.model.predict(batch, deterministic=True)
+        return np.asarray(actions, np.float32).reshape(-1, 3)
+
+
+def load_sb3_policy(source: str, sim_config) -> SB3Policy:
+    """``sb3:PATH`` -> a policy for ``MultiUAVEnv`` observations at ``sim_config``."""
+    from crl.sim.adapters import observation_space
+
+    path = Path(source.removeprefix(SB3_PREFIX))
+    policy = SB3Policy(load_model(path), path)
+    policy.check_observations(observation_space(sim_config))
+    return policy

@@ -1,0 +1,106 @@
+"""Stable-Baselines3 with crl's encoder: the features extractor, the example script and `crl evaluate --policy sb3:`."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import gymnasium
+import numpy as np
+import pytest
+import torch
+
+pytest.importorskip("stable_baselines3")
+
+from stable_baselines3 import SAC  # noqa: E402
+from typer.testing import CliRunner  # noqa: E402
+
+from crl.cli import app  # noqa: E402
+from crl.errors import UserError  # noqa: E402
+from crl.integrations.sb3 import EncoderFeaturesExtractor, load_sb3_policy  # noqa: E402
+from crl.nets import load_encoder  # noqa: E402
+from crl.sim import SINGLE_UAV_ID  # noqa: E402
+
+SMOKE_SIM = {"num_uavs": 2, "num_obstacles": 2, "image_size": 32, "max_steps": 12}
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "sb3_sac_single_uav.py"
+
+
+def sac_on(encoder_path, frozen: bool):
+    env = gymnasium.make(SINGLE_UAV_ID, **SMOKE_SIM, dynamics="kinematic")
+    kwargs = {"features_extractor_class": EncoderFeaturesExtractor, "net_arch": [32, 32],
+              "features_extractor_kwargs": {"encoder_path": str(encoder_path), "frozen": frozen}}
+    return SAC("MultiInputPolicy", env, policy_kwargs=kwargs, buffer_size=200, learning_starts=8, batch_size=8,
+               seed=0)
+
+
+def encoder_weights(model):
+    return {k: v.clone() for k, v in model.actor.features_extractor.encoder.state_dict().items()}
+
+
+def test_extractor_gives_encoder_features_goal_and_velocity(smoke_encoder):
+    model = sac_on(smoke_encoder, frozen=True)
+    extractor = model.actor.features_extractor
+    obs, _ = model.env.envs[0].reset(seed=0)
+    batch = {key: torch.as_tensor(value[None]) for key, value in obs.items()}
+    features = extractor(batch)
+    assert features.shape == (1, 50 + 6) and extractor.features_dim == 56
+    expected = load_encoder(smoke_encoder)(batch["depth"])
+    torch.testing.assert_close(features[:, :50], expected)
+    torch.testing.assert_close(features[:, 50:53], batch["goal"])
+
+
+@pytest.mark.parametrize("frozen", [True, False])
+def test_frozen_encoder_keeps_its_weights_and_trainable_one_learns(smoke_encoder, frozen):
+    model = sac_on(smoke_encoder, frozen)
+    before = encoder_weights(model)
+    model.learn(24)
+    after = encoder_weights(model)
+    unchanged = all(torch.equal(before[k], after[k]) for k in before)
+    assert unchanged == frozen
+    assert model.num_timesteps == 24
+
+
+def test_a_mismatched_encoder_is_one_user_error(smoke_encoder):
+    env = gymnasium.make(SINGLE_UAV_ID, **{**SMOKE_SIM, "image_size": 48})
+    with pytest.raises(UserError, match="differs in image_size"):
+        EncoderFeaturesExtractor(env.observation_space, encoder_path=str(smoke_encoder))
+
+
+def load_example():
+    spec = importlib.util.spec_from_file_location("sb3_sac_single_uav", EXAMPLE)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # dataclasses look their module up there
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_example_trains_sac_and_crl_evaluate_flies_it(smoke_encoder, tmp_path):
+    example = load_example()  # in this process: a subprocess would pay SB3's and torch's imports again
+    out = tmp_path / "sb3_sac"
+    model_path = example.main(example.Args(encoder=str(smoke_encoder), steps=30, image_size=32, num_uavs=2,
+                                           max_steps=12, learning_starts=10, batch_size=8, buffer_size=200,
+                                           out=str(out)))
+    assert model_path == out / "model.zip" and model_path.is_file()
+    assert list((out / "tensorboard").rglob("events.out.tfevents.*"))
+    policy = load_sb3_policy(f"sb3:{model_path}", gymnasium.make(SINGLE_UAV_ID, **SMOKE_SIM).unwrapped.config)
+    actions = policy.act({"depth": np.full((2, 4, 32, 32), 5.0, np.float32), "goal": np.ones((2, 3), np.float32),
+                          "velocity": np.zeros((2, 3), np.float32)})
+    assert actions.shape == (2, 3) and np.all(np.abs(actions) <= 1)
+    result = CliRunner().invoke(app, [
+        "evaluate", "--policy", f"sb3=sb3:{model_path}", "--policy", "scripted", "--suite", "cuboids",
+        "--episodes", "1", "--seeds", "1", "--preset", "smoke", "--out", str(tmp_path / "eval")])
+    assert result.exit_code == 0, result.output[-3000:]
+    doc = json.loads((tmp_path / "eval" / "metrics.json").read_text())
+    assert doc["labels"] == ["sb3", "scripted"]
+    assert doc["scenarios"][0]["results"]["sb3"]["trials"] == 2  # 1 episode x 2 UAVs
+
+
+def test_evaluate_refuses_an_sb3_model_for_other_observations(tmp_path):
+    env = gymnasium.make(SINGLE_UAV_ID, **{**SMOKE_SIM, "image_size": 16})
+    model = SAC("MultiInputPolicy", env, buffer_size=10, policy_kwargs={"net_arch": [8]})
+    model.save(tmp_path / "small.zip")
+    with pytest.raises(UserError, match="trained on observations"):
+        load_sb3_policy(f"sb3:{tmp_path / 'small.zip'}", gymnasium.make(SINGLE_UAV_ID, **SMOKE_SIM).unwrapped.config)
+    with pytest.raises(UserError, match="does not exist"):
+        load_sb3_policy(f"sb3:{tmp_path / 'none.zip'}", env.unwrapped.config)
