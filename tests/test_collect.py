@@ -16,7 +16,7 @@ from crl.config import CollectConfig, build
 from crl.data import PairedDepthDataset, check
 from crl.errors import UserError
 from crl.sim import MultiUAVEnv
-from crl.finetune.policy_file import make_policy
+from crl.policy_source import make_policy
 
 
 def smoke_config(out, **overrides) -> CollectConfig:

@@ -9,9 +9,7 @@ import numpy as np
 
 from crl.config import SimConfig
 from crl.errors import UserError
-from crl.sim.builtin_policies import BUILT_IN_POLICIES, builtin_policy
-
-BUILT_IN = tuple(BUILT_IN_POLICIES)
+from crl.policy_source import BUILT_IN, is_file_source, make_policy, source_path
 
 
 class Policy(Protocol):
@@ -24,16 +22,12 @@ def behaviour_policy(spec: str, sim: SimConfig) -> Callable[[int], Policy]:
     A fresh policy per episode, seeded from the episode's own seed, keeps each episode a function
     of (base seed, episode index) alone, whichever worker or shard position it lands on.
     """
-    if spec not in BUILT_IN and not Path(spec).is_file():
+    if is_file_source(spec) and not Path(source_path(spec)).is_file():
         raise UserError(f"policy {spec!r} is neither {' nor '.join(BUILT_IN)} nor an existing checkpoint file")
 
     def for_episode(seed: int) -> Policy:
-        if spec in BUILT_IN:
-            return builtin_policy(spec, sim, seed)
-        from crl.finetune.policy_file import load_policy  # torch only where a trained policy flies: not a circle
+        return make_policy(spec, sim, seed)
 
-        return load_policy(spec, sim)
-
-    if spec not in BUILT_IN:
+    if is_file_source(spec):
         for_episode(0)  # load it once now: a wrong file or a mismatched encoder fails before any work
     return for_episode

@@ -22,16 +22,16 @@ from crl.errors import UserError
 from crl.evaluate import metrics, plots, report
 from crl.evaluate.suites import SEED_RULE, SUITES, Scenario, episode_seeds, suite_scenarios
 from crl.files import atomic_path, atomic_write_text
-from crl.finetune.policy_file import make_policy, read_policy_file
+from crl.finetune.policy_file import read_policy_file
+from crl.integrations import SB3_PREFIX
 from crl.nets import EncoderSpec
 from crl.pool import run_tasks
+from crl.policy_source import BUILT_IN, make_policy
 from crl.provenance import versions
 from crl.run_files import METRICS_JSON, TABLE_MD, TRAJECTORIES_NPZ, TRIALS_CSV
-from crl.sim.builtin_policies import BUILT_IN_POLICIES
 from crl.sim.env import MultiUAVEnv, check_sim
 from crl.sim.preview import record_video
 
-BUILT_IN = tuple(BUILT_IN_POLICIES)
 TRIAL_FIELDS = ("suite", "scenario", "seen", "policy", "checkpoint", "checkpoint_index", "eval_seed", "episode",
                 "reset_seed", "agent", "outcome", "success", "crashed", "path_length", "flight_time",
                 "start_goal_distance", "num_uavs", "num_obstacles", "shape", "weather")
@@ -47,16 +47,17 @@ class PolicyEntry:
 
 
 def parse_policies(specs: list[str]) -> list[PolicyEntry]:
-    """``scripted``, ``random``, ``PATH`` or ``LABEL=PATH``; a PATH alone is labelled by its run folder."""
+    """``scripted``, ``random``, ``PATH``, ``sb3:PATH`` or ``LABEL=`` one of those; a PATH alone is labelled
+    by its run folder."""
     entries, counts = [], {}
     for spec in specs:
         label, _, source = spec.rpartition("=") if "=" in spec else ("", "", spec)
         source = source.strip()
         if not label:
-            label = source if source in BUILT_IN else _label_for_path(Path(source))
+            label = source if source in BUILT_IN else _label_for_path(Path(source.removeprefix(SB3_PREFIX)))
         label = label.strip()
         if not label or not source:
-            raise UserError(f"policy {spec!r} is not valid; give scripted, random, PATH or LABEL=PATH")
+            raise UserError(f"policy {spec!r} is not valid; give scripted, random, PATH, sb3:PATH or LABEL=PATH")
         entries.append(PolicyEntry(label, source, counts.get(label, 0)))
         counts[label] = counts.get(label, 0) + 1
     return entries
@@ -70,6 +71,9 @@ def _label_for_path(path: Path) -> str:
 def check_policy(entry: PolicyEntry, sim: SimConfig) -> None:
     """Fail before any episode if a checkpoint is missing or was trained for other observations."""
     if entry.source in BUILT_IN:
+        return
+    if entry.source.startswith(SB3_PREFIX):
+        make_policy(entry.source, sim, 0)  # loads the model and checks its observation space
         return
     if not Path(entry.source).is_file():
         raise UserError(

@@ -3,8 +3,8 @@
 A policy file holds the actor and the actor's encoder (weights only), the encoder spec, the
 simulator config it was trained in and the finetune settings that made it. ``load_policy``
 checks the spec against the observations it will get and returns an object whose ``act``
-maps a ``MultiUAVEnv`` observation to deterministic actions [N, 3] in [-1, 1]. ``make_policy``
-resolves a policy by name: a built-in one (``crl.sim.builtin_policies``) or a policy file.
+maps a ``MultiUAVEnv`` observation to deterministic actions [N, 3] in [-1, 1]
+(``crl.policy_source.make_policy`` resolves any policy by name).
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.errors import UserError
 from crl.finetune.methods import get_method
 from crl.nets import Actor, Encoder, EncoderSpec, atomic_torch_save, check_spec, torch_threads
-from crl.sim.builtin_policies import BUILT_IN_POLICIES, builtin_policy
 
 POLICY_FORMAT = "crl-policy"
 POLICY_FORMAT_VERSION = 1
@@ -117,9 +116,3 @@ def load_policy(path: str | Path, sim_config: SimConfig | None = None,
         encoder.to(device), actor.to(device), spec, from_dict(SimConfig, payload["sim"]), payload["finetune"],
         payload["method"], payload["encoder_mode"], dict(payload.get("metadata") or {}), Path(path), device)
 
-
-def make_policy(name: str, config: SimConfig, seed: int = 0):
-    """``scripted``, ``random`` (fresh, seeded with ``seed``) or the path of a policy file from ``crl finetune``."""
-    if name in BUILT_IN_POLICIES:
-        return builtin_policy(name, config, seed)
-    return load_policy(name, config)
