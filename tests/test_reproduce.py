@@ -10,7 +10,7 @@ import pytest
 
 from crl.config import ReproduceConfig, build
 from crl.evaluate.suites import SUITES
-from crl.evaluate.study import outcome_summary
+from crl.evaluate.study_report import outcome_summary
 from crl.reproduce import plan, reproduce
 
 STAGES = ["collect"] + [f"{kind}-{o}-seed0" for o in ("rae", "crl", "inv", "decor") for kind in ("pretrain", "finetune")] \

@@ -28,7 +28,7 @@ from crl.config import (CollectConfig, EvaluateConfig, FinetuneConfig, PretrainC
 from crl.errors import UserError, check_choice
 from crl.evaluate import evaluate
 from crl.evaluate.runner import BUILT_IN
-from crl.evaluate.study import write_report
+from crl.evaluate.study_report import write_report
 from crl.evaluate.suites import SUITES, suite_scenarios
 from crl.files import atomic_write_text
 from crl.finetune import finetune

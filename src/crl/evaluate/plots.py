@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from crl import learning_curves
-from crl.evaluate.report import first_column, method_name
+from crl.evaluate.tables import first_column, method_name
 from crl.learning_curves import CURVE_WINDOW, pyplot, save_figure
 
 TRAJECTORIES_PNG = "trajectories.png"

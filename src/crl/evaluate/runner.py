@@ -19,7 +19,7 @@ import numpy as np
 
 from crl.config import EvaluateConfig, SimConfig, to_dict, validate
 from crl.errors import UserError
-from crl.evaluate import metrics, plots, report
+from crl.evaluate import metrics, plots, tables
 from crl.evaluate.suites import SEED_RULE, SUITES, Scenario, episode_seeds, suite_scenarios
 from crl.files import atomic_path, atomic_write_text
 from crl.finetune.policy_file import read_policy_file
@@ -299,7 +299,7 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
             figures.append(plots.plot_learning_curves(cfg.learning_curves, out / plots.LEARNING_CURVES_PNG))
     document["figures"] = [f.name for f in figures]
     atomic_write_text(out / METRICS_JSON, json.dumps(_plain(document), indent=1, allow_nan=True))
-    atomic_write_text(out / TABLE_MD, report.suite_markdown(document))
+    atomic_write_text(out / TABLE_MD, tables.suite_markdown(document))
     files += figures + [out / METRICS_JSON, out / TABLE_MD]
     if cfg.video:
         files.append(write_video(cfg, entries[0], tasks[0]))

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from crl.evaluate import plots
 from crl.evaluate.paper import PAPER
-from crl.evaluate.report import _finite, _table, notes, suite_sections
+from crl.evaluate.tables import _finite, _table, notes, suite_sections
 from crl.evaluate.suites import SUITES
 from crl.files import atomic_write_text
 from crl.provenance import git_commit, machine, versions
