@@ -31,7 +31,7 @@ def shard_digests(folder) -> list[str]:
 def test_smoke_dataset_is_complete_and_valid(smoke_dataset):
     manifest = json.loads((smoke_dataset / "manifest.json").read_text())
     assert manifest["complete"] and manifest["episodes"] == 2 and manifest["shard_count"] == 2
-    assert manifest["variants"] == ["cube", "sphere"] and manifest["config"]["sim"]["shape"] == "cube"
+    assert manifest["variants"] == ["cube", "sphere", "none"] and manifest["config"]["sim"]["shape"] == "cube"
     assert manifest["seeds"]["episodes"] == [list(episode_seeds(0, k)) for k in range(2)]
     assert check(smoke_dataset).ok
 
@@ -140,7 +140,7 @@ def test_a_file_that_is_not_a_policy_is_refused_before_any_work(tmp_path):
     (["collect", "--variants", "none,cube"], "first variant 'none'"),
     (["collect", "--episodes", "-3"], "episodes -3 is not valid"),
     (["collect", "--image-size", "5"], "image size 5"),
-    (["collect", "--policy", "elsewhere/policy.pt"], "neither scripted nor random"),
+    (["collect", "--policy", "elsewhere/policy.pt"], "neither scripted nor seeker nor random"),
     (["data", "info", "{tmp}/missing"], "does not exist"),
     (["data", "check", "{tmp}/foreign.txt"], "neither a dataset folder nor an HDF5 file"),
     (["data", "info", "{tmp}/future"], "schema version 2, newer than this crl reads"),

@@ -43,7 +43,7 @@ def test_unknown_suite_exits_2():
 
 def test_missing_checkpoint_exits_2(tmp_path):
     one_error_line(crl("evaluate", "--policy", str(tmp_path / "nope.pt"), "--preset", "smoke", "--out", str(tmp_path)),
-                   "nope.pt", "does not exist", "scripted, random")
+                   "nope.pt", "does not exist", "scripted, seeker, random")
 
 
 def test_a_file_that_is_not_a_policy_exits_2(tmp_path):

@@ -14,6 +14,7 @@ from crl.data import PairedDepthDataset
 from crl.config import PRESETS, PretrainConfig, SimConfig, build, merge
 from crl.errors import UserError
 from crl.nets import EncoderSpec, load_encoder, read_encoder_file
+from crl.pretrain.losses import LOSS_FORMS
 from crl.pretrain.train import loader_workers
 
 SMOKE_SPEC = EncoderSpec.from_sim(merge(SimConfig(), PRESETS["smoke"]["sim"]))
@@ -25,12 +26,15 @@ def run_cli(*args, timeout=120):
                           timeout=timeout)
 
 
-@pytest.mark.parametrize("objective", ["crl", "rae", "inv", "decor"])
-def test_smoke_run_per_objective_through_cli(objective, smoke_dataset, tmp_path):
-    out = tmp_path / objective
+@pytest.mark.parametrize("objective, form", [
+    ("crl", "normalised"), ("crl", "authors"), ("rae", "normalised"), ("rae-flown", "normalised"),
+    ("inv", "normalised"), ("decor", "normalised"),
+])
+def test_smoke_run_per_objective_through_cli(objective, form, smoke_dataset, tmp_path):
+    out = tmp_path / f"{objective}-{form}"
     result = CliRunner().invoke(app, [
         "pretrain", str(smoke_dataset), "--out", str(out), "--preset", "smoke", "--objective", objective,
-        "--max-steps", "2",
+        "--max-steps", "2", "--loss-form", form,
     ])
     assert result.exit_code == 0, result.output
     assert "probes: invariance ratio" in result.output
@@ -42,11 +46,16 @@ def test_smoke_run_per_objective_through_cli(objective, smoke_dataset, tmp_path)
     assert (out / "logs" / "version_0" / "metrics.csv").is_file()
     assert any((out / "tensorboard" / "version_0").glob("events.out.tfevents.*"))
     probe = json.loads((out / "probe.json").read_text())
-    assert probe["objective"] == objective and probe["shape_chance"] == 0.5
+    assert probe["objective"] == objective and probe["shape_chance"] == pytest.approx(1 / 3)
     assert probe["split"] == "val" and probe["probes_fit_on"] == "train split"
     assert 0.0 <= probe["invariance_ratio"] and 0.0 <= probe["shape_probe_accuracy"] <= 1.0
     assert (out / "probe_correlation.png").stat().st_size > 0
     assert (out / "probe_reconstruction.png").stat().st_size > 0
+    assert {"d_min_obstacle_r2", "obstacle_row_share", "surface_distance_r2"} <= set(probe)
+    # The weights the form gave are written into the artifacts, so later defaults can't change them.
+    stored = read_encoder_file(out / "encoder.pt").metadata["config"]["loss"]
+    assert stored["form"] == form and stored["beta"] == LOSS_FORMS.get(form).weights["beta"]
+    assert stored["inv_weight"] == LOSS_FORMS.get(form).weights["inv_weight"]
 
 
 def test_resume_continues_from_checkpoint(smoke_dataset, tmp_path):
@@ -86,7 +95,7 @@ def test_probe_command_writes_json_and_pictures(smoke_encoder, smoke_dataset, tm
                                       "--out", str(tmp_path), "--split", "all"])
     assert result.exit_code == 0, result.output
     probe = json.loads((tmp_path / "probe.json").read_text())
-    assert probe["split"] == "all" and probe["variants"] == ["cube", "sphere"]
+    assert probe["split"] == "all" and probe["variants"] == ["cube", "sphere", "none"]
     assert probe["probes_fit_on"] == "half of the all split"
     assert probe["samples"] == len(PairedDepthDataset(smoke_dataset, split="all"))
     assert (tmp_path / "probe_correlation.png").is_file() and (tmp_path / "probe_reconstruction.png").is_file()
@@ -98,7 +107,7 @@ def test_datamodule_batches_and_episode_split(smoke_dataset):
     data = PairedDataModule(str(smoke_dataset), None, batch_size=4, num_workers=0)
     assert data.stack == 4  # taken from the dataset's sim config
     batch = next(iter(data.train_dataloader()))
-    assert batch["depth"].shape == (4, 2, 4, 32, 32) and batch["depth"].dtype == torch.float32
+    assert batch["depth"].shape == (4, 3, 4, 32, 32) and batch["depth"].dtype == torch.float32
     train_episodes = set(data.train_set.episodes.tolist())
     assert train_episodes and train_episodes.isdisjoint(data.val_set.episodes.tolist())
     with pytest.raises(UserError, match="batch size 1000 is larger"):

@@ -6,8 +6,9 @@ import pytest
 import torch
 
 from crl.pretrain.losses import (
-    LossWeights, causal_terms, decorrelation_loss, feature_correlation, invariance_loss, latent_penalty,
-    objective_loss, standardise_over_batch, standardise_per_instance,
+    AUTHORS_WEIGHTS, LOSS_FORMS, LossWeights, authors_cca_loss, authors_cca_terms, causal_terms, decorrelation_loss,
+    feature_correlation, invariance_loss, latent_penalty, normalised_weights_from_authors, objective_loss,
+    reconstructs_flown_view_only, standardise_over_batch, standardise_per_instance,
 )
 
 
@@ -106,3 +107,81 @@ def test_invariance_gradient_pulls_views_together():
         causal_terms(torch.stack([h, h2], 1))["inv"].backward()
         optimiser.step()
     assert causal_terms(torch.stack([h, h2.detach()], 1))["inv"].item() < 0.1 * before
+
+
+# ---------------------------------------------------------------- the authors' form
+
+
+def test_authors_cca_loss_by_hand_on_three_by_two():
+    # Columns, with torch's unbiased std: [1, 2, 3] -> z = [-1, 0, 1]; [0, 0, 3] -> z = [-1, -1, 2] / sqrt(3);
+    # the second view reverses column 0 and shifts column 1, so only column 0 differs: sum (dz)^2 = 8, / d = 4.
+    # C = z^T z / d has unit diagonal and off-diagonal +-sqrt(3) / 2, so each ||I - C||^2 = 2 * 3 / 4 = 1.5.
+    h1 = torch.tensor([[1.0, 0.0], [2.0, 0.0], [3.0, 3.0]])
+    h2 = torch.tensor([[3.0, 1.0], [2.0, 1.0], [1.0, 4.0]])
+    inv, decor = authors_cca_terms(h1, h2)
+    assert inv.item() == pytest.approx(4.0, abs=1e-6)
+    assert decor.item() == pytest.approx(3.0, abs=1e-6)
+    assert authors_cca_loss(h1, h2).item() == pytest.approx(4.003, abs=1e-6)
+    assert authors_cca_loss(h1, h2, lambda_=1.0).item() == pytest.approx(7.0, abs=1e-6)
+
+
+def _ccaloss_in_numpy(h1, h2, lambda_=1e-3):
+    """DESIGN's formula for the authors' ccaloss, in float64 numpy (an independent computation)."""
+    import numpy as np
+
+    a, b = h1.double().numpy(), h2.double().numpy()
+    za, zb = ((x - x.mean(0)) / x.std(0, ddof=1) for x in (a, b))
+    d = a.shape[1]
+    decor = sum(((np.eye(d) - z.T @ z / d) ** 2).sum() for z in (za, zb))
+    return ((za - zb) ** 2).sum() / d + lambda_ * decor
+
+
+def test_authors_form_is_their_update_decoder_loss_over_three_views():
+    torch.manual_seed(3)
+    features = torch.randn(16, 3, 5)  # cube, sphere, none
+    reconstruction, target = torch.rand(16, 1, 2, 4, 4), torch.rand(16, 1, 2, 4, 4)
+    weights = LossWeights(**AUTHORS_WEIGHTS)
+    parts = objective_loss("crl", features, reconstruction, target, weights, form="authors", depth_range=19.8)
+    cube, sphere, none = features[:, 0], features[:, 1], features[:, 2]
+    rec = torch.nn.functional.mse_loss(reconstruction * 19.8, target * 19.8)  # metres
+    latent = (0.5 * cube.pow(2).sum(1)).mean()
+    contrastive = _ccaloss_in_numpy(cube, sphere) + _ccaloss_in_numpy(cube, none) + _ccaloss_in_numpy(sphere, none)
+    expected = rec.item() + 1e-6 * latent.item() + contrastive * 0.1
+    assert authors_cca_loss(cube, sphere).item() == pytest.approx(_ccaloss_in_numpy(cube, sphere), rel=1e-6)
+    assert parts["loss"].item() == pytest.approx(expected, rel=1e-6)
+
+
+def test_normalised_weights_carry_the_authors_pressure():
+    """The documented conversion, and the normalised form's weights that come from it."""
+    converted = normalised_weights_from_authors(**AUTHORS_WEIGHTS, batch_size=128, feature_dim=50, depth_range=19.8)
+    assert converted["beta"] == 0.1
+    assert converted["inv_weight"] == pytest.approx(2.54 / 392.04)  # (N - 1) / d over the depth range squared
+    assert converted["decor_lambda"] == pytest.approx(1e-3 * 2.54**2 / 392.04)
+    assert LOSS_FORMS.get("normalised").weights == converted
+    assert LossWeights() == LossWeights(**converted)
+    # The same pressure: the authors' CRL gradient, divided by their rec scale, is the normalised form's.
+    torch.manual_seed(4)
+    n, d, scale = 12, 5, 3.0
+    h = torch.randn(n, 3, d, requires_grad=True)
+    weights = normalised_weights_from_authors(batch_size=n, feature_dim=d, depth_range=scale)
+    theirs_terms, ours_terms = causal_terms(h, form="authors"), causal_terms(h)
+    theirs = 0.1 * (theirs_terms["inv"] + 1e-3 * theirs_terms["decor"]) / scale**2
+    ours = weights["beta"] * (weights["inv_weight"] * ours_terms["inv"] + weights["decor_lambda"] * ours_terms["decor"])
+    grad_theirs, = torch.autograd.grad(theirs, h)
+    grad_ours, = torch.autograd.grad(ours, h)
+    assert torch.allclose(grad_theirs.float(), grad_ours, rtol=1e-3, atol=1e-7)
+
+
+def test_rae_flown_reconstructs_only_the_flown_view():
+    torch.manual_seed(5)
+    features = torch.randn(8, 3, 4)
+    target = torch.rand(8, 1, 1, 4, 4)
+    parts = objective_loss("rae-flown", features[:, :1], target + 0.1, target)
+    assert parts["rec"].item() == pytest.approx(0.01, rel=1e-4)
+    assert parts["latent"].item() == pytest.approx(latent_penalty(features[:, 0]).item(), rel=1e-6)
+    authors = objective_loss("crl", features, target + 0.1, target, form="authors", depth_range=2.0)
+    assert authors["rec"].item() == pytest.approx(0.04, rel=1e-4)  # metres: (0.1 x 2 m)^2
+    assert authors["latent"].item() == pytest.approx(latent_penalty(features[:, 0]).item(), rel=1e-6)
+    assert parts["loss"].item() == pytest.approx(0.01 + 1e-6 * parts["latent"].item(), rel=1e-4)
+    assert reconstructs_flown_view_only("rae-flown", "normalised") and not reconstructs_flown_view_only("rae", "normalised")
+    assert reconstructs_flown_view_only("crl", "authors")  # they reconstruct the observation only

@@ -96,3 +96,53 @@ def test_linear_probes_on_invariant_features_that_carry_d_min():
     assert result["bearing_r2"] == pytest.approx(1.0, abs=1e-3)
     assert result["shape_probe_accuracy"] == pytest.approx(0.5, abs=0.05)
     assert result["bearing_samples"] == int(np.isfinite(embeddings(1).bearing).sum())
+
+
+def test_obstacle_surface_distance_on_a_scene_with_a_known_distance():
+    from crl.pretrain.probes import surface_distances
+    from crl.sim.shapes import make_shape
+    from crl.sim.world import obstacle_surface_distance
+
+    centres, yaws = np.array([[3.0, 0.0, 5.0], [0.0, 4.0, 5.0]]), np.array([0.0, 0.3])
+    uav = np.array([[0.0, 0.0, 5.0], [3.0, 0.0, 7.0]])
+    # A 1 m cube 3 m ahead (face at 2.5 m) and a 1 m sphere 4 m aside (surface at 3.5 m); the second UAV is
+    # 2 m above the cube's centre, 1.5 m above its top face.
+    cubes = [(make_shape("cube", 1.0), c, y) for c, y in zip(centres, yaws)]
+    np.testing.assert_allclose(obstacle_surface_distance(uav, cubes), [2.5, 1.5])
+    scene_of = {7: (centres, yaws, [["cube", "sphere"], ["none", "none"]])}
+    distances = surface_distances(uav, np.array([7, 7]), scene_of, [0, 1], 1.0)
+    np.testing.assert_allclose(distances[:, 0], [2.5, 1.5])
+    assert np.isnan(distances[:, 1]).all()  # the ``none`` view has no obstacle to be near
+
+
+def test_obstacle_rows_are_where_the_floor_is_not_nearest():
+    import torch
+
+    from crl.pretrain.probes import Embeddings
+
+    d_min = np.array([[1.0, 1.0, 4.0], [4.0, 4.0, 4.0]])  # an obstacle at 1 m, then only the floor at 4 m
+    e = Embeddings(np.zeros((2, 3, 2)), d_min, np.zeros(2), np.zeros(2), np.zeros(2), torch.zeros(1),
+                   floor_distance=np.array([4.0, 4.0]))
+    np.testing.assert_array_equal(e.obstacle_rows(), [[True, True, False], [False, False, False]])
+
+
+def test_linear_probes_on_obstacle_rows_and_surface_distance():
+    import torch
+
+    from crl.pretrain.probes import Embeddings, linear_probes
+
+    def embeddings(seed, n=400):
+        rng = np.random.default_rng(seed)
+        surface = rng.uniform(0.5, 8.0, size=n)
+        floor = np.full(n, 5.0)
+        d_min = np.minimum(surface, floor)  # the floor caps d_min: a probe for it measures the floor
+        view = np.stack([surface, rng.normal(size=n)], axis=1)
+        index = np.arange(n)
+        return Embeddings(np.stack([view, view], 1), np.stack([d_min, d_min], 1), index, index, index, torch.zeros(1),
+                          floor_distance=floor, surface_distance=np.stack([surface, surface], 1))
+
+    result = linear_probes(embeddings(0), embeddings(1))
+    assert result["surface_distance_r2"] == pytest.approx(1.0, abs=1e-3)
+    assert result["d_min_obstacle_r2"] == pytest.approx(1.0, abs=1e-3)  # below the floor, d_min is the surface
+    assert result["d_min_r2"] < 0.95  # all rows: the floor's cap makes it non-linear
+    assert result["obstacle_row_share"] == pytest.approx(np.mean(embeddings(1).d_min < 0.99 * 5.0))

@@ -1,12 +1,16 @@
 """Pure geometry, shapes, scene layout and reward against hand-computed values."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from crl.config import SimConfig
 from crl.sim import geometry
-from crl.sim.shapes import SHAPES, make_shape
-from crl.sim.world import sample_scene, step_reward
+from crl.sim.shapes import SHAPES, make_shape, scene_shapes
+from crl.sim.world import detect_crashes, sample_scene, step_reward
+
+UNSEEN = SimConfig().mixed_shapes
 
 
 def test_zbuffer_conversion_hits_the_planes():
@@ -59,10 +63,40 @@ def test_scene_respects_arena_separation_and_distance_and_is_seeded():
     points = np.concatenate([a.starts, a.goals, a.obstacle_positions])
     d = geometry.pairwise_distances(points)
     assert d.min() >= cfg.min_separation - 1e-9
-    lengths = np.linalg.norm(a.goals - a.starts, axis=1)
-    assert (lengths <= cfg.max_start_goal_distance).all()
-    assert (np.abs(points[:, :2]) <= 8).all() and (points[:, 2] >= cfg.min_altitude).all()
+    horizontal = np.linalg.norm(a.goals[:, :2] - a.starts[:, :2], axis=1)
+    assert ((8.0 <= horizontal) & (horizontal <= 10.0)).all()  # the authors' 8-10 m
+    assert (np.abs(points[:, :2]) <= 8).all()
     assert len(a.obstacle_shapes) == 4 and set(a.obstacle_shapes) == {"cube"}
+
+
+def test_starts_goals_and_obstacles_fly_in_the_band_above_the_floor():
+    cfg = SimConfig()
+    assert cfg.flight_band == (3.0, 7.0)
+    heights = np.concatenate([
+        np.concatenate([s.starts, s.goals, s.obstacle_positions])[:, 2]
+        for s in (sample_scene(cfg, np.random.default_rng([seed, 0])) for seed in range(20))])
+    assert (heights >= 3.0).all() and (heights <= 7.0).all()
+    assert heights.min() < 3.5 and heights.max() > 6.5  # the whole 4 m band is used
+    low = sample_scene(dataclasses.replace(cfg, flight_band=(1.0, 2.0), start_goal_distance=(2.0, 12.0)),
+                       np.random.default_rng(0))
+    assert (np.concatenate([low.starts, low.goals])[:, 2] <= 2.0).all()
+
+
+def test_the_floor_stays_a_crash_and_the_ceiling_sits_above_the_band():
+    cfg = SimConfig()
+    scene = sample_scene(cfg, np.random.default_rng(0))
+    positions = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, 8.5], [0.0, 0.0, 9.5]])
+    kinds = detect_crashes(positions, np.ones(3, bool), dataclasses.replace(scene, obstacle_positions=np.zeros((0, 3)),
+                                                                          obstacle_yaws=np.zeros(0), obstacle_shapes=[]), cfg)
+    assert kinds == ["floor", "", "out_of_volume"]
+
+
+def test_mixed_draws_different_unseen_shapes():
+    for seed in range(10):
+        shapes = scene_shapes("mixed", 4, np.random.default_rng(seed), UNSEEN)
+        assert len(set(shapes)) == 4 and set(shapes) <= set(UNSEEN)
+    six = scene_shapes("mixed", 6, np.random.default_rng(0), UNSEEN)
+    assert set(six) == set(UNSEEN) and max(six.count(s) for s in six) == 2  # as even as six allows
 
 
 def test_reward_matches_the_papers_formula():
@@ -72,3 +106,14 @@ def test_reward_matches_the_papers_formula():
                     d_min=np.array([10.0, 2.0, 6.0, 1.0]), config=cfg)
     expected = [3 * 1.0, 3 * 0.5 - 0.05 * 3.0, 50.0, 3 * 1.0 - 10.0]
     np.testing.assert_allclose(r, expected, rtol=1e-6)
+
+
+def test_floor_distance_in_view_of_a_level_camera():
+    # PyBullet samples the bottom pixel row on the lower edge of the field of view: 45 deg down at 90 deg.
+    position, level = np.array([[0.0, 0.0, 3.0], [0.0, 0.0, 6.0]]), np.zeros((2, 3))
+    planar = geometry.floor_distance_in_view(position, level, 90.0, 32, perspective=False)
+    np.testing.assert_allclose(planar, [3.0, 6.0])
+    ray = geometry.floor_distance_in_view(position, level, 90.0, 32, perspective=True)
+    np.testing.assert_allclose(ray, np.array([3.0, 6.0]) * geometry.ray_scale(32, 32, 90.0)[-1].min(), rtol=1e-6)
+    nose_up = geometry.floor_distance_in_view(position[:1], np.array([[0.0, -0.9, 0.0]]), 90.0, 32)
+    assert nose_up[0] == np.inf  # pitched up past 45 deg: no floor in the frame

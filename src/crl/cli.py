@@ -80,7 +80,7 @@ def collect_command(
     episodes_per_shard: Optional[int] = typer.Option(None, "--episodes-per-shard", help="Episodes per shard file."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Parallel worker processes (or Ray CPUs)."),
     variants: Optional[str] = typer.Option(None, "--variants", help="Comma list, first is flown: cube,sphere,none ..."),
-    policy: Optional[str] = typer.Option(None, "--policy", help="scripted, random or a policy checkpoint PATH."),
+    policy: Optional[str] = typer.Option(None, "--policy", help="scripted, seeker (blind to obstacles), random or a policy checkpoint PATH."),
     weather: Optional[str] = typer.Option(None, "--weather", help="clear, rain, snow, dust or fog."),
     uavs: Optional[int] = typer.Option(None, "--uavs", help="Number of UAVs."),
     obstacles: Optional[int] = typer.Option(None, "--obstacles", help="Number of obstacles."),
@@ -201,7 +201,8 @@ def pretrain_command(
     ctx: typer.Context,
     data: Optional[Path] = typer.Argument(None, help="Dataset folder or packed .h5 from `crl collect`."),
     out: Optional[Path] = typer.Option(None, "--out", help="Run folder: checkpoints, logs, encoder.pt, probes."),
-    objective: Optional[str] = typer.Option(None, "--objective", help="crl (rec+inv+decor), rae, inv or decor."),
+    objective: Optional[str] = typer.Option(None, "--objective", help="crl (rec+inv+decor), rae, rae-flown, inv or decor."),
+    loss_form: Optional[str] = typer.Option(None, "--loss-form", help="normalised (default) or authors (their ccaloss exactly)."),
     max_epochs: Optional[int] = typer.Option(None, "--max-epochs"),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="-1: no step limit."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Pairs per batch."),
@@ -211,7 +212,7 @@ def pretrain_command(
     feature_dim: Optional[int] = typer.Option(None, "--feature-dim"),
     rec_weight: Optional[float] = typer.Option(None, "--rec-weight", help="Weight of the reconstruction MSE."),
     latent_weight: Optional[float] = typer.Option(None, "--latent-weight", help="Weight of 0.5||h||^2."),
-    beta: Optional[float] = typer.Option(None, "--beta", help="Weight of the CRL term (inv + lambda * decor)."),
+    beta: Optional[float] = typer.Option(None, "--beta", help="Weight of the CRL term (inv + lambda * decor); default: the form's."),
     inv_weight: Optional[float] = typer.Option(None, "--inv-weight", help="Weight of L_inv inside the CRL term."),
     decor_lambda: Optional[float] = typer.Option(None, "--decor-lambda", help="lambda: weight of L_decor."),
     decoder_weight_decay: Optional[float] = typer.Option(None, "--decoder-weight-decay"),
@@ -239,10 +240,12 @@ def pretrain_command(
     cfg = build(
         PretrainConfig, preset, config, data=str(data), out=None if out is None else str(out), objective=objective,
         max_epochs=max_epochs, max_steps=max_steps, batch_size=batch_size, lr=lr, seed=seed, variants=variants,
-        feature_dim=feature_dim, rec_weight=rec_weight, latent_weight=latent_weight, beta=beta,
-        inv_weight=inv_weight, decor_lambda=decor_lambda, decoder_weight_decay=decoder_weight_decay,
-        instance_norm=instance_norm, num_workers=num_workers, accelerator=accelerator, devices=devices,
+        feature_dim=feature_dim, decoder_weight_decay=decoder_weight_decay,
+        num_workers=num_workers, accelerator=accelerator, devices=devices,
         num_nodes=num_nodes, strategy=strategy, precision=precision, resume=resume,
+        **{"loss.form": loss_form, "loss.rec_weight": rec_weight, "loss.latent_weight": latent_weight,
+           "loss.beta": beta, "loss.inv_weight": inv_weight, "loss.decor_lambda": decor_lambda,
+           "loss.instance_norm": instance_norm},
     )
     result = pretrain(cfg)
     typer.echo(f"wrote {result.encoder_path} (step {result.global_step})")
@@ -278,7 +281,7 @@ def finetune_command(
     method: Optional[str] = typer.Option(
         None, "--method", help="crl, or a table 7 baseline on SAC+RAE: rae, autoaugment, drac or se."),
     online_objective: Optional[str] = typer.Option(
-        None, "--online-objective", help="online-crl: crl, rae, inv or decor (default: the encoder's objective)."),
+        None, "--online-objective", help="online-crl: crl, rae, rae-flown, inv or decor (default: the encoder's objective)."),
     drac_coef: Optional[float] = typer.Option(None, "--drac-coef", help="drac: weight of its regularisers (0.1)."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Training episodes (all UAVs fly each)."),
     updates_per_episode: Optional[int] = typer.Option(None, "--updates-per-episode", help="SAC updates after each episode."),
@@ -326,9 +329,10 @@ def finetune_command(
 @app.command("evaluate")
 def evaluate_command(
     policy: Optional[list[str]] = typer.Option(
-        None, "--policy", help="scripted, random, a policy.pt, or LABEL=PATH; repeat for more (the first is the reference).",
+        None, "--policy", help="scripted, seeker, random, a policy.pt, or LABEL=PATH; repeat for more (the first is the reference).",
     ),
     suite: Optional[str] = typer.Option(None, "--suite", help="shapes, weather, cuboids, scale-uavs or scale-obstacles."),
+    scene: Optional[str] = typer.Option(None, "--scene", help="paper (default) or hard (2.5 m obstacles on the paths)."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per scenario and seed."),
     seeds: Optional[int] = typer.Option(None, "--seeds", help="Evaluation seeds (episode sets)."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Base seed of the episode seeds."),
@@ -350,7 +354,8 @@ def evaluate_command(
     from crl.evaluate import evaluate
 
     cfg = build(
-        EvaluateConfig, preset, config, policies=policy or None, suite=suite, episodes=episodes, seeds=seeds, seed=seed,
+        EvaluateConfig, preset, config, policies=policy or None, suite=suite, scene=scene, episodes=episodes, seeds=seeds,
+        seed=seed,
         out=out, video=video, workers=workers, learning_curves=learning_curves or None, plots=plots,
         **{"sim.num_uavs": uavs, "sim.num_obstacles": obstacles, "sim.image_size": image_size},
     )

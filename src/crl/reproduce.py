@@ -135,7 +135,7 @@ def estimate_finetune(cfg: FinetuneConfig) -> float:
 
 def estimate_evaluate(cfg: EvaluateConfig) -> float:
     total = 0.0
-    for scenario in suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts):
+    for scenario in suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts, cfg.scene):
         sim = scenario.config(cfg.sim)
         uav_steps = cfg.episodes * cfg.seeds * sim.num_uavs * sim.max_steps * FLIGHT_FRACTION["evaluate"]
         for policy in cfg.policies:

@@ -6,9 +6,10 @@ sits at the bottom: it imports no stage and no simulator, so names of registered
 checked by their owners (see ``crl.registry``). ``from crl.config import X`` works for all of them.
 """
 
-from crl.config.collect import CollectConfig
+from crl.config.collect import INTERVENTION_VARIANTS, CollectConfig
 from crl.config.engine import build, dump_yaml, from_dict, load_yaml, merge, preset_overrides, to_dict, validate
 from crl.config.evaluate import EvaluateConfig
+from crl.config.loss import LossConfig
 from crl.config.finetune import ENCODER_MODES, PRETRAINED_ENCODER_MODES, PRETRAINED_METHOD, FinetuneConfig
 from crl.config.presets import PRESETS
 from crl.config.pretrain import PretrainConfig
@@ -16,7 +17,7 @@ from crl.config.reproduce import ReproduceConfig
 from crl.config.sim import SimConfig
 
 __all__ = [
-    "CollectConfig", "ENCODER_MODES", "EvaluateConfig", "FinetuneConfig", "PRESETS", "PRETRAINED_ENCODER_MODES",
+    "CollectConfig", "ENCODER_MODES", "INTERVENTION_VARIANTS", "LossConfig", "EvaluateConfig", "FinetuneConfig", "PRESETS", "PRETRAINED_ENCODER_MODES",
     "PRETRAINED_METHOD", "PretrainConfig", "ReproduceConfig", "SimConfig", "build", "dump_yaml", "from_dict",
     "load_yaml", "merge", "preset_overrides", "to_dict", "validate",
 ]

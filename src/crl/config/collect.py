@@ -9,6 +9,9 @@ from crl.config.checks import positive
 from crl.config.sim import SimConfig
 from crl.errors import UserError, check_choice
 
+INTERVENTION_VARIANTS = ("cube", "sphere", "none")
+"""The authors' three views of every instant: the flown cube, spheres, and the obstacles moved away."""
+
 
 @dataclass
 class CollectConfig:
@@ -21,10 +24,10 @@ class CollectConfig:
     episodes: int = 20
     episodes_per_shard: int = 10
     workers: int = 1
-    variants: list[str] = field(default_factory=lambda: ["cube", "sphere"])
-    """Obstacle variants rendered at every instant; the first is the one the UAVs fly with."""
+    variants: list[str] = field(default_factory=lambda: list(INTERVENTION_VARIANTS))
+    """Obstacle variants rendered at every instant; the first is the one the UAVs fly with (authors: cube, sphere, none)."""
     policy: str = "scripted"
-    """``scripted``, ``random`` or a policy checkpoint from ``crl finetune``."""
+    """``scripted``, ``seeker`` (goal seeking blind to obstacles), ``random`` or a policy checkpoint from ``crl finetune``."""
     backend: str = "process"
     """``process`` (local worker processes) or ``ray`` (the same shard tasks on a Ray cluster)."""
     ray_address: str | None = None

@@ -19,11 +19,14 @@ class EvaluateConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     """The base world; each scenario of the suite overrides a few fields (shape, weather, counts)."""
     policies: list[str] = field(default_factory=list)
-    """``scripted``, ``random`` or policy checkpoints, each optionally ``LABEL=PATH``. The first is the
+    """``scripted``, ``seeker``, ``random`` or policy checkpoints, each optionally ``LABEL=PATH``. The first is the
     reference the tables compare against; checkpoints sharing a label are that method's training seeds."""
     suite: str = "shapes"
     """A registered suite (``crl.evaluate.suites``): shapes (table 5), weather (table 6), cuboids (tables 7-8),
     scale-uavs or scale-obstacles (figure 7)."""
+    scene: str = "paper"
+    """A registered scene option (``crl.evaluate.suites.SCENES``) under every scenario: ``paper`` (the base world) or
+    ``hard`` (2.5 m obstacles on the paths: the secondary analysis, where obstacles decide more trials)."""
     episodes: int = 50
     """Episodes per scenario and evaluation seed; every method meets the same ones."""
     seeds: int = 3
@@ -45,7 +48,7 @@ class EvaluateConfig:
 
     def validate(self) -> None:
         if not self.policies:
-            raise UserError("no policy given; pass --policy scripted, random or a policy checkpoint")
+            raise UserError("no policy given; pass --policy scripted, seeker, random or a policy checkpoint")
         positive("episodes", self.episodes, "at least 1 episode")
         positive("seeds", self.seeds, "at least 1 evaluation seed")
         positive("workers", self.workers, "at least 1 worker")

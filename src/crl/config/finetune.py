@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from crl.config.checks import at_least, positive
+from crl.config.collect import INTERVENTION_VARIANTS
+from crl.config.loss import LossConfig
 from crl.config.sim import SimConfig
 from crl.errors import UserError, check_choice
 
@@ -66,14 +68,11 @@ class FinetuneConfig:
     log_std_min: float = -10.0
     log_std_max: float = 2.0
     hidden_dim: int = 1024
-    latent_weight: float = 1e-6
-    """RAE: weight of 0.5 ||h||^2 (SAC+AE)."""
+    loss: LossConfig | None = None
+    """scratch and online-crl: the representation loss (form and weights); unset: the pretrained encoder's own
+    (``PretrainConfig.loss`` stored in its file), else the defaults, so pretraining and online CRL share one home."""
     decoder_weight_decay: float = 1e-7
-    beta: float = 0.1
-    """online-crl: weight of the CRL term, beta * (inv_weight * L_inv + decor_lambda * L_decor)."""
-    inv_weight: float = 1.0
-    decor_lambda: float = 1e-3
-    intervention_variants: list[str] = field(default_factory=lambda: ["cube", "sphere"])
+    intervention_variants: list[str] = field(default_factory=lambda: list(INTERVENTION_VARIANTS))
     """online-crl: shapes every instant is rendered with; the flown shape's view is the observation itself."""
     eval_every: int = 0
     """Greedy evaluation every this many episodes (and before the first and after the last); 0: only after."""

@@ -24,15 +24,17 @@ class SimConfig:
     registering a new shape changes no ``mixed`` scene, dataset or seed."""
     obstacle_size: float = 1.0
     """Side (cube), diameter (sphere) or comparable extent in metres; the paper's 0.1 m is 2 px at 2 m."""
-    arena: tuple[float, float, float] = (16.0, 16.0, 4.0)
-    """Starts, goals and obstacles are drawn inside this x, y, z box (metres, centred at x=y=0, z from 0)."""
+    arena: tuple[float, float] = (16.0, 16.0)
+    """Starts, goals and obstacles are drawn inside this x, y box (metres, centred at x = y = 0)."""
+    flight_band: tuple[float, float] = (3.0, 7.0)
+    """Lowest and highest start, goal and obstacle-centre height above the floor (authors' code: 3-7 m). A band
+    that starts near the floor lets the floor set d_min in most frames (docs/dataset.md); the floor stays a crash."""
+    start_goal_distance: tuple[float, float] = (8.0, 10.0)
+    """Horizontal start-goal distance range in metres (authors' ``generate_points`` at their maxdist 12)."""
     volume_margin: float = 2.0
-    """Leaving the arena by more than this (or above its ceiling) is a crash."""
-    max_start_goal_distance: float = 12.0
+    """Leaving the arena, or rising above the band, by more than this is a crash."""
     min_separation: float = 2.0
     """Minimum distance between any two starts, goals and obstacle centres (authors' code)."""
-    min_altitude: float = 1.0
-    """Lowest start, goal and obstacle-centre height."""
     obstacles_on_paths: bool = True
     """Place obstacles near the start-goal lines so that they are in the way (else uniform)."""
     dynamics: str = "quadrotor"
@@ -100,5 +102,15 @@ class SimConfig:
             raise UserError(f"sensor noise {self.sensor_noise} must be >= 0")
         if not self.mixed_shapes or "mixed" in self.mixed_shapes or "none" in self.mixed_shapes:
             raise UserError(f"mixed_shapes {self.mixed_shapes} is not valid; name one or more shapes, e.g. triangle,cuboid")
-        if any(a <= 0 for a in self.arena):
-            raise UserError(f"arena {self.arena} must be positive in x, y and z")
+        if len(self.arena) != 2 or any(a <= 0 for a in self.arena):
+            raise UserError(f"arena {list(self.arena)} is not valid; give a positive x, y size in metres such as 16,16")
+        low, high = (tuple(self.flight_band) + (None, None))[:2]
+        if len(self.flight_band) != 2 or not 0 < low < high:
+            raise UserError(
+                f"flight band {list(self.flight_band)} is not valid; give the lowest and highest height above the "
+                "floor in metres, 0 < low < high, such as 3,7")
+        shortest, longest = (tuple(self.start_goal_distance) + (None, None))[:2]
+        if len(self.start_goal_distance) != 2 or not 0 <= shortest <= longest:
+            raise UserError(
+                f"start-goal distance {list(self.start_goal_distance)} is not valid; give a horizontal range in metres, "
+                "0 <= shortest <= longest, such as 8,10")

@@ -71,7 +71,7 @@ PAPER = {'source': 'Lin, Han, Wu et al., Sensors 2025, 25(11), 3303, tables 5-8 
 COLUMNS = tuple(PAPER["columns"])
 
 # Our method labels -> the paper's row keys.
-MAIN_METHODS = {"rae": "sac_rae", "sac_rae": "sac_rae", "crl": "crl"}
+MAIN_METHODS = {"rae": "sac_rae", "rae-flown": "sac_rae", "sac_rae": "sac_rae", "crl": "crl"}
 TABLE7_BASELINES = {"autoaugment": "SAC + RAE + AutoAugment", "drac": "SAC + RAE + DrAC", "se": "SAC + RAE + SE"}
 """Table 7's other techniques as the paper names them; a report prints the paper's row alone for those not
 evaluated. (Our own policies' names come from the objective and finetune-method registries.)"""

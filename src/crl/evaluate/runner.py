@@ -20,7 +20,7 @@ import numpy as np
 from crl.config import EvaluateConfig, SimConfig, to_dict, validate
 from crl.errors import UserError
 from crl.evaluate import metrics, plots, tables
-from crl.evaluate.suites import SEED_RULE, SUITES, Scenario, episode_seeds, suite_scenarios
+from crl.evaluate.suites import SCENES, SEED_RULE, SUITES, Scenario, episode_seeds, suite_scenarios
 from crl.files import atomic_path, atomic_write_text
 from crl.finetune.policy_file import read_policy_file
 from crl.integrations import SB3_PREFIX
@@ -57,7 +57,7 @@ def parse_policies(specs: list[str]) -> list[PolicyEntry]:
             label = source if source in BUILT_IN else _label_for_path(Path(source.removeprefix(SB3_PREFIX)))
         label = label.strip()
         if not label or not source:
-            raise UserError(f"policy {spec!r} is not valid; give scripted, random, PATH, sb3:PATH or LABEL=PATH")
+            raise UserError(f"policy {spec!r} is not valid; give {', '.join(BUILT_IN)}, PATH, sb3:PATH or LABEL=PATH")
         entries.append(PolicyEntry(label, source, counts.get(label, 0)))
         counts[label] = counts.get(label, 0) + 1
     return entries
@@ -77,7 +77,7 @@ def check_policy(entry: PolicyEntry, sim: SimConfig) -> None:
         return
     if not Path(entry.source).is_file():
         raise UserError(
-            f"policy checkpoint {entry.source!r} does not exist; pass scripted, random or the policy file "
+            f"policy checkpoint {entry.source!r} does not exist; pass {', '.join(BUILT_IN)} or the policy file "
             "that `crl finetune` wrote")
     trained = EncoderSpec.from_dict(read_policy_file(entry.source)["spec"])
     rendered = EncoderSpec.from_sim(sim, feature_dim=trained.feature_dim)
@@ -160,7 +160,7 @@ def run_task(task: Task, on_episode: Callable[[int], None] | None = None) -> Tas
 
 
 def plan_tasks(cfg: EvaluateConfig, entries: list[PolicyEntry]) -> list[Task]:
-    scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts)
+    scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts, cfg.scene)
     tasks = []
     for s, scenario in enumerate(scenarios):
         sim = scenario.config(cfg.sim)
@@ -261,12 +261,13 @@ class EvaluateResult:
 def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
     validate(cfg)
     SUITES.check(cfg.suite)
+    SCENES.check(cfg.scene)
     check_sim(cfg.sim)
     entries = parse_policies(cfg.policies)
     labels = list(dict.fromkeys(e.label for e in entries))
     for entry in entries:
         check_policy(entry, cfg.sim)
-    scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts)
+    scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts, cfg.scene)
     tasks = plan_tasks(cfg, entries)
     out = Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -28,6 +28,13 @@ SEED_RULE = "episode k of evaluation seed j: numpy SeedSequence([seed, j, k]).ge
 
 UAV_COUNTS = (2, 4, 6, 8, 10, 12, 14)
 OBSTACLE_COUNTS = (2, 4, 6, 8)
+SCENES: Registry[dict[str, Any]] = Registry("scene")
+"""Scene options under every suite, as ``SimConfig`` overrides: ``paper`` is the base world as configured;
+``hard`` (the secondary analysis) has 2.5 m obstacles on the paths, so that obstacles decide more trials
+even of the scripted avoider (docs/dataset.md, benchmarks/bench_scene.py). It keeps the suites' counts,
+so it composes with every suite."""
+SCENES.register("paper", {})
+SCENES.register("hard", {"obstacle_size": 2.5})
 PLAYGROUND_OBSTACLES = 4  # "a playground scene that includes four unseen cuboid obstacles" (paper 4.3.3, 4.3.5)
 
 
@@ -73,9 +80,12 @@ def register_suite(name: str, title: str, first_column: str):
     return add
 
 
-def suite_scenarios(suite: str, uav_counts=UAV_COUNTS, obstacle_counts=OBSTACLE_COUNTS) -> list[Scenario]:
-    """The scenarios of one suite, in the paper's row order."""
-    return SUITES.get(suite).scenarios(uav_counts=uav_counts, obstacle_counts=obstacle_counts)
+def suite_scenarios(suite: str, uav_counts=UAV_COUNTS, obstacle_counts=OBSTACLE_COUNTS,
+                    scene: str = "paper") -> list[Scenario]:
+    """The scenarios of one suite, in the paper's row order, in the world of the ``scene`` option."""
+    world = SCENES.get(scene)
+    return [dataclasses.replace(s, sim={**world, **s.sim})
+            for s in SUITES.get(suite).scenarios(uav_counts=uav_counts, obstacle_counts=obstacle_counts)]
 
 
 def shape_rows() -> tuple[str, ...]:

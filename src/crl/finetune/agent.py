@@ -27,12 +27,12 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from crl.config import ENCODER_MODES
+from crl.config import ENCODER_MODES, LossConfig
 from crl.errors import UserError
 from crl.finetune.augment import augment
 from crl.finetune.methods import get_method
 from crl.nets import ACTION_DIM, Actor, Critic, Decoder, Encoder, EncoderSpec
-from crl.pretrain.losses import LossWeights, logged_terms, objective_loss
+from crl.pretrain.losses import LossWeights, logged_terms, objective_loss, reconstructs_flown_view_only
 from crl.pretrain.objectives import needs_views
 
 DECODER_MODES = ("scratch", "online-crl")
@@ -131,8 +131,8 @@ class SACAgent(nn.Module):
             self.decoder = Decoder(spec)
             if decoder is not None:
                 self.decoder.load_state_dict(decoder.state_dict())
-        self.loss_weights = LossWeights(rec_weight=1.0, latent_weight=cfg.latent_weight, beta=cfg.beta,
-                                        inv_weight=cfg.inv_weight, decor_lambda=cfg.decor_lambda)
+        self.loss_config = cfg.loss or LossConfig()  # finetune resolves it: the encoder's pretraining loss
+        self.loss_weights = LossWeights.from_config(self.loss_config)
         self.to(device)
         self.device = torch.device(device)
         self.optimizers = self._make_optimizers()
@@ -260,14 +260,16 @@ class SACAgent(nn.Module):
         if self.views_needed:
             views = torch.cat([views, batch["variants"]], dim=1)
         size, variants = views.shape[:2]
-        flat = views.flatten(0, 1)
-        features = self.encoder(flat)
-        reconstruction = self.decoder(features)
-        target = self.encoder.normalise(flat)
         objective = self.online_objective if self.mode == "online-crl" else "rae"
+        form = self.loss_config.form
+        features = self.encoder(views.flatten(0, 1)).view(size, variants, -1)
+        rebuilt = views[:, :1] if reconstructs_flown_view_only(objective, form) else views
+        flat = rebuilt.flatten(0, 1)
+        reconstruction = self.decoder(features[:, :rebuilt.shape[1]].flatten(0, 1))
+        target = self.encoder.normalise(flat)
         parts = objective_loss(
-            objective, features.view(size, variants, -1), reconstruction.view(size, variants, *flat.shape[1:]),
-            target.view(size, variants, *flat.shape[1:]), self.loss_weights)
+            objective, features, reconstruction.view(size, -1, *flat.shape[1:]), target.view(size, -1, *flat.shape[1:]),
+            self.loss_weights, self.loss_config.instance_norm, form, self.spec.depth_max - self.spec.depth_min)
         check_finite("representation", parts["loss"])
         self.optimizers["encoder"].zero_grad()
         self.optimizers["decoder"].zero_grad()

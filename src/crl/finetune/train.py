@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 import crl
-from crl.config import FinetuneConfig, dump_yaml, validate
+from crl.config import FinetuneConfig, LossConfig, dump_yaml, from_dict, validate
 from crl.errors import UserError
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.checkpoints import checkpoint_path, restore_checkpoint, write_checkpoint
@@ -34,6 +34,7 @@ from crl.finetune.rollout import EVALUATION_STREAM, Rollout, episode_seed, outco
 from crl.finetune.run_log import RunLog
 from crl.learning_curves import plot_learning_curves
 from crl.nets import EncoderSpec, check_spec, read_encoder_file
+from crl.pretrain.losses import resolve_loss
 from crl.run_files import CONFIG_YAML, LEARNING_CURVE_PNG, POLICY_PT
 from crl.seeds import derive
 from crl.sim import MultiUAVEnv
@@ -91,7 +92,15 @@ def resolve(cfg: FinetuneConfig, encoder_metadata: dict) -> FinetuneConfig:
         objective = encoder_metadata.get("objective", "crl")
     if cfg.mode_name == "online-crl":
         check_views(cfg, objective)
-    return dataclasses.replace(cfg, encoder_mode=cfg.mode_name, method=cfg.method_name, online_objective=objective)
+    return dataclasses.replace(cfg, encoder_mode=cfg.mode_name, method=cfg.method_name, online_objective=objective,
+                               loss=resolve_loss(cfg.loss or pretraining_loss(encoder_metadata)))
+
+
+def pretraining_loss(encoder_metadata: dict) -> LossConfig:
+    """The loss form and weights the encoder was pretrained with: one home for the CRL weights
+    (the defaults without an encoder, or for a file from before the loss had its own section)."""
+    stored = encoder_metadata.get("config", {}).get("loss")
+    return from_dict(LossConfig, stored) if isinstance(stored, dict) else LossConfig()
 
 
 class Finetuner:

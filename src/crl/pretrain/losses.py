@@ -1,10 +1,14 @@
-"""CRL losses as pure functions of feature batches (paper 3.4; docs/pretrain.md), registered as loss terms.
+"""CRL losses as pure functions of feature batches (paper 3.4; docs/pretrain.md), registered as loss terms and forms.
 
-For a batch of N paired stacks with encoder features h_1, h_2 in R^{N x d}:
-standardise each dimension over the batch, z = (h - mean_N h) / std_N h; then
-L_inv = (1/N) sum_i ||z1_i - z2_i||^2 and L_decor = ||C_1 - I||_F^2 + ||C_2 - I||_F^2 with
-C_k = z_k^T z_k / N. Dividing C by N (the authors divide by d) makes I reachable: whitened
-features give exactly zero. With more than two variants both terms are summed over every pair.
+Two loss forms (``LOSS_FORMS``), both summed over every pair of the batch's variants:
+
+- ``normalised``: for features h_1, h_2 in R^{N x d}, z = (h - mean_N h) / std_N h (biased std);
+  L_inv = (1/N) sum_i ||z1_i - z2_i||^2, L_decor = ||C_1 - I||_F^2 + ||C_2 - I||_F^2 with
+  C_k = z_k^T z_k / N (whitened features reach exactly zero); depth reconstructed in [0, 1]. Its
+  weights are the authors' pressure converted (``normalised_weights_from_authors``);
+- ``authors``: the authors' ``ccaloss`` (``sac_ae_caps.py``) bit for bit: unbiased std,
+  L_inv = sum_ij (z1_ij - z2_ij)^2 / d, C_k = z_k^T z_k / d; the flown view's depth reconstructed
+  in metres; total rec + 1e-6 latent + 0.1 x the sum of the pairs' ccalosses.
 
 Every registered term is computed for every objective and logged; only the objective's own terms
 (``crl.pretrain.objectives``) enter the total: L = sum of base terms x weight + beta x (sum of
@@ -13,6 +17,7 @@ causal terms x weight).
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 from dataclasses import dataclass
 from itertools import combinations
@@ -21,7 +26,7 @@ from typing import Callable
 import torch
 from torch.nn import functional as F
 
-from crl.config import PretrainConfig
+from crl.config import LossConfig
 from crl.pretrain.objectives import get_objective
 from crl.registry import Registry
 
@@ -64,6 +69,45 @@ def decorrelation_loss(z: torch.Tensor) -> torch.Tensor:
     return (feature_correlation(z) - identity).pow(2).sum()
 
 
+def authors_cca_terms(h1: torch.Tensor, h2: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """(L_inv, ||I - C_1||^2 + ||I - C_2||^2) of the authors' ``ccaloss`` on raw features [N, d].
+
+    Their arithmetic, step for step: torch's unbiased std, no epsilon, sums divided by d, and the
+    identity as a float64 array (so the decorrelation sum is float64, as theirs is).
+    """
+    z1_norm = (h1 - h1.mean(0)) / h1.std(0)
+    z2_norm = (h2 - h2.mean(0)) / h2.std(0)
+    d = h1.shape[1]
+    c1 = torch.mm(z1_norm.T, z1_norm) / d
+    c2 = torch.mm(z2_norm.T, z2_norm) / d
+    inv = (z1_norm - z2_norm).pow(2).sum() / d
+    identity = torch.eye(d, dtype=torch.float64, device=h1.device)
+    return inv, (identity - c1).pow(2).sum() + (identity - c2).pow(2).sum()
+
+
+def authors_cca_loss(h1: torch.Tensor, h2: torch.Tensor, lambda_: float = 1e-3) -> torch.Tensor:
+    """The authors' ``ccaloss(z1, z2)``: L_inv + lambda (||I - C_1||^2 + ||I - C_2||^2)."""
+    inv, decor = authors_cca_terms(h1, h2)
+    return inv + lambda_ * decor
+
+
+def normalised_weights_from_authors(
+    beta: float = 0.1, inv_weight: float = 1.0, decor_lambda: float = 1e-3, batch_size: int = 128,
+    feature_dim: int = 50, depth_range: float = 19.8,
+) -> dict[str, float]:
+    """The normalised form's (beta, inv_weight, decor_lambda) that put the authors' pressure on the features.
+
+    With z_authors = sqrt((N-1)/N) z, the authors' L_inv is (N-1)/d times ours and their C is (N-1)/d
+    times ours, so their off-diagonal decorrelation is ((N-1)/d)^2 times ours (the diagonal is constant
+    once z is standardised: no gradient). Their reconstruction is in metres, depth_range^2 times our
+    [0, 1]-scaled MSE; dividing their whole loss by that (Adam does not see a constant factor) gives
+    our weights. docs/pretrain.md writes the numbers out.
+    """
+    ratio = (batch_size - 1) / feature_dim
+    scale = depth_range**2
+    return {"beta": beta, "inv_weight": inv_weight * ratio / scale, "decor_lambda": decor_lambda * ratio**2 / scale}
+
+
 def reconstruction_loss(reconstruction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Mean squared error on depth scaled to [0, 1] (SAC+AE's RAE term)."""
     return F.mse_loss(reconstruction, target)
@@ -75,32 +119,86 @@ def latent_penalty(h: torch.Tensor) -> torch.Tensor:
 
 
 @dataclass(frozen=True)
+class LossForm:
+    """How the causal terms are computed and weighted, and in which units depth is reconstructed."""
+
+    name: str
+    pair_terms: Callable[[torch.Tensor, torch.Tensor, bool], tuple[torch.Tensor, torch.Tensor]]
+    """(raw features of view a, of view b, instance_norm) -> (L_inv, L_decor(a) + L_decor(b))."""
+    weights: dict[str, float]
+    """Its own beta, inv_weight and decor_lambda."""
+    depth_in_metres: bool = False
+    """Reconstruction MSE of depth in metres (the authors') rather than in [0, 1]."""
+    flown_view_only: bool = False
+    """Reconstruct (and penalise the latent of) the flown view only, as the authors' update_decoder does."""
+
+
+LOSS_FORMS: Registry[LossForm] = Registry("loss form")
+
+
+def register_form(form: LossForm, replace: bool = False) -> LossForm:
+    return LOSS_FORMS.register(form.name, form, replace=replace)
+
+
+def _normalised_pair(h_a: torch.Tensor, h_b: torch.Tensor, instance_norm: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    z_a, z_b = normalise_features(h_a, instance_norm), normalise_features(h_b, instance_norm)
+    return invariance_loss(z_a, z_b), decorrelation_loss(z_a) + decorrelation_loss(z_b)
+
+
+def _authors_pair(h_a: torch.Tensor, h_b: torch.Tensor, instance_norm: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    if instance_norm:
+        raise ValueError("the authors' form standardises over the batch; instance_norm is the normalised form's")
+    return authors_cca_terms(h_a, h_b)
+
+
+AUTHORS_WEIGHTS = {"beta": 0.1, "inv_weight": 1.0, "decor_lambda": 1e-3}
+"""sac_ae_caps.py: ``contrastive_loss * 0.1``, ``lambda_param = 1e-3``; L_inv enters ccaloss unweighted."""
+register_form(LossForm("authors", _authors_pair, AUTHORS_WEIGHTS, depth_in_metres=True, flown_view_only=True))
+register_form(LossForm("normalised", _normalised_pair, normalised_weights_from_authors(**AUTHORS_WEIGHTS)))
+
+
+def resolve_loss(loss: LossConfig) -> LossConfig:
+    """``loss`` with its form's weights written in where it leaves them unset (what artifacts store)."""
+    form = LOSS_FORMS.get(loss.form)
+    return dataclasses.replace(loss, **{name: form.weights[name] if getattr(loss, name) is None else getattr(loss, name)
+                                        for name in form.weights})
+
+
+@dataclass(frozen=True)
 class LossWeights:
     """L = rec_weight * L_rec + latent_weight * latent + beta * (inv_weight * L_inv + decor_lambda * L_decor)."""
 
-    rec_weight: float = PretrainConfig.rec_weight
-    latent_weight: float = PretrainConfig.latent_weight
-    beta: float = PretrainConfig.beta
-    inv_weight: float = PretrainConfig.inv_weight
-    decor_lambda: float = PretrainConfig.decor_lambda
+    rec_weight: float = 1.0
+    latent_weight: float = 1e-6
+    beta: float = LOSS_FORMS.get("normalised").weights["beta"]
+    inv_weight: float = LOSS_FORMS.get("normalised").weights["inv_weight"]
+    decor_lambda: float = LOSS_FORMS.get("normalised").weights["decor_lambda"]
+
+    @classmethod
+    def from_config(cls, loss: LossConfig) -> "LossWeights":
+        resolved = resolve_loss(loss)
+        return cls(resolved.rec_weight, resolved.latent_weight, resolved.beta, resolved.inv_weight, resolved.decor_lambda)
 
 
-def causal_terms(features: torch.Tensor, instance_norm: bool = False) -> dict[str, torch.Tensor]:
-    """L_inv and L_decor summed over every pair of variants.
+def causal_terms(features: torch.Tensor, instance_norm: bool = False, form: str = "normalised") -> dict[str, torch.Tensor]:
+    """L_inv and L_decor summed over every pair of variants, in the loss form ``form``.
 
     ``features`` is [N, V, d]: the same N instants seen under V obstacle variants. For each
-    pair (a, b), L_inv(z_a, z_b) and L_decor(z_a) + L_decor(z_b) are added, as
-    docs/pretrain.md defines the two-view loss; with V = 1 only the decorrelation of the one view is defined.
+    pair (a, b), L_inv(a, b) and L_decor(a) + L_decor(b) are added (for V = 3 the authors'
+    three ccalosses); with V = 1 only the decorrelation of the one view is defined.
     """
+    pair_terms = LOSS_FORMS.get(form).pair_terms
     num_variants = features.shape[1]
-    z = [normalise_features(features[:, v], instance_norm) for v in range(num_variants)]
-    per_view = [decorrelation_loss(zv) for zv in z]
     pairs = list(combinations(range(num_variants), 2))
     if not pairs:
-        return {"inv": features.new_zeros(()), "decor": per_view[0]}
-    inv = sum(invariance_loss(z[a], z[b]) for a, b in pairs)
-    decor = sum(per_view[a] + per_view[b] for a, b in pairs)
-    return {"inv": inv, "decor": decor}
+        return {"inv": features.new_zeros(()), "decor": pair_terms(features[:, 0], features[:, 0], instance_norm)[1] / 2}
+    terms = [pair_terms(features[:, a], features[:, b], instance_norm) for a, b in pairs]
+    return {"inv": sum(inv for inv, _ in terms), "decor": sum(decor for _, decor in terms)}
+
+
+def reconstructs_flown_view_only(objective: str, form: str) -> bool:
+    """The authors reconstruct the observation (the flown view) only; so does an objective on the flown view."""
+    return get_objective(objective).views == "flown" or LOSS_FORMS.get(form).flown_view_only
 
 
 @dataclass(frozen=True)
@@ -127,27 +225,31 @@ def register_term(name: str, weight: str | float, causal: bool = False, replace:
 
 
 class LossInputs:
-    """One batch's features [N, V, d], reconstructions and targets [N, V, stack, H, W], shared by the terms."""
+    """One batch's features [N, V, d], reconstructions and targets [N, V', stack, H, W] of its first V' views
+    (V' = V, or 1 where only the flown view is reconstructed), shared by the terms."""
 
     def __init__(self, features: torch.Tensor, reconstruction: torch.Tensor, target: torch.Tensor,
-                 instance_norm: bool = False):
+                 instance_norm: bool = False, form: str = "normalised", depth_range: float = 1.0):
         self.features, self.reconstruction, self.target = features, reconstruction, target
-        self.instance_norm = instance_norm
+        self.instance_norm, self.form, self.depth_range = instance_norm, form, depth_range
 
     @functools.cached_property
     def causal(self) -> dict[str, torch.Tensor]:
         """L_inv and L_decor together: they share the normalised features."""
-        return causal_terms(self.features, self.instance_norm)
+        return causal_terms(self.features, self.instance_norm, self.form)
 
 
 @register_term("rec", weight="rec_weight")
 def _reconstruction(inputs: LossInputs) -> torch.Tensor:
-    return reconstruction_loss(inputs.reconstruction, inputs.target)
+    rec = reconstruction_loss(inputs.reconstruction, inputs.target)
+    if LOSS_FORMS.get(inputs.form).depth_in_metres:  # the MSE of depth in metres, ``depth_range`` m per unit
+        rec = rec * inputs.depth_range**2
+    return rec
 
 
 @register_term("latent", weight="latent_weight")
 def _latent(inputs: LossInputs) -> torch.Tensor:
-    return latent_penalty(inputs.features)
+    return latent_penalty(inputs.features[:, :inputs.reconstruction.shape[1]])  # of the reconstructed views
 
 
 @register_term("inv", weight="inv_weight", causal=True)
@@ -174,15 +276,17 @@ def logged_terms(objective: str) -> tuple[str, ...]:
 
 def objective_loss(
     objective: str, features: torch.Tensor, reconstruction: torch.Tensor, target: torch.Tensor,
-    weights: LossWeights = LossWeights(), instance_norm: bool = False,
+    weights: LossWeights = LossWeights(), instance_norm: bool = False, form: str = "normalised",
+    depth_range: float = 1.0,
 ) -> dict[str, torch.Tensor]:
     """The total loss of ``objective`` and every registered term (unweighted, detached), for logging.
 
-    ``features`` [N, V, d]; ``reconstruction`` and ``target`` [N, V, stack, H, W] in [0, 1].
+    ``features`` [N, V, d]; ``reconstruction`` and ``target`` [N, V', stack, H, W] in [0, 1] for the first
+    V' views (1 where ``reconstructs_flown_view_only``); ``depth_range`` is metres per unit of the target.
     """
     own = get_objective(objective).terms
     # Batch statistics and z^T z lose too much in half precision: keep the losses in float32.
-    inputs = LossInputs(features.float(), reconstruction.float(), target.float(), instance_norm)
+    inputs = LossInputs(features.float(), reconstruction.float(), target.float(), instance_norm, form, depth_range)
     values = {name: term.compute(inputs) for name, term in LOSS_TERMS.items()}
     base, causal = None, inputs.features.new_zeros(())
     for name in own:

@@ -6,31 +6,31 @@ Trainer's. A batch is a ``PairedDepthDataset`` batch: ``depth`` [B, V, stack, H,
 
 from __future__ import annotations
 
-import dataclasses
-
 import lightning.pytorch as pl
 import torch
 
+from crl.config import LossConfig, from_dict, to_dict
 from crl.nets import Decoder, Encoder, EncoderSpec
-from crl.pretrain.losses import LossWeights, objective_loss
+from crl.pretrain.losses import LossWeights, objective_loss, reconstructs_flown_view_only
 from crl.pretrain.objectives import get_objective
 
 
 class PretrainModule(pl.LightningModule):
     def __init__(
-        self, spec: dict, objective: str = "crl", weights: dict | None = None, lr: float = 1e-3,
-        decoder_weight_decay: float = 1e-7, instance_norm: bool = False,
+        self, spec: dict, objective: str = "crl", loss: dict | None = None, lr: float = 1e-3,
+        decoder_weight_decay: float = 1e-7,
     ):
-        """``spec`` and ``weights`` are plain dicts so that checkpoints hold plain hyperparameters."""
+        """``spec`` and ``loss`` (a ``LossConfig``) are plain dicts so that checkpoints hold plain hyperparameters."""
         super().__init__()
         get_objective(objective)  # an unknown name fails here, before any network is built
         self.save_hyperparameters()
         self.spec = EncoderSpec.from_dict(spec)
         self.objective = objective
-        self.weights = LossWeights(**(weights or {}))
+        self.loss_config = from_dict(LossConfig, loss or {})
+        self.weights = LossWeights.from_config(self.loss_config)
+        self.flown_view_only = reconstructs_flown_view_only(objective, self.loss_config.form)
         self.lr = lr
         self.decoder_weight_decay = decoder_weight_decay
-        self.instance_norm = instance_norm
         self.encoder = Encoder(self.spec)
         self.decoder = Decoder(self.spec)
 
@@ -42,16 +42,15 @@ class PretrainModule(pl.LightningModule):
         if get_objective(self.objective).views == "flown":
             depth = depth[:, :1]
         batch, variants = depth.shape[:2]
-        views = depth.flatten(0, 1)  # every variant through one encoder pass
-        features = self.encoder(views)
-        reconstruction = self.decoder(features)
-        target = self.encoder.normalise(views)
+        features = self.encoder(depth.flatten(0, 1)).view(batch, variants, -1)  # every variant in one pass
+        rebuilt = depth[:, :1] if self.flown_view_only else depth
+        reconstruction = self.decoder(features[:, :rebuilt.shape[1]].flatten(0, 1))
+        target = self.encoder.normalise(rebuilt.flatten(0, 1))
         return objective_loss(
-            self.objective,
-            features.view(batch, variants, -1),
-            reconstruction.view(batch, variants, *reconstruction.shape[1:]),
-            target.view(batch, variants, *target.shape[1:]),
-            self.weights, self.instance_norm,
+            self.objective, features,
+            reconstruction.view(batch, -1, *reconstruction.shape[1:]), target.view(batch, -1, *target.shape[1:]),
+            self.weights, self.loss_config.instance_norm, self.loss_config.form,
+            depth_range=self.spec.depth_max - self.spec.depth_min,
         )
 
     def training_step(self, batch: dict, batch_index: int) -> torch.Tensor:
@@ -75,7 +74,4 @@ class PretrainModule(pl.LightningModule):
 
     @classmethod
     def from_config(cls, cfg, spec: EncoderSpec) -> "PretrainModule":
-        weights = {f.name: getattr(cfg, f.name) for f in dataclasses.fields(LossWeights)}
-        return cls(
-            spec.to_dict(), cfg.objective, weights, cfg.lr, cfg.decoder_weight_decay, cfg.instance_norm,
-        )
+        return cls(spec.to_dict(), cfg.objective, to_dict(cfg.loss), cfg.lr, cfg.decoder_weight_decay)

@@ -4,9 +4,11 @@
   over mean ||z_i - z_j|| over random pairs (different instants, any variants); 0 is invariant;
 - shape decodability: held-out accuracy of a linear (logistic) probe predicting the variant from
   z, beside chance = 1 / variants; nearer chance is more invariant;
-- task information: held-out R^2 of a linear probe for d_min, and for the body-frame bearing of
-  the nearest obstacle in the camera's horizontal field of view (from the stored poses and the
-  episodes' obstacle centres);
+- task information: held-out R^2 of a linear probe for d_min; for d_min on the obstacle rows
+  alone (an obstacle, not the floor, is nearest in the frame: d_min below the floor's nearest
+  depth in view, ``geometry.floor_distance_in_view``); for the distance from the UAV to the
+  nearest obstacle surface (exact shape distances from the stored poses and the episodes table);
+  and for the body-frame bearing of the nearest obstacle in the camera's horizontal field of view;
 - pictures: the feature correlation heatmap and a grid of inputs beside reconstructions.
 
 The linear probes fit on the training split and score on the validation split (the episodes the
@@ -27,8 +29,14 @@ from crl.run_files import PROBE_JSON
 from crl.data import PairedDepthDataset
 from crl.errors import UserError
 from crl.nets import Decoder, Encoder, EncoderSpec, check_spec, read_encoder_file
+from crl.sim.geometry import floor_distance_in_view
+from crl.sim.shapes import SHAPES, make_shape
+from crl.sim.world import obstacle_surface_distance
 
 PROBE_FILE = PROBE_JSON
+OBSTACLE_MARGIN = 0.99
+"""A frame is an obstacle row when d_min is below this share of the floor's depth (the floor model matches
+rendered frames to 1e-4, so 1 % only absorbs millimetre rounding)."""
 CORRELATION_PNG = "probe_correlation.png"
 RECONSTRUCTION_PNG = "probe_reconstruction.png"
 
@@ -148,12 +156,25 @@ class Embeddings:
     examples: torch.Tensor  # [k, V, stack, H, W] metres, for the reconstruction grid
     bearing: np.ndarray | None = None
     """[N] rad of the nearest obstacle in view (NaN where none is), None if the data can't tell."""
+    floor_distance: np.ndarray | None = None
+    """[N] the floor's nearest depth in the frame (inf: not in view), None if the data can't tell."""
+    surface_distance: np.ndarray | None = None
+    """[N, V] m from the UAV to the nearest obstacle surface of each variant (NaN: the variant has none)."""
 
     def subset(self, rows: np.ndarray) -> "Embeddings":
+        def pick(values):
+            return None if values is None else values[rows]
+
         return Embeddings(
             self.features[rows], self.d_min[rows], self.episode[rows], self.agent[rows], self.step[rows],
-            self.examples, None if self.bearing is None else self.bearing[rows],
+            self.examples, pick(self.bearing), pick(self.floor_distance), pick(self.surface_distance),
         )
+
+    def obstacle_rows(self) -> np.ndarray | None:
+        """[N, V] True where an obstacle (or, rarely, another UAV) is nearer than the floor in the frame."""
+        if self.floor_distance is None:
+            return None
+        return self.d_min < OBSTACLE_MARGIN * self.floor_distance[:, None]
 
 
 def sample_indices(length: int, max_samples: int) -> np.ndarray:
@@ -180,34 +201,75 @@ def embed(encoder: Encoder, dataset: PairedDepthDataset, indices: np.ndarray, ba
                 kept.append(depth[: examples - sum(len(k) for k in kept)])
     joined = {name: np.concatenate(values) for name, values in parts.items()}
     embeddings = Embeddings(examples=torch.cat(kept), **joined)
-    embeddings.bearing = bearings_for(dataset, embeddings)
+    add_scene_targets(dataset, embeddings)
     return embeddings
 
 
-def bearings_for(dataset: PairedDepthDataset, embeddings: Embeddings) -> np.ndarray | None:
-    """Bearing of the nearest visible obstacle per embedded row, or None if the files lack the fields."""
+def add_scene_targets(dataset: PairedDepthDataset, embeddings: Embeddings) -> None:
+    """Fill in the bearing, floor depth and obstacle-surface distance of each embedded row from the
+    stored poses and episodes table (left None if the files lack those fields)."""
     from crl.data.reader import open_h5
 
-    pose_of, obstacles_of = {}, {}
+    pose_of, scene_of = {}, {}
+    stored = list(dataset.manifest["variants"])
     for path in dataset.files:
         with open_h5(path) as handle:
             if "pose" not in handle or "episodes" not in handle or "obstacle_position" not in handle["episodes"]:
-                return None
+                return
             keys = zip(handle["episode"][:], handle["agent"][:], handle["step"][:])
             pose = handle["pose"][:]
             pose_of.update({(int(e), int(a), int(s)): pose[r] for r, (e, a, s) in enumerate(keys)})
             table = handle["episodes"]
-            obstacles_of.update(zip(table["episode"][:].tolist(), table["obstacle_position"][:]))
+            for episode, centres, yaws, shapes in zip(table["episode"][:].tolist(), table["obstacle_position"][:],
+                                                     table["obstacle_yaw"][:], table["obstacle_shape"][:]):
+                scene_of[episode] = (centres, yaws, [[_text(n) for n in row] for row in shapes])
     keys = list(zip(embeddings.episode.tolist(), embeddings.agent.tolist(), embeddings.step.tolist()))
-    pose = np.stack([pose_of[k] for k in keys])
-    obstacles = np.stack([obstacles_of[k[0]] for k in keys])
-    if obstacles.shape[1] == 0:
+    pose = np.stack([pose_of[k] for k in keys]).astype(np.float64)
+    sim = dataset.sim_config
+    embeddings.floor_distance = floor_distance_in_view(
+        pose[:, :3], pose[:, 3:], sim.fov_deg, sim.image_size, sim.depth_mode == "perspective",
+        mount=sim.body_size[0] / 2 + 0.01)
+    centres = np.stack([scene_of[k[0]][0] for k in keys])
+    if centres.shape[1] == 0:
+        return
+    embeddings.bearing = nearest_visible_bearing(pose, centres, sim.fov_deg)
+    embeddings.surface_distance = surface_distances(
+        pose[:, :3], embeddings.episode, scene_of, [stored.index(v) for v in dataset.variants], sim.obstacle_size)
+
+
+def _text(value) -> str:
+    return value.decode() if isinstance(value, bytes) else str(value)
+
+
+def surface_distances(positions: np.ndarray, episodes: np.ndarray, scene_of: dict, variant_columns: list[int],
+                      size: float) -> np.ndarray:
+    """[N, V] distance from each position to its episode's nearest obstacle surface under each variant
+    (NaN for a variant without obstacles, such as ``none``)."""
+    result = np.full((len(positions), len(variant_columns)), np.nan)
+    for episode in np.unique(episodes):
+        rows = np.flatnonzero(episodes == episode)
+        centres, yaws, shapes = scene_of[int(episode)]
+        for v, column in enumerate(variant_columns):
+            obstacles = [(make_shape(name, size), centre, float(yaw))
+                         for name, centre, yaw in zip(shapes[column], centres, yaws) if name in SHAPES]
+            if obstacles:
+                result[rows, v] = obstacle_surface_distance(positions[rows], obstacles)
+    return result
+
+
+def masked_r2(fitting: Embeddings, scoring: Embeddings, target_fit: np.ndarray, target_score: np.ndarray,
+              mask_fit: np.ndarray, mask_score: np.ndarray, minimum: int = 8) -> float | None:
+    """R^2 of a linear probe for a per-(instant, variant) target on the masked rows only; None with too few."""
+    d = fitting.features.shape[2]
+    if mask_fit.sum() < minimum or mask_score.sum() < minimum:
         return None
-    return nearest_visible_bearing(pose, obstacles, dataset.sim_config.fov_deg)
+    return linear_r2(fitting.features[mask_fit].reshape(-1, d), target_fit[mask_fit],
+                     scoring.features[mask_score].reshape(-1, d), target_score[mask_score])
 
 
 def linear_probes(fitting: Embeddings, scoring: Embeddings) -> dict:
-    """Shape accuracy, d_min R^2 and bearing R^2 of linear probes fit on one set, scored on the other."""
+    """Shape accuracy, d_min R^2 (all rows and obstacle rows), obstacle-surface distance R^2 and bearing R^2
+    of linear probes fit on one set, scored on the other."""
     variants, d = fitting.features.shape[1:]
 
     def flat(e: Embeddings):  # [n, V, d] -> [n * V, d], rows ordered (instant, variant)
@@ -220,8 +282,17 @@ def linear_probes(fitting: Embeddings, scoring: Embeddings) -> dict:
         "shape_probe_accuracy": linear_classifier_accuracy(
             flat(fitting), labels(fitting), flat(scoring), labels(scoring), variants),
         "d_min_r2": linear_r2(flat(fitting), fitting.d_min.reshape(-1), flat(scoring), scoring.d_min.reshape(-1)),
+        "d_min_obstacle_r2": None, "obstacle_row_share": None, "surface_distance_r2": None,
         "bearing_r2": None, "bearing_samples": 0,
     }
+    obstacle_fit, obstacle_score = fitting.obstacle_rows(), scoring.obstacle_rows()
+    if obstacle_fit is not None and obstacle_score is not None:
+        result["obstacle_row_share"] = float(obstacle_score.mean())
+        result["d_min_obstacle_r2"] = masked_r2(fitting, scoring, fitting.d_min, scoring.d_min, obstacle_fit, obstacle_score)
+    if fitting.surface_distance is not None and scoring.surface_distance is not None:
+        result["surface_distance_r2"] = masked_r2(
+            fitting, scoring, fitting.surface_distance, scoring.surface_distance,
+            np.isfinite(fitting.surface_distance), np.isfinite(scoring.surface_distance))
     if fitting.bearing is not None and scoring.bearing is not None:
         fit_seen, score_seen = np.isfinite(fitting.bearing), np.isfinite(scoring.bearing)
         result["bearing_samples"] = int(score_seen.sum())
@@ -251,6 +322,12 @@ class ProbeResult:
     shape_probe_accuracy: float
     shape_chance: float
     d_min_r2: float
+    d_min_obstacle_r2: float | None
+    """d_min R^2 on the rows where an obstacle, not the floor, is nearest in the frame."""
+    obstacle_row_share: float | None
+    """Share of the scored (instant, variant) rows that are obstacle rows."""
+    surface_distance_r2: float | None
+    """R^2 for the distance from the UAV to the nearest obstacle surface (variants with obstacles)."""
     bearing_r2: float | None
     bearing_samples: int
     mean_abs_correlation: float
@@ -259,11 +336,14 @@ class ProbeResult:
     files: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
-        bearing = "n/a" if self.bearing_r2 is None else f"{self.bearing_r2:.3f}"
+        def number(value):
+            return "n/a" if value is None else f"{value:.3f}"
+
         return (
             f"invariance ratio {self.invariance_ratio:.3f}, shape probe {self.shape_probe_accuracy:.3f} "
-            f"(chance {self.shape_chance:.3f}), d_min R^2 {self.d_min_r2:.3f}, bearing R^2 {bearing}, "
-            f"mean |corr| {self.mean_abs_correlation:.3f}"
+            f"(chance {self.shape_chance:.3f}), d_min R^2 {self.d_min_r2:.3f} (obstacle rows "
+            f"{number(self.d_min_obstacle_r2)}), surface distance R^2 {number(self.surface_distance_r2)}, "
+            f"bearing R^2 {number(self.bearing_r2)}, mean |corr| {self.mean_abs_correlation:.3f}"
         )
 
 

@@ -7,6 +7,7 @@ exported ``encoder.pt`` and the probes (``probe.json`` and PNGs) on the validati
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -90,9 +91,11 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
 
     from crl.nets import EncoderSpec, save_encoder
     from crl.pretrain.datamodule import PairedDataModule
+    from crl.pretrain.losses import resolve_loss
     from crl.pretrain.module import PretrainModule
     from crl.pretrain.probes import probe_encoder
 
+    cfg = dataclasses.replace(cfg, loss=resolve_loss(cfg.loss))  # config.yaml and encoder.pt hold the weights used
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     accelerator_is_gpu = cfg.accelerator in ("gpu", "cuda") or (cfg.accelerator == "auto" and torch.cuda.is_available())
     data = PairedDataModule(

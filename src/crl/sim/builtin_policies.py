@@ -1,6 +1,7 @@
-"""Policies that need no training: scripted goal seeking with depth avoidance, and random.
+"""Policies that need no training: scripted goal seeking with depth avoidance, the same goal seeking
+blind to obstacles (``seeker``: its obstacle crashes say how often obstacles are in the way), and random.
 
-Both act on the batched observation of ``MultiUAVEnv`` and return actions [N, 3] in [-1, 1].
+All act on the batched observation of ``MultiUAVEnv`` and return actions [N, 3] in [-1, 1].
 The collector and the evaluation fly them by name; trained policies are policy files
 (``crl.finetune.policy_file``), and ``crl.finetune.policy_file.make_policy`` resolves either.
 """
@@ -11,6 +12,23 @@ import numpy as np
 
 from crl.config import SimConfig
 from crl.errors import UserError
+
+
+def seek_goal(obs: dict[str, np.ndarray], config: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(forward speed m/s, vertical action, yaw action) that fly straight at the goal, blind to the view."""
+    goal = obs["goal"]
+    bearing = np.arctan2(goal[:, 1], goal[:, 0])
+    distance = np.linalg.norm(goal, axis=1)
+    yaw = np.clip(2.0 * bearing / max(config.max_yaw_rate, 1e-6), -1, 1)
+    alignment = np.clip(np.cos(bearing), 0.1, 1)  # slow when badly aligned, never past the goal
+    speed = np.minimum(config.max_forward_speed * alignment, 1.5 * distance)
+    vertical = np.clip(goal[:, 2] / max(config.max_vertical_speed, 1e-6) * 0.5, -1, 1)
+    return speed, vertical, yaw
+
+
+def to_action(speed: np.ndarray, vertical: np.ndarray, yaw: np.ndarray, config: SimConfig) -> np.ndarray:
+    forward = 2 * speed / config.max_forward_speed - 1
+    return np.stack([forward, vertical, yaw], -1).astype(np.float32)
 
 
 class ScriptedPolicy:
@@ -24,7 +42,6 @@ class ScriptedPolicy:
         self.config = config
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        cfg = self.config
         frame = obs["depth"][:, -1]
         h, w = frame.shape[-2:]
         # The band around the horizon, where obstacles at flight height project (the ground is below).
@@ -33,20 +50,24 @@ class ScriptedPolicy:
         ahead = centre.reshape(len(frame), -1).min(axis=1)
         left_room = band[:, :, : w // 2].mean(axis=(1, 2))
         right_room = band[:, :, w // 2:].mean(axis=(1, 2))
-        goal = obs["goal"]
-        bearing = np.arctan2(goal[:, 1], goal[:, 0])
-        distance = np.linalg.norm(goal, axis=1)
-        yaw = np.clip(2.0 * bearing / max(cfg.max_yaw_rate, 1e-6), -1, 1)
+        speed, vertical, yaw = seek_goal(obs, self.config)
         blocked = ahead < self.caution_distance
         yaw = np.where(blocked, np.where(left_room >= right_room, 1.0, -1.0), yaw)
-        # Forward speed: slow when blocked or badly aligned, never past the goal.
         clearance = np.clip((ahead - self.stop_distance) / (self.caution_distance - self.stop_distance), 0.05, 1)
-        alignment = np.clip(np.cos(bearing), 0.1, 1)
-        speed = cfg.max_forward_speed * np.minimum(clearance, alignment)
-        speed = np.minimum(speed, 1.5 * distance)
-        forward = 2 * speed / cfg.max_forward_speed - 1
-        vertical = np.clip(goal[:, 2] / max(cfg.max_vertical_speed, 1e-6) * 0.5, -1, 1)
-        return np.stack([forward, vertical, yaw], -1).astype(np.float32)
+        speed = np.minimum(speed, self.config.max_forward_speed * clearance)
+        return to_action(speed, vertical, yaw, self.config)
+
+
+class GoalSeekerPolicy:
+    """Straight at the goal, blind to obstacles: its obstacle crashes say how often obstacles are in the way."""
+
+    name = "seeker"
+
+    def __init__(self, config: SimConfig, seed: int = 0):
+        self.config = config
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        return to_action(*seek_goal(obs, self.config), self.config)
 
 
 class RandomPolicy:
@@ -61,12 +82,12 @@ class RandomPolicy:
         return self.rng.uniform(-1, 1, size=(len(obs["goal"]), 3)).astype(np.float32)
 
 
-BUILT_IN_POLICIES = {"scripted": ScriptedPolicy, "random": RandomPolicy}
+BUILT_IN_POLICIES = {policy.name: policy for policy in (ScriptedPolicy, GoalSeekerPolicy, RandomPolicy)}
 """Policy names that are not files."""
 
 
 def builtin_policy(name: str, config: SimConfig, seed: int = 0):
     """A fresh built-in policy seeded with ``seed``."""
     if name not in BUILT_IN_POLICIES:
-        raise UserError(f"unknown policy {name!r}; choose {' or '.join(BUILT_IN_POLICIES)}, or a policy file")
+        raise UserError(f"unknown policy {name!r}; choose {', '.join(BUILT_IN_POLICIES)}, or a policy file")
     return BUILT_IN_POLICIES[name](config, seed)

@@ -102,3 +102,30 @@ def pairwise_distances(points: np.ndarray) -> np.ndarray:
     d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)
     np.fill_diagonal(d, np.inf)
     return d
+
+
+def floor_distance_in_view(position: np.ndarray, euler: np.ndarray, fov_deg: float, image_size: int,
+                           perspective: bool = True, mount: float = 0.0, chunk: int = 256) -> np.ndarray:
+    """The smallest depth any pixel of a square front camera reads off the floor (z = 0), [N]; inf: not in view.
+
+    Pixel rays as PyBullet's renderer samples them (row i at 2(i+1)/n - 1 of the half-height below the
+    axis, column j at 2j/n - 1 of the half-width to the right; checked against rendered frames to 1e-4),
+    converted like ``DepthCamera.to_depth``: planar, times ``ray_scale`` for perspective depth.
+    ``mount`` is the camera's offset along the body x axis.
+    """
+    tan_half = np.tan(np.radians(fov_deg) / 2)
+    below = (2 * (np.arange(image_size) + 1) / image_size - 1) * tan_half
+    right = (2 * np.arange(image_size) / image_size - 1) * tan_half
+    v, u = np.meshgrid(below, right, indexing="ij")
+    rays = np.stack([np.ones(v.size), -u.ravel(), -v.ravel()], -1)  # camera = body frame: x forward, z up
+    scale = ray_scale(image_size, image_size, fov_deg).ravel() if perspective else np.ones(v.size)
+    rotations = rotation_matrices(euler[:, 0], euler[:, 1], euler[:, 2])
+    eye_height = position[:, 2] + mount * rotations[:, 2, 0]
+    nearest = np.empty(len(position))
+    for first in range(0, len(position), chunk):
+        rows = slice(first, first + chunk)
+        down = -np.einsum("nj,rj->nr", rotations[rows, 2], rays)  # how fast each ray descends per metre forward
+        with np.errstate(divide="ignore"):
+            planar = np.where(down > 1e-9, eye_height[rows, None] / np.maximum(down, 1e-9), np.inf)
+        nearest[rows] = (planar * scale[None]).min(axis=1)
+    return nearest

@@ -201,9 +201,16 @@ class Cuboid(_Box):
 
 
 def scene_shapes(variant: str, count: int, rng: np.random.Generator, mixed_shapes) -> list[str]:
-    """Shape names of ``count`` obstacles for a scene variant; ``mixed`` draws from ``mixed_shapes``."""
+    """Shape names of ``count`` obstacles for a scene variant.
+
+    ``mixed`` draws from ``mixed_shapes``, all different while there are enough of them (the paper's
+    mixed scene holds four different ones); beyond that each appears as evenly as the count allows.
+    """
     if variant == "mixed":
-        return [str(s) for s in rng.choice(tuple(mixed_shapes), size=count)]
+        pool = tuple(mixed_shapes)
+        rounds = -(-count // len(pool))  # whole permutations, cut to ``count``
+        drawn = np.concatenate([rng.permutation(pool) for _ in range(rounds)])[:count] if count else []
+        return [str(s) for s in drawn]
     if variant == "none":
         return []
     return [variant] * count

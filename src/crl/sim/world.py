@@ -32,10 +32,14 @@ class Scene:
 
 
 def sample_scene(config: SimConfig, rng: np.random.Generator, max_tries: int = 2000) -> Scene:
-    """Starts, goals and obstacles inside the arena, every two points >= min_separation apart."""
-    half_x, half_y, height = config.arena[0] / 2, config.arena[1] / 2, config.arena[2]
-    low = np.array([-half_x, -half_y, config.min_altitude])
-    high = np.array([half_x, half_y, max(height - config.min_altitude, config.min_altitude)])
+    """Starts, goals and obstacles inside the arena's flight band, every two points >= min_separation apart.
+
+    Each start-goal pair is ``start_goal_distance`` apart horizontally, as in the authors' ``generate_points``.
+    """
+    half_x, half_y = config.arena[0] / 2, config.arena[1] / 2
+    low = np.array([-half_x, -half_y, config.flight_band[0]])
+    high = np.array([half_x, half_y, config.flight_band[1]])
+    shortest, longest = config.start_goal_distance
     points: list[np.ndarray] = []
 
     def far_enough(point, clearance):
@@ -43,7 +47,8 @@ def sample_scene(config: SimConfig, rng: np.random.Generator, max_tries: int = 2
 
     def fail(what):
         raise UserError(
-            f"can't place {what} in a {config.arena} m arena with {config.min_separation} m separation; "
+            f"can't place {what} in a {list(config.arena)} m arena, band {list(config.flight_band)} m, with "
+            f"{config.min_separation} m separation and start-goal distance {list(config.start_goal_distance)} m; "
             "use fewer UAVs or obstacles, or a larger arena")
 
     starts, goals = [], []
@@ -51,8 +56,8 @@ def sample_scene(config: SimConfig, rng: np.random.Generator, max_tries: int = 2
         for _ in range(max_tries):
             start = rng.uniform(low, high)
             goal = rng.uniform(low, high)
-            distance = np.linalg.norm(goal - start)
-            if (config.min_separation <= distance <= config.max_start_goal_distance
+            horizontal = np.linalg.norm(goal[:2] - start[:2])
+            if (shortest <= horizontal <= longest and np.linalg.norm(goal - start) >= config.min_separation
                     and far_enough(start, config.min_separation) and far_enough(goal, config.min_separation)):
                 break
         else:
@@ -89,6 +94,14 @@ def sample_scene(config: SimConfig, rng: np.random.Generator, max_tries: int = 2
     )
 
 
+def obstacle_surface_distance(points: np.ndarray, obstacles: list[tuple[Shape, np.ndarray, float]]) -> np.ndarray:
+    """Distance from each point [N, 3] to the nearest obstacle surface (``Shape.distance``), inf without obstacles."""
+    nearest = np.full(len(points), np.inf)
+    for shape, centre, yaw in obstacles:
+        nearest = np.minimum(nearest, shape.distance(geometry.to_local(points, centre, yaw)))
+    return nearest
+
+
 def detect_crashes(positions: np.ndarray, active: np.ndarray, scene: Scene, config: SimConfig) -> list[str]:
     """Per UAV: '' if safe, else the crash kind (obstacle, uav, floor, out_of_volume)."""
     radius = config.collision_radius
@@ -106,7 +119,7 @@ def detect_crashes(positions: np.ndarray, active: np.ndarray, scene: Scene, conf
     half_x = config.arena[0] / 2 + config.volume_margin
     half_y = config.arena[1] / 2 + config.volume_margin
     outside = ((np.abs(positions[:, 0]) > half_x) | (np.abs(positions[:, 1]) > half_y)
-               | (positions[:, 2] > config.arena[2] + config.volume_margin))
+               | (positions[:, 2] > config.flight_band[1] + config.volume_margin))
     floor = positions[:, 2] < radius
     for i in np.flatnonzero(active):
         for kind, hit in zip(CRASHES, (near_obstacle, near_uav, floor, outside)):

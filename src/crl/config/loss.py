@@ -1,0 +1,44 @@
+"""The representation loss's settings, one home for ``crl pretrain`` and online-crl ``crl finetune``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from crl.config.checks import at_least
+from crl.errors import UserError
+
+CRL_WEIGHT_NAMES = ("beta", "inv_weight", "decor_lambda")
+
+
+@dataclass
+class LossConfig:
+    """L = rec_weight L_rec + latent_weight 0.5||h||^2 + beta sum over pairs (inv_weight L_inv + decor_lambda L_decor).
+
+    ``form`` is a registered loss form (``crl.pretrain.losses.LOSS_FORMS``) that computes the terms and
+    brings its own CRL weights; a weight set here overrides the form's. Artifacts store the weights in use
+    (``crl.pretrain.losses.resolve_loss``), so a later change of a form's defaults changes no run.
+    """
+
+    form: str = "normalised"
+    """``normalised`` (biased std, C = z^T z / N, depth in [0, 1], the authors' pressure converted:
+    docs/pretrain.md) or ``authors`` (their ccaloss bit for bit, the flown view's depth reconstructed in metres)."""
+    beta: float | None = None
+    """Weight of the CRL term; unset: the form's."""
+    inv_weight: float | None = None
+    """Weight of L_inv inside the CRL term; unset: the form's."""
+    decor_lambda: float | None = None
+    """Weight of L_decor inside the CRL term; unset: the form's."""
+    rec_weight: float = 1.0
+    latent_weight: float = 1e-6
+    """Weight of 0.5 ||h||^2 (SAC+AE's, and the authors')."""
+    instance_norm: bool = False
+    """normalised form only: the paper's per-instance normalisation (eq. 9) instead of batch standardising."""
+
+    def validate(self) -> None:
+        for name in CRL_WEIGHT_NAMES + ("rec_weight", "latent_weight"):
+            value = getattr(self, name)
+            if value is not None:
+                at_least(name, value, 0.0)
+        if self.instance_norm and self.form == "authors":
+            raise UserError("instance_norm belongs to the normalised loss form; the authors' form standardises over "
+                            "the batch (drop --instance-norm, or use --loss-form normalised)")
