@@ -14,6 +14,7 @@ import typer
 
 import crl
 from crl.errors import UserError
+from crl.plugins import load_plugins
 
 app = typer.Typer(
     name="crl",
@@ -387,6 +388,7 @@ def reproduce_command(
 def main() -> None:
     """Entry point: user errors become one line on stderr and exit code 2."""
     try:
+        load_plugins()
         # Without standalone mode click returns (not raises) the code of typer.Exit and Ctrl-C.
         code = app(standalone_mode=False)
         sys.exit(code if isinstance(code, int) else 0)

@@ -2,7 +2,8 @@
 
 Collection (shards) and evaluation (scenario x seed) share this: one worker runs in this
 process; more are spawned (never forked: PyBullet and torch state must not be copied). A task
-is ``run(task, report)``, where ``report(n)`` forwards progress to the parent's ``on_progress``
+is ``run(task, report)`` (entry-point plug-ins are loaded in each worker; a plug-in registered
+by a script itself is not, so run such a script with one worker), where ``report(n)`` forwards progress to the parent's ``on_progress``
 through a queue; ``on_result(index, result)`` is called as each task finishes.
 """
 
@@ -12,6 +13,8 @@ import multiprocessing
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, Callable, Sequence
 
+from crl.plugins import load_plugins
+
 _report = None
 _run = None
 
@@ -19,6 +22,7 @@ _run = None
 def _start_worker(queue, run, setup) -> None:
     global _report, _run
     _report, _run = queue.put, run
+    load_plugins()  # a spawned worker starts from the built-ins: registered plug-ins must be importable
     if setup is not None:
         setup()
 

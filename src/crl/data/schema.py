@@ -47,7 +47,17 @@ class Field:
 
 I32, I64, F32, BOOL = np.dtype("int32"), np.dtype("int64"), np.dtype("float32"), np.dtype("bool")
 TEXT = np.dtype("S16")
-"""Fixed-length ASCII for shape and outcome names: plain h5py reads them as numpy bytes."""
+"""Fixed-length ASCII for shape and outcome names: plain h5py reads them as numpy bytes. Longer names
+are refused (``text_array``), never cut: shapes are registered with names of at most 16 bytes."""
+
+
+def text_array(values) -> np.ndarray:
+    """``values`` as ``TEXT``; a name longer than the field raises instead of being cut silently."""
+    names = np.asarray(values, dtype=object)
+    too_long = sorted({str(v) for v in names.ravel() if len(str(v).encode()) > TEXT.itemsize})
+    if too_long:
+        raise ValueError(f"names {too_long} are longer than the dataset's {TEXT.itemsize}-byte text field")
+    return names.astype(TEXT)
 
 ROW_FIELDS = (
     Field("episode", I64, "-", "episode index in the whole dataset"),

@@ -86,7 +86,9 @@ class ShardWriter:
             group = self._file.create_group(schema.EPISODES_GROUP)
             for field in schema.EPISODE_FIELDS:
                 shape = (len(self._episodes), *field.shape(self.layout))
-                values = np.array([e[field.name] for e in self._episodes], dtype=field.dtype).reshape(shape)
+                values = [e[field.name] for e in self._episodes]
+                values = (schema.text_array(values) if field.dtype == schema.TEXT
+                          else np.array(values, dtype=field.dtype)).reshape(shape)
                 group.create_dataset(field.name, data=values)
             self._file.attrs[schema.ATTR_ROWS] = self._rows
             self._file.attrs[schema.ATTR_EPISODE_COUNT] = len(self._episodes)

@@ -1,0 +1,197 @@
+"""docs/extending.md as tests: each walkthrough registers a new plug-in from this file and runs it at smoke.
+
+Every test removes what it registered, so the rest of the session sees only the built-ins.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from crl.collect import collect
+from crl.config import CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, SimConfig, build
+from crl.errors import UserError
+from crl.evaluate import evaluate
+from crl.evaluate.suites import SUITES, Scenario, register_suite, suite_scenarios
+from crl.finetune import finetune
+from crl.finetune.augment import shift
+from crl.finetune.methods import METHODS, FinetuneMethod, register_method
+from crl.finetune.run_log import loss_columns
+from crl.nets import read_encoder_file
+from crl.policy_source import make_policy
+from crl.pretrain import pretrain
+from crl.pretrain.losses import LOSS_TERMS, LossInputs, register_term
+from crl.pretrain.objectives import OBJECTIVES, Objective, register_objective
+from crl.registry import Registry
+from crl.sim import MultiUAVEnv
+from crl.sim.shapes import SHAPES, Shape, register_shape
+from crl.sim.world import sample_scene
+
+pytestmark = pytest.mark.slow
+
+
+# ---------------------------------------------------------------- an objective (and a loss term)
+def variance_hinge(inputs: LossInputs) -> torch.Tensor:
+    """VICReg's variance term: each feature's std over the batch pushed up to 1, per view."""
+    std = inputs.features.std(dim=0) + 1e-4  # [V, d]
+    return torch.relu(1.0 - std).mean()
+
+
+@pytest.fixture
+def variance_objective():
+    register_term("variance", weight=1.0, causal=True)(variance_hinge)
+    register_objective(Objective("rae-variance", ("rec", "latent", "variance"), label="RAE + variance"))
+    yield "rae-variance"
+    OBJECTIVES.unregister("rae-variance")
+    LOSS_TERMS.unregister("variance")
+
+
+def test_a_new_objective_with_a_new_term_pretrains(variance_objective, smoke_dataset, tmp_path):
+    cfg = build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(tmp_path / "run"),
+                objective=variance_objective, max_steps=2)
+    result = pretrain(cfg)
+    assert read_encoder_file(result.encoder_path).metadata["objective"] == variance_objective
+    logged = next((tmp_path / "run" / "logs").rglob("metrics.csv"))
+    header = logged.read_text().splitlines()[0].split(",")
+    assert "train/variance" in header and "train/rec" in header  # every registered term is logged
+    assert "variance" in loss_columns()  # ... and finetune's metrics.csv has a column for it
+
+
+def test_an_unregistered_objective_is_one_line_error(smoke_dataset, tmp_path):
+    cfg = build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(tmp_path / "run"), objective="vicreg")
+    with pytest.raises(UserError, match="unknown objective 'vicreg'; choose one of: crl, rae, inv, decor"):
+        pretrain(cfg)
+
+
+# ---------------------------------------------------------------- a shape
+def test_a_new_shape_is_collected_and_changes_no_mixed_scene(tmp_path):
+    mixed = build(SimConfig, "smoke", shape="mixed", num_obstacles=6)
+    before = sample_scene(mixed, np.random.default_rng([5, 0])).obstacle_shapes
+
+    @register_shape("octahedron")
+    class Octahedron(Shape):
+        def mesh(self):
+            h = self.size / 2
+            vertices = np.array([[h, 0, 0], [-h, 0, 0], [0, h, 0], [0, -h, 0], [0, 0, h], [0, 0, -h]])
+            faces = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]])
+            return vertices, faces
+
+    try:
+        assert sample_scene(mixed, np.random.default_rng([5, 0])).obstacle_shapes == before
+        shape = Octahedron(1.0)
+        assert shape.distance(np.zeros((1, 3)))[0] == pytest.approx(-0.5 / np.sqrt(3))
+        assert shape.bounding_radius == pytest.approx(0.5)
+        out = tmp_path / "data"
+        collect(build(CollectConfig, "smoke", out=str(out), variants="cube,octahedron"), show_progress=False)
+        with h5py.File(next((out / "shards").glob("*.h5"))) as shard:
+            stored = {name.decode() for name in shard["episodes/obstacle_shape"][()].ravel()}
+            depth = shard["depth"][()]
+        assert stored == {"cube", "octahedron"}
+        assert (depth[:, 0] != depth[:, 1]).any()  # the variant renders another obstacle
+        with MultiUAVEnv(build(SimConfig, "smoke", shape="octahedron")) as env:
+            env.reset(seed=1)
+            assert set(env.scene.obstacle_shapes) == {"octahedron"}
+        assert "octahedron" in [s.name for s in suite_scenarios("shapes")]  # table 5 gains a row
+    finally:
+        SHAPES.unregister("octahedron")
+
+
+def test_shape_names_must_fit_the_dataset():
+    with pytest.raises(ValueError, match="16 bytes"):
+        register_shape("rhombicuboctahedron")(Shape)
+    with pytest.raises(ValueError, match="scene variant"):
+        register_shape("mixed")(Shape)
+    assert "rhombicuboctahedron" not in SHAPES
+
+
+# ---------------------------------------------------------------- a suite
+@pytest.fixture
+def fog_density():
+    @register_suite("fog-density", "Fog of rising density, cube obstacles", "Fog intensity")
+    def fog_density_suite(**counts):
+        return [Scenario("fog-density", f"fog-{level}", f"{level:.1f}", None,
+                         {"shape": "cube", "weather": "fog", "weather_intensity": level})
+                for level in (0.2, 0.8)]
+
+    yield "fog-density"
+    SUITES.unregister("fog-density")
+
+
+def test_a_new_suite_is_evaluated_and_tabled(fog_density, tmp_path):
+    cfg = build(EvaluateConfig, "smoke", suite=fog_density, policies=["scripted", "random"], episodes=1,
+                out=str(tmp_path / "eval"), plots=False)
+    result = evaluate(cfg, show_progress=False)
+    assert [s["name"] for s in result.metrics["scenarios"]] == ["fog-0.2", "fog-0.8"]
+    table = (tmp_path / "eval" / "table.md").read_text()
+    assert "Fog of rising density, cube obstacles" in table and "| Fog intensity |" in table
+    with open(tmp_path / "eval" / "trials.csv", newline="") as f:
+        assert {row["weather"] for row in csv.DictReader(f)} == {"fog"}
+
+
+# ---------------------------------------------------------------- a finetune method
+def shift_observations(agent, batch: dict) -> dict:
+    """DrQ-style: train on shifted observations (the autoaugment pipeline's shift alone)."""
+    full = torch.ones(len(batch["depth"]), device=batch["depth"].device)  # magnitude 1 for every sample
+    return {**batch, "depth": shift(batch["depth"], full, agent.augment_generator),
+            "next_depth": shift(batch["next_depth"], full, agent.augment_generator)}
+
+
+@pytest.fixture
+def shift_method():
+    register_method(FinetuneMethod("shift", "SAC + RAE + shift", augments=True, prepare_batch=shift_observations))
+    yield "shift"
+    METHODS.unregister("shift")
+
+
+def test_a_new_finetune_method_trains_and_its_policy_flies(shift_method, tmp_path):
+    out = tmp_path / "run"
+    cfg = build(FinetuneConfig, "smoke", out=str(out), method=shift_method)
+    assert cfg.mode_name == "scratch"  # every method but crl trains its encoder from scratch
+    result = finetune(cfg, show_progress=False)
+    assert result.updates > 0
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert rows[-1]["rec"] != "" and rows[-1]["critic"] != ""
+    policy = make_policy(str(result.policy_path), cfg.sim)
+    assert policy.method == shift_method
+    ours = evaluate(build(EvaluateConfig, "smoke", suite="cuboids", policies=[f"shift={result.policy_path}"],
+                          episodes=1, out=str(tmp_path / "eval"), plots=False), show_progress=False)
+    assert ours.labels == ["shift"]
+    assert "SAC + RAE + shift" in (tmp_path / "eval" / "table.md").read_text()  # the report reads its label
+    assert json.loads((tmp_path / "eval" / "metrics.json").read_text())["labels"] == ["shift"]
+
+
+# ---------------------------------------------------------------- the registry itself
+def test_registry_refuses_a_second_registration_and_lists_choices():
+    things: Registry[int] = Registry("thing")
+    things.register("one", 1)
+    with pytest.raises(ValueError, match="registered already"):
+        things.register("one", 2)
+    things.register("one", 3, replace=True)
+    assert things.get("one") == 3 and things.names() == ("one",)
+    with pytest.raises(UserError, match="unknown thing 'two'; choose one of: one"):
+        things.get("two")
+    with pytest.raises(ValueError, match="without commas"):
+        things.register("a,b", 4)
+
+
+def test_entry_point_plugins_are_loaded_once(monkeypatch):
+    """A package's ``crl.plugins`` entry point is imported by the CLI and each worker, once."""
+    from crl import plugins
+
+    loaded = []
+
+    class Point:
+        name = "fake-octahedron"
+
+        def load(self):
+            loaded.append(self.name)
+
+    monkeypatch.setattr(plugins, "entry_points", lambda group: [Point()] if group == plugins.GROUP else [])
+    monkeypatch.setattr(plugins, "_loaded", set())
+    assert plugins.load_plugins() == ["fake-octahedron"]
+    assert plugins.load_plugins() == [] and loaded == ["fake-octahedron"]
