@@ -65,6 +65,7 @@ def test_rows_are_what_the_simulator_showed(smoke_dataset):
     assert compared == len(items)
 
 
+@pytest.mark.slow
 def test_workers_1_and_2_write_identical_shards(tmp_path):
     one = collect(smoke_config(tmp_path / "one", episodes=3, workers=1), show_progress=False)
     two = collect(smoke_config(tmp_path / "two", episodes=3, workers=2), show_progress=False)
@@ -109,6 +110,7 @@ def test_first_variant_is_flown_and_none_renders_no_obstacles(tmp_path):
     assert (dataset._fields["d_min"][:, 1] >= dataset._fields["d_min"][:, 0]).all()
 
 
+@pytest.mark.slow
 def test_a_trained_policy_flies_the_collection(smoke_policy, tmp_path):
     from crl.data.shard import sha256_of
     from crl.finetune import load_policy
@@ -135,6 +137,7 @@ def test_a_file_that_is_not_a_policy_is_refused_before_any_work(tmp_path):
     assert not (tmp_path / "paired").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("arguments, message", [
     (["collect", "--variants", "cube,blob"], "unknown variant 'blob'"),
     (["collect", "--variants", "none,cube"], "first variant 'none'"),

@@ -11,6 +11,8 @@ import pytest
 from crl.collect import collect
 from crl.config import CollectConfig, build
 
+pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
+
 ray = pytest.importorskip("ray")
 
 

@@ -1,6 +1,7 @@
 """Crash safety: a real ``crl collect`` killed with SIGKILL, then SIGINT, then rerun, equals an
 uninterrupted run; shard tasks are idempotent (what makes Ray retries safe)."""
 
+import pytest
 import json
 import os
 import signal
@@ -15,6 +16,8 @@ from crl.config import CollectConfig, build
 from crl.data import check
 from crl.data.manifest import fingerprint
 from crl.config import to_dict
+
+pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
 
 EPISODES = 20
 

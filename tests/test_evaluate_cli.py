@@ -6,6 +6,8 @@ import sys
 
 import pytest
 
+pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
+
 
 def crl(*args):
     return subprocess.run([sys.executable, "-m", "crl", *args], capture_output=True, text=True, timeout=300)

@@ -1,7 +1,6 @@
 """Suites, shared episodes, the runner's files and the report's layout (scripted and random policies)."""
 
 import csv
-import dataclasses
 import json
 
 import pytest
@@ -110,6 +109,7 @@ def test_paper_numbers_sit_beside_ours_for_known_methods(tmp_path):
     assert "(= 0.0)" in fog_crl  # the same policy on the same episodes: no difference
 
 
+@pytest.mark.slow
 def test_workers_give_the_same_trials(shapes_run, tmp_path):
     cfg = build(EvaluateConfig, "smoke", policies=["scripted", "random"], suite="shapes", episodes=2, seeds=2,
                 out=str(tmp_path), bootstrap_resamples=200, workers=2, plots=False)
@@ -118,6 +118,7 @@ def test_workers_give_the_same_trials(shapes_run, tmp_path):
         assert list(csv.reader(a)) == list(csv.reader(b))
 
 
+@pytest.mark.slow
 def test_scale_suite_plots_success_against_counts(tmp_path):
     cfg = build(EvaluateConfig, "smoke", policies=["scripted"], suite="scale-obstacles", episodes=1, seeds=1,
                 out=str(tmp_path), obstacle_counts=[1, 3], bootstrap_resamples=50)

@@ -31,6 +31,7 @@ def fly_one_step(policy, sim: SimConfig) -> np.ndarray:
     return actions
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("mode", ["frozen", "slow", "scratch", "online-crl"])
 def test_smoke_run_through_the_cli(mode, smoke_encoder, tmp_path):
     out = tmp_path / mode
@@ -71,6 +72,7 @@ def test_policy_checkpoint_flies_in_collect_and_checks_the_spec(smoke_policy):
         load_policy(smoke_policy, build(SimConfig, "smoke", image_size=84))
 
 
+@pytest.mark.slow
 def test_resume_continues_like_an_uninterrupted_run(smoke_encoder, tmp_path):
     def config(out, episodes, resume=False):
         return build(FinetuneConfig, "smoke", out=str(tmp_path / out), encoder_mode="scratch", episodes=episodes,
@@ -91,6 +93,7 @@ def test_resume_continues_like_an_uninterrupted_run(smoke_encoder, tmp_path):
     assert all(torch.equal(one[k], two[k]) for k in one)
 
 
+@pytest.mark.slow
 def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(tmp_path, monkeypatch):
     cfg = build(FinetuneConfig, "smoke", out=str(tmp_path / "run"), encoder_mode="scratch", episodes=3)
     calls = {"n": 0}
@@ -117,6 +120,7 @@ def big_encoder(tmp_path_factory):
     return save_encoder(tmp_path_factory.mktemp("enc") / "encoder.pt", Encoder(EncoderSpec(image_size=84)))
 
 
+@pytest.mark.slow
 def test_bad_inputs_exit_2_with_one_line(tmp_path, big_encoder):
     base = [sys.executable, "-m", "crl", "finetune", "--preset", "smoke", "--no-progress"]
     cases = {

@@ -117,6 +117,7 @@ def test_method_and_mode_must_agree(tmp_path):
     assert not (tmp_path / "never").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["rae", "autoaugment", "drac", "se"])
 def test_smoke_run_per_method(method, tmp_path):
     out = tmp_path / method

@@ -49,6 +49,7 @@ def test_extractor_gives_encoder_features_goal_and_velocity(smoke_encoder):
     torch.testing.assert_close(features[:, 50:53], batch["goal"])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("frozen", [True, False])
 def test_frozen_encoder_keeps_its_weights_and_trainable_one_learns(smoke_encoder, frozen):
     model = sac_on(smoke_encoder, frozen)

@@ -25,6 +25,7 @@ def run_cli(*args, timeout=120):
                           timeout=timeout)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objective", ["crl", "rae", "inv", "decor"])
 def test_smoke_run_per_objective_through_cli(objective, smoke_dataset, tmp_path):
     out = tmp_path / objective
@@ -49,6 +50,7 @@ def test_smoke_run_per_objective_through_cli(objective, smoke_dataset, tmp_path)
     assert (out / "probe_reconstruction.png").stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_resume_continues_from_checkpoint(smoke_dataset, tmp_path):
     from crl.pretrain import pretrain
 
@@ -81,6 +83,7 @@ def test_exported_encoder_matches_checkpoint(smoke_encoder):
     assert contents.metadata["config"]["objective"] == "crl"
 
 
+@pytest.mark.slow
 def test_probe_command_writes_json_and_pictures(smoke_encoder, smoke_dataset, tmp_path):
     result = CliRunner().invoke(app, ["pretrain", "probe", str(smoke_encoder), str(smoke_dataset),
                                       "--out", str(tmp_path), "--split", "all"])
@@ -124,6 +127,7 @@ def test_invariance_objective_needs_two_variants(smoke_dataset, tmp_path):
         pretrain(cfg)
 
 
+@pytest.mark.slow
 def test_mismatched_spec_fails_with_both_specs(smoke_encoder, smoke_dataset, tmp_path):
     # The encoder is 32 x 32; a dataset rendered at 40 x 40 must be refused by name.
     from crl.collect import collect
@@ -151,6 +155,7 @@ def test_missing_or_foreign_dataset_exits_2(damage, tmp_path):
     assert not (tmp_path / "run" / "checkpoints").exists()
 
 
+@pytest.mark.slow
 def test_foreign_encoder_file_exits_2(smoke_dataset, tmp_path):
     fake = tmp_path / "encoder.pt"
     shutil.copy(smoke_dataset / "manifest.json", fake)

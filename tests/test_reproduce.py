@@ -13,6 +13,8 @@ from crl.evaluate.suites import SUITES
 from crl.evaluate.study_report import outcome_summary
 from crl.reproduce import plan, reproduce
 
+pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
+
 STAGES = ["collect"] + [f"{kind}-{o}-seed0" for o in ("rae", "crl", "inv", "decor") for kind in ("pretrain", "finetune")] \
     + [f"finetune-{b}-seed0" for b in ("autoaugment", "drac", "se")] \
     + [f"evaluate-{s}" for s in ("shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles")]

@@ -49,6 +49,7 @@ def test_is_success_ends_each_episode():
     env.close()
 
 
+@pytest.mark.slow
 def test_record_video_writes_an_mp4(tmp_path):
     pytest.importorskip("moviepy")
     env = gymnasium.make(SINGLE_UAV_ID, render_mode="rgb_array", **{**SMALL, "num_uavs": 2, "max_steps": 4})

@@ -33,6 +33,7 @@ def test_version():
     assert result.returncode == 0 and result.stdout.startswith("crl ")
 
 
+@pytest.mark.slow
 def test_preview_writes_a_picture_and_a_video(tmp_path):
     result = crl("sim", "preview", "--preset", "smoke", "--shape", "mixed", "--weather", "rain",
                  "--out", str(tmp_path / "p.png"), "--video", str(tmp_path / "p.mp4"))
@@ -40,6 +41,7 @@ def test_preview_writes_a_picture_and_a_video(tmp_path):
     assert (tmp_path / "p.png").stat().st_size > 1000 and (tmp_path / "p.mp4").stat().st_size > 1000
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("args, words", [
     (["--shape", "donut"], ["donut", "cube", "sphere"]),
     (["--weather", "hail"], ["hail", "rain", "fog"]),
@@ -55,6 +57,7 @@ def test_bad_input_is_one_clear_line_and_exit_2(tmp_path, args, words):
     assert len(message.splitlines()) == 1 and all(w in message for w in words), message
 
 
+@pytest.mark.slow
 def test_negative_obstacle_size_from_a_config_file(tmp_path):
     config = tmp_path / "bad.yaml"
     config.write_text("obstacle_size: -1\n")

@@ -85,8 +85,7 @@ class FinetuneConfig:
     device: str = "cpu"
     """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
     torch_threads: int = 1
-    """CPU threads for torch (0: torch's default). One is fastest here: the simulator and the small
-    networks alternate, and extra threads on a busy 2-core machine made an encoder pass ~10x slower."""
+    """CPU threads for torch (0: torch's default); one is fastest on a small CPU machine (measured: docs/finetune.md)."""
     resume: bool = False
     """Continue the run in ``out`` from its last checkpoint."""
     seed: int = 0

@@ -20,13 +20,11 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "sim": {"image_size": 84},
         "collect": {"episodes": 60, "episodes_per_shard": 10},
         "pretrain": {"max_epochs": 8, "batch_size": 128},
-        # lr 3e-4, not table 4's 1e-3: at 1e-3 two of five frozen-CRL runs diverged (in the cpu study Q 37 -> 115, then a
-        # hovering policy that times out); with 3e-4 the same seed trained (docs/finetune.md).
+        # lr 3e-4, not table 4's 1e-3: frozen-CRL runs diverged at 1e-3 (docs/finetune.md, "Learning rate").
         "finetune": {"episodes": 150, "hidden_dim": 256, "lr": 3e-4, "eval_every": 50, "eval_episodes": 6},
         "evaluate": {"episodes": 20, "seeds": 2},
-        # Sized to finish on 2 cores in under 2.5 h: one training seed, frozen encoders, short pretraining, and
-        # table 7 baselines cut to 20 episodes x 25 updates of batch 32 (SAC on images from scratch costs
-        # ~2.4 s per batch-128 update on a CPU core), so their rows show barely trained policies.
+        # Sized to finish on 2 cores in under 2.5 h (docs/finetune.md, "Measured"): one training seed, frozen encoders,
+        # short pretraining, table 7 baselines on a reduced budget (their rows show barely trained policies).
         "reproduce": {"preset": "cpu", "seeds": 1, "encoder_mode": "frozen", "eval_episodes": 20,
                       "eval_seeds": 1, "workers": 2, "pretrain": {"max_steps": 400, "batch_size": 64},
                       "baseline_finetune": {"episodes": 20, "updates_per_episode": 25, "batch_size": 32,

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import ClassVar
 
 from crl.config.checks import at_least, positive
@@ -34,9 +34,7 @@ class PretrainConfig:
     beta: float = 0.1
     """Weight of the CRL term: beta * (inv_weight * inv + decor_lambda * decor) (authors' code: 0.1)."""
     inv_weight: float = 0.1
-    """Measured on a cpu-preset dataset (docs/pretrain.md, 3 epochs): at 1.0 the invariance term makes the encoder
-    drop the obstacles altogether (d_min R^2 0.46 against RAE's 0.57); 0.1 keeps them (0.53) while
-    the invariance ratio stays well below RAE's (0.16 against 0.25)."""
+    """Weight of L_inv inside the CRL term; why 0.1 and not 1 (measured): docs/pretrain.md, "Defaults, and why they differ"."""
     decor_lambda: float = 0.0066
     """The authors' 1e-3 was for C = z^T z / d; with C = z^T z / N it is about 1e-3 * (N / d)^2 at
     their batch 128 and d = 50, which gives the same pressure on the off-diagonal correlations."""
@@ -45,9 +43,8 @@ class PretrainConfig:
     """The paper's per-instance normalisation (eq. 9) instead of per-dimension batch standardising."""
     val_fraction: float = 0.1
     num_workers: int = -1
-    """DataLoader worker processes; -1: 0 when training on the CPU (the loader alone is ~14x faster than
-    training, and workers take cores from it: a/b 0.95 with 0 workers, 0.73 with 2 on 2 cores,
-    benchmarks/bench_pretrain.py), 2 on a GPU."""
+    """DataLoader worker processes; -1: 0 when training on the CPU, 2 on a GPU (measured: docs/pretrain.md,
+    "Input pipeline")."""
     accelerator: str = "auto"
     devices: str = "auto"
     num_nodes: int = 1

@@ -160,6 +160,6 @@ def dataset_options(compression: str) -> dict:
 
 
 def rows_per_chunk(layout: Layout, target_bytes: int = 128 * 1024) -> int:
-    """Whole rows per depth chunk, close to ``target_bytes`` (DESIGN: 64-256 KiB)."""
+    """Whole rows per depth chunk, close to ``target_bytes`` (64-256 KiB: large enough to compress well, small enough to read one row cheaply)."""
     row_bytes = len(layout.variants) * layout.image_size**2 * 2
     return max(1, target_bytes // row_bytes)

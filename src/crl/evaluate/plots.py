@@ -10,7 +10,7 @@ import numpy as np
 
 from crl import learning_curves
 from crl.evaluate.tables import first_column, method_name
-from crl.learning_curves import CURVE_WINDOW, pyplot, save_figure
+from crl.learning_curves import pyplot, save_figure
 
 TRAJECTORIES_PNG = "trajectories.png"
 DISTANCE_SPEED_PNG = "distance_speed.png"

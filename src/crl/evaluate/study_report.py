@@ -13,6 +13,7 @@ from crl.evaluate.paper import PAPER
 from crl.evaluate.tables import _finite, _table, notes, suite_sections
 from crl.evaluate.suites import SUITES
 from crl.files import atomic_write_text
+from crl.learning_curves import CURVE_WINDOW
 from crl.provenance import git_commit, machine, versions
 from crl.run_files import FIGURES_DIR, METRICS_CSV, METRICS_JSON, PROBE_JSON, REPORT_MD
 from crl.sim.shapes import seen_shapes
@@ -166,7 +167,7 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
         path = plots.plot_learning_curves([s.config.out for s in runs], figures / plots.LEARNING_CURVES_PNG,
                                           labels=[s.id.removeprefix("finetune-") for s in runs])
         lines += ["Learning curves of the finetuned policies (training episodes; line: moving mean of "
-                  f"{plots.CURVE_WINDOW}).", "", f"![learning curves]({rel(path)})", ""]
+                  f"{CURVE_WINDOW}).", "", f"![learning curves]({rel(path)})", ""]
 
     collect = next(s.config for s in stages if s.kind == "collect")
     evaluation = next((s.config for s in stages if s.kind == "evaluate"), None)
@@ -177,7 +178,7 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
               f"{', '.join(str(s) for s in range(cfg.seeds))} for pretrain and finetune; evaluation base seed "
               f"{evaluation.seed if evaluation else '—'} with {cfg.eval_seeds} evaluation seed(s) "
               "(every method meets the same episodes).",
-              f"- Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform"),
+              "- Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform"),
               f"- Commit: {git_commit() or 'unknown'}; machine: {machine()}.",
               f"- Shapes seen in training: {', '.join(seen_shapes())}; weather seen: {', '.join(seen_weathers())}.", ""]
     return atomic_write_text(out / REPORT_MD, "\n".join(lines).rstrip() + "\n")

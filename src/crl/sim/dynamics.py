@@ -113,7 +113,7 @@ class QuadrotorDynamics:
 def _integrate(pos, vel, euler, omega, integ, command, moving, dt, steps, params, mix, unmix):  # pragma: no cover
     mass, weight, max_rotor = params[0], params[1], params[2]
     inertia = params[3:6]
-    kp, ki, kd, rate_kp = params[6], params[7], params[8], params[9]
+    kp, ki, rate_kp = params[6], params[7], params[9]  # params[8], velocity_kd, has no D term here (table 2: 0)
     att_kp, max_tilt, max_rate, drag, int_lim = params[10], params[11], params[12], params[13], params[14]
     setpoint_weight = params[15]
     wrench = np.empty(4)
