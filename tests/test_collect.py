@@ -139,7 +139,7 @@ def test_a_file_that_is_not_a_policy_is_refused_before_any_work(tmp_path):
     (["collect", "--variants", "cube,blob"], "unknown variant 'blob'"),
     (["collect", "--variants", "none,cube"], "first variant 'none'"),
     (["collect", "--episodes", "-3"], "episodes -3 is not valid"),
-    (["collect", "--image-size", "5"], "image size 5"),
+    (["collect", "--set", "sim.image_size=5"], "image size 5"),
     (["collect", "--policy", "elsewhere/policy.pt"], "neither scripted nor random"),
     (["data", "info", "{tmp}/missing"], "does not exist"),
     (["data", "check", "{tmp}/foreign.txt"], "neither a dataset folder nor an HDF5 file"),

@@ -56,7 +56,7 @@ def test_a_file_that_is_not_a_policy_exits_2(tmp_path):
 def test_checkpoint_from_another_image_size_exits_2(smoke_policy, tmp_path):
     # Trained at the smoke preset's 32 px; the cpu preset renders 84 px.
     one_error_line(crl("evaluate", "--policy", str(smoke_policy), "--preset", "cpu", "--episodes", "1",
-                       "--out", str(tmp_path)), "32x32", "84x84", "image_size", "--image-size 32")
+                       "--out", str(tmp_path)), "32x32", "84x84", "image_size", "--set sim.image_size=32")
 
 
 def test_no_policy_exits_2(tmp_path):

@@ -82,7 +82,7 @@ def test_exported_encoder_matches_checkpoint(smoke_encoder):
 
 
 def test_probe_command_writes_json_and_pictures(smoke_encoder, smoke_dataset, tmp_path):
-    result = CliRunner().invoke(app, ["pretrain", "probe", str(smoke_encoder), str(smoke_dataset),
+    result = CliRunner().invoke(app, ["probe", str(smoke_encoder), str(smoke_dataset),
                                       "--out", str(tmp_path), "--split", "all"])
     assert result.exit_code == 0, result.output
     probe = json.loads((tmp_path / "probe.json").read_text())
@@ -131,7 +131,7 @@ def test_mismatched_spec_fails_with_both_specs(smoke_encoder, smoke_dataset, tmp
 
     other = tmp_path / "forty"
     collect(build(CollectConfig, "smoke", out=str(other), episodes=1, **{"sim.image_size": 40}), show_progress=False)
-    completed = run_cli("pretrain", "probe", smoke_encoder, other)
+    completed = run_cli("probe", smoke_encoder, other, "--out", tmp_path / "probe")
     assert completed.returncode == 2, completed.stderr
     message = completed.stderr.strip()
     assert message.count("\n") == 0 and "Traceback" not in message
@@ -154,7 +154,7 @@ def test_missing_or_foreign_dataset_exits_2(damage, tmp_path):
 def test_foreign_encoder_file_exits_2(smoke_dataset, tmp_path):
     fake = tmp_path / "encoder.pt"
     shutil.copy(smoke_dataset / "manifest.json", fake)
-    completed = run_cli("pretrain", "probe", fake, smoke_dataset)
+    completed = run_cli("probe", fake, smoke_dataset, "--out", tmp_path / "probe")
     assert completed.returncode == 2 and "is not a crl encoder file" in completed.stderr
 
 

@@ -43,8 +43,8 @@ def test_preview_writes_a_picture_and_a_video(tmp_path):
 @pytest.mark.parametrize("args, words", [
     (["--shape", "donut"], ["donut", "cube", "sphere"]),
     (["--weather", "hail"], ["hail", "rain", "fog"]),
-    (["--uavs", "0"], ["num_uavs", "0"]),
-    (["--image-size", "8"], ["8", "16..512"]),
+    (["--set", "sim.num_uavs=0"], ["num_uavs", "0"]),
+    (["--set", "image_size=8"], ["8", "16..512"]),
     (["--config", "missing.yaml"], ["missing.yaml"]),
 ])
 def test_bad_input_is_one_clear_line_and_exit_2(tmp_path, args, words):

@@ -8,6 +8,7 @@ dict of overrides per section; the ``sim`` section applies to every config that 
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import types
 import typing
 from dataclasses import dataclass, field
@@ -307,7 +308,7 @@ class FinetuneConfig:
     checkpoint_every: int = 10
     save_replay: bool = False
     """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
-    device: str = "cpu"
+    device: str = "auto"
     """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
     torch_threads: int = 1
     """CPU threads for torch (0: torch's default). One is fastest here: the simulator and the small
@@ -363,8 +364,7 @@ class FinetuneConfig:
         objective = self.online_objective or (None if self.encoder else "crl")  # else: the encoder file's
         if mode == "online-crl" and objective is not None:
             self.check_variants(objective)
-        if not (self.device in ("cpu", "cuda", "auto") or self.device.startswith("cuda:")):
-            raise UserError(f"unknown device {self.device!r}; choose cpu, cuda, cuda:N or auto")
+        check_device(self.device)
 
     def check_variants(self, objective: str) -> None:
         """The invariance term compares the flown shape with at least one other."""
@@ -470,6 +470,8 @@ class ReproduceConfig:
     evaluate: dict[str, Any] = field(default_factory=dict)
     dry_run: bool = False
     """Print the plan and its estimated time; run nothing."""
+    device: str = "auto"
+    """Where pretrain and finetune train: ``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
 
     def validate(self) -> None:
         from crl.evaluate.suites import SUITES
@@ -490,6 +492,7 @@ class ReproduceConfig:
         _positive("eval_episodes", self.eval_episodes, "at least 1 episode")
         _positive("eval_seeds", self.eval_seeds, "at least 1 evaluation seed")
         _positive("workers", self.workers, "at least 1 worker")
+        check_device(self.device)
 
 
 # Presets: the same scale for every command. ``paper`` is the defaults.
@@ -524,6 +527,12 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+def check_device(device: str) -> None:
+    index = device.removeprefix("cuda:")
+    if not (device in ("cpu", "cuda", "auto") or (device.startswith("cuda:") and index.isdigit())):
+        raise UserError(f"unknown device {device!r}; choose cpu, cuda, cuda:N or auto")
+
+
 def _positive(name: str, value, accepted: str) -> None:
     if value is None or value <= 0:
         raise UserError(f"{name} {value} is not valid; need {accepted}")
@@ -534,10 +543,28 @@ def _at_least(name: str, value, minimum) -> None:
         raise UserError(f"{name} {value} is not valid; need >= {minimum}")
 
 
+TRUE_WORDS = ("true", "yes", "on", "1")
+FALSE_WORDS = ("false", "no", "off", "0")
+
+
+def _type_name(annotation: Any) -> str:
+    names = {bool: "true or false", int: "an integer", float: "a number", str: "text"}
+    origin = typing.get_origin(annotation)
+    if origin is list:
+        return f"a list of {_type_name(typing.get_args(annotation)[0])} values"
+    if origin is tuple:
+        return f"a list of {len(typing.get_args(annotation))} numbers"
+    if origin is dict:
+        return "a mapping of settings"
+    return names.get(annotation, getattr(annotation, "__name__", str(annotation)))
+
+
 def _coerce(value: Any, annotation: Any, where: str) -> Any:
-    """Turn YAML/CLI values into the field's declared type (tuples from lists, nested configs)."""
-    if isinstance(annotation, str):
-        annotation = eval(annotation, globals())  # postponed annotations of this module
+    """Check a YAML or --set value against the field's declared type and convert it; else a UserError.
+
+    Conversions are the lossless ones: text that spells a number or a boolean (PyYAML reads ``1e-3``
+    as text), an integral float for an int, a comma list for a list, a list for a tuple.
+    """
     origin = typing.get_origin(annotation)
     if dataclasses.is_dataclass(annotation):
         if not isinstance(value, dict):
@@ -548,40 +575,118 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
             return None
         options = [a for a in typing.get_args(annotation) if a is not type(None)]
         return _coerce(value, options[0], where)
-    if origin is tuple:
-        return tuple(float(v) for v in value)
-    if origin is list:
+    if annotation is Any:
+        return value
+    if value is None:
+        raise UserError(f"{where} needs a value ({_type_name(annotation)}), got none")
+    wrong = UserError(f"{where} must be {_type_name(annotation)}, got {value!r}")
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise wrong
+        return dict(value)
+    if origin in (list, tuple):
         if isinstance(value, str):
             value = [v.strip() for v in value.split(",") if v.strip()]
-        return list(value)
-    if annotation is bool and isinstance(value, str):
-        return value.lower() in ("1", "true", "yes", "on")
-    if annotation in (int, float) and not isinstance(value, bool):
+        if not isinstance(value, (list, tuple)):
+            raise wrong
+        items = typing.get_args(annotation)
+        if origin is tuple:
+            if len(value) != len(items):
+                raise wrong
+            return tuple(_coerce(v, t, f"{where}[{i}]") for i, (v, t) in enumerate(zip(value, items)))
+        return [_coerce(v, items[0] if items else Any, f"{where}[{i}]") for i, v in enumerate(value)]
+    if annotation is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.strip().lower() in TRUE_WORDS + FALSE_WORDS:
+            return value.strip().lower() in TRUE_WORDS
+        raise wrong
+    if annotation in (int, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+            raise wrong
         try:
-            return annotation(value)
-        except (TypeError, ValueError):
-            raise UserError(f"{where} must be a number, got {value!r}") from None
+            number = float(value) if isinstance(value, str) else value
+        except ValueError:
+            raise wrong from None
+        if annotation is float:
+            return float(number)
+        if isinstance(number, float) and not number.is_integer():
+            raise wrong
+        try:
+            return int(value) if isinstance(value, str) and value.strip().lstrip("+-").isdigit() else int(number)
+        except (OverflowError, ValueError):  # inf, nan
+            raise wrong from None
+    if annotation is str:
+        if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+            raise wrong
+        return str(value)
     return value
 
 
+def setting_names(config, where: str = "") -> list[str]:
+    """Every dotted setting of ``config``, nested configs' fields included."""
+    names = []
+    for f in dataclasses.fields(config):
+        path = f"{where}.{f.name}" if where else f.name
+        value = getattr(config, f.name)
+        names += setting_names(value, path) if dataclasses.is_dataclass(value) else [path]
+    return names
+
+
+def _unknown_setting(config, path: str, where: str) -> UserError:
+    """The closest names by spelling (difflib), also when the section was left out (num_uavs -> sim.num_uavs)."""
+    known = setting_names(config, where)
+    leaf = path.rpartition(".")[2]
+    close = [n for n in known if n.rpartition(".")[2] == leaf]
+    close += [n for n in difflib.get_close_matches(path, known, n=3, cutoff=0.75) if n not in close]
+    close += [n for n in known if n not in close and leaf in n.rpartition(".")[2]][:3 - len(close)]
+    stage = where.partition(".")[0] or getattr(config, "section", "")
+    hint = f"did you mean {' or '.join(close[:3])}?" if close else f"known: {', '.join(known[:12])}, ..."
+    return UserError(f"unknown setting {path!r}; {hint} (crl config show {stage} lists every setting)")
+
+
 def merge(config, overrides: dict[str, Any], where: str = ""):
-    """Return a copy of ``config`` with ``overrides`` (nested dicts for nested configs) applied."""
+    """Return a copy of ``config`` with ``overrides`` (nested dicts for nested configs) applied, type-checked."""
     if not overrides:
         return config
+    if not isinstance(overrides, dict):
+        raise UserError(f"{where or 'the settings'} must be a mapping of settings, got {overrides!r}")
     hints = typing.get_type_hints(type(config))
     names = {f.name for f in dataclasses.fields(config)}
     changes = {}
     for key, value in overrides.items():
-        key = key.replace("-", "_")
+        key = str(key).replace("-", "_")
         path = f"{where}.{key}" if where else key
         if key not in names:
-            raise UserError(f"unknown setting {path!r}; known: {', '.join(sorted(names))}")
+            raise _unknown_setting(config, path, where)
         current = getattr(config, key)
         if dataclasses.is_dataclass(current) and isinstance(value, dict):
             changes[key] = merge(current, value, path)
         else:
             changes[key] = _coerce(value, hints[key], path)
     return dataclasses.replace(config, **changes)
+
+
+def parse_sets(cls, assignments: list[str] | None) -> dict[str, Any]:
+    """``["sim.num_uavs=3", "episodes=5"]`` -> nested overrides; values are read as YAML (3 is an int).
+
+    A key may start with the stage's own section (``collect.episodes`` for CollectConfig).
+    """
+    flat: dict[str, Any] = {}
+    for assignment in assignments or []:
+        key, equals, text = assignment.partition("=")
+        key = key.strip()
+        if not equals or not key:
+            raise UserError(f"--set {assignment!r} is not KEY=VALUE; e.g. --set sim.num_uavs=4")
+        first, _, rest = key.partition(".")
+        if rest and first == cls.section and first not in {f.name for f in dataclasses.fields(cls)}:
+            key = rest
+        try:
+            value = yaml.safe_load(text) if text.strip() else None
+        except yaml.YAMLError:
+            value = text
+        flat[key] = value
+    return _nest(flat)
 
 
 def preset_overrides(cls, preset: str) -> dict[str, Any]:
@@ -607,13 +712,16 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def build(cls, preset: str = "paper", config_file: str | Path | None = None, **flags):
-    """defaults < preset < YAML file < flags (flags given as None are left out)."""
+def build(cls, preset: str = "paper", config_file: str | Path | None = None, sets: list[str] | None = None,
+          check: bool = True, **flags):
+    """defaults < preset < YAML file < flags (flags given as None are left out) < ``--set KEY=VALUE``."""
     config = merge(cls(), preset_overrides(cls, preset))
     if config_file is not None:
         config = merge(config, load_yaml(config_file))
     config = merge(config, _nest({k: v for k, v in flags.items() if v is not None}))
-    validate(config)
+    config = merge(config, parse_sets(cls, sets))
+    if check:
+        validate(config)
     return config
 
 
@@ -659,5 +767,10 @@ def from_dict(cls, data: dict[str, Any]):
     return merge(cls(), data)
 
 
+def config_yaml(config) -> str:
+    """Every setting as YAML, in field order; ``--config`` reads it back to the same config."""
+    return yaml.safe_dump(to_dict(config), sort_keys=False)
+
+
 def dump_yaml(config, path: str | Path) -> None:
-    Path(path).write_text(yaml.safe_dump(to_dict(config), sort_keys=False))
+    Path(path).write_text(config_yaml(config))

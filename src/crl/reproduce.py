@@ -27,6 +27,7 @@ from typing import Any
 from crl.config import (CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, ReproduceConfig, build,
                         dump_yaml, merge, to_dict, validate)
 from crl.errors import UserError
+from crl.progress import duration as _duration
 
 STAGES_DIR = "stages"
 CONFIGS_DIR = "configs"
@@ -155,11 +156,21 @@ def finetune_stage(cfg: ReproduceConfig, label: str, seed: int, what: str,
                    overrides: dict[str, Any] | None = None, **settings) -> Stage:
     name = f"{label}-seed{seed}"
     finetune = stage_config(FinetuneConfig, cfg, {**cfg.finetune, **(overrides or {})},
-                            out=str(Path(cfg.out) / "finetune" / name), seed=seed, **settings)
+                            out=str(Path(cfg.out) / "finetune" / name), seed=seed, device=cfg.device, **settings)
     return Stage(f"finetune-{name}", "finetune", finetune,
                  f"{what}, {finetune.episodes} episodes x {finetune.updates_per_episode} updates, "
                  f"hidden {finetune.hidden_dim}", estimate_finetune(finetune),
                  f"crl finetune --config {_config_file(cfg, f'finetune-{name}')}")
+
+
+def lightning_device(device: str) -> dict[str, str]:
+    """``--device`` in Lightning's terms: cuda:1 -> accelerator gpu on device index 1; auto stays Lightning's auto."""
+    if device == "auto":
+        return {}
+    if device == "cpu":
+        return {"accelerator": "cpu"}
+    index = device.partition(":")[2]
+    return {"accelerator": "gpu", **({"devices": f"{index},"} if index else {})}
 
 
 def _config_file(cfg: ReproduceConfig, stage_id: str) -> str:
@@ -180,7 +191,8 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
         for objective in cfg.objectives:
             name = f"{objective}-seed{seed}"
             pretrain = stage_config(PretrainConfig, cfg, cfg.pretrain, data=collect.out,
-                                    out=str(out / "pretrain" / name), objective=objective, seed=seed)
+                                    out=str(out / "pretrain" / name), objective=objective, seed=seed,
+                                    **lightning_device(cfg.device))
             steps = "" if pretrain.max_steps < 0 else f", at most {pretrain.max_steps} steps"
             stages.append(Stage(f"pretrain-{name}", "pretrain", pretrain,
                                 f"{objective}, {pretrain.max_epochs} epochs{steps}, batch {pretrain.batch_size}",
@@ -218,7 +230,9 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
 
 
 REPRODUCE_SCALE = ("seeds", "encoder_mode", "baselines", "baseline_finetune", "eval_episodes", "eval_seeds")
-NOT_SCALE = ("out", "data", "encoder", "workers", "num_workers", "policies")
+MACHINE_SETTINGS = ("device", "accelerator", "devices", "workers", "num_workers", "torch_threads")
+"""Where and how fast a stage runs, not what it makes: a rerun on another machine may change them."""
+NOT_SCALE = ("out", "data", "encoder", "policies") + MACHINE_SETTINGS
 """Settings that are paths or machine choices, not the study's scale."""
 LISTED_ABOVE = {("evaluate", "episodes"), ("evaluate", "seeds"), ("finetune", "encoder_mode"),
                 ("finetune", "online_objective")}
@@ -270,14 +284,18 @@ def _relative(settings: dict, out: str) -> dict:
     return json.loads(json.dumps(settings).replace(json.dumps(str(out))[1:-1], "<out>"))
 
 
+def _unmachined(settings: dict) -> dict:
+    return {k: v for k, v in settings.items() if k not in MACHINE_SETTINGS}
+
+
 def finished(out: Path, stage: Stage) -> bool:
     """Whether the stage finished before with this very config; a marker with another config is an error."""
     marker = _marker(out, stage)
     if not marker.is_file():
         return False
     recorded = json.loads(marker.read_text())
-    before = _relative(recorded["config"], recorded.get("out", str(out)))
-    now = _relative(to_dict(stage.config), str(out))
+    before = _relative(_unmachined(recorded["config"]), recorded.get("out", str(out)))
+    now = _relative(_unmachined(to_dict(stage.config)), str(out))
     if json.dumps(before, sort_keys=True) != json.dumps(now, sort_keys=True):
         differs = sorted(_differences(now, before))
         raise UserError(
@@ -345,7 +363,21 @@ def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> st
     return "\n".join(lines)
 
 
-def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print) -> ReproduceResult:
+LONG_RUN_S = 3 * 3600
+"""A run estimated above this starts only when confirmed (``--yes``): no accidental 1,000-hour study."""
+
+
+def confirm_long_run(what: str, estimate_s: float, confirmed: bool) -> None:
+    """Refuse to start work estimated above ``LONG_RUN_S`` unless ``confirmed``."""
+    if estimate_s > LONG_RUN_S and not confirmed:
+        raise UserError(
+            f"{what} is estimated at {_duration(estimate_s)} on this machine (the CPU time model in crl.reproduce), "
+            f"above the {LONG_RUN_S / 3600:.0f} h that start without confirmation; add --yes to start it, "
+            "or choose a smaller --preset")
+
+
+def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print, confirmed: bool = False) -> ReproduceResult:
+    """Run (or with ``dry_run`` only print) the plan; a plan above ``LONG_RUN_S`` needs ``confirmed``."""
     stages = plan(cfg)
     out = Path(cfg.out)
     done = {s.id for s in stages if finished(out, s)}
@@ -355,6 +387,7 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print) -> R
         result.ran = [s.id for s in stages if s.id not in done]
         result.skipped = sorted(done)
         return result
+    confirm_long_run(f"crl reproduce --preset {cfg.preset} --out {cfg.out}", result.estimate_s, confirmed)
     out.mkdir(parents=True, exist_ok=True)
     dump_yaml(cfg, out / "reproduce.yaml")
     (out / CONFIGS_DIR).mkdir(exist_ok=True)
@@ -398,12 +431,3 @@ def git_commit() -> str | None:
 
 def machine() -> str:
     return f"{platform.node()}: {platform.platform()}, {os.cpu_count()} CPU(s), Python {platform.python_version()}"
-
-
-def _duration(seconds: float) -> str:
-    seconds = float(seconds)
-    if seconds < 90:
-        return f"{seconds:.0f} s"
-    if seconds < 5400:
-        return f"{seconds / 60:.0f} min"
-    return f"{seconds / 3600:.1f} h"

@@ -18,9 +18,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
 from crl.collect.interrupt import install_handler, interrupt_at_safe_points, raise_if_interrupted
 from crl.collect.policies import BUILT_IN, behaviour_policy
 from crl.collect.worker import ShardInfo, ShardTask, collect_shard, episode_seeds, finished_shard, layout_for
@@ -29,6 +26,7 @@ from crl.data.manifest import (MANIFEST_NAME, SHARDS_DIR, fingerprint, load_mani
                                setting_differences)
 from crl.data.shard import TEMP_MARK, sha256_of
 from crl.errors import UserError
+from crl.progress import StageProgress
 
 SEED_RULE = "episode k: numpy SeedSequence([seed, k]).generate_state(2) -> (reset seed, policy seed)"
 
@@ -87,7 +85,7 @@ def collect(cfg: CollectConfig, show_progress: bool = True) -> CollectResult:
           CollectProgress(config.episodes, sum(i.episodes for i in done.values()), show_progress) as progress):
         if config.backend == "ray":
             def record_ray_shard(info: ShardInfo) -> None:  # Ray reports whole shards, not episodes
-                progress.advance(info.episodes, info.rows)
+                progress.add(info.episodes, info.rows)
                 record(info)
 
             run_on_ray(pending, config, record_ray_shard)
@@ -144,6 +142,10 @@ def prepare_folder(folder: Path, manifest: dict, overwrite: bool) -> dict:
     if not has_manifest:
         return manifest
     existing = load_manifest(folder)
+    if existing.get("episodes", 0) > manifest["episodes"]:
+        raise UserError(
+            f"{str(folder)!r} holds {existing['episodes']} episodes, more than --episodes {manifest['episodes']}; "
+            "give at least as many to resume or extend it, or --overwrite to start over")
     if existing.get("fingerprint") != manifest["fingerprint"]:
         changes = setting_differences(existing.get("config", {}), manifest["config"])
         if existing.get("policy_sha256") != manifest["policy_sha256"]:
@@ -155,34 +157,20 @@ def prepare_folder(folder: Path, manifest: dict, overwrite: bool) -> dict:
     return {**manifest, "created": existing["created"], "shards": existing.get("shards", [])}
 
 
-class CollectProgress:
-    """A progress bar of episodes with rows, rows/s (this run) and ETA, on stderr."""
+class CollectProgress(StageProgress):
+    """Episodes collected, with rows and rows/s of this run."""
 
     def __init__(self, episodes: int, already_done: int, show: bool):
+        super().__init__("collect", episodes, already_done, show)
         self.rows_written = 0
-        self._start = time.perf_counter()
-        self._bar = Progress(
-            TextColumn("collect"), BarColumn(), MofNCompleteColumn(), TextColumn("episodes"),
-            TextColumn("{task.fields[rows]} rows"), TextColumn("{task.fields[rate]:.0f} rows/s"),
-            TimeElapsedColumn(), TextColumn("ETA"), TimeRemainingColumn(),
-            console=Console(stderr=True), disable=not show,
-        )
-        self._task = self._bar.add_task("collect", total=episodes, completed=already_done, rows=0, rate=0.0)
 
     def advance_episode(self, rows: int) -> None:
-        self.advance(1, rows)
+        self.add(1, rows)
 
-    def advance(self, episodes: int, rows: int) -> None:
+    def add(self, episodes: int, rows: int) -> None:
         self.rows_written += rows
         rate = self.rows_written / max(time.perf_counter() - self._start, 1e-9)
-        self._bar.update(self._task, advance=episodes, rows=self.rows_written, rate=rate)
-
-    def __enter__(self) -> "CollectProgress":
-        self._bar.start()
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self._bar.stop()
+        self.advance(episodes, f"{self.rows_written} rows, {rate:.0f} rows/s")
 
 
 # ---------------------------------------------------------------- backends

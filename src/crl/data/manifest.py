@@ -32,7 +32,8 @@ def fingerprint(config: dict, policy_sha256: str | None = None) -> str:
     """sha256 of what decides the data: the data settings and, for a checkpoint policy, its bytes."""
     import hashlib
 
-    identity = data_settings(config)
+    # Not the episode count: episode k is seeded from (seed, k) alone, so more episodes extend the same data.
+    identity = {k: v for k, v in data_settings(config).items() if k != "episodes"}
     if policy_sha256 is not None:  # a checkpoint rewritten under the same path is another policy
         identity = {**identity, "policy_sha256": policy_sha256}
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()

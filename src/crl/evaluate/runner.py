@@ -25,6 +25,7 @@ from crl.config import EvaluateConfig, SimConfig, to_dict, validate
 from crl.errors import UserError
 from crl.evaluate import metrics
 from crl.evaluate.suites import SEED_RULE, Scenario, episode_seeds, suite_scenarios
+from crl.progress import StageProgress
 from crl.sim.env import MultiUAVEnv
 
 BUILT_IN = ("scripted", "random")
@@ -86,7 +87,7 @@ def check_policy(entry: PolicyEntry, sim: SimConfig) -> None:
         raise UserError(
             f"policy {entry.source!r} was trained on {trained.describe()} but this evaluation renders "
             f"{rendered.describe()} (differs in {', '.join(differs)}); evaluate at the preset it was trained with "
-            + (f"or pass --image-size {trained.image_size}" if "image_size" in differs else "or with its sim settings"))
+            + (f"or pass --set sim.image_size={trained.image_size}" if "image_size" in differs else "or with its sim settings"))
     make_policy(entry.source, sim, 0)  # the whole file loads
 
 
@@ -391,24 +392,12 @@ def _plain(value):
     return value
 
 
-class EpisodeProgress:
-    """A rich progress bar over episodes (or nothing), yielding ``advance(n)``."""
+class EpisodeProgress(StageProgress):
+    """Episodes flown (or nothing), yielding ``advance(n)``."""
 
     def __init__(self, total: int, description: str, show: bool):
-        self.total, self.description, self.show = total, description, show
+        super().__init__(description, total, 0, show)
 
     def __enter__(self) -> Callable[[int], None]:
-        if not self.show:
-            return lambda n: None
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-            TimeRemainingColumn
-
-        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                            TimeElapsedColumn(), TimeRemainingColumn(), transient=False)
-        self.bar.start()
-        task = self.bar.add_task(self.description, total=self.total)
-        return lambda n: self.bar.advance(task, n)
-
-    def __exit__(self, *exc) -> None:
-        if self.show:
-            self.bar.stop()
+        super().__enter__()
+        return self.advance

@@ -32,6 +32,7 @@ from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.policy import read_torch_file, save_policy
 from crl.finetune.replay import ImageReplayBuffer, LatentReplayBuffer
 from crl.nets import EncoderSpec, check_spec, read_encoder_file
+from crl.progress import StageProgress
 from crl.sim import MultiUAVEnv
 from crl.sim.world import CRASHES
 
@@ -306,9 +307,15 @@ def read_checkpoint(path: Path) -> dict:
                            "start a new run in another --out")
 
 
+def _same_file(a, b) -> bool:
+    return a == b or (a is not None and b is not None and Path(a).expanduser().resolve() == Path(b).expanduser().resolve())
+
+
 def _check_resumable(cfg: FinetuneConfig, state: dict) -> None:
+    """The checkpoint was found in ``cfg.out``, however spelt; other paths compare as the files they name."""
     stored, current = state["config"], to_dict(cfg)
-    differing = [key for key in current if key not in RESUME_MAY_CHANGE and stored.get(key) != current[key]]
+    differing = [key for key in current if key not in RESUME_MAY_CHANGE and key != "out"
+                 and not (_same_file(stored.get(key), current[key]) if key == "encoder" else stored.get(key) == current[key])]
     if differing:
         raise UserError(
             f"--resume: the run in {cfg.out!r} was made with other settings ({', '.join(differing)}); "
@@ -483,15 +490,6 @@ class Finetuner:
         self.env.close()
 
 
-def _progress(enabled: bool):
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-    return Progress(
-        TextColumn("finetune"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
-        TimeElapsedColumn(), TimeRemainingColumn(), disable=not enabled,
-    )
-
-
 def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
     validate(cfg)
     out = Path(cfg.out)
@@ -510,8 +508,7 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
         dump_yaml(cfg, out / "config.yaml")
         log = RunLog(out, resumed_from)
         try:
-            with _progress(show_progress) as progress:
-                task = progress.add_task("finetune", total=cfg.episodes, completed=runner.episode, status="")
+            with StageProgress("finetune", cfg.episodes, runner.episode, show_progress) as progress:
                 if runner.episode == 0 and cfg.eval_every > 0 and cfg.eval_episodes > 0:
                     log.evaluation(runner.evaluate())  # the untrained policy, for the curve's start
                 while runner.episode < cfg.episodes:
@@ -521,7 +518,7 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
                         log.evaluation(runner.evaluate())
                     if runner.episode % cfg.checkpoint_every == 0 or runner.episode == cfg.episodes:
                         runner.save_checkpoint()
-                    progress.update(task, completed=runner.episode, status=(
+                    progress.update(runner.episode, (
                         f"return {row['return']:7.2f}  success {100 * row['success_rate']:5.1f}% "
                         f"(last 10: {100 * np.mean(runner.recent_success):5.1f}%)  {row['updates_per_s']:6.1f} upd/s"))
             if runner.checkpoint_episode != runner.episode:  # e.g. resumed at the end already

@@ -15,6 +15,7 @@ import crl
 from crl.config import PretrainConfig, dump_yaml, to_dict
 from crl.data import open_dataset
 from crl.errors import UserError
+from crl.progress import StageProgress, adopt_lightning_logging, interactive
 
 if TYPE_CHECKING:
     from crl.data import PairedDepthDataset
@@ -79,7 +80,29 @@ def _check_variants(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
         )
 
 
-def pretrain(cfg: PretrainConfig) -> PretrainResult:
+def _plain_progress_callback(show: bool):
+    """Plain log lines of steps done (for logs and pipes), in place of Lightning's redrawn bar."""
+    import lightning.pytorch as pl
+
+    class PlainProgress(pl.Callback):
+        def on_train_start(self, trainer, module) -> None:
+            total = trainer.max_steps if trainer.max_steps > 0 else trainer.estimated_stepping_batches
+            self.progress = StageProgress("pretrain", int(total), trainer.global_step, show, unit="steps", plain=True)
+            self.progress.__enter__()
+
+        def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx) -> None:
+            loss = trainer.callback_metrics.get("loss")
+            status = f"epoch {trainer.current_epoch}" + (f", loss {float(loss):.4g}" if loss is not None else "")
+            self.progress.update(trainer.global_step, status)
+
+        def on_train_end(self, trainer, module) -> None:
+            self.progress.__exit__(None, None, None)
+
+    return PlainProgress()
+
+
+def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
+    """Train, export and probe; ``show_progress``: Lightning's bar on a terminal, plain lines otherwise."""
     out = Path(cfg.out)
     open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported
     import lightning.pytorch as pl
@@ -93,6 +116,7 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     from crl.pretrain.module import PretrainModule
     from crl.pretrain.probes import probe_encoder
 
+    adopt_lightning_logging()
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     accelerator_is_gpu = cfg.accelerator in ("gpu", "cuda") or (cfg.accelerator == "auto" and torch.cuda.is_available())
     data = PairedDataModule(
@@ -116,6 +140,7 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
         save_last=True,
     )
     steps_per_epoch = len(data.train_set) // cfg.batch_size
+    bar = show_progress and interactive()
     try:
         trainer = pl.Trainer(
             default_root_dir=out,
@@ -124,7 +149,8 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
             max_epochs=cfg.max_epochs if cfg.max_epochs > 0 else None, max_steps=cfg.max_steps,
             # One version folder per launch: a resumed run adds logs/version_1 beside version_0.
             logger=[CSVLogger(out, name="logs"), TensorBoardLogger(out, name="tensorboard")],
-            callbacks=[checkpoints, TQDMProgressBar(refresh_rate=10)],
+            callbacks=[checkpoints, TQDMProgressBar(refresh_rate=10) if bar else _plain_progress_callback(show_progress)],
+            enable_progress_bar=bar,
             log_every_n_steps=min(50, max(1, steps_per_epoch // 5)),
             limit_val_batches=None if data.has_validation else 0,
             num_sanity_val_steps=0,

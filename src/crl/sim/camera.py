@@ -27,7 +27,7 @@ class VariantScene:
     """A PyBullet scene of one obstacle variant, with UAV bodies that mirror the flight."""
 
     def __init__(self, config: SimConfig, num_uavs: int):
-        import pybullet as p
+        p = import_pybullet()  # before pybullet_utils, which imports it too
         from pybullet_utils import bullet_client
 
         self.config = config
@@ -85,7 +85,7 @@ class DepthCamera:
     """Front camera rigidly attached to the body (it tilts with the UAV)."""
 
     def __init__(self, config: SimConfig):
-        import pybullet as p
+        p = import_pybullet()
 
         self.config = config
         self.projection = p.computeProjectionMatrixFOV(config.fov_deg, 1.0, RENDER_NEAR, config.depth_max)
@@ -111,17 +111,28 @@ class DepthCamera:
 
 
 @contextlib.contextmanager
-def _quiet_stdout():
+def _quiet_stdout(fds: tuple[int, ...] = (1,)):
     sys.stdout.flush()
-    saved = os.dup(1)
+    sys.stderr.flush()
+    saved = [os.dup(fd) for fd in fds]
     devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
+    for fd in fds:
+        os.dup2(devnull, fd)
     try:
         yield
     finally:
-        os.dup2(saved, 1)
-        os.close(saved)
+        for fd, copy in zip(fds, saved):
+            os.dup2(copy, fd)
+            os.close(copy)
         os.close(devnull)
+
+
+def import_pybullet():
+    """pybullet, its C code's "pybullet build time" banner on stderr kept out of crl's one-line errors."""
+    if "pybullet" not in sys.modules:
+        with _quiet_stdout((1, 2)):
+            import pybullet  # noqa: F401
+    return sys.modules["pybullet"]
 
 
 def _load_egl(client) -> int:
