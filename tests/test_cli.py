@@ -126,6 +126,12 @@ def test_set_refuses_wrong_types_and_unknown_keys(assignment, message):
         build(CollectConfig, "smoke", sets=[assignment])
 
 
+def test_set_adds_to_reproduce_stage_overrides():
+    preset = build(ReproduceConfig, "cpu").pretrain
+    cfg = build(ReproduceConfig, "cpu", sets=["pretrain.lr=1e-4", "collect.sim.num_uavs=4"])
+    assert cfg.pretrain == {**preset, "lr": 1e-4} and cfg.collect["sim"] == {"num_uavs": 4}
+
+
 def test_flags_are_overridden_by_set():
     assert build(CollectConfig, "smoke", sets=["episodes=5"], episodes=3).episodes == 5
 

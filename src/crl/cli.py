@@ -22,7 +22,11 @@ DEFAULT_PRESET = "smoke"
 
 app = typer.Typer(
     name="crl",
-    help="Causal representation learning of depth images for multi-UAV collision avoidance.",
+    help=(
+        "Causal representation learning of depth images for multi-UAV collision avoidance.\n\n"
+        "Every stage runs at --preset smoke unless told otherwise: a seconds-long check, not a study "
+        "(--preset cpu: hours on a laptop; paper: the paper's scale). `crl config show STAGE` prints its settings."
+    ),
     rich_markup_mode="rich",
     pretty_exceptions_enable=False,
     context_settings={"help_option_names": ["-h", "--help"]},
@@ -45,7 +49,7 @@ PresetOption = typer.Option(
 ConfigOption = typer.Option(None, "--config", help="YAML file of settings, e.g. from `crl config show`.")
 SetOption = typer.Option(
     None, "--set", metavar="KEY=VALUE",
-    help="Any setting, e.g. --set sim.num_uavs=4 (repeatable; values are YAML: 3, 1e-3, true, [a, b]).",
+    help="Any setting, e.g. --set sim.num_uavs=4 (repeatable; values are YAML: 3, 1e-3, true, cube,sphere).",
 )
 QuietOption = typer.Option(False, "--quiet", "-q", help="Warnings and errors only; no progress.")
 VerboseOption = typer.Option(False, "--verbose", "-v", help="Debug messages, and tracebacks of OS errors.")
@@ -77,10 +81,7 @@ def _main(
     ctx: typer.Context,
     version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
 ) -> None:
-    """crl: collect paired depth data, pretrain the CRL encoder, finetune SAC, evaluate.
-
-    Every stage runs at --preset smoke unless told otherwise: a quick check, not a study.
-    """
+    """crl: collect paired depth data, pretrain the CRL encoder, finetune SAC, evaluate."""
     _help_without_command(ctx)
 
 
@@ -132,11 +133,14 @@ def sim_preview(
     preset: str = PresetOption,
     config: Optional[Path] = ConfigOption,
     sets: Optional[list[str]] = SetOption,
+    quiet: bool = QuietOption,
+    verbose: bool = VerboseOption,
 ) -> None:
     """Write a picture of one scene (and optionally a video of a scripted episode)."""
     from crl.config import SimConfig, build
     from crl.sim.preview import preview
 
+    _log(quiet, verbose)
     sim = build(SimConfig, preset, config, sets, shape=shape, weather=weather, seed=seed)
     for path in preview(sim, out, video):
         typer.echo(f"wrote {path}")
@@ -404,7 +408,7 @@ def _usage_line(error: typer.TyperException) -> str:
 
 def _os_error_line(error: OSError) -> str:
     """A full disk or a read-only --out names the path; the traceback stays behind --verbose."""
-    reason = error.strerror or str(error)
+    reason = " ".join((error.strerror or str(error)).split())
     paths = [str(p) for p in (error.filename, error.filename2) if p]
     return f"error: {reason}: {' -> '.join(paths)}" if paths else f"error: {reason}"
 

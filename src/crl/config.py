@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import logging
+import re
 import types
 import typing
 from dataclasses import dataclass, field
@@ -543,6 +545,13 @@ def _at_least(name: str, value, minimum) -> None:
         raise UserError(f"{name} {value} is not valid; need >= {minimum}")
 
 
+class YamlLoader(yaml.SafeLoader):
+    """Safe YAML that reads ``1e-3`` as a number, as YAML 1.2 does (PyYAML's 1.1 rules need ``1.0e-3``)."""
+
+
+YamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"), list("-+0123456789"))
+
 TRUE_WORDS = ("true", "yes", "on", "1")
 FALSE_WORDS = ("false", "no", "off", "0")
 
@@ -662,9 +671,20 @@ def merge(config, overrides: dict[str, Any], where: str = ""):
         current = getattr(config, key)
         if dataclasses.is_dataclass(current) and isinstance(value, dict):
             changes[key] = merge(current, value, path)
+        elif isinstance(current, dict) and isinstance(value, dict):  # reproduce's per-stage overrides
+            changes[key] = _merge_dicts(current, value)
         else:
             changes[key] = _coerce(value, hints[key], path)
     return dataclasses.replace(config, **changes)
+
+
+def _merge_dicts(base: dict, overrides: dict) -> dict:
+    """``--set pretrain.lr=1e-4`` adds to a preset's ``pretrain: {max_steps: 400}`` rather than replacing it."""
+    merged = dict(base)
+    for key, value in overrides.items():
+        both = isinstance(merged.get(key), dict) and isinstance(value, dict)
+        merged[key] = _merge_dicts(merged[key], value) if both else value
+    return merged
 
 
 def parse_sets(cls, assignments: list[str] | None) -> dict[str, Any]:
@@ -682,7 +702,7 @@ def parse_sets(cls, assignments: list[str] | None) -> dict[str, Any]:
         if rest and first == cls.section and first not in {f.name for f in dataclasses.fields(cls)}:
             key = rest
         try:
-            value = yaml.safe_load(text) if text.strip() else None
+            value = yaml.load(text, YamlLoader) if text.strip() else None
         except yaml.YAMLError:
             value = text
         flat[key] = value
@@ -704,7 +724,7 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise UserError(f"config file {str(path)!r} does not exist")
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.load(path.read_text(), YamlLoader) or {}
     except yaml.YAMLError as error:
         raise UserError(f"config file {str(path)!r} is not valid YAML: {error}".splitlines()[0]) from None
     if not isinstance(data, dict):
@@ -722,6 +742,7 @@ def build(cls, preset: str = "paper", config_file: str | Path | None = None, set
     config = merge(config, parse_sets(cls, sets))
     if check:
         validate(config)
+    logging.getLogger(__name__).debug("%s settings (--preset %s):\n%s", cls.section, preset, config_yaml(config).rstrip())
     return config
 
 

@@ -70,7 +70,7 @@ def setup_logging(level: int = logging.INFO) -> None:
         handler.addFilter(_OncePerProcess())
         root.addHandler(handler)
     handler.setLevel(level)
-    root.setLevel(level)
+    root.setLevel(max(level, logging.INFO))  # --verbose: crl's debug lines, not every library's
     log.setLevel(level)
     logging.captureWarnings(True)
 

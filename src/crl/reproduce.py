@@ -325,7 +325,7 @@ def run_stage(stage: Stage, show_progress: bool) -> str:
 
         if (Path(config.out) / "checkpoints" / "last.ckpt").is_file():
             config = dataclasses.replace(config, resume="last")
-        result = pretrain(config)
+        result = pretrain(config, show_progress=show_progress)
         return f"{result.encoder_path} (step {result.global_step})"
     if stage.kind == "finetune":
         from crl.finetune import finetune

@@ -314,8 +314,10 @@ def _same_file(a, b) -> bool:
 def _check_resumable(cfg: FinetuneConfig, state: dict) -> None:
     """The checkpoint was found in ``cfg.out``, however spelt; other paths compare as the files they name."""
     stored, current = state["config"], to_dict(cfg)
-    differing = [key for key in current if key not in RESUME_MAY_CHANGE and key != "out"
-                 and not (_same_file(stored.get(key), current[key]) if key == "encoder" else stored.get(key) == current[key])]
+    same = {key: stored.get(key) == current[key] for key in current}
+    same["out"] = True
+    same["encoder"] = _same_file(stored.get("encoder"), current["encoder"])
+    differing = [key for key in current if key not in RESUME_MAY_CHANGE and not same[key]]
     if differing:
         raise UserError(
             f"--resume: the run in {cfg.out!r} was made with other settings ({', '.join(differing)}); "
