@@ -15,7 +15,19 @@ from typing import Optional
 import typer
 
 import crl
+from crl.config import ENCODER_MODES
 from crl.errors import UserError
+from crl.evaluate.suites import SUITES
+from crl.finetune.methods import METHODS
+from crl.pretrain.objectives import OBJECTIVES
+from crl.sim.shapes import SCENE_VARIANTS, SHAPES, variant_names
+from crl.sim.weather import WEATHERS
+
+def _one_of(names) -> str:
+    """Choices as help text, read from the registries (a registered plug-in shows up here)."""
+    names = list(names)
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
+
 
 DEFAULT_PRESET = "smoke"
 """What runs without --preset: a seconds-long check that the command works, never a long job."""
@@ -127,8 +139,8 @@ def config_show(
 def sim_preview(
     out: Path = typer.Option(Path("preview.png"), "--out", help="PNG: every UAV's depth view and a top-down map."),
     video: Optional[Path] = typer.Option(None, "--video", help="Also write an MP4 of a scripted episode."),
-    shape: Optional[str] = typer.Option(None, "--shape", help="Obstacle shape (cube, sphere, triangle, ...)."),
-    weather: Optional[str] = typer.Option(None, "--weather", help="clear, rain, snow, dust or fog."),
+    shape: Optional[str] = typer.Option(None, "--shape", help=f"Obstacle shape: {_one_of(SHAPES.names() + SCENE_VARIANTS[:1])}."),
+    weather: Optional[str] = typer.Option(None, "--weather", help=f"{_one_of(WEATHERS.names())}."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Scene seed."),
     preset: str = PresetOption,
     config: Optional[Path] = ConfigOption,
@@ -152,7 +164,7 @@ def collect_command(
     out: Optional[str] = typer.Option(None, "--out", help="Dataset folder, e.g. data/NAME (resumed if it exists)."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes to collect (more extends a dataset)."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Parallel worker processes (or Ray CPUs)."),
-    variants: Optional[str] = typer.Option(None, "--variants", help="Comma list, first is flown: cube,sphere,none ..."),
+    variants: Optional[str] = typer.Option(None, "--variants", help=f"Comma list of {_one_of(variant_names())}; the first is flown."),
     policy: Optional[str] = typer.Option(None, "--policy", help="scripted, random or a policy checkpoint PATH."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Base seed; episode k is seeded from (seed, k)."),
     compression: Optional[str] = typer.Option(None, "--compression", help="gzip, lzf, zstd or none."),
@@ -241,7 +253,7 @@ def data_pack(
 def pretrain_command(
     data: Optional[str] = typer.Argument(None, help="Dataset folder or packed .h5 (default: the config's `data`)."),
     out: Optional[str] = typer.Option(None, "--out", help="Run folder: checkpoints, logs, encoder.pt, probes."),
-    objective: Optional[str] = typer.Option(None, "--objective", help="crl (rec+inv+decor), rae, inv or decor."),
+    objective: Optional[str] = typer.Option(None, "--objective", help=f"{_one_of(OBJECTIVES.names())}."),
     max_epochs: Optional[int] = typer.Option(None, "--max-epochs"),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="-1: no step limit."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Pairs per batch."),
@@ -298,9 +310,9 @@ def finetune_command(
     out: Optional[str] = typer.Option(None, "--out", help="Run folder, e.g. runs/NAME: checkpoints, logs, policy.pt."),
     encoder: Optional[str] = typer.Option(None, "--encoder", help="encoder.pt from `crl pretrain` (frozen, slow, online-crl)."),
     encoder_mode: Optional[str] = typer.Option(
-        None, "--encoder-mode", help="frozen, slow, scratch (SAC+RAE) or online-crl (default: frozen; scratch for baselines)."),
+        None, "--encoder-mode", help=f"{_one_of(ENCODER_MODES)} (default: frozen; scratch for baselines)."),
     method: Optional[str] = typer.Option(
-        None, "--method", help="crl, or a table 7 baseline on SAC+RAE: rae, autoaugment, drac or se."),
+        None, "--method", help=f"{_one_of(METHODS.names())} (table 7's baselines train SAC+RAE from scratch)."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Training episodes (all UAVs fly each)."),
     seed: Optional[int] = typer.Option(None, "--seed"),
     device: Optional[str] = typer.Option(None, "--device", help="cpu, cuda, cuda:N or auto (default: CUDA when present)."),
@@ -333,7 +345,7 @@ def evaluate_command(
     policy: Optional[list[str]] = typer.Option(
         None, "--policy", help="scripted, random, a policy.pt, or LABEL=PATH; repeat for more (the first is the reference).",
     ),
-    suite: Optional[str] = typer.Option(None, "--suite", help="shapes, weather, cuboids, scale-uavs or scale-obstacles."),
+    suite: Optional[str] = typer.Option(None, "--suite", help=f"{_one_of(SUITES.names())}."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per scenario and seed."),
     seeds: Optional[int] = typer.Option(None, "--seeds", help="Evaluation seeds (episode sets)."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Base seed of the episode seeds."),
@@ -372,8 +384,8 @@ def reproduce_command(
     device: Optional[str] = typer.Option(
         None, "--device", help="Where pretrain and finetune train: cpu, cuda, cuda:N or auto (default: CUDA when present)."),
     seeds: Optional[int] = typer.Option(None, "--seeds", help="Training seeds (pretrain + finetune each)."),
-    objectives: Optional[str] = typer.Option(None, "--objectives", help="Comma list of rae, crl, inv, decor."),
-    suites: Optional[str] = typer.Option(None, "--suites", help="Comma list of suites to evaluate."),
+    objectives: Optional[str] = typer.Option(None, "--objectives", help=f"Comma list of {_one_of(OBJECTIVES.names())}."),
+    suites: Optional[str] = typer.Option(None, "--suites", help=f"Comma list of {_one_of(SUITES.names())}."),
     eval_episodes: Optional[int] = typer.Option(None, "--eval-episodes", help="Episodes per scenario and seed."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Collection and evaluation processes."),
     preset: str = PresetOption,

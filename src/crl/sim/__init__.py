@@ -3,10 +3,10 @@
 Importing it registers the Gymnasium ids ``crl/SingleUAV-v0`` and ``crl/MultiUAV-v0``.
 """
 
-from crl.sim.env import MultiUAVEnv
+from crl.sim.env import MultiUAVEnv, check_sim
 from crl.sim.registration import MULTI_UAV_ID, SINGLE_UAV_ID, register
 
-__all__ = ["MULTI_UAV_ID", "SINGLE_UAV_ID", "MultiUAVEnv", "gymnasium_env", "parallel_env"]
+__all__ = ["MULTI_UAV_ID", "SINGLE_UAV_ID", "MultiUAVEnv", "check_sim", "gymnasium_env", "parallel_env"]
 
 register()
 

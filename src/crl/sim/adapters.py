@@ -26,7 +26,7 @@ from pettingzoo import ParallelEnv
 from crl.config import SimConfig, merge
 from crl.errors import UserError, check_choice
 from crl.sim.env import MultiUAVEnv
-from crl.sim.policies import ScriptedPolicy
+from crl.sim.builtin_policies import ScriptedPolicy
 
 OBSERVATIONS = ("dict", "box")
 RENDER_MODES = ["rgb_array"]

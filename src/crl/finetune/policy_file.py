@@ -1,9 +1,10 @@
-"""Policy checkpoints: what ``crl evaluate`` and ``crl collect --policy`` fly.
+"""Policy files (``policy.pt``): what ``crl evaluate`` and ``crl collect --policy`` fly.
 
 A policy file holds the actor and the actor's encoder (weights only), the encoder spec, the
 simulator config it was trained in and the finetune settings that made it. ``load_policy``
 checks the spec against the observations it will get and returns an object whose ``act``
-maps a ``MultiUAVEnv`` observation to deterministic actions [N, 3] in [-1, 1].
+maps a ``MultiUAVEnv`` observation to deterministic actions [N, 3] in [-1, 1]
+(``crl.policy_source.make_policy`` resolves any policy by name).
 """
 
 from __future__ import annotations
@@ -17,7 +18,7 @@ import torch
 
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.errors import UserError
-from crl.finetune.se import make_encoder
+from crl.finetune.methods import get_method
 from crl.nets import Actor, Encoder, EncoderSpec, atomic_torch_save, check_spec, torch_threads
 
 POLICY_FORMAT = "crl-policy"
@@ -104,7 +105,8 @@ def load_policy(path: str | Path, sim_config: SimConfig | None = None,
     spec = EncoderSpec.from_dict(payload["spec"])
     if sim_config is not None:
         check_spec(spec, EncoderSpec.from_sim(sim_config), where=f"policy {str(path)!r}")
-    encoder = make_encoder(spec, payload.get("se_reduction"))
+    build = get_method(payload["method"]).build_encoder
+    encoder = Encoder(spec) if build is None else build(spec, from_dict(FinetuneConfig, payload["finetune"]))
     encoder.load_state_dict(payload["encoder"])
     log_std_min, log_std_max = payload["log_std_bounds"]
     actor = Actor(spec.feature_dim, hidden_dim=int(payload["hidden_dim"]), log_std_min=log_std_min,
@@ -113,3 +115,4 @@ def load_policy(path: str | Path, sim_config: SimConfig | None = None,
     return TrainedPolicy(
         encoder.to(device), actor.to(device), spec, from_dict(SimConfig, payload["sim"]), payload["finetune"],
         payload["method"], payload["encoder_mode"], dict(payload.get("metadata") or {}), Path(path), device)
+
