@@ -139,7 +139,8 @@ def config_show(
 def sim_preview(
     out: Path = typer.Option(Path("preview.png"), "--out", help="PNG: every UAV's depth view and a top-down map."),
     video: Optional[Path] = typer.Option(None, "--video", help="Also write an MP4 of a scripted episode."),
-    shape: Optional[str] = typer.Option(None, "--shape", help=f"Obstacle shape: {_one_of(SHAPES.names() + SCENE_VARIANTS[:1])}."),
+    shape: Optional[str] = typer.Option(
+        None, "--shape", help=f"Obstacle shape: {_one_of(SHAPES.names() + SCENE_VARIANTS[:1])}."),
     weather: Optional[str] = typer.Option(None, "--weather", help=f"{_one_of(WEATHERS.names())}."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Scene seed."),
     preset: str = PresetOption,
@@ -164,7 +165,8 @@ def collect_command(
     out: Optional[str] = typer.Option(None, "--out", help="Dataset folder, e.g. data/NAME (resumed if it exists)."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes to collect (more extends a dataset)."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Parallel worker processes (or Ray CPUs)."),
-    variants: Optional[str] = typer.Option(None, "--variants", help=f"Comma list of {_one_of(variant_names())}; the first is flown."),
+    variants: Optional[str] = typer.Option(
+        None, "--variants", help=f"Comma list of {_one_of(variant_names())}; the first is flown."),
     policy: Optional[str] = typer.Option(None, "--policy", help="scripted, random or a policy checkpoint PATH."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Base seed; episode k is seeded from (seed, k)."),
     compression: Optional[str] = typer.Option(None, "--compression", help="gzip, lzf, zstd or none."),
@@ -315,7 +317,8 @@ def finetune_command(
         None, "--method", help=f"{_one_of(METHODS.names())} (table 7's baselines train SAC+RAE from scratch)."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Training episodes (all UAVs fly each)."),
     seed: Optional[int] = typer.Option(None, "--seed"),
-    device: Optional[str] = typer.Option(None, "--device", help="cpu, cuda, cuda:N or auto (default: CUDA when present)."),
+    device: Optional[str] = typer.Option(
+        None, "--device", help="cpu, cuda, cuda:N or auto (default: CUDA when present)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
     yes: bool = YesOption,
@@ -382,9 +385,11 @@ def reproduce_command(
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan and its estimated time; run nothing."),
     yes: bool = YesOption,
     device: Optional[str] = typer.Option(
-        None, "--device", help="Where pretrain and finetune train: cpu, cuda, cuda:N or auto (default: CUDA when present)."),
+        None, "--device",
+        help="Where pretrain and finetune train: cpu, cuda, cuda:N or auto (default: CUDA when present)."),
     seeds: Optional[int] = typer.Option(None, "--seeds", help="Training seeds (pretrain + finetune each)."),
-    objectives: Optional[str] = typer.Option(None, "--objectives", help=f"Comma list of {_one_of(OBJECTIVES.names())}."),
+    objectives: Optional[str] = typer.Option(
+        None, "--objectives", help=f"Comma list of {_one_of(OBJECTIVES.names())}."),
     suites: Optional[str] = typer.Option(None, "--suites", help=f"Comma list of {_one_of(SUITES.names())}."),
     eval_episodes: Optional[int] = typer.Option(None, "--eval-episodes", help="Episodes per scenario and seed."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Collection and evaluation processes."),

@@ -28,7 +28,8 @@ class YamlLoader(yaml.SafeLoader):
 
 
 YamlLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"), list("-+0123456789"))
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
 
 TRUE_WORDS = ("true", "yes", "on", "1")
 FALSE_WORDS = ("false", "no", "off", "0")
@@ -220,7 +221,8 @@ def build(cls, preset: str = "paper", config_file: str | Path | None = None, set
     config = merge(config, parse_sets(cls, sets))
     if check:
         validate(config)
-    logging.getLogger(__name__).debug("%s settings (--preset %s):\n%s", cls.section, preset, config_yaml(config).rstrip())
+    logging.getLogger(__name__).debug("%s settings (--preset %s):\n%s", cls.section, preset,
+                                      config_yaml(config).rstrip())
     return config
 
 

@@ -35,7 +35,9 @@ def read_checkpoint(path: Path) -> dict:
 
 
 def _same_file(a, b) -> bool:
-    return a == b or (a is not None and b is not None and Path(a).expanduser().resolve() == Path(b).expanduser().resolve())
+    if a is None or b is None:
+        return a == b
+    return Path(a).expanduser().resolve() == Path(b).expanduser().resolve()
 
 
 def check_resumable(cfg: FinetuneConfig, state: dict) -> None:

@@ -186,7 +186,8 @@ class Finetuner:
         else:
             kept = (f"the last good checkpoint {str(checkpoint_path(self.out))!r} (episode {self.checkpoint_episode}) "
                     "is kept; continue from it with --resume")
-        return LossNotFinite(f"training stopped: the {error} {where}; {kept}; a lower --lr may help")
+        return LossNotFinite(
+            f"training stopped: the {error} {where}; {kept}; a lower learning rate (--set lr=...) may help")
 
     def evaluate(self) -> dict:
         """The greedy policy on ``eval_episodes`` held-out scenes; nothing is stored or learnt."""

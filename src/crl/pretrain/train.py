@@ -149,7 +149,8 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
             max_epochs=cfg.max_epochs if cfg.max_epochs > 0 else None, max_steps=cfg.max_steps,
             # One version folder per launch: a resumed run adds logs/version_1 beside version_0.
             logger=[CSVLogger(out, name="logs"), TensorBoardLogger(out, name="tensorboard")],
-            callbacks=[checkpoints, TQDMProgressBar(refresh_rate=10) if bar else _plain_progress_callback(show_progress)],
+            callbacks=[checkpoints,
+                       TQDMProgressBar(refresh_rate=10) if bar else _plain_progress_callback(show_progress)],
             enable_progress_bar=bar,
             log_every_n_steps=min(50, max(1, steps_per_epoch // 5)),
             limit_val_batches=None if data.has_validation else 0,
