@@ -7,7 +7,8 @@ checked by their owners (see ``crl.registry``). ``from crl.config import X`` wor
 """
 
 from crl.config.collect import CollectConfig
-from crl.config.engine import build, dump_yaml, from_dict, load_yaml, merge, preset_overrides, to_dict, validate
+from crl.config.engine import (build, config_yaml, dump_yaml, from_dict, load_yaml, merge, parse_sets, preset_overrides,
+                               setting_names, to_dict, validate)
 from crl.config.evaluate import EvaluateConfig
 from crl.config.finetune import ENCODER_MODES, PRETRAINED_ENCODER_MODES, PRETRAINED_METHOD, FinetuneConfig
 from crl.config.presets import PRESETS
@@ -17,6 +18,6 @@ from crl.config.sim import SimConfig
 
 __all__ = [
     "CollectConfig", "ENCODER_MODES", "EvaluateConfig", "FinetuneConfig", "PRESETS", "PRETRAINED_ENCODER_MODES",
-    "PRETRAINED_METHOD", "PretrainConfig", "ReproduceConfig", "SimConfig", "build", "dump_yaml", "from_dict",
-    "load_yaml", "merge", "preset_overrides", "to_dict", "validate",
+    "PRETRAINED_METHOD", "PretrainConfig", "ReproduceConfig", "SimConfig", "build", "config_yaml", "dump_yaml",
+    "from_dict", "load_yaml", "merge", "parse_sets", "preset_overrides", "setting_names", "to_dict", "validate",
 ]

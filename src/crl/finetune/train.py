@@ -34,6 +34,7 @@ from crl.finetune.rollout import EVALUATION_STREAM, Rollout, episode_seed, outco
 from crl.finetune.run_log import RunLog
 from crl.learning_curves import plot_learning_curves
 from crl.nets import EncoderSpec, check_spec, read_encoder_file
+from crl.progress import StageProgress
 from crl.run_files import CONFIG_YAML, LEARNING_CURVE_PNG, POLICY_PT
 from crl.seeds import derive
 from crl.sim import MultiUAVEnv
@@ -185,7 +186,8 @@ class Finetuner:
         else:
             kept = (f"the last good checkpoint {str(checkpoint_path(self.out))!r} (episode {self.checkpoint_episode}) "
                     "is kept; continue from it with --resume")
-        return LossNotFinite(f"training stopped: the {error} {where}; {kept}; a lower --lr may help")
+        return LossNotFinite(
+            f"training stopped: the {error} {where}; {kept}; a lower learning rate (--set lr=...) may help")
 
     def evaluate(self) -> dict:
         """The greedy policy on ``eval_episodes`` held-out scenes; nothing is stored or learnt."""
@@ -212,15 +214,6 @@ class Finetuner:
         self.env.close()
 
 
-def _progress(enabled: bool):
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
-
-    return Progress(
-        TextColumn("finetune"), BarColumn(), MofNCompleteColumn(), TextColumn("{task.fields[status]}"),
-        TimeElapsedColumn(), TimeRemainingColumn(), disable=not enabled,
-    )
-
-
 def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
     validate(cfg)
     check_finetune(cfg)
@@ -240,8 +233,7 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
         dump_yaml(cfg, out / CONFIG_YAML)
         log = RunLog(out, resumed_from)
         try:
-            with _progress(show_progress) as progress:
-                task = progress.add_task("finetune", total=cfg.episodes, completed=runner.episode, status="")
+            with StageProgress("finetune", cfg.episodes, runner.episode, show_progress) as progress:
                 if runner.episode == 0 and cfg.eval_every > 0 and cfg.eval_episodes > 0:
                     log.evaluation(runner.evaluate())  # the untrained policy, for the curve's start
                 while runner.episode < cfg.episodes:
@@ -251,7 +243,7 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
                         log.evaluation(runner.evaluate())
                     if runner.episode % cfg.checkpoint_every == 0 or runner.episode == cfg.episodes:
                         runner.save_checkpoint()
-                    progress.update(task, completed=runner.episode, status=(
+                    progress.update(runner.episode, (
                         f"return {row['return']:7.2f}  success {100 * row['success_rate']:5.1f}% "
                         f"(last 10: {100 * np.mean(runner.recent_success):5.1f}%)  {row['updates_per_s']:6.1f} upd/s"))
             if runner.checkpoint_episode != runner.episode:  # e.g. resumed at the end already
