@@ -185,10 +185,10 @@ def test_shown_config_is_what_collect_and_pretrain_run_with(tmp_path):
                 "--set", f"out={tmp_path / 'run'}", "--set", "objective=rae")
     assert shown.returncode == 0, shown.stderr
     (tmp_path / "pretrain.yaml").write_text(shown.stdout)
-    ran = crl("pretrain", "--config", tmp_path / "pretrain.yaml", timeout=300)
+    ran = crl("pretrain", "--config", tmp_path / "pretrain.yaml", "--quiet", timeout=300)
     assert ran.returncode == 0, ran.stderr
     assert (tmp_path / "run" / "config.yaml").read_text() == shown.stdout
-    assert "Tip:" not in ran.stderr and "\r" not in ran.stderr
+    assert "pretrain:" not in ran.stderr and "GPU available" not in ran.stderr and "\r" not in ran.stderr
 
 
 # ---------------------------------------------------------------- the plan guard and the default preset
@@ -305,3 +305,31 @@ def test_every_third_party_import_is_declared():
         if not any(_normalise(d) in declared for d in distributions):
             undeclared.append(f"{module} ({where}; from {', '.join(distributions)})")
     assert not undeclared, f"imported but not declared in pyproject.toml: {undeclared}"
+
+
+def test_lightning_tips_are_dropped_and_library_messages_shown_once(capsys):
+    import logging
+
+    from crl.progress import _StderrHandler, adopt_lightning_logging, setup_logging
+
+    root = logging.getLogger()
+    before = list(root.handlers), root.level
+    try:
+        setup_logging(logging.INFO)
+        adopt_lightning_logging()  # as pretrain does once Lightning is imported
+        lightning = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+        for _ in range(2):  # two pretrain stages in one reproduce
+            lightning.info("GPU available: False, used: False")
+            lightning.info("💡 Tip: For seamless cloud logging, try installing litlogger")
+        logging.getLogger("crl.progress").info("pretrain: 1/4 steps")
+        logging.getLogger("crl.progress").info("pretrain: 1/4 steps")  # crl's own lines are never deduplicated
+        lines = capsys.readouterr().err.splitlines()
+        assert lines == ["GPU available: False, used: False", "pretrain: 1/4 steps", "pretrain: 1/4 steps"]
+        setup_logging(logging.WARNING)  # --quiet
+        lightning.info("TPU available: False")
+        assert capsys.readouterr().err == ""
+    finally:
+        for handler in [h for h in root.handlers if isinstance(h, _StderrHandler)]:
+            root.removeHandler(handler)
+        root.handlers[:], root.level = before[0], before[1]
+        logging.captureWarnings(False)
