@@ -14,7 +14,7 @@ from crl.data import PairedDepthDataset
 from crl.config import PRESETS, PretrainConfig, SimConfig, build, merge
 from crl.errors import UserError
 from crl.nets import EncoderSpec, load_encoder, read_encoder_file
-from crl.pretrain.losses import LOSS_FORMS
+from crl.pretrain.loss_forms import LOSS_FORMS
 from crl.pretrain.train import loader_workers
 
 SMOKE_SPEC = EncoderSpec.from_sim(merge(SimConfig(), PRESETS["smoke"]["sim"]))
@@ -26,6 +26,7 @@ def run_cli(*args, timeout=120):
                           timeout=timeout)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("objective, form", [
     ("crl", "normalised"), ("crl", "authors"), ("rae", "normalised"), ("rae-flown", "normalised"),
     ("inv", "normalised"), ("decor", "normalised"),
@@ -53,11 +54,12 @@ def test_smoke_run_per_objective_through_cli(objective, form, smoke_dataset, tmp
     assert (out / "probe_reconstruction.png").stat().st_size > 0
     assert {"d_min_obstacle_r2", "obstacle_row_share", "surface_distance_r2"} <= set(probe)
     # The weights the form gave are written into the artifacts, so later defaults can't change them.
-    stored = read_encoder_file(out / "encoder.pt").metadata["config"]["loss"]
+    stored = read_encoder_file(out / "encoder.pt").metadata["loss"]
     assert stored["form"] == form and stored["beta"] == LOSS_FORMS.get(form).weights["beta"]
     assert stored["inv_weight"] == LOSS_FORMS.get(form).weights["inv_weight"]
 
 
+@pytest.mark.slow
 def test_resume_continues_from_checkpoint(smoke_dataset, tmp_path):
     from crl.pretrain import pretrain
 
@@ -90,8 +92,9 @@ def test_exported_encoder_matches_checkpoint(smoke_encoder):
     assert contents.metadata["config"]["objective"] == "crl"
 
 
+@pytest.mark.slow
 def test_probe_command_writes_json_and_pictures(smoke_encoder, smoke_dataset, tmp_path):
-    result = CliRunner().invoke(app, ["pretrain", "probe", str(smoke_encoder), str(smoke_dataset),
+    result = CliRunner().invoke(app, ["probe", str(smoke_encoder), str(smoke_dataset),
                                       "--out", str(tmp_path), "--split", "all"])
     assert result.exit_code == 0, result.output
     probe = json.loads((tmp_path / "probe.json").read_text())
@@ -133,6 +136,7 @@ def test_invariance_objective_needs_two_variants(smoke_dataset, tmp_path):
         pretrain(cfg)
 
 
+@pytest.mark.slow
 def test_mismatched_spec_fails_with_both_specs(smoke_encoder, smoke_dataset, tmp_path):
     # The encoder is 32 x 32; a dataset rendered at 40 x 40 must be refused by name.
     from crl.collect import collect
@@ -140,7 +144,7 @@ def test_mismatched_spec_fails_with_both_specs(smoke_encoder, smoke_dataset, tmp
 
     other = tmp_path / "forty"
     collect(build(CollectConfig, "smoke", out=str(other), episodes=1, **{"sim.image_size": 40}), show_progress=False)
-    completed = run_cli("pretrain", "probe", smoke_encoder, other)
+    completed = run_cli("probe", smoke_encoder, other, "--out", tmp_path / "probe")
     assert completed.returncode == 2, completed.stderr
     message = completed.stderr.strip()
     assert message.count("\n") == 0 and "Traceback" not in message
@@ -160,10 +164,11 @@ def test_missing_or_foreign_dataset_exits_2(damage, tmp_path):
     assert not (tmp_path / "run" / "checkpoints").exists()
 
 
+@pytest.mark.slow
 def test_foreign_encoder_file_exits_2(smoke_dataset, tmp_path):
     fake = tmp_path / "encoder.pt"
     shutil.copy(smoke_dataset / "manifest.json", fake)
-    completed = run_cli("pretrain", "probe", fake, smoke_dataset)
+    completed = run_cli("probe", fake, smoke_dataset, "--out", tmp_path / "probe")
     assert completed.returncode == 2 and "is not a crl encoder file" in completed.stderr
 
 

@@ -5,10 +5,11 @@ import math
 import pytest
 import torch
 
+from crl.pretrain.loss_forms import AUTHORS_WEIGHTS, LOSS_FORMS, normalised_weights_from_authors
 from crl.pretrain.losses import (
-    AUTHORS_WEIGHTS, LOSS_FORMS, LossWeights, authors_cca_loss, authors_cca_terms, causal_terms, decorrelation_loss,
-    feature_correlation, invariance_loss, latent_penalty, normalised_weights_from_authors, objective_loss,
-    reconstructs_flown_view_only, standardise_over_batch, standardise_per_instance,
+    LossWeights, authors_cca_loss, authors_cca_terms, causal_terms, decorrelation_loss, feature_correlation,
+    invariance_loss, latent_penalty, objective_loss, reconstructs_flown_view_only, standardise_over_batch,
+    standardise_per_instance,
 )
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.checks import at_least, positive
+from crl.config.checks import at_least, check_device, positive
 from crl.config.collect import INTERVENTION_VARIANTS
 from crl.config.loss import LossConfig
 from crl.config.sim import SimConfig
@@ -81,11 +81,10 @@ class FinetuneConfig:
     checkpoint_every: int = 10
     save_replay: bool = False
     """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
-    device: str = "cpu"
+    device: str = "auto"
     """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
     torch_threads: int = 1
-    """CPU threads for torch (0: torch's default). One is fastest here: the simulator and the small
-    networks alternate, and extra threads on a busy 2-core machine made an encoder pass ~10x slower."""
+    """CPU threads for torch (0: torch's default); one is fastest on a small CPU machine (measured: docs/finetune.md)."""
     resume: bool = False
     """Continue the run in ``out`` from its last checkpoint."""
     seed: int = 0
@@ -128,8 +127,7 @@ class FinetuneConfig:
             raise UserError(f"log-std bounds [{self.log_std_min}, {self.log_std_max}] must satisfy min < max")
         if self.drac_coef < 0:
             raise UserError(f"drac_coef {self.drac_coef} is not valid; need a weight >= 0")
-        if not (self.device in ("cpu", "cuda", "auto") or self.device.startswith("cuda:")):
-            raise UserError(f"unknown device {self.device!r}; choose cpu, cuda, cuda:N or auto")
+        check_device(self.device)
 
     @property
     def mode_name(self) -> str:

@@ -35,9 +35,8 @@ class PretrainConfig:
     decoder_weight_decay: float = 1e-7
     val_fraction: float = 0.1
     num_workers: int = -1
-    """DataLoader worker processes; -1: 0 when training on the CPU (the loader alone is ~14x faster than
-    training, and workers take cores from it: a/b 0.95 with 0 workers, 0.73 with 2 on 2 cores,
-    benchmarks/bench_pretrain.py), 2 on a GPU."""
+    """DataLoader worker processes; -1: 0 when training on the CPU, 2 on a GPU (measured: docs/pretrain.md,
+    "Input pipeline")."""
     accelerator: str = "auto"
     devices: str = "auto"
     num_nodes: int = 1

@@ -17,7 +17,6 @@ causal terms x weight).
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from dataclasses import dataclass
 from itertools import combinations
@@ -27,6 +26,7 @@ import torch
 from torch.nn import functional as F
 
 from crl.config import LossConfig
+from crl.pretrain.loss_forms import LOSS_FORMS, resolve_loss
 from crl.pretrain.objectives import get_objective
 from crl.registry import Registry
 
@@ -91,23 +91,6 @@ def authors_cca_loss(h1: torch.Tensor, h2: torch.Tensor, lambda_: float = 1e-3) 
     return inv + lambda_ * decor
 
 
-def normalised_weights_from_authors(
-    beta: float = 0.1, inv_weight: float = 1.0, decor_lambda: float = 1e-3, batch_size: int = 128,
-    feature_dim: int = 50, depth_range: float = 19.8,
-) -> dict[str, float]:
-    """The normalised form's (beta, inv_weight, decor_lambda) that put the authors' pressure on the features.
-
-    With z_authors = sqrt((N-1)/N) z, the authors' L_inv is (N-1)/d times ours and their C is (N-1)/d
-    times ours, so their off-diagonal decorrelation is ((N-1)/d)^2 times ours (the diagonal is constant
-    once z is standardised: no gradient). Their reconstruction is in metres, depth_range^2 times our
-    [0, 1]-scaled MSE; dividing their whole loss by that (Adam does not see a constant factor) gives
-    our weights. docs/pretrain.md writes the numbers out.
-    """
-    ratio = (batch_size - 1) / feature_dim
-    scale = depth_range**2
-    return {"beta": beta, "inv_weight": inv_weight * ratio / scale, "decor_lambda": decor_lambda * ratio**2 / scale}
-
-
 def reconstruction_loss(reconstruction: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
     """Mean squared error on depth scaled to [0, 1] (SAC+AE's RAE term)."""
     return F.mse_loss(reconstruction, target)
@@ -118,50 +101,30 @@ def latent_penalty(h: torch.Tensor) -> torch.Tensor:
     return 0.5 * h.pow(2).sum(dim=-1).mean()
 
 
-@dataclass(frozen=True)
-class LossForm:
-    """How the causal terms are computed and weighted, and in which units depth is reconstructed."""
-
-    name: str
-    pair_terms: Callable[[torch.Tensor, torch.Tensor, bool], tuple[torch.Tensor, torch.Tensor]]
-    """(raw features of view a, of view b, instance_norm) -> (L_inv, L_decor(a) + L_decor(b))."""
-    weights: dict[str, float]
-    """Its own beta, inv_weight and decor_lambda."""
-    depth_in_metres: bool = False
-    """Reconstruction MSE of depth in metres (the authors') rather than in [0, 1]."""
-    flown_view_only: bool = False
-    """Reconstruct (and penalise the latent of) the flown view only, as the authors' update_decoder does."""
+PAIR_TERMS: Registry[Callable[[torch.Tensor, torch.Tensor, bool], tuple[torch.Tensor, torch.Tensor]]] = Registry(
+    "loss form's pair terms")
+"""Per registered loss form (``crl.pretrain.loss_forms``): (raw features of view a, of view b, instance_norm)
+-> (L_inv, L_decor(a) + L_decor(b))."""
 
 
-LOSS_FORMS: Registry[LossForm] = Registry("loss form")
+def register_pair_terms(form: str, replace: bool = False):
+    def add(compute):
+        return PAIR_TERMS.register(form, compute, replace=replace)
+
+    return add
 
 
-def register_form(form: LossForm, replace: bool = False) -> LossForm:
-    return LOSS_FORMS.register(form.name, form, replace=replace)
-
-
+@register_pair_terms("normalised")
 def _normalised_pair(h_a: torch.Tensor, h_b: torch.Tensor, instance_norm: bool) -> tuple[torch.Tensor, torch.Tensor]:
     z_a, z_b = normalise_features(h_a, instance_norm), normalise_features(h_b, instance_norm)
     return invariance_loss(z_a, z_b), decorrelation_loss(z_a) + decorrelation_loss(z_b)
 
 
+@register_pair_terms("authors")
 def _authors_pair(h_a: torch.Tensor, h_b: torch.Tensor, instance_norm: bool) -> tuple[torch.Tensor, torch.Tensor]:
     if instance_norm:
         raise ValueError("the authors' form standardises over the batch; instance_norm is the normalised form's")
     return authors_cca_terms(h_a, h_b)
-
-
-AUTHORS_WEIGHTS = {"beta": 0.1, "inv_weight": 1.0, "decor_lambda": 1e-3}
-"""sac_ae_caps.py: ``contrastive_loss * 0.1``, ``lambda_param = 1e-3``; L_inv enters ccaloss unweighted."""
-register_form(LossForm("authors", _authors_pair, AUTHORS_WEIGHTS, depth_in_metres=True, flown_view_only=True))
-register_form(LossForm("normalised", _normalised_pair, normalised_weights_from_authors(**AUTHORS_WEIGHTS)))
-
-
-def resolve_loss(loss: LossConfig) -> LossConfig:
-    """``loss`` with its form's weights written in where it leaves them unset (what artifacts store)."""
-    form = LOSS_FORMS.get(loss.form)
-    return dataclasses.replace(loss, **{name: form.weights[name] if getattr(loss, name) is None else getattr(loss, name)
-                                        for name in form.weights})
 
 
 @dataclass(frozen=True)
@@ -187,7 +150,7 @@ def causal_terms(features: torch.Tensor, instance_norm: bool = False, form: str 
     pair (a, b), L_inv(a, b) and L_decor(a) + L_decor(b) are added (for V = 3 the authors'
     three ccalosses); with V = 1 only the decorrelation of the one view is defined.
     """
-    pair_terms = LOSS_FORMS.get(form).pair_terms
+    pair_terms = PAIR_TERMS.get(LOSS_FORMS.get(form).name)
     num_variants = features.shape[1]
     pairs = list(combinations(range(num_variants), 2))
     if not pairs:
