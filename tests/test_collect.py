@@ -143,12 +143,12 @@ def test_a_file_that_is_not_a_policy_is_refused_before_any_work(tmp_path):
     (["collect", "--policy", "elsewhere/policy.pt"], "neither scripted nor random"),
     (["data", "info", "{tmp}/missing"], "does not exist"),
     (["data", "check", "{tmp}/foreign.txt"], "neither a dataset folder nor an HDF5 file"),
-    (["data", "info", "{tmp}/future"], "schema version 2, newer than this crl reads"),
+    (["data", "info", "{tmp}/future"], "schema version 99, newer than this crl reads"),
 ])
 def test_bad_inputs_give_one_line_and_exit_2(arguments, message, tmp_path):
     (tmp_path / "foreign.txt").write_text("not a dataset")
     (tmp_path / "future").mkdir()
-    (tmp_path / "future/manifest.json").write_text(json.dumps({"format": "crl-paired-depth", "version": 2}))
+    (tmp_path / "future/manifest.json").write_text(json.dumps({"format": "crl-paired-depth", "version": 99}))
     arguments = [a.format(tmp=tmp_path) for a in arguments]
     if arguments[0] == "collect":
         arguments += ["--preset", "smoke", "--out", str(tmp_path / "out")]

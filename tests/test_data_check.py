@@ -78,7 +78,7 @@ def test_shard_with_another_schema_version_is_named(dataset):
     manifest = json.loads((dataset / "manifest.json").read_text())
     manifest["shards"][0].update(bytes=path.stat().st_size, sha256=sha256_of(path))
     (dataset / "manifest.json").write_text(json.dumps(manifest))
-    assert check(dataset).problems == ["shard-00000.h5 has schema version 7, the manifest says 1"]
+    assert check(dataset).problems == ["shard-00000.h5 has schema version 7, the manifest says 2"]
 
 
 def test_reordered_rows_and_broken_pairing_are_named(dataset):

@@ -7,12 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 import torch
 
 from crl.config import CollectConfig, SimConfig, to_dict
-from crl.data import PairedDepthDataset, check, pack, schema
+from crl.data import PairedDepthDataset, check, iterate_episodes, pack, schema
 from crl.data.manifest import new_manifest, save_manifest
 from crl.data.shard import ShardWriter, sha256_of, shard_name
 from crl.errors import UserError
@@ -22,6 +23,14 @@ LAYOUT = schema.Layout(VARIANTS, image_size=16, num_uavs=2, num_obstacles=1)
 # Steps flown per (episode, agent); shard 0 holds episodes 0-1, shard 1 episode 2.
 LENGTHS = {0: (6, 3), 1: (2, 5), 2: (1, 7)}
 SHARDS = ((0, 1), (2,))
+
+
+def synthetic_final(episode: int) -> dict:
+    """Each UAV's final observation: depth offset from the rows' range so a mix-up shows."""
+    rng = np.random.default_rng([episode, 9])
+    depth = rng.integers(30000, 40000, (2, len(VARIANTS), LAYOUT.image_size, LAYOUT.image_size)).astype(np.uint16)
+    return {"depth": depth, "d_min": schema.millimetres_to_metres(depth.reshape(2, len(VARIANTS), -1).min(axis=2)),
+            "pose": rng.normal(size=(2, 6)), "velocity": rng.normal(size=(2, 3)), "goal": rng.normal(size=(2, 3))}
 
 
 def synthetic_episode(episode: int, rng: np.random.Generator) -> tuple[dict, dict]:
@@ -46,29 +55,35 @@ def synthetic_episode(episode: int, rng: np.random.Generator) -> tuple[dict, dic
     return rows, entry
 
 
-@pytest.fixture(scope="module")
-def synthetic(tmp_path_factory):
-    """(folder, every episode's rows) of a hand-made dataset in two shards."""
-    folder = tmp_path_factory.mktemp("synthetic") / "paired"
+def write_synthetic(folder: Path, version: int = schema.FORMAT_VERSION) -> dict:
+    """A hand-made dataset in two shards at schema ``version``; returns every episode's rows."""
     config = to_dict(CollectConfig(sim=SimConfig(num_uavs=2, num_obstacles=1, image_size=16),
                                    variants=list(VARIANTS), episodes=3, episodes_per_shard=2))
     manifest = new_manifest(config, LAYOUT, {"base": 0, "rule": "synthetic", "episodes": []}, len(SHARDS))
+    manifest["version"] = version
     rng = np.random.default_rng(0)
     written = {}
     for index, episodes in enumerate(SHARDS):
         path = folder / "shards" / shard_name(index)
         attrs = {schema.ATTR_CONFIG: json.dumps(config), schema.ATTR_FINGERPRINT: manifest["fingerprint"],
                  schema.ATTR_FIRST_EPISODE: episodes[0]}
-        with ShardWriter(path, LAYOUT, "gzip", attrs) as writer:
+        with ShardWriter(path, LAYOUT, "gzip", attrs, version=version) as writer:
             for episode in episodes:
                 written[episode] = synthetic_episode(episode, rng)[0]
-                writer.append_episode(written[episode], synthetic_episode(episode, np.random.default_rng(episode))[1])
+                writer.append_episode(written[episode], synthetic_episode(episode, np.random.default_rng(episode))[1],
+                                      synthetic_final(episode) if schema.has_final(version) else None)
         manifest["shards"].append({"name": path.name, "first_episode": episodes[0], "episodes": len(episodes),
                                    "rows": writer.rows, "bytes": path.stat().st_size, "sha256": sha256_of(path)})
     manifest.update(rows=sum(s["rows"] for s in manifest["shards"]), complete=True)
     save_manifest(folder, manifest)
-    rows = {name: np.concatenate([written[e][name] for e in sorted(written)]) for name in written[0]}
-    return folder, rows
+    return {name: np.concatenate([written[e][name] for e in sorted(written)]) for name in written[0]}
+
+
+@pytest.fixture(scope="module")
+def synthetic(tmp_path_factory):
+    """(folder, every episode's rows) of a hand-made current-version dataset in two shards."""
+    folder = tmp_path_factory.mktemp("synthetic") / "paired"
+    return folder, write_synthetic(folder)
 
 
 def test_synthetic_dataset_passes_check(synthetic):
@@ -173,7 +188,7 @@ def test_plain_h5py_reads_a_paired_stack_without_crl(synthetic):
 
 def test_docs_describe_every_stored_array():
     text = (Path(__file__).parents[1] / "docs" / "dataset.md").read_text()
-    for field in schema.ROW_FIELDS + schema.EPISODE_FIELDS:
+    for field in schema.ROW_FIELDS + schema.EPISODE_FIELDS + schema.FINAL_FIELDS:
         assert f"| `{field.name}` | {field.dtype.str.lstrip('|<>') if field.dtype == schema.TEXT else field.dtype} |" in text
 
 
@@ -182,5 +197,58 @@ def test_a_failed_write_leaves_no_shard_behind(tmp_path):
     with pytest.raises(ValueError, match="shape"):
         with ShardWriter(path, LAYOUT, "lzf", {}) as writer:
             rows, entry = synthetic_episode(0, np.random.default_rng(0))
-            writer.append_episode({**rows, "pose": rows["pose"][:, :3]}, entry)
+            writer.append_episode({**rows, "pose": rows["pose"][:, :3]}, entry, synthetic_final(0))
     assert list(path.parent.iterdir()) == []
+
+
+def test_every_array_carries_its_unit(synthetic):
+    folder, _ = synthetic
+    with h5py.File(folder / "shards" / shard_name(0), "r") as handle:
+        for group, fields in schema.groups(schema.FORMAT_VERSION):
+            for field in fields:
+                attrs = handle[schema.label(group, field.name)].attrs
+                assert attrs["unit"] == field.unit and attrs["description"] == field.description
+
+
+def test_episodes_give_each_uav_its_rows_then_its_final_observation(synthetic):
+    folder, rows = synthetic
+    episodes = list(iterate_episodes(folder))
+    assert [(e.episode, e.agent, len(e)) for e in episodes] == [
+        (episode, agent, n) for episode, lengths in LENGTHS.items() for agent, n in enumerate(lengths)]
+    start = 0
+    for uav in episodes:
+        final = synthetic_final(uav.episode)
+        span = slice(start, start + len(uav))
+        np.testing.assert_array_equal(uav.depth[:-1], rows["depth"][span])
+        np.testing.assert_array_equal(uav.depth[-1], final["depth"][uav.agent])
+        np.testing.assert_array_equal(uav.goal[-1], final["goal"][uav.agent].astype(np.float32))
+        np.testing.assert_array_equal(uav.actions, rows["action"][span].astype(np.float32))
+        assert uav.terminations[-1] or uav.truncations[-1]
+        observations = uav.observations(stack=4, variant="sphere")
+        assert observations["depth"].shape == (len(uav) + 1, 4, 16, 16)
+        np.testing.assert_array_equal(observations["depth"][-1, -1], final["depth"][uav.agent, 1] / np.float32(1000))
+        np.testing.assert_array_equal(observations["depth"][0], np.repeat(observations["depth"][0, :1], 4, axis=0))
+        start += len(uav)
+
+
+def test_version_1_datasets_still_read_check_and_pack(tmp_path):
+    folder = tmp_path / "v1"
+    rows = write_synthetic(folder, version=1)
+    assert check(folder).ok, check(folder).problems
+    dataset = PairedDepthDataset(folder, stack=2, split="all")
+    np.testing.assert_array_equal(dataset[3]["depth"][:, -1].numpy(), rows["depth"][3] / np.float32(1000))
+    episodes = list(iterate_episodes(folder))
+    assert not episodes[0].has_final and len(episodes[0].depth) == len(episodes[0])
+    packed = pack(folder, tmp_path / "v1.h5")
+    assert check(packed).ok and h5py.File(packed, "r").attrs["version"] == 1
+
+
+def test_a_missing_final_observation_is_reported(synthetic, tmp_path):
+    import shutil
+
+    folder = tmp_path / "damaged"
+    shutil.copytree(synthetic[0], folder)
+    packed = pack(folder, tmp_path / "p.h5")
+    with h5py.File(packed, "r+") as handle:
+        handle["final/row"][0] += 1
+    assert any("final observations do not match" in p for p in check(packed).problems)

@@ -13,7 +13,7 @@ from typing import Optional
 import typer
 
 import crl
-from crl.errors import UserError
+from crl.errors import UserError, check_choice
 
 app = typer.Typer(
     name="crl",
@@ -162,6 +162,26 @@ def data_pack(
     from crl.data import pack
 
     typer.echo(f"wrote {pack(path, out)}")
+
+
+EXPORT_FORMATS = ("minari",)
+
+
+@data_app.command("export")
+def data_export(
+    path: Path = DatasetArgument,
+    format: str = typer.Option("minari", "--format", help="Export format: minari."),
+    variant: Optional[str] = typer.Option(None, "--variant", help="Obstacle variant to export (default: the flown one)."),
+    dataset_id: Optional[str] = typer.Option(
+        None, "--dataset-id", help="Minari dataset id (default crl/NAME-VARIANT-v0); written under MINARI_DATASETS_PATH."),
+) -> None:
+    """Export one variant for other offline-RL tools: a Minari dataset, one episode per UAV flight."""
+    check_choice("export format", format, EXPORT_FORMATS)
+    from crl.integrations.minari import export_minari
+
+    exported = export_minari(path, variant=variant, dataset_id=dataset_id)
+    typer.echo(f"wrote Minari dataset {exported.spec.dataset_id} ({exported.total_episodes} episodes, "
+               f"{exported.total_steps} steps) to {exported.spec.data_path}")
 
 
 # ---------------------------------------------------------------- pretrain (owner: pretrain)

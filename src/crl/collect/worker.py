@@ -92,28 +92,30 @@ def collect_shard(task: ShardTask, on_episode: Callable[[int], None] | None = No
              schema.ATTR_FIRST_EPISODE: task.first_episode}
     with MultiUAVEnv(config.sim) as env, ShardWriter(task.path, layout_for(config), config.compression, attrs) as writer:
         for episode in range(task.first_episode, task.first_episode + task.episodes):
-            rows, entry = rollout_episode(env, policy_for, config.variants, episode, config.seed)
-            writer.append_episode(rows, entry)
+            rows, entry, final = rollout_episode(env, policy_for, config.variants, episode, config.seed)
+            writer.append_episode(rows, entry, final)
             if on_episode is not None:
                 on_episode(len(rows["episode"]))
     return ShardInfo(task.path.name, task.first_episode, task.episodes, writer.rows,
                      task.path.stat().st_size, sha256_of(task.path))
 
 
-def rollout_episode(env, policy_for, variants: list[str], episode: int, seed: int) -> tuple[dict, dict]:
-    """Fly one episode; rows ordered by (agent, step) and the episode's table entry.
+def rollout_episode(env, policy_for, variants: list[str], episode: int, seed: int) -> tuple[dict, dict, dict]:
+    """Fly one episode; rows ordered by (agent, step), the episode's table entry and each UAV's
+    final observation (agent order).
 
     A row is one UAV at one instant while it is in the episode: what it saw (every variant),
     where it was, what it did and what followed. Its last row is the step it arrived, crashed
-    or ran out of time on.
+    or ran out of time on; what it saw after that step is its final observation.
     """
     reset_seed, policy_seed = episode_seeds(seed, episode)
     obs = env.reset(seed=reset_seed)
     policy = policy_for(policy_seed)
     steps: list[dict[str, np.ndarray]] = []
+    finals: dict[int, dict[str, np.ndarray]] = {}
+    frames = env.render_variants(variants)  # [V, N, H, W] of this instant
     while env.active.any():
         flying = env.active.copy()
-        frames = env.render_variants(variants)  # [V, N, H, W]
         pose = env.pose()
         actions = np.asarray(policy.act(obs), dtype=np.float32)
         next_obs, reward, terminated, truncated, info = env.step(actions)
@@ -121,11 +123,18 @@ def rollout_episode(env, policy_for, variants: list[str], episode: int, seed: in
         depth = schema.depth_to_millimetres(frames[:, agents].transpose(1, 0, 2, 3))
         steps.append({
             "agent": agents, "step": np.full(len(agents), env.step_count - 1),
-            "depth": depth, "d_min": schema.millimetres_to_metres(depth.reshape(*depth.shape[:2], -1).min(axis=2)),
+            "depth": depth, "d_min": frame_minimum(depth),
             "pose": pose[agents], "velocity": obs["velocity"][agents], "goal": obs["goal"][agents],
             "action": actions[agents], "reward": reward[agents],
             "terminal": terminated[agents], "truncated": truncated[agents],
         })
+        # The instant after the step: the next rows' frames, and the final ones of UAVs that just left.
+        frames = env.render_variants(variants)
+        after_pose = env.pose()
+        for i in np.flatnonzero(flying & ~env.active):
+            final_depth = schema.depth_to_millimetres(frames[:, i])
+            finals[int(i)] = {"depth": final_depth, "d_min": frame_minimum(final_depth[None])[0],
+                              "pose": after_pose[i], "velocity": next_obs["velocity"][i], "goal": next_obs["goal"][i]}
         obs = next_obs
         raise_if_interrupted()
         if truncated.any():
@@ -134,7 +143,13 @@ def rollout_episode(env, policy_for, variants: list[str], episode: int, seed: in
     order = np.lexsort((rows["step"], rows["agent"]))  # (agent, step): each UAV's frames contiguous
     rows = {name: values[order] for name, values in rows.items()}
     rows["episode"] = np.full(len(order), episode, dtype=np.int64)
-    return rows, episode_entry(env, variants, episode, reset_seed, policy_seed)
+    final = {name: np.stack([finals[i][name] for i in sorted(finals)]) for name in schema.FINAL_OBSERVATION}
+    return rows, episode_entry(env, variants, episode, reset_seed, policy_seed), final
+
+
+def frame_minimum(depth_mm: np.ndarray) -> np.ndarray:
+    """``d_min`` [rows, V] in metres of stored frames [rows, V, H, W]."""
+    return schema.millimetres_to_metres(depth_mm.reshape(*depth_mm.shape[:2], -1).min(axis=2))
 
 
 def episode_entry(env, variants: list[str], episode: int, reset_seed: int, policy_seed: int) -> dict:

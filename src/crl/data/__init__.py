@@ -5,14 +5,15 @@ shards, do not pay for importing torch.
 """
 
 from crl.data.check import CheckReport, check
+from crl.data.episodes import UAVEpisode, iterate_episodes
 from crl.data.info import DatasetInfo, info
 from crl.data.manifest import open_dataset
 from crl.data.pack import pack
 from crl.data.schema import FORMAT_NAME, FORMAT_VERSION
 from crl.data.view import view
 
-__all__ = ["CheckReport", "DatasetInfo", "FORMAT_NAME", "FORMAT_VERSION", "PairedDepthDataset",
-           "check", "info", "open_dataset", "pack", "view"]
+__all__ = ["FORMAT_NAME", "FORMAT_VERSION", "CheckReport", "DatasetInfo", "PairedDepthDataset", "UAVEpisode",
+           "check", "info", "iterate_episodes", "open_dataset", "pack", "view"]
 
 
 def __getattr__(name: str):

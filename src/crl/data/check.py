@@ -130,26 +130,51 @@ def _check_open_file(handle, name: str, manifest: dict, first_episode: int, epis
     if attrs.get(schema.ATTR_FINGERPRINT) != manifest["fingerprint"]:
         problems.append(f"{name} was made with other settings than the manifest's (fingerprint differs)")
     layout = layout_of(manifest)
-    problems += _check_shapes(handle, name, layout, rows, episodes)
+    problems += _check_shapes(handle, name, layout, rows, episodes, version)
     if problems:
         return problems
     problems += _check_order(handle, name, first_episode, episodes)
     problems += _check_pairing(handle, name, rows)
+    if schema.has_final(version):
+        problems += _check_final(handle, name)
     return problems
 
 
-def _check_shapes(handle, name: str, layout: schema.Layout, rows: int, episodes: int) -> list[str]:
-    expected = [(f.name, f.dtype, (rows, *f.shape(layout))) for f in schema.ROW_FIELDS]
-    expected += [(f"{schema.EPISODES_GROUP}/{f.name}", f.dtype, (episodes, *f.shape(layout)))
-                 for f in schema.EPISODE_FIELDS]
+def _check_shapes(handle, name: str, layout: schema.Layout, rows: int, episodes: int, version: int) -> list[str]:
+    final_path = schema.label(schema.FINAL_GROUP, "episode")
+    finals = handle[final_path].shape[0] if final_path in handle else 0  # checked against the rows later
+    count = {"": rows, schema.EPISODES_GROUP: episodes, schema.FINAL_GROUP: finals}
     problems = []
-    for label, dtype, shape in expected:
-        if label not in handle:
-            problems.append(f"{name} lacks {label}")
-        elif handle[label].dtype != dtype or handle[label].shape != shape:
+    for group, fields in schema.groups(version):
+        for field in fields:
+            label, shape = schema.label(group, field.name), (count[group], *field.shape(layout))
+            if label not in handle:
+                problems.append(f"{name} lacks {label}")
+                continue
             found = handle[label]
-            problems.append(f"{name} {label} is {found.dtype} {found.shape}, expected {dtype} {shape}")
+            if found.dtype != field.dtype or found.shape != shape:
+                problems.append(f"{name} {label} is {found.dtype} {found.shape}, expected {field.dtype} {shape}")
+            unit = found.attrs.get(schema.ATTR_UNIT)
+            if schema.has_final(version) and unit != field.unit:  # version 1 had no units attributes
+                problems.append(f"{name} {label} has unit {unit!r}, expected {field.unit!r}")
     return problems
+
+
+def _check_final(handle, name: str) -> list[str]:
+    """One final observation per UAV per episode, each naming that UAV's last row; d_min matches its frames."""
+    episode, agent = handle["episode"][:], handle["agent"][:]
+    last = np.flatnonzero(np.r_[(episode[1:] != episode[:-1]) | (agent[1:] != agent[:-1]), True])
+    final = handle[schema.FINAL_GROUP]
+    entries = {key: final[key][:] for key in ("episode", "agent", "row")}
+    if not (np.array_equal(entries["row"], last) and np.array_equal(entries["episode"], episode[last])
+            and np.array_equal(entries["agent"], agent[last])):
+        return [f"{name} final observations do not match each UAV's last row ({len(entries['row'])} entries, "
+                f"{len(last)} UAV episodes)"]
+    depth = final["depth"][:]
+    if not np.allclose(final["d_min"][:], schema.millimetres_to_metres(depth.reshape(*depth.shape[:2], -1).min(axis=2)),
+                       atol=1e-4):
+        return [f"{name} final d_min does not match its depth frames"]
+    return []
 
 
 def _check_order(handle, name: str, first_episode: int, episodes: int) -> list[str]:

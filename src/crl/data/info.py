@@ -64,7 +64,8 @@ def info(path: str | Path) -> DatasetInfo:
             continue
         disk += file.stat().st_size
         with open_h5(file) as handle:
-            names = list(schema.ROW_FIELD_NAMES) + [f"{schema.EPISODES_GROUP}/{n}" for n in schema.EPISODE_FIELD_NAMES]
+            version = int(handle.attrs.get(schema.ATTR_VERSION, 1))
+            names = [schema.label(group, f.name) for group, fields in schema.groups(version) for f in fields]
             raw += sum(handle[name].nbytes for name in names if name in handle)
             depth_raw += handle["depth"].nbytes
             depth_disk += handle["depth"].id.get_storage_size()

@@ -34,8 +34,9 @@ def pack(folder: str | Path, out: str | Path) -> Path:
         schema.ATTR_FIRST_EPISODE: 0,
         schema.ATTR_MANIFEST: json.dumps(manifest),
     }
-    with ShardWriter(out, layout_of(manifest), manifest["compression"], attrs) as writer:
+    # An older dataset packs in its own version: the packed file holds exactly what the shards hold.
+    with ShardWriter(out, layout_of(manifest), manifest["compression"], attrs, version=manifest["version"]) as writer:
         for path in dataset.files:
-            for rows, episode in iter_episodes(path):
-                writer.append_episode(rows, episode)
+            for rows, episode, final in iter_episodes(path):
+                writer.append_episode(rows, episode, final)
     return out

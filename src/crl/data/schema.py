@@ -8,13 +8,17 @@ the same fields for people.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
 FORMAT_NAME = "crl-paired-depth"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""Version 2 added the ``final`` group (what each UAV saw after its last step, so every row has its
+next observation) and a ``unit`` attribute on every array. Readers still take version 1."""
+FIRST_VERSION_WITH_FINAL = 2
 DEPTH_SCALE = 1000.0
 """Stored depth units per metre: uint16 millimetres cover 0..65.535 m."""
 
@@ -88,6 +92,37 @@ EPISODE_FIELDS = (
 )
 EPISODE_FIELD_NAMES = tuple(f.name for f in EPISODE_FIELDS)
 EPISODES_GROUP = "episodes"
+
+FINAL_OBSERVATION = ("depth", "d_min", "pose", "velocity", "goal")
+"""What the collector hands the writer per UAV; the writer adds episode, agent and row."""
+_ROW_FIELD = {f.name: f for f in ROW_FIELDS}
+FINAL_FIELDS = (
+    _ROW_FIELD["episode"], _ROW_FIELD["agent"],
+    Field("row", I64, "-", "the UAV's last row in this file (its terminal or truncated row)"),
+) + tuple(dataclasses.replace(_ROW_FIELD[name], description=f"after the UAV's last action: {_ROW_FIELD[name].description}")
+          for name in FINAL_OBSERVATION)
+FINAL_FIELD_NAMES = tuple(f.name for f in FINAL_FIELDS)
+FINAL_GROUP = "final"
+"""One entry per UAV per episode, ordered like the rows by (episode, agent): the observation that
+followed the UAV's last row. Every other row's next observation is the row after it."""
+
+ATTR_UNIT = "unit"
+"""Every array's unit (``-`` for counts, flags and names); ``description`` says what it holds."""
+ATTR_DESCRIPTION = "description"
+
+
+def has_final(version: int) -> bool:
+    return version >= FIRST_VERSION_WITH_FINAL
+
+
+def groups(version: int) -> tuple[tuple[str, tuple[Field, ...]], ...]:
+    """(group path, fields) of a file of ``version``; the row fields live at the file's root."""
+    layout = (("", ROW_FIELDS), (EPISODES_GROUP, EPISODE_FIELDS))
+    return layout + (((FINAL_GROUP, FINAL_FIELDS),) if has_final(version) else ())
+
+
+def label(group: str, name: str) -> str:
+    return f"{group}/{name}" if group else name
 
 # File attributes every shard and packed file carries.
 ATTR_FORMAT = "format"

@@ -27,9 +27,13 @@ CHUNK_CACHE_BYTES = 4 * 1024 * 1024
 class ShardWriter:
     """Append whole episodes (rows + one episode-table entry each), then ``close()`` to publish."""
 
-    def __init__(self, path: str | Path, layout: schema.Layout, compression: str, attrs: dict):
+    def __init__(self, path: str | Path, layout: schema.Layout, compression: str, attrs: dict,
+                 version: int = schema.FORMAT_VERSION):
+        """``version`` below the current one only to repack an older dataset in its own layout."""
         self.path = Path(path)
         self.layout = layout
+        self.version = version
+        self._final_rows = 0
         # A unique temporary name: two attempts at the same shard (Ray retries) never share a file.
         self.temp_path = self.path.with_name(f"{self.path.name}{TEMP_MARK}{uuid.uuid4().hex[:12]}")
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -41,7 +45,7 @@ class ShardWriter:
             self._file = h5py.File(self.temp_path, "w")
             self._create_row_datasets(compression)
             for key, value in {**attrs, schema.ATTR_FORMAT: schema.FORMAT_NAME,
-                               schema.ATTR_VERSION: schema.FORMAT_VERSION,
+                               schema.ATTR_VERSION: version,
                                schema.ATTR_VARIANTS: list(layout.variants),
                                schema.ATTR_COMPRESSION: compression,
                                schema.ATTR_CRL_VERSION: crl.__version__}.items():
@@ -53,26 +57,34 @@ class ShardWriter:
     def _create_row_datasets(self, compression: str) -> None:
         options = schema.dataset_options(compression)
         depth_chunk = schema.rows_per_chunk(self.layout)
-        for field in schema.ROW_FIELDS:
-            row_shape = field.shape(self.layout)
-            # Small per-row fields are cheap; chunk them in long runs so they read in one go.
-            chunk_rows = depth_chunk if field.name == "depth" else 4096
-            self._file.create_dataset(
-                field.name, shape=(0, *row_shape), maxshape=(None, *row_shape), dtype=field.dtype,
-                chunks=(chunk_rows, *row_shape), **options,
-            )
+        for group, fields in schema.groups(self.version):
+            if group == schema.EPISODES_GROUP:  # written whole on close
+                continue
+            parent = self._file.require_group(group) if group else self._file
+            for field in fields:
+                row_shape = field.shape(self.layout)
+                # Small per-row fields are cheap; chunk them in long runs so they read in one go.
+                chunk_rows = depth_chunk if field.name == "depth" else 4096
+                dataset = parent.create_dataset(
+                    field.name, shape=(0, *row_shape), maxshape=(None, *row_shape), dtype=field.dtype,
+                    chunks=(chunk_rows, *row_shape), **options,
+                )
+                describe(dataset, field)
 
-    def append_episode(self, rows: dict[str, np.ndarray], episode: dict) -> None:
-        """``rows``: every row field, already ordered by (agent, step); ``episode``: its table entry."""
+    def append_episode(self, rows: dict[str, np.ndarray], episode: dict, final: dict | None = None) -> None:
+        """``rows``: every row field, already ordered by (agent, step); ``episode``: its table entry;
+        ``final``: per UAV in agent order, ``schema.FINAL_OBSERVATION`` after its last row (version 2)."""
         count = len(rows["episode"])
-        for field in schema.ROW_FIELDS:
-            values = np.asarray(rows[field.name], dtype=field.dtype)
-            expected = (count, *field.shape(self.layout))
-            if values.shape != expected:
-                raise ValueError(f"row field {field.name}: shape {values.shape}, expected {expected}")
-            dataset = self._file[field.name]
-            dataset.resize(self._rows + count, axis=0)
-            dataset[self._rows:] = values
+        _append(self._file, schema.ROW_FIELDS, rows, self._rows, self.layout)
+        if schema.has_final(self.version):
+            if final is None:
+                raise ValueError(f"a version {self.version} shard needs every UAV's final observation")
+            agent = np.asarray(rows["agent"])
+            last = np.flatnonzero(np.r_[agent[1:] != agent[:-1], True])  # each UAV's last row
+            entries = {**final, "episode": np.asarray(rows["episode"])[last], "agent": agent[last],
+                       "row": self._rows + last}
+            _append(self._file[schema.FINAL_GROUP], schema.FINAL_FIELDS, entries, self._final_rows, self.layout)
+            self._final_rows += len(last)
         self._episodes.append({**episode, "row_start": self._rows, "row_count": count})
         self._rows += count
 
@@ -87,7 +99,7 @@ class ShardWriter:
             for field in schema.EPISODE_FIELDS:
                 shape = (len(self._episodes), *field.shape(self.layout))
                 values = np.array([e[field.name] for e in self._episodes], dtype=field.dtype).reshape(shape)
-                group.create_dataset(field.name, data=values)
+                describe(group.create_dataset(field.name, data=values), field)
             self._file.attrs[schema.ATTR_ROWS] = self._rows
             self._file.attrs[schema.ATTR_EPISODE_COUNT] = len(self._episodes)
             self._file.close()
@@ -115,6 +127,24 @@ class ShardWriter:
             self.close()
         else:
             self.abort()
+
+
+def _append(parent, fields, values_by_name: dict, start: int, layout: schema.Layout) -> None:
+    count = len(values_by_name[fields[0].name])
+    for field in fields:
+        values = np.asarray(values_by_name[field.name], dtype=field.dtype)
+        expected = (count, *field.shape(layout))
+        if values.shape != expected:
+            raise ValueError(f"field {field.name}: shape {values.shape}, expected {expected}")
+        dataset = parent[field.name]
+        dataset.resize(start + count, axis=0)
+        dataset[start:] = values
+
+
+def describe(dataset, field: schema.Field) -> None:
+    """The field's unit and meaning on the array itself, for readers without crl."""
+    dataset.attrs[schema.ATTR_UNIT] = field.unit
+    dataset.attrs[schema.ATTR_DESCRIPTION] = field.description
 
 
 def open_h5(path: str | Path) -> h5py.File:
@@ -159,10 +189,18 @@ def _plain(value):
 
 
 def iter_episodes(path: str | Path):
-    """Yield ``(rows, episode)`` per episode of a shard or packed file, in the form ``append_episode`` takes."""
+    """Yield ``(rows, episode, final)`` per episode of a shard or packed file, as ``append_episode``
+    takes them (``final`` is None in a version 1 file)."""
     with open_h5(path) as handle:
         table = {name: handle[schema.EPISODES_GROUP][name][:] for name in schema.EPISODE_FIELD_NAMES}
+        final_group = handle.get(schema.FINAL_GROUP)
+        final_episode = final_group["episode"][:] if final_group is not None else None
         for index in range(len(table["episode"])):
             start, count = int(table["row_start"][index]), int(table["row_count"][index])
             rows = {name: handle[name][start:start + count] for name in schema.ROW_FIELD_NAMES}
-            yield rows, {name: values[index] for name, values in table.items()}
+            final = None
+            if final_group is not None:
+                entries = np.flatnonzero(final_episode == table["episode"][index])
+                span = slice(int(entries[0]), int(entries[-1]) + 1) if len(entries) else slice(0, 0)
+                final = {name: final_group[name][span] for name in schema.FINAL_OBSERVATION}
+            yield rows, {name: values[index] for name, values in table.items()}, final

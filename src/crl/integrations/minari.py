@@ -1,0 +1,89 @@
+"""``crl data export --format minari``: a paired dataset as a Minari dataset of one variant.
+
+Each Minari episode is one UAV's flight (``crl.data.iterate_episodes``): ``T + 1`` Dict
+observations exactly as ``crl/SingleUAV-v0`` gives them (``depth`` float32 metres, stacked as
+the simulator stacks, ``velocity``, ``goal``), ``T`` actions, rewards, terminations and
+truncations; the episode's ``seed`` is its ``env.reset`` seed. ``recover_environment()`` makes
+``crl/SingleUAV-v0`` with the dataset's sim settings (obstacles of the exported variant), the
+Gymnasium env with the same spaces; there the other UAVs fly the scripted policy.
+
+Minari writes under ``MINARI_DATASETS_PATH`` (default ``~/.minari/datasets``). Stacks are stored
+whole and as float32 (Minari has no frame stacking), so the export is much larger than crl's
+uint16 single frames; the paired variants, the integrity checks and the mm depth stay crl's own.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import re
+from pathlib import Path
+
+import gymnasium
+
+from crl.config import SCENE_SHAPES, SimConfig, from_dict, to_dict
+from crl.data import schema
+from crl.data.episodes import iterate_episodes
+from crl.data.manifest import open_dataset
+from crl.errors import UserError, check_choice
+from crl.sim import SINGLE_UAV_ID
+
+try:
+    import minari
+    from minari.data_collector import EpisodeBuffer
+except ImportError:  # pragma: no cover - the message names the extra
+    raise UserError("the Minari export needs minari: pip install 'crl[rl]'") from None
+
+EPISODES_PER_WRITE = 8
+"""UAV episodes held in memory between writes (stacked float32 depth is large)."""
+
+
+def default_dataset_id(path: Path, variant: str) -> str:
+    name = re.sub(r"[^a-z0-9]+", "-", path.stem.lower()).strip("-") or "paired"
+    return f"crl/{name}-{variant}-v0"
+
+
+def env_spec(sim: SimConfig, variant: str) -> gymnasium.envs.registration.EnvSpec:
+    """``crl/SingleUAV-v0`` with the dataset's sim settings; a scene shape variant becomes the flown shape."""
+    kwargs = to_dict(dataclasses.replace(sim, shape=variant if variant in SCENE_SHAPES else sim.shape))
+    return dataclasses.replace(gymnasium.spec(SINGLE_UAV_ID), kwargs=kwargs, max_episode_steps=sim.max_steps)
+
+
+def export_minari(path: str | Path, variant: str | None = None, dataset_id: str | None = None):
+    """Write the Minari dataset; returns the ``minari.MinariDataset``."""
+    path = Path(path)
+    manifest = open_dataset(path).manifest
+    if not schema.has_final(manifest["version"]):
+        raise UserError(f"dataset {str(path)!r} is version {manifest['version']}, which stores no final observations; "
+                        f"recollect it with this crl (version {schema.FORMAT_VERSION}) to export it")
+    variants = list(manifest["variants"])
+    variant = variant or variants[0]
+    check_choice("variant of this dataset", variant, variants)
+    sim = from_dict(SimConfig, manifest["config"]["sim"])
+    dataset_id = dataset_id or default_dataset_id(path, variant)
+    spec = env_spec(sim, variant)
+    description = (f"crl paired depth dataset {path.name}, variant {variant}: one episode per UAV flight, "
+                   f"{manifest['config']['policy']} behaviour policy, {sim.num_uavs} UAVs per world.")
+    exported, pending = None, []
+    for index, uav_episode in enumerate(iterate_episodes(path)):
+        pending.append(EpisodeBuffer(
+            id=index, seed=uav_episode.reset_seed, observations=uav_episode.observations(sim.stack, variant),
+            actions=uav_episode.actions, rewards=uav_episode.rewards,
+            terminations=uav_episode.terminations, truncations=uav_episode.truncations))
+        if len(pending) == EPISODES_PER_WRITE:
+            exported = _write(exported, pending, dataset_id, spec, description, manifest)
+            pending = []
+    if pending or exported is None:
+        exported = _write(exported, pending, dataset_id, spec, description, manifest)
+    return exported
+
+
+def _write(exported, buffers: list, dataset_id: str, spec, description: str, manifest: dict):
+    if exported is not None:
+        exported.update_dataset_from_buffer(buffers)
+        return exported
+    try:
+        return minari.create_dataset_from_buffers(
+            dataset_id, buffers, env=spec, eval_env=spec, algorithm_name=f"crl collect --policy {manifest['config']['policy']}",
+            description=description, requirements=["crl"])
+    except ValueError as error:  # an existing id, or one Minari can't parse
+        raise UserError(f"can't create Minari dataset {dataset_id!r}: {error}") from None
