@@ -1,7 +1,8 @@
 """``--backend ray`` runs the same shard tasks; the files equal the process backend's.
 
 Ray 2.x no longer has a local mode (``ray.init(local_mode=True)`` raises), so this starts a
-small local Ray instance instead; it is skipped when ray is not installed.
+small local Ray instance instead. Ray is in the dev install, so CI runs it (skipped only where
+ray is not installed).
 """
 
 import json
@@ -18,6 +19,7 @@ def shard_digests(folder):
     return [(s["name"], s["sha256"]) for s in json.loads((folder / "manifest.json").read_text())["shards"]]
 
 
+@pytest.mark.slow  # Ray's start-up is most of it
 def test_ray_backend_writes_the_same_shards_as_processes(tmp_path):
     on_ray = collect(build(CollectConfig, "smoke", out=str(tmp_path / "ray"), episodes=3, workers=2, backend="ray"),
                      show_progress=False)
@@ -25,4 +27,6 @@ def test_ray_backend_writes_the_same_shards_as_processes(tmp_path):
                            show_progress=False)
     assert on_ray.rows == on_processes.rows > 0
     assert shard_digests(tmp_path / "ray") == shard_digests(tmp_path / "process")
+    for name, _ in shard_digests(tmp_path / "ray"):
+        assert (tmp_path / "ray/shards" / name).read_bytes() == (tmp_path / "process/shards" / name).read_bytes()
     assert not ray.is_initialized(), "a Ray instance collect started is shut down again"

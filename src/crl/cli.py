@@ -209,6 +209,8 @@ class _CommandOrDataGroup(TyperGroup):
         return super().parse_args(ctx, args)
 
 
+WandbOption = typer.Option(None, "--wandb-project", help="Also log to this W&B project (pip install 'crl[wandb]').")
+
 pretrain_app = typer.Typer(
     cls=_CommandOrDataGroup, invoke_without_command=True,
     help="Train the CRL encoder (or an ablation) on a paired dataset; probe an encoder.",
@@ -245,6 +247,7 @@ def pretrain_command(
     strategy: Optional[str] = typer.Option(None, "--strategy", help="auto, ddp, ... (Lightning's)."),
     precision: Optional[str] = typer.Option(None, "--precision", help="32-true, 16-mixed, bf16-mixed, ..."),
     resume: Optional[str] = typer.Option(None, "--resume", help="A .ckpt to continue, or 'last' for --out's."),
+    wandb_project: Optional[str] = WandbOption,
     preset: str = PresetOption,
     config: Optional[Path] = ConfigOption,
 ) -> None:
@@ -262,9 +265,11 @@ def pretrain_command(
         feature_dim=feature_dim, rec_weight=rec_weight, latent_weight=latent_weight, beta=beta,
         inv_weight=inv_weight, decor_lambda=decor_lambda, decoder_weight_decay=decoder_weight_decay,
         instance_norm=instance_norm, num_workers=num_workers, accelerator=accelerator, devices=devices,
-        num_nodes=num_nodes, strategy=strategy, precision=precision, resume=resume,
+        num_nodes=num_nodes, strategy=strategy, precision=precision, resume=resume, wandb_project=wandb_project,
     )
     result = pretrain(cfg)
+    if not result.is_global_zero:  # the other processes of a multi-process run wrote nothing
+        return
     typer.echo(f"wrote {result.encoder_path} (step {result.global_step})")
     if result.probe is not None:
         typer.echo(f"probes: {result.probe.summary()}")

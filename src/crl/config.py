@@ -213,6 +213,9 @@ class PretrainConfig:
     precision: str = "32-true"
     resume: str | None = None
     """A Lightning ``.ckpt`` to continue, or ``last`` for ``out``'s newest."""
+    wandb_project: str | None = None
+    """Also log to this Weights & Biases project (extra ``crl[wandb]``; ``WANDB_MODE=offline`` works
+    without an account). None: off."""
     seed: int = 0
 
     OBJECTIVES: ClassVar[tuple[str, ...]] = ("crl", "rae", "inv", "decor")
@@ -314,6 +317,9 @@ class FinetuneConfig:
     networks alternate, and extra threads on a busy 2-core machine made an encoder pass ~10x slower."""
     resume: bool = False
     """Continue the run in ``out`` from its last checkpoint."""
+    wandb_project: str | None = None
+    """Also log to this Weights & Biases project (extra ``crl[wandb]``; ``WANDB_MODE=offline`` works
+    without an account). None: off."""
     seed: int = 0
 
     def validate(self) -> None:

@@ -1,7 +1,8 @@
 """``pretrain(cfg)``: train the encoder with Lightning, export ``encoder.pt``, probe it.
 
 The run folder holds ``config.yaml``, ``checkpoints/`` (``last.ckpt`` and the newest epoch's),
-``logs/version_N/metrics.csv`` and ``tensorboard/version_N/`` (one version per launch), the
+``logs/version_N/metrics.csv`` and ``tensorboard/version_N/`` (one version per launch; its hparams
+tab holds the settings and the final probe metrics), ``wandb/`` with ``wandb_project`` set, the
 exported ``encoder.pt`` and the probes (``probe.json`` and PNGs) on the validation split.
 """
 
@@ -34,6 +35,8 @@ class PretrainResult:
     resumed_from: str | None
     metrics: dict[str, float]
     probe: ProbeResult | None
+    is_global_zero: bool = True
+    """False in the other processes of a multi-process run, which write nothing."""
 
 
 def resolve_resume(resume: str | None, out: Path) -> str | None:
@@ -82,6 +85,10 @@ def _check_variants(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
 def pretrain(cfg: PretrainConfig) -> PretrainResult:
     out = Path(cfg.out)
     open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported
+    if cfg.wandb_project:
+        from crl.integrations.wandb import require_wandb
+
+        require_wandb()  # a missing extra fails here too
     import lightning.pytorch as pl
     import torch
     from lightning.fabric.utilities.exceptions import MisconfigurationException
@@ -116,6 +123,12 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
         save_last=True,
     )
     steps_per_epoch = len(data.train_set) // cfg.batch_size
+    # No placeholder hp_metric: the hparams tab gets the final probe metrics (log_run_summary).
+    loggers = [CSVLogger(out, name="logs"), TensorBoardLogger(out, name="tensorboard", default_hp_metric=False)]
+    if cfg.wandb_project:
+        from crl.integrations.wandb import lightning_logger
+
+        loggers.append(lightning_logger(cfg.wandb_project, out, to_dict(cfg)))
     try:
         trainer = pl.Trainer(
             default_root_dir=out,
@@ -123,7 +136,7 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
             strategy=cfg.strategy, precision=cfg.precision,
             max_epochs=cfg.max_epochs if cfg.max_epochs > 0 else None, max_steps=cfg.max_steps,
             # One version folder per launch: a resumed run adds logs/version_1 beside version_0.
-            logger=[CSVLogger(out, name="logs"), TensorBoardLogger(out, name="tensorboard")],
+            logger=loggers,
             callbacks=[checkpoints, TQDMProgressBar(refresh_rate=10)],
             log_every_n_steps=min(50, max(1, steps_per_epoch // 5)),
             limit_val_batches=None if data.has_validation else 0,
@@ -157,9 +170,44 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
             encoder, decoder, probe_set, out, str(encoder_path), probe_split,
             objective=cfg.objective, seed=cfg.seed, fit_dataset=fit_set,
         )
+        log_run_summary(trainer.loggers, cfg, metrics, probe_result, int(trainer.global_step))
+    if cfg.wandb_project:
+        from crl.integrations.wandb import finish_lightning_runs
+
+        finish_lightning_runs(trainer.loggers)
     return PretrainResult(
         out=out, encoder_path=encoder_path,
         checkpoint_path=Path(checkpoints.last_model_path) if checkpoints.last_model_path else None,
         global_step=int(trainer.global_step), epochs=int(trainer.current_epoch), resumed_from=ckpt_path,
-        metrics=metrics, probe=probe_result,
+        metrics=metrics, probe=probe_result, is_global_zero=bool(trainer.is_global_zero),
     )
+
+
+PROBE_METRICS = ("invariance_ratio", "intervention_distance", "random_distance", "shape_probe_accuracy",
+                 "d_min_r2", "bearing_r2", "mean_abs_correlation")
+
+
+def summary_metrics(metrics: dict[str, float], probe_result: ProbeResult | None) -> dict[str, float]:
+    """The run's final numbers for the hparams tab: the last logged values and ``probe/*``."""
+    summary = dict(metrics)
+    if probe_result is not None:
+        for name in PROBE_METRICS:
+            value = getattr(probe_result, name)
+            if value is not None:  # bearing needs samples with a goal in view
+                summary[f"probe/{name}"] = float(value)
+    return summary
+
+
+def log_run_summary(loggers, cfg: PretrainConfig, metrics: dict[str, float], probe_result: ProbeResult | None,
+                    step: int) -> None:
+    """Every setting beside the final metrics, so runs compare in TensorBoard's hparams tab (and W&B's
+    run summary). The CSV log keeps its per-step columns; probe.json has the probes."""
+    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+
+    summary = summary_metrics(metrics, probe_result)
+    for logger in loggers:
+        if isinstance(logger, TensorBoardLogger):
+            logger.log_hyperparams(to_dict(cfg), metrics=summary, step=step)
+        elif not isinstance(logger, CSVLogger):
+            logger.log_metrics(summary, step=step)
+        logger.save()

@@ -1,0 +1,49 @@
+"""Weights & Biases, off unless a config names a ``wandb_project`` (extra ``crl[wandb]``).
+
+Runs are written under the run folder (``out/wandb/``); ``WANDB_MODE=offline`` keeps them there
+for a later ``wandb sync``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from crl.errors import UserError
+
+
+def require_wandb():
+    """The ``wandb`` module, or a one-line UserError naming the extra."""
+    try:
+        import wandb
+    except ImportError:
+        raise UserError("wandb_project is set but wandb is not installed: pip install 'crl[wandb]' "
+                        "(or leave wandb_project unset)") from None
+    return wandb
+
+
+def lightning_logger(project: str, out: Path, config: dict):
+    """Lightning's WandbLogger for ``crl pretrain``, named after the run folder."""
+    require_wandb()
+    from lightning.pytorch.loggers import WandbLogger
+
+    return WandbLogger(project=project, name=out.name, save_dir=str(out), config=config)
+
+
+def finish_lightning_runs(loggers) -> None:
+    """Close the W&B runs of a finished ``pretrain``: Lightning leaves them open until the process
+    exits, so a later run in the same process would log into this one."""
+    from lightning.pytorch.loggers import WandbLogger
+
+    for logger in loggers:
+        if isinstance(logger, WandbLogger):
+            logger.experiment.finish()
+
+
+def start_run(project: str, out: Path, config: dict, resume: bool):
+    """A wandb run for ``crl finetune``; a resumed finetune continues the same run id."""
+    wandb = require_wandb()
+    id_file = out / "wandb_run_id"
+    run_id = id_file.read_text().strip() if resume and id_file.is_file() else wandb.util.generate_id()
+    out.mkdir(parents=True, exist_ok=True)
+    id_file.write_text(run_id + "\n")
+    return wandb.init(project=project, name=out.name, dir=str(out), config=config, id=run_id, resume="allow")
