@@ -146,17 +146,17 @@ def _check_shapes(handle, name: str, layout: schema.Layout, rows: int, episodes:
     count = {"": rows, schema.EPISODES_GROUP: episodes, schema.FINAL_GROUP: finals}
     problems = []
     for group, fields in schema.groups(version):
-        for field in fields:
-            label, shape = schema.label(group, field.name), (count[group], *field.shape(layout))
+        for array in fields:
+            label, shape = schema.label(group, array.name), (count[group], *array.shape(layout))
             if label not in handle:
                 problems.append(f"{name} lacks {label}")
                 continue
             found = handle[label]
-            if found.dtype != field.dtype or found.shape != shape:
-                problems.append(f"{name} {label} is {found.dtype} {found.shape}, expected {field.dtype} {shape}")
+            if found.dtype != array.dtype or found.shape != shape:
+                problems.append(f"{name} {label} is {found.dtype} {found.shape}, expected {array.dtype} {shape}")
             unit = found.attrs.get(schema.ATTR_UNIT)
-            if schema.has_final(version) and unit != field.unit:  # version 1 had no units attributes
-                problems.append(f"{name} {label} has unit {unit!r}, expected {field.unit!r}")
+            if schema.has_final(version) and unit != array.unit:  # version 1 had no units attributes
+                problems.append(f"{name} {label} has unit {unit!r}, expected {array.unit!r}")
     return problems
 
 

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import gymnasium
 
-from crl.config import SCENE_SHAPES, SimConfig, from_dict, to_dict
+from crl.config import SimConfig, from_dict, to_dict
 from crl.data import schema
 from crl.data.episodes import iterate_episodes
 from crl.data.manifest import open_dataset
@@ -43,8 +43,9 @@ def default_dataset_id(path: Path, variant: str) -> str:
 
 
 def env_spec(sim: SimConfig, variant: str) -> gymnasium.envs.registration.EnvSpec:
-    """``crl/SingleUAV-v0`` with the dataset's sim settings; a scene shape variant becomes the flown shape."""
-    kwargs = to_dict(dataclasses.replace(sim, shape=variant if variant in SCENE_SHAPES else sim.shape))
+    """``crl/SingleUAV-v0`` with the dataset's sim settings and the variant as the flown shape (``none``,
+    no obstacles, is a view, not a scene: the dataset's own shape stays)."""
+    kwargs = to_dict(dataclasses.replace(sim, shape=sim.shape if variant == "none" else variant))
     return dataclasses.replace(gymnasium.spec(SINGLE_UAV_ID), kwargs=kwargs, max_episode_steps=sim.max_steps)
 
 
