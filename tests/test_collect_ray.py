@@ -19,10 +19,20 @@ def shard_digests(folder):
     return [(s["name"], s["sha256"]) for s in json.loads((folder / "manifest.json").read_text())["shards"]]
 
 
+def collect_on_ray(config):
+    """Ray gives its raylet a fixed 30 s to start; a machine busy with other jobs can miss that once."""
+    try:
+        return collect(config, show_progress=False)
+    except Exception as error:
+        if "timed out during startup" not in str(error):
+            raise
+        return collect(config, show_progress=False)  # complete shards are kept; the rest is written again
+
+
 @pytest.mark.slow  # Ray's start-up is most of it
 def test_ray_backend_writes_the_same_shards_as_processes(tmp_path):
-    on_ray = collect(build(CollectConfig, "smoke", out=str(tmp_path / "ray"), episodes=3, workers=2, backend="ray"),
-                     show_progress=False)
+    on_ray = collect_on_ray(build(CollectConfig, "smoke", out=str(tmp_path / "ray"), episodes=3, workers=2,
+                                  backend="ray"))
     on_processes = collect(build(CollectConfig, "smoke", out=str(tmp_path / "process"), episodes=3),
                            show_progress=False)
     assert on_ray.rows == on_processes.rows > 0

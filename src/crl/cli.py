@@ -325,6 +325,7 @@ def finetune_command(
     device: Optional[str] = typer.Option(None, "--device", help="cpu, cuda, cuda:N or auto."),
     threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads (default 1; 0: torch's choice)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
+    wandb_project: Optional[str] = WandbOption,
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
     preset: str = PresetOption,
     config: Optional[Path] = ConfigOption,
@@ -340,7 +341,7 @@ def finetune_command(
         replay_capacity=replay_capacity, warmup_episodes=warmup_episodes, lr=lr, encoder_lr=encoder_lr,
         hidden_dim=hidden_dim, intervention_variants=variants, eval_every=eval_every, eval_episodes=eval_episodes,
         checkpoint_every=checkpoint_every, save_replay=save_replay, seed=seed, device=device, torch_threads=threads,
-        resume=True if resume else None,
+        resume=True if resume else None, wandb_project=wandb_project,
         **{"sim.shape": shape, "sim.weather": weather, "sim.num_uavs": uavs},
     )
     typer.echo(finetune(cfg, show_progress=progress).summary())

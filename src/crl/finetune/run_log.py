@@ -1,4 +1,9 @@
-"""A finetune run's logs: ``metrics.csv`` (one row per episode), ``evaluations.csv`` and TensorBoard.
+"""A finetune run's logs: ``metrics.csv`` (one row per episode), ``evaluations.csv``, TensorBoard
+and, with ``wandb_project``, Weights & Biases.
+
+Curves are indexed by environment steps: ``uav_steps``, the transitions every UAV has taken so
+far, which is what Stable-Baselines3 counts as ``num_timesteps`` over a SuperSuit vector env with
+one sub-env per UAV, so finetune's curves overlay SB3's and CleanRL's. The episode stays a column.
 
 The loss columns come from the registries: SAC's own, the representation total, every
 registered pretraining loss term and every finetune method's extra columns, so a new term or
@@ -15,9 +20,11 @@ from crl.pretrain.losses import LOSS_TERMS
 from crl.run_files import EVALUATIONS_CSV, METRICS_CSV, TENSORBOARD_DIR
 
 SAC_COLUMNS = ("critic", "q", "actor", "alpha_loss", "alpha", "entropy")
-EPISODE_COLUMNS = ("episode", "uav_steps", "updates", "seconds", "return", "success_rate", "collision_rate",
+STEP = "uav_steps"
+"""The index of every curve (TensorBoard's global step, W&B's step): environment steps of all UAVs."""
+EPISODE_COLUMNS = (STEP, "episode", "updates", "seconds", "return", "success_rate", "collision_rate",
                    "timeout_rate", "episode_steps", "random_actions", "uav_steps_per_s", "updates_per_s")
-EVALUATION_COLUMNS = ("episode", "success_rate", "collision_rate", "timeout_rate", "return", "episodes")
+EVALUATION_COLUMNS = (STEP, "episode", "success_rate", "collision_rate", "timeout_rate", "return", "episodes")
 
 
 def loss_columns() -> tuple[str, ...]:
@@ -40,7 +47,9 @@ def read_csv(path: Path) -> list[dict]:
 class RunLog:
     """metrics.csv, evaluations.csv and TensorBoard; a resumed run drops rows after its checkpoint."""
 
-    def __init__(self, out: Path, resume_episode: int | None):
+    def __init__(self, out: Path, resume_episode: int | None, resume_step: int = 0, wandb_run=None):
+        """``resume_step``: the checkpoint's ``uav_steps``; TensorBoard drops what was logged after it.
+        ``wandb_run``: a started W&B run that gets every row too (``crl.integrations.wandb``)."""
         from torch.utils.tensorboard import SummaryWriter  # tensorboard only where a run logs
 
         self.metric_columns, self.loss_columns = metric_columns(), loss_columns()
@@ -53,8 +62,9 @@ class RunLog:
                 writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
                 writer.writeheader()
                 writer.writerows(kept)
-        purge = None if resume_episode is None else resume_episode + 1
+        purge = None if resume_episode is None else resume_step + 1
         self.tensorboard = SummaryWriter(str(out / TENSORBOARD_DIR), purge_step=purge)
+        self.wandb_run = wandb_run
 
     def _append(self, path: Path, columns, row: dict) -> None:
         with path.open("a", newline="") as handle:
@@ -62,19 +72,24 @@ class RunLog:
 
     def episode(self, row: dict) -> None:
         self._append(self.metrics_path, self.metric_columns, row)
-        step = int(row["episode"])
-        for key in ("return", "success_rate", "collision_rate", "timeout_rate", "episode_steps", "uav_steps_per_s",
-                    "updates_per_s"):
-            self.tensorboard.add_scalar(f"train/{key}", row[key], step)
-        for key in self.loss_columns:
-            if row.get(key, "") != "":
-                self.tensorboard.add_scalar(f"loss/{key}", row[key], step)
+        scalars = {f"train/{key}": row[key] for key in (
+            "episode", "return", "success_rate", "collision_rate", "timeout_rate", "episode_steps", "updates",
+            "uav_steps_per_s", "updates_per_s")}
+        scalars.update({f"loss/{key}": row[key] for key in self.loss_columns if row.get(key, "") != ""})
+        self._scalars(scalars, int(row[STEP]))
 
     def evaluation(self, row: dict) -> None:
         self._append(self.evaluations_path, EVALUATION_COLUMNS, row)
-        for key in ("success_rate", "collision_rate", "return"):
-            self.tensorboard.add_scalar(f"eval/{key}", row[key], int(row["episode"]))
+        self._scalars({f"eval/{key}": row[key] for key in ("success_rate", "collision_rate", "return")}, int(row[STEP]))
+
+    def _scalars(self, scalars: dict, step: int) -> None:
+        for key, value in scalars.items():
+            self.tensorboard.add_scalar(key, value, step)
+        if self.wandb_run is not None:
+            self.wandb_run.log(scalars, step=step)
 
     def close(self) -> None:
         self.tensorboard.flush()
         self.tensorboard.close()
+        if self.wandb_run is not None:
+            self.wandb_run.finish()

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 
 import crl
-from crl.config import FinetuneConfig, dump_yaml, validate
+from crl.config import FinetuneConfig, dump_yaml, to_dict, validate
 from crl.errors import UserError
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.checkpoints import checkpoint_path, restore_checkpoint, write_checkpoint
@@ -195,8 +195,8 @@ class Finetuner:
             stats = self.rollout.run(episode_seed(cfg.seed, k, stream=EVALUATION_STREAM), learn=False)
             outcomes += stats.outcomes
             returns.append(stats.returns.mean())
-        row = {"episode": self.episode, "episodes": cfg.eval_episodes, **outcome_rates(outcomes),
-               "return": float(np.mean(returns))}
+        row = {"uav_steps": self.uav_steps, "episode": self.episode, "episodes": cfg.eval_episodes,
+               **outcome_rates(outcomes), "return": float(np.mean(returns))}
         self.evaluations.append(row)
         return row
 
@@ -227,6 +227,10 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
     out = Path(cfg.out)
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
+    if cfg.wandb_project:
+        from crl.integrations.wandb import require_wandb
+
+        require_wandb()  # a missing extra fails before any work
     if not cfg.resume and checkpoint_path(out).exists():
         raise UserError(f"{str(out)!r} already holds a finetune run; continue it with --resume, or choose another --out")
     runner = Finetuner(cfg)
@@ -238,7 +242,12 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
             resumed_from = runner.episode
         out.mkdir(parents=True, exist_ok=True)
         dump_yaml(cfg, out / CONFIG_YAML)
-        log = RunLog(out, resumed_from)
+        wandb_run = None
+        if cfg.wandb_project:
+            from crl.integrations.wandb import start_run
+
+            wandb_run = start_run(cfg.wandb_project, out, to_dict(cfg), resume=cfg.resume)
+        log = RunLog(out, resumed_from, resume_step=runner.uav_steps, wandb_run=wandb_run)
         try:
             with _progress(show_progress) as progress:
                 task = progress.add_task("finetune", total=cfg.episodes, completed=runner.episode, status="")

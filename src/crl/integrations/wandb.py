@@ -10,6 +10,9 @@ from pathlib import Path
 
 from crl.errors import UserError
 
+RUN_ID_FILE = "wandb_run_id"
+"""Beside a finetune run's checkpoints: the W&B run a ``--resume`` continues."""
+
 
 def require_wandb():
     """The ``wandb`` module, or a one-line UserError naming the extra."""
@@ -42,8 +45,9 @@ def finish_lightning_runs(loggers) -> None:
 def start_run(project: str, out: Path, config: dict, resume: bool):
     """A wandb run for ``crl finetune``; a resumed finetune continues the same run id."""
     wandb = require_wandb()
-    id_file = out / "wandb_run_id"
-    run_id = id_file.read_text().strip() if resume and id_file.is_file() else wandb.util.generate_id()
-    out.mkdir(parents=True, exist_ok=True)
-    id_file.write_text(run_id + "\n")
-    return wandb.init(project=project, name=out.name, dir=str(out), config=config, id=run_id, resume="allow")
+    id_file = out / RUN_ID_FILE
+    run_id = id_file.read_text().strip() if resume and id_file.is_file() else None
+    run = wandb.init(project=project, name=out.name, dir=str(out), config=config, id=run_id,
+                     resume="allow" if run_id else None)
+    id_file.write_text(run.id + "\n")
+    return run
