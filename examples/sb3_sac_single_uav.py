@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import gymnasium
+import torch
 from stable_baselines3 import SAC
 
 import crl.sim  # noqa: F401  registers crl/SingleUAV-v0
@@ -42,6 +43,9 @@ class Args:
     learning_starts: int = 500
     batch_size: int = 128
     learning_rate: float = 3e-4
+    threads: int = 1
+    """torch CPU threads: one, as crl finetune uses (the simulator and small networks alternate;
+    more threads on a busy machine made encoder passes ~10x slower). 0: torch's default."""
 
 
 def parse_args() -> Args:
@@ -57,6 +61,8 @@ def parse_args() -> Args:
 
 
 def main(args: Args) -> Path:
+    if args.threads:
+        torch.set_num_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     (out / "args.json").write_text(json.dumps(dataclasses.asdict(args), indent=2) + "\n")
