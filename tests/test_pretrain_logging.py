@@ -39,7 +39,8 @@ def test_pretrain_on_two_cpu_processes_with_ddp(smoke_dataset, smoke_encoder, tm
     out = tmp_path / "ddp"
     result = subprocess.run(
         [sys.executable, "-m", "crl", "pretrain", str(smoke_dataset), "--preset", "smoke", "--out", str(out),
-         "--accelerator", "cpu", "--devices", "2", "--strategy", "ddp", "--max-steps", "2", "--max-epochs", "5"],
+         "--set", "accelerator=cpu", "--set", "devices=2", "--set", "strategy=ddp", "--max-steps", "2",
+         "--max-epochs", "5"],
         capture_output=True, text=True, timeout=300)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "GLOBAL_RANK: 1" in result.stderr and "distributed_backend=gloo" in result.stderr
@@ -71,7 +72,7 @@ def test_wandb_offline_run_gets_the_curves_and_the_probes(smoke_dataset, tmp_pat
     # A process of its own: wandb's service finishes writing the run log when the process exits.
     result = subprocess.run(
         [sys.executable, "-m", "crl", "pretrain", str(smoke_dataset), "--preset", "smoke", "--out", str(out),
-         "--max-steps", "2", "--wandb-project", "crl-test"],
+         "--max-steps", "2", "--set", "wandb_project=crl-test"],
         capture_output=True, text=True, timeout=300, env={**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"})
     assert result.returncode == 0, result.stderr[-3000:]
     (log,) = (out / "wandb").glob("offline-run-*/run-*.wandb")
