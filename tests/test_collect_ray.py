@@ -12,6 +12,8 @@ import pytest
 from crl.collect import collect
 from crl.config import CollectConfig, build
 
+pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
+
 ray = pytest.importorskip("ray")
 
 
@@ -29,7 +31,6 @@ def collect_on_ray(config):
         return collect(config, show_progress=False)  # complete shards are kept; the rest is written again
 
 
-@pytest.mark.slow  # Ray's start-up is most of it
 def test_ray_backend_writes_the_same_shards_as_processes(tmp_path):
     on_ray = collect_on_ray(build(CollectConfig, "smoke", out=str(tmp_path / "ray"), episodes=3, workers=2,
                                   backend="ray"))

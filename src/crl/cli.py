@@ -19,9 +19,13 @@ from crl.config import ENCODER_MODES
 from crl.errors import UserError, check_choice
 from crl.evaluate.suites import SUITES
 from crl.finetune.methods import METHODS
+from crl.plugins import load_plugins
 from crl.pretrain.objectives import OBJECTIVES
 from crl.sim.shapes import SCENE_VARIANTS, SHAPES, variant_names
 from crl.sim.weather import WEATHERS
+
+load_plugins()  # entry-point plug-ins register before the help texts below read the registries
+
 
 def _one_of(names) -> str:
     """Choices as help text, read from the registries (a registered plug-in shows up here)."""
