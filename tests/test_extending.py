@@ -195,3 +195,17 @@ def test_entry_point_plugins_are_loaded_once(monkeypatch):
     monkeypatch.setattr(plugins, "_loaded", set())
     assert plugins.load_plugins() == ["fake-octahedron"]
     assert plugins.load_plugins() == [] and loaded == ["fake-octahedron"]
+
+
+def test_a_suite_naming_an_unregistered_weather_fails_before_any_episode(tmp_path):
+    @register_suite("hail", "Hail", "Hail")
+    def hail(**counts):
+        return [Scenario("hail", "hail", "Hail", None, {"weather": "hail"})]
+
+    try:
+        cfg = build(EvaluateConfig, "smoke", suite="hail", policies=["scripted"], out=str(tmp_path / "eval"))
+        with pytest.raises(UserError, match="unknown weather 'hail'"):
+            evaluate(cfg, show_progress=False)
+        assert not (tmp_path / "eval").exists()
+    finally:
+        SUITES.unregister("hail")

@@ -18,9 +18,10 @@ from typing import Any
 
 from typing import Callable
 
-from crl.config import SimConfig, validate
+from crl.config import SimConfig
 from crl.registry import Registry
 from crl.seeds import derive
+from crl.sim.env import check_sim
 from crl.sim.shapes import SHAPES
 from crl.sim.weather import WEATHERS
 
@@ -44,8 +45,9 @@ class Scenario:
     """The UAV or obstacle count a scale scenario varies (figure 7's x axis)."""
 
     def config(self, base: SimConfig) -> SimConfig:
+        """The base world with this scenario's overrides, its values and registered names checked."""
         config = dataclasses.replace(base, **self.sim)
-        validate(config)
+        check_sim(config)
         return config
 
 
