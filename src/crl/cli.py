@@ -16,7 +16,7 @@ import typer
 
 import crl
 from crl.config import ENCODER_MODES
-from crl.errors import UserError
+from crl.errors import UserError, check_choice
 from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.methods import METHODS
 from crl.plugins import load_plugins
@@ -50,7 +50,7 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 sim_app = typer.Typer(help="Look at the simulator.")
-data_app = typer.Typer(help="Inspect, validate, view and pack paired datasets.")
+data_app = typer.Typer(help="Inspect, validate, view, pack and export paired datasets.")
 config_app = typer.Typer(help="See the settings a stage runs with.")
 app.add_typer(sim_app, name="sim")
 app.add_typer(data_app, name="data")
@@ -257,6 +257,26 @@ def data_pack(
     typer.echo(f"wrote {pack(path, out)}")
 
 
+EXPORT_FORMATS = ("minari",)
+
+
+@data_app.command("export")
+def data_export(
+    path: Path = DatasetArgument,
+    format: str = typer.Option("minari", "--format", help=f"{_one_of(EXPORT_FORMATS)}."),
+    variant: Optional[str] = typer.Option(None, "--variant", help="Obstacle variant to export (default: the flown one)."),
+    dataset_id: Optional[str] = typer.Option(
+        None, "--dataset-id", help="Minari id (default crl/NAME-VARIANT-v0), written under MINARI_DATASETS_PATH."),
+) -> None:
+    """Export one variant for offline-RL tools: a Minari dataset, one episode per UAV flight (crl[rl])."""
+    check_choice("export format", format, EXPORT_FORMATS)
+    from crl.integrations.minari import export_minari
+
+    exported = export_minari(path, variant=variant, dataset_id=dataset_id)
+    typer.echo(f"wrote Minari dataset {exported.spec.dataset_id} ({exported.total_episodes} episodes, "
+               f"{exported.total_steps} steps) to {exported.spec.data_path}")
+
+
 # ---------------------------------------------------------------- pretrain + probe
 @app.command("pretrain", epilog=SETTINGS_HELP.format(stage="pretrain"))
 def pretrain_command(
@@ -289,6 +309,8 @@ def pretrain_command(
         **{"loss.form": loss_form},
     )
     result = pretrain(cfg, show_progress=show)
+    if not result.is_global_zero:  # the other processes of a multi-process run wrote nothing
+        return
     typer.echo(f"wrote {result.encoder_path} (step {result.global_step})")
     if result.probe is not None:
         typer.echo(f"probes: {result.probe.summary()}")
