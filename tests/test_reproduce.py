@@ -1,21 +1,29 @@
 """``crl reproduce --preset smoke`` end to end: every stage, every table, skipping and resuming."""
 
+import csv
 import json
+import os
 import re
 import shutil
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
 
 from crl.config import ReproduceConfig, build
 from crl.evaluate.report import TITLES
 from crl.evaluate.study import outcome_summary
-from crl.reproduce import plan, reproduce
+from crl.reproduce import makespan, plan, reproduce
 
-STAGES = ["collect"] + [f"{kind}-{o}-seed0" for o in ("rae", "crl", "inv", "decor") for kind in ("pretrain", "finetune")] \
-    + [f"finetune-{b}-seed0" for b in ("autoaugment", "drac", "se")] \
-    + [f"evaluate-{s}" for s in ("shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles")]
+STAGES = ["collect"] + [stage for o in ("rae", "crl", "inv", "decor")
+                         for stage in (f"pretrain-{o}-p0", f"finetune-{o}-frozen-p0-f0")] \
+    + [f"finetune-{b}-scratch-f0" for b in ("autoaugment", "drac", "se")] \
+    + [f"evaluate-{s}" for s in ("generalisation", "shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles")]
+SMALL = ["--objectives", "rae,crl", "--suites", "generalisation"]
+"""The study's own stages only: collect, two pretrains, two finetunes, one evaluation."""
 
 
 def crl(*args, cwd=None):
@@ -34,43 +42,73 @@ def test_plan_holds_every_stage_in_order():
     stages = plan(build(ReproduceConfig, "smoke", out="unused"))
     assert [s.id for s in stages] == STAGES
     cuboids = next(s for s in stages if s.id == "evaluate-cuboids").config
-    assert [p.split("=")[0] for p in cuboids.policies] == ["rae", "crl", "inv", "decor", "autoaugment", "drac", "se",
+    assert [p.split("=")[0] for p in cuboids.policies] == ["rae-frozen", "crl-frozen", "inv-frozen", "decor-frozen",
+                                                           "autoaugment-scratch", "drac-scratch", "se-scratch",
                                                            "scripted"]
     shapes = next(s for s in stages if s.id == "evaluate-shapes").config
-    assert [p.split("=")[0] for p in shapes.policies] == ["rae", "crl"]  # the baseline first: arrows compare to it
+    assert [p.split("=")[0] for p in shapes.policies] == ["rae-frozen", "crl-frozen"]  # arrows compare to the first
+    assert all(p.endswith(":best") for p in shapes.policies)
+    study = next(s for s in stages if s.id == "evaluate-generalisation")
+    assert [p.split("=")[0] for p in study.config.policies] == ["rae-frozen", "crl-frozen", "rae-frozen-last",
+                                                                "crl-frozen-last"]
+    assert set(study.needs) == {"finetune-rae-frozen-p0-f0", "finetune-crl-frozen-p0-f0"}
+
+
+def test_nested_runs_share_finetune_seeds_across_arms():
+    stages = plan(build(ReproduceConfig, "cpu", out="unused"))
+    finetunes = [s for s in stages if s.kind == "finetune"]
+    by_arm = {}
+    for stage in finetunes:
+        arm = stage.id.removeprefix("finetune-").rsplit("-p", 1)[0]
+        by_arm.setdefault(arm, []).append((stage.config.encoder.split("/")[-2], stage.config.seed))
+    assert set(by_arm) == {"rae-frozen", "crl-frozen"}
+    for arm, runs in by_arm.items():
+        method = arm.split("-")[0]
+        assert runs == [(f"{method}-p{p}", f) for p in (0, 1, 2) for f in (0, 1, 2)]
+    assert sum(1 for s in stages if s.kind == "pretrain") == 6
+
+
+def test_jobs_time_model_runs_independent_stages_side_by_side():
+    cfg = build(ReproduceConfig, "cpu", out="unused")
+    stages = plan(cfg)
+    serial, parallel = makespan(stages, 1), makespan(stages, 2)
+    assert serial == pytest.approx(sum(s.estimate_s for s in stages))
+    assert 0.5 * serial <= parallel < 0.62 * serial  # two cores busy, bar collection and the last evaluation
+    done = {s.id for s in stages if s.kind in ("collect", "pretrain")}
+    assert makespan(stages, 2, done) < parallel
 
 
 def test_online_setting_keeps_each_objectives_terms():
-    stages = {s.id: s.config for s in plan(build(ReproduceConfig, "paper", out="unused", seeds=1))}
+    stages = {s.id: s.config for s in plan(build(ReproduceConfig, "paper", out="unused", pretrain_seeds=[0],
+                                                 finetune_seeds=[0]))}
     for objective in ("rae", "crl", "inv", "decor"):
-        finetune = stages[f"finetune-{objective}-seed0"]
+        finetune = stages[f"finetune-{objective}-online-crl-p0-f0"]
         assert finetune.encoder_mode == "online-crl" and finetune.online_objective == objective
-        assert finetune.encoder.endswith(f"pretrain/{objective}-seed0/encoder.pt")
+        assert finetune.encoder.endswith(f"pretrain/{objective}-p0/encoder.pt")
     for baseline in ("autoaugment", "drac", "se"):
-        assert stages[f"finetune-{baseline}-seed0"].mode_name == "scratch"
-        assert stages[f"finetune-{baseline}-seed0"].method == baseline
+        assert stages[f"finetune-{baseline}-scratch-f0"].mode_name == "scratch"
+        assert stages[f"finetune-{baseline}-scratch-f0"].method == baseline
 
 
 def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path):
     result = crl("reproduce", "--preset", "cpu", "--out", str(tmp_path / "never"), "--dry-run")
     assert result.returncode == 0, result.stderr
     assert "estimated time left" in result.stdout and "reduced against the paper's scale" in result.stdout
-    assert "reproduce.seeds: paper 3 -> 1" in result.stdout
-    assert "reproduce.baseline_finetune: paper {} -> {'episodes': 20" in result.stdout
-    for stage in STAGES:
+    assert "reproduce.baselines: paper ['autoaugment', 'drac', 'se'] -> []" in result.stdout
+    assert "with --jobs 2" in result.stdout
+    for stage in ("collect", "pretrain-crl-p2", "finetune-rae-frozen-p2-f2", "evaluate-generalisation"):
         assert stage in result.stdout
     assert not (tmp_path / "never").exists()
 
 
 def test_cpu_preset_is_sized_under_two_and_a_half_hours():
     # The time model (measured unit costs) must keep the cpu study inside one working session.
-    stages = plan(build(ReproduceConfig, "cpu", out="unused"))
-    assert sum(s.estimate_s for s in stages) < 2.5 * 3600
-    finetunes = {s.id: s.config for s in stages if s.kind == "finetune"}
-    for baseline in ("autoaugment", "drac", "se"):  # table 7's rows: from scratch, on a reduced budget
-        config = finetunes.pop(f"finetune-{baseline}-seed0")
-        assert config.mode_name == "scratch" and config.episodes == 20 and config.updates_per_episode == 25
-    assert all(config.mode_name == "frozen" for config in finetunes.values())
+    cfg = build(ReproduceConfig, "cpu", out="unused")
+    stages = plan(cfg)
+    assert cfg.jobs == 2 and makespan(stages, cfg.jobs) < 2.5 * 3600
+    finetunes = [s.config for s in stages if s.kind == "finetune"]
+    assert len(finetunes) == 18 and all(config.mode_name == "frozen" for config in finetunes)
+    assert all(config.eval_every > 0 and config.eval_episodes > 0 for config in finetunes)
 
 
 def test_smoke_reproduce_writes_every_table_and_figure(smoke_run):
@@ -78,7 +116,9 @@ def test_smoke_reproduce_writes_every_table_and_figure(smoke_run):
     report = (out / "REPORT.md").read_text()
     for title in TITLES.values():
         assert title in report
-    for heading in ("Does CRL beat RAE on unseen shapes?", "**Verdict.**", "**How those trials ended**",
+    for heading in ("The study: does CRL generalise better", "Decision rule, fixed before the run", "Per run",
+                    "**DiD** (primary)", "Sensitivity: the last policy", "Verdict (selected policies)",
+                    "Does CRL beat RAE on unseen shapes?", "**Verdict.**", "**How those trials ended**",
                     "Reduced against the paper's scale",
                     "Difference against SAC + RAE", "How the trials ended", "Running it again",
                     "SAC + RAE + DrAC", "Encoders after pretraining"):
@@ -91,7 +131,38 @@ def test_smoke_reproduce_writes_every_table_and_figure(smoke_run):
         marker = json.loads((out / "stages" / f"{stage}.json").read_text())
         assert marker["id"] == stage and marker["config"]
         assert (out / "configs" / f"{stage}.yaml").is_file()
-    assert (out / "finetune" / "crl-seed0" / "policy.pt").is_file()
+    assert (out / "finetune" / "crl-frozen-p0-f0" / "policy.pt").is_file()
+    assert (out / "finetune" / "crl-frozen-p0-f0" / "policies" / "episode-00002.pt").is_file()
+    assert report.index("Decision rule") < report.index("**DiD** (primary)")  # the rule comes before the numbers
+
+
+def test_every_json_artifact_parses_strictly(smoke_run):
+    out, _ = smoke_run
+    paths = list(out.rglob("*.json"))
+    assert out / "study.json" in paths and out / "eval" / "shapes" / "metrics.json" in paths
+    for path in paths:
+        json.loads(path.read_text(), parse_constant=lambda name: pytest.fail(f"{path}: bare {name}"))
+
+
+def test_training_validation_and_test_rows_carry_their_reset_seeds(smoke_run):
+    out, _ = smoke_run
+    run = out / "finetune" / "crl-frozen-p0-f0"
+    train = {int(r["reset_seed"]) for r in csv.DictReader((run / "metrics.csv").open())}
+    validation = {int(r["reset_seed"]) for r in csv.DictReader((run / "evaluations.csv").open())}
+    test = {int(r["reset_seed"]) for r in csv.DictReader((out / "eval" / "generalisation" / "trials.csv").open())}
+    assert train and validation and test
+    assert not (train & validation) and not (test & (train | validation))
+
+
+def test_evaluate_takes_best_or_last_of_a_run(smoke_run, tmp_path):
+    out, _ = smoke_run
+    run = out / "finetune" / "crl-frozen-p0-f0"
+    result = crl("evaluate", "--preset", "smoke", "--suite", "cuboids", "--policy", f"{run}:best",
+                 "--policy", f"{run}:last", "--episodes", "1", "--no-plots", "--out", str(tmp_path / "eval"))
+    assert result.returncode == 0, result.stderr
+    rows = list(csv.DictReader((tmp_path / "eval" / "trials.csv").open()))
+    assert {r["policy"] for r in rows} == {"crl-frozen-p0-f0:best", "crl-frozen-p0-f0:last"}
+    assert all(r["checkpoint"].endswith("policies/episode-00002.pt") for r in rows if r["policy"].endswith("best"))
 
 
 def test_second_run_skips_finished_stages(smoke_run):
@@ -103,11 +174,11 @@ def test_second_run_skips_finished_stages(smoke_run):
 
 def test_an_interrupted_stage_resumes_from_its_checkpoint(smoke_run):
     out, _ = smoke_run
-    (out / "stages" / "finetune-crl-seed0.json").unlink()  # as if killed after its last checkpoint
+    (out / "stages" / "finetune-crl-frozen-p0-f0.json").unlink()  # as if killed after its last checkpoint
     lines = []
     result = reproduce(build(ReproduceConfig, "smoke", out=str(out)), show_progress=False, echo=lines.append)
-    assert result.ran == ["finetune-crl-seed0"]
-    assert (out / "stages" / "finetune-crl-seed0.json").is_file()
+    assert result.ran == ["finetune-crl-frozen-p0-f0"]
+    assert (out / "stages" / "finetune-crl-frozen-p0-f0.json").is_file()
 
 
 def test_a_moved_folder_still_skips_and_other_settings_exit_2(smoke_run, tmp_path):
@@ -121,7 +192,59 @@ def test_a_moved_folder_still_skips_and_other_settings_exit_2(smoke_run, tmp_pat
     result = crl("reproduce", "--preset", "smoke", "--out", str(moved), "--eval-episodes", "3")
     assert result.returncode == 2
     (line,) = result.stderr.strip().splitlines()
-    assert "stage evaluate-shapes" in line and "finished with other settings" in line and "episodes" in line
+    assert "stage evaluate-generalisation" in line and "finished with other settings" in line and "episodes" in line
+
+
+def trial_rows(path, out):
+    """trials.csv rows with the run folder written as <out>, so that two folders compare."""
+    return [{**r, "checkpoint": r["checkpoint"].replace(str(out), "<out>")} for r in csv.DictReader(path.open())]
+
+
+@pytest.mark.slow
+def test_jobs_2_gives_the_results_of_jobs_1(smoke_run, tmp_path):
+    out, _ = smoke_run
+    parallel = tmp_path / "parallel"
+    result = crl("reproduce", "--preset", "smoke", "--out", str(parallel), "--jobs", "2", *SMALL)
+    assert result.returncode == 0, result.stderr[-3000:]
+    study = "eval/generalisation/trials.csv"
+    assert trial_rows(parallel / study, parallel) == trial_rows(out / study, out)
+    for run in ("rae-frozen-p0-f0", "crl-frozen-p0-f0"):
+        for name in ("evaluations.csv", "metrics.csv"):
+            ours = [{k: v for k, v in r.items() if k not in ("seconds", "uav_steps_per_s", "updates_per_s")}
+                    for r in csv.DictReader((parallel / "finetune" / run / name).open())]
+            theirs = [{k: v for k, v in r.items() if k not in ("seconds", "uav_steps_per_s", "updates_per_s")}
+                      for r in csv.DictReader((out / "finetune" / run / name).open())]
+            assert ours == theirs, (run, name)
+
+
+@pytest.mark.slow
+def test_a_stage_killed_mid_way_is_run_again(tmp_path):
+    out = tmp_path / "killed"
+    settings = dict(objectives=["rae"], suites=["generalisation"])
+    command = [sys.executable, "-m", "crl", "reproduce", "--preset", "smoke", "--out", str(out), "--jobs", "2",
+               "--objectives", "rae", "--suites", "generalisation"]
+    stages = plan(build(ReproduceConfig, "smoke", out=str(out), **settings))
+
+    def started_unfinished():
+        return [s.id for s in stages if s.kind != "collect" and Path(s.config.out).exists()
+                and not (out / "stages" / f"{s.id}.json").exists()]
+
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while not started_unfinished() and process.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+    finally:
+        os.killpg(process.pid, signal.SIGKILL)  # the whole group: reproduce and its stage processes
+        process.wait()
+    killed = started_unfinished()
+    assert killed, "no stage was running when the run was killed"
+    lines = []
+    result = reproduce(build(ReproduceConfig, "smoke", out=str(out), **settings), show_progress=False,
+                       echo=lines.append)
+    assert set(killed) <= set(result.ran)
+    assert not set(killed) & set(result.skipped)
+    assert all((out / "stages" / f"{s.id}.json").is_file() for s in stages)
 
 
 def test_bad_reproduce_inputs_exit_2(tmp_path):

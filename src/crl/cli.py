@@ -326,7 +326,8 @@ def finetune_command(
 @app.command("evaluate")
 def evaluate_command(
     policy: Optional[list[str]] = typer.Option(
-        None, "--policy", help="scripted, random, a policy.pt, or LABEL=PATH; repeat for more (the first is the reference).",
+        None, "--policy", help="scripted, random, a policy.pt, RUN:best or RUN:last (a finetune run folder's kept policy "
+                               "by validation), or LABEL=...; repeat for more (the first is the reference).",
     ),
     suite: Optional[str] = typer.Option(None, "--suite", help="shapes, weather, cuboids, scale-uavs or scale-obstacles."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per scenario and seed."),
@@ -364,7 +365,11 @@ def evaluate_command(
 def reproduce_command(
     out: Optional[str] = typer.Option(None, "--out", help="Run folder: data, encoders, policies, evaluations, REPORT.md."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan and its estimated time; run nothing."),
-    seeds: Optional[int] = typer.Option(None, "--seeds", help="Training seeds (pretrain + finetune each)."),
+    pretrain_seeds: Optional[str] = typer.Option(None, "--pretrain-seeds", help="Comma list: one encoder per seed and objective."),
+    finetune_seeds: Optional[str] = typer.Option(
+        None, "--finetune-seeds", help="Comma list: one policy per seed on each encoder (the same for every arm)."),
+    jobs: Optional[int] = typer.Option(None, "--jobs", help="Stages run at once, each in its own process."),
+    selection: Optional[str] = typer.Option(None, "--selection", help="Policy tested per run: best (validation) or last."),
     objectives: Optional[str] = typer.Option(None, "--objectives", help="Comma list of rae, crl, inv, decor."),
     suites: Optional[str] = typer.Option(None, "--suites", help="Comma list of suites to evaluate."),
     eval_episodes: Optional[int] = typer.Option(None, "--eval-episodes", help="Episodes per scenario and seed."),
@@ -377,8 +382,8 @@ def reproduce_command(
     from crl.reproduce import reproduce
 
     cfg = build(
-        ReproduceConfig, preset, config, out=out, dry_run=True if dry_run else None, seeds=seeds,
-        objectives=objectives, suites=suites, eval_episodes=eval_episodes, workers=workers,
+        ReproduceConfig, preset, config, out=out, dry_run=True if dry_run else None, pretrain_seeds=pretrain_seeds,
+        finetune_seeds=finetune_seeds, jobs=jobs, selection=selection, objectives=objectives, suites=suites, eval_episodes=eval_episodes, workers=workers,
     )
     typer.echo(reproduce(cfg, echo=typer.echo).summary())
 

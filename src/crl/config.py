@@ -301,9 +301,13 @@ class FinetuneConfig:
     intervention_variants: list[str] = field(default_factory=lambda: ["cube", "sphere"])
     """online-crl: shapes every instant is rendered with; the flown shape's view is the observation itself."""
     eval_every: int = 0
-    """Greedy evaluation every this many episodes (and before the first and after the last); 0: only after."""
+    """Validation every this many episodes (and before the first and after the last); 0: only after."""
     eval_episodes: int = 10
-    """Episodes per evaluation (their own seeds, never trained on); 0 turns evaluation off."""
+    """Episodes per validation (the ``validation`` seed stream, never trained on, never tested on); 0: none.
+    Every validation keeps its policy, for checkpoint selection (``crl evaluate --policy RUN:best``)."""
+    validation_weathers: list[str] = field(default_factory=lambda: list(SEEN_WEATHERS))
+    """Validation scenes: the training shape in these weathers in turn (seen conditions only: the
+    unseen ones are for the test, and selecting on them would leak it)."""
     checkpoint_every: int = 10
     save_replay: bool = False
     """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
@@ -358,6 +362,10 @@ class FinetuneConfig:
             raise UserError(f"log-std bounds [{self.log_std_min}, {self.log_std_max}] must satisfy min < max")
         for name in self.intervention_variants:
             check_choice("intervention variant", name, VARIANT_SHAPES)
+        if not self.validation_weathers:
+            raise UserError("validation_weathers is empty; give at least one seen weather, e.g. clear,rain")
+        for name in self.validation_weathers:
+            check_choice("validation weather", name, SEEN_WEATHERS)
         if self.drac_coef < 0:
             raise UserError(f"drac_coef {self.drac_coef} is not valid; need a weight >= 0")
         objective = self.online_objective or (None if self.encoder else "crl")  # else: the encoder file's
@@ -448,14 +456,31 @@ class ReproduceConfig:
     """Scale of every stage's config (the stages' own preset sections), reduced further by the dicts below."""
     out: str = "runs/repro"
     objectives: list[str] = field(default_factory=lambda: ["rae", "crl", "inv", "decor"])
-    """Pretrain objectives, one policy each; the first is the baseline every table compares against."""
+    """Pretrain objectives, one arm each; the first is the baseline every table compares against."""
     baselines: list[str] = field(default_factory=lambda: ["autoaugment", "drac", "se"])
     """Table 7's techniques on SAC+RAE, finetuned from scratch (image replay) and flown in the cuboids suite."""
-    seeds: int = 3
-    """Training seeds: pretrain and finetune once per seed (the paper's scale uses 3)."""
+    pretrain_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    """One encoder per seed and objective (the ``pretrain`` seed stream)."""
+    finetune_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    """One policy per seed on each encoder: nested runs, pretrain seed x finetune seed. Every arm gets the
+    same finetune seeds (training scenes, warm-up actions), so arms pair run by run."""
+    secondary_runs: int = 1
+    """Runs of the arms outside the main comparison (inv, decor, table 7's baselines): the first pretrain seed
+    x this many finetune seeds. Their rows describe a method, they do not test one."""
+    selection: str = "best"
+    """Which kept policy of a run is tested (fixed before anything runs, the same for every arm): ``best``
+    validation success, ties to the later (``crl.finetune.selection``), or ``last``."""
+    sensitivity_last: bool = True
+    """Also test the main arms' last policies on the study suite, reported beside the selected ones."""
+    jobs: int = 1
+    """Stages run at once (each in its own process) where the stages they need have finished."""
+    torch_threads: int = 1
+    """torch CPU threads of each stage (the same whatever --jobs is, so results do not depend on it)."""
     encoder_mode: str = "online-crl"
     """Finetune encoder mode: the paper's online CRL (each objective's terms kept online), or ``frozen``."""
-    suites: list[str] = field(default_factory=lambda: ["shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles"])
+    suites: list[str] = field(default_factory=lambda: ["generalisation", "shapes", "weather", "cuboids", "scale-uavs",
+                                                       "scale-obstacles"])
+    """``generalisation`` answers the study's question (cube, unseen shapes and no obstacles on shared layouts)."""
     eval_episodes: int = 50
     eval_seeds: int = 1
     """Evaluation seeds per trained policy (episode sets); seed-to-seed spread comes from the training seeds."""
@@ -486,7 +511,14 @@ class ReproduceConfig:
         for name in self.suites:
             check_choice("suite", name, SUITES)
         check_choice("encoder mode", self.encoder_mode, ("frozen", "slow", "online-crl"))
-        _positive("seeds", self.seeds, "at least 1 training seed")
+        for name in ("pretrain_seeds", "finetune_seeds"):
+            values = getattr(self, name)
+            if not values or len(set(values)) != len(values) or any(int(v) < 0 for v in values):
+                raise UserError(f"{name} {values} is not valid; need distinct seeds >= 0, e.g. 0,1,2")
+        check_choice("selection", self.selection, ("best", "last"))
+        _positive("secondary_runs", self.secondary_runs, "at least 1 run")
+        _positive("jobs", self.jobs, "at least 1 stage at a time")
+        _at_least("torch_threads", self.torch_threads, 0)
         _positive("eval_episodes", self.eval_episodes, "at least 1 episode")
         _positive("eval_seeds", self.eval_seeds, "at least 1 evaluation seed")
         _positive("workers", self.workers, "at least 1 worker")
@@ -502,7 +534,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                      "hidden_dim": 32, "checkpoint_every": 1, "replay_capacity": 1000, "eval_episodes": 1},
         "evaluate": {"episodes": 2, "seeds": 1, "uav_counts": [2, 4], "obstacle_counts": [1, 2],
                      "bootstrap_resamples": 200},
-        "reproduce": {"preset": "smoke", "seeds": 1, "encoder_mode": "frozen", "eval_episodes": 1, "eval_seeds": 1},
+        "reproduce": {"preset": "smoke", "pretrain_seeds": [0], "finetune_seeds": [0], "encoder_mode": "frozen",
+                      "eval_episodes": 1, "eval_seeds": 1},
     },
     "cpu": {
         "sim": {"image_size": 84},
@@ -512,11 +545,16 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         # hovering policy that times out); with 3e-4 the same seed trained (docs/finetune.md).
         "finetune": {"episodes": 150, "hidden_dim": 256, "lr": 3e-4, "eval_every": 50, "eval_episodes": 6},
         "evaluate": {"episodes": 20, "seeds": 2},
-        # Sized to finish on 2 cores in under 2.5 h: one training seed, frozen encoders, short pretraining, and
-        # table 7 baselines cut to 20 episodes x 25 updates of batch 32 (SAC on images from scratch costs
-        # ~2.4 s per batch-128 update on a CPU core), so their rows show barely trained policies.
-        "reproduce": {"preset": "cpu", "seeds": 1, "encoder_mode": "frozen", "eval_episodes": 20,
-                      "eval_seeds": 1, "workers": 2, "pretrain": {"max_steps": 400, "batch_size": 64},
+        # The study (docs/cpu_study, STUDY.md), sized to finish with --jobs 2 on 2 cores in under 2.5 h: runs, not
+        # episodes, are what the answer needs (between-run spread ~7-25 pp against ~2 pp within a run), so 3 pretrain
+        # x 3 finetune seeds per arm for RAE and CRL, frozen encoders, short pretraining, 100 finetune episodes
+        # (curves plateau near 50) with a validation every 20 on seen scenes, and one test suite on 25 shared
+        # layouts. inv, decor and table 7's baselines are left out at this scale (their rows would not test anything).
+        "reproduce": {"preset": "cpu", "objectives": ["rae", "crl"], "baselines": [], "suites": ["generalisation"],
+                      "pretrain_seeds": [0, 1, 2], "finetune_seeds": [0, 1, 2], "encoder_mode": "frozen",
+                      "eval_episodes": 25, "eval_seeds": 1, "workers": 2, "jobs": 2,
+                      "pretrain": {"max_steps": 400, "batch_size": 64},
+                      "finetune": {"episodes": 100, "eval_every": 20, "eval_episodes": 4},
                       "baseline_finetune": {"episodes": 20, "updates_per_episode": 25, "batch_size": 32,
                                             "warmup_episodes": 2}},
     },
@@ -553,6 +591,12 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
     if origin is list:
         if isinstance(value, str):
             value = [v.strip() for v in value.split(",") if v.strip()]
+        element = (typing.get_args(annotation) or (None,))[0]
+        if element in (int, float):
+            try:
+                return [element(v) for v in value]
+            except (TypeError, ValueError):
+                raise UserError(f"{where} must be a list of numbers, got {value!r}") from None
         return list(value)
     if annotation is bool and isinstance(value, str):
         return value.lower() in ("1", "true", "yes", "on")

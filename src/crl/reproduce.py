@@ -12,14 +12,18 @@ pretrain or finetune from its last checkpoint, and refuses a marker made with ot
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import multiprocessing
 import os
 import platform
 import shlex
 import subprocess
 import sys
 import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,6 +31,8 @@ from typing import Any
 from crl.config import (CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, ReproduceConfig, build,
                         dump_yaml, merge, to_dict, validate)
 from crl.errors import UserError
+from crl.evaluate.between_runs import STUDY_SUITE, run_name
+from crl.jsonio import strict_dumps
 
 STAGES_DIR = "stages"
 CONFIGS_DIR = "configs"
@@ -46,6 +52,10 @@ class Stage:
     describe: str
     estimate_s: float
     command: str
+    needs: tuple[str, ...] = ()
+    """Stages that must finish first (their outputs are this stage's inputs)."""
+    cores: int = 1
+    """Cores it keeps busy (collection and evaluation run ``workers`` processes)."""
 
 
 @dataclass
@@ -56,12 +66,14 @@ class ReproduceResult:
     skipped: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     estimate_s: float = 0.0
+    wall_s: float = 0.0
+    """Wall-clock time of the stages this call ran (with --jobs > 1 less than their sum)."""
 
     def summary(self) -> str:
         if self.report is None:
             return f"dry run: {len(self.ran) + len(self.skipped)} stages, estimated {_duration(self.estimate_s)}"
-        return (f"{self.out}: ran {len(self.ran)} stage(s), skipped {len(self.skipped)} finished before, "
-                f"{_duration(sum(self.seconds.values()))}; report {self.report}")
+        return (f"{self.out}: ran {len(self.ran)} stage(s) in {_duration(self.wall_s)}, skipped {len(self.skipped)} "
+                f"finished before; report {self.report}")
 
 
 # ---------------------------------------------------------------- time model
@@ -151,15 +163,47 @@ def stage_config(cls, cfg: ReproduceConfig, overrides: dict[str, Any], **setting
     return config
 
 
-def finetune_stage(cfg: ReproduceConfig, label: str, seed: int, what: str,
-                   overrides: dict[str, Any] | None = None, **settings) -> Stage:
-    name = f"{label}-seed{seed}"
-    finetune = stage_config(FinetuneConfig, cfg, {**cfg.finetune, **(overrides or {})},
-                            out=str(Path(cfg.out) / "finetune" / name), seed=seed, **settings)
-    return Stage(f"finetune-{name}", "finetune", finetune,
-                 f"{what}, {finetune.episodes} episodes x {finetune.updates_per_episode} updates, "
-                 f"hidden {finetune.hidden_dim}", estimate_finetune(finetune),
-                 f"crl finetune --config {_config_file(cfg, f'finetune-{name}')}")
+@dataclass(frozen=True)
+class Arm:
+    """One method of the study: what it trains (objective, encoder mode) and which runs it gets."""
+
+    label: str
+    """``<objective or baseline>-<encoder mode>``, e.g. ``crl-frozen``: the name every table uses."""
+    method: str
+    mode: str
+    describe: str
+    pretrain_seeds: tuple[int | None, ...]
+    """``None``: no pretraining (table 7's baselines learn their encoder from scratch)."""
+    finetune_seeds: tuple[int, ...]
+
+    @property
+    def main(self) -> bool:
+        return self.method in MAIN_METHODS
+
+    def run_name(self, pretrain_seed: int | None, finetune_seed: int) -> str:
+        return run_name(self.label, pretrain_seed, finetune_seed)
+
+
+OBJECTIVE_TRAINS = {"rae": "reconstruction", "crl": "reconstruction + invariance + decorrelation",
+                    "inv": "reconstruction + invariance", "decor": "reconstruction + decorrelation"}
+
+
+def arms(cfg: ReproduceConfig) -> list[Arm]:
+    """The study's arms: each objective's encoder under ``encoder_mode``, then table 7's baselines. RAE and CRL
+    get every pretrain x finetune seed; the others the first pretrain seed x ``secondary_runs`` finetune seeds."""
+    finetune_seeds = tuple(int(s) for s in cfg.finetune_seeds)
+    few = finetune_seeds[:cfg.secondary_runs]
+    out = []
+    for objective in cfg.objectives:
+        main = objective in MAIN_METHODS
+        out.append(Arm(f"{objective}-{cfg.encoder_mode}", objective, cfg.encoder_mode,
+                       f"{objective} encoder ({OBJECTIVE_TRAINS[objective]}), {cfg.encoder_mode} in SAC",
+                       tuple(int(s) for s in (cfg.pretrain_seeds if main else cfg.pretrain_seeds[:1])),
+                       finetune_seeds if main else few))
+    for baseline in cfg.baselines:
+        out.append(Arm(f"{baseline}-scratch", baseline, "scratch", f"{baseline}: SAC+RAE from scratch on images",
+                       (None,), few))
+    return out
 
 
 def _config_file(cfg: ReproduceConfig, stage_id: str) -> str:
@@ -167,7 +211,7 @@ def _config_file(cfg: ReproduceConfig, stage_id: str) -> str:
 
 
 def plan(cfg: ReproduceConfig) -> list[Stage]:
-    """Every stage of the study, in order, with its config and estimated time."""
+    """Every stage of the study, in an order that respects what each needs, with its config and estimated time."""
     validate(cfg)
     out = Path(cfg.out)
     stages = []
@@ -175,50 +219,100 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
     stages.append(Stage("collect", "collect", collect,
                         f"{collect.episodes} episodes x {collect.sim.num_uavs} UAVs, {collect.sim.image_size} px, "
                         f"variants {','.join(collect.variants)}",
-                        estimate_collect(collect), f"crl collect --config {_config_file(cfg, 'collect')}"))
-    for seed in range(cfg.seeds):
-        for objective in cfg.objectives:
-            name = f"{objective}-seed{seed}"
-            pretrain = stage_config(PretrainConfig, cfg, cfg.pretrain, data=collect.out,
-                                    out=str(out / "pretrain" / name), objective=objective, seed=seed)
-            steps = "" if pretrain.max_steps < 0 else f", at most {pretrain.max_steps} steps"
-            stages.append(Stage(f"pretrain-{name}", "pretrain", pretrain,
-                                f"{objective}, {pretrain.max_epochs} epochs{steps}, batch {pretrain.batch_size}",
-                                estimate_pretrain(pretrain, collect),
-                                f"crl pretrain {collect.out} --config {_config_file(cfg, f'pretrain-{name}')}"))
-            # Online, each objective keeps its own loss while SAC trains (rae: reconstruction only). The
-            # finetune method is "crl" for all four: a pretrained encoder; its objective is the label.
-            online = {"online_objective": objective} if cfg.encoder_mode == "online-crl" else {}
-            stages.append(finetune_stage(cfg, objective, seed, f"{objective}, {cfg.encoder_mode} encoder",
-                                         encoder=str(Path(pretrain.out) / "encoder.pt"),
-                                         encoder_mode=cfg.encoder_mode, method="crl", **online))
-        for baseline in cfg.baselines:
-            stages.append(finetune_stage(cfg, baseline, seed, f"{baseline} (SAC+RAE from scratch)",
-                                         overrides=cfg.baseline_finetune, method=baseline, encoder_mode="scratch"))
-    policies: dict[str, list[str]] = {}
-    for stage in stages:
-        if stage.kind == "finetune":
-            label = stage.id.removeprefix("finetune-").rpartition("-seed")[0]
-            policies.setdefault(label, []).append(f"{label}={Path(stage.config.out) / 'policy.pt'}")
-    main = [o for o in cfg.objectives if o in MAIN_METHODS] or list(cfg.objectives)
+                        estimate_collect(collect), f"crl collect --config {_config_file(cfg, 'collect')}",
+                        cores=min(cfg.workers, cfg.jobs)))
+    runs: dict[str, list[Stage]] = {}
+    for arm in arms(cfg):
+        for pretrain_seed in arm.pretrain_seeds:
+            encoder, needs, online = None, (), {}
+            if pretrain_seed is not None:
+                name = f"{arm.method}-p{pretrain_seed}"
+                pretrain = stage_config(PretrainConfig, cfg, cfg.pretrain, data=collect.out,
+                                        out=str(out / "pretrain" / name), objective=arm.method, seed=pretrain_seed)
+                steps = "" if pretrain.max_steps < 0 else f", at most {pretrain.max_steps} steps"
+                stages.append(Stage(f"pretrain-{name}", "pretrain", pretrain,
+                                    f"{arm.method}, pretrain seed {pretrain_seed}, {pretrain.max_epochs} epochs{steps}, "
+                                    f"batch {pretrain.batch_size}", estimate_pretrain(pretrain, collect),
+                                    f"crl pretrain {collect.out} --config {_config_file(cfg, f'pretrain-{name}')}",
+                                    needs=("collect",)))
+                encoder, needs = str(Path(pretrain.out) / "encoder.pt"), (f"pretrain-{name}",)
+                # Online, each objective keeps its own loss while SAC trains (rae: reconstruction only).
+                online = {"online_objective": arm.method} if arm.mode == "online-crl" else {}
+            for finetune_seed in arm.finetune_seeds:
+                name = arm.run_name(pretrain_seed, finetune_seed)
+                if encoder is None:
+                    settings = dict(overrides=cfg.baseline_finetune, method=arm.method, encoder_mode="scratch")
+                else:  # the finetune method is "crl" for every pretrained encoder; its objective is the arm
+                    settings = dict(encoder=encoder, encoder_mode=arm.mode, method="crl", **online)
+                overrides = settings.pop("overrides", {})
+                finetune = stage_config(FinetuneConfig, cfg, {**cfg.finetune, **overrides},
+                                        out=str(out / "finetune" / name), seed=finetune_seed, **settings)
+                stage = Stage(f"finetune-{name}", "finetune", finetune,
+                              f"{arm.describe}; finetune seed {finetune_seed}, {finetune.episodes} episodes x "
+                              f"{finetune.updates_per_episode} updates, hidden {finetune.hidden_dim}",
+                              estimate_finetune(finetune), f"crl finetune --config {_config_file(cfg, f'finetune-{name}')}",
+                              needs=needs)
+                stages.append(stage)
+                runs.setdefault(arm.label, []).append(stage)
+    main = [a.label for a in arms(cfg) if a.main and a.label in runs] or list(runs)
     for suite in cfg.suites:
-        methods = list(cfg.objectives) + list(cfg.baselines) if suite in ABLATION_SUITES else main
-        specs = [p for m in methods for p in policies[m]]
+        labels = list(runs) if suite in ABLATION_SUITES else main
+        specs = [f"{label}={run.config.out}:{cfg.selection}" for label in labels for run in runs[label]]
+        if suite == STUDY_SUITE and cfg.sensitivity_last and cfg.selection != "last":
+            specs += [f"{label}-last={run.config.out}:last" for label in main for run in runs[label]]
         if suite in ABLATION_SUITES:
             specs += list(REFERENCE_POLICIES)
         evaluate = stage_config(EvaluateConfig, cfg, cfg.evaluate, suite=suite, policies=specs,
                                 episodes=cfg.eval_episodes, seeds=cfg.eval_seeds, workers=cfg.workers,
                                 out=str(out / "eval" / suite))
+        shown = list(dict.fromkeys(spec.partition("=")[0] for spec in specs))
         stages.append(Stage(f"evaluate-{suite}", "evaluate", evaluate,
-                            f"{', '.join(methods + (list(REFERENCE_POLICIES) if suite in ABLATION_SUITES else []))}; "
-                            f"{evaluate.episodes} episodes x {evaluate.seeds} seed(s) per scenario",
+                            f"{', '.join(shown)} ({cfg.selection} of each run"
+                            f"{', and the last' if any(s.endswith(':last') for s in specs) and cfg.selection != 'last' else ''}"
+                            f"); {evaluate.episodes} episodes x {evaluate.seeds} seed(s) per scenario",
                             estimate_evaluate(evaluate),
-                            f"crl evaluate --config {_config_file(cfg, f'evaluate-{suite}')}"))
+                            f"crl evaluate --config {_config_file(cfg, f'evaluate-{suite}')}",
+                            needs=tuple(run.id for label in labels for run in runs[label]),
+                            cores=min(cfg.workers, cfg.jobs)))
     return stages
 
 
-REPRODUCE_SCALE = ("seeds", "encoder_mode", "baselines", "baseline_finetune", "eval_episodes", "eval_seeds")
-NOT_SCALE = ("out", "data", "encoder", "workers", "num_workers", "policies")
+# ---------------------------------------------------------------- time with --jobs
+
+
+def startable(waiting: list[Stage], running: list[Stage], finished: set[str], jobs: int) -> list[Stage]:
+    """The waiting stages to start now, in plan order: what they need has finished and their cores are free
+    (a stage wanting more cores than ``jobs`` starts alone)."""
+    used = sum(s.cores for s in running)
+    chosen = []
+    for stage in waiting:
+        if all(n in finished for n in stage.needs) and (used + stage.cores <= jobs or used == 0):
+            chosen.append(stage)
+            used += stage.cores
+    return chosen
+
+
+def makespan(stages: list[Stage], jobs: int, done: set[str] = frozenset()) -> float:
+    """Wall time of the stages left when up to ``jobs`` cores' worth run at once: the scheduler's own rule
+    (plan order, a stage starts once what it needs has finished and its cores are free), on the estimates."""
+    finish = {s.id: 0.0 for s in stages if s.id in done}
+    running: list[tuple[float, Stage]] = []
+    waiting = [s for s in stages if s.id not in done]
+    now = 0.0
+    while waiting or running:
+        for stage in startable(waiting, [s for _, s in running], set(finish), jobs):
+            running.append((now + stage.estimate_s, stage))
+            waiting.remove(stage)
+        if not running:
+            raise ValueError("the stages' needs form a cycle or name a missing stage")
+        running.sort(key=lambda item: item[0])
+        now, stage = running.pop(0)
+        finish[stage.id] = now
+    return now
+
+
+REPRODUCE_SCALE = ("pretrain_seeds", "finetune_seeds", "secondary_runs", "encoder_mode", "baselines", "baseline_finetune", "eval_episodes", "eval_seeds")
+NOT_SCALE = ("out", "data", "encoder", "workers", "num_workers", "policies", "seed", "objective", "method")
 """Settings that are paths or machine choices, not the study's scale."""
 LISTED_ABOVE = {("evaluate", "episodes"), ("evaluate", "seeds"), ("finetune", "encoder_mode"),
                 ("finetune", "online_objective")}
@@ -231,10 +325,12 @@ def reductions(cfg: ReproduceConfig, stages: list[Stage]) -> list[tuple[str, Any
                   workers=cfg.workers)
     rows = [(f"reproduce.{name}", getattr(paper, name), getattr(cfg, name))
             for name in REPRODUCE_SCALE if getattr(paper, name) != getattr(cfg, name)]
-    paper_stages = {s.id: s for s in plan(paper)}
+    paper_stages = {}
+    for stage in plan(paper):  # the first stage of each kind (the main arms' come first)
+        paper_stages.setdefault(stage.kind, stage)
     compared = set()
     for stage in stages:
-        reference = paper_stages.get(stage.id)
+        reference = paper_stages.get(stage.kind)
         if reference is None or stage.kind in compared:  # one stage of each kind says it all
             continue
         compared.add(stage.kind)
@@ -290,7 +386,7 @@ def _mark(out: Path, stage: Stage, seconds: float, summary: str) -> None:
     marker = _marker(out, stage)
     marker.parent.mkdir(parents=True, exist_ok=True)
     temporary = marker.with_name(marker.name + ".tmp")
-    temporary.write_text(json.dumps({"id": stage.id, "seconds": seconds, "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
+    temporary.write_text(strict_dumps({"id": stage.id, "seconds": seconds, "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
                                      "summary": summary, "out": str(out), "config": to_dict(stage.config)}, indent=1))
     temporary.replace(marker)
 
@@ -330,8 +426,10 @@ def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> st
         status = "done" if stage.id in done else f"~{_duration(stage.estimate_s)}"
         lines.append(f"  {i:2d}. {stage.id:<{width}}  {status:>9}  {stage.describe}")
     remaining = sum(s.estimate_s for s in stages if s.id not in done)
-    lines.append(f"estimated time left: {_duration(remaining)} on a free 2-core machine like the one it was sized on "
-                 f"(a model of measured CPU costs per unit of work, torch on one core, collection and evaluation in "
+    wall = makespan(stages, cfg.jobs, done)
+    lines.append(f"estimated time left: {_duration(wall)} with --jobs {cfg.jobs} ({_duration(remaining)} of stage time) "
+                 f"on a free 2-core machine like the one it was sized on (a model of measured CPU costs per unit of "
+                 f"work, torch on {cfg.torch_threads or 'all'} thread(s) per stage, collection and evaluation in "
                  f"{cfg.workers} worker(s); not a measurement of this run)")
     if any(s.kind == "finetune" and s.config.mode_name != "frozen" and s.id not in done for s in stages):
         lines.append("  (SAC on images, the online-crl and scratch stages, is modelled at CPU speed: it wants a GPU, "
@@ -345,12 +443,101 @@ def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> st
     return "\n".join(lines)
 
 
+class StageFailed(RuntimeError):
+    """A stage ended without finishing (an error, or its process was killed); its marker was not written."""
+
+
+@contextlib.contextmanager
+def torch_threads(count: int):
+    """torch on ``count`` CPU threads (0: leave torch's choice) while a stage runs, restored afterwards."""
+    import torch
+
+    before = torch.get_num_threads()
+    if count:
+        torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def run_stage_alone(stage: Stage, threads: int) -> str:
+    """A stage in a process of its own (``--jobs`` > 1): its own torch threads, no progress bars."""
+    with torch_threads(threads):
+        return run_stage(stage, show_progress=False)
+
+
+def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result: ReproduceResult,
+               show_progress: bool, echo) -> None:
+    """Run the stages not done: one after another in this process (``jobs`` 1), or up to ``jobs`` cores' worth at
+    once, each in a fresh process, as soon as what it needs has finished. Only a stage that returned gets its
+    marker, so a stage killed mid-way runs again on the next call (pretrain and finetune from their checkpoint)."""
+    out = Path(cfg.out)
+    number = {s.id: i for i, s in enumerate(stages, 1)}
+    total = len(stages)
+
+    def started(stage: Stage) -> float:
+        echo(f"[{number[stage.id]}/{total}] {stage.id}: {stage.describe} (estimated {_duration(stage.estimate_s)})")
+        return time.perf_counter()
+
+    def finish(stage: Stage, start: float, summary: str) -> None:
+        seconds = time.perf_counter() - start
+        _mark(out, stage, seconds, summary)
+        result.ran.append(stage.id)
+        result.seconds[stage.id] = seconds
+        echo(f"[{number[stage.id]}/{total}] {stage.id}: done in {_duration(seconds)}")
+
+    waiting = [s for s in stages if s.id not in done]
+    if cfg.jobs == 1:
+        for stage in waiting:
+            start = started(stage)
+            with torch_threads(cfg.torch_threads):
+                summary = run_stage(stage, show_progress)
+            finish(stage, start, summary)
+        return
+    finished_ids = set(done)
+    running: dict[Future, tuple[Stage, ProcessPoolExecutor, float]] = {}
+    failures: list[str] = []
+    context = multiprocessing.get_context("spawn")  # PyBullet and torch state must not be forked
+    try:
+        while waiting or running:
+            if not failures:
+                for stage in startable(waiting, [s for s, _, _ in running.values()], finished_ids, cfg.jobs):
+                    start = started(stage)
+                    executor = ProcessPoolExecutor(1, mp_context=context)
+                    running[executor.submit(run_stage_alone, stage, cfg.torch_threads)] = (stage, executor, start)
+                    waiting.remove(stage)
+            if not running:
+                break
+            ended, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in ended:
+                stage, executor, start = running.pop(future)
+                executor.shutdown()
+                try:
+                    summary = future.result()
+                except UserError:
+                    raise
+                except Exception as error:  # noqa: BLE001 - reported below, after the others finish
+                    cause = "its process was killed" if isinstance(error, BrokenProcessPool) else repr(error)
+                    failures.append(f"{stage.id} ({cause})")
+                    echo(f"[{number[stage.id]}/{total}] {stage.id}: did not finish: {cause}")
+                    continue
+                finish(stage, start, summary)
+                finished_ids.add(stage.id)
+    finally:
+        for _, executor, _ in running.values():
+            executor.shutdown(wait=False, cancel_futures=True)
+    if failures:
+        raise StageFailed(f"stage(s) {', '.join(failures)} did not finish; the finished ones are kept, run the same "
+                          "command again to redo the rest")
+
+
 def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print) -> ReproduceResult:
     stages = plan(cfg)
     out = Path(cfg.out)
     done = {s.id for s in stages if finished(out, s)}
     echo(format_plan(cfg, stages, done))
-    result = ReproduceResult(out, None, estimate_s=sum(s.estimate_s for s in stages if s.id not in done))
+    result = ReproduceResult(out, None, estimate_s=makespan(stages, cfg.jobs, done))
     if cfg.dry_run:
         result.ran = [s.id for s in stages if s.id not in done]
         result.skipped = sorted(done)
@@ -360,20 +547,15 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print) -> R
     (out / CONFIGS_DIR).mkdir(exist_ok=True)
     for stage in stages:
         dump_yaml(stage.config, out / CONFIGS_DIR / f"{stage.id}.yaml")
-    for i, stage in enumerate(stages, 1):
+    for stage in stages:
         if stage.id in done:
-            echo(f"[{i}/{len(stages)}] {stage.id}: finished before, skipped")
             result.skipped.append(stage.id)
             result.seconds[stage.id] = json.loads(_marker(out, stage).read_text())["seconds"]
-            continue
-        echo(f"[{i}/{len(stages)}] {stage.id}: {stage.describe} (estimated {_duration(stage.estimate_s)})")
-        start = time.perf_counter()
-        summary = run_stage(stage, show_progress)
-        seconds = time.perf_counter() - start
-        _mark(out, stage, seconds, summary)
-        result.ran.append(stage.id)
-        result.seconds[stage.id] = seconds
-        echo(f"[{i}/{len(stages)}] {stage.id}: done in {_duration(seconds)}")
+    if result.skipped:
+        echo(f"skipped {len(result.skipped)} stage(s) finished before: {', '.join(result.skipped)}")
+    wall = time.perf_counter()
+    run_stages(cfg, stages, done, result, show_progress, echo)
+    result.wall_s = time.perf_counter() - wall
     from crl.evaluate.study import write_report
 
     result.report = write_report(cfg, stages, result, reductions(cfg, stages), command_lines(cfg))

@@ -29,8 +29,9 @@ from crl.data.manifest import (MANIFEST_NAME, SHARDS_DIR, fingerprint, load_mani
                                setting_differences)
 from crl.data.shard import TEMP_MARK, sha256_of
 from crl.errors import UserError
+from crl.seeds import RULES
 
-SEED_RULE = "episode k: numpy SeedSequence([seed, k]).generate_state(2) -> (reset seed, policy seed)"
+SEED_RULE = RULES["collect"]
 
 
 @dataclass

@@ -6,19 +6,20 @@ rerunning a collection, or Ray retrying a task, never duplicates or changes data
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import numpy as np
 
+from crl import seeds
 from crl.collect.interrupt import raise_if_interrupted
 from crl.collect.policies import behaviour_policy
 from crl.config import CollectConfig, to_dict
 from crl.data import schema
 from crl.data.manifest import SHARDS_DIR, data_settings
 from crl.data.shard import ShardWriter, read_attrs, sha256_of, shard_name
+from crl.jsonio import strict_dumps
 
 
 @dataclass(frozen=True)
@@ -50,9 +51,8 @@ class ShardInfo:
 
 
 def episode_seeds(seed: int, episode: int) -> tuple[int, int]:
-    """(env reset seed, policy seed) of episode ``episode``: a function of (seed, episode) alone."""
-    reset_seed, policy_seed = np.random.SeedSequence([seed, episode]).generate_state(2)
-    return int(reset_seed), int(policy_seed)
+    """(env reset seed, policy seed) of episode ``episode``: the ``collect`` stream of ``crl.seeds``."""
+    return seeds.collect_episode(seed, episode)
 
 
 def layout_for(config: CollectConfig) -> schema.Layout:
@@ -88,7 +88,7 @@ def collect_shard(task: ShardTask, on_episode: Callable[[int], None] | None = No
     config = task.config
     policy_for = behaviour_policy(config.policy, config.sim)
     # Only the settings that decide the data: a shard's bytes don't depend on where or how it was made.
-    attrs = {schema.ATTR_CONFIG: json.dumps(data_settings(to_dict(config))), schema.ATTR_FINGERPRINT: task.fingerprint,
+    attrs = {schema.ATTR_CONFIG: strict_dumps(data_settings(to_dict(config))), schema.ATTR_FINGERPRINT: task.fingerprint,
              schema.ATTR_FIRST_EPISODE: task.first_episode}
     with MultiUAVEnv(config.sim) as env, ShardWriter(task.path, layout_for(config), config.compression, attrs) as writer:
         for episode in range(task.first_episode, task.first_episode + task.episodes):

@@ -17,6 +17,7 @@ import h5py
 
 from crl.data import schema
 from crl.errors import UserError
+from crl.jsonio import strict_dumps
 
 MANIFEST_NAME = "manifest.json"
 SHARDS_DIR = "shards"
@@ -89,7 +90,7 @@ def now() -> str:
 def save_manifest(folder: str | Path, manifest: dict) -> None:
     path = Path(folder) / MANIFEST_NAME
     temp = path.with_name(f"{MANIFEST_NAME}.tmp-{os.getpid()}")
-    temp.write_text(json.dumps(manifest, indent=2) + "\n")
+    temp.write_text(strict_dumps(manifest, indent=2) + "\n")
     os.replace(temp, path)
 
 

@@ -6,13 +6,13 @@ manifest as the ``manifest`` attribute, so every reader takes it in place of the
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from crl.data import schema
 from crl.data.manifest import layout_of, open_dataset
 from crl.data.shard import ShardWriter, iter_episodes, sha256_of
 from crl.errors import UserError
+from crl.jsonio import strict_dumps
 
 
 def pack(folder: str | Path, out: str | Path) -> Path:
@@ -29,10 +29,10 @@ def pack(folder: str | Path, out: str | Path) -> Path:
         if not path.is_file() or path.stat().st_size != entry["bytes"] or sha256_of(path) != entry["sha256"]:
             raise UserError(f"{path.name} of {str(folder)!r} is missing or damaged; run crl data check")
     attrs = {
-        schema.ATTR_CONFIG: json.dumps(manifest["config"]),
+        schema.ATTR_CONFIG: strict_dumps(manifest["config"]),
         schema.ATTR_FINGERPRINT: manifest["fingerprint"],
         schema.ATTR_FIRST_EPISODE: 0,
-        schema.ATTR_MANIFEST: json.dumps(manifest),
+        schema.ATTR_MANIFEST: strict_dumps(manifest),
     }
     with ShardWriter(out, layout_of(manifest), manifest["compression"], attrs) as writer:
         for path in dataset.files:

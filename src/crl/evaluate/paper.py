@@ -77,8 +77,14 @@ METHOD_NAMES = {"rae": "SAC + RAE", "sac_rae": "SAC + RAE", "crl": "CRL (ours)",
                 "decor": "Decorrelation only", "scripted": "Scripted", "random": "Random", **TABLE7_BASELINES}
 
 
+def arm_method(label: str) -> str:
+    """``crl-frozen`` -> ``crl``: an arm is labelled by its method, then its encoder mode (and ``-last``)."""
+    return label.split("-", 1)[0]
+
+
 def paper_row(suite: str, scenario: str, label: str) -> list[float] | None:
     """The paper's numbers for our ``label`` in ``scenario`` of ``suite``, or None where it printed none."""
+    label = arm_method(label)
     if suite == "shapes":
         method = MAIN_METHODS.get(label)
         return PAPER["table5_shapes"].get(scenario, {}).get(method) if method else None
@@ -95,7 +101,7 @@ def paper_row(suite: str, scenario: str, label: str) -> list[float] | None:
 
 def paper_success_at(suite: str, count: int | None, label: str) -> float | None:
     """Figure 7's one quoted point: success at 14 UAVs (section 4.4)."""
-    method = MAIN_METHODS.get(label)
+    method = MAIN_METHODS.get(arm_method(label))
     if suite == "scale-uavs" and method:
         return PAPER["figure7_scalability_quoted"].get(f"uavs_{count}", {}).get(method)
     return None

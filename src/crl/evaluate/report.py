@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import math
 
-from crl.evaluate.paper import METHOD_NAMES, PAPER, TABLE7_BASELINES, paper_row, paper_success_at
+from crl.evaluate.paper import METHOD_NAMES, PAPER, TABLE7_BASELINES, arm_method, paper_row, paper_success_at
 
-FIRST_COLUMN = {"shapes": "Obstacle shape", "weather": "Weather", "cuboids": "Scene", "scale-uavs": "UAVs",
+FIRST_COLUMN = {"generalisation": "Scene", "shapes": "Obstacle shape", "weather": "Weather", "cuboids": "Scene", "scale-uavs": "UAVs",
                 "scale-obstacles": "Obstacles"}
 TITLES = {
+    "generalisation": "Generalisation: cube, unseen shapes and no obstacles on shared layouts (the study's suite)",
     "shapes": "Obstacle shapes, clear weather (paper table 5)",
     "weather": "Weather, cube obstacles (paper table 6)",
     "cuboids": "Four unseen cuboids: methods and loss ablation (paper tables 7 and 8)",
@@ -26,7 +27,11 @@ OUTCOME_NAMES = {"arrived": "Arrived", "obstacle": "Obstacle", "uav": "UAV", "fl
 
 
 def method_name(label: str) -> str:
-    return METHOD_NAMES.get(label, label)
+    """``crl-frozen-last`` -> ``CRL (ours), frozen, last``: the paper's name of the method, then what differs."""
+    method, _, rest = label.partition("-")
+    if method not in METHOD_NAMES:
+        return label
+    return ", ".join([METHOD_NAMES[method], *([rest.replace("-last", ", last")] if rest else [])])
 
 
 def _finite(x) -> bool:
@@ -101,7 +106,7 @@ def main_table(doc: dict) -> list[str]:
                          *paper_cells])
     if suite == "cuboids":  # table 7's techniques this evaluation did not fly: the paper's row alone
         for key, name in TABLE7_BASELINES.items():
-            if key not in labels:
+            if key not in {arm_method(label) for label in labels}:
                 rows.append(["Four cuboids", "Unseen", f"{name} (not evaluated here)", "—", "—", "—", "—",
                              *_paper_cells(PAPER["table7_methods_four_cuboids"][key])])
     return _table(header, rows)

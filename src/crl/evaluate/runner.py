@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import json
 import multiprocessing
 import platform
 import time
@@ -21,10 +20,13 @@ from typing import Callable
 import numpy as np
 
 import crl
+from crl import seeds
 from crl.config import EvaluateConfig, SimConfig, to_dict, validate
 from crl.errors import UserError
 from crl.evaluate import metrics
 from crl.evaluate.suites import SEED_RULE, Scenario, episode_seeds, suite_scenarios
+from crl.finetune.selection import SELECTIONS, resolve_policy_source
+from crl.jsonio import strict_dumps
 from crl.sim.env import MultiUAVEnv
 
 BUILT_IN = ("scripted", "random")
@@ -47,7 +49,11 @@ class PolicyEntry:
 
 
 def parse_policies(specs: list[str]) -> list[PolicyEntry]:
-    """``scripted``, ``random``, ``PATH`` or ``LABEL=PATH``; a PATH alone is labelled by its run folder."""
+    """``scripted``, ``random``, ``PATH`` or ``LABEL=PATH``; a PATH alone is labelled by its run folder.
+
+    PATH may be a finetune run folder with ``:best`` or ``:last`` (``crl.finetune.selection``): the
+    kept policy that rule selects, labelled ``RUN:best`` unless a label is given.
+    """
     entries, counts = [], {}
     for spec in specs:
         label, _, source = spec.rpartition("=") if "=" in spec else ("", "", spec)
@@ -55,6 +61,7 @@ def parse_policies(specs: list[str]) -> list[PolicyEntry]:
         if not label:
             label = source if source in BUILT_IN else _label_for_path(Path(source))
         label = label.strip()
+        source = resolve_policy_source(source)
         if not label or not source:
             raise UserError(f"policy {spec!r} is not valid; give scripted, random, PATH or LABEL=PATH")
         entries.append(PolicyEntry(label, source, counts.get(label, 0)))
@@ -64,6 +71,9 @@ def parse_policies(specs: list[str]) -> list[PolicyEntry]:
 
 def _label_for_path(path: Path) -> str:
     # runs/repro/finetune/crl/policy.pt -> "crl": the run folder names the method better than the file.
+    run, _, rule = str(path).rpartition(":")
+    if rule in SELECTIONS and run:
+        return f"{Path(run).name}:{rule}"
     return path.parent.name if path.parent.name not in ("", ".") else path.stem
 
 
@@ -132,6 +142,7 @@ def run_task(task: Task, on_episode: Callable[[int], None] | None = None) -> Tas
 
     cfg, scenario = task.sim, task.scenario
     trials, trajectories = [], {}
+    flown: dict[str, list[list[dict]]] = {}  # a file listed twice (best = last) flies once: the same episodes
     with MultiUAVEnv(cfg) as env:
         for entry in task.policies:
             loaded = None if entry.source in BUILT_IN else make_policy(entry.source, cfg, task.episodes[0][1])
@@ -143,7 +154,13 @@ def run_task(task: Task, on_episode: Callable[[int], None] | None = None) -> Tas
                     if hasattr(policy, "reset"):
                         policy.reset(policy_seed)
                 record = task.record_trajectory and k == 0 and entry.index == 0
-                records, trajectory = fly_episode(env, policy, reset_seed, record)
+                cache = None if loaded is None else flown.setdefault(entry.source, [])
+                if cache is not None and k < len(cache) and not record:
+                    records, trajectory = cache[k], None
+                else:
+                    records, trajectory = fly_episode(env, policy, reset_seed, record)
+                    if cache is not None and k == len(cache):
+                        cache.append(records)
                 if trajectory is not None:
                     trajectories[entry.label] = trajectory
                 for r in records:
@@ -311,6 +328,7 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
     document = {
         "suite": cfg.suite, "policies": [dataclasses.asdict(e) for e in entries], "labels": labels,
         "episodes_per_seed": cfg.episodes, "seeds": cfg.seeds, "seed_rule": SEED_RULE,
+        "seed_streams": seeds.record(["test"], cfg.seed),
         "trajectory_scenario": scenarios[trajectory_scenario(scenarios)].name,
         "seconds": seconds, "versions": versions(), "config": to_dict(cfg), **summary,
     }
@@ -325,7 +343,7 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
         if cfg.learning_curves:
             figures.append(plots.plot_learning_curves(cfg.learning_curves, out / plots.LEARNING_CURVES_PNG))
     document["figures"] = [f.name for f in figures]
-    (out / METRICS_JSON).write_text(json.dumps(_plain(document), indent=1, allow_nan=True))
+    (out / METRICS_JSON).write_text(strict_dumps(_plain(document), indent=1))
     (out / TABLE_MD).write_text(report.suite_markdown(document))
     files += figures + [out / METRICS_JSON, out / TABLE_MD]
     if cfg.video:

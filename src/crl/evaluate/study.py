@@ -9,11 +9,17 @@ import time
 from pathlib import Path
 
 from crl.evaluate import plots
-from crl.evaluate.paper import PAPER
-from crl.evaluate.report import _finite, _table, notes, suite_sections
+from crl.evaluate.paper import PAPER, arm_method
+from crl.evaluate.runner import read_trials
+from crl.errors import UserError
+from crl.evaluate import between_runs
+from crl.evaluate.report import _finite, _table, method_name, notes, suite_sections
+from crl.finetune.selection import SELECTION_RULE, read_scores, select
+from crl.jsonio import strict_dumps
 from crl.evaluate.suites import SHAPE_ROWS
 
 FIGURES_DIR = "figures"
+STUDY_JSON = "study.json"
 
 
 def paper_unseen_difference() -> dict[str, float]:
@@ -26,27 +32,29 @@ def paper_unseen_difference() -> dict[str, float]:
 def answer(docs: dict[str, dict]) -> list[str]:
     """Does CRL beat RAE on unseen shapes, by how much, and is it more than the uncertainty?"""
     doc = docs.get("shapes")
-    if doc is None or doc["labels"][0] != "rae" or "crl" not in doc["labels"] or "unseen" not in doc["pooled"]:
+    methods = [arm_method(label) for label in doc["labels"]] if doc else []
+    if doc is None or methods[0] != "rae" or "crl" not in methods or "unseen" not in doc["pooled"]:
         return ["The shapes suite with both rae and crl policies did not run, so this run cannot answer it."]
     pooled = doc["pooled"]["unseen"]
-    results, comparison = pooled["results"], pooled["comparisons"]["crl"]
+    rae, crl = doc["labels"][0], doc["labels"][methods.index("crl")]
+    results, comparison = pooled["results"], pooled["comparisons"][crl]
     paper = paper_unseen_difference()
     lines = []
     for metric, name in (("success_rate", "Success rate"), ("spl", "SPL")):
         c = comparison[metric]
-        crl, rae = results["crl"][metric]["mean"], results["rae"][metric]["mean"]
+        crl_mean, rae_mean = results[crl][metric]["mean"], results[rae][metric]["mean"]
         seeds = c.get("over_seeds", {})
         spread = (f"over {seeds['groups']} seeds the difference is {100 * seeds['mean']:+.1f} ± "
                   f"{100 * seeds['std']:.1f} pp (mean ± std)" if seeds.get("groups", 0) > 1
                   else "one seed only, so no seed-to-seed spread at this preset")
         lines.append(f"- **{name}** on the unseen shapes ({', '.join(pooled['scenarios'])}; "
-                     f"{c['trials']} UAV trials per method): CRL {100 * crl:.1f}% vs RAE {100 * rae:.1f}%, "
+                     f"{c['trials']} UAV trials per method): CRL {100 * crl_mean:.1f}% vs RAE {100 * rae_mean:.1f}%, "
                      f"difference **{100 * c['difference']:+.1f} pp**, 95% bootstrap interval "
                      f"[{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp (paired, episodes resampled); "
                      f"{spread}. The paper: {paper[metric]:+.1f} pp (table 5, mean of its unseen rows).")
     lines.append("- **How those trials ended**, which says whether obstacles (where shape could matter) are what "
                  "separates the methods: " + "; ".join(
-                     f"{label.upper()} {outcome_summary(results[label]['outcomes'])}" for label in ("rae", "crl")) + ".")
+                     f"{arm_method(label).upper()} {outcome_summary(results[label]['outcomes'])}" for label in (rae, crl)) + ".")
     sr = comparison["success_rate"]
     if not _finite(sr["difference"]):
         verdict = "No difference could be computed."
@@ -64,6 +72,118 @@ def answer(docs: dict[str, dict]) -> list[str]:
     if seeds.get("groups", 0) > 1 and _finite(seeds.get("std")) and abs(sr["difference"]) <= seeds["std"]:
         verdict += " The seed-to-seed spread is as large as the difference itself."
     return lines + ["", f"**Verdict.** {verdict}"]
+
+
+def pp(value: float | None, signed: bool = True) -> str:
+    if not _finite(value):
+        return "—"
+    return f"{100 * value:+.1f}" if signed else f"{100 * value:.1f}"
+
+
+def interval_cell(e: dict, signed: bool = True) -> str:
+    return f"{pp(e['value'], signed)} [{pp(e['low'], signed)}, {pp(e['high'], signed)}]"
+
+
+def study_statistics(stages, selection: str) -> dict[str, dict]:
+    """The between-run statistics of the study suite, for the selected policies and (if flown) the last ones."""
+    stage = next((s for s in stages if s.kind == "evaluate" and s.config.suite == between_runs.STUDY_SUITE), None)
+    if stage is None or not (Path(stage.config.out) / "trials.csv").is_file():
+        return {}
+    trials = read_trials(Path(stage.config.out) / "trials.csv")
+    runs = finetune_runs(stages)
+    labels = list(dict.fromkeys(t["policy"] for t in trials))
+    main = [label for label in labels if not label.endswith("-last")]
+    reference = next((label for label in main if arm_method(label) == "rae"), None)
+    treatment = next((label for label in main if arm_method(label) == "crl"), None)
+    if reference is None or treatment is None:
+        return {}
+    options = dict(confidence=stage.config.confidence, resamples=stage.config.bootstrap_resamples,
+                   seed=stage.config.seed)
+    out = {selection: between_runs.study(trials, runs, reference, treatment, **options)}
+    if f"{reference}-last" in labels and f"{treatment}-last" in labels:
+        out["last"] = between_runs.study(trials, runs, f"{reference}-last", f"{treatment}-last", **options)
+    return out
+
+
+def study_section(cfg, stages, statistics: dict[str, dict]) -> list[str]:
+    """The study's question, its decision rule (stated before any number), the per-run table and the endpoints."""
+    lines = ["## The study: does CRL generalise better to unseen shapes than RAE?", "",
+             "**Decision rule, fixed before the run** (`crl.evaluate.between_runs.DECISION_RULE`): "
+             + between_runs.DECISION_RULE, "",
+             f"**Checkpoint selection, fixed before the run** (`crl.finetune.selection`): {SELECTION_RULE}. "
+             f"This report tests the `{cfg.selection}` policy of every run; the last policy is reported beside it.", ""]
+    primary = statistics.get(cfg.selection)
+    if not primary or "error" in primary:
+        reason = (primary or {}).get("error", f"the {between_runs.UNSEEN} suite with rae and crl arms did not run")
+        return lines + [f"This run cannot answer it: {reason}.", ""]
+    arms = list(primary["arms"])
+    lines += [f"Design: {len(primary['per_run']) // len(arms)} runs per arm (pretrain seeds "
+              f"{', '.join(map(str, cfg.pretrain_seeds))} x finetune seeds {', '.join(map(str, cfg.finetune_seeds))}; "
+              f"every arm trains on the same finetune seeds), each tested on the same {primary['layouts']} layouts in "
+              "three scenes: cube (seen), unseen shapes (one of triangle, cylinder, pentahedron, cuboid per obstacle) "
+              f"and no obstacles. Runs are paired across arms by (pretrain seed, finetune seed): "
+              f"{'yes' if primary['paired'] else 'no'}.", ""]
+    lines += _endpoint_lines(primary, "selected")
+    lines += ["### Per run (success rates in %, differences in pp)", "",
+              *_table(["Arm", "Pretrain seed", "Finetune seed", "Selected (episode: validation success)",
+                       "SR cube", "SR unseen", "SR no obstacles", "Unseen - cube", "f_obs", "Flip rate (%)"],
+                      [[method_name(r["arm"]), r["pretrain_seed"], r["finetune_seed"],
+                        _selected_cell(stages, r, cfg.selection), pp(r["sr_cube"], False), pp(r["sr_unseen"], False),
+                        pp(r["sr_no_obstacles"], False), pp(r["shape_gap"]), pp(r["f_obs"]), pp(r["flip_rate"], False)]
+                       for r in primary["per_run"]]), ""]
+    lines += ["### Per arm (two-level 95% intervals)", "",
+              *_table(["Arm", "Runs", "SR cube (%)", "SR unseen (%)", "SR no obstacles (%)", "Unseen - cube (pp)",
+                       "f_obs (pp)", "Flip rate (%)"],
+                      [[method_name(label), a["runs"], interval_cell(a["sr_cube"], False),
+                        interval_cell(a["sr_unseen"], False), interval_cell(a["sr_no_obstacles"], False),
+                        interval_cell(a["shape_gap"]), interval_cell(a["f_obs"]), interval_cell(a["flip_rate"], False)]
+                       for label, a in primary["arms"].items()]), ""]
+    last = statistics.get("last")
+    if last and "error" not in last and cfg.selection != "last":
+        lines += ["### Sensitivity: the last policy of every run", "", *_endpoint_lines(last, "last"),
+                  *_table(["Arm", "SR cube (%)", "SR unseen (%)", "f_obs (pp)", "Flip rate (%)"],
+                          [[method_name(label), interval_cell(a["sr_cube"], False), interval_cell(a["sr_unseen"], False),
+                            interval_cell(a["f_obs"]), interval_cell(a["flip_rate"], False)]
+                           for label, a in last["arms"].items()]), ""]
+    return lines
+
+
+def _endpoint_lines(result: dict, which: str) -> list[str]:
+    did, main, seen = result["did"], result["main_effect"], result["seen_effect"]
+    rows = [["**DiD** (primary): [CRL unseen - cube] - [RAE unseen - cube]", interval_cell(did),
+             f"[{pp(did['one_level_low'])}, {pp(did['one_level_high'])}]"],
+            ["Main effect (secondary): CRL - RAE on unseen shapes", interval_cell(main),
+             f"[{pp(main['one_level_low'])}, {pp(main['one_level_high'])}]"],
+            ["CRL - RAE on the cube (seen)", interval_cell(seen),
+             f"[{pp(seen['one_level_low'])}, {pp(seen['one_level_high'])}]"]]
+    verdict = result["verdict"]
+    text = f"**Verdict ({which} policies).** DiD: {verdict['primary']}. Main effect: {verdict['secondary']}."
+    if verdict["caveat"]:
+        text += f" Note: {verdict['caveat']}."
+    return [*_table(["Endpoint", "pp [95% two-level interval]", "Episodes-only interval (runs fixed; for contrast)"],
+                    rows), "", text, ""]
+
+
+def finetune_runs(stages) -> dict[str, between_runs.Run]:
+    """Finetune run folder -> its arm and seeds, from the folder names the plan gave them."""
+    runs = {}
+    for stage in stages:
+        run = between_runs.parse_run_name(Path(stage.config.out).name) if stage.kind == "finetune" else None
+        if run is not None:
+            runs[str(Path(stage.config.out))] = run
+    return runs
+
+
+def _selected_cell(stages, row: dict, selection: str) -> str:
+    for folder, run in finetune_runs(stages).items():
+        if (run.arm, run.pretrain_seed, run.finetune_seed) == (
+                row["arm"].removesuffix("-last"), row["pretrain_seed"], row["finetune_seed"]):
+            try:
+                score = select(read_scores(folder), selection)
+            except UserError:
+                return "—"
+            return f"{score.episode}: {100 * score.success_rate:.0f}%"
+    return "—"
 
 
 def outcome_summary(outcomes: dict[str, float]) -> str:
@@ -118,14 +238,20 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
     def rel(path: Path) -> str:
         return os.path.relpath(path, out)
 
+    statistics = study_statistics(stages, cfg.selection)
+    if statistics:
+        (out / STUDY_JSON).write_text(strict_dumps(statistics, indent=1))
     lines = [f"# crl reproduce: preset `{cfg.preset}`", "",
              "Reproduction of Lin, Han, Wu et al., *Improving Generalization in Collision Avoidance for Multiple "
              "UAVs via Causal Representation Learning* (Sensors 2025) in a PyBullet simulator instead of AirSim. "
              "Every number in the tables below is ours unless its column is headed **Paper**; the paper's numbers "
              "are printed beside ours for reference only (other simulator, other scenes).", "",
-             f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}.", "",
-             "## Does CRL beat RAE on unseen shapes?", "", *answer(docs), ""]
+             f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}.", "", *study_section(cfg, stages, statistics)]
+    if "shapes" in docs:
+        lines += ["## Does CRL beat RAE on unseen shapes? (table 5's suite, episodes resampled)", "", *answer(docs), ""]
     lines += ["## What ran", "", *stage_table(stages, result), "",
+              f"Wall clock of this call: {result.wall_s:.0f} s ({result.wall_s / 3600:.2f} h) with --jobs {cfg.jobs}, "
+              f"torch on {cfg.torch_threads or 'all'} thread(s) per stage.", "",
               "Estimates come from a model of measured per-unit CPU costs (one free core); see "
               "`crl.reproduce.SECONDS`.", ""]
     lines += ["## Reduced against the paper's scale", ""]
@@ -141,7 +267,7 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
     lines += ["## Tables", ""]
     if docs:
         lines += [f"- {n}" for n in notes(next(iter(docs.values())))] + [""]
-    for suite in ("shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles"):
+    for suite in ("generalisation", "shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles"):
         if suite in docs:
             lines += suite_sections(docs[suite], level=3, with_notes=False)
 
@@ -173,10 +299,11 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
     lines += ["## Running it again", "", "```", command, "```", "",
               "The same stages one by one (the configs this run wrote):", "", "```",
               *(s.command for s in stages), "```", "",
-              f"- Seeds: collection base seed {collect.seed} (episode k from (seed, k)); training seeds "
-              f"{', '.join(str(s) for s in range(cfg.seeds))} for pretrain and finetune; evaluation base seed "
+              f"- Seeds (streams salted apart, `crl.seeds`): collection seed {collect.seed}; pretrain seeds "
+              f"{', '.join(map(str, cfg.pretrain_seeds))}; finetune seeds {', '.join(map(str, cfg.finetune_seeds))} "
+              f"(training scenes, warm-up actions, validation scenes); test base seed "
               f"{evaluation.seed if evaluation else '—'} with {cfg.eval_seeds} evaluation seed(s) "
-              "(every method meets the same episodes).",
+              "(every method meets the same layouts, none of them a training, validation or collection layout).",
               f"- Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform"),
               f"- Commit: {git_commit() or 'unknown'}; machine: {machine()}.",
               f"- Shapes seen in training: {', '.join(SHAPE_ROWS[:2])}; weather seen: clear, rain.", ""]

@@ -1,7 +1,7 @@
 """Scenario suites (paper 4.3, tables 5-8, figure 7) and the episode seeds every method meets.
 
 A scenario is a name and a few ``SimConfig`` overrides on top of the preset's world. Episode k
-of evaluation seed j is seeded from (base seed, j, k) alone, never from the method or the
+of evaluation seed j is seeded from (base seed, j, k) alone (the ``test`` stream of ``crl.seeds``), never from the method or the
 scenario, so every method meets exactly the same episodes, and the scenarios of one suite that
 keep the UAV and obstacle counts (shapes, weather) share the same layouts too: only the obstacle
 shape or the weather differs between them.
@@ -13,13 +13,16 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-import numpy as np
-
 from crl.config import SEEN_SHAPES, SEEN_WEATHERS, SimConfig, validate
 from crl.errors import check_choice
+from crl.seeds import RULES, evaluation_episode
 
-SUITES = ("shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles")
-SEED_RULE = "episode k of evaluation seed j: numpy SeedSequence([seed, j, k]).generate_state(2) -> (reset seed, policy seed)"
+SUITES = ("generalisation", "shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles")
+STUDY_SCENARIOS = ("cube", "mixed", "no-obstacles")
+"""The generalisation suite: the seen shape, unseen shapes (one drawn per obstacle) and a control without
+obstacles, all on the same layouts (obstacles are drawn after the starts and goals), so that per layout
+SR(unseen) - SR(cube) is the shape effect and SR(no obstacles) - SR(cube) what obstacles decide at all."""
+SEED_RULE = RULES["test"]
 
 SHAPE_ROWS = ("cube", "sphere", "triangle", "cylinder", "pentahedron", "cuboid", "mixed")  # table 5's order
 WEATHER_ROWS = ("rain", "snow", "dust", "fog")  # table 6's order
@@ -49,6 +52,11 @@ class Scenario:
 def suite_scenarios(suite: str, uav_counts=UAV_COUNTS, obstacle_counts=OBSTACLE_COUNTS) -> list[Scenario]:
     """The scenarios of one suite, in the paper's row order."""
     check_choice("suite", suite, SUITES)
+    if suite == "generalisation":
+        return [Scenario(suite, "cube", "Cube", True, {"shape": "cube", "weather": "clear"}),
+                Scenario(suite, "mixed", "Unseen shapes (mixed)", False, {"shape": "mixed", "weather": "clear"}),
+                Scenario(suite, "no-obstacles", "No obstacles", None,
+                         {"shape": "cube", "weather": "clear", "num_obstacles": 0})]
     if suite == "shapes":
         return [Scenario(suite, shape, shape.capitalize(), shape in SEEN_SHAPES, {"shape": shape, "weather": "clear"})
                 for shape in SHAPE_ROWS]
@@ -68,5 +76,4 @@ def suite_scenarios(suite: str, uav_counts=UAV_COUNTS, obstacle_counts=OBSTACLE_
 
 def episode_seeds(seed: int, eval_seed: int, episodes: int) -> list[tuple[int, int]]:
     """(reset seed, policy seed) of each episode of one evaluation seed: a function of (seed, j, k) alone."""
-    return [tuple(int(s) for s in np.random.SeedSequence([seed, eval_seed, k]).generate_state(2))
-            for k in range(episodes)]
+    return [evaluation_episode(seed, eval_seed, k) for k in range(episodes)]

@@ -5,12 +5,14 @@ own observation, every flying UAV's transition goes into one replay buffer, and 
 episode the agent makes ``updates_per_episode`` updates on batches from it.
 
 The run folder holds ``config.yaml``, ``metrics.csv`` (one row per episode: return, success,
-collisions and every loss), ``evaluations.csv`` (greedy policy on held-out seeds),
+collisions, every loss and the episode's reset seed), ``evaluations.csv`` (one row per validation
+episode: the greedy policy on seen scenes, cube in clear and rain, from the ``validation`` seed stream),
+``policies/episode-NNNNN.pt`` (the policy of every validation, for checkpoint selection),
 ``tensorboard/``, ``checkpoints/last.pt`` (agent, optimizers, counters, RNG states; with
 ``save_replay`` also the replay buffer beside it), ``policy.pt`` (what ``crl evaluate`` and
 ``crl collect --policy`` fly) and ``learning_curve.png``.
 
-Episode k flies the scene seeded from (seed, k) alone; together with the saved RNG states and
+Training episode k flies the scene of ``crl.seeds.training_episode(seed, k)`` alone; together with the saved RNG states and
 replay this makes a resumed run continue exactly as an uninterrupted one would.
 """
 
@@ -26,11 +28,13 @@ import numpy as np
 import torch
 
 import crl
+from crl import seeds
 from crl.config import FinetuneConfig, dump_yaml, to_dict, validate
 from crl.errors import UserError
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.policy import read_torch_file, save_policy
 from crl.finetune.replay import ImageReplayBuffer, LatentReplayBuffer
+from crl.finetune.selection import validation_policy_path, validation_scores
 from crl.nets import EncoderSpec, check_spec, read_encoder_file
 from crl.sim import MultiUAVEnv
 from crl.sim.world import CRASHES
@@ -43,15 +47,18 @@ POLICY_FILE = "policy.pt"
 METRICS_FILE = "metrics.csv"
 EVALUATIONS_FILE = "evaluations.csv"
 CURVE_FILE = "learning_curve.png"
+FINETUNE_STREAMS = ("train", "warmup", "replay", "init", "validation")
 
 LOSS_COLUMNS = ("critic", "q", "actor", "alpha_loss", "alpha", "entropy", "representation", "rec", "latent",
                 "inv", "decor", "drac_critic", "drac_actor")
-METRIC_COLUMNS = ("episode", "uav_steps", "updates", "seconds", "return", "success_rate", "collision_rate",
+METRIC_COLUMNS = ("episode", "reset_seed", "uav_steps", "updates", "seconds", "return", "success_rate", "collision_rate",
                   "timeout_rate", "episode_steps", "random_actions", "uav_steps_per_s", "updates_per_s") + LOSS_COLUMNS
-EVALUATION_COLUMNS = ("episode", "success_rate", "collision_rate", "timeout_rate", "return", "episodes")
+EVALUATION_COLUMNS = ("episode", "validation_episode", "reset_seed", "shape", "weather", "success_rate",
+                      "collision_rate", "timeout_rate", "return")
+"""One row per validation episode; ``episode`` is the number of training episodes before that validation."""
 
 RESUME_MAY_CHANGE = ("episodes", "resume", "device", "torch_threads", "checkpoint_every", "save_replay", "eval_every",
-                     "eval_episodes")
+                     "eval_episodes", "validation_weathers")
 """Settings a resumed run may change; anything else must match the checkpoint."""
 
 
@@ -97,11 +104,6 @@ class EpisodeStats:
     @property
     def timeout_rate(self) -> float:
         return float(np.mean([o == "timeout" for o in self.outcomes]))
-
-
-def episode_seed(seed: int, episode: int, stream: int = 0) -> int:
-    """Scene seed of training (stream 0) or evaluation (stream 1) episode ``episode``: a function of these alone."""
-    return int(np.random.SeedSequence([seed, stream, episode]).generate_state(1)[0])
 
 
 def resolve_device(name: str) -> torch.device:
@@ -233,10 +235,11 @@ class RunLog:
             if row.get(key, "") != "":
                 self.tensorboard.add_scalar(f"loss/{key}", row[key], step)
 
-    def evaluation(self, row: dict) -> None:
-        self._append(self.evaluations_path, EVALUATION_COLUMNS, row)
+    def evaluation(self, rows: list[dict]) -> None:
+        for row in rows:
+            self._append(self.evaluations_path, EVALUATION_COLUMNS, row)
         for key in ("success_rate", "collision_rate", "return"):
-            self.tensorboard.add_scalar(f"eval/{key}", row[key], int(row["episode"]))
+            self.tensorboard.add_scalar(f"eval/{key}", float(np.mean([r[key] for r in rows])), int(rows[0]["episode"]))
 
     def close(self) -> None:
         self.tensorboard.flush()
@@ -277,8 +280,9 @@ def plot_learning_curve(out: str | Path, path: str | Path | None = None, window:
         bottom.plot(episodes, returns, ".", alpha=0.3, color="tab:green")
         bottom.plot(episodes, moving(returns), color="tab:green", label=f"return per UAV, mean of {window}")
     if evaluations:
-        top.plot([int(r["episode"]) for r in evaluations], [100 * float(r["success_rate"]) for r in evaluations],
-                 "o-", color="black", label="greedy evaluation (held-out seeds)")
+        scores = validation_scores(evaluations)
+        top.plot([s.episode for s in scores], [100 * s.success_rate for s in scores],
+                 "o-", color="black", label="greedy validation (seen scenes, own seeds)")
     top.set_ylabel("success rate (%)")
     top.set_ylim(-2, 102)
     top.grid(alpha=0.3)
@@ -327,20 +331,21 @@ class Finetuner:
         self.device = resolve_device(cfg.device)
         spec, encoder, decoder, self.encoder_metadata = load_pretrained(cfg)
         self.cfg = cfg = resolve(cfg, self.encoder_metadata)
-        torch.manual_seed(cfg.seed)
+        torch.manual_seed(seeds.seed_of("init", cfg.seed))
         self.agent = SACAgent(cfg, spec, encoder, decoder, self.device)
         self.other_variants = []
         if self.agent.views_needed:
             self.other_variants = list(dict.fromkeys(v for v in cfg.intervention_variants if v != cfg.sim.shape))
-        buffer_seed = int(np.random.SeedSequence([cfg.seed, 2]).generate_state(1)[0])
+        buffer_seed = seeds.stream("replay", cfg.seed)[0]
         if self.agent.uses_images:
             self.buffer = ImageReplayBuffer(cfg.replay_capacity, spec.stack, spec.image_size,
                                             len(self.other_variants), seed=buffer_seed)
         else:
             self.buffer = LatentReplayBuffer(cfg.replay_capacity, spec.feature_dim, seed=buffer_seed)
-        self.random_actions = np.random.default_rng([cfg.seed, 3])
+        self.random_actions = np.random.default_rng(seeds.stream("warmup", cfg.seed)[0])
         self.env = MultiUAVEnv(cfg.sim)
         self.rollout = Rollout(self.env, self.agent, self.buffer, self.other_variants, self.device)
+        self.validation_rollouts: dict[str, Rollout] = {}  # per weather, built at the first validation
         self.episode = 0  # completed training episodes
         self.updates = 0
         self.uav_steps = 0
@@ -378,10 +383,11 @@ class Finetuner:
         self.checkpoint_episode = self.episode
         return path
 
-    def save_policy(self) -> Path:
-        return save_policy(self.out / POLICY_FILE, self.agent, self.cfg, {
+    def save_policy(self, path: Path | None = None) -> Path:
+        return save_policy(path or self.out / POLICY_FILE, self.agent, self.cfg, {
             "episode": self.episode, "updates": self.updates, "encoder": self.cfg.encoder,
             "encoder_objective": self.encoder_metadata.get("objective"), "crl_version": crl.__version__,
+            "seed_streams": seeds.record(FINETUNE_STREAMS, self.cfg.seed),
         })
 
     def load_checkpoint(self) -> None:
@@ -412,7 +418,8 @@ class Finetuner:
         cfg = self.cfg
         warmup = self.episode < cfg.warmup_episodes
         started = time.perf_counter()
-        stats = self.rollout.run(episode_seed(cfg.seed, self.episode), self.random_actions if warmup else None)
+        reset_seed = seeds.training_episode(cfg.seed, self.episode)
+        stats = self.rollout.run(reset_seed, self.random_actions if warmup else None)
         rollout_seconds = time.perf_counter() - started
         losses: dict[str, list[float]] = {}
         update_started = time.perf_counter()
@@ -434,7 +441,7 @@ class Finetuner:
         self.seconds += rollout_seconds + update_seconds
         self.recent_success = (self.recent_success + [stats.success_rate])[-10:]
         row = {
-            "episode": self.episode, "uav_steps": self.uav_steps, "updates": self.updates,
+            "episode": self.episode, "reset_seed": reset_seed, "uav_steps": self.uav_steps, "updates": self.updates,
             "seconds": round(self.seconds, 2), "return": float(stats.returns.mean()),
             "success_rate": stats.success_rate, "collision_rate": stats.collision_rate,
             "timeout_rate": stats.timeout_rate, "episode_steps": stats.steps, "random_actions": int(warmup),
@@ -453,23 +460,33 @@ class Finetuner:
                     "is kept; continue from it with --resume")
         return LossNotFinite(f"training stopped: the {error} {where}; {kept}; a lower --lr may help")
 
-    def evaluate(self) -> dict:
-        """The greedy policy on ``eval_episodes`` held-out scenes; nothing is stored or learnt."""
+    def _validation_rollout(self, weather: str) -> Rollout:
+        if weather not in self.validation_rollouts:
+            env = self.env if weather == self.cfg.sim.weather else MultiUAVEnv(
+                dataclasses.replace(self.cfg.sim, weather=weather))
+            self.validation_rollouts[weather] = Rollout(env, self.agent, self.buffer, [], self.device)
+        return self.validation_rollouts[weather]
+
+    def evaluate(self) -> list[dict]:
+        """Validation: the greedy policy on ``eval_episodes`` seen scenes (the training shape; the weathers of
+        ``validation_weathers`` in turn) from the validation stream; nothing is stored or learnt. The policy is
+        kept, so that a checkpoint can be selected by these rows (``crl.finetune.selection``)."""
         cfg = self.cfg
-        outcomes, returns = [], []
+        rows = []
         for k in range(cfg.eval_episodes):
-            stats = self.rollout.run(episode_seed(cfg.seed, k, stream=1), learn=False)
-            outcomes += stats.outcomes
-            returns.append(stats.returns.mean())
-        row = {
-            "episode": self.episode, "episodes": cfg.eval_episodes,
-            "success_rate": float(np.mean([o == "arrived" for o in outcomes])),
-            "collision_rate": float(np.mean([o in CRASHES for o in outcomes])),
-            "timeout_rate": float(np.mean([o == "timeout" for o in outcomes])),
-            "return": float(np.mean(returns)),
-        }
-        self.evaluations.append(row)
-        return row
+            weather = cfg.validation_weathers[k % len(cfg.validation_weathers)]
+            reset_seed = seeds.validation_episode(cfg.seed, k)
+            stats = self._validation_rollout(weather).run(reset_seed, learn=False)
+            rows.append({"episode": self.episode, "validation_episode": k, "reset_seed": reset_seed,
+                         "shape": cfg.sim.shape, "weather": weather, "success_rate": stats.success_rate,
+                         "collision_rate": stats.collision_rate, "timeout_rate": stats.timeout_rate,
+                         "return": float(stats.returns.mean())})
+        summary = {"episode": self.episode, "episodes": cfg.eval_episodes,
+                   **{key: float(np.mean([r[key] for r in rows]))
+                      for key in ("success_rate", "collision_rate", "timeout_rate", "return")}}
+        self.evaluations.append(summary)
+        self.save_policy(validation_policy_path(self.out, self.episode))
+        return rows
 
     def evaluation_due(self) -> bool:
         cfg = self.cfg
@@ -480,6 +497,9 @@ class Finetuner:
         return cfg.eval_every > 0 and self.episode % cfg.eval_every == 0
 
     def close(self) -> None:
+        for rollout in self.validation_rollouts.values():
+            if rollout.env is not self.env:
+                rollout.env.close()
         self.env.close()
 
 

@@ -15,7 +15,6 @@ encoder never saw); probing any other split fits on half of its episodes and sco
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -25,6 +24,7 @@ import torch
 
 from crl.data import PairedDepthDataset
 from crl.errors import UserError
+from crl.jsonio import strict_dumps
 from crl.nets import Decoder, Encoder, EncoderSpec, check_spec, read_encoder_file
 
 PROBE_FILE = "probe.json"
@@ -334,7 +334,7 @@ def probe_encoder(
         mean_abs_correlation=mean_abs_off_diagonal(correlation), objective=objective,
         files=files + [str(out / PROBE_FILE)],
     )
-    (out / PROBE_FILE).write_text(json.dumps(asdict(result), indent=2) + "\n")
+    (out / PROBE_FILE).write_text(strict_dumps(asdict(result), indent=2) + "\n")
     return result
 
 

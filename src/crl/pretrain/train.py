@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import crl
+from crl import seeds
 from crl.config import PretrainConfig, dump_yaml, to_dict
 from crl.data import open_dataset
 from crl.errors import UserError
@@ -93,11 +94,12 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     from crl.pretrain.module import PretrainModule
     from crl.pretrain.probes import probe_encoder
 
-    pl.seed_everything(cfg.seed, workers=True, verbose=False)
+    pretrain_seed = seeds.seed_of("pretrain", cfg.seed)
+    pl.seed_everything(pretrain_seed, workers=True, verbose=False)
     accelerator_is_gpu = cfg.accelerator in ("gpu", "cuda") or (cfg.accelerator == "auto" and torch.cuda.is_available())
     data = PairedDataModule(
         cfg.data, cfg.stack, cfg.variants, cfg.batch_size, loader_workers(cfg.num_workers, accelerator_is_gpu),
-        cfg.val_fraction, cfg.seed,
+        cfg.val_fraction, cfg.seed,  # which collected episodes are held out: a split of the data, not a stream
         pin_memory=accelerator_is_gpu,
     )
     _check_variants(cfg, data.train_set)
@@ -146,7 +148,7 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
         encoder, decoder = module.encoder.float().cpu(), module.decoder.float().cpu()
         metadata = {
             "crl_version": crl.__version__, "objective": cfg.objective, "config": to_dict(cfg),
-            "global_step": int(trainer.global_step), "dataset": str(cfg.data), "variants": list(data.train_set.variants),
+            "global_step": int(trainer.global_step), "seed_streams": seeds.record(["pretrain"], cfg.seed), "dataset": str(cfg.data), "variants": list(data.train_set.variants),
         }
         save_encoder(encoder_path, encoder, decoder, metadata)
         if data.has_validation:  # linear probes fit on the training episodes, score on the held-out ones
@@ -155,7 +157,7 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
             probe_set, probe_split, fit_set = data.train_set, "train", None
         probe_result = probe_encoder(
             encoder, decoder, probe_set, out, str(encoder_path), probe_split,
-            objective=cfg.objective, seed=cfg.seed, fit_dataset=fit_set,
+            objective=cfg.objective, seed=pretrain_seed, fit_dataset=fit_set,
         )
     return PretrainResult(
         out=out, encoder_path=encoder_path,

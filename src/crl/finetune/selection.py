@@ -1,0 +1,80 @@
+"""Checkpoint selection: which of a finetune run's kept policies to test.
+
+Every validation keeps its policy (``policies/episode-NNNNN.pt``) and its episodes' rows in
+``evaluations.csv``. The rule is fixed here, before anything runs, and is the same for every
+method: **best** is the policy with the highest validation success rate, ties going to the
+later one (more training for the same validation score); **last** is the final policy, reported
+beside it as a sensitivity check. Validation flies seen scenes only (``FinetuneConfig``), so
+selection never looks at a test condition.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+
+from crl.errors import UserError
+
+POLICIES_DIR = "policies"
+SELECTIONS = ("best", "last")
+SELECTION_RULE = ("best: highest mean validation success (seen scenes, validation seed stream), ties to the later "
+                  "validation; last: the final policy")
+
+
+@dataclass(frozen=True)
+class ValidationScore:
+    episode: int
+    """Training episodes before this validation."""
+    success_rate: float
+    episodes: int
+
+
+def validation_policy_path(run: str | Path, episode: int) -> Path:
+    return Path(run) / POLICIES_DIR / f"episode-{episode:05d}.pt"
+
+
+def validation_scores(rows: list[dict]) -> list[ValidationScore]:
+    """evaluations.csv rows (one per validation episode) -> one score per validation, in episode order."""
+    grouped: dict[int, list[float]] = {}
+    for row in rows:
+        grouped.setdefault(int(row["episode"]), []).append(float(row["success_rate"]))
+    return [ValidationScore(episode, sum(values) / len(values), len(values))
+            for episode, values in sorted(grouped.items())]
+
+
+def select(scores: list[ValidationScore], rule: str) -> ValidationScore:
+    """The validation ``rule`` picks: ``best`` (ties to the later) or ``last``."""
+    if rule not in SELECTIONS:
+        raise UserError(f"unknown checkpoint selection {rule!r}; choose one of: {', '.join(SELECTIONS)}")
+    if not scores:
+        raise UserError("no validation to select from; finetune with --eval-episodes >= 1")
+    if rule == "last":
+        return max(scores, key=lambda s: s.episode)
+    return max(scores, key=lambda s: (s.success_rate, s.episode))
+
+
+def read_scores(run: str | Path) -> list[ValidationScore]:
+    path = Path(run) / "evaluations.csv"
+    if not path.is_file():
+        raise UserError(f"finetune run {str(run)!r} has no evaluations.csv to select a checkpoint by")
+    with path.open(newline="") as handle:
+        return validation_scores(list(csv.DictReader(handle)))
+
+
+def selected_policy(run: str | Path, rule: str) -> tuple[Path, ValidationScore]:
+    """The kept policy file ``rule`` selects in finetune run folder ``run``, and its validation score."""
+    score = select(read_scores(run), rule)
+    path = validation_policy_path(run, score.episode)
+    if not path.is_file():
+        raise UserError(f"finetune run {str(run)!r} kept no policy for its validation after episode "
+                        f"{score.episode} ({str(path)!r} is missing); it was made before policies were kept")
+    return path, score
+
+
+def resolve_policy_source(source: str) -> str:
+    """``RUN:best`` or ``RUN:last`` (a finetune run folder) -> the policy file; anything else unchanged."""
+    run, _, rule = source.rpartition(":")
+    if rule in SELECTIONS and run and Path(run).is_dir():
+        return str(selected_policy(run, rule)[0])
+    return source
