@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 
 from crl.config import ReproduceConfig, build
-from crl.evaluate.report import TITLES
-from crl.evaluate.study import outcome_summary
+from crl.evaluate.suites import SUITES
+from crl.evaluate.study_report import outcome_summary
 from crl.reproduce import makespan, plan, reproduce
 
 STAGES = ["collect"] + [stage for o in ("rae", "crl", "inv", "decor")
@@ -114,7 +114,7 @@ def test_cpu_preset_is_sized_under_two_and_a_half_hours():
 def test_smoke_reproduce_writes_every_table_and_figure(smoke_run):
     out, stdout = smoke_run
     report = (out / "REPORT.md").read_text()
-    for title in TITLES.values():
+    for title in (SUITES.get(name).title for name in SUITES):
         assert title in report
     for heading in ("The study: does CRL generalise better", "Decision rule, fixed before the run", "Per run",
                     "**DiD** (primary)", "Sensitivity: the last policy", "Verdict (selected policies)",

@@ -14,7 +14,7 @@ import numpy as np
 
 from crl import seeds
 from crl.collect.interrupt import raise_if_interrupted
-from crl.collect.policies import behaviour_policy
+from crl.collect.behaviour import behaviour_policy
 from crl.config import CollectConfig, to_dict
 from crl.data import schema
 from crl.data.manifest import SHARDS_DIR, data_settings

@@ -1,10 +1,13 @@
-"""Scenario suites (paper 4.3, tables 5-8, figure 7) and the episode seeds every method meets.
+"""Scenario suites (paper 4.3, tables 5-8, figure 7), registered by name, and the episode seeds every method meets.
 
 A scenario is a name and a few ``SimConfig`` overrides on top of the preset's world. Episode k
 of evaluation seed j is seeded from (base seed, j, k) alone (the ``test`` stream of ``crl.seeds``), never from the method or the
 scenario, so every method meets exactly the same episodes, and the scenarios of one suite that
 keep the UAV and obstacle counts (shapes, weather) share the same layouts too: only the obstacle
 shape or the weather differs between them.
+
+A new suite is one function decorated with ``@register_suite(name, title, first_column)`` that
+returns its scenarios (see docs/extending.md).
 """
 
 from __future__ import annotations
@@ -13,19 +16,16 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
-from crl.config import SEEN_SHAPES, SEEN_WEATHERS, SimConfig, validate
-from crl.errors import check_choice
-from crl.seeds import RULES, evaluation_episode
+from typing import Callable
 
-SUITES = ("generalisation", "shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles")
-STUDY_SCENARIOS = ("cube", "mixed", "no-obstacles")
-"""The generalisation suite: the seen shape, unseen shapes (one drawn per obstacle) and a control without
-obstacles, all on the same layouts (obstacles are drawn after the starts and goals), so that per layout
-SR(unseen) - SR(cube) is the shape effect and SR(no obstacles) - SR(cube) what obstacles decide at all."""
+from crl.config import SimConfig, validate
+from crl.registry import Registry
+from crl.seeds import RULES, evaluation_episode
+from crl.sim.shapes import SHAPES
+from crl.sim.weather import WEATHERS
+
 SEED_RULE = RULES["test"]
 
-SHAPE_ROWS = ("cube", "sphere", "triangle", "cylinder", "pentahedron", "cuboid", "mixed")  # table 5's order
-WEATHER_ROWS = ("rain", "snow", "dust", "fog")  # table 6's order
 UAV_COUNTS = (2, 4, 6, 8, 10, 12, 14)
 OBSTACLE_COUNTS = (2, 4, 6, 8)
 PLAYGROUND_OBSTACLES = 4  # "a playground scene that includes four unseen cuboid obstacles" (paper 4.3.3, 4.3.5)
@@ -49,28 +49,85 @@ class Scenario:
         return config
 
 
+@dataclass(frozen=True)
+class Suite:
+    name: str
+    scenarios: Callable[..., list[Scenario]]
+    """``scenarios(uav_counts=..., obstacle_counts=...) -> [Scenario]`` in the table's row order."""
+    title: str
+    """The heading of its tables."""
+    first_column: str
+    """What its rows vary, heading the tables' first column."""
+
+
+SUITES: Registry[Suite] = Registry("suite")
+
+
+def register_suite(name: str, title: str, first_column: str):
+    """Decorator: ``scenarios(uav_counts, obstacle_counts)`` becomes suite ``name``."""
+
+    def add(scenarios):
+        SUITES.register(name, Suite(name, scenarios, title, first_column))
+        return scenarios
+
+    return add
+
+
 def suite_scenarios(suite: str, uav_counts=UAV_COUNTS, obstacle_counts=OBSTACLE_COUNTS) -> list[Scenario]:
     """The scenarios of one suite, in the paper's row order."""
-    check_choice("suite", suite, SUITES)
-    if suite == "generalisation":
-        return [Scenario(suite, "cube", "Cube", True, {"shape": "cube", "weather": "clear"}),
-                Scenario(suite, "mixed", "Unseen shapes (mixed)", False, {"shape": "mixed", "weather": "clear"}),
-                Scenario(suite, "no-obstacles", "No obstacles", None,
-                         {"shape": "cube", "weather": "clear", "num_obstacles": 0})]
-    if suite == "shapes":
-        return [Scenario(suite, shape, shape.capitalize(), shape in SEEN_SHAPES, {"shape": shape, "weather": "clear"})
-                for shape in SHAPE_ROWS]
-    if suite == "weather":
-        return [Scenario(suite, name, name.capitalize(), name in SEEN_WEATHERS, {"shape": "cube", "weather": name})
-                for name in WEATHER_ROWS]
-    cuboids = {"shape": "cuboid", "weather": "clear"}
-    if suite == "cuboids":
-        return [Scenario(suite, "cuboids", "Four cuboids", False, {**cuboids, "num_obstacles": PLAYGROUND_OBSTACLES})]
-    if suite == "scale-uavs":
-        return [Scenario(suite, f"uavs-{n}", f"{n} UAVs", False,
-                         {**cuboids, "num_uavs": int(n), "num_obstacles": PLAYGROUND_OBSTACLES}, int(n))
-                for n in uav_counts]
-    return [Scenario(suite, f"obstacles-{n}", f"{n} obstacles", False, {**cuboids, "num_obstacles": int(n)}, int(n))
+    return SUITES.get(suite).scenarios(uav_counts=uav_counts, obstacle_counts=obstacle_counts)
+
+
+def shape_rows() -> tuple[str, ...]:
+    """Table 5's rows: every registered shape (the paper's six first), then ``mixed``."""
+    return SHAPES.names() + ("mixed",)
+
+
+@register_suite("generalisation", "Generalisation: cube, unseen shapes and no obstacles on shared layouts (the study)",
+                "Scene")
+def generalisation(**counts) -> list[Scenario]:
+    """The study's suite: the seen shape, unseen shapes (one drawn per obstacle) and a control without obstacles,
+    on the same layouts (obstacles are drawn after the starts and goals), so that per layout SR(unseen) - SR(cube)
+    is the shape effect and SR(no obstacles) - SR(cube) what obstacles decide at all."""
+    return [Scenario("generalisation", "cube", "Cube", True, {"shape": "cube", "weather": "clear"}),
+            Scenario("generalisation", "mixed", "Unseen shapes (mixed)", False, {"shape": "mixed", "weather": "clear"}),
+            Scenario("generalisation", "no-obstacles", "No obstacles", None,
+                     {"shape": "cube", "weather": "clear", "num_obstacles": 0})]
+
+
+@register_suite("shapes", "Obstacle shapes, clear weather (paper table 5)", "Obstacle shape")
+def shapes(**counts) -> list[Scenario]:
+    return [Scenario("shapes", shape, shape.capitalize(), shape in SHAPES and SHAPES.get(shape).seen,
+                     {"shape": shape, "weather": "clear"})
+            for shape in shape_rows()]
+
+
+@register_suite("weather", "Weather, cube obstacles (paper table 6)", "Weather")
+def weather(**counts) -> list[Scenario]:
+    """Table 6's rows: every registered weather but clear (the base world's)."""
+    return [Scenario("weather", name, name.capitalize(), model.seen, {"shape": "cube", "weather": name})
+            for name, model in WEATHERS.items() if name != "clear"]
+
+
+CUBOIDS = {"shape": "cuboid", "weather": "clear"}
+
+
+@register_suite("cuboids", "Four unseen cuboids: methods and loss ablation (paper tables 7 and 8)", "Scene")
+def cuboids(**counts) -> list[Scenario]:
+    return [Scenario("cuboids", "cuboids", "Four cuboids", False, {**CUBOIDS, "num_obstacles": PLAYGROUND_OBSTACLES})]
+
+
+@register_suite("scale-uavs", "Number of UAVs, four cuboids (paper figure 7, left)", "UAVs")
+def scale_uavs(uav_counts=UAV_COUNTS, **counts) -> list[Scenario]:
+    return [Scenario("scale-uavs", f"uavs-{n}", f"{n} UAVs", False,
+                     {**CUBOIDS, "num_uavs": int(n), "num_obstacles": PLAYGROUND_OBSTACLES}, int(n))
+            for n in uav_counts]
+
+
+@register_suite("scale-obstacles", "Number of obstacles, cuboids (paper figure 7, right)", "Obstacles")
+def scale_obstacles(obstacle_counts=OBSTACLE_COUNTS, **counts) -> list[Scenario]:
+    return [Scenario("scale-obstacles", f"obstacles-{n}", f"{n} obstacles", False,
+                     {**CUBOIDS, "num_obstacles": int(n)}, int(n))
             for n in obstacle_counts]
 
 

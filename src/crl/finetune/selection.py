@@ -15,8 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from crl.errors import UserError
-
-POLICIES_DIR = "policies"
+from crl.run_files import EVALUATIONS_CSV, POLICIES_DIR
 SELECTIONS = ("best", "last")
 SELECTION_RULE = ("best: highest mean validation success (seen scenes, validation seed stream), ties to the later "
                   "validation; last: the final policy")
@@ -55,7 +54,7 @@ def select(scores: list[ValidationScore], rule: str) -> ValidationScore:
 
 
 def read_scores(run: str | Path) -> list[ValidationScore]:
-    path = Path(run) / "evaluations.csv"
+    path = Path(run) / EVALUATIONS_CSV
     if not path.is_file():
         raise UserError(f"finetune run {str(run)!r} has no evaluations.csv to select a checkpoint by")
     with path.open(newline="") as handle:

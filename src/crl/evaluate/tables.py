@@ -10,28 +10,37 @@ from __future__ import annotations
 
 import math
 
-from crl.evaluate.paper import METHOD_NAMES, PAPER, TABLE7_BASELINES, arm_method, paper_row, paper_success_at
+from crl.evaluate.paper import PAPER, TABLE7_BASELINES, arm_method, paper_row, paper_success_at
+from crl.evaluate.suites import SUITES
+from crl.finetune.methods import METHODS
+from crl.pretrain.objectives import OBJECTIVES
+from crl.sim.builtin_policies import BUILT_IN_POLICIES
 
-FIRST_COLUMN = {"generalisation": "Scene", "shapes": "Obstacle shape", "weather": "Weather", "cuboids": "Scene", "scale-uavs": "UAVs",
-                "scale-obstacles": "Obstacles"}
-TITLES = {
-    "generalisation": "Generalisation: cube, unseen shapes and no obstacles on shared layouts (the study's suite)",
-    "shapes": "Obstacle shapes, clear weather (paper table 5)",
-    "weather": "Weather, cube obstacles (paper table 6)",
-    "cuboids": "Four unseen cuboids: methods and loss ablation (paper tables 7 and 8)",
-    "scale-uavs": "Number of UAVs, four cuboids (paper figure 7, left)",
-    "scale-obstacles": "Number of obstacles, cuboids (paper figure 7, right)",
-}
 OUTCOME_NAMES = {"arrived": "Arrived", "obstacle": "Obstacle", "uav": "UAV", "floor": "Floor",
                  "out_of_volume": "Out of volume", "timeout": "Timeout"}
 
 
 def method_name(label: str) -> str:
-    """``crl-frozen-last`` -> ``CRL (ours), frozen, last``: the paper's name of the method, then what differs."""
+    """A policy label as tables name it: the registered objective's or finetune method's label, else itself.
+    An arm's label (``crl-frozen``, ``crl-frozen-last``) adds what it trains after the method's name."""
     method, _, rest = label.partition("-")
-    if method not in METHOD_NAMES:
-        return label
-    return ", ".join([METHOD_NAMES[method], *([rest.replace("-last", ", last")] if rest else [])])
+    if rest and (method in OBJECTIVES or method in METHODS):
+        return f"{method_name(method)}, {rest.replace('-last', ', last')}"
+    if label in OBJECTIVES:
+        return OBJECTIVES.get(label).label or label
+    if label in METHODS:
+        return METHODS.get(label).label
+    if label in BUILT_IN_POLICIES:
+        return label.capitalize()
+    return label
+
+
+def first_column(suite: str) -> str:
+    return SUITES.get(suite).first_column if suite in SUITES else "Scenario"
+
+
+def title(suite: str) -> str:
+    return SUITES.get(suite).title if suite in SUITES else suite
 
 
 def _finite(x) -> bool:
@@ -86,7 +95,7 @@ def _paper_cells(row: list[float] | None) -> list[str]:
 def main_table(doc: dict) -> list[str]:
     """The paper-layout table: one row per scenario and method."""
     suite, labels = doc["suite"], doc["labels"]
-    header = [FIRST_COLUMN[suite], "Seen/Unseen", "Method", "Success rate (%)", "SPL (%)", "Extra distance (m)",
+    header = [first_column(suite), "Seen/Unseen", "Method", "Success rate (%)", "SPL (%)", "Extra distance (m)",
               "Average velocity (m/s)", "Paper: success (%)", "Paper: SPL (%)", "Paper: extra distance (m)",
               "Paper: velocity (m/s)"]
     rows = []
@@ -118,7 +127,7 @@ def comparison_table(doc: dict) -> list[str]:
     if len(labels) < 2:
         return []
     reference = method_name(labels[0])
-    header = [FIRST_COLUMN[doc["suite"]], "Method", f"Δ success vs {reference} (pp) [95% CI]",
+    header = [first_column(doc["suite"]), "Method", f"Δ success vs {reference} (pp) [95% CI]",
               f"Δ SPL vs {reference} (pp) [95% CI]", "Δ success over seeds (pp, mean/std)", "Seeds",
               "Interval excludes 0"]
     blocks = [(s["label"], s) for s in doc["scenarios"]]
@@ -145,7 +154,7 @@ def _difference_cell(comparison: dict) -> str:
 
 def seeds_table(doc: dict) -> list[str]:
     """Each metric per seed (training seed x evaluation seed), then mean/std over seeds."""
-    header = [FIRST_COLUMN[doc["suite"]], "Method", "Seeds", "Success rate (%)", "SPL (%)", "Extra distance (m)",
+    header = [first_column(doc["suite"]), "Method", "Seeds", "Success rate (%)", "SPL (%)", "Extra distance (m)",
               "Average velocity (m/s)"]
     rows = []
     for scenario in doc["scenarios"]:
@@ -162,7 +171,7 @@ def seeds_table(doc: dict) -> list[str]:
 
 def outcome_table(doc: dict) -> list[str]:
     """How the trials ended: arrival, each crash kind, the step limit (% of trials)."""
-    header = [FIRST_COLUMN[doc["suite"]], "Method", "Trials", *OUTCOME_NAMES.values()]
+    header = [first_column(doc["suite"]), "Method", "Trials", *OUTCOME_NAMES.values()]
     rows = []
     for scenario in doc["scenarios"]:
         for label in doc["labels"]:
@@ -190,7 +199,7 @@ def notes(doc: dict) -> list[str]:
 def suite_sections(doc: dict, level: int = 2, with_notes: bool = True) -> list[str]:
     """Every table of one suite, headed, as markdown lines (``with_notes``: how to read them, below)."""
     h = "#" * level
-    lines = [f"{h} {TITLES[doc['suite']]}", "", *main_table(doc), ""]
+    lines = [f"{h} {title(doc['suite'])}", "", *main_table(doc), ""]
     if with_notes:
         lines += [f"- {n}" for n in notes(doc)] + [""]
     comparison = comparison_table(doc)

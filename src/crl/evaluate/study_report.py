@@ -9,17 +9,19 @@ import time
 from pathlib import Path
 
 from crl.evaluate import plots
-from crl.evaluate.paper import PAPER, arm_method
-from crl.evaluate.runner import read_trials
 from crl.errors import UserError
 from crl.evaluate import between_runs
-from crl.evaluate.report import _finite, _table, method_name, notes, suite_sections
+from crl.evaluate.paper import PAPER, arm_method
+from crl.evaluate.runner import read_trials
+from crl.evaluate.tables import _finite, _table, method_name, notes, suite_sections
 from crl.finetune.selection import SELECTION_RULE, read_scores, select
 from crl.jsonio import strict_dumps
-from crl.evaluate.suites import SHAPE_ROWS
-
-FIGURES_DIR = "figures"
-STUDY_JSON = "study.json"
+from crl.evaluate.suites import SUITES
+from crl.files import atomic_write_text
+from crl.provenance import git_commit, machine, versions
+from crl.run_files import FIGURES_DIR, METRICS_CSV, METRICS_JSON, PROBE_JSON, REPORT_MD, STUDY_JSON
+from crl.sim.shapes import seen_shapes
+from crl.sim.weather import seen_weathers
 
 
 def paper_unseen_difference() -> dict[str, float]:
@@ -208,7 +210,7 @@ def stage_table(stages, result) -> list[str]:
 def probe_table(stages) -> list[str]:
     rows = []
     for stage in stages:
-        path = Path(stage.config.out) / "probe.json" if stage.kind == "pretrain" else None
+        path = Path(stage.config.out) / PROBE_JSON if stage.kind == "pretrain" else None
         if path is None or not path.is_file():
             continue
         p = json.loads(path.read_text())
@@ -224,23 +226,20 @@ def probe_table(stages) -> list[str]:
 
 def write_report(cfg, stages, result, reductions, command: str) -> Path:
     """Write ``REPORT.md`` (and the combined figures) into the run folder."""
-    from crl.evaluate.runner import versions
-    from crl.reproduce import git_commit, machine
-
     out = Path(cfg.out)
     figures = out / FIGURES_DIR
     figures.mkdir(parents=True, exist_ok=True)
     docs = {}
     for stage in stages:
         if stage.kind == "evaluate":
-            docs[stage.config.suite] = json.loads((Path(stage.config.out) / "metrics.json").read_text())
+            docs[stage.config.suite] = json.loads((Path(stage.config.out) / METRICS_JSON).read_text())
 
     def rel(path: Path) -> str:
         return os.path.relpath(path, out)
 
     statistics = study_statistics(stages, cfg.selection)
     if statistics:
-        (out / STUDY_JSON).write_text(strict_dumps(statistics, indent=1))
+        atomic_write_text(out / STUDY_JSON, strict_dumps(statistics, indent=1))
     lines = [f"# crl reproduce: preset `{cfg.preset}`", "",
              "Reproduction of Lin, Han, Wu et al., *Improving Generalization in Collision Avoidance for Multiple "
              "UAVs via Causal Representation Learning* (Sensors 2025) in a PyBullet simulator instead of AirSim. "
@@ -267,7 +266,7 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
     lines += ["## Tables", ""]
     if docs:
         lines += [f"- {n}" for n in notes(next(iter(docs.values())))] + [""]
-    for suite in ("generalisation", "shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles"):
+    for suite in SUITES:
         if suite in docs:
             lines += suite_sections(docs[suite], level=3, with_notes=False)
 
@@ -287,7 +286,7 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
         if path is not None and path.is_file():
             lines += [f"Figure 9 ({suite}): extra distance and average velocity of the successful trials.", "",
                       f"![distance and speed, {suite}]({rel(path)})", ""]
-    runs = [s for s in stages if s.kind == "finetune" and (Path(s.config.out) / "metrics.csv").is_file()]
+    runs = [s for s in stages if s.kind == "finetune" and (Path(s.config.out) / METRICS_CSV).is_file()]
     if runs:
         path = plots.plot_learning_curves([s.config.out for s in runs], figures / plots.LEARNING_CURVES_PNG,
                                           labels=[s.id.removeprefix("finetune-") for s in runs])
@@ -306,9 +305,5 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
               "(every method meets the same layouts, none of them a training, validation or collection layout).",
               f"- Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform"),
               f"- Commit: {git_commit() or 'unknown'}; machine: {machine()}.",
-              f"- Shapes seen in training: {', '.join(SHAPE_ROWS[:2])}; weather seen: clear, rain.", ""]
-    path = out / "REPORT.md"
-    temporary = path.with_name(path.name + ".tmp")
-    temporary.write_text("\n".join(lines).rstrip() + "\n")
-    temporary.replace(path)
-    return path
+              f"- Shapes seen in training: {', '.join(seen_shapes())}; weather seen: {', '.join(seen_weathers())}.", ""]
+    return atomic_write_text(out / REPORT_MD, "\n".join(lines).rstrip() + "\n")

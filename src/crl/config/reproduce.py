@@ -1,0 +1,81 @@
+"""``crl reproduce``'s settings."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from crl.config.checks import positive
+from crl.config.presets import PRESETS
+from crl.errors import UserError, check_choice
+
+
+@dataclass
+class ReproduceConfig:
+    """``crl reproduce``: collect, pretrain four objectives, finetune each, evaluate every suite, report."""
+
+    section: ClassVar[str] = "reproduce"
+
+    preset: str = "paper"
+    """Scale of every stage's config (the stages' own preset sections), reduced further by the dicts below."""
+    out: str = "runs/repro"
+    objectives: list[str] = field(default_factory=lambda: ["rae", "crl", "inv", "decor"])
+    """Pretrain objectives, one arm each; the first is the baseline every table compares against."""
+    baselines: list[str] = field(default_factory=lambda: ["autoaugment", "drac", "se"])
+    """Table 7's techniques on SAC+RAE, finetuned from scratch (image replay) and flown in the cuboids suite."""
+    pretrain_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    """One encoder per seed and objective (the ``pretrain`` seed stream)."""
+    finetune_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    """One policy per seed on each encoder: nested runs, pretrain seed x finetune seed. Every arm gets the
+    same finetune seeds (training scenes, warm-up actions), so arms pair run by run."""
+    secondary_runs: int = 1
+    """Runs of the arms outside the main comparison (inv, decor, table 7's baselines): the first pretrain seed
+    x this many finetune seeds. Their rows describe a method, they do not test one."""
+    selection: str = "best"
+    """Which kept policy of a run is tested (fixed before anything runs, the same for every arm): ``best``
+    validation success, ties to the later (``crl.finetune.selection``), or ``last``."""
+    sensitivity_last: bool = True
+    """Also test the main arms' last policies on the study suite, reported beside the selected ones."""
+    jobs: int = 1
+    """Stages run at once (each in its own process) where the stages they need have finished."""
+    torch_threads: int = 1
+    """torch CPU threads of each stage (the same whatever --jobs is, so results do not depend on it)."""
+    encoder_mode: str = "online-crl"
+    """Finetune encoder mode: the paper's online CRL (each objective's terms kept online), or ``frozen``."""
+    suites: list[str] = field(default_factory=lambda: ["generalisation", "shapes", "weather", "cuboids", "scale-uavs",
+                                                       "scale-obstacles"])
+    """``generalisation`` answers the study's question (cube, unseen shapes and no obstacles on shared layouts)."""
+    eval_episodes: int = 50
+    eval_seeds: int = 1
+    """Evaluation seeds per trained policy (episode sets); seed-to-seed spread comes from the training seeds."""
+    workers: int = 1
+    """Collection and evaluation processes."""
+    collect: dict[str, Any] = field(default_factory=dict)
+    """Overrides on the preset's CollectConfig (e.g. fewer episodes)."""
+    pretrain: dict[str, Any] = field(default_factory=dict)
+    finetune: dict[str, Any] = field(default_factory=dict)
+    baseline_finetune: dict[str, Any] = field(default_factory=dict)
+    """Overrides for the table 7 baselines' finetune, on top of ``finetune`` (they learn from images: slow on CPUs)."""
+    evaluate: dict[str, Any] = field(default_factory=dict)
+    dry_run: bool = False
+    """Print the plan and its estimated time; run nothing."""
+
+    def validate(self) -> None:
+        check_choice("preset", self.preset, PRESETS)
+        if not self.objectives:
+            raise UserError("objectives is empty; give e.g. rae,crl,inv,decor")
+        if len(set(self.objectives)) != len(self.objectives):
+            raise UserError(f"objectives {','.join(self.objectives)} repeat a name; give each once")
+        check_choice("encoder mode", self.encoder_mode, ("frozen", "slow", "online-crl"))
+        for name in ("pretrain_seeds", "finetune_seeds"):
+            values = getattr(self, name)
+            if not values or len(set(values)) != len(values) or any(int(v) < 0 for v in values):
+                raise UserError(f"{name} {values} is not valid; need distinct seeds >= 0, e.g. 0,1,2")
+        check_choice("selection", self.selection, ("best", "last"))
+        positive("secondary_runs", self.secondary_runs, "at least 1 run")
+        positive("jobs", self.jobs, "at least 1 stage at a time")
+        if self.torch_threads < 0:
+            raise UserError(f"torch_threads {self.torch_threads} is not valid; need >= 0 (0: torch's choice)")
+        positive("eval_episodes", self.eval_episodes, "at least 1 episode")
+        positive("eval_seeds", self.eval_seeds, "at least 1 evaluation seed")
+        positive("workers", self.workers, "at least 1 worker")
