@@ -47,6 +47,7 @@ from crl.finetune import finetune
 from crl.finetune.methods import baseline_names
 from crl.pretrain import pretrain
 from crl.pretrain.objectives import get_objective
+from crl.progress import duration as _duration
 from crl.provenance import git_commit, machine  # noqa: F401 (re-exported: tests and notebooks read them here)
 from crl.run_files import (CHECKPOINTS_DIR, CONFIGS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, REPORT_MD,
                            REPRODUCE_YAML, STAGES_DIR)
@@ -213,6 +214,28 @@ def arms(cfg: ReproduceConfig) -> list[Arm]:
     return out
 
 
+def lightning_device(device: str) -> dict[str, str]:
+    """``--device`` in Lightning's terms: cuda:1 -> accelerator gpu on device index 1; auto stays Lightning's auto."""
+    if device == "auto":
+        return {}
+    if device == "cpu":
+        return {"accelerator": "cpu"}
+    index = device.partition(":")[2]
+    return {"accelerator": "gpu", **({"devices": f"{index},"} if index else {})}
+
+
+
+
+def lightning_device(device: str) -> dict[str, str]:
+    """``--device`` in Lightning's terms: cuda:1 -> accelerator gpu on device index 1; auto stays Lightning's auto."""
+    if device == "auto":
+        return {}
+    if device == "cpu":
+        return {"accelerator": "cpu"}
+    index = device.partition(":")[2]
+    return {"accelerator": "gpu", **({"devices": f"{index},"} if index else {})}
+
+
 def _config_file(cfg: ReproduceConfig, stage_id: str) -> str:
     return str(Path(cfg.out) / CONFIGS_DIR / f"{stage_id}.yaml")
 
@@ -242,7 +265,8 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
             if pretrain_seed is not None:
                 name = f"{arm.method}-p{pretrain_seed}"
                 pretrain = stage_config(PretrainConfig, cfg, cfg.pretrain, data=collect.out,
-                                        out=str(out / "pretrain" / name), objective=arm.method, seed=pretrain_seed)
+                                        out=str(out / "pretrain" / name), objective=arm.method, seed=pretrain_seed,
+                                        **lightning_device(cfg.device))
                 steps = "" if pretrain.max_steps < 0 else f", at most {pretrain.max_steps} steps"
                 stages.append(Stage(f"pretrain-{name}", "pretrain", pretrain,
                                     f"{arm.method}, pretrain seed {pretrain_seed}, {pretrain.max_epochs} epochs{steps}, "
@@ -260,7 +284,8 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                     settings = dict(encoder=encoder, encoder_mode=arm.mode, method="crl", **online)
                 overrides = settings.pop("overrides", {})
                 finetune = stage_config(FinetuneConfig, cfg, {**cfg.finetune, **overrides},
-                                        out=str(out / "finetune" / name), seed=finetune_seed, **settings)
+                                        out=str(out / "finetune" / name), seed=finetune_seed, device=cfg.device,
+                                        **settings)
                 stage = Stage(f"finetune-{name}", "finetune", finetune,
                               f"{arm.describe}; finetune seed {finetune_seed}, {finetune.episodes} episodes x "
                               f"{finetune.updates_per_episode} updates, hidden {finetune.hidden_dim}",
@@ -325,8 +350,11 @@ def makespan(stages: list[Stage], jobs: int, done: set[str] = frozenset()) -> fl
     return now
 
 
-REPRODUCE_SCALE = ("pretrain_seeds", "finetune_seeds", "secondary_runs", "encoder_mode", "baselines", "baseline_finetune", "eval_episodes", "eval_seeds")
-NOT_SCALE = ("out", "data", "encoder", "workers", "num_workers", "policies", "seed", "objective", "method")
+REPRODUCE_SCALE = ("pretrain_seeds", "finetune_seeds", "secondary_runs", "encoder_mode", "baselines",
+                   "baseline_finetune", "eval_episodes", "eval_seeds")
+MACHINE_SETTINGS = ("device", "accelerator", "devices", "workers", "num_workers", "torch_threads")
+"""Where and how fast a stage runs, not what it makes: a rerun on another machine may change them."""
+NOT_SCALE = ("out", "data", "encoder", "policies", "seed", "objective", "method") + MACHINE_SETTINGS
 """Settings that are paths or machine choices, not the study's scale."""
 LISTED_ABOVE = {("evaluate", "episodes"), ("evaluate", "seeds"), ("finetune", "encoder_mode"),
                 ("finetune", "online_objective")}
@@ -380,14 +408,18 @@ def _relative(settings: dict, out: str) -> dict:
     return json.loads(json.dumps(settings).replace(json.dumps(str(out))[1:-1], "<out>"))
 
 
+def _unmachined(settings: dict) -> dict:
+    return {k: v for k, v in settings.items() if k not in MACHINE_SETTINGS}
+
+
 def finished(out: Path, stage: Stage) -> bool:
     """Whether the stage finished before with this very config; a marker with another config is an error."""
     marker = _marker(out, stage)
     if not marker.is_file():
         return False
     recorded = json.loads(marker.read_text())
-    before = _relative(recorded["config"], recorded.get("out", str(out)))
-    now = _relative(to_dict(stage.config), str(out))
+    before = _relative(_unmachined(recorded["config"]), recorded.get("out", str(out)))
+    now = _relative(_unmachined(to_dict(stage.config)), str(out))
     if json.dumps(before, sort_keys=True) != json.dumps(now, sort_keys=True):
         differs = sorted(_differences(now, before))
         raise UserError(
@@ -412,7 +444,7 @@ def run_stage(stage: Stage, show_progress: bool) -> str:
     if stage.kind == "pretrain":
         if (Path(config.out) / CHECKPOINTS_DIR / LAST_CKPT).is_file():
             config = dataclasses.replace(config, resume="last")
-        result = pretrain(config)
+        result = pretrain(config, show_progress=show_progress)
         return f"{result.encoder_path} (step {result.global_step})"
     if stage.kind == "finetune":
         if (Path(config.out) / CHECKPOINTS_DIR / LAST_PT).is_file():
@@ -537,7 +569,23 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
                           "command again to redo the rest")
 
 
-def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print) -> ReproduceResult:
+
+
+LONG_RUN_S = 3 * 3600
+"""A run estimated above this starts only when confirmed (``--yes``): no accidental 1,000-hour study."""
+
+
+def confirm_long_run(what: str, estimate_s: float, confirmed: bool) -> None:
+    """Refuse to start work estimated above ``LONG_RUN_S`` unless ``confirmed``."""
+    if estimate_s > LONG_RUN_S and not confirmed:
+        raise UserError(
+            f"{what} is estimated at {_duration(estimate_s)} on this machine (the CPU time model in crl.reproduce), "
+            f"above the {LONG_RUN_S / 3600:.0f} h that start without confirmation; add --yes to start it, "
+            "or choose a smaller --preset")
+
+
+def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print, confirmed: bool = False) -> ReproduceResult:
+    """Run (or with ``dry_run`` only print) the plan; a plan above ``LONG_RUN_S`` needs ``confirmed``."""
     stages = plan(cfg)
     out = Path(cfg.out)
     done = {s.id for s in stages if finished(out, s)}
@@ -547,6 +595,7 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print) -> R
         result.ran = [s.id for s in stages if s.id not in done]
         result.skipped = sorted(done)
         return result
+    confirm_long_run(f"crl reproduce --preset {cfg.preset} --out {cfg.out}", result.estimate_s, confirmed)
     out.mkdir(parents=True, exist_ok=True)
     dump_yaml(cfg, out / REPRODUCE_YAML)
     (out / CONFIGS_DIR).mkdir(exist_ok=True)
@@ -573,10 +622,3 @@ def command_lines(cfg: ReproduceConfig) -> str:
     return exact
 
 
-def _duration(seconds: float) -> str:
-    seconds = float(seconds)
-    if seconds < 90:
-        return f"{seconds:.0f} s"
-    if seconds < 5400:
-        return f"{seconds / 60:.0f} min"
-    return f"{seconds / 3600:.1f} h"

@@ -1,4 +1,4 @@
-"""The merge/YAML engine: defaults < preset < YAML file < flags, typed by the dataclass fields.
+"""The merge/YAML engine: defaults < preset < YAML file < flags < --set, type-checked by the dataclass fields.
 
 A preset is a small dict of overrides per section; the ``sim`` section applies to every config
 that holds a ``SimConfig``, so artifacts made at one preset fit each other (image size, stack,
@@ -8,6 +8,9 @@ variants).
 from __future__ import annotations
 
 import dataclasses
+import difflib
+import logging
+import re
 import types
 import typing
 from pathlib import Path
@@ -20,8 +23,36 @@ from crl.errors import UserError, check_choice
 from crl.files import atomic_write_text
 
 
+class YamlLoader(yaml.SafeLoader):
+    """Safe YAML that reads ``1e-3`` as a number, as YAML 1.2 does (PyYAML's 1.1 rules need ``1.0e-3``)."""
+
+
+YamlLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float", re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"))
+
+TRUE_WORDS = ("true", "yes", "on", "1")
+FALSE_WORDS = ("false", "no", "off", "0")
+
+
+def _type_name(annotation: Any) -> str:
+    names = {bool: "true or false", int: "an integer", float: "a number", str: "text"}
+    origin = typing.get_origin(annotation)
+    if origin is list:
+        return f"a list of {_type_name(typing.get_args(annotation)[0])} values"
+    if origin is tuple:
+        return f"a list of {len(typing.get_args(annotation))} numbers"
+    if origin is dict:
+        return "a mapping of settings"
+    return names.get(annotation, getattr(annotation, "__name__", str(annotation)))
+
+
 def _coerce(value: Any, annotation: Any, where: str) -> Any:
-    """Turn YAML/CLI values into the field's declared type (tuples from lists, nested configs)."""
+    """Check a YAML or --set value against the field's declared type and convert it; else a UserError.
+
+    Conversions are the lossless ones: text that spells a number or a boolean (PyYAML reads ``1e-3``
+    as text), an integral float for an int, a comma list for a list, a list for a tuple.
+    """
     origin = typing.get_origin(annotation)
     if dataclasses.is_dataclass(annotation):
         if not isinstance(value, dict):
@@ -32,46 +63,129 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
             return None
         options = [a for a in typing.get_args(annotation) if a is not type(None)]
         return _coerce(value, options[0], where)
-    if origin is tuple:
-        return tuple(float(v) for v in value)
-    if origin is list:
+    if annotation is Any:
+        return value
+    if value is None:
+        raise UserError(f"{where} needs a value ({_type_name(annotation)}), got none")
+    wrong = UserError(f"{where} must be {_type_name(annotation)}, got {value!r}")
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise wrong
+        return dict(value)
+    if origin in (list, tuple):
         if isinstance(value, str):
             value = [v.strip() for v in value.split(",") if v.strip()]
-        element = (typing.get_args(annotation) or (None,))[0]
-        if element in (int, float):
-            try:
-                return [element(v) for v in value]
-            except (TypeError, ValueError):
-                raise UserError(f"{where} must be a list of numbers, got {value!r}") from None
-        return list(value)
-    if annotation is bool and isinstance(value, str):
-        return value.lower() in ("1", "true", "yes", "on")
-    if annotation in (int, float) and not isinstance(value, bool):
+        if not isinstance(value, (list, tuple)):
+            raise wrong
+        items = typing.get_args(annotation)
+        if origin is tuple:
+            if len(value) != len(items):
+                raise wrong
+            return tuple(_coerce(v, t, f"{where}[{i}]") for i, (v, t) in enumerate(zip(value, items)))
+        return [_coerce(v, items[0] if items else Any, f"{where}[{i}]") for i, v in enumerate(value)]
+    if annotation is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.strip().lower() in TRUE_WORDS + FALSE_WORDS:
+            return value.strip().lower() in TRUE_WORDS
+        raise wrong
+    if annotation in (int, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float, str)):
+            raise wrong
         try:
-            return annotation(value)
-        except (TypeError, ValueError):
-            raise UserError(f"{where} must be a number, got {value!r}") from None
+            number = float(value) if isinstance(value, str) else value
+        except ValueError:
+            raise wrong from None
+        if annotation is float:
+            return float(number)
+        if isinstance(number, float) and not number.is_integer():
+            raise wrong
+        try:
+            return int(value) if isinstance(value, str) and value.strip().lstrip("+-").isdigit() else int(number)
+        except (OverflowError, ValueError):  # inf, nan
+            raise wrong from None
+    if annotation is str:
+        if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+            raise wrong
+        return str(value)
     return value
 
 
+def setting_names(config, where: str = "") -> list[str]:
+    """Every dotted setting of ``config``, nested configs' fields included."""
+    names = []
+    for f in dataclasses.fields(config):
+        path = f"{where}.{f.name}" if where else f.name
+        value = getattr(config, f.name)
+        names += setting_names(value, path) if dataclasses.is_dataclass(value) else [path]
+    return names
+
+
+def _unknown_setting(config, path: str, where: str) -> UserError:
+    """The closest names by spelling (difflib), also when the section was left out (num_uavs -> sim.num_uavs)."""
+    known = setting_names(config, where)
+    leaf = path.rpartition(".")[2]
+    close = [n for n in known if n.rpartition(".")[2] == leaf]
+    close += [n for n in difflib.get_close_matches(path, known, n=3, cutoff=0.75) if n not in close]
+    close += [n for n in known if n not in close and leaf in n.rpartition(".")[2]][:3 - len(close)]
+    stage = where.partition(".")[0] or getattr(config, "section", "")
+    hint = f"did you mean {' or '.join(close[:3])}?" if close else f"known: {', '.join(known[:12])}, ..."
+    return UserError(f"unknown setting {path!r}; {hint} (crl config show {stage} lists every setting)")
+
+
 def merge(config, overrides: dict[str, Any], where: str = ""):
-    """Return a copy of ``config`` with ``overrides`` (nested dicts for nested configs) applied."""
+    """Return a copy of ``config`` with ``overrides`` (nested dicts for nested configs) applied, type-checked."""
     if not overrides:
         return config
+    if not isinstance(overrides, dict):
+        raise UserError(f"{where or 'the settings'} must be a mapping of settings, got {overrides!r}")
     hints = typing.get_type_hints(type(config))
     names = {f.name for f in dataclasses.fields(config)}
     changes = {}
     for key, value in overrides.items():
-        key = key.replace("-", "_")
+        key = str(key).replace("-", "_")
         path = f"{where}.{key}" if where else key
         if key not in names:
-            raise UserError(f"unknown setting {path!r}; known: {', '.join(sorted(names))}")
+            raise _unknown_setting(config, path, where)
         current = getattr(config, key)
         if dataclasses.is_dataclass(current) and isinstance(value, dict):
             changes[key] = merge(current, value, path)
+        elif isinstance(current, dict) and isinstance(value, dict):  # reproduce's per-stage overrides
+            changes[key] = _merge_dicts(current, value)
         else:
             changes[key] = _coerce(value, hints[key], path)
     return dataclasses.replace(config, **changes)
+
+
+def _merge_dicts(base: dict, overrides: dict) -> dict:
+    """``--set pretrain.lr=1e-4`` adds to a preset's ``pretrain: {max_steps: 400}`` rather than replacing it."""
+    merged = dict(base)
+    for key, value in overrides.items():
+        both = isinstance(merged.get(key), dict) and isinstance(value, dict)
+        merged[key] = _merge_dicts(merged[key], value) if both else value
+    return merged
+
+
+def parse_sets(cls, assignments: list[str] | None) -> dict[str, Any]:
+    """``["sim.num_uavs=3", "episodes=5"]`` -> nested overrides; values are read as YAML (3 is an int).
+
+    A key may start with the stage's own section (``collect.episodes`` for CollectConfig).
+    """
+    flat: dict[str, Any] = {}
+    for assignment in assignments or []:
+        key, equals, text = assignment.partition("=")
+        key = key.strip()
+        if not equals or not key:
+            raise UserError(f"--set {assignment!r} is not KEY=VALUE; e.g. --set sim.num_uavs=4")
+        first, _, rest = key.partition(".")
+        if rest and first == cls.section and first not in {f.name for f in dataclasses.fields(cls)}:
+            key = rest
+        try:
+            value = yaml.load(text, YamlLoader) if text.strip() else None
+        except yaml.YAMLError:
+            value = text
+        flat[key] = value
+    return _nest(flat)
 
 
 def preset_overrides(cls, preset: str) -> dict[str, Any]:
@@ -89,7 +203,7 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise UserError(f"config file {str(path)!r} does not exist")
     try:
-        data = yaml.safe_load(path.read_text()) or {}
+        data = yaml.load(path.read_text(), YamlLoader) or {}
     except yaml.YAMLError as error:
         raise UserError(f"config file {str(path)!r} is not valid YAML: {error}".splitlines()[0]) from None
     if not isinstance(data, dict):
@@ -97,13 +211,18 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
-def build(cls, preset: str = "paper", config_file: str | Path | None = None, **flags):
-    """defaults < preset < YAML file < flags (flags given as None are left out)."""
+def build(cls, preset: str = "paper", config_file: str | Path | None = None, sets: list[str] | None = None,
+          check: bool = True, **flags):
+    """defaults < preset < YAML file < flags (flags given as None are left out) < ``--set KEY=VALUE``."""
     config = merge(cls(), preset_overrides(cls, preset))
     if config_file is not None:
         config = merge(config, load_yaml(config_file))
     config = merge(config, _nest({k: v for k, v in flags.items() if v is not None}))
-    validate(config)
+    config = merge(config, parse_sets(cls, sets))
+    if check:
+        validate(config)
+    logging.getLogger(__name__).debug("%s settings (--preset %s):\n%s", cls.section, preset,
+                                      config_yaml(config).rstrip())
     return config
 
 
@@ -154,5 +273,10 @@ def from_dict(cls, data: dict[str, Any]):
     return merge(cls(), data)
 
 
+def config_yaml(config) -> str:
+    """Every setting as YAML, in field order; ``--config`` reads it back to the same config."""
+    return yaml.safe_dump(to_dict(config), sort_keys=False)
+
+
 def dump_yaml(config, path: str | Path) -> None:
-    atomic_write_text(path, yaml.safe_dump(to_dict(config), sort_keys=False))
+    atomic_write_text(path, config_yaml(config))

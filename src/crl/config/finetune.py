@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.checks import at_least, positive
+from crl.config.checks import at_least, check_device, positive
 from crl.config.sim import SimConfig
 from crl.errors import UserError, check_choice
 
@@ -86,7 +86,7 @@ class FinetuneConfig:
     checkpoint_every: int = 10
     save_replay: bool = False
     """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
-    device: str = "cpu"
+    device: str = "auto"
     """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
     torch_threads: int = 1
     """CPU threads for torch (0: torch's default). One is fastest here: the simulator and the small
@@ -135,8 +135,7 @@ class FinetuneConfig:
             raise UserError("validation_weathers is empty; give at least one seen weather, e.g. clear,rain")
         if self.drac_coef < 0:
             raise UserError(f"drac_coef {self.drac_coef} is not valid; need a weight >= 0")
-        if not (self.device in ("cpu", "cuda", "auto") or self.device.startswith("cuda:")):
-            raise UserError(f"unknown device {self.device!r}; choose cpu, cuda, cuda:N or auto")
+        check_device(self.device)
 
     @property
     def mode_name(self) -> str:

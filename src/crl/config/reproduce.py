@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from crl.config.checks import positive
+from crl.config.checks import check_device, positive
 from crl.config.presets import PRESETS
 from crl.errors import UserError, check_choice
 
@@ -59,6 +59,8 @@ class ReproduceConfig:
     evaluate: dict[str, Any] = field(default_factory=dict)
     dry_run: bool = False
     """Print the plan and its estimated time; run nothing."""
+    device: str = "auto"
+    """Where pretrain and finetune train: ``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
 
     def validate(self) -> None:
         check_choice("preset", self.preset, PRESETS)
@@ -79,3 +81,4 @@ class ReproduceConfig:
         positive("eval_episodes", self.eval_episodes, "at least 1 episode")
         positive("eval_seeds", self.eval_seeds, "at least 1 evaluation seed")
         positive("workers", self.workers, "at least 1 worker")
+        check_device(self.device)
