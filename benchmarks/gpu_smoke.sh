@@ -28,26 +28,26 @@ EOF
 
 SCALE=(--preset cpu)
 echo "== collect (CPU; PyBullet renders on the CPU)"
-t=$(seconds crl collect "${SCALE[@]}" --episodes 16 --episodes-per-shard 4 --workers 2 --out "$OUT/data")
+t=$(seconds crl collect "${SCALE[@]}" --episodes 16 --set episodes_per_shard=4 --workers 2 --out "$OUT/data")
 echo "collect: 16 episodes in ${t} s"
 
 STEPS=60
 for accelerator in cpu gpu; do
   t=$(seconds crl pretrain "$OUT/data" "${SCALE[@]}" --objective crl --max-steps $STEPS --max-epochs 50 --batch-size 128 \
-      --accelerator $accelerator --out "$OUT/pretrain-$accelerator")
+      --set accelerator=$accelerator --out "$OUT/pretrain-$accelerator")
   echo "pretrain crl on $accelerator: $STEPS steps of batch 128 in ${t} s ($("$PY" -c "print(f'{$STEPS / max($t, 1):.2f}')") steps/s incl. start-up)"
 done
 
 for mode in online-crl slow; do
   for device in cpu cuda; do
     crl finetune "${SCALE[@]}" --encoder "$OUT/pretrain-gpu/encoder.pt" --encoder-mode $mode --episodes 3 \
-      --warmup-episodes 1 --updates-per-episode 20 --batch-size 128 --eval-episodes 1 --device $device --threads 0 \
-      --no-progress --out "$OUT/finetune-$mode-$device" > "$OUT/last.log" 2>&1 || { tail -20 "$OUT/last.log"; exit 1; }
+      --set warmup_episodes=1 --set updates_per_episode=20 --set batch_size=128 --set eval_episodes=1 --device $device \
+      --set torch_threads=0 --no-progress --out "$OUT/finetune-$mode-$device" > "$OUT/last.log" 2>&1 || { tail -20 "$OUT/last.log"; exit 1; }
     echo "finetune $mode on $device: $(mean_column "$OUT/finetune-$mode-$device/metrics.csv" updates_per_s) SAC updates/s (batch 128)"
   done
 done
 
-t=$(seconds crl evaluate "${SCALE[@]}" --suite generalisation --episodes 2 --seeds 1 --no-plots \
+t=$(seconds crl evaluate "${SCALE[@]}" --suite generalisation --episodes 2 --seeds 1 --set plots=false \
     --policy "online=$OUT/finetune-online-crl-cuda:best" --policy "slow=$OUT/finetune-slow-cuda:last" --out "$OUT/eval")
 echo "evaluate: 2 policies x 3 scenes x 2 episodes in ${t} s (policies act on the CPU)"
 echo "gpu_smoke: all stages ran; outputs in $OUT"

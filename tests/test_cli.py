@@ -196,7 +196,7 @@ def test_a_plan_above_the_limit_refuses_without_yes(tmp_path):
     result = crl("reproduce", "--preset", "paper", "--out", tmp_path / "study")
     line = one_error_line(result)
     assert "--yes" in line and " h " in line, line
-    assert "estimated time left" in result.stdout and "pretrain-crl-seed0" in result.stdout  # the plan is shown
+    assert "estimated time left" in result.stdout and "pretrain-crl-p0" in result.stdout  # the plan is shown
     assert not (tmp_path / "study").exists()
 
 

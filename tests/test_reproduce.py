@@ -158,7 +158,7 @@ def test_evaluate_takes_best_or_last_of_a_run(smoke_run, tmp_path):
     out, _ = smoke_run
     run = out / "finetune" / "crl-frozen-p0-f0"
     result = crl("evaluate", "--preset", "smoke", "--suite", "cuboids", "--policy", f"{run}:best",
-                 "--policy", f"{run}:last", "--episodes", "1", "--no-plots", "--out", str(tmp_path / "eval"))
+                 "--policy", f"{run}:last", "--episodes", "1", "--set", "plots=false", "--out", str(tmp_path / "eval"))
     assert result.returncode == 0, result.stderr
     rows = list(csv.DictReader((tmp_path / "eval" / "trials.csv").open()))
     assert {r["policy"] for r in rows} == {"crl-frozen-p0-f0:best", "crl-frozen-p0-f0:last"}
