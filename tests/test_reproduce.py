@@ -18,6 +18,8 @@ from crl.evaluate.suites import SUITES
 from crl.evaluate.study_report import outcome_summary
 from crl.reproduce import makespan, plan, reproduce
 
+pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
+
 STAGES = ["collect"] + [stage for o in ("rae", "crl", "inv", "decor")
                          for stage in (f"pretrain-{o}-p0", f"finetune-{o}-frozen-p0-f0")] \
     + [f"finetune-{b}-scratch-f0" for b in ("autoaugment", "drac", "se")] \

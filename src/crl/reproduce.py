@@ -224,18 +224,6 @@ def lightning_device(device: str) -> dict[str, str]:
     return {"accelerator": "gpu", **({"devices": f"{index},"} if index else {})}
 
 
-
-
-def lightning_device(device: str) -> dict[str, str]:
-    """``--device`` in Lightning's terms: cuda:1 -> accelerator gpu on device index 1; auto stays Lightning's auto."""
-    if device == "auto":
-        return {}
-    if device == "cpu":
-        return {"accelerator": "cpu"}
-    index = device.partition(":")[2]
-    return {"accelerator": "gpu", **({"devices": f"{index},"} if index else {})}
-
-
 def _config_file(cfg: ReproduceConfig, stage_id: str) -> str:
     return str(Path(cfg.out) / CONFIGS_DIR / f"{stage_id}.yaml")
 

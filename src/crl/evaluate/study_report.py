@@ -18,6 +18,7 @@ from crl.finetune.selection import SELECTION_RULE, read_scores, select
 from crl.jsonio import strict_dumps
 from crl.evaluate.suites import SUITES
 from crl.files import atomic_write_text
+from crl.learning_curves import CURVE_WINDOW
 from crl.provenance import git_commit, machine, versions
 from crl.run_files import FIGURES_DIR, METRICS_CSV, METRICS_JSON, PROBE_JSON, REPORT_MD, STUDY_JSON
 from crl.sim.shapes import seen_shapes
@@ -291,7 +292,7 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
         path = plots.plot_learning_curves([s.config.out for s in runs], figures / plots.LEARNING_CURVES_PNG,
                                           labels=[s.id.removeprefix("finetune-") for s in runs])
         lines += ["Learning curves of the finetuned policies (training episodes; line: moving mean of "
-                  f"{plots.CURVE_WINDOW}).", "", f"![learning curves]({rel(path)})", ""]
+                  f"{CURVE_WINDOW}).", "", f"![learning curves]({rel(path)})", ""]
 
     collect = next(s.config for s in stages if s.kind == "collect")
     evaluation = next((s.config for s in stages if s.kind == "evaluate"), None)
@@ -303,7 +304,7 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
               f"(training scenes, warm-up actions, validation scenes); test base seed "
               f"{evaluation.seed if evaluation else '—'} with {cfg.eval_seeds} evaluation seed(s) "
               "(every method meets the same layouts, none of them a training, validation or collection layout).",
-              f"- Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform"),
+              "- Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform"),
               f"- Commit: {git_commit() or 'unknown'}; machine: {machine()}.",
               f"- Shapes seen in training: {', '.join(seen_shapes())}; weather seen: {', '.join(seen_weathers())}.", ""]
     return atomic_write_text(out / REPORT_MD, "\n".join(lines).rstrip() + "\n")
