@@ -92,6 +92,9 @@ class FinetuneConfig:
     """CPU threads for torch (0: torch's default); one is fastest on a small CPU machine (measured: docs/finetune.md)."""
     resume: bool = False
     """Continue the run in ``out`` from its last checkpoint."""
+    wandb_project: str | None = None
+    """Also log to this Weights & Biases project (extra ``crl[wandb]``; ``WANDB_MODE=offline`` works
+    without an account). None: off."""
     seed: int = 0
 
     def validate(self) -> None:

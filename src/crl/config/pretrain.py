@@ -52,6 +52,9 @@ class PretrainConfig:
     precision: str = "32-true"
     resume: str | None = None
     """A Lightning ``.ckpt`` to continue, or ``last`` for ``out``'s newest."""
+    wandb_project: str | None = None
+    """Also log to this Weights & Biases project (extra ``crl[wandb]``; ``WANDB_MODE=offline`` works
+    without an account). None: off."""
     seed: int = 0
 
     def validate(self) -> None:

@@ -27,7 +27,7 @@ import torch
 
 import crl
 from crl import seeds
-from crl.config import FinetuneConfig, dump_yaml, validate
+from crl.config import FinetuneConfig, dump_yaml, to_dict, validate
 from crl.errors import UserError
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.checkpoints import checkpoint_path, restore_checkpoint, write_checkpoint
@@ -213,11 +213,11 @@ class Finetuner:
             weather = cfg.validation_weathers[k % len(cfg.validation_weathers)]
             reset_seed = seeds.validation_episode(cfg.seed, k)
             stats = self._validation_rollout(weather).run(reset_seed, learn=False)
-            rows.append({"episode": self.episode, "validation_episode": k, "reset_seed": reset_seed,
+            rows.append({"uav_steps": self.uav_steps, "episode": self.episode, "validation_episode": k, "reset_seed": reset_seed,
                          "shape": cfg.sim.shape, "weather": weather, "success_rate": stats.success_rate,
                          "collision_rate": stats.collision_rate, "timeout_rate": stats.timeout_rate,
                          "return": float(stats.returns.mean())})
-        summary = {"episode": self.episode, "episodes": cfg.eval_episodes,
+        summary = {"uav_steps": self.uav_steps, "episode": self.episode, "episodes": cfg.eval_episodes,
                    **{key: float(np.mean([r[key] for r in rows]))
                       for key in ("success_rate", "collision_rate", "timeout_rate", "return")}}
         self.evaluations.append(summary)
@@ -245,6 +245,10 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
     out = Path(cfg.out)
     if cfg.torch_threads:
         torch.set_num_threads(cfg.torch_threads)
+    if cfg.wandb_project:
+        from crl.integrations.wandb import require_wandb
+
+        require_wandb()  # a missing extra fails before any work
     if not cfg.resume and checkpoint_path(out).exists():
         raise UserError(f"{str(out)!r} already holds a finetune run; continue it with --resume, or choose another --out")
     runner = Finetuner(cfg)
@@ -256,7 +260,12 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
             resumed_from = runner.episode
         out.mkdir(parents=True, exist_ok=True)
         dump_yaml(cfg, out / CONFIG_YAML)
-        log = RunLog(out, resumed_from)
+        wandb_run = None
+        if cfg.wandb_project:
+            from crl.integrations.wandb import start_run
+
+            wandb_run = start_run(cfg.wandb_project, out, to_dict(cfg), resume=cfg.resume)
+        log = RunLog(out, resumed_from, resume_step=runner.uav_steps, wandb_run=wandb_run)
         try:
             with StageProgress("finetune", cfg.episodes, runner.episode, show_progress) as progress:
                 if runner.episode == 0 and cfg.eval_every > 0 and cfg.eval_episodes > 0:
