@@ -102,11 +102,11 @@ def test_bare_groups_print_their_help():
 def test_set_values_are_typed_by_their_field():
     cfg = build(CollectConfig, "smoke", sets=[
         "sim.num_uavs=3", "collect.episodes=4", "sim.weather_intensity=1e-3", "overwrite=yes", "variants=cube,none",
-        "sim.arena=[4, 5, 6]", "ray_address=null", "episodes_per_shard=2.0",
+        "sim.arena=[4, 5]", "sim.flight_band=[2, 6]", "ray_address=null", "episodes_per_shard=2.0",
     ])
     assert (cfg.sim.num_uavs, cfg.episodes, cfg.episodes_per_shard) == (3, 4, 2)
     assert cfg.sim.weather_intensity == 0.001 and cfg.overwrite is True and cfg.ray_address is None
-    assert cfg.variants == ["cube", "none"] and cfg.sim.arena == (4.0, 5.0, 6.0)
+    assert cfg.variants == ["cube", "none"] and cfg.sim.arena == (4.0, 5.0) and cfg.sim.flight_band == (2.0, 6.0)
     assert build(PretrainConfig, "smoke", sets=["devices=2", "variants=[cube, sphere]"]).devices == "2"
 
 
@@ -114,7 +114,7 @@ def test_set_values_are_typed_by_their_field():
     ("episodes=2.7", "episodes must be an integer, got 2.7"),
     ("episodes=true", "episodes must be an integer"),
     ("overwrite=maybe", "overwrite must be true or false"),
-    ("sim.arena=[1, 2]", "sim.arena must be a list of 3 numbers"),
+    ("sim.arena=[1, 2, 3]", "sim.arena must be a list of 2 numbers"),
     ("sim.image_size=big", "sim.image_size must be an integer"),
     ("policy=[a, b]", "policy must be text"),
     ("seed=", "seed needs a value"),
@@ -147,7 +147,7 @@ def test_config_show_prints_the_set_value():
 @pytest.mark.parametrize("stage, cls, sets", [
     ("sim", SimConfig, ["weather=fog"]),
     ("collect", CollectConfig, ["sim.num_uavs=3", "variants=cube,sphere,none"]),
-    ("pretrain", PretrainConfig, ["beta=0.5", "stack=2"]),
+    ("pretrain", PretrainConfig, ["loss.beta=0.5", "loss.form=authors", "stack=2"]),
     ("finetune", FinetuneConfig, ["encoder_mode=online-crl", "sim.shape=sphere", "intervention_variants=sphere,cube"]),
     ("reproduce", ReproduceConfig, ["collect={episodes: 3}", "finetune_seeds=0,1"]),
 ])

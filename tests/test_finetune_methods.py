@@ -130,3 +130,19 @@ def test_smoke_run_per_method(method, tmp_path):
     header = (out / "metrics.csv").read_text().splitlines()
     last = dict(zip(header[0].split(","), header[-1].split(",")))
     assert (last["drac_critic"] != "") == (method == "drac")
+
+
+def test_online_crl_reads_the_encoders_pretraining_loss():
+    """One home for the CRL weights: online-crl takes the loss form and weights the encoder was pretrained with."""
+    from crl.config import LossConfig
+    from crl.finetune.train import resolve
+    from crl.pretrain.loss_forms import AUTHORS_WEIGHTS, LOSS_FORMS
+
+    cfg = FinetuneConfig(encoder_mode="online-crl")
+    pretrained = {"objective": "crl", "loss": {**vars(LossConfig(form="authors")), **AUTHORS_WEIGHTS}}
+    loss = resolve(cfg, pretrained).loss
+    assert loss.form == "authors" and (loss.beta, loss.inv_weight, loss.decor_lambda) == (0.1, 1.0, 1e-3)
+    fresh = resolve(cfg, {}).loss  # no encoder: the default form with its own weights
+    assert fresh.form == "normalised" and fresh.inv_weight == LOSS_FORMS.get("normalised").weights["inv_weight"]
+    chosen = resolve(dataclasses.replace(cfg, loss=LossConfig(beta=0.5)), pretrained).loss  # set here: it wins
+    assert chosen.form == "normalised" and chosen.beta == 0.5

@@ -17,10 +17,12 @@ import typer
 import crl
 from crl.config import ENCODER_MODES
 from crl.errors import UserError, check_choice
-from crl.evaluate.suites import SUITES
+from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.methods import METHODS
 from crl.plugins import load_plugins
+from crl.pretrain.loss_forms import LOSS_FORMS
 from crl.pretrain.objectives import OBJECTIVES
+from crl.sim.builtin_policies import BUILT_IN_POLICIES
 from crl.sim.shapes import SCENE_VARIANTS, SHAPES, variant_names
 from crl.sim.weather import WEATHERS
 
@@ -171,7 +173,8 @@ def collect_command(
     workers: Optional[int] = typer.Option(None, "--workers", help="Parallel worker processes (or Ray CPUs)."),
     variants: Optional[str] = typer.Option(
         None, "--variants", help=f"Comma list of {_one_of(variant_names())}; the first is flown."),
-    policy: Optional[str] = typer.Option(None, "--policy", help="scripted, random or a policy checkpoint PATH."),
+    policy: Optional[str] = typer.Option(
+        None, "--policy", help=f"{_one_of(BUILT_IN_POLICIES)} (built in; seeker is blind to obstacles) or a policy checkpoint PATH."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Base seed; episode k is seeded from (seed, k)."),
     compression: Optional[str] = typer.Option(None, "--compression", help="gzip, lzf, zstd or none."),
     backend: Optional[str] = typer.Option(None, "--backend", help="process or ray."),
@@ -280,6 +283,8 @@ def pretrain_command(
     data: Optional[str] = typer.Argument(None, help="Dataset folder or packed .h5 (default: the config's `data`)."),
     out: Optional[str] = typer.Option(None, "--out", help="Run folder: checkpoints, logs, encoder.pt, probes."),
     objective: Optional[str] = typer.Option(None, "--objective", help=f"{_one_of(OBJECTIVES.names())}."),
+    loss_form: Optional[str] = typer.Option(
+        None, "--loss-form", help=f"{_one_of(LOSS_FORMS.names())}: how the CRL terms are computed (docs/pretrain.md)."),
     max_epochs: Optional[int] = typer.Option(None, "--max-epochs"),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="-1: no step limit."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Pairs per batch."),
@@ -301,6 +306,7 @@ def pretrain_command(
     cfg = build(
         PretrainConfig, preset, config, sets, data=data, out=out, objective=objective, max_epochs=max_epochs,
         max_steps=max_steps, batch_size=batch_size, lr=lr, variants=variants, seed=seed, resume=resume,
+        **{"loss.form": loss_form},
     )
     result = pretrain(cfg, show_progress=show)
     if not result.is_global_zero:  # the other processes of a multi-process run wrote nothing
@@ -372,10 +378,13 @@ def finetune_command(
 @app.command("evaluate", epilog=SETTINGS_HELP.format(stage="evaluate"))
 def evaluate_command(
     policy: Optional[list[str]] = typer.Option(
-        None, "--policy", help="scripted, random, a policy.pt, RUN:best or RUN:last (a finetune run folder's kept policy "
-                               "by validation), or LABEL=...; repeat for more (the first is the reference).",
+        None, "--policy", help=f"{', '.join(BUILT_IN_POLICIES)}, a policy.pt, RUN:best or RUN:last (a finetune run "
+                               "folder's kept policy by validation), or LABEL=...; repeat for more (the first is the "
+                               "reference).",
     ),
     suite: Optional[str] = typer.Option(None, "--suite", help=f"{_one_of(SUITES.names())}."),
+    scene: Optional[str] = typer.Option(
+        None, "--scene", help=f"{_one_of(SCENES.names())}: the world under every scenario (hard: 2.5 m obstacles)."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per scenario and seed."),
     seeds: Optional[int] = typer.Option(None, "--seeds", help="Evaluation seeds (episode sets)."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Base seed of the episode seeds."),
@@ -397,7 +406,8 @@ def evaluate_command(
 
     show = _log(quiet, verbose)
     cfg = build(
-        EvaluateConfig, preset, config, sets, policies=policy or None, suite=suite, episodes=episodes, seeds=seeds,
+        EvaluateConfig, preset, config, sets, policies=policy or None, suite=suite, scene=scene, episodes=episodes,
+        seeds=seeds,
         seed=seed, out=out, video=video, workers=workers, learning_curves=learning_curves or None,
     )
     result = evaluate(cfg, show_progress=show)

@@ -17,6 +17,7 @@ from crl import seeds
 from crl.config import PretrainConfig, dump_yaml, to_dict, validate
 from crl.data import open_dataset
 from crl.errors import UserError
+from crl.pretrain.loss_forms import resolve_loss
 from crl.pretrain.objectives import get_objective
 from crl.progress import StageProgress, adopt_lightning_logging, interactive
 from crl.run_files import CHECKPOINTS_DIR, CONFIG_YAML, ENCODER_PT, LAST_CKPT
@@ -124,6 +125,7 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
     from crl.pretrain.module import PretrainModule
     from crl.pretrain.probes import probe_encoder
 
+    loss = resolve_loss(cfg.loss)  # the weights in use: encoder.pt keeps them, whatever a form's defaults become
     adopt_lightning_logging()
     pretrain_seed = seeds.seed_of("pretrain", cfg.seed)
     pl.seed_everything(pretrain_seed, workers=True, verbose=False)
@@ -187,8 +189,9 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
     if trainer.is_global_zero:
         encoder, decoder = module.encoder.float().cpu(), module.decoder.float().cpu()
         metadata = {
-            "crl_version": crl.__version__, "objective": cfg.objective, "config": to_dict(cfg),
-            "global_step": int(trainer.global_step), "seed_streams": seeds.record(["pretrain"], cfg.seed), "dataset": str(cfg.data), "variants": list(data.train_set.variants),
+            "crl_version": crl.__version__, "objective": cfg.objective, "config": to_dict(cfg), "loss": to_dict(loss),
+            "global_step": int(trainer.global_step), "seed_streams": seeds.record(["pretrain"], cfg.seed),
+            "dataset": str(cfg.data), "variants": list(data.train_set.variants),
         }
         save_encoder(encoder_path, encoder, decoder, metadata)
         if data.has_validation:  # linear probes fit on the training episodes, score on the held-out ones
