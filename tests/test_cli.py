@@ -56,7 +56,7 @@ USAGE_ERRORS = [
     (["probe", "enc.pt", "data"], "Missing option '--out'"),
     (["finetune", "--nosuch"], "No such option"),
     (["evaluate", "--episodes", "abc"], "--episodes"),
-    (["reproduce", "--seeds", "many"], "--seeds"),
+    (["reproduce", "--jobs", "many"], "--jobs"),
     (["sim", "preview", "--seed", "x"], "--seed"),
     (["config", "show"], "Missing argument"),
     (["config", "show", "colect"], "unknown stage 'colect'"),
@@ -149,7 +149,7 @@ def test_config_show_prints_the_set_value():
     ("collect", CollectConfig, ["sim.num_uavs=3", "variants=cube,sphere,none"]),
     ("pretrain", PretrainConfig, ["loss.beta=0.5", "loss.form=authors", "stack=2"]),
     ("finetune", FinetuneConfig, ["encoder_mode=online-crl", "sim.shape=sphere", "intervention_variants=sphere,cube"]),
-    ("reproduce", ReproduceConfig, ["collect={episodes: 3}", "seeds=2"]),
+    ("reproduce", ReproduceConfig, ["collect={episodes: 3}", "finetune_seeds=0,1"]),
 ])
 def test_config_show_round_trips_through_config(tmp_path, stage, cls, sets):
     args = ["config", "show", stage, "--preset", "cpu"] + [a for s in sets for a in ("--set", s)]
@@ -196,7 +196,7 @@ def test_a_plan_above_the_limit_refuses_without_yes(tmp_path):
     result = crl("reproduce", "--preset", "paper", "--out", tmp_path / "study")
     line = one_error_line(result)
     assert "--yes" in line and " h " in line, line
-    assert "estimated time left" in result.stdout and "pretrain-crl-seed0" in result.stdout  # the plan is shown
+    assert "estimated time left" in result.stdout and "pretrain-crl-p0" in result.stdout  # the plan is shown
     assert not (tmp_path / "study").exists()
 
 

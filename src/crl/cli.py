@@ -378,7 +378,9 @@ def finetune_command(
 @app.command("evaluate", epilog=SETTINGS_HELP.format(stage="evaluate"))
 def evaluate_command(
     policy: Optional[list[str]] = typer.Option(
-        None, "--policy", help=f"{', '.join(BUILT_IN_POLICIES)}, a policy.pt, or LABEL=PATH; repeat for more (the first is the reference).",
+        None, "--policy", help=f"{', '.join(BUILT_IN_POLICIES)}, a policy.pt, RUN:best or RUN:last (a finetune run "
+                               "folder's kept policy by validation), or LABEL=...; repeat for more (the first is the "
+                               "reference).",
     ),
     suite: Optional[str] = typer.Option(None, "--suite", help=f"{_one_of(SUITES.names())}."),
     scene: Optional[str] = typer.Option(
@@ -418,11 +420,15 @@ def evaluate_command(
 def reproduce_command(
     out: Optional[str] = typer.Option(None, "--out", help="Run folder: data, encoders, policies, evaluations, REPORT.md."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan and its estimated time; run nothing."),
+    pretrain_seeds: Optional[str] = typer.Option(None, "--pretrain-seeds", help="Comma list: one encoder per seed and objective."),
+    finetune_seeds: Optional[str] = typer.Option(
+        None, "--finetune-seeds", help="Comma list: one policy per seed on each encoder (the same for every arm)."),
+    jobs: Optional[int] = typer.Option(None, "--jobs", help="Stages run at once, each in its own process."),
+    selection: Optional[str] = typer.Option(None, "--selection", help="Policy tested per run: best (validation) or last."),
     yes: bool = YesOption,
     device: Optional[str] = typer.Option(
         None, "--device",
         help="Where pretrain and finetune train: cpu, cuda, cuda:N or auto (default: CUDA when present)."),
-    seeds: Optional[int] = typer.Option(None, "--seeds", help="Training seeds (pretrain + finetune each)."),
     objectives: Optional[str] = typer.Option(
         None, "--objectives", help=f"Comma list of {_one_of(OBJECTIVES.names())}."),
     suites: Optional[str] = typer.Option(None, "--suites", help=f"Comma list of {_one_of(SUITES.names())}."),
@@ -443,7 +449,8 @@ def reproduce_command(
 
     show = _log(quiet, verbose)
     cfg = build(
-        ReproduceConfig, preset, config, sets, out=out, dry_run=True if dry_run else None, device=device, seeds=seeds,
+        ReproduceConfig, preset, config, sets, out=out, dry_run=True if dry_run else None, device=device,
+        pretrain_seeds=pretrain_seeds, finetune_seeds=finetune_seeds, jobs=jobs, selection=selection,
         objectives=objectives, suites=suites, eval_episodes=eval_episodes, workers=workers,
     )
     typer.echo(reproduce(cfg, show_progress=show, echo=typer.echo, confirmed=yes).summary())

@@ -26,10 +26,11 @@ from crl.data.schema import COMPRESSIONS
 from crl.data.shard import TEMP_MARK, sha256_of
 from crl.errors import UserError, check_choice
 from crl.pool import run_tasks
+from crl.seeds import RULES
 from crl.progress import StageProgress
 from crl.sim.env import check_sim
 
-SEED_RULE = "episode k: numpy SeedSequence([seed, k]).generate_state(2) -> (reset seed, policy seed)"
+SEED_RULE = RULES["collect"]
 
 
 @dataclass

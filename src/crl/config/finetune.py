@@ -75,9 +75,13 @@ class FinetuneConfig:
     intervention_variants: list[str] = field(default_factory=lambda: list(INTERVENTION_VARIANTS))
     """online-crl: shapes every instant is rendered with; the flown shape's view is the observation itself."""
     eval_every: int = 0
-    """Greedy evaluation every this many episodes (and before the first and after the last); 0: only after."""
+    """Validation every this many episodes (and before the first and after the last); 0: only after."""
     eval_episodes: int = 10
-    """Episodes per evaluation (their own seeds, never trained on); 0 turns evaluation off."""
+    """Episodes per validation (the ``validation`` seed stream, never trained on, never tested on); 0: none.
+    Every validation keeps its policy, for checkpoint selection (``crl evaluate --policy RUN:best``)."""
+    validation_weathers: list[str] = field(default_factory=lambda: ["clear", "rain"])
+    """Validation scenes: the training shape in these (seen) weathers in turn; the unseen conditions are the
+    test's, and selecting a checkpoint on them would leak it."""
     checkpoint_every: int = 10
     save_replay: bool = False
     """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
@@ -128,6 +132,8 @@ class FinetuneConfig:
             raise UserError(f"batch size {self.batch_size} is larger than the replay capacity {self.replay_capacity}")
         if not self.log_std_min < self.log_std_max:
             raise UserError(f"log-std bounds [{self.log_std_min}, {self.log_std_max}] must satisfy min < max")
+        if not self.validation_weathers:
+            raise UserError("validation_weathers is empty; give at least one seen weather, e.g. clear,rain")
         if self.drac_coef < 0:
             raise UserError(f"drac_coef {self.drac_coef} is not valid; need a weight >= 0")
         check_device(self.device)

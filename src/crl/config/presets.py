@@ -14,7 +14,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                      "hidden_dim": 32, "checkpoint_every": 1, "replay_capacity": 1000, "eval_episodes": 1},
         "evaluate": {"episodes": 2, "seeds": 1, "uav_counts": [2, 4], "obstacle_counts": [1, 2],
                      "bootstrap_resamples": 200},
-        "reproduce": {"preset": "smoke", "seeds": 1, "encoder_mode": "frozen", "eval_episodes": 1, "eval_seeds": 1},
+        "reproduce": {"preset": "smoke", "pretrain_seeds": [0], "finetune_seeds": [0], "encoder_mode": "frozen",
+                      "eval_episodes": 1, "eval_seeds": 1},
     },
     "cpu": {
         "sim": {"image_size": 84},
@@ -23,10 +24,16 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         # lr 3e-4, not table 4's 1e-3: frozen-CRL runs diverged at 1e-3 (docs/finetune.md, "Learning rate").
         "finetune": {"episodes": 150, "hidden_dim": 256, "lr": 3e-4, "eval_every": 50, "eval_episodes": 6},
         "evaluate": {"episodes": 20, "seeds": 2},
-        # Sized to finish on 2 cores in under 2.5 h (docs/finetune.md, "Measured"): one training seed, frozen encoders,
-        # short pretraining, table 7 baselines on a reduced budget (their rows show barely trained policies).
-        "reproduce": {"preset": "cpu", "seeds": 1, "encoder_mode": "frozen", "eval_episodes": 20,
-                      "eval_seeds": 1, "workers": 2, "pretrain": {"max_steps": 400, "batch_size": 64},
+        # The study (docs/cpu_study, STUDY.md), sized to finish with --jobs 2 on 2 cores in under 2.5 h: runs, not
+        # episodes, are what the answer needs (between-run spread ~7-25 pp against ~2 pp within a run), so 3 pretrain
+        # x 3 finetune seeds per arm for RAE and CRL, frozen encoders, short pretraining (300 steps of three views),
+        # 100 finetune episodes (curves plateau near 50) with a validation every 20 on seen scenes, one test suite on 25 shared
+        # layouts. inv, decor and table 7's baselines are left out at this scale (their rows would not test anything).
+        "reproduce": {"preset": "cpu", "objectives": ["rae", "crl"], "baselines": [], "suites": ["generalisation"],
+                      "pretrain_seeds": [0, 1, 2], "finetune_seeds": [0, 1, 2], "encoder_mode": "frozen",
+                      "eval_episodes": 25, "eval_seeds": 1, "workers": 2, "jobs": 2,
+                      "pretrain": {"max_steps": 300, "batch_size": 64},
+                      "finetune": {"episodes": 100, "eval_every": 20, "eval_episodes": 4},
                       "baseline_finetune": {"episodes": 20, "updates_per_episode": 25, "batch_size": 32,
                                             "warmup_episodes": 2}},
     },

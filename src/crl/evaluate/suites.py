@@ -1,7 +1,7 @@
 """Scenario suites (paper 4.3, tables 5-8, figure 7), registered by name, and the episode seeds every method meets.
 
 A scenario is a name and a few ``SimConfig`` overrides on top of the preset's world. Episode k
-of evaluation seed j is seeded from (base seed, j, k) alone, never from the method or the
+of evaluation seed j is seeded from (base seed, j, k) alone (the ``test`` stream of ``crl.seeds``), never from the method or the
 scenario, so every method meets exactly the same episodes, and the scenarios of one suite that
 keep the UAV and obstacle counts (shapes, weather) share the same layouts too: only the obstacle
 shape or the weather differs between them.
@@ -20,12 +20,12 @@ from typing import Callable
 
 from crl.config import SimConfig
 from crl.registry import Registry
-from crl.seeds import derive
+from crl.seeds import RULES, evaluation_episode
 from crl.sim.env import check_sim
 from crl.sim.shapes import SHAPES
 from crl.sim.weather import WEATHERS
 
-SEED_RULE = "episode k of evaluation seed j: numpy SeedSequence([seed, j, k]).generate_state(2) -> (reset seed, policy seed)"
+SEED_RULE = RULES["test"]
 
 UAV_COUNTS = (2, 4, 6, 8, 10, 12, 14)
 OBSTACLE_COUNTS = (2, 4, 6, 8)
@@ -95,6 +95,18 @@ def shape_rows() -> tuple[str, ...]:
     return SHAPES.names() + ("mixed",)
 
 
+@register_suite("generalisation", "Generalisation: cube, unseen shapes and no obstacles on shared layouts (the study)",
+                "Scene")
+def generalisation(**counts) -> list[Scenario]:
+    """The study's suite: the seen shape, unseen shapes (one drawn per obstacle) and a control without obstacles,
+    on the same layouts (obstacles are drawn after the starts and goals), so that per layout SR(unseen) - SR(cube)
+    is the shape effect and SR(no obstacles) - SR(cube) what obstacles decide at all."""
+    return [Scenario("generalisation", "cube", "Cube", True, {"shape": "cube", "weather": "clear"}),
+            Scenario("generalisation", "mixed", "Unseen shapes (mixed)", False, {"shape": "mixed", "weather": "clear"}),
+            Scenario("generalisation", "no-obstacles", "No obstacles", None,
+                     {"shape": "cube", "weather": "clear", "num_obstacles": 0})]
+
+
 @register_suite("shapes", "Obstacle shapes, clear weather (paper table 5)", "Obstacle shape")
 def shapes(**counts) -> list[Scenario]:
     return [Scenario("shapes", shape, shape.capitalize(), shape in SHAPES and SHAPES.get(shape).seen,
@@ -133,4 +145,4 @@ def scale_obstacles(obstacle_counts=OBSTACLE_COUNTS, **counts) -> list[Scenario]
 
 def episode_seeds(seed: int, eval_seed: int, episodes: int) -> list[tuple[int, int]]:
     """(reset seed, policy seed) of each episode of one evaluation seed: a function of (seed, j, k) alone."""
-    return [derive(seed, eval_seed, k, count=2) for k in range(episodes)]
+    return [evaluation_episode(seed, eval_seed, k) for k in range(episodes)]
