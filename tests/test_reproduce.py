@@ -236,8 +236,21 @@ def test_a_stage_killed_mid_way_is_run_again(tmp_path):
         deadline = time.monotonic() + 300
         while not started_unfinished() and process.poll() is None and time.monotonic() < deadline:
             time.sleep(0.05)
+        os.kill(process.pid, signal.SIGTERM)  # reproduce alone: it must end its stage processes with it
+        process.wait(timeout=60)
+        for _ in range(100):  # then the process group (its stage processes) empties
+            try:
+                os.killpg(process.pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail("stage processes outlived reproduce")
     finally:
-        os.killpg(process.pid, signal.SIGKILL)  # the whole group: reproduce and its stage processes
+        try:
+            os.killpg(process.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
         process.wait()
     killed = started_unfinished()
     assert killed, "no stage was running when the run was killed"

@@ -24,6 +24,7 @@ import json
 import multiprocessing
 import os
 import shlex
+import signal
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -307,12 +308,27 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
 # ---------------------------------------------------------------- time with --jobs
 
 
-def startable(waiting: list[Stage], running: list[Stage], finished: set[str], jobs: int) -> list[Stage]:
-    """The waiting stages to start now, in plan order: what they need has finished and their cores are free
-    (a stage wanting more cores than ``jobs`` starts alone)."""
+def critical_paths(stages: list[Stage]) -> dict[str, float]:
+    """Per stage: its estimate plus the longest chain of estimates of the stages that need it, transitively."""
+    needed_by: dict[str, list[Stage]] = {}
+    for stage in stages:
+        for need in stage.needs:
+            needed_by.setdefault(need, []).append(stage)
+    paths: dict[str, float] = {}
+    for stage in reversed(stages):  # plan order puts every stage after what it needs
+        paths[stage.id] = stage.estimate_s + max((paths[s.id] for s in needed_by.get(stage.id, [])), default=0.0)
+    return paths
+
+
+def startable(waiting: list[Stage], running: list[Stage], finished: set[str], jobs: int,
+              paths: dict[str, float] | None = None) -> list[Stage]:
+    """The waiting stages to start now: what they need has finished and their cores are free (a stage wanting more
+    cores than ``jobs`` starts alone); longest critical path first (``paths``), so that the pretraining every later
+    finetune waits for is not left behind the finetunes that could run beside it, then plan order."""
     used = sum(s.cores for s in running)
     chosen = []
-    for stage in waiting:
+    order = sorted(waiting, key=lambda s: -paths[s.id]) if paths else waiting
+    for stage in order:
         if all(n in finished for n in stage.needs) and (used + stage.cores <= jobs or used == 0):
             chosen.append(stage)
             used += stage.cores
@@ -321,13 +337,15 @@ def startable(waiting: list[Stage], running: list[Stage], finished: set[str], jo
 
 def makespan(stages: list[Stage], jobs: int, done: set[str] = frozenset()) -> float:
     """Wall time of the stages left when up to ``jobs`` cores' worth run at once: the scheduler's own rule
-    (plan order, a stage starts once what it needs has finished and its cores are free), on the estimates."""
+    (``startable``: a stage starts once what it needs has finished and its cores are free, longest critical path
+    first), on the estimates."""
     finish = {s.id: 0.0 for s in stages if s.id in done}
     running: list[tuple[float, Stage]] = []
     waiting = [s for s in stages if s.id not in done]
+    paths = critical_paths(stages)
     now = 0.0
     while waiting or running:
-        for stage in startable(waiting, [s for _, s in running], set(finish), jobs):
+        for stage in startable(waiting, [s for _, s in running], set(finish), jobs, paths):
             running.append((now + stage.estimate_s, stage))
             waiting.remove(stage)
         if not running:
@@ -521,13 +539,15 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
             finish(stage, start, summary)
         return
     finished_ids = set(done)
+    paths = critical_paths(stages)
     running: dict[Future, tuple[Stage, ProcessPoolExecutor, float]] = {}
     failures: list[str] = []
     context = multiprocessing.get_context("spawn")  # PyBullet and torch state must not be forked
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         while waiting or running:
             if not failures:
-                for stage in startable(waiting, [s for s, _, _ in running.values()], finished_ids, cfg.jobs):
+                for stage in startable(waiting, [s for s, _, _ in running.values()], finished_ids, cfg.jobs, paths):
                     start = started(stage)
                     executor = ProcessPoolExecutor(1, mp_context=context)
                     running[executor.submit(run_stage_alone, stage, cfg.torch_threads)] = (stage, executor, start)
@@ -550,13 +570,18 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
                 finish(stage, start, summary)
                 finished_ids.add(stage.id)
     finally:
+        signal.signal(signal.SIGTERM, previous)
         for _, executor, _ in running.values():
             executor.shutdown(wait=False, cancel_futures=True)
+        for child in multiprocessing.active_children():  # a stage still running (an error, Ctrl-C, SIGTERM) ends too:
+            child.kill()  # Lightning catches SIGTERM, and an orphan would keep writing into the run folder
     if failures:
         raise StageFailed(f"stage(s) {', '.join(failures)} did not finish; the finished ones are kept, run the same "
                           "command again to redo the rest")
 
 
+def _exit_on_sigterm(signum, frame):
+    raise SystemExit(128 + signum)
 
 
 LONG_RUN_S = 3 * 3600
