@@ -23,6 +23,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from crl.checksums import verify_checksum, write_checksum
 from crl.errors import UserError
 
 ENCODER_FORMAT = "crl-encoder"
@@ -313,10 +314,11 @@ def torch_threads(count: int = 1):
 
 
 def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:
-    """torch.save under a temporary name, then rename: a crash never leaves half a file at ``path``."""
+    """torch.save under a temporary name, then rename (a crash never leaves half a file at ``path``); then its sha256 sidecar."""
     temporary = path.with_name(path.name + ".tmp")
     torch.save(payload, temporary)
     temporary.replace(path)
+    write_checksum(path)
 
 
 def save_encoder(
@@ -342,6 +344,7 @@ def read_encoder_file(path: str | Path, map_location: str | torch.device = "cpu"
     path = Path(path)
     if not path.is_file():
         raise UserError(f"encoder file {str(path)!r} does not exist; pass the encoder.pt that `crl pretrain` wrote")
+    verify_checksum(path, "encoder file", "pretrain it again (or restore the file)")
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as error:  # pickle, zip or weights-only errors all mean "not ours"

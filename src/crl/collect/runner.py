@@ -9,6 +9,7 @@ always be resumed by running the same command again.
 from __future__ import annotations
 
 import dataclasses
+import json
 import multiprocessing
 import os
 import shutil
@@ -28,7 +29,9 @@ from crl.config import CollectConfig, to_dict, validate
 from crl.data.manifest import (MANIFEST_NAME, SHARDS_DIR, fingerprint, load_manifest, new_manifest, save_manifest,
                                setting_differences)
 from crl.data.shard import TEMP_MARK, sha256_of
-from crl.errors import UserError
+from crl.errors import UserError, disk_full_is_user_error
+from crl.locks import LOCK_NAME, folder_lock
+from crl.orphans import exit_with_parent
 
 SEED_RULE = "episode k: numpy SeedSequence([seed, k]).generate_state(2) -> (reset seed, policy seed)"
 
@@ -60,27 +63,39 @@ def collect(cfg: CollectConfig, show_progress: bool = True) -> CollectResult:
     # The first variant is the one flown; the sim config stored with the data says so too.
     config = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, shape=cfg.variants[0]))
     behaviour_policy(config.policy, config.sim)  # refuse a bad policy before any work
+    folder = Path(config.out)
+    kept = "complete shards are kept: free some space and rerun the same command to resume"
+    with folder_lock(folder, "dataset folder", allow_read_only=True) as writable, disk_full_is_user_error(folder, kept):
+        return _collect_locked(config, folder, writable, show_progress)
+
+
+def _collect_locked(config: CollectConfig, folder: Path, writable: bool, show_progress: bool) -> CollectResult:
     settings = to_dict(config)
     policy_sha256 = sha256_of(config.policy) if config.policy not in BUILT_IN else None
-    folder = Path(config.out)
     tasks = plan_shards(config, fingerprint(settings, policy_sha256))
     seeds = {"base": config.seed, "rule": SEED_RULE,
              "episodes": [list(episode_seeds(config.seed, k)) for k in range(config.episodes)]}
     manifest = new_manifest(settings, layout_for(config), seeds, len(tasks), policy_sha256)
-    manifest = prepare_folder(folder, manifest, config.overwrite)
+    manifest, on_disk = prepare_folder(folder, manifest, config.overwrite, writable)
 
-    done, pending = sort_out_shards(tasks, manifest["shards"])
+    done, pending = sort_out_shards(tasks, manifest["shards"], delete=writable)
     skipped = len(done)
+    if not writable and (pending or on_disk is None):
+        raise UserError(f"can't finish the dataset in {str(folder)!r}: its folder is read-only "
+                        f"({len(pending)} of {len(tasks)} shards to write)")
 
     def record(info: ShardInfo | None = None) -> None:
+        nonlocal on_disk
         if info is not None:
             done[info.name] = info
         manifest["shards"] = [done[name].manifest_entry() for name in sorted(done)]
         manifest["rows"] = sum(info.rows for info in done.values())
         manifest["complete"] = len(done) == len(tasks)
-        save_manifest(folder, manifest)
+        if writable and manifest != on_disk:  # a finished dataset is left untouched (it may be on read-only media)
+            save_manifest(folder, manifest)
+            on_disk = json.loads(json.dumps(manifest))
 
-    record()  # the manifest exists before the first new shard does
+    record()  # the manifest exists before the first new shard (and shards/ itself) does
 
     start = time.perf_counter()
     with (interrupt_at_safe_points(),
@@ -104,45 +119,49 @@ def plan_shards(config: CollectConfig, data_fingerprint: str) -> list[ShardTask]
             for index, first in enumerate(range(0, config.episodes, per_shard))]
 
 
-def sort_out_shards(tasks: list[ShardTask], listed: list[dict]) -> tuple[dict[str, ShardInfo], list[ShardTask]]:
+def sort_out_shards(tasks: list[ShardTask], listed: list[dict],
+                    delete: bool = True) -> tuple[dict[str, ShardInfo], list[ShardTask]]:
     """Complete shards to keep (by name) and the tasks still to run.
 
     A shard on disk is kept if its attributes match its task and its bytes match the manifest
     (or the manifest missed it: killed between rename and manifest update); anything else there
-    is deleted and made again, identically.
+    is deleted (when ``delete``) and made again, identically.
     """
-    entries = {entry["name"]: entry for entry in listed}
+    entries = {entry.get("name"): entry for entry in listed if isinstance(entry, dict)}
     done, pending = {}, []
     for task in tasks:
-        info = finished_shard(task)
-        entry = entries.get(task.path.name)
-        if info is not None and (entry is None or entry == info.manifest_entry()):
+        info = finished_shard(task, entries.get(task.path.name))
+        if info is not None:
             done[info.name] = info
         else:
-            task.path.unlink(missing_ok=True)
+            if delete:
+                task.path.unlink(missing_ok=True)
             pending.append(task)
     return done, pending
 
 
-def prepare_folder(folder: Path, manifest: dict, overwrite: bool) -> dict:
+def prepare_folder(folder: Path, manifest: dict, overwrite: bool, writable: bool = True) -> tuple[dict, dict | None]:
     """Make ``folder`` ready: new, started over (``overwrite``) or resumed with the same settings.
 
-    Returns the manifest to keep: the new one, or the existing one when resuming.
+    Returns the manifest to keep (the new one, or the existing one when resuming) and the
+    manifest on disk (None if there is none). Only this process writes here (it holds the lock),
+    so partial files are leftovers of an interrupted run, never another writer's.
     """
-    if folder.exists() and not folder.is_dir():
-        raise UserError(f"--out {str(folder)!r} is a file; give a folder for the dataset")
     has_manifest = (folder / MANIFEST_NAME).is_file()
-    if folder.is_dir() and any(folder.iterdir()) and not has_manifest:
+    if overwrite and not writable:
+        raise UserError(f"can't --overwrite {str(folder)!r}: its folder is read-only")
+    if not has_manifest and not only_collect_leftovers(folder):
         raise UserError(f"--out {str(folder)!r} holds files but no {MANIFEST_NAME}; choose a new or empty folder")
-    if has_manifest and overwrite:
-        shutil.rmtree(folder / SHARDS_DIR, ignore_errors=True)
-        (folder / MANIFEST_NAME).unlink()
-        has_manifest = False
-    (folder / SHARDS_DIR).mkdir(parents=True, exist_ok=True)
-    for leftover in (folder / SHARDS_DIR).glob(f"*{TEMP_MARK}*"):  # partial shards of an interrupted run
-        leftover.unlink()
+    if writable and (overwrite or not has_manifest):
+        shutil.rmtree(folder / SHARDS_DIR, ignore_errors=True)  # nothing but leftovers when there is no manifest
+        for stale in [folder / MANIFEST_NAME, *folder.glob(f"{MANIFEST_NAME}{TEMP_MARK}*")]:
+            stale.unlink(missing_ok=True)
+        return manifest, None
+    if writable:  # partial shards and manifests of an interrupted run
+        for leftover in [*(folder / SHARDS_DIR).glob(f"*{TEMP_MARK}*"), *folder.glob(f"{MANIFEST_NAME}{TEMP_MARK}*")]:
+            leftover.unlink()
     if not has_manifest:
-        return manifest
+        return manifest, None
     existing = load_manifest(folder)
     if existing.get("fingerprint") != manifest["fingerprint"]:
         changes = setting_differences(existing.get("config", {}), manifest["config"])
@@ -152,7 +171,23 @@ def prepare_folder(folder: Path, manifest: dict, overwrite: bool) -> dict:
             f"{str(folder)!r} holds a dataset collected with other settings ({'; '.join(changes[:4]) or 'format'}); "
             "rerun with --overwrite to start over, or choose another --out"
         )
-    return {**manifest, "created": existing["created"], "shards": existing.get("shards", [])}
+    shards = existing.get("shards", [])
+    return {**manifest, "created": existing.get("created", manifest["created"]),
+            "shards": shards if isinstance(shards, list) else []}, existing
+
+
+def only_collect_leftovers(folder: Path) -> bool:
+    """True for a missing or empty folder, or one holding only what a collection killed before its
+    first manifest leaves: the lock file, an empty ``shards/`` or partial shards in it."""
+    if not folder.is_dir():
+        return True
+    for path in folder.iterdir():
+        if path.name == LOCK_NAME or path.name.startswith(f"{MANIFEST_NAME}{TEMP_MARK}"):
+            continue
+        if path.name == SHARDS_DIR and path.is_dir() and all(TEMP_MARK in p.name for p in path.iterdir()):
+            continue
+        return False
+    return True
 
 
 class CollectProgress:
@@ -191,6 +226,7 @@ _progress_queue = None
 
 def _init_pool_worker(queue) -> None:
     global _progress_queue
+    exit_with_parent()  # a parent killed with kill -9 leaves no workers behind
     _progress_queue = queue
     install_handler()  # Ctrl-C reaches the whole process group: workers stop at a safe point too
 

@@ -60,8 +60,9 @@ def layout_for(config: CollectConfig) -> schema.Layout:
     return schema.Layout(tuple(config.variants), sim.image_size, sim.num_uavs, sim.num_obstacles)
 
 
-def finished_shard(task: ShardTask) -> ShardInfo | None:
-    """The shard's info if a complete shard of this task is on disk, else None."""
+def finished_shard(task: ShardTask, entry: dict | None = None) -> ShardInfo | None:
+    """The shard's info if a complete shard of this task is on disk (matching ``entry``, its manifest
+    entry, when there is one), else None."""
     path = task.path
     if not path.is_file():
         return None
@@ -74,8 +75,11 @@ def finished_shard(task: ShardTask) -> ShardInfo | None:
                 schema.ATTR_EPISODE_COUNT: task.episodes}
     if any(attrs.get(key) != value for key, value in expected.items()):
         return None
-    return ShardInfo(path.name, task.first_episode, task.episodes, int(attrs[schema.ATTR_ROWS]),
+    if entry is not None and entry.get("bytes") != path.stat().st_size:
+        return None  # cheaper than hashing a file that can't match
+    info = ShardInfo(path.name, task.first_episode, task.episodes, int(attrs[schema.ATTR_ROWS]),
                      path.stat().st_size, sha256_of(path))
+    return info if entry is None or entry == info.manifest_entry() else None
 
 
 def collect_shard(task: ShardTask, on_episode: Callable[[int], None] | None = None) -> ShardInfo:

@@ -2,18 +2,17 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from crl.data import schema
-from crl.data.manifest import SHARDS_DIR, layout_of, load_manifest, open_dataset
-from crl.data.shard import TEMP_MARK, open_h5, sha256_of
+from crl.data.manifest import (SHARDS_DIR, fingerprint, fingerprint_problem, layout_of, load_manifest, manifest_problems,
+                               packed_manifest)
+from crl.data.shard import TEMP_MARK, content_sha256, open_h5, sha256_of
 
-MANIFEST_KEYS = ("format", "version", "config", "fingerprint", "policy_sha256", "seeds", "variants", "image_size",
-                 "num_uavs", "num_obstacles", "episodes", "episodes_per_shard", "rows", "shard_count",
-                 "shards", "complete", "crl_version", "created")
 BLOCK_ROWS = 1024
 
 
@@ -40,10 +39,10 @@ def check(path: str | Path) -> CheckReport:
 def _check_folder(folder: Path) -> CheckReport:
     manifest = load_manifest(folder)
     report = CheckReport(folder)
-    missing_keys = [key for key in MANIFEST_KEYS if key not in manifest]
-    if missing_keys:
-        report.problems.append(f"manifest lacks {', '.join(missing_keys)}")
+    report.problems += manifest_problems(manifest)
+    if report.problems:  # the shards can't be checked against a manifest that doesn't say what they are
         return report
+    report.problems += [p for p in [fingerprint_problem(manifest)] if p]
     listed = manifest["shards"]
     if not manifest["complete"] or len(listed) != manifest["shard_count"]:
         report.problems.append(
@@ -97,9 +96,12 @@ def _check_totals(manifest: dict, episodes: int, rows: int) -> list[str]:
 
 
 def _check_packed(path: Path) -> CheckReport:
-    dataset = open_dataset(path)
-    manifest = dataset.manifest
+    manifest = packed_manifest(path)
     report = CheckReport(path)
+    report.problems += manifest_problems(manifest)
+    if report.problems:
+        return report
+    report.problems += [p for p in [fingerprint_problem(manifest)] if p]
     report.problems += _check_file(path, path.name, manifest, 0, manifest["episodes"], manifest["rows"], report)
     return report
 
@@ -129,13 +131,24 @@ def _check_open_file(handle, name: str, manifest: dict, first_episode: int, epis
         problems.append(f"{name} variants {list(attrs.get(schema.ATTR_VARIANTS, []))} differ from the manifest's")
     if attrs.get(schema.ATTR_FINGERPRINT) != manifest["fingerprint"]:
         problems.append(f"{name} was made with other settings than the manifest's (fingerprint differs)")
+    elif _attr_fingerprint(attrs, manifest) != manifest["fingerprint"]:
+        problems.append(f"{name} config attribute does not match its fingerprint (its settings were edited)")
     layout = layout_of(manifest)
     problems += _check_shapes(handle, name, layout, rows, episodes)
     if problems:
         return problems
     problems += _check_order(handle, name, first_episode, episodes)
     problems += _check_pairing(handle, name, rows)
+    if schema.ATTR_CONTENT_SHA256 in attrs and attrs[schema.ATTR_CONTENT_SHA256] != content_sha256(handle, BLOCK_ROWS):
+        problems.append(f"{name} is altered (its arrays' sha256 differs from its content_sha256 attribute)")
     return problems
+
+
+def _attr_fingerprint(attrs, manifest: dict) -> str | None:
+    try:
+        return fingerprint(json.loads(attrs.get(schema.ATTR_CONFIG, "")), manifest.get("policy_sha256"))
+    except (json.JSONDecodeError, TypeError, AttributeError):
+        return None
 
 
 def _check_shapes(handle, name: str, layout: schema.Layout, rows: int, episodes: int) -> list[str]:

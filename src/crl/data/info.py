@@ -23,6 +23,8 @@ class DatasetInfo:
     """What the row and episode arrays would take uncompressed."""
     depth_bytes_on_disk: int
     depth_raw_bytes: int
+    damaged: list[str]
+    """Listed files that are missing, of the wrong size or unreadable (``crl data check`` says more)."""
 
     @property
     def compression_ratio(self) -> float:
@@ -37,6 +39,8 @@ class DatasetInfo:
         rows = max(m["rows"], 1)
         done = len(m["shards"])
         status = "complete" if m["complete"] else f"unfinished: {done} of {m['shard_count']} shards"
+        if self.damaged:
+            status = f"damaged: {'; '.join(self.damaged[:3])}; run crl data check {self.path}"
         lines = [
             f"dataset      {self.path}{' (packed)' if self.packed else ''}",
             f"format       {m['format']} v{m['version']}, written by crl {m['crl_version']} at {m['created']}",
@@ -59,16 +63,26 @@ class DatasetInfo:
 def info(path: str | Path) -> DatasetInfo:
     dataset = open_dataset(path, require_complete=False)
     raw = depth_raw = depth_disk = disk = 0
-    for file in dataset.files:
+    damaged = []
+    sizes = [entry["bytes"] for entry in dataset.manifest["shards"]] if not dataset.packed else [None]
+    for file, size in zip(dataset.files, sizes):
         if not file.is_file():
+            damaged.append(f"{file.name} is missing")
+            continue
+        if size is not None and file.stat().st_size != size:
+            damaged.append(f"{file.name} has {file.stat().st_size} bytes, the manifest says {size}")
             continue
         disk += file.stat().st_size
-        with open_h5(file) as handle:
-            names = list(schema.ROW_FIELD_NAMES) + [f"{schema.EPISODES_GROUP}/{n}" for n in schema.EPISODE_FIELD_NAMES]
-            raw += sum(handle[name].nbytes for name in names if name in handle)
-            depth_raw += handle["depth"].nbytes
-            depth_disk += handle["depth"].id.get_storage_size()
-    return DatasetInfo(Path(path), dataset.packed, dataset.manifest, len(dataset.files), disk, raw, depth_disk, depth_raw)
+        try:
+            with open_h5(file) as handle:
+                names = list(schema.ROW_FIELD_NAMES) + [f"{schema.EPISODES_GROUP}/{n}" for n in schema.EPISODE_FIELD_NAMES]
+                raw += sum(handle[name].nbytes for name in names if name in handle)
+                depth_raw += handle["depth"].nbytes
+                depth_disk += handle["depth"].id.get_storage_size()
+        except (OSError, KeyError) as error:
+            damaged.append(f"{file.name} can't be read ({str(error).splitlines()[0]})")
+    return DatasetInfo(Path(path), dataset.packed, dataset.manifest, len(dataset.files), disk, raw, depth_disk,
+                       depth_raw, damaged)
 
 
 def _size(count: int) -> str:

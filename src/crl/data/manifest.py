@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -123,6 +124,72 @@ def check_format(name, version, where: str) -> None:
         )
 
 
+MANIFEST_KEYS = ("format", "version", "config", "fingerprint", "policy_sha256", "seeds", "variants", "image_size",
+                 "num_uavs", "num_obstacles", "episodes", "episodes_per_shard", "rows", "shard_count",
+                 "shards", "complete", "crl_version", "created")
+COUNT_KEYS = ("image_size", "num_uavs", "num_obstacles", "episodes", "episodes_per_shard", "rows", "shard_count")
+SHARD_ENTRY_COUNTS = ("first_episode", "episodes", "rows", "bytes")
+SHARD_NAME = re.compile(r"shard-\d{5,}\.h5")
+SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
+def _is_count(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+
+
+def manifest_problems(manifest: dict) -> list[str]:
+    """What makes a manifest unusable: missing keys, wrong types, malformed shard entries."""
+    missing = [key for key in MANIFEST_KEYS if key not in manifest]
+    if missing:
+        return [f"manifest lacks {', '.join(missing)}"]
+    problems = [f"manifest {key} {manifest[key]!r} is not a count" for key in COUNT_KEYS if not _is_count(manifest[key])]
+    if not isinstance(manifest["config"], dict):
+        problems.append(f"manifest config {manifest['config']!r} is not a mapping of settings")
+    if not isinstance(manifest["complete"], bool):
+        problems.append(f"manifest complete {manifest['complete']!r} is not true or false")
+    variants = manifest["variants"]
+    if not isinstance(variants, list) or not variants or not all(isinstance(v, str) for v in variants):
+        problems.append(f"manifest variants {variants!r} is not a list of names")
+    seeds = manifest["seeds"]
+    if not isinstance(seeds, dict) or not {"base", "rule", "episodes"} <= set(seeds):
+        problems.append("manifest seeds must hold base, rule and episodes")
+    shards = manifest["shards"]
+    if not isinstance(shards, list):
+        return problems + [f"manifest shards {shards!r} is not a list of shard entries"]
+    for index, entry in enumerate(shards):
+        label = f"manifest shards[{index}]"
+        if not isinstance(entry, dict):
+            problems.append(f"{label} {entry!r} is not a shard entry")
+            continue
+        name = entry.get("name")
+        if not isinstance(name, str) or not SHARD_NAME.fullmatch(name):
+            problems.append(f"{label} has no valid name (found {name!r}, expected shard-NNNNN.h5)")
+        for key in SHARD_ENTRY_COUNTS:
+            if not _is_count(entry.get(key)):
+                problems.append(f"{label} {key} {entry.get(key)!r} is not a count")
+        if not isinstance(entry.get("sha256"), str) or not SHA256.fullmatch(entry["sha256"]):
+            problems.append(f"{label} sha256 {entry.get('sha256')!r} is not a sha256 digest")
+    return problems
+
+
+def fingerprint_problem(manifest: dict) -> str | None:
+    """The manifest's settings must hash to its fingerprint: an edited setting (say ``sim.stack``) shows here."""
+    if fingerprint(manifest["config"], manifest.get("policy_sha256")) != manifest["fingerprint"]:
+        return ("manifest config does not match its fingerprint: its settings were edited after collection "
+                "(recollect, or restore the manifest)")
+    return None
+
+
+def usable_manifest(manifest: dict, where: str) -> dict:
+    """``manifest`` if it is well formed and its fingerprint holds, else a one-line UserError."""
+    problems = manifest_problems(manifest)
+    problem = problems[0] if problems else fingerprint_problem(manifest)
+    if problem is not None:
+        more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
+        raise UserError(f"{where!r}: {problem}{more}; run crl data check for the whole list")
+    return manifest
+
+
 @dataclass
 class DatasetFiles:
     """A readable dataset: its manifest and its HDF5 files in row order (one if packed)."""
@@ -143,9 +210,16 @@ def open_dataset(path: str | Path, require_complete: bool = True) -> DatasetFile
                 f"dataset {str(path)!r} is unfinished ({done} of {planned} shards); "
                 "rerun the same crl collect command to finish it"
             )
+        usable_manifest(manifest, str(path / MANIFEST_NAME))
         files = [path / SHARDS_DIR / shard["name"] for shard in manifest["shards"]]
+        if require_complete:
+            for entry, file in zip(manifest["shards"], files):
+                if not file.is_file() or file.stat().st_size != entry["bytes"]:
+                    state = "missing" if not file.is_file() else f"{file.stat().st_size} bytes, not {entry['bytes']}"
+                    raise UserError(f"{file.name} of dataset {str(path)!r} is damaged ({state}); "
+                                    f"run crl data check {path}")
         return DatasetFiles(manifest, files, packed=False)
-    return DatasetFiles(packed_manifest(path), [path], packed=True)
+    return DatasetFiles(usable_manifest(packed_manifest(path), str(path)), [path], packed=True)
 
 
 def packed_manifest(path: Path) -> dict:
@@ -159,7 +233,13 @@ def packed_manifest(path: Path) -> dict:
                  int(attrs[schema.ATTR_VERSION]) if schema.ATTR_VERSION in attrs else None, str(path))
     if schema.ATTR_MANIFEST not in attrs:
         raise UserError(f"{str(path)!r} is a single shard, not a packed dataset; give its dataset folder")
-    return json.loads(attrs[schema.ATTR_MANIFEST])
+    try:
+        manifest = json.loads(attrs[schema.ATTR_MANIFEST])
+    except (json.JSONDecodeError, UnicodeDecodeError, TypeError):
+        raise UserError(f"{str(path)!r}: its manifest attribute is not valid JSON") from None
+    if not isinstance(manifest, dict):
+        raise UserError(f"{str(path)!r}: its manifest attribute is not a crl manifest")
+    return manifest
 
 
 def layout_of(manifest: dict) -> schema.Layout:

@@ -34,7 +34,9 @@ def pack(folder: str | Path, out: str | Path) -> Path:
         schema.ATTR_FIRST_EPISODE: 0,
         schema.ATTR_MANIFEST: json.dumps(manifest),
     }
-    with ShardWriter(out, layout_of(manifest), manifest["compression"], attrs) as writer:
+    # On disk, not in memory: a packed file holds the whole dataset.
+    with ShardWriter(out, layout_of(manifest), manifest["compression"], attrs, in_memory=False,
+                     content_digest=True) as writer:
         for path in dataset.files:
             for rows, episode in iter_episodes(path):
                 writer.append_episode(rows, episode)

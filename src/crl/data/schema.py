@@ -103,6 +103,8 @@ ATTR_ROWS = "rows"
 ATTR_COMPRESSION = "compression"
 ATTR_CRL_VERSION = "crl_version"
 ATTR_MANIFEST = "manifest"
+ATTR_CONTENT_SHA256 = "content_sha256"
+"""Packed files: sha256 over every array's values (``shard.ContentDigest``), checked by ``crl data check``."""
 """Packed files only: the JSON manifest of the folder they were packed from."""
 
 

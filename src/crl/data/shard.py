@@ -3,11 +3,16 @@
 A file under its final name is therefore always whole; an interrupted write leaves only a
 ``*.tmp-*`` file, which the next run deletes. The bytes depend only on what is appended (h5py
 stores no timestamps), so the same episodes give the same file and the same sha256.
+
+A shard is built in memory and written to disk in one go by Python: HDF5 failing a write on a
+full disk leaves its file in a state that no close can recover (dozens of tracebacks, then a
+segfault), while a failed Python write is one ``OSError`` with its errno.
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import uuid
@@ -17,6 +22,7 @@ import h5py
 import numpy as np
 
 import crl
+from crl.checksums import sha256_of  # noqa: F401  (re-exported: shards are hashed with it)
 from crl.data import schema
 
 TEMP_MARK = ".tmp-"
@@ -27,7 +33,8 @@ CHUNK_CACHE_BYTES = 4 * 1024 * 1024
 class ShardWriter:
     """Append whole episodes (rows + one episode-table entry each), then ``close()`` to publish."""
 
-    def __init__(self, path: str | Path, layout: schema.Layout, compression: str, attrs: dict):
+    def __init__(self, path: str | Path, layout: schema.Layout, compression: str, attrs: dict,
+                 in_memory: bool = True, content_digest: bool = False):
         self.path = Path(path)
         self.layout = layout
         # A unique temporary name: two attempts at the same shard (Ray retries) never share a file.
@@ -36,9 +43,11 @@ class ShardWriter:
         self._rows = 0
         self._episodes: list[dict] = []
         self._file = None
+        self._memory = io.BytesIO() if in_memory else None
+        self._digest = ContentDigest() if content_digest else None
         # Ctrl-C can land anywhere: whatever stops the writer early deletes its temporary file.
         try:
-            self._file = h5py.File(self.temp_path, "w")
+            self._file = h5py.File(self._memory if in_memory else self.temp_path, "w")
             self._create_row_datasets(compression)
             for key, value in {**attrs, schema.ATTR_FORMAT: schema.FORMAT_NAME,
                                schema.ATTR_VERSION: schema.FORMAT_VERSION,
@@ -73,6 +82,8 @@ class ShardWriter:
             dataset = self._file[field.name]
             dataset.resize(self._rows + count, axis=0)
             dataset[self._rows:] = values
+            if self._digest is not None:
+                self._digest.update(field.name, values)
         self._episodes.append({**episode, "row_start": self._rows, "row_count": count})
         self._rows += count
 
@@ -88,11 +99,22 @@ class ShardWriter:
                 shape = (len(self._episodes), *field.shape(self.layout))
                 values = np.array([e[field.name] for e in self._episodes], dtype=field.dtype).reshape(shape)
                 group.create_dataset(field.name, data=values)
+                if self._digest is not None:
+                    self._digest.update(f"{schema.EPISODES_GROUP}/{field.name}", values)
+            if self._digest is not None:
+                self._file.attrs[schema.ATTR_CONTENT_SHA256] = self._digest.hexdigest()
             self._file.attrs[schema.ATTR_ROWS] = self._rows
             self._file.attrs[schema.ATTR_EPISODE_COUNT] = len(self._episodes)
             self._file.close()
-            with open(self.temp_path, "rb") as handle:
-                os.fsync(handle.fileno())
+            if self._memory is not None:
+                with open(self.temp_path, "wb") as handle:
+                    handle.write(self._memory.getbuffer())
+                    handle.flush()
+                    os.fsync(handle.fileno())
+                self._memory = None
+            else:
+                with open(self.temp_path, "rb") as handle:
+                    os.fsync(handle.fileno())
             os.replace(self.temp_path, self.path)
         except BaseException:
             self.abort()
@@ -117,6 +139,33 @@ class ShardWriter:
             self.abort()
 
 
+class ContentDigest:
+    """sha256 of a file's array values, independent of chunking and compression: per array, the
+    digest of its C-order bytes (fed in row blocks, in order); then one digest over those."""
+
+    def __init__(self):
+        self._arrays: dict[str, "hashlib._Hash"] = {}
+
+    def update(self, name: str, values: np.ndarray) -> None:
+        self._arrays.setdefault(name, hashlib.sha256()).update(np.ascontiguousarray(values).tobytes())
+
+    def hexdigest(self) -> str:
+        lines = "".join(f"{name}:{digest.hexdigest()}\n" for name, digest in sorted(self._arrays.items()))
+        return hashlib.sha256(lines.encode()).hexdigest()
+
+
+def content_sha256(handle: h5py.File, block_rows: int = 1024) -> str:
+    """``ContentDigest`` of an open file's row and episode arrays, read in blocks."""
+    digest = ContentDigest()
+    for name in [*schema.ROW_FIELD_NAMES, *(f"{schema.EPISODES_GROUP}/{n}" for n in schema.EPISODE_FIELD_NAMES)]:
+        dataset = handle[name]
+        for start in range(0, dataset.shape[0], block_rows):
+            digest.update(name, dataset[start:start + block_rows])
+        if dataset.shape[0] == 0:
+            digest.update(name, dataset[:])
+    return digest.hexdigest()
+
+
 def open_h5(path: str | Path) -> h5py.File:
     """Open a shard for reading with a chunk cache that holds several stacks' chunks."""
     try:
@@ -128,14 +177,6 @@ def open_h5(path: str | Path) -> h5py.File:
 
 def shard_name(index: int) -> str:
     return f"shard-{index:05d}.h5"
-
-
-def sha256_of(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def read_attrs(path: str | Path) -> dict:

@@ -25,6 +25,7 @@ from crl.config import EvaluateConfig, SimConfig, to_dict, validate
 from crl.errors import UserError
 from crl.evaluate import metrics
 from crl.evaluate.suites import SEED_RULE, Scenario, episode_seeds, suite_scenarios
+from crl.orphans import exit_with_parent
 from crl.sim.env import MultiUAVEnv
 
 BUILT_IN = ("scripted", "random")
@@ -182,6 +183,7 @@ _progress_queue = None
 
 def _init_worker(queue) -> None:
     global _progress_queue
+    exit_with_parent()
     _progress_queue = queue  # torch threads: trained policies act on one thread (crl.nets.torch_threads)
 
 

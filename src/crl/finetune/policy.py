@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from crl.checksums import verify_checksum
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.errors import UserError
 from crl.finetune.se import make_encoder
@@ -78,6 +79,7 @@ class TrainedPolicy:
 def read_torch_file(path: str | Path, file_format: str, version: int, what: str, hint: str) -> dict[str, Any]:
     """A weights-only torch file of ``file_format`` at ``version``; anything else is a UserError ending in ``hint``."""
     path = Path(path)
+    verify_checksum(path, what, hint)
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # pickle, zip or weights-only errors all mean "not ours"

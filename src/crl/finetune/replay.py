@@ -17,10 +17,14 @@ transition stores ``stack + 1`` frames rather than two stacks.
 
 from __future__ import annotations
 
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import torch
+
+from crl.checksums import verify_checksum, write_checksum
+from crl.errors import UserError
 
 MILLIMETRES = 1000.0
 
@@ -90,9 +94,21 @@ class ReplayBuffer:
         temporary = path.with_name(path.name + ".tmp.npz")
         np.savez(temporary, **{name: array[: self.size] for name, array in self.arrays.items()})
         temporary.replace(path)
+        write_checksum(path)
         return path
 
     def load(self, path: str | Path) -> None:
+        """Fill the ring from ``path``; a missing, damaged or foreign file is a UserError."""
+        hint = "resume from an earlier run folder, or start a new run in another --out"
+        if not Path(path).is_file():
+            raise UserError(f"replay file {str(path)!r} that the checkpoint names is missing; {hint}")
+        verify_checksum(path, "replay file", hint)
+        try:
+            self._load(path)
+        except (OSError, ValueError, KeyError, zipfile.BadZipFile) as error:
+            raise UserError(f"replay file {str(path)!r} can't be read ({str(error).splitlines()[0]}); {hint}") from None
+
+    def _load(self, path: str | Path) -> None:
         with np.load(path) as stored:
             for name, array in self.arrays.items():
                 values = stored[name]

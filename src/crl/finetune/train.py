@@ -16,6 +16,7 @@ replay this makes a resumed run continue exactly as an uninterrupted one would.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import time
@@ -26,12 +27,14 @@ import numpy as np
 import torch
 
 import crl
+from crl.checksums import sidecar
 from crl.config import FinetuneConfig, dump_yaml, to_dict, validate
-from crl.errors import UserError
+from crl.errors import UserError, disk_full_is_user_error
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.policy import read_torch_file, save_policy
 from crl.finetune.replay import ImageReplayBuffer, LatentReplayBuffer
-from crl.nets import EncoderSpec, check_spec, read_encoder_file
+from crl.locks import folder_lock
+from crl.nets import EncoderSpec, atomic_torch_save, check_spec, read_encoder_file, torch_threads
 from crl.sim import MultiUAVEnv
 from crl.sim.world import CRASHES
 
@@ -368,12 +371,11 @@ class Finetuner:
             "buffer": self.buffer.state(), "replay_file": replay_file,
         }
         path = _checkpoint_path(self.out)
-        temporary = path.with_name(path.name + ".tmp")
-        torch.save(state, temporary)
-        temporary.replace(path)
+        atomic_torch_save(state, path)
         for old in folder.glob("replay-*.npz"):  # only the replay that last.pt names is kept
             if old.name != replay_file:
                 old.unlink()
+                sidecar(old).unlink(missing_ok=True)
         self.save_policy()
         self.checkpoint_episode = self.episode
         return path
@@ -493,10 +495,16 @@ def _progress(enabled: bool):
 
 
 def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
+    """Train in ``cfg.out`` holding its writer lock, on ``torch_threads`` threads (the caller's count comes back)."""
     validate(cfg)
+    threads = torch_threads(cfg.torch_threads) if cfg.torch_threads else contextlib.nullcontext()
+    kept = "the last checkpoint is kept: free some space and continue with --resume"
+    with folder_lock(cfg.out, "finetune run folder"), threads, disk_full_is_user_error(cfg.out, kept):
+        return _finetune(cfg, show_progress)
+
+
+def _finetune(cfg: FinetuneConfig, show_progress: bool) -> FinetuneResult:
     out = Path(cfg.out)
-    if cfg.torch_threads:
-        torch.set_num_threads(cfg.torch_threads)
     if not cfg.resume and _checkpoint_path(out).exists():
         raise UserError(f"{str(out)!r} already holds a finetune run; continue it with --resume, or choose another --out")
     runner = Finetuner(cfg)

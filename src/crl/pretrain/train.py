@@ -12,9 +12,10 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import crl
-from crl.config import PretrainConfig, dump_yaml, to_dict
+from crl.config import PretrainConfig, dump_yaml, to_dict, validate
 from crl.data import open_dataset
-from crl.errors import UserError
+from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error
+from crl.locks import folder_lock, is_secondary_rank
 
 if TYPE_CHECKING:
     from crl.data import PairedDepthDataset
@@ -79,9 +80,54 @@ def _check_variants(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
         )
 
 
+RESUME_MAY_CHANGE = ("resume", "max_epochs", "max_steps", "num_workers", "accelerator", "devices", "num_nodes",
+                     "strategy", "out")
+"""Settings a resumed run may change (how long and where it trains); anything else must match the run's."""
+
+
+def check_resumable(cfg: PretrainConfig, checkpoint: str) -> None:
+    """Refuse to resume a run made with other settings, before anything is written.
+
+    The settings are the run folder's ``config.yaml`` (the checkpoint's folder, which is ``out``'s
+    for ``--resume last``). A changed objective would relabel the encoder; a changed feature size
+    can't load the weights.
+    """
+    import yaml
+
+    stored_path = Path(checkpoint).parent.parent / "config.yaml"
+    if not stored_path.is_file():
+        return  # a checkpoint from elsewhere: Lightning checks that its weights fit
+    try:
+        stored = yaml.safe_load(stored_path.read_text()) or {}
+    except (yaml.YAMLError, UnicodeDecodeError):
+        raise UserError(f"--resume: {str(stored_path)!r} is not readable YAML; start a new run in another --out") from None
+    current = to_dict(cfg)
+    differing = [f"{key}: {stored.get(key)!r} -> {current[key]!r}" for key in current
+                 if key not in RESUME_MAY_CHANGE and stored.get(key) != current[key]]
+    if differing:
+        raise UserError(
+            f"--resume: the run in {str(stored_path.parent)!r} was trained with other settings "
+            f"({'; '.join(differing[:4])}); resume it with the same ones, or start a new run in another --out"
+        )
+
+
 def pretrain(cfg: PretrainConfig) -> PretrainResult:
+    """Train in ``cfg.out``, holding its writer lock (not in the other ranks of a distributed launch)."""
+    validate(cfg)
+    open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported or a file written
+    if is_secondary_rank():
+        return _pretrain(cfg)
+    with folder_lock(cfg.out, "pretrain run folder"), disk_full_is_user_error(cfg.out, "continue with --resume last"):
+        return _pretrain(cfg)
+
+
+def damaged_data_error(cfg: PretrainConfig, error: Exception) -> UserError:
+    return UserError(f"reading the dataset {str(cfg.data)!r} failed ({str(error).strip().splitlines()[0]}); "
+                     f"run `crl data check {cfg.data}` to see what is damaged")
+
+
+def _pretrain(cfg: PretrainConfig) -> PretrainResult:
     out = Path(cfg.out)
-    open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported
     import lightning.pytorch as pl
     import torch
     from lightning.fabric.utilities.exceptions import MisconfigurationException
@@ -95,18 +141,23 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
 
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     accelerator_is_gpu = cfg.accelerator in ("gpu", "cuda") or (cfg.accelerator == "auto" and torch.cuda.is_available())
-    data = PairedDataModule(
-        cfg.data, cfg.stack, cfg.variants, cfg.batch_size, loader_workers(cfg.num_workers, accelerator_is_gpu),
-        cfg.val_fraction, cfg.seed,
-        pin_memory=accelerator_is_gpu,
-    )
-    _check_variants(cfg, data.train_set)
     ckpt_path = resolve_resume(cfg.resume, out)
     if ckpt_path is None and (out / CHECKPOINTS / "last.ckpt").exists():
         raise UserError(
             f"{str(out)!r} already holds a pretrain run; continue it with --resume last, "
             "or choose another --out"
         )
+    if ckpt_path is not None:
+        check_resumable(cfg, ckpt_path)
+    try:
+        data = PairedDataModule(
+            cfg.data, cfg.stack, cfg.variants, cfg.batch_size, loader_workers(cfg.num_workers, accelerator_is_gpu),
+            cfg.val_fraction, cfg.seed,
+            pin_memory=accelerator_is_gpu,
+        )
+    except (OSError, KeyError) as error:  # h5py's errors for damaged files
+        raise damaged_data_error(cfg, error) from None
+    _check_variants(cfg, data.train_set)
     spec = EncoderSpec.for_dataset(data.train_set, feature_dim=cfg.feature_dim)
     module = PretrainModule.from_config(cfg, spec)
 
@@ -137,7 +188,16 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
         ) from None
     out.mkdir(parents=True, exist_ok=True)
     dump_yaml(cfg, out / "config.yaml")
-    trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
+    try:
+        trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
+    except SystemExit:
+        if trainer.interrupted:  # Lightning exits 1 after Ctrl-C; crl commands exit 130 for it
+            raise KeyboardInterrupt from None
+        raise
+    except OSError as error:  # a damaged chunk fails its Fletcher-32 checksum when read
+        if error.errno in DISK_FULL_ERRNOS:
+            raise
+        raise damaged_data_error(cfg, error) from None
 
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
     encoder_path = out / ENCODER_FILE

@@ -1,0 +1,69 @@
+"""One writer per artifact folder: an exclusive ``flock`` on ``<folder>/.crl-lock`` while a stage writes.
+
+A second ``crl`` command writing the same folder is refused before it touches anything else (it
+would otherwise delete the first one's partial files or interleave its checkpoints). The lock
+belongs to the open file, so the kernel drops it when the process ends in any way, ``kill -9``
+included, and a stale lock file never blocks a rerun. The file itself is left in place:
+deleting it would let a third process lock a fresh file while the second still holds the old one.
+
+On NFS, Linux emulates ``flock`` with POSIX byte-range locks that the server arbitrates (NFSv4, or
+NFSv3 with lockd), so writers on different clients exclude each other; on a mount with ``nolock``
+or ``local_lock=flock`` the lock only excludes writers on the same machine.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import fcntl
+import os
+import sys
+from pathlib import Path
+
+from crl.errors import UserError
+
+LOCK_NAME = ".crl-lock"
+READ_ONLY_ERRORS = (errno.EROFS, errno.EACCES, errno.EPERM)
+
+
+def lock_path(folder: str | Path) -> Path:
+    return Path(folder) / LOCK_NAME
+
+
+def is_secondary_rank() -> bool:
+    """True in the worker processes of a distributed launch (DDP ranks > 0), which write nothing of their own."""
+    return any(os.environ.get(name, "0") not in ("", "0") for name in ("RANK", "LOCAL_RANK", "NODE_RANK"))
+
+
+@contextlib.contextmanager
+def folder_lock(folder: str | Path, what: str, allow_read_only: bool = False):
+    """Hold ``folder``'s writer lock for the block (creating the folder); yields whether it is writable.
+
+    With ``allow_read_only`` a folder on read-only media yields False instead of failing, so the
+    caller can still check that there is nothing left to write.
+    """
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise UserError(f"{what} {str(folder)!r} is a file; give a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        handle = os.open(lock_path(folder), os.O_RDWR | os.O_CREAT, 0o644)
+    except OSError as error:
+        if error.errno in READ_ONLY_ERRORS and allow_read_only and folder.is_dir():
+            yield False
+            return
+        raise UserError(f"can't write {what} {str(folder)!r}: {error.strerror.lower()}") from None
+    try:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(handle, 200, 0).decode(errors="replace").strip() or "unknown"
+            raise UserError(
+                f"{what} {str(folder)!r} is being written by another crl process ({holder}); "
+                "wait for it to finish, or choose another --out"
+            ) from None
+        os.ftruncate(handle, 0)
+        os.pwrite(handle, f"pid {os.getpid()}: {' '.join(sys.argv[:2]) or 'python'}\n".encode(), 0)
+        yield True
+    finally:
+        os.close(handle)  # releases the lock
