@@ -171,8 +171,11 @@ def test_gpu_training_with_mixed_precision(require_gpu, smoke_dataset, tmp_path)
 def test_bad_trainer_settings_are_one_line_user_errors(smoke_dataset, tmp_path):
     from crl.pretrain import pretrain
 
-    cfg = build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(tmp_path / "bad"), precision="float7")
-    with pytest.raises(UserError, match="precision 'float7'") as error:
+    with pytest.raises(UserError, match="precision 'float7'") as error:  # refused by validate(), in build()
+        pretrain(build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(tmp_path / "bad"), precision="float7"))
+    assert "\n" not in str(error.value)
+    cfg = build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(tmp_path / "bad"), strategy="no-such")
+    with pytest.raises(UserError, match="Lightning refuses") as error:
         pretrain(cfg)
     assert "\n" not in str(error.value)
     assert not (tmp_path / "bad").exists()  # refused before anything was written

@@ -30,14 +30,34 @@ def sidecar(path: str | Path) -> Path:
     return path.with_name(path.name + SUFFIX)
 
 
-def write_checksum(path: str | Path) -> Path:
-    """Write ``path``'s sidecar (under a temporary name first, so it is whole or absent)."""
-    path = Path(path)
+def _write_sidecar(path: Path, digests: list[str]) -> None:
+    """Under a temporary name first, so the sidecar is whole or absent."""
     target = sidecar(path)
     temporary = target.with_name(target.name + f".tmp-{os.getpid()}")
-    temporary.write_text(f"{sha256_of(path)}  {path.name}\n")
+    temporary.write_text("".join(f"{digest}  {path.name}\n" for digest in digests))
     os.replace(temporary, target)
-    return target
+
+
+def replace_with_checksum(temporary: str | Path, path: str | Path) -> Path:
+    """Rename the finished ``temporary`` to ``path`` and keep the sidecar right through a kill at any moment.
+
+    While the rename happens the sidecar lists both the old and the new digest, so whichever
+    file a kill leaves at ``path`` verifies; afterwards it lists only the new one.
+    """
+    path = Path(path)
+    new = sha256_of(temporary)
+    old = listed_digests(path)[:1] if path.is_file() else []
+    _write_sidecar(path, [new, *old])
+    os.replace(temporary, path)
+    _write_sidecar(path, [new])
+    return path
+
+
+def listed_digests(path: str | Path) -> list[str]:
+    target = sidecar(path)
+    if not target.is_file():
+        return []
+    return [line.split()[0] for line in target.read_text(errors="replace").splitlines() if line.split()]
 
 
 def verify_checksum(path: str | Path, what: str, hint: str) -> None:
@@ -46,8 +66,7 @@ def verify_checksum(path: str | Path, what: str, hint: str) -> None:
     target = sidecar(path)
     if not target.is_file():
         return
-    expected = target.read_text(errors="replace").split()[:1]
-    if expected != [sha256_of(path)]:
+    if sha256_of(path) not in listed_digests(path):
         raise UserError(
             f"{what} {str(path)!r} is damaged or was not written completely: its sha256 differs from "
             f"{target.name}; {hint}"

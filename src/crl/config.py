@@ -8,6 +8,7 @@ dict of overrides per section; the ``sim`` section applies to every config that 
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -115,8 +116,29 @@ class SimConfig:
             raise UserError(f"field of view {self.fov_deg} deg must be within 1..170")
         if self.sensor_noise < 0:
             raise UserError(f"sensor noise {self.sensor_noise} must be >= 0")
+        for name in ("arena", "body_size"):
+            if len(getattr(self, name)) != 3:
+                raise UserError(f"sim.{name} {list(getattr(self, name))} is not valid; need 3 numbers: x, y and z")
         if any(a <= 0 for a in self.arena):
             raise UserError(f"arena {self.arena} must be positive in x, y and z")
+        _within("sim", self, {
+            "num_uavs": (1, MAX_UAVS), "num_obstacles": (0, MAX_OBSTACLES), "obstacle_size": (None, 20.0),
+            "volume_margin": (0.0, 1000.0), "max_start_goal_distance": (1e-3, 10_000.0), "min_separation": (0.0, 100.0),
+            "min_altitude": (0.0, self.arena[2]), "physics_hz": (1, 10_000), "control_period": (None, 10.0),
+            "max_forward_speed": (1e-3, 100.0), "max_vertical_speed": (1e-3, 100.0), "max_yaw_rate": (1e-3, 10.0),
+            "velocity_kp": (0.0, 1e3), "velocity_ki": (0.0, 1e3), "velocity_kd": (0.0, 1e3), "angular_kp": (0.0, 1e3),
+            "mass": (1e-3, 100.0), "max_angular_velocity": (1e-3, 100.0), "collision_radius": (1e-3, 10.0),
+            "stack": (1, 64), "depth_max": (None, 1000.0), "sensor_noise": (0.0, 1.0), "max_steps": (1, 100_000),
+            "arrival_radius": (1e-3, 100.0), "safe_distance": (1e-3, 1000.0), "seed": (0, MAX_SEED),
+        })
+        if max(self.arena) > 1000.0 or min(self.body_size) <= 0 or max(self.body_size) > 10.0:
+            raise UserError(f"sim.arena {self.arena} (0..1000 m) or sim.body_size {self.body_size} (0..10 m) is out of range")
+        substeps = self.physics_hz * self.control_period
+        if not 1 <= substeps <= MAX_SUBSTEPS:
+            raise UserError(
+                f"sim.physics_hz {self.physics_hz} x sim.control_period {self.control_period} gives {substeps:g} physics "
+                f"steps per control step; need 1..{MAX_SUBSTEPS} (the default is 240 Hz x 0.2 s = 48)"
+            )
 
 
 @dataclass
@@ -166,6 +188,9 @@ class CollectConfig:
         check_choice("compression", self.compression, COMPRESSIONS)
         if self.seed < 0:
             raise UserError(f"seed {self.seed} is not valid; need an integer >= 0")
+        # The manifest lists every episode's seeds, and the run plans every shard up front.
+        _within("", self, {"episodes": (1, MAX_EPISODES), "episodes_per_shard": (1, 10_000), "workers": (1, MAX_WORKERS),
+                           "seed": (0, MAX_SEED)})
 
 
 @dataclass
@@ -233,6 +258,20 @@ class PretrainConfig:
             raise UserError(f"val_fraction {self.val_fraction} is outside [0, 1)")
         for name in ("rec_weight", "latent_weight", "beta", "inv_weight", "decor_lambda", "decoder_weight_decay"):
             _at_least(name, getattr(self, name), 0.0)
+        _within("", self, {
+            "batch_size": (2, 65_536), "lr": (None, 1.0), "feature_dim": (1, 4096), "max_epochs": (-1, 1_000_000),
+            "max_steps": (-1, 10**9), "num_workers": (-1, 64), "num_nodes": (1, 1024), "seed": (0, MAX_SEED),
+            **{name: (0.0, 1e6) for name in ("rec_weight", "latent_weight", "beta", "inv_weight", "decor_lambda",
+                                              "decoder_weight_decay")},
+        })
+        if self.stack is not None:
+            _within("", self, {"stack": (1, 64)})
+        check_choice("accelerator", self.accelerator, ACCELERATORS)
+        check_choice("precision", self.precision, PRECISIONS)
+        text = str(self.devices).strip()
+        indices = [part.strip() for part in text.split(",")]
+        if not (text == "auto" or all(part.isdigit() for part in indices)) or (text.isdigit() and int(text) < 1):
+            raise UserError(f"devices {self.devices!r} is not valid; use auto, a count such as 2, or indices such as 0,1")
 
 
 ENCODER_MODES = ("frozen", "slow", "scratch", "online-crl")
@@ -354,6 +393,17 @@ class FinetuneConfig:
                 raise UserError(f"{name} {getattr(self, name)} is outside [0, 1]")
         if self.batch_size > self.replay_capacity:
             raise UserError(f"batch size {self.batch_size} is larger than the replay capacity {self.replay_capacity}")
+        _within("", self, {
+            "episodes": (1, 1_000_000), "updates_per_episode": (1, 1_000_000), "batch_size": (1, 65_536),
+            "replay_capacity": (1, MAX_REPLAY), "feature_dim": (1, 4096), "hidden_dim": (1, 65_536),
+            "warmup_episodes": (0, 1_000_000), "eval_every": (0, 1_000_000), "eval_episodes": (0, 100_000),
+            "checkpoint_every": (1, 1_000_000), "critic_target_update_every": (1, 1_000_000),
+            "actor_update_every": (1, 1_000_000), "torch_threads": (0, 1024), "seed": (0, MAX_SEED),
+            "lr": (None, 1.0), "encoder_lr": (None, 1.0), "alpha_lr": (None, 1.0), "init_temperature": (None, 1e3),
+            "se_reduction": (1, 32), "drac_coef": (0.0, 1e6), "latent_weight": (0.0, 1e6),
+            "decoder_weight_decay": (0.0, 1e6), "beta": (0.0, 1e6), "inv_weight": (0.0, 1e6), "decor_lambda": (0.0, 1e6),
+            "log_std_min": (-100.0, 100.0), "log_std_max": (-100.0, 100.0),
+        })
         if not self.log_std_min < self.log_std_max:
             raise UserError(f"log-std bounds [{self.log_std_min}, {self.log_std_max}] must satisfy min < max")
         for name in self.intervention_variants:
@@ -436,6 +486,11 @@ class EvaluateConfig:
                 ok = False
             if not ok:
                 raise UserError(f"{name} {counts} is not valid; need a list of counts >= {least} such as 2,4,6,8")
+            most = MAX_UAVS if name == "uav_counts" else MAX_OBSTACLES
+            if max(int(c) for c in counts) > most:
+                raise UserError(f"{name} {counts} is not valid; the simulator takes at most {most}")
+        _within("", self, {"episodes": (1, 1_000_000), "seeds": (1, 1000), "workers": (1, MAX_WORKERS),
+                           "bootstrap_resamples": (1, 10_000_000), "seed": (0, MAX_SEED)})
 
 
 @dataclass
@@ -490,6 +545,8 @@ class ReproduceConfig:
         _positive("eval_episodes", self.eval_episodes, "at least 1 episode")
         _positive("eval_seeds", self.eval_seeds, "at least 1 evaluation seed")
         _positive("workers", self.workers, "at least 1 worker")
+        _within("", self, {"seeds": (1, 100), "eval_episodes": (1, 1_000_000), "eval_seeds": (1, 1000),
+                           "workers": (1, MAX_WORKERS)})
 
 
 # Presets: the same scale for every command. ``paper`` is the defaults.
@@ -524,14 +581,51 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
 }
 
 
+MAX_SEED = 2**32 - 1
+"""Seeds must fit numpy's and Lightning's seed_everything (unsigned 32-bit)."""
+MAX_EPISODES = 100_000
+"""Collect: ~0.5 TB at the paper's scale; the manifest lists each episode's seeds (~2.5 MB at this bound)."""
+MAX_UAVS = 100
+MAX_OBSTACLES = 200
+MAX_WORKERS = 1024
+MAX_REPLAY = 10_000_000
+"""Transitions; an image replay of this many 4-frame 84 px stacks would already need ~700 GB."""
+MAX_SUBSTEPS = 10_000
+"""Physics steps per control step (physics_hz x control_period): above it a single step takes minutes."""
+ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps")
+PRECISIONS = ("64-true", "32-true", "16-mixed", "bf16-mixed", "16-true", "bf16-true", "64", "32", "16", "bf16")
+"""Lightning's precision names."""
+
+
 def _positive(name: str, value, accepted: str) -> None:
-    if value is None or value <= 0:
+    if value is None or not value > 0:  # "not >": NaN fails too
         raise UserError(f"{name} {value} is not valid; need {accepted}")
 
 
 def _at_least(name: str, value, minimum) -> None:
-    if value is None or value < minimum:
+    if value is None or not value >= minimum:
         raise UserError(f"{name} {value} is not valid; need >= {minimum}")
+
+
+def _within(section: str, config, ranges: dict[str, tuple]) -> None:
+    """Each named field within its inclusive (low, high) bounds; None leaves a side to the checks above."""
+    for name, (low, high) in ranges.items():
+        value = getattr(config, name)
+        if (low is not None and not value >= low) or (high is not None and not value <= high):
+            key = f"{section}.{name}" if section else name
+            accepted = f"{low}..{high}" if low is not None and high is not None else (
+                f"<= {high}" if low is None else f">= {low}")
+            raise UserError(f"{key} {value!r} is out of range; need {accepted}")
+
+
+def check_finite(config, where: str = "") -> None:
+    """Every float setting (and tuple of floats) of ``config`` is a finite number: NaN passes every comparison."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        values = value if isinstance(value, tuple) else (value,)
+        if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+            key = f"{where}.{f.name}" if where else f.name
+            raise UserError(f"{key} {value!r} is not a finite number")
 
 
 def _coerce(value: Any, annotation: Any, where: str) -> Any:
@@ -548,12 +642,12 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:
             return None
         options = [a for a in typing.get_args(annotation) if a is not type(None)]
         return _coerce(value, options[0], where)
-    if origin is tuple:
-        return tuple(float(v) for v in value)
-    if origin is list:
-        if isinstance(value, str):
+    if origin in (tuple, list):
+        if origin is list and isinstance(value, str):
             value = [v.strip() for v in value.split(",") if v.strip()]
-        return list(value)
+        if not isinstance(value, (list, tuple)):
+            raise UserError(f"{where} must be a list, got {value!r}")
+        return tuple(float(v) for v in value) if origin is tuple else list(value)
     if annotation is bool and isinstance(value, str):
         return value.lower() in ("1", "true", "yes", "on")
     if annotation in (int, float) and not isinstance(value, bool):
@@ -600,6 +694,8 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
         raise UserError(f"config file {str(path)!r} does not exist")
     try:
         data = yaml.safe_load(path.read_text()) or {}
+    except UnicodeDecodeError as error:
+        raise UserError(f"config file {str(path)!r} is not UTF-8 text (byte {error.start}); save it as UTF-8") from None
     except yaml.YAMLError as error:
         raise UserError(f"config file {str(path)!r} is not valid YAML: {error}".splitlines()[0]) from None
     if not isinstance(data, dict):
@@ -630,11 +726,12 @@ def _nest(flat: dict[str, Any]) -> dict[str, Any]:
 
 
 def validate(config) -> None:
-    """Run ``validate()`` on the config and every nested config that has one."""
+    """Run ``validate()`` on the config and every nested config that has one (finite numbers first)."""
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
         if dataclasses.is_dataclass(value):
             validate(value)
+    check_finite(config, "sim" if isinstance(config, SimConfig) else "")
     if hasattr(config, "validate"):
         config.validate()
 

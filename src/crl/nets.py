@@ -23,7 +23,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from crl.checksums import verify_checksum, write_checksum
+from crl.checksums import replace_with_checksum, verify_checksum
 from crl.errors import UserError
 
 ENCODER_FORMAT = "crl-encoder"
@@ -317,8 +317,7 @@ def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:
     """torch.save under a temporary name, then rename (a crash never leaves half a file at ``path``); then its sha256 sidecar."""
     temporary = path.with_name(path.name + ".tmp")
     torch.save(payload, temporary)
-    temporary.replace(path)
-    write_checksum(path)
+    replace_with_checksum(temporary, path)
 
 
 def save_encoder(

@@ -12,6 +12,7 @@ pretrain or finetune from its last checkpoint, and refuses a marker made with ot
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -26,7 +27,9 @@ from typing import Any
 
 from crl.config import (CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, ReproduceConfig, build,
                         dump_yaml, merge, to_dict, validate)
+from crl.checksums import verify_checksum
 from crl.errors import UserError
+from crl.locks import folder_lock
 
 STAGES_DIR = "stages"
 CONFIGS_DIR = "configs"
@@ -56,6 +59,8 @@ class ReproduceResult:
     skipped: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     estimate_s: float = 0.0
+    notes: dict[str, str] = field(default_factory=dict)
+    """How a stage ran when not plainly: resumed (and from what), or redone because its outputs were damaged."""
 
     def summary(self) -> str:
         if self.report is None:
@@ -295,29 +300,76 @@ def _mark(out: Path, stage: Stage, seconds: float, summary: str) -> None:
     temporary.replace(marker)
 
 
-def run_stage(stage: Stage, show_progress: bool) -> str:
-    """Call the stage function; an interrupted pretrain or finetune continues from its last checkpoint."""
+def outputs_problem(stage: Stage) -> str | None:
+    """Why a finished stage's outputs can't be used (missing or damaged), else None; cheap checks only."""
+    out = Path(stage.config.out)
+    try:
+        if stage.kind == "collect":
+            from crl.data import open_dataset
+
+            open_dataset(out)  # complete, every shard of its listed size, fingerprint intact
+        elif stage.kind in ("pretrain", "finetune"):
+            path = out / ("encoder.pt" if stage.kind == "pretrain" else "policy.pt")
+            if not path.is_file():
+                return f"{path} is missing"
+            verify_checksum(path, path.name, "running the stage again")
+        else:
+            for name in ("metrics.json", "table.md"):
+                if not (out / name).is_file():
+                    return f"{out / name} is missing"
+            json.loads((out / "metrics.json").read_text())
+    except UserError as error:
+        return str(error)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return f"{out / 'metrics.json'} is not valid JSON"
+    return None
+
+
+@contextlib.contextmanager
+def torch_threads_restored():
+    """Whatever a stage does to torch's thread count, the next stage starts from the study's."""
+    torch = sys.modules.get("torch")
+    before = torch.get_num_threads() if torch is not None else None
+    try:
+        yield
+    finally:
+        torch = sys.modules.get("torch")
+        if torch is not None and before is not None and torch.get_num_threads() != before:
+            torch.set_num_threads(before)
+
+
+def run_stage(stage: Stage, show_progress: bool) -> tuple[str, str | None]:
+    """Call the stage function; an interrupted pretrain or finetune continues from its last checkpoint.
+
+    Returns the stage's summary and, when it resumed, how.
+    """
     config = stage.config
     if stage.kind == "collect":
         from crl.collect import collect
 
-        return collect(config, show_progress=show_progress).summary()
+        result = collect(config, show_progress=show_progress)
+        note = f"resumed: kept {result.shards_skipped} complete shard(s)" if result.shards_skipped else None
+        return result.summary(), note
     if stage.kind == "pretrain":
         from crl.pretrain import pretrain
 
         if (Path(config.out) / "checkpoints" / "last.ckpt").is_file():
             config = dataclasses.replace(config, resume="last")
         result = pretrain(config)
-        return f"{result.encoder_path} (step {result.global_step})"
+        note = None
+        if result.resumed_from:
+            note = f"resumed from {Path(result.resumed_from).name} (weights, optimizer and step restored by Lightning)"
+        return f"{result.encoder_path} (step {result.global_step})", note
     if stage.kind == "finetune":
         from crl.finetune import finetune
 
         if (Path(config.out) / "checkpoints" / "last.pt").is_file():
             config = dataclasses.replace(config, resume=True)
-        return finetune(config, show_progress=show_progress).summary()
+        result = finetune(config, show_progress=show_progress)
+        return result.summary(), result.resume_note
     from crl.evaluate import evaluate
 
-    return evaluate(config, show_progress=show_progress).summary()
+    return evaluate(config, show_progress=show_progress).summary(), None
 
 
 # ---------------------------------------------------------------- the stage
@@ -348,9 +400,22 @@ def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> st
 def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print) -> ReproduceResult:
     stages = plan(cfg)
     out = Path(cfg.out)
+    if cfg.dry_run:
+        return _reproduce(cfg, stages, out, show_progress, echo)
+    with folder_lock(out, "study folder"):
+        return _reproduce(cfg, stages, out, show_progress, echo)
+
+
+def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progress: bool, echo) -> ReproduceResult:
     done = {s.id for s in stages if finished(out, s)}
+    notes = {}
+    for stage in stages:  # a marker says a stage finished; its outputs must say so too
+        problem = outputs_problem(stage) if stage.id in done else None
+        if problem is not None:
+            done.discard(stage.id)
+            notes[stage.id] = f"redone: its outputs were damaged ({problem})"
     echo(format_plan(cfg, stages, done))
-    result = ReproduceResult(out, None, estimate_s=sum(s.estimate_s for s in stages if s.id not in done))
+    result = ReproduceResult(out, None, estimate_s=sum(s.estimate_s for s in stages if s.id not in done), notes=notes)
     if cfg.dry_run:
         result.ran = [s.id for s in stages if s.id not in done]
         result.skipped = sorted(done)
@@ -367,8 +432,13 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print) -> R
             result.seconds[stage.id] = json.loads(_marker(out, stage).read_text())["seconds"]
             continue
         echo(f"[{i}/{len(stages)}] {stage.id}: {stage.describe} (estimated {_duration(stage.estimate_s)})")
+        if stage.id in notes:
+            echo(f"[{i}/{len(stages)}] {stage.id}: {notes[stage.id]}")
         start = time.perf_counter()
-        summary = run_stage(stage, show_progress)
+        with torch_threads_restored():
+            summary, note = run_stage(stage, show_progress)
+        if note:
+            notes[stage.id] = f"{notes[stage.id]}; {note}" if stage.id in notes else note
         seconds = time.perf_counter() - start
         _mark(out, stage, seconds, summary)
         result.ran.append(stage.id)

@@ -19,6 +19,9 @@ def view(path: str | Path, out: str | Path = "pairs.png", rows: list[int] | None
 
     from crl.data.reader import PairedDepthDataset
 
+    out = Path(out)
+    if out.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg"):
+        out = out.with_name(out.name + ".png")  # what matplotlib would write; report the real name
     dataset = PairedDepthDataset(path, stack=1, split="all")
     if count < 1:
         raise UserError(f"count {count} is not valid; need at least 1 row to show")
@@ -45,7 +48,6 @@ def view(path: str | Path, out: str | Path = "pairs.png", rows: list[int] | None
                                 fontsize=8)
     figure.suptitle(f"{Path(path).name}: paired depth (0..{depth_max:g} m)", fontsize=9)
     figure.tight_layout()
-    out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(out, dpi=100)
     plt.close(figure)

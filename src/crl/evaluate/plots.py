@@ -146,6 +146,9 @@ def find_log(source: str | Path) -> Path:
 
     source = Path(source)
     if source.is_file():
+        if source.suffix.lower() != ".csv":
+            raise UserError(f"learning curves: {str(source)!r} is not a CSV log; give a finetune run folder or its "
+                            "metrics.csv")
         return source
     if (source / "metrics.csv").is_file():  # a finetune run folder
         return source / "metrics.csv"
@@ -153,6 +156,23 @@ def find_log(source: str | Path) -> Path:
     if not logs:
         raise UserError(f"learning curves: {str(source)!r} is not a CSV log nor a folder holding one")
     return logs[-1]
+
+
+def read_logs(sources: list[str | Path]) -> list[dict[str, np.ndarray]]:
+    """The logs behind ``--learning-curves``; one that is missing, not CSV or holds no numbers is a UserError."""
+    from crl.errors import UserError
+
+    logs = []
+    for source in sources:
+        path = find_log(source)
+        try:
+            log = read_log(path)
+        except (UnicodeDecodeError, csv.Error) as error:
+            raise UserError(f"learning curves: {str(path)!r} can't be read as CSV ({error})") from None
+        if not log:
+            raise UserError(f"learning curves: {str(path)!r} holds no numeric columns to plot")
+        logs.append(log)
+    return logs
 
 
 CURVE_X = ("episode", "step", "global_step", "epoch")
@@ -163,8 +183,8 @@ CURVE_WINDOW = 10  # episodes in the moving mean drawn over each noisy per-episo
 def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str] | None = None) -> Path:
     """One panel per logged quantity (success, return, losses) over episodes, one line per run:
     each episode as a dot and the moving mean of ``CURVE_WINDOW`` episodes as the line."""
+    logs = read_logs(sources)
     plt = _pyplot()
-    logs = [read_log(find_log(s)) for s in sources]
     labels = labels or [Path(s).name for s in sources]
     present = [y for y in CURVE_Y if any(y in log for log in logs)]
     if not present:  # some other log: plot whatever it holds

@@ -25,6 +25,7 @@ from crl.config import EvaluateConfig, SimConfig, to_dict, validate
 from crl.errors import UserError
 from crl.evaluate import metrics
 from crl.evaluate.suites import SEED_RULE, Scenario, episode_seeds, suite_scenarios
+from crl.locks import folder_lock
 from crl.orphans import exit_with_parent
 from crl.sim.env import MultiUAVEnv
 
@@ -288,18 +289,45 @@ class EvaluateResult:
         return "\n".join(lines)
 
 
+OUTPUT_FILES = (TRIALS_CSV, TRAJECTORIES_NPZ, METRICS_JSON, TABLE_MD)
+
+
 def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
+    """Evaluate into ``cfg.out`` holding its writer lock; a previous evaluation's outputs there are replaced."""
+    validate(cfg)
+    with folder_lock(cfg.out, "evaluation folder"):
+        return _evaluate(cfg, show_progress)
+
+
+def clear_previous_outputs(out: Path) -> None:
+    """Delete what an earlier evaluation wrote here, so no figure of another run survives beside this one's."""
+    from crl.evaluate import plots
+
+    names = OUTPUT_FILES + (plots.TRAJECTORIES_PNG, plots.DISTANCE_SPEED_PNG, plots.SCALABILITY_PNG,
+                            plots.LEARNING_CURVES_PNG)
+    previous = out / METRICS_JSON
+    if previous.is_file():
+        try:
+            names += tuple(Path(name).name for name in json.loads(previous.read_text()).get("figures", []))
+        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError, TypeError):
+            pass
+    for name in names:
+        (out / name).unlink(missing_ok=True)
+
+
+def _evaluate(cfg: EvaluateConfig, show_progress: bool) -> EvaluateResult:
     from crl.evaluate import plots, report
 
-    validate(cfg)
     entries = parse_policies(cfg.policies)
     labels = list(dict.fromkeys(e.label for e in entries))
     for entry in entries:
         check_policy(entry, cfg.sim)
+    if cfg.plots and cfg.learning_curves:
+        plots.read_logs(cfg.learning_curves)  # a bad log fails now, not after the evaluation
     scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts)
     tasks = plan_tasks(cfg, entries)
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    clear_previous_outputs(out)
     total = len(tasks) * len(entries) * cfg.episodes
 
     start = time.perf_counter()

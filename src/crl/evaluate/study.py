@@ -76,6 +76,8 @@ def stage_table(stages, result) -> list[str]:
     rows = []
     for stage in stages:
         status = "skipped (finished before)" if stage.id in result.skipped else "ran"
+        if getattr(result, "notes", {}).get(stage.id):  # resumed, or redone because its outputs were damaged
+            status += f": {result.notes[stage.id]}"
         seconds = result.seconds.get(stage.id)
         rows.append([stage.id, stage.describe, f"{seconds:.0f} s" if seconds is not None else "—",
                      f"{stage.estimate_s:.0f} s", status])

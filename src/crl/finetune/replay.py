@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from crl.checksums import verify_checksum, write_checksum
+from crl.checksums import replace_with_checksum, verify_checksum
 from crl.errors import UserError
 
 MILLIMETRES = 1000.0
@@ -93,8 +93,7 @@ class ReplayBuffer:
         path = Path(path)
         temporary = path.with_name(path.name + ".tmp.npz")
         np.savez(temporary, **{name: array[: self.size] for name, array in self.arrays.items()})
-        temporary.replace(path)
-        write_checksum(path)
+        replace_with_checksum(temporary, path)
         return path
 
     def load(self, path: str | Path) -> None:

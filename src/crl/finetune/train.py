@@ -71,6 +71,8 @@ class FinetuneResult:
     """Mean training-episode success over the last (up to) 10 episodes."""
     evaluations: list[dict] = field(default_factory=list)
     resumed_from_episode: int | None = None
+    resume_note: str | None = None
+    """How it resumed: from which episode, and with or without its replay buffer."""
 
     def summary(self) -> str:
         text = (f"{self.out}: {self.episodes} episodes, {self.updates} updates, {self.uav_steps} UAV-steps in "
@@ -350,6 +352,7 @@ class Finetuner:
         self.seconds = 0.0
         self.evaluations: list[dict] = []
         self.checkpoint_episode: int | None = None
+        self.resume_note: str | None = None
         self.recent_success: list[float] = []
 
     # ------------------------------------------------------------ state
@@ -405,8 +408,11 @@ class Finetuner:
         self.buffer.load_state(state["buffer"])
         if state["replay_file"]:
             self.buffer.load(path.parent / state["replay_file"])
+            self.resume_note = f"resumed from episode {self.episode} with its replay buffer (continues exactly)"
         else:  # no replay kept: refill from scratch, sampling still seeded
             self.buffer.position = self.buffer.size = 0
+            self.resume_note = (f"resumed from episode {self.episode} without its replay buffer (save_replay was off): "
+                                "the buffer refills from new episodes, so the run differs from an uninterrupted one")
         self.checkpoint_episode = self.episode
 
     # ------------------------------------------------------------ steps
@@ -495,15 +501,16 @@ def _progress(enabled: bool):
 
 
 def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
-    """Train in ``cfg.out`` holding its writer lock, on ``torch_threads`` threads (the caller's count comes back)."""
+    """Train in ``cfg.out`` (from its first write on, holding its writer lock) on ``torch_threads`` threads;
+    the caller's thread count comes back."""
     validate(cfg)
     threads = torch_threads(cfg.torch_threads) if cfg.torch_threads else contextlib.nullcontext()
     kept = "the last checkpoint is kept: free some space and continue with --resume"
-    with folder_lock(cfg.out, "finetune run folder"), threads, disk_full_is_user_error(cfg.out, kept):
-        return _finetune(cfg, show_progress)
+    with contextlib.ExitStack() as held, threads, disk_full_is_user_error(cfg.out, kept):
+        return _finetune(cfg, show_progress, lambda: held.enter_context(folder_lock(cfg.out, "finetune run folder")))
 
 
-def _finetune(cfg: FinetuneConfig, show_progress: bool) -> FinetuneResult:
+def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneResult:
     out = Path(cfg.out)
     if not cfg.resume and _checkpoint_path(out).exists():
         raise UserError(f"{str(out)!r} already holds a finetune run; continue it with --resume, or choose another --out")
@@ -514,6 +521,7 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool) -> FinetuneResult:
         if cfg.resume:
             runner.load_checkpoint()
             resumed_from = runner.episode
+        lock_out()  # everything above only read; a second writer is refused here, before the first write
         out.mkdir(parents=True, exist_ok=True)
         dump_yaml(cfg, out / "config.yaml")
         log = RunLog(out, resumed_from)
@@ -543,5 +551,5 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool) -> FinetuneResult:
         out=out, policy_path=out / POLICY_FILE, checkpoint_path=_checkpoint_path(out), episodes=runner.episode,
         updates=runner.updates, uav_steps=runner.uav_steps, seconds=runner.seconds,
         train_success_rate=float(np.mean(runner.recent_success)) if runner.recent_success else 0.0,
-        evaluations=list(runner.evaluations), resumed_from_episode=resumed_from,
+        evaluations=list(runner.evaluations), resumed_from_episode=resumed_from, resume_note=runner.resume_note,
     )

@@ -3,11 +3,31 @@
 from __future__ import annotations
 
 import lightning.pytorch as pl
+import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
 from crl.data import PairedDepthDataset, open_dataset
 from crl.errors import UserError
+
+
+class EpochShuffle(torch.utils.data.Sampler):
+    """A permutation per epoch seeded from (seed, epoch) alone, so a run resumed at epoch k draws the
+    batches an uninterrupted one would (one generator carried across epochs restarts on resume).
+    Lightning calls ``set_epoch`` before each epoch."""
+
+    def __init__(self, size: int, seed: int):
+        self.size, self.seed, self.epoch = size, seed, 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __iter__(self):
+        seed = int(np.random.SeedSequence([self.seed, self.epoch]).generate_state(1)[0])
+        return iter(torch.randperm(self.size, generator=torch.Generator().manual_seed(seed)).tolist())
 
 
 class PairedDataModule(pl.LightningDataModule):
@@ -51,9 +71,8 @@ class PairedDataModule(pl.LightningDataModule):
             if self.prefetch_factor is not None:
                 options["prefetch_factor"] = self.prefetch_factor
         return DataLoader(
-            dataset, batch_size=self.batch_size, shuffle=shuffle, drop_last=drop_last,
-            num_workers=workers, pin_memory=self.pin_memory,
-            generator=torch.Generator().manual_seed(self.seed) if shuffle else None, **options,
+            dataset, batch_size=self.batch_size, sampler=EpochShuffle(len(dataset), self.seed) if shuffle else None,
+            drop_last=drop_last, num_workers=workers, pin_memory=self.pin_memory, **options,
         )
 
     def train_dataloader(self) -> DataLoader:

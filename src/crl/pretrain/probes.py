@@ -276,6 +276,8 @@ def probe(
     ``val_fraction`` and ``seed`` default to the ones the encoder was trained with (stored in
     its file), so ``split="val"`` is the held-out split of that training run.
     """
+    if not 1 <= max_samples <= 10_000_000:
+        raise UserError(f"max_samples {max_samples} is not valid; need 1..10000000 instants to embed")
     loaded = read_encoder_file(encoder_path)
     training = loaded.metadata.get("config", {})
     val_fraction = training.get("val_fraction", 0.1) if val_fraction is None else val_fraction

@@ -7,6 +7,7 @@ exported ``encoder.pt`` and the probes (``probe.json`` and PNGs) on the validati
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -112,13 +113,16 @@ def check_resumable(cfg: PretrainConfig, checkpoint: str) -> None:
 
 
 def pretrain(cfg: PretrainConfig) -> PretrainResult:
-    """Train in ``cfg.out``, holding its writer lock (not in the other ranks of a distributed launch)."""
+    """Train in ``cfg.out``; from its first write on, holding its writer lock (not in the other ranks of a
+    distributed launch, which write nothing of their own)."""
     validate(cfg)
     open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported or a file written
-    if is_secondary_rank():
-        return _pretrain(cfg)
-    with folder_lock(cfg.out, "pretrain run folder"), disk_full_is_user_error(cfg.out, "continue with --resume last"):
-        return _pretrain(cfg)
+    with contextlib.ExitStack() as held, disk_full_is_user_error(cfg.out, "continue with --resume last"):
+        def lock_out() -> None:
+            if not is_secondary_rank():
+                held.enter_context(folder_lock(cfg.out, "pretrain run folder"))
+
+        return _pretrain(cfg, lock_out)
 
 
 def damaged_data_error(cfg: PretrainConfig, error: Exception) -> UserError:
@@ -126,7 +130,7 @@ def damaged_data_error(cfg: PretrainConfig, error: Exception) -> UserError:
                      f"run `crl data check {cfg.data}` to see what is damaged")
 
 
-def _pretrain(cfg: PretrainConfig) -> PretrainResult:
+def _pretrain(cfg: PretrainConfig, lock_out) -> PretrainResult:
     out = Path(cfg.out)
     import lightning.pytorch as pl
     import torch
@@ -166,11 +170,15 @@ def _pretrain(cfg: PretrainConfig) -> PretrainResult:
         dirpath=out / CHECKPOINTS, filename="epoch{epoch:03d}-step{step:06d}", auto_insert_metric_name=False,
         save_last=True,
     )
+    devices = _devices(cfg.devices)
+    if isinstance(devices, list) and not (accelerator_is_gpu and torch.cuda.is_available()):
+        raise UserError(f"devices {cfg.devices!r} names GPU indices but this run trains on the CPU (no CUDA device "
+                        "or --accelerator cpu); give a count such as 1, or auto")
     steps_per_epoch = len(data.train_set) // cfg.batch_size
     try:
         trainer = pl.Trainer(
             default_root_dir=out,
-            accelerator=cfg.accelerator, devices=_devices(cfg.devices), num_nodes=cfg.num_nodes,
+            accelerator=cfg.accelerator, devices=devices, num_nodes=cfg.num_nodes,
             strategy=cfg.strategy, precision=cfg.precision,
             max_epochs=cfg.max_epochs if cfg.max_epochs > 0 else None, max_steps=cfg.max_steps,
             # One version folder per launch: a resumed run adds logs/version_1 beside version_0.
@@ -186,6 +194,7 @@ def _pretrain(cfg: PretrainConfig) -> PretrainResult:
             f"Lightning refuses accelerator {cfg.accelerator!r}, devices {cfg.devices!r}, strategy "
             f"{cfg.strategy!r}, precision {cfg.precision!r} here: {str(error).splitlines()[0]}"
         ) from None
+    lock_out()  # everything above only read; a second writer is refused here, before the first write
     out.mkdir(parents=True, exist_ok=True)
     dump_yaml(cfg, out / "config.yaml")
     try:

@@ -27,12 +27,12 @@ class VariantScene:
     """A PyBullet scene of one obstacle variant, with UAV bodies that mirror the flight."""
 
     def __init__(self, config: SimConfig, num_uavs: int):
-        import pybullet as p
+        p = import_pybullet()
         from pybullet_utils import bullet_client
 
-        self.config = config
-        with _quiet_stdout():  # PyBullet's C code prints a banner per connection
+        with _quiet(1):  # PyBullet's C code prints a banner per connection
             self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
+        self.config = config
         self.renderer = p.ER_TINY_RENDERER
         if config.renderer == "egl":
             self.renderer = _load_egl(self.client)
@@ -85,8 +85,7 @@ class DepthCamera:
     """Front camera rigidly attached to the body (it tilts with the UAV)."""
 
     def __init__(self, config: SimConfig):
-        import pybullet as p
-
+        p = import_pybullet()
         self.config = config
         self.projection = p.computeProjectionMatrixFOV(config.fov_deg, 1.0, RENDER_NEAR, config.depth_max)
         self.scale = (geometry.ray_scale(config.image_size, config.image_size, config.fov_deg)
@@ -110,16 +109,25 @@ class DepthCamera:
         return np.maximum(depth, self.config.depth_min, out=depth)
 
 
+def import_pybullet():
+    """``pybullet``, imported without its build-time banner on stderr (a one-line error stays one line)."""
+    if "pybullet" not in sys.modules:
+        with _quiet(2):
+            import pybullet  # noqa: F401
+    return sys.modules["pybullet"]
+
+
 @contextlib.contextmanager
-def _quiet_stdout():
-    sys.stdout.flush()
-    saved = os.dup(1)
+def _quiet(fd: int):
+    """Send what C code writes to file descriptor ``fd`` (1 or 2) to /dev/null for the block."""
+    (sys.stdout if fd == 1 else sys.stderr).flush()
+    saved = os.dup(fd)
     devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, 1)
+    os.dup2(devnull, fd)
     try:
         yield
     finally:
-        os.dup2(saved, 1)
+        os.dup2(saved, fd)
         os.close(saved)
         os.close(devnull)
 

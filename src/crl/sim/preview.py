@@ -64,6 +64,8 @@ def preview(config: SimConfig, out: Path, video: Path | None = None) -> list[Pat
     with MultiUAVEnv(config) as env:
         obs = env.reset(seed=config.seed)
         out = Path(out)
+        if out.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg"):
+            out = out.with_name(out.name + ".png")  # what matplotlib would write; report the real name
         out.parent.mkdir(parents=True, exist_ok=True)
         fig = draw_frame(env, obs)
         fig.savefig(out)
