@@ -54,7 +54,7 @@ METRIC_COLUMNS = ("episode", "uav_steps", "updates", "seconds", "return", "succe
 EVALUATION_COLUMNS = ("episode", "success_rate", "collision_rate", "timeout_rate", "return", "episodes")
 
 RESUME_MAY_CHANGE = ("episodes", "resume", "device", "torch_threads", "checkpoint_every", "save_replay", "eval_every",
-                     "eval_episodes")
+                     "eval_episodes", "out")
 """Settings a resumed run may change; anything else must match the checkpoint."""
 
 

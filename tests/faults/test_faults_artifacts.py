@@ -1,0 +1,149 @@
+"""Integrity of what the stages write (checksums verified on load) and resumes that refuse what
+they must, before writing anything."""
+
+from __future__ import annotations
+
+import shutil
+
+import h5py
+import pytest
+import torch
+
+from crl.config import EvaluateConfig, FinetuneConfig, PretrainConfig, build
+from crl.errors import UserError
+
+
+def flip_byte(path, offset=None) -> None:
+    data = bytearray(path.read_bytes())
+    offset = len(data) // 2 if offset is None else offset
+    data[offset] ^= 0xFF
+    path.write_bytes(bytes(data))
+
+
+@pytest.fixture
+def encoder_run(smoke_encoder, tmp_path):
+    copy = tmp_path / "pretrain"
+    shutil.copytree(smoke_encoder.parent, copy)
+    return copy
+
+
+@pytest.fixture
+def policy_run(smoke_policy, tmp_path):
+    copy = tmp_path / "finetune"
+    shutil.copytree(smoke_policy.parent, copy)
+    return copy
+
+
+def test_a_byte_flipped_encoder_policy_or_checkpoint_is_refused(encoder_run, policy_run):
+    from crl.finetune import load_policy
+    from crl.finetune.train import read_checkpoint
+    from crl.nets import read_encoder_file
+
+    for path, load in ((encoder_run / "encoder.pt", read_encoder_file), (policy_run / "policy.pt", load_policy),
+                       (policy_run / "checkpoints" / "last.pt", read_checkpoint)):
+        load(path)  # intact: loads
+        flip_byte(path)
+        with pytest.raises(UserError, match="is damaged or was not written completely") as error:
+            load(path)
+        assert path.name in str(error.value) and "\n" not in str(error.value)
+
+
+def test_finetune_on_a_damaged_encoder_stops_before_writing(encoder_run, tmp_path):
+    from crl.finetune import finetune
+
+    flip_byte(encoder_run / "encoder.pt")
+    cfg = build(FinetuneConfig, "smoke", out=str(tmp_path / "ft"), encoder=str(encoder_run / "encoder.pt"))
+    with pytest.raises(UserError, match="encoder file .* is damaged"):
+        finetune(cfg, show_progress=False)
+    assert not (tmp_path / "ft").exists()
+
+
+@pytest.mark.parametrize("damage", ["missing", "truncated"])
+def test_finetune_resume_with_a_missing_or_truncated_replay_is_one_line(policy_run, smoke_encoder, damage):
+    from crl.finetune import finetune
+
+    def config(episodes):
+        return build(FinetuneConfig, "smoke", out=str(policy_run), encoder=str(smoke_encoder), encoder_mode="frozen",
+                     save_replay=True, episodes=episodes, resume=True)
+
+    finetune(config(3), show_progress=False)  # one more episode, checkpointed with its replay
+    (replay,) = (policy_run / "checkpoints").glob("replay-*.npz")
+    if damage == "missing":
+        replay.unlink()
+    else:
+        replay.write_bytes(replay.read_bytes()[:100])
+    before = (policy_run / "config.yaml").read_text()
+    with pytest.raises(UserError, match="replay file .* (is missing|is damaged)") as error:
+        finetune(config(4), show_progress=False)
+    assert "\n" not in str(error.value)
+    assert (policy_run / "config.yaml").read_text() == before
+
+
+@pytest.mark.parametrize("change, named", [({"objective": "rae"}, "objective: 'crl' -> 'rae'"),
+                                           ({"feature_dim": 20}, "feature_dim: 50 -> 20")])
+def test_pretrain_resume_with_other_settings_is_refused_before_writing(encoder_run, smoke_dataset, change, named):
+    from crl.pretrain import pretrain
+
+    before = {p.name: p.stat().st_mtime_ns for p in encoder_run.iterdir()}
+    cfg = build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(encoder_run), max_steps=2, resume="last",
+                **change)
+    with pytest.raises(UserError, match="--resume: the run in .* was trained with other settings") as error:
+        pretrain(cfg)
+    assert named in str(error.value)
+    assert {p.name: p.stat().st_mtime_ns for p in encoder_run.iterdir()} == before
+
+
+def test_pretrain_on_damaged_data_points_to_data_check(smoke_dataset, tmp_path):
+    from crl.pretrain import pretrain
+
+    data = tmp_path / "paired"
+    shutil.copytree(smoke_dataset, data)
+    shard = data / "shards" / "shard-00000.h5"
+    with h5py.File(shard, "r") as handle:
+        chunk = handle["depth"].id.get_chunk_info(0)
+    flip_byte(shard, chunk.byte_offset + chunk.size // 2)  # same size: only the chunk's Fletcher-32 notices
+    cfg = build(PretrainConfig, "smoke", data=str(data), out=str(tmp_path / "run"))
+    with pytest.raises(UserError, match=f"run `crl data check {data}`") as error:
+        pretrain(cfg)
+    assert "\n" not in str(error.value)
+
+
+def test_finetune_restores_the_callers_torch_threads_even_when_it_fails(tmp_path):
+    from crl.finetune import finetune
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        cfg = build(FinetuneConfig, "smoke", out=str(tmp_path / "none"), encoder_mode="scratch", resume=True,
+                    torch_threads=1)
+        with pytest.raises(UserError, match="holds no checkpoint"):
+            finetune(cfg, show_progress=False)
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)
+
+
+def test_evaluate_clears_a_previous_runs_figures_and_refuses_a_text_learning_curve(tmp_path):
+    from crl.evaluate import evaluate
+
+    out = tmp_path / "eval"
+    out.mkdir()
+    (out / "scalability.png").write_bytes(b"a figure of an earlier scale-uavs run")
+    (out / "notes.txt").write_text("mine")
+    text = tmp_path / "text.txt"
+    text.write_text("not a log")
+    cfg = build(EvaluateConfig, "smoke", policies=["scripted"], out=str(out), episodes=1, learning_curves=[str(text)])
+    with pytest.raises(UserError, match="is not a CSV log"):
+        evaluate(cfg, show_progress=False)
+    assert (out / "scalability.png").exists(), "refused before anything was touched"
+    result = evaluate(build(EvaluateConfig, "smoke", policies=["scripted"], out=str(out), episodes=1),
+                      show_progress=False)
+    assert not (out / "scalability.png").exists() and (out / "notes.txt").exists()
+    assert {p.name for p in out.glob("*.png")} == {p.name for p in result.files if p.suffix == ".png"}
+
+
+def test_a_figure_path_without_suffix_is_reported_as_written(smoke_dataset, tmp_path):
+    from crl.data import view
+
+    written = view(smoke_dataset, tmp_path / "adir")
+    assert written == tmp_path / "adir.png" and written.is_file()
