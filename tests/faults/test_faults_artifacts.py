@@ -147,3 +147,16 @@ def test_a_figure_path_without_suffix_is_reported_as_written(smoke_dataset, tmp_
 
     written = view(smoke_dataset, tmp_path / "adir")
     assert written == tmp_path / "adir.png" and written.is_file()
+
+
+def test_pretrain_resume_last_skips_a_truncated_last_checkpoint(encoder_run):
+    from crl.pretrain.train import resolve_resume
+
+    last = encoder_run / "checkpoints" / "last.ckpt"
+    (epoch,) = (encoder_run / "checkpoints").glob("epoch*.ckpt")
+    assert resolve_resume("last", encoder_run) == str(last)
+    last.write_bytes(last.read_bytes()[:1000])  # killed while Lightning wrote it
+    assert resolve_resume("last", encoder_run) == str(epoch)
+    epoch.write_bytes(b"")
+    with pytest.raises(UserError, match="is damaged or truncated"):
+        resolve_resume("last", encoder_run)

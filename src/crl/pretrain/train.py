@@ -1,6 +1,6 @@
 """``pretrain(cfg)``: train the encoder with Lightning, export ``encoder.pt``, probe it.
 
-The run folder holds ``config.yaml``, ``checkpoints/`` (``last.ckpt`` and the newest epoch's),
+The run folder holds ``config.yaml``, ``data_fingerprint.txt`` (the dataset's), ``checkpoints/`` (``last.ckpt`` and the newest epoch's),
 ``logs/version_N/metrics.csv`` and ``tensorboard/version_N/`` (one version per launch), the
 exported ``encoder.pt`` and the probes (``probe.json`` and PNGs) on the validation split.
 """
@@ -8,6 +8,7 @@ exported ``encoder.pt`` and the probes (``probe.json`` and PNGs) on the validati
 from __future__ import annotations
 
 import contextlib
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -39,7 +40,11 @@ class PretrainResult:
 
 
 def resolve_resume(resume: str | None, out: Path) -> str | None:
-    """``last`` means this run folder's last checkpoint; anything else is a checkpoint path."""
+    """``last`` means this run folder's newest intact checkpoint; anything else is a checkpoint path.
+
+    Lightning writes a checkpoint in place, so a kill while it writes leaves a truncated file; with
+    ``last`` the newest epoch checkpoint that is whole is taken instead of a damaged ``last.ckpt``.
+    """
     if resume is None:
         return None
     path = out / CHECKPOINTS / "last.ckpt" if resume == "last" else Path(resume)
@@ -48,7 +53,23 @@ def resolve_resume(resume: str | None, out: Path) -> str | None:
             f"checkpoint {str(path)!r} to resume from does not exist; pass a .ckpt path or 'last' "
             f"(which looks in {str(out / CHECKPOINTS)!r})"
         )
-    return str(path)
+    candidates = [path]
+    if resume == "last":  # epoch files are named by zero-padded epoch and step: name order is age order
+        candidates += sorted((out / CHECKPOINTS).glob("epoch*.ckpt"), reverse=True)
+    for candidate in candidates:
+        if checkpoint_is_whole(candidate):
+            return str(candidate)
+    raise UserError(f"checkpoint {str(path)!r} is damaged or truncated (its zip CRC check fails) and no intact "
+                    "epoch checkpoint is beside it; start a new run in another --out")
+
+
+def checkpoint_is_whole(path: Path) -> bool:
+    """A torch checkpoint is a zip archive with a CRC-32 per record: reading it through checks them all."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return archive.testzip() is None
+    except (zipfile.BadZipFile, OSError, EOFError):
+        return False
 
 
 def loader_workers(requested: int, gpu: bool) -> int:
@@ -103,13 +124,24 @@ def check_resumable(cfg: PretrainConfig, checkpoint: str) -> None:
     except (yaml.YAMLError, UnicodeDecodeError):
         raise UserError(f"--resume: {str(stored_path)!r} is not readable YAML; start a new run in another --out") from None
     current = to_dict(cfg)
+    same_data = stored_data_fingerprint(stored_path.parent) == open_dataset(cfg.data).manifest["fingerprint"]
     differing = [f"{key}: {stored.get(key)!r} -> {current[key]!r}" for key in current
-                 if key not in RESUME_MAY_CHANGE and stored.get(key) != current[key]]
+                 if key not in RESUME_MAY_CHANGE and stored.get(key) != current[key]
+                 and not (key == "data" and same_data)]  # a moved dataset is the same dataset
     if differing:
         raise UserError(
             f"--resume: the run in {str(stored_path.parent)!r} was trained with other settings "
             f"({'; '.join(differing[:4])}); resume it with the same ones, or start a new run in another --out"
         )
+
+
+DATA_FINGERPRINT = "data_fingerprint.txt"
+"""Beside config.yaml: the fingerprint of the dataset trained on, so a resume may name the same data elsewhere."""
+
+
+def stored_data_fingerprint(run: Path) -> str | None:
+    path = run / DATA_FINGERPRINT
+    return path.read_text().strip() if path.is_file() else None
 
 
 def pretrain(cfg: PretrainConfig) -> PretrainResult:
@@ -197,6 +229,7 @@ def _pretrain(cfg: PretrainConfig, lock_out) -> PretrainResult:
     lock_out()  # everything above only read; a second writer is refused here, before the first write
     out.mkdir(parents=True, exist_ok=True)
     dump_yaml(cfg, out / "config.yaml")
+    (out / DATA_FINGERPRINT).write_text(open_dataset(cfg.data).manifest["fingerprint"] + "\n")
     try:
         trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
     except SystemExit:
