@@ -12,7 +12,7 @@ from pettingzoo.test import parallel_api_test
 import crl.sim
 from crl.config import SimConfig
 from crl.sim import MULTI_UAV_ID, SINGLE_UAV_ID, parallel_env
-from crl.sim.policies import ScriptedPolicy
+from crl.sim.builtin_policies import ScriptedPolicy
 
 SMALL = {"num_uavs": 3, "num_obstacles": 2, "image_size": 32, "max_steps": 10}
 FLEET = {"num_uavs": 8, "num_obstacles": 4, "image_size": 16, "max_steps": 60, "dynamics": "kinematic"}

@@ -23,7 +23,9 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from crl.checksums import replace_with_checksum, verify_checksum
+from crl.checksums import verify_checksum
+from crl.files import atomic_write
+
 from crl.errors import UserError
 
 ENCODER_FORMAT = "crl-encoder"
@@ -314,10 +316,9 @@ def torch_threads(count: int = 1):
 
 
 def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:
-    """torch.save under a temporary name, then rename (a crash never leaves half a file at ``path``); then its sha256 sidecar."""
-    temporary = path.with_name(path.name + ".tmp")
-    torch.save(payload, temporary)
-    replace_with_checksum(temporary, path)
+    """torch.save under a temporary name, then rename (a crash never leaves half a file at ``path``), with its
+    sha256 sidecar."""
+    atomic_write(path, lambda temporary: torch.save(payload, temporary), checksum=True)
 
 
 def save_encoder(

@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from crl.checksums import replace_with_checksum, verify_checksum
+from crl.checksums import verify_checksum
 from crl.errors import UserError
+from crl.files import atomic_write
 
 MILLIMETRES = 1000.0
 
@@ -90,11 +91,8 @@ class ReplayBuffer:
 
     def save(self, path: str | Path) -> Path:
         """Write the filled part of the ring to ``path`` (.npz, written under a temporary name first)."""
-        path = Path(path)
-        temporary = path.with_name(path.name + ".tmp.npz")
-        np.savez(temporary, **{name: array[: self.size] for name, array in self.arrays.items()})
-        replace_with_checksum(temporary, path)
-        return path
+        return atomic_write(path, lambda temporary: np.savez(
+            temporary, **{name: array[: self.size] for name, array in self.arrays.items()}), suffix=".npz", checksum=True)
 
     def load(self, path: str | Path) -> None:
         """Fill the ring from ``path``; a missing, damaged or foreign file is a UserError."""

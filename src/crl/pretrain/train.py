@@ -18,13 +18,13 @@ from crl.config import PretrainConfig, dump_yaml, to_dict, validate
 from crl.data import open_dataset
 from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error
 from crl.locks import folder_lock, is_secondary_rank
+from crl.pretrain.objectives import get_objective
+from crl.run_files import CHECKPOINTS_DIR, CONFIG_YAML, DATA_FINGERPRINT_TXT, ENCODER_PT, LAST_CKPT
 
 if TYPE_CHECKING:
     from crl.data import PairedDepthDataset
     from crl.pretrain.probes import ProbeResult
 
-ENCODER_FILE = "encoder.pt"
-CHECKPOINTS = "checkpoints"
 
 
 @dataclass
@@ -47,15 +47,15 @@ def resolve_resume(resume: str | None, out: Path) -> str | None:
     """
     if resume is None:
         return None
-    path = out / CHECKPOINTS / "last.ckpt" if resume == "last" else Path(resume)
+    path = out / CHECKPOINTS_DIR / LAST_CKPT if resume == "last" else Path(resume)
     if not path.is_file():
         raise UserError(
             f"checkpoint {str(path)!r} to resume from does not exist; pass a .ckpt path or 'last' "
-            f"(which looks in {str(out / CHECKPOINTS)!r})"
+            f"(which looks in {str(out / CHECKPOINTS_DIR)!r})"
         )
     candidates = [path]
     if resume == "last":  # epoch files are named by zero-padded epoch and step: name order is age order
-        candidates += sorted((out / CHECKPOINTS).glob("epoch*.ckpt"), reverse=True)
+        candidates += sorted((out / CHECKPOINTS_DIR).glob("epoch*.ckpt"), reverse=True)
     for candidate in candidates:
         if checkpoint_is_whole(candidate):
             return str(candidate)
@@ -93,9 +93,7 @@ def _devices(devices: str):
 
 
 def _check_variants(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
-    from crl.pretrain.losses import uses_invariance
-
-    if uses_invariance(cfg.objective) and len(dataset.variants) < 2:
+    if len(dataset.variants) < get_objective(cfg.objective).min_views:
         raise UserError(
             f"objective {cfg.objective!r} needs two or more obstacle variants; {str(cfg.data)!r} gives "
             f"{dataset.variants} (choose --objective rae or decor, or collect with two variants)"
@@ -116,7 +114,7 @@ def check_resumable(cfg: PretrainConfig, checkpoint: str) -> None:
     """
     import yaml
 
-    stored_path = Path(checkpoint).parent.parent / "config.yaml"
+    stored_path = Path(checkpoint).parent.parent / CONFIG_YAML
     if not stored_path.is_file():
         return  # a checkpoint from elsewhere: Lightning checks that its weights fit
     try:
@@ -135,12 +133,8 @@ def check_resumable(cfg: PretrainConfig, checkpoint: str) -> None:
         )
 
 
-DATA_FINGERPRINT = "data_fingerprint.txt"
-"""Beside config.yaml: the fingerprint of the dataset trained on, so a resume may name the same data elsewhere."""
-
-
 def stored_data_fingerprint(run: Path) -> str | None:
-    path = run / DATA_FINGERPRINT
+    path = run / DATA_FINGERPRINT_TXT
     return path.read_text().strip() if path.is_file() else None
 
 
@@ -148,6 +142,7 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
     """Train in ``cfg.out``; from its first write on, holding its writer lock (not in the other ranks of a
     distributed launch, which write nothing of their own)."""
     validate(cfg)
+    get_objective(cfg.objective)
     open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported or a file written
     with contextlib.ExitStack() as held, disk_full_is_user_error(cfg.out, "continue with --resume last"):
         def lock_out() -> None:
@@ -178,7 +173,7 @@ def _pretrain(cfg: PretrainConfig, lock_out) -> PretrainResult:
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     accelerator_is_gpu = cfg.accelerator in ("gpu", "cuda") or (cfg.accelerator == "auto" and torch.cuda.is_available())
     ckpt_path = resolve_resume(cfg.resume, out)
-    if ckpt_path is None and (out / CHECKPOINTS / "last.ckpt").exists():
+    if ckpt_path is None and (out / CHECKPOINTS_DIR / LAST_CKPT).exists():
         raise UserError(
             f"{str(out)!r} already holds a pretrain run; continue it with --resume last, "
             "or choose another --out"
@@ -199,7 +194,7 @@ def _pretrain(cfg: PretrainConfig, lock_out) -> PretrainResult:
 
     # The newest epoch's checkpoint plus last.ckpt (also written when max_steps stops mid-epoch).
     checkpoints = ModelCheckpoint(
-        dirpath=out / CHECKPOINTS, filename="epoch{epoch:03d}-step{step:06d}", auto_insert_metric_name=False,
+        dirpath=out / CHECKPOINTS_DIR, filename="epoch{epoch:03d}-step{step:06d}", auto_insert_metric_name=False,
         save_last=True,
     )
     devices = _devices(cfg.devices)
@@ -228,8 +223,8 @@ def _pretrain(cfg: PretrainConfig, lock_out) -> PretrainResult:
         ) from None
     lock_out()  # everything above only read; a second writer is refused here, before the first write
     out.mkdir(parents=True, exist_ok=True)
-    dump_yaml(cfg, out / "config.yaml")
-    (out / DATA_FINGERPRINT).write_text(open_dataset(cfg.data).manifest["fingerprint"] + "\n")
+    dump_yaml(cfg, out / CONFIG_YAML)
+    (out / DATA_FINGERPRINT_TXT).write_text(open_dataset(cfg.data).manifest["fingerprint"] + "\n")
     try:
         trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
     except SystemExit:
@@ -242,7 +237,7 @@ def _pretrain(cfg: PretrainConfig, lock_out) -> PretrainResult:
         raise damaged_data_error(cfg, error) from None
 
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
-    encoder_path = out / ENCODER_FILE
+    encoder_path = out / ENCODER_PT
     probe_result = None
     if trainer.is_global_zero:
         encoder, decoder = module.encoder.float().cpu(), module.decoder.float().cpu()
