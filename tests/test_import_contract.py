@@ -16,7 +16,8 @@ import pytest
 
 SOURCE = Path(__file__).resolve().parents[1] / "src"
 STAGES = ("crl.collect", "crl.pretrain", "crl.finetune", "crl.evaluate", "crl.reproduce", "crl.cli")
-BOTTOM = ("crl.errors", "crl.registry", "crl.files", "crl.seeds", "crl.run_files")
+BOTTOM = ("crl.errors", "crl.registry", "crl.files", "crl.seeds", "crl.run_files", "crl.checksums", "crl.locks",
+          "crl.orphans")
 
 
 def module_name(path: Path) -> str:
