@@ -36,7 +36,7 @@ def policy_run(smoke_policy, tmp_path):
 
 def test_a_byte_flipped_encoder_policy_or_checkpoint_is_refused(encoder_run, policy_run):
     from crl.finetune import load_policy
-    from crl.finetune.train import read_checkpoint
+    from crl.finetune.checkpoints import read_checkpoint
     from crl.nets import read_encoder_file
 
     for path, load in ((encoder_run / "encoder.pt", read_encoder_file), (policy_run / "policy.pt", load_policy),
