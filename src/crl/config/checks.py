@@ -20,6 +20,12 @@ MAX_SUBSTEPS = 10_000
 """Physics steps per control step (physics_hz x control_period): above it a single step takes minutes."""
 
 
+def check_device(device: str) -> None:
+    index = device.removeprefix("cuda:")
+    if not (device in ("cpu", "cuda", "auto") or (device.startswith("cuda:") and index.isdigit())):
+        raise UserError(f"unknown device {device!r}; choose cpu, cuda, cuda:N or auto")
+
+
 def positive(name: str, value, accepted: str) -> None:
     if value is None or not value > 0:  # "not >": NaN fails too
         raise UserError(f"{name} {value} is not valid; need {accepted}")

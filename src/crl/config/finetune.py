@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.checks import MAX_REPLAY, MAX_SEED, at_least, positive, within
+from crl.config.checks import MAX_REPLAY, MAX_SEED, at_least, check_device, positive, within
 from crl.config.sim import SimConfig
 from crl.errors import UserError, check_choice
 
@@ -82,7 +82,7 @@ class FinetuneConfig:
     checkpoint_every: int = 10
     save_replay: bool = False
     """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
-    device: str = "cpu"
+    device: str = "auto"
     """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
     torch_threads: int = 1
     """CPU threads for torch (0: torch's default). One is fastest here: the simulator and the small
@@ -140,8 +140,7 @@ class FinetuneConfig:
             raise UserError(f"log-std bounds [{self.log_std_min}, {self.log_std_max}] must satisfy min < max")
         if self.drac_coef < 0:
             raise UserError(f"drac_coef {self.drac_coef} is not valid; need a weight >= 0")
-        if not (self.device in ("cpu", "cuda", "auto") or self.device.startswith("cuda:")):
-            raise UserError(f"unknown device {self.device!r}; choose cpu, cuda, cuda:N or auto")
+        check_device(self.device)
 
     @property
     def mode_name(self) -> str:

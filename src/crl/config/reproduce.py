@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from crl.config.checks import MAX_WORKERS, positive, within
+from crl.config.checks import MAX_WORKERS, check_device, positive, within
 from crl.config.presets import PRESETS
 from crl.errors import UserError, check_choice
 
@@ -42,6 +42,8 @@ class ReproduceConfig:
     evaluate: dict[str, Any] = field(default_factory=dict)
     dry_run: bool = False
     """Print the plan and its estimated time; run nothing."""
+    device: str = "auto"
+    """Where pretrain and finetune train: ``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
 
     def validate(self) -> None:
         check_choice("preset", self.preset, PRESETS)
@@ -56,3 +58,4 @@ class ReproduceConfig:
         positive("workers", self.workers, "at least 1 worker")
         within("", self, {"seeds": (1, 100), "eval_episodes": (1, 1_000_000), "eval_seeds": (1, 1000),
                           "workers": (1, MAX_WORKERS)})
+        check_device(self.device)

@@ -20,7 +20,7 @@ import numpy as np
 from crl.config import EvaluateConfig, SimConfig, to_dict, validate
 from crl.errors import UserError
 from crl import learning_curves
-from crl.evaluate import metrics, plots, report
+from crl.evaluate import metrics, plots, tables
 from crl.evaluate.suites import SEED_RULE, SUITES, Scenario, episode_seeds, suite_scenarios
 from crl.files import atomic_path, atomic_write_text
 from crl.finetune.policy_file import read_policy_file
@@ -29,6 +29,7 @@ from crl.nets import EncoderSpec
 from crl.locks import folder_lock
 from crl.pool import run_tasks
 from crl.policy_source import BUILT_IN, make_policy
+from crl.progress import StageProgress
 from crl.provenance import versions
 from crl.run_files import METRICS_JSON, TABLE_MD, TRAJECTORIES_NPZ, TRIALS_CSV
 from crl.sim.env import MultiUAVEnv, check_sim
@@ -88,7 +89,7 @@ def check_policy(entry: PolicyEntry, sim: SimConfig) -> None:
         raise UserError(
             f"policy {entry.source!r} was trained on {trained.describe()} but this evaluation renders "
             f"{rendered.describe()} (differs in {', '.join(differs)}); evaluate at the preset it was trained with "
-            + (f"or pass --image-size {trained.image_size}" if "image_size" in differs else "or with its sim settings"))
+            + (f"or pass --set sim.image_size={trained.image_size}" if "image_size" in differs else "or with its sim settings"))
     make_policy(entry.source, sim, 0)  # the whole file loads
 
 
@@ -326,7 +327,7 @@ def _evaluate(cfg: EvaluateConfig, show_progress: bool) -> EvaluateResult:
             figures.append(plots.plot_learning_curves(cfg.learning_curves, out / plots.LEARNING_CURVES_PNG))
     document["figures"] = [f.name for f in figures]
     atomic_write_text(out / METRICS_JSON, json.dumps(_plain(document), indent=1, allow_nan=True))
-    atomic_write_text(out / TABLE_MD, report.suite_markdown(document))
+    atomic_write_text(out / TABLE_MD, tables.suite_markdown(document))
     files += figures + [out / METRICS_JSON, out / TABLE_MD]
     if cfg.video:
         files.append(write_video(cfg, entries[0], tasks[0]))
@@ -377,24 +378,12 @@ def _plain(value):
     return value
 
 
-class EpisodeProgress:
-    """A rich progress bar over episodes (or nothing), yielding ``advance(n)``."""
+class EpisodeProgress(StageProgress):
+    """Episodes flown (or nothing), yielding ``advance(n)``."""
 
     def __init__(self, total: int, description: str, show: bool):
-        self.total, self.description, self.show = total, description, show
+        super().__init__(description, total, 0, show)
 
     def __enter__(self) -> Callable[[int], None]:
-        if not self.show:
-            return lambda n: None
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn, \
-            TimeRemainingColumn
-
-        self.bar = Progress(TextColumn("{task.description}"), BarColumn(), MofNCompleteColumn(),
-                            TimeElapsedColumn(), TimeRemainingColumn(), transient=False)
-        self.bar.start()
-        task = self.bar.add_task(self.description, total=self.total)
-        return lambda n: self.bar.advance(task, n)
-
-    def __exit__(self, *exc) -> None:
-        if self.show:
-            self.bar.stop()
+        super().__enter__()
+        return self.advance

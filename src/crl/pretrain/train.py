@@ -19,6 +19,7 @@ from crl.data import open_dataset
 from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error
 from crl.locks import folder_lock, is_secondary_rank
 from crl.pretrain.objectives import get_objective
+from crl.progress import StageProgress, adopt_lightning_logging, interactive
 from crl.run_files import CHECKPOINTS_DIR, CONFIG_YAML, DATA_FINGERPRINT_TXT, ENCODER_PT, LAST_CKPT
 
 if TYPE_CHECKING:
@@ -138,9 +139,31 @@ def stored_data_fingerprint(run: Path) -> str | None:
     return path.read_text().strip() if path.is_file() else None
 
 
-def pretrain(cfg: PretrainConfig) -> PretrainResult:
-    """Train in ``cfg.out``; from its first write on, holding its writer lock (not in the other ranks of a
-    distributed launch, which write nothing of their own)."""
+def _plain_progress_callback(show: bool):
+    """Plain log lines of steps done (for logs and pipes), in place of Lightning's redrawn bar."""
+    import lightning.pytorch as pl
+
+    class PlainProgress(pl.Callback):
+        def on_train_start(self, trainer, module) -> None:
+            total = int(trainer.estimated_stepping_batches)  # max_steps or max_epochs, whichever comes first
+            self.progress = StageProgress("pretrain", total, trainer.global_step, show, unit="steps", plain=True)
+            self.progress.__enter__()
+
+        def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx) -> None:
+            loss = trainer.callback_metrics.get("loss")
+            status = f"epoch {trainer.current_epoch}" + (f", loss {float(loss):.4g}" if loss is not None else "")
+            self.progress.update(trainer.global_step, status)
+
+        def on_train_end(self, trainer, module) -> None:
+            self.progress.__exit__(None, None, None)
+
+    return PlainProgress()
+
+
+def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
+    """Train, export and probe; from the first write on holding ``cfg.out``'s writer lock (not in the other
+    ranks of a distributed launch, which write nothing of their own). ``show_progress``: Lightning's bar on
+    a terminal, plain lines otherwise."""
     validate(cfg)
     get_objective(cfg.objective)
     open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported or a file written
@@ -149,7 +172,7 @@ def pretrain(cfg: PretrainConfig) -> PretrainResult:
             if not is_secondary_rank():
                 held.enter_context(folder_lock(cfg.out, "pretrain run folder"))
 
-        return _pretrain(cfg, lock_out)
+        return _pretrain(cfg, lock_out, show_progress)
 
 
 def damaged_data_error(cfg: PretrainConfig, error: Exception) -> UserError:
@@ -157,7 +180,7 @@ def damaged_data_error(cfg: PretrainConfig, error: Exception) -> UserError:
                      f"run `crl data check {cfg.data}` to see what is damaged")
 
 
-def _pretrain(cfg: PretrainConfig, lock_out) -> PretrainResult:
+def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainResult:
     out = Path(cfg.out)
     import lightning.pytorch as pl
     import torch
@@ -170,6 +193,7 @@ def _pretrain(cfg: PretrainConfig, lock_out) -> PretrainResult:
     from crl.pretrain.module import PretrainModule
     from crl.pretrain.probes import probe_encoder
 
+    adopt_lightning_logging()
     pl.seed_everything(cfg.seed, workers=True, verbose=False)
     accelerator_is_gpu = cfg.accelerator in ("gpu", "cuda") or (cfg.accelerator == "auto" and torch.cuda.is_available())
     ckpt_path = resolve_resume(cfg.resume, out)
@@ -202,6 +226,7 @@ def _pretrain(cfg: PretrainConfig, lock_out) -> PretrainResult:
         raise UserError(f"devices {cfg.devices!r} names GPU indices but this run trains on the CPU (no CUDA device "
                         "or --accelerator cpu); give a count such as 1, or auto")
     steps_per_epoch = len(data.train_set) // cfg.batch_size
+    bar = show_progress and interactive()
     try:
         trainer = pl.Trainer(
             default_root_dir=out,
@@ -210,7 +235,9 @@ def _pretrain(cfg: PretrainConfig, lock_out) -> PretrainResult:
             max_epochs=cfg.max_epochs if cfg.max_epochs > 0 else None, max_steps=cfg.max_steps,
             # One version folder per launch: a resumed run adds logs/version_1 beside version_0.
             logger=[CSVLogger(out, name="logs"), TensorBoardLogger(out, name="tensorboard")],
-            callbacks=[checkpoints, TQDMProgressBar(refresh_rate=10)],
+            callbacks=[checkpoints,
+                       TQDMProgressBar(refresh_rate=10) if bar else _plain_progress_callback(show_progress)],
+            enable_progress_bar=bar,
             log_every_n_steps=min(50, max(1, steps_per_epoch // 5)),
             limit_val_batches=None if data.has_validation else 0,
             num_sanity_val_steps=0,

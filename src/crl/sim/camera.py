@@ -27,12 +27,12 @@ class VariantScene:
     """A PyBullet scene of one obstacle variant, with UAV bodies that mirror the flight."""
 
     def __init__(self, config: SimConfig, num_uavs: int):
-        p = import_pybullet()
+        p = import_pybullet()  # before pybullet_utils, which imports it too
         from pybullet_utils import bullet_client
 
-        with _quiet(1):  # PyBullet's C code prints a banner per connection
-            self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
         self.config = config
+        with _quiet_stdout():  # PyBullet's C code prints a banner per connection
+            self.client = bullet_client.BulletClient(connection_mode=p.DIRECT)
         self.renderer = p.ER_TINY_RENDERER
         if config.renderer == "egl":
             self.renderer = _load_egl(self.client)
@@ -86,6 +86,7 @@ class DepthCamera:
 
     def __init__(self, config: SimConfig):
         p = import_pybullet()
+
         self.config = config
         self.projection = p.computeProjectionMatrixFOV(config.fov_deg, 1.0, RENDER_NEAR, config.depth_max)
         self.scale = (geometry.ray_scale(config.image_size, config.image_size, config.fov_deg)
@@ -109,27 +110,29 @@ class DepthCamera:
         return np.maximum(depth, self.config.depth_min, out=depth)
 
 
-def import_pybullet():
-    """``pybullet``, imported without its build-time banner on stderr (a one-line error stays one line)."""
-    if "pybullet" not in sys.modules:
-        with _quiet(2):
-            import pybullet  # noqa: F401
-    return sys.modules["pybullet"]
-
-
 @contextlib.contextmanager
-def _quiet(fd: int):
-    """Send what C code writes to file descriptor ``fd`` (1 or 2) to /dev/null for the block."""
-    (sys.stdout if fd == 1 else sys.stderr).flush()
-    saved = os.dup(fd)
+def _quiet_stdout(fds: tuple[int, ...] = (1,)):
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = [os.dup(fd) for fd in fds]
     devnull = os.open(os.devnull, os.O_WRONLY)
-    os.dup2(devnull, fd)
+    for fd in fds:
+        os.dup2(devnull, fd)
     try:
         yield
     finally:
-        os.dup2(saved, fd)
-        os.close(saved)
+        for fd, copy in zip(fds, saved):
+            os.dup2(copy, fd)
+            os.close(copy)
         os.close(devnull)
+
+
+def import_pybullet():
+    """pybullet, its C code's "pybullet build time" banner on stderr kept out of crl's one-line errors."""
+    if "pybullet" not in sys.modules:
+        with _quiet_stdout((1, 2)):
+            import pybullet  # noqa: F401
+    return sys.modules["pybullet"]
 
 
 def _load_egl(client) -> int:
