@@ -11,9 +11,9 @@ from crl.errors import UserError
 NAN = float("nan")
 CASES = [
     # (config class, YAML-like overrides, what the one-line message must hold)
-    (CollectConfig, {"variants": 5}, "variants must be a list, got 5"),
-    (CollectConfig, {"sim": {"arena": 5}}, "sim.arena must be a list, got 5"),
-    (CollectConfig, {"sim": {"arena": [1, 2]}}, "sim.arena [1.0, 2.0] is not valid; need 3 numbers"),
+    (CollectConfig, {"variants": 5}, "variants must be a list of text values, got 5"),
+    (CollectConfig, {"sim": {"arena": 5}}, "sim.arena must be a list of 3 numbers, got 5"),
+    (CollectConfig, {"sim": {"arena": [1, 2]}}, "sim.arena must be a list of 3 numbers, got [1, 2]"),
     (CollectConfig, {"sim": {"control_period": NAN}}, "sim.control_period nan is not a finite number"),
     (CollectConfig, {"sim": {"mass": 0}}, "sim.mass 0.0 is out of range"),
     (CollectConfig, {"sim": {"mass": -1}}, "sim.mass -1.0 is out of range"),
