@@ -435,14 +435,13 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print, conf
     """Run (or with ``dry_run`` only print) the plan; a plan above ``LONG_RUN_S`` needs ``confirmed``."""
     stages = plan(cfg)
     out = Path(cfg.out)
-    if cfg.dry_run:
-        return _reproduce(cfg, stages, out, show_progress, echo, confirmed)
-    with folder_lock(out, "study folder"):
-        return _reproduce(cfg, stages, out, show_progress, echo, confirmed)
+    with contextlib.ExitStack() as held:  # the study folder's writer lock, from its first write on
+        return _reproduce(cfg, stages, out, show_progress, echo, confirmed,
+                          lambda: held.enter_context(folder_lock(out, "study folder")))
 
 
 def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progress: bool, echo,
-               confirmed: bool) -> ReproduceResult:
+               confirmed: bool, lock_out) -> ReproduceResult:
     done = {s.id for s in stages if finished(out, s)}
     notes = {}
     for stage in stages:  # a marker says a stage finished; its outputs must say so too
@@ -457,6 +456,7 @@ def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progre
         result.skipped = sorted(done)
         return result
     confirm_long_run(f"crl reproduce --preset {cfg.preset} --out {cfg.out}", result.estimate_s, confirmed)
+    lock_out()
     out.mkdir(parents=True, exist_ok=True)
     dump_yaml(cfg, out / REPRODUCE_YAML)
     (out / CONFIGS_DIR).mkdir(exist_ok=True)

@@ -45,8 +45,7 @@ def shard_digests(folder: Path) -> list[tuple[str, str]]:
 
 def one_error_line(result: subprocess.CompletedProcess, *fragments: str) -> str:
     """The result failed with exit 2 and exactly one line on stderr holding every fragment."""
-    # Progress bars (rich's "━" rows) are not messages; the CLI owns whether they show without a terminal.
-    lines = [line for line in result.stderr.splitlines() if line.strip() and "━" not in line]
+    lines = [line for line in result.stderr.splitlines() if line.strip()]
     assert result.returncode == 2, (result.returncode, result.stderr[-2000:])
     assert len(lines) == 1, result.stderr[-2000:]
     for fragment in fragments:

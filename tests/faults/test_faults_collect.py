@@ -32,7 +32,7 @@ def reference(tmp_path_factory):
 
 
 def collect_args(out, *extra):
-    return ["collect", "--preset", "smoke", "--episodes", EPISODES, "--episodes-per-shard", 1, "--out", out, *extra]
+    return ["collect", "--preset", "smoke", "--episodes", EPISODES, "--set", "episodes_per_shard=1", "--out", out, *extra]
 
 
 def test_start_up_window_leftovers_are_accepted_by_a_rerun_and_by_overwrite(tmp_path, reference):
@@ -135,7 +135,7 @@ def test_a_real_full_disk_exits_2_with_one_line(tmp_path):
     if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=200k", "tmpfs", str(mount)]).returncode != 0:
         pytest.skip("can't mount a tmpfs here")
     try:
-        result = run_crl(*collect_args(mount / "data"))
+        result = run_crl(*collect_args(mount / "data", "--quiet"))  # no progress lines: the error line alone
         one_error_line(result, "no space left writing", "rerun the same command to resume")
         assert check(mount / "data").problems[0].startswith("collection unfinished")
     finally:
@@ -174,7 +174,7 @@ def test_kill_9_at_random_moments_then_rerun_equals_the_uninterrupted_run(tmp_pa
 @pytest.mark.slow
 def test_two_concurrent_collects_one_is_refused_the_other_finishes(tmp_path):
     out = tmp_path / "shared"
-    first = start_crl("collect", "--preset", "smoke", "--episodes", 40, "--episodes-per-shard", 1, "--out", out)
+    first = start_crl("collect", "--preset", "smoke", "--episodes", 40, "--set", "episodes_per_shard=1", "--out", out)
     assert wait_for(lambda: list((out / "shards").glob("*.tmp-*")), process=first)
     for extra in ([], ["--overwrite"], ["--seed", "5"]):  # the same run, a restart, other settings
         second = run_crl(*collect_args(out, *extra))
@@ -187,7 +187,7 @@ def test_two_concurrent_collects_one_is_refused_the_other_finishes(tmp_path):
 @pytest.mark.slow
 def test_workers_and_resource_tracker_end_with_a_killed_parent(tmp_path):
     out = tmp_path / "orphans"
-    parent = start_crl("collect", "--preset", "smoke", "--episodes", 400, "--episodes-per-shard", 2, "--workers", 2,
+    parent = start_crl("collect", "--preset", "smoke", "--episodes", 400, "--set", "episodes_per_shard=2", "--workers", 2,
                        "--out", out)
 
     def children() -> list[int]:
