@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 import crl
-from crl.config import FinetuneConfig, dump_yaml, validate
+from crl.config import FinetuneConfig, dump_yaml, to_dict, validate
 from crl.errors import UserError, disk_full_is_user_error
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.checkpoints import checkpoint_path, restore_checkpoint, write_checkpoint
@@ -202,8 +202,8 @@ class Finetuner:
             stats = self.rollout.run(episode_seed(cfg.seed, k, stream=EVALUATION_STREAM), learn=False)
             outcomes += stats.outcomes
             returns.append(stats.returns.mean())
-        row = {"episode": self.episode, "episodes": cfg.eval_episodes, **outcome_rates(outcomes),
-               "return": float(np.mean(returns))}
+        row = {"uav_steps": self.uav_steps, "episode": self.episode, "episodes": cfg.eval_episodes,
+               **outcome_rates(outcomes), "return": float(np.mean(returns))}
         self.evaluations.append(row)
         return row
 
@@ -232,6 +232,10 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
 
 def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneResult:
     out = Path(cfg.out)
+    if cfg.wandb_project:
+        from crl.integrations.wandb import require_wandb
+
+        require_wandb()  # a missing extra fails before any work
     if not cfg.resume and checkpoint_path(out).exists():
         raise UserError(f"{str(out)!r} already holds a finetune run; continue it with --resume, or choose another --out")
     runner = Finetuner(cfg)
@@ -244,7 +248,12 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneRes
         lock_out()  # everything above only read; a second writer is refused here, before the first write
         out.mkdir(parents=True, exist_ok=True)
         dump_yaml(cfg, out / CONFIG_YAML)
-        log = RunLog(out, resumed_from)
+        wandb_run = None
+        if cfg.wandb_project:
+            from crl.integrations.wandb import start_run
+
+            wandb_run = start_run(cfg.wandb_project, out, to_dict(cfg), resume=cfg.resume)
+        log = RunLog(out, resumed_from, resume_step=runner.uav_steps, wandb_run=wandb_run)
         try:
             with StageProgress("finetune", cfg.episodes, runner.episode, show_progress) as progress:
                 if runner.episode == 0 and cfg.eval_every > 0 and cfg.eval_episodes > 0:
