@@ -7,6 +7,7 @@ trials do not depend on which other methods, workers or task order there were.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import json
@@ -269,8 +270,8 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
     validate(cfg)
     SUITES.check(cfg.suite)
     check_sim(cfg.sim)
-    with folder_lock(cfg.out, "evaluation folder"):
-        return _evaluate(cfg, show_progress)
+    with contextlib.ExitStack() as held:  # the folder's writer lock, from the first write on
+        return _evaluate(cfg, show_progress, lambda: held.enter_context(folder_lock(cfg.out, "evaluation folder")))
 
 
 def clear_previous_outputs(out: Path) -> None:
@@ -287,7 +288,7 @@ def clear_previous_outputs(out: Path) -> None:
         (out / name).unlink(missing_ok=True)
 
 
-def _evaluate(cfg: EvaluateConfig, show_progress: bool) -> EvaluateResult:
+def _evaluate(cfg: EvaluateConfig, show_progress: bool, lock_out) -> EvaluateResult:
     entries = parse_policies(cfg.policies)
     labels = list(dict.fromkeys(e.label for e in entries))
     for entry in entries:
@@ -297,6 +298,7 @@ def _evaluate(cfg: EvaluateConfig, show_progress: bool) -> EvaluateResult:
     scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts)
     tasks = plan_tasks(cfg, entries)
     out = Path(cfg.out)
+    lock_out()  # everything above only read
     clear_previous_outputs(out)
     total = len(tasks) * len(entries) * cfg.episodes
 
