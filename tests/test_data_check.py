@@ -135,7 +135,8 @@ def test_missing_folder_and_foreign_files_are_refused(tmp_path):
 def test_info_summarises_the_dataset(smoke_dataset):
     summary = info(smoke_dataset)
     text = summary.describe()
-    assert summary.manifest["rows"] > 0 and summary.compression_ratio > 1
+    # depth is what compresses; on 45 rows the fixed HDF5 overhead can outweigh the rest (ratio ~1.0 overall)
+    assert summary.manifest["rows"] > 0 and summary.depth_compression_ratio > 1
     for expected in ("rows ", "episodes     2 in 2 file(s)", "variants     cube, sphere", "image size   32 x 32",
                      "compression  gzip", "num_uavs: 2"):
         assert expected in text

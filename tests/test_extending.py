@@ -64,7 +64,7 @@ def test_a_new_objective_with_a_new_term_pretrains(variance_objective, smoke_dat
 
 def test_an_unregistered_objective_is_one_line_error(smoke_dataset, tmp_path):
     cfg = build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(tmp_path / "run"), objective="vicreg")
-    with pytest.raises(UserError, match="unknown objective 'vicreg'; choose one of: crl, rae, inv, decor"):
+    with pytest.raises(UserError, match="unknown objective 'vicreg'; choose one of: crl, rae, rae-flown, inv, decor"):
         pretrain(cfg)
 
 

@@ -17,10 +17,12 @@ import typer
 import crl
 from crl.config import ENCODER_MODES
 from crl.errors import UserError, check_choice
-from crl.evaluate.suites import SUITES
+from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.methods import METHODS
 from crl.plugins import load_plugins
+from crl.pretrain.loss_forms import LOSS_FORMS
 from crl.pretrain.objectives import OBJECTIVES
+from crl.sim.builtin_policies import BUILT_IN_POLICIES
 from crl.sim.shapes import SCENE_VARIANTS, SHAPES, variant_names
 from crl.sim.weather import WEATHERS
 
@@ -171,7 +173,8 @@ def collect_command(
     workers: Optional[int] = typer.Option(None, "--workers", help="Parallel worker processes (or Ray CPUs)."),
     variants: Optional[str] = typer.Option(
         None, "--variants", help=f"Comma list of {_one_of(variant_names())}; the first is flown."),
-    policy: Optional[str] = typer.Option(None, "--policy", help="scripted, random or a policy checkpoint PATH."),
+    policy: Optional[str] = typer.Option(
+        None, "--policy", help=f"{_one_of(BUILT_IN_POLICIES)} (built in; seeker is blind to obstacles) or a policy checkpoint PATH."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Base seed; episode k is seeded from (seed, k)."),
     compression: Optional[str] = typer.Option(None, "--compression", help="gzip, lzf, zstd or none."),
     backend: Optional[str] = typer.Option(None, "--backend", help="process or ray."),
@@ -280,6 +283,8 @@ def pretrain_command(
     data: Optional[str] = typer.Argument(None, help="Dataset folder or packed .h5 (default: the config's `data`)."),
     out: Optional[str] = typer.Option(None, "--out", help="Run folder: checkpoints, logs, encoder.pt, probes."),
     objective: Optional[str] = typer.Option(None, "--objective", help=f"{_one_of(OBJECTIVES.names())}."),
+    loss_form: Optional[str] = typer.Option(
+        None, "--loss-form", help=f"{_one_of(LOSS_FORMS.names())}: how the CRL terms are computed (docs/pretrain.md)."),
     max_epochs: Optional[int] = typer.Option(None, "--max-epochs"),
     max_steps: Optional[int] = typer.Option(None, "--max-steps", help="-1: no step limit."),
     batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Pairs per batch."),
@@ -301,6 +306,7 @@ def pretrain_command(
     cfg = build(
         PretrainConfig, preset, config, sets, data=data, out=out, objective=objective, max_epochs=max_epochs,
         max_steps=max_steps, batch_size=batch_size, lr=lr, variants=variants, seed=seed, resume=resume,
+        **{"loss.form": loss_form},
     )
     result = pretrain(cfg, show_progress=show)
     if not result.is_global_zero:  # the other processes of a multi-process run wrote nothing
@@ -372,9 +378,13 @@ def finetune_command(
 @app.command("evaluate", epilog=SETTINGS_HELP.format(stage="evaluate"))
 def evaluate_command(
     policy: Optional[list[str]] = typer.Option(
-        None, "--policy", help="scripted, random, a policy.pt, or LABEL=PATH; repeat for more (the first is the reference).",
+        None, "--policy", help=f"{', '.join(BUILT_IN_POLICIES)}, a policy.pt, RUN:best or RUN:last (a finetune run "
+                               "folder's kept policy by validation), or LABEL=...; repeat for more (the first is the "
+                               "reference).",
     ),
     suite: Optional[str] = typer.Option(None, "--suite", help=f"{_one_of(SUITES.names())}."),
+    scene: Optional[str] = typer.Option(
+        None, "--scene", help=f"{_one_of(SCENES.names())}: the world under every scenario (hard: 2.5 m obstacles)."),
     episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per scenario and seed."),
     seeds: Optional[int] = typer.Option(None, "--seeds", help="Evaluation seeds (episode sets)."),
     seed: Optional[int] = typer.Option(None, "--seed", help="Base seed of the episode seeds."),
@@ -396,7 +406,8 @@ def evaluate_command(
 
     show = _log(quiet, verbose)
     cfg = build(
-        EvaluateConfig, preset, config, sets, policies=policy or None, suite=suite, episodes=episodes, seeds=seeds,
+        EvaluateConfig, preset, config, sets, policies=policy or None, suite=suite, scene=scene, episodes=episodes,
+        seeds=seeds,
         seed=seed, out=out, video=video, workers=workers, learning_curves=learning_curves or None,
     )
     result = evaluate(cfg, show_progress=show)
@@ -409,11 +420,15 @@ def evaluate_command(
 def reproduce_command(
     out: Optional[str] = typer.Option(None, "--out", help="Run folder: data, encoders, policies, evaluations, REPORT.md."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan and its estimated time; run nothing."),
+    pretrain_seeds: Optional[str] = typer.Option(None, "--pretrain-seeds", help="Comma list: one encoder per seed and objective."),
+    finetune_seeds: Optional[str] = typer.Option(
+        None, "--finetune-seeds", help="Comma list: one policy per seed on each encoder (the same for every arm)."),
+    jobs: Optional[int] = typer.Option(None, "--jobs", help="Stages run at once, each in its own process."),
+    selection: Optional[str] = typer.Option(None, "--selection", help="Policy tested per run: best (validation) or last."),
     yes: bool = YesOption,
     device: Optional[str] = typer.Option(
         None, "--device",
         help="Where pretrain and finetune train: cpu, cuda, cuda:N or auto (default: CUDA when present)."),
-    seeds: Optional[int] = typer.Option(None, "--seeds", help="Training seeds (pretrain + finetune each)."),
     objectives: Optional[str] = typer.Option(
         None, "--objectives", help=f"Comma list of {_one_of(OBJECTIVES.names())}."),
     suites: Optional[str] = typer.Option(None, "--suites", help=f"Comma list of {_one_of(SUITES.names())}."),
@@ -434,7 +449,8 @@ def reproduce_command(
 
     show = _log(quiet, verbose)
     cfg = build(
-        ReproduceConfig, preset, config, sets, out=out, dry_run=True if dry_run else None, device=device, seeds=seeds,
+        ReproduceConfig, preset, config, sets, out=out, dry_run=True if dry_run else None, device=device,
+        pretrain_seeds=pretrain_seeds, finetune_seeds=finetune_seeds, jobs=jobs, selection=selection,
         objectives=objectives, suites=suites, eval_episodes=eval_episodes, workers=workers,
     )
     typer.echo(reproduce(cfg, show_progress=show, echo=typer.echo, confirmed=yes).summary())

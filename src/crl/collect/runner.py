@@ -28,10 +28,11 @@ from crl.data.shard import TEMP_MARK, sha256_of
 from crl.errors import UserError, check_choice, disk_full_is_user_error
 from crl.locks import LOCK_NAME, folder_lock
 from crl.pool import run_tasks
+from crl.seeds import RULES
 from crl.progress import StageProgress
 from crl.sim.env import check_sim
 
-SEED_RULE = "episode k: numpy SeedSequence([seed, k]).generate_state(2) -> (reset seed, policy seed)"
+SEED_RULE = RULES["collect"]
 
 
 @dataclass

@@ -6,18 +6,19 @@ sits at the bottom: it imports no stage and no simulator, so names of registered
 checked by their owners (see ``crl.registry``). ``from crl.config import X`` works for all of them.
 """
 
-from crl.config.collect import CollectConfig
+from crl.config.collect import INTERVENTION_VARIANTS, CollectConfig
 from crl.config.engine import (build, config_yaml, dump_yaml, from_dict, load_yaml, merge, parse_sets, preset_overrides,
                                setting_names, to_dict, validate)
 from crl.config.evaluate import EvaluateConfig
 from crl.config.finetune import ENCODER_MODES, PRETRAINED_ENCODER_MODES, PRETRAINED_METHOD, FinetuneConfig
+from crl.config.loss import LossConfig
 from crl.config.presets import PRESETS
 from crl.config.pretrain import PretrainConfig
 from crl.config.reproduce import ReproduceConfig
 from crl.config.sim import SimConfig
 
 __all__ = [
-    "CollectConfig", "ENCODER_MODES", "EvaluateConfig", "FinetuneConfig", "PRESETS", "PRETRAINED_ENCODER_MODES",
-    "PRETRAINED_METHOD", "PretrainConfig", "ReproduceConfig", "SimConfig", "build", "config_yaml", "dump_yaml",
+    "CollectConfig", "ENCODER_MODES", "EvaluateConfig", "FinetuneConfig", "INTERVENTION_VARIANTS", "LossConfig",
+    "PRESETS", "PRETRAINED_ENCODER_MODES", "PRETRAINED_METHOD", "PretrainConfig", "ReproduceConfig", "SimConfig", "build", "config_yaml", "dump_yaml",
     "from_dict", "load_yaml", "merge", "parse_sets", "preset_overrides", "setting_names", "to_dict", "validate",
 ]

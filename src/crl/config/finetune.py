@@ -6,6 +6,8 @@ from dataclasses import dataclass, field
 from typing import ClassVar
 
 from crl.config.checks import MAX_REPLAY, MAX_SEED, at_least, check_device, positive, within
+from crl.config.collect import INTERVENTION_VARIANTS
+from crl.config.loss import LossConfig
 from crl.config.sim import SimConfig
 from crl.errors import UserError, check_choice
 
@@ -66,19 +68,20 @@ class FinetuneConfig:
     log_std_min: float = -10.0
     log_std_max: float = 2.0
     hidden_dim: int = 1024
-    latent_weight: float = 1e-6
-    """RAE: weight of 0.5 ||h||^2 (SAC+AE)."""
+    loss: LossConfig | None = None
+    """scratch and online-crl: the representation loss (form and weights); unset: the pretrained encoder's own
+    (``PretrainConfig.loss`` stored in its file), else the defaults, so pretraining and online CRL share one home."""
     decoder_weight_decay: float = 1e-7
-    beta: float = 0.1
-    """online-crl: weight of the CRL term, beta * (inv_weight * L_inv + decor_lambda * L_decor)."""
-    inv_weight: float = 1.0
-    decor_lambda: float = 1e-3
-    intervention_variants: list[str] = field(default_factory=lambda: ["cube", "sphere"])
+    intervention_variants: list[str] = field(default_factory=lambda: list(INTERVENTION_VARIANTS))
     """online-crl: shapes every instant is rendered with; the flown shape's view is the observation itself."""
     eval_every: int = 0
-    """Greedy evaluation every this many episodes (and before the first and after the last); 0: only after."""
+    """Validation every this many episodes (and before the first and after the last); 0: only after."""
     eval_episodes: int = 10
-    """Episodes per evaluation (their own seeds, never trained on); 0 turns evaluation off."""
+    """Episodes per validation (the ``validation`` seed stream, never trained on, never tested on); 0: none.
+    Every validation keeps its policy, for checkpoint selection (``crl evaluate --policy RUN:best``)."""
+    validation_weathers: list[str] = field(default_factory=lambda: ["clear", "rain"])
+    """Validation scenes: the training shape in these (seen) weathers in turn; the unseen conditions are the
+    test's, and selecting a checkpoint on them would leak it."""
     checkpoint_every: int = 10
     save_replay: bool = False
     """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
@@ -134,12 +137,13 @@ class FinetuneConfig:
             "checkpoint_every": (1, 1_000_000), "critic_target_update_every": (1, 1_000_000),
             "actor_update_every": (1, 1_000_000), "torch_threads": (0, 1024), "seed": (0, MAX_SEED),
             "lr": (None, 1.0), "encoder_lr": (None, 1.0), "alpha_lr": (None, 1.0), "init_temperature": (None, 1e3),
-            "se_reduction": (1, 32), "drac_coef": (0.0, 1e6), "latent_weight": (0.0, 1e6),
-            "decoder_weight_decay": (0.0, 1e6), "beta": (0.0, 1e6), "inv_weight": (0.0, 1e6), "decor_lambda": (0.0, 1e6),
+            "se_reduction": (1, 32), "drac_coef": (0.0, 1e6), "decoder_weight_decay": (0.0, 1e6),
             "log_std_min": (-100.0, 100.0), "log_std_max": (-100.0, 100.0),
         })
         if not self.log_std_min < self.log_std_max:
             raise UserError(f"log-std bounds [{self.log_std_min}, {self.log_std_max}] must satisfy min < max")
+        if not self.validation_weathers:
+            raise UserError("validation_weathers is empty; give at least one seen weather, e.g. clear,rain")
         if self.drac_coef < 0:
             raise UserError(f"drac_coef {self.drac_coef} is not valid; need a weight >= 0")
         check_device(self.device)

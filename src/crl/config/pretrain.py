@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 from crl.config.checks import MAX_SEED, at_least, positive, within
+from crl.config.loss import LossConfig
 from crl.errors import UserError, check_choice
 
 ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps")
@@ -22,8 +23,8 @@ class PretrainConfig:
     data: str = "data/paired"
     out: str = "runs/pretrain"
     objective: str = "crl"
-    """A registered objective (``crl.pretrain.objectives``): ``crl`` (rec + inv + decor), ``rae`` (rec only),
-    ``inv`` or ``decor`` (table 8 ablations)."""
+    """A registered objective (``crl.pretrain.objectives``): ``crl`` (rec + inv + decor), ``rae`` (rec of every view),
+    ``rae-flown`` (rec of the flown view only: the paper's SAC+RAE), ``inv`` or ``decor`` (table 8 ablations)."""
     variants: list[str] | None = None
     """Variants to pair (default: all the dataset has); inv and crl need two or more."""
     stack: int | None = None
@@ -33,18 +34,9 @@ class PretrainConfig:
     max_steps: int = -1
     batch_size: int = 128
     lr: float = 1e-3
-    rec_weight: float = 1.0
-    latent_weight: float = 1e-6
-    beta: float = 0.1
-    """Weight of the CRL term: beta * (inv_weight * inv + decor_lambda * decor) (authors' code: 0.1)."""
-    inv_weight: float = 0.1
-    """Weight of L_inv inside the CRL term; why 0.1 and not 1 (measured): docs/pretrain.md, "Defaults, and why they differ"."""
-    decor_lambda: float = 0.0066
-    """The authors' 1e-3 was for C = z^T z / d; with C = z^T z / N it is about 1e-3 * (N / d)^2 at
-    their batch 128 and d = 50, which gives the same pressure on the off-diagonal correlations."""
+    loss: LossConfig = field(default_factory=LossConfig)
+    """The loss form and its weights; online-crl finetuning from this encoder reads the same (``FinetuneConfig.loss``)."""
     decoder_weight_decay: float = 1e-7
-    instance_norm: bool = False
-    """The paper's per-instance normalisation (eq. 9) instead of per-dimension batch standardising."""
     val_fraction: float = 0.1
     num_workers: int = -1
     """DataLoader worker processes; -1: 0 when training on the CPU, 2 on a GPU (measured: docs/pretrain.md,
@@ -74,13 +66,11 @@ class PretrainConfig:
         positive("num_nodes", self.num_nodes, "a node count >= 1")
         if not 0.0 <= self.val_fraction < 1.0:
             raise UserError(f"val_fraction {self.val_fraction} is outside [0, 1)")
-        for name in ("rec_weight", "latent_weight", "beta", "inv_weight", "decor_lambda", "decoder_weight_decay"):
-            at_least(name, getattr(self, name), 0.0)
+        at_least("decoder_weight_decay", self.decoder_weight_decay, 0.0)
         within("", self, {
             "batch_size": (2, 65_536), "lr": (None, 1.0), "feature_dim": (1, 4096), "max_epochs": (-1, 1_000_000),
             "max_steps": (-1, 10**9), "num_workers": (-1, 64), "num_nodes": (1, 1024), "seed": (0, MAX_SEED),
-            **{name: (0.0, 1e6) for name in ("rec_weight", "latent_weight", "beta", "inv_weight", "decor_lambda",
-                                              "decoder_weight_decay")},
+            "decoder_weight_decay": (0.0, 1e6),
         })
         if self.stack is not None:
             within("", self, {"stack": (1, 64)})

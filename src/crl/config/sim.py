@@ -24,15 +24,17 @@ class SimConfig:
     registering a new shape changes no ``mixed`` scene, dataset or seed."""
     obstacle_size: float = 1.0
     """Side (cube), diameter (sphere) or comparable extent in metres; the paper's 0.1 m is 2 px at 2 m."""
-    arena: tuple[float, float, float] = (16.0, 16.0, 4.0)
-    """Starts, goals and obstacles are drawn inside this x, y, z box (metres, centred at x=y=0, z from 0)."""
+    arena: tuple[float, float] = (16.0, 16.0)
+    """Starts, goals and obstacles are drawn inside this x, y box (metres, centred at x = y = 0)."""
+    flight_band: tuple[float, float] = (3.0, 7.0)
+    """Lowest and highest start, goal and obstacle-centre height above the floor (authors' code: 3-7 m). A band
+    that starts near the floor lets the floor set d_min in most frames (docs/dataset.md); the floor stays a crash."""
+    start_goal_distance: tuple[float, float] = (8.0, 10.0)
+    """Horizontal start-goal distance range in metres (authors' ``generate_points`` at their maxdist 12)."""
     volume_margin: float = 2.0
-    """Leaving the arena by more than this (or above its ceiling) is a crash."""
-    max_start_goal_distance: float = 12.0
+    """Leaving the arena, or rising above the band, by more than this is a crash."""
     min_separation: float = 2.0
     """Minimum distance between any two starts, goals and obstacle centres (authors' code)."""
-    min_altitude: float = 1.0
-    """Lowest start, goal and obstacle-centre height."""
     obstacles_on_paths: bool = True
     """Place obstacles near the start-goal lines so that they are in the way (else uniform)."""
     dynamics: str = "quadrotor"
@@ -100,23 +102,34 @@ class SimConfig:
             raise UserError(f"sensor noise {self.sensor_noise} must be >= 0")
         if not self.mixed_shapes or "mixed" in self.mixed_shapes or "none" in self.mixed_shapes:
             raise UserError(f"mixed_shapes {self.mixed_shapes} is not valid; name one or more shapes, e.g. triangle,cuboid")
-        for name in ("arena", "body_size"):
-            if len(getattr(self, name)) != 3:
-                raise UserError(f"sim.{name} {list(getattr(self, name))} is not valid; need 3 numbers: x, y and z")
-        if any(a <= 0 for a in self.arena):
-            raise UserError(f"arena {self.arena} must be positive in x, y and z")
+        if len(self.arena) != 2 or any(a <= 0 for a in self.arena):
+            raise UserError(f"arena {list(self.arena)} is not valid; give a positive x, y size in metres such as 16,16")
+        low, high = (tuple(self.flight_band) + (None, None))[:2]
+        if len(self.flight_band) != 2 or not 0 < low < high:
+            raise UserError(
+                f"flight band {list(self.flight_band)} is not valid; give the lowest and highest height above the "
+                "floor in metres, 0 < low < high, such as 3,7")
+        shortest, longest = (tuple(self.start_goal_distance) + (None, None))[:2]
+        if len(self.start_goal_distance) != 2 or not 0 <= shortest <= longest:
+            raise UserError(
+                f"start-goal distance {list(self.start_goal_distance)} is not valid; give a horizontal range in metres, "
+                "0 <= shortest <= longest, such as 8,10")
+        if len(self.body_size) != 3:
+            raise UserError(f"sim.body_size {list(self.body_size)} is not valid; need 3 numbers: x, y and z")
         within("sim", self, {
             "num_uavs": (1, MAX_UAVS), "num_obstacles": (0, MAX_OBSTACLES), "obstacle_size": (None, 20.0),
-            "volume_margin": (0.0, 1000.0), "max_start_goal_distance": (1e-3, 10_000.0), "min_separation": (0.0, 100.0),
-            "min_altitude": (0.0, self.arena[2]), "physics_hz": (1, 10_000), "control_period": (None, 10.0),
-            "max_forward_speed": (1e-3, 100.0), "max_vertical_speed": (1e-3, 100.0), "max_yaw_rate": (1e-3, 10.0),
-            "velocity_kp": (0.0, 1e3), "velocity_ki": (0.0, 1e3), "velocity_kd": (0.0, 1e3), "angular_kp": (0.0, 1e3),
-            "mass": (1e-3, 100.0), "max_angular_velocity": (1e-3, 100.0), "collision_radius": (1e-3, 10.0),
-            "stack": (1, 64), "depth_max": (None, 1000.0), "sensor_noise": (0.0, 1.0), "max_steps": (1, 100_000),
+            "volume_margin": (0.0, 1000.0), "min_separation": (0.0, 100.0), "physics_hz": (1, 10_000),
+            "control_period": (None, 10.0), "max_forward_speed": (1e-3, 100.0), "max_vertical_speed": (1e-3, 100.0),
+            "max_yaw_rate": (1e-3, 10.0), "velocity_kp": (0.0, 1e3), "velocity_ki": (0.0, 1e3),
+            "velocity_kd": (0.0, 1e3), "angular_kp": (0.0, 1e3), "mass": (1e-3, 100.0),
+            "max_angular_velocity": (1e-3, 100.0), "collision_radius": (1e-3, 10.0), "stack": (1, 64),
+            "depth_max": (None, 1000.0), "sensor_noise": (0.0, 1.0), "max_steps": (1, 100_000),
             "arrival_radius": (1e-3, 100.0), "safe_distance": (1e-3, 1000.0), "seed": (0, MAX_SEED),
         })
-        if max(self.arena) > 1000.0 or min(self.body_size) <= 0 or max(self.body_size) > 10.0:
-            raise UserError(f"sim.arena {self.arena} (0..1000 m) or sim.body_size {self.body_size} (0..10 m) is out of range")
+        if max(self.arena) > 1000.0 or max(self.flight_band) > 1000.0 or min(self.body_size) <= 0 \
+                or max(self.body_size) > 10.0:
+            raise UserError(f"sim.arena {list(self.arena)}, sim.flight_band {list(self.flight_band)} (up to 1000 m) or "
+                            f"sim.body_size {list(self.body_size)} (0..10 m) is out of range")
         substeps = self.physics_hz * self.control_period
         if not 1 <= substeps <= MAX_SUBSTEPS:
             raise UserError(

@@ -18,6 +18,7 @@ import h5py
 from crl.data import schema
 from crl.errors import UserError
 from crl.files import atomic_write_text
+from crl.jsonio import strict_dumps
 
 MANIFEST_NAME = "manifest.json"
 SHARDS_DIR = "shards"
@@ -89,7 +90,7 @@ def now() -> str:
 
 
 def save_manifest(folder: str | Path, manifest: dict) -> None:
-    atomic_write_text(Path(folder) / MANIFEST_NAME, json.dumps(manifest, indent=2) + "\n")
+    atomic_write_text(Path(folder) / MANIFEST_NAME, strict_dumps(manifest, indent=2) + "\n")
 
 
 def load_manifest(folder: str | Path) -> dict:

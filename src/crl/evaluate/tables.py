@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from crl.evaluate.paper import PAPER, TABLE7_BASELINES, paper_row, paper_success_at
+from crl.evaluate.paper import PAPER, TABLE7_BASELINES, arm_method, paper_row, paper_success_at
 from crl.evaluate.suites import SUITES
 from crl.finetune.methods import METHODS
 from crl.pretrain.objectives import OBJECTIVES
@@ -21,7 +21,11 @@ OUTCOME_NAMES = {"arrived": "Arrived", "obstacle": "Obstacle", "uav": "UAV", "fl
 
 
 def method_name(label: str) -> str:
-    """A policy label as tables name it: the registered objective's or finetune method's label, else itself."""
+    """A policy label as tables name it: the registered objective's or finetune method's label, else itself.
+    An arm's label (``crl-frozen``, ``crl-frozen-last``) adds what it trains after the method's name."""
+    method, _, rest = label.partition("-")
+    if rest and (method in OBJECTIVES or method in METHODS):
+        return f"{method_name(method)}, {rest.replace('-last', ', last')}"
     if label in OBJECTIVES:
         return OBJECTIVES.get(label).label or label
     if label in METHODS:
@@ -111,7 +115,7 @@ def main_table(doc: dict) -> list[str]:
                          *paper_cells])
     if suite == "cuboids":  # table 7's techniques this evaluation did not fly: the paper's row alone
         for key, name in TABLE7_BASELINES.items():
-            if key not in labels:
+            if key not in {arm_method(label) for label in labels}:
                 rows.append(["Four cuboids", "Unseen", f"{name} (not evaluated here)", "—", "—", "—", "—",
                              *_paper_cells(PAPER["table7_methods_four_cuboids"][key])])
     return _table(header, rows)

@@ -8,18 +8,8 @@ import numpy as np
 import torch
 
 from crl.finetune.agent import SACAgent
-from crl.seeds import derive
 from crl.sim import MultiUAVEnv
 from crl.sim.world import CRASHES
-
-TRAINING_STREAM, EVALUATION_STREAM = 0, 1
-"""Episode seed streams: training episode k and greedy-evaluation episode k never share a scene."""
-
-
-def episode_seed(seed: int, episode: int, stream: int = TRAINING_STREAM) -> int:
-    """Scene seed of training (stream 0) or evaluation (stream 1) episode ``episode``: a function of these alone."""
-    return derive(seed, stream, episode)[0]
-
 
 @dataclass
 class EpisodeStats:

@@ -22,9 +22,11 @@ from crl.run_files import EVALUATIONS_CSV, METRICS_CSV, TENSORBOARD_DIR
 SAC_COLUMNS = ("critic", "q", "actor", "alpha_loss", "alpha", "entropy")
 STEP = "uav_steps"
 """The index of every curve (TensorBoard's global step, W&B's step): environment steps of all UAVs."""
-EPISODE_COLUMNS = (STEP, "episode", "updates", "seconds", "return", "success_rate", "collision_rate",
+EPISODE_COLUMNS = (STEP, "episode", "reset_seed", "updates", "seconds", "return", "success_rate", "collision_rate",
                    "timeout_rate", "episode_steps", "random_actions", "uav_steps_per_s", "updates_per_s")
-EVALUATION_COLUMNS = (STEP, "episode", "success_rate", "collision_rate", "timeout_rate", "return", "episodes")
+EVALUATION_COLUMNS = (STEP, "episode", "validation_episode", "reset_seed", "shape", "weather", "success_rate",
+                      "collision_rate", "timeout_rate", "return")
+"""One row per validation episode; ``episode`` is the number of training episodes before that validation."""
 
 
 def loss_columns() -> tuple[str, ...]:
@@ -78,9 +80,11 @@ class RunLog:
         scalars.update({f"loss/{key}": row[key] for key in self.loss_columns if row.get(key, "") != ""})
         self._scalars(scalars, int(row[STEP]))
 
-    def evaluation(self, row: dict) -> None:
-        self._append(self.evaluations_path, EVALUATION_COLUMNS, row)
-        self._scalars({f"eval/{key}": row[key] for key in ("success_rate", "collision_rate", "return")}, int(row[STEP]))
+    def evaluation(self, rows: list[dict]) -> None:
+        for row in rows:
+            self._append(self.evaluations_path, EVALUATION_COLUMNS, row)
+        self._scalars({f"eval/{key}": sum(r[key] for r in rows) / len(rows)
+                       for key in ("success_rate", "collision_rate", "return")}, int(rows[0][STEP]))
 
     def _scalars(self, scalars: dict, step: int) -> None:
         for key, value in scalars.items():

@@ -6,9 +6,12 @@ episode the agent makes ``updates_per_episode`` updates on batches from it.
 
 The run folder holds ``config.yaml``, ``metrics.csv`` and ``evaluations.csv`` and ``tensorboard/``
 (``run_log``), ``checkpoints/last.pt`` (``checkpoints``), ``policy.pt`` (what ``crl evaluate`` and
-``crl collect --policy`` fly) and ``learning_curve.png``. The rollout itself is ``rollout``.
+``crl collect --policy`` fly), ``policies/episode-NNNNN.pt`` (the policy of every validation, for
+checkpoint selection: ``selection``) and ``learning_curve.png``. The rollout itself is ``rollout``.
 
-Episode k flies the scene seeded from (seed, k) alone; together with the saved RNG states and
+Training episode k flies the scene of ``crl.seeds.training_episode(seed, k)`` alone; validation
+flies seen scenes (the training shape, clear and rain in turn) from its own ``validation`` stream,
+so no validation or test scene is ever trained on. Together with the saved RNG states and
 replay this makes a resumed run continue exactly as an uninterrupted one would.
 """
 
@@ -24,25 +27,27 @@ import numpy as np
 import torch
 
 import crl
-from crl.config import FinetuneConfig, dump_yaml, to_dict, validate
+from crl import seeds
+from crl.config import FinetuneConfig, LossConfig, dump_yaml, from_dict, to_dict, validate
 from crl.errors import UserError, disk_full_is_user_error
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.checkpoints import checkpoint_path, restore_checkpoint, write_checkpoint
 from crl.finetune.methods import check_finetune, check_views
 from crl.finetune.policy_file import save_policy
 from crl.finetune.replay import ImageReplayBuffer, LatentReplayBuffer
-from crl.finetune.rollout import EVALUATION_STREAM, Rollout, episode_seed, outcome_rates
+from crl.finetune.selection import validation_policy_path
+from crl.finetune.rollout import Rollout
 from crl.finetune.run_log import RunLog
 from crl.learning_curves import plot_learning_curves
 from crl.locks import folder_lock
 from crl.nets import EncoderSpec, check_spec, read_encoder_file, torch_threads
+from crl.pretrain.loss_forms import resolve_loss
 from crl.progress import StageProgress
 from crl.run_files import CONFIG_YAML, LEARNING_CURVE_PNG, POLICY_PT
-from crl.seeds import derive
 from crl.sim import MultiUAVEnv
 
-BUFFER_STREAM, RANDOM_ACTION_STREAM = 2, 3
-"""Seed streams of the replay sampling and the warm-up actions (episodes use 0 and 1, ``rollout``)."""
+FINETUNE_STREAMS = ("train", "warmup", "replay", "init", "validation")
+"""The ``crl.seeds`` streams a finetune run draws from; its policy files record them."""
 
 
 @dataclass
@@ -96,7 +101,15 @@ def resolve(cfg: FinetuneConfig, encoder_metadata: dict) -> FinetuneConfig:
         objective = encoder_metadata.get("objective", "crl")
     if cfg.mode_name == "online-crl":
         check_views(cfg, objective)
-    return dataclasses.replace(cfg, encoder_mode=cfg.mode_name, method=cfg.method_name, online_objective=objective)
+    return dataclasses.replace(cfg, encoder_mode=cfg.mode_name, method=cfg.method_name, online_objective=objective,
+                               loss=resolve_loss(cfg.loss or pretraining_loss(encoder_metadata)))
+
+
+def pretraining_loss(encoder_metadata: dict) -> LossConfig:
+    """The loss form and weights the encoder was pretrained with: one home for the CRL weights
+    (the defaults without an encoder, or for a file from before the loss had its own section)."""
+    stored = encoder_metadata.get("loss", encoder_metadata.get("config", {}).get("loss"))  # resolved, else as set
+    return from_dict(LossConfig, stored) if isinstance(stored, dict) else LossConfig()
 
 
 class Finetuner:
@@ -107,20 +120,21 @@ class Finetuner:
         self.device = resolve_device(cfg.device)
         spec, encoder, decoder, self.encoder_metadata = load_pretrained(cfg)
         self.cfg = cfg = resolve(cfg, self.encoder_metadata)
-        torch.manual_seed(cfg.seed)
+        torch.manual_seed(seeds.seed_of("init", cfg.seed))
         self.agent = SACAgent(cfg, spec, encoder, decoder, self.device)
         self.other_variants = []
         if self.agent.views_needed:
             self.other_variants = list(dict.fromkeys(v for v in cfg.intervention_variants if v != cfg.sim.shape))
-        buffer_seed = derive(cfg.seed, BUFFER_STREAM)[0]
+        buffer_seed = seeds.stream("replay", cfg.seed)[0]
         if self.agent.uses_images:
             self.buffer = ImageReplayBuffer(cfg.replay_capacity, spec.stack, spec.image_size,
                                             len(self.other_variants), seed=buffer_seed)
         else:
             self.buffer = LatentReplayBuffer(cfg.replay_capacity, spec.feature_dim, seed=buffer_seed)
-        self.random_actions = np.random.default_rng([cfg.seed, RANDOM_ACTION_STREAM])
+        self.random_actions = np.random.default_rng(seeds.stream("warmup", cfg.seed)[0])
         self.env = MultiUAVEnv(cfg.sim)
         self.rollout = Rollout(self.env, self.agent, self.buffer, self.other_variants, self.device)
+        self.validation_rollouts: dict[str, Rollout] = {}  # per weather, built at the first validation
         self.episode = 0  # completed training episodes
         self.updates = 0
         self.uav_steps = 0
@@ -137,10 +151,11 @@ class Finetuner:
         self.checkpoint_episode = self.episode
         return path
 
-    def save_policy(self) -> Path:
-        return save_policy(self.out / POLICY_PT, self.agent, self.cfg, {
+    def save_policy(self, path: Path | None = None) -> Path:
+        return save_policy(path or self.out / POLICY_PT, self.agent, self.cfg, {
             "episode": self.episode, "updates": self.updates, "encoder": self.cfg.encoder,
             "encoder_objective": self.encoder_metadata.get("objective"), "crl_version": crl.__version__,
+            "seed_streams": seeds.record(FINETUNE_STREAMS, self.cfg.seed),
         })
 
     def load_checkpoint(self) -> None:
@@ -152,7 +167,8 @@ class Finetuner:
         cfg = self.cfg
         warmup = self.episode < cfg.warmup_episodes
         started = time.perf_counter()
-        stats = self.rollout.run(episode_seed(cfg.seed, self.episode), self.random_actions if warmup else None)
+        reset_seed = seeds.training_episode(cfg.seed, self.episode)
+        stats = self.rollout.run(reset_seed, self.random_actions if warmup else None)
         rollout_seconds = time.perf_counter() - started
         losses: dict[str, list[float]] = {}
         update_started = time.perf_counter()
@@ -174,7 +190,7 @@ class Finetuner:
         self.seconds += rollout_seconds + update_seconds
         self.recent_success = (self.recent_success + [stats.success_rate])[-10:]
         row = {
-            "episode": self.episode, "uav_steps": self.uav_steps, "updates": self.updates,
+            "episode": self.episode, "reset_seed": reset_seed, "uav_steps": self.uav_steps, "updates": self.updates,
             "seconds": round(self.seconds, 2), "return": float(stats.returns.mean()),
             "success_rate": stats.success_rate, "collision_rate": stats.collision_rate,
             "timeout_rate": stats.timeout_rate, "episode_steps": stats.steps, "random_actions": int(warmup),
@@ -194,18 +210,33 @@ class Finetuner:
         return LossNotFinite(
             f"training stopped: the {error} {where}; {kept}; a lower learning rate (--set lr=...) may help")
 
-    def evaluate(self) -> dict:
-        """The greedy policy on ``eval_episodes`` held-out scenes; nothing is stored or learnt."""
+    def _validation_rollout(self, weather: str) -> Rollout:
+        if weather not in self.validation_rollouts:
+            env = self.env if weather == self.cfg.sim.weather else MultiUAVEnv(
+                dataclasses.replace(self.cfg.sim, weather=weather))
+            self.validation_rollouts[weather] = Rollout(env, self.agent, self.buffer, [], self.device)
+        return self.validation_rollouts[weather]
+
+    def evaluate(self) -> list[dict]:
+        """Validation: the greedy policy on ``eval_episodes`` seen scenes (the training shape; the weathers of
+        ``validation_weathers`` in turn) from the validation stream; nothing is stored or learnt. The policy is
+        kept, so that a checkpoint can be selected by these rows (``crl.finetune.selection``)."""
         cfg = self.cfg
-        outcomes, returns = [], []
+        rows = []
         for k in range(cfg.eval_episodes):
-            stats = self.rollout.run(episode_seed(cfg.seed, k, stream=EVALUATION_STREAM), learn=False)
-            outcomes += stats.outcomes
-            returns.append(stats.returns.mean())
-        row = {"uav_steps": self.uav_steps, "episode": self.episode, "episodes": cfg.eval_episodes,
-               **outcome_rates(outcomes), "return": float(np.mean(returns))}
-        self.evaluations.append(row)
-        return row
+            weather = cfg.validation_weathers[k % len(cfg.validation_weathers)]
+            reset_seed = seeds.validation_episode(cfg.seed, k)
+            stats = self._validation_rollout(weather).run(reset_seed, learn=False)
+            rows.append({"uav_steps": self.uav_steps, "episode": self.episode, "validation_episode": k, "reset_seed": reset_seed,
+                         "shape": cfg.sim.shape, "weather": weather, "success_rate": stats.success_rate,
+                         "collision_rate": stats.collision_rate, "timeout_rate": stats.timeout_rate,
+                         "return": float(stats.returns.mean())})
+        summary = {"uav_steps": self.uav_steps, "episode": self.episode, "episodes": cfg.eval_episodes,
+                   **{key: float(np.mean([r[key] for r in rows]))
+                      for key in ("success_rate", "collision_rate", "timeout_rate", "return")}}
+        self.evaluations.append(summary)
+        self.save_policy(validation_policy_path(self.out, self.episode))
+        return rows
 
     def evaluation_due(self) -> bool:
         cfg = self.cfg
@@ -216,6 +247,9 @@ class Finetuner:
         return cfg.eval_every > 0 and self.episode % cfg.eval_every == 0
 
     def close(self) -> None:
+        for rollout in self.validation_rollouts.values():
+            if rollout.env is not self.env:
+                rollout.env.close()
         self.env.close()
 
 

@@ -15,10 +15,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import crl
+from crl import seeds
 from crl.config import PretrainConfig, dump_yaml, to_dict, validate
 from crl.data import open_dataset
 from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error
 from crl.locks import folder_lock, is_secondary_rank
+from crl.pretrain.loss_forms import resolve_loss
 from crl.pretrain.objectives import get_objective
 from crl.progress import StageProgress, adopt_lightning_logging, interactive
 from crl.run_files import CHECKPOINTS_DIR, CONFIG_YAML, DATA_FINGERPRINT_TXT, ENCODER_PT, LAST_CKPT
@@ -200,8 +202,10 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
     from crl.pretrain.module import PretrainModule
     from crl.pretrain.probes import probe_encoder
 
+    loss = resolve_loss(cfg.loss)  # the weights in use: encoder.pt keeps them, whatever a form's defaults become
     adopt_lightning_logging()
-    pl.seed_everything(cfg.seed, workers=True, verbose=False)
+    pretrain_seed = seeds.seed_of("pretrain", cfg.seed)
+    pl.seed_everything(pretrain_seed, workers=True, verbose=False)
     accelerator_is_gpu = cfg.accelerator in ("gpu", "cuda") or (cfg.accelerator == "auto" and torch.cuda.is_available())
     ckpt_path = resolve_resume(cfg.resume, out)
     if ckpt_path is None and (out / CHECKPOINTS_DIR / LAST_CKPT).exists():
@@ -214,7 +218,7 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
     try:
         data = PairedDataModule(
             cfg.data, cfg.stack, cfg.variants, cfg.batch_size, loader_workers(cfg.num_workers, accelerator_is_gpu),
-            cfg.val_fraction, cfg.seed,
+            cfg.val_fraction, cfg.seed,  # which collected episodes are held out: a split of the data, not a stream
             pin_memory=accelerator_is_gpu,
         )
     except (OSError, KeyError) as error:  # h5py's errors for damaged files
@@ -282,8 +286,9 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
     if trainer.is_global_zero:
         encoder, decoder = module.encoder.float().cpu(), module.decoder.float().cpu()
         metadata = {
-            "crl_version": crl.__version__, "objective": cfg.objective, "config": to_dict(cfg),
-            "global_step": int(trainer.global_step), "dataset": str(cfg.data), "variants": list(data.train_set.variants),
+            "crl_version": crl.__version__, "objective": cfg.objective, "config": to_dict(cfg), "loss": to_dict(loss),
+            "global_step": int(trainer.global_step), "seed_streams": seeds.record(["pretrain"], cfg.seed),
+            "dataset": str(cfg.data), "variants": list(data.train_set.variants),
         }
         save_encoder(encoder_path, encoder, decoder, metadata)
         if data.has_validation:  # linear probes fit on the training episodes, score on the held-out ones
@@ -292,7 +297,7 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
             probe_set, probe_split, fit_set = data.train_set, "train", None
         probe_result = probe_encoder(
             encoder, decoder, probe_set, out, str(encoder_path), probe_split,
-            objective=cfg.objective, seed=cfg.seed, fit_dataset=fit_set,
+            objective=cfg.objective, seed=pretrain_seed, fit_dataset=fit_set,
         )
         log_run_summary(trainer.loggers, cfg, metrics, probe_result, int(trainer.global_step))
     if cfg.wandb_project:
