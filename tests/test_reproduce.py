@@ -186,18 +186,16 @@ def test_an_interrupted_stage_resumes_from_its_checkpoint(smoke_run):
     assert note in (out / "REPORT.md").read_text()
 
 
-def test_a_finished_stage_with_damaged_outputs_is_redone_and_reported(smoke_run, tmp_path):
-    out, _ = smoke_run
-    copy = tmp_path / "copy"
-    shutil.copytree(out, copy)
-    shutil.rmtree(copy / "eval" / "shapes")
-    (copy / "pretrain" / "rae-seed0" / "encoder.pt").write_bytes(b"damaged")
-    result = reproduce(build(ReproduceConfig, "smoke", out=str(copy)), show_progress=False, echo=lambda line: None)
-    assert result.ran == ["pretrain-rae-seed0", "evaluate-shapes"]
-    report = (copy / "REPORT.md").read_text()
+def test_a_finished_stage_with_damaged_outputs_is_redone_and_reported(smoke_run):
+    out, _ = smoke_run  # damaged in place: the redone stages leave the study whole for the tests after this one
+    shutil.rmtree(out / "eval" / "shapes")
+    (out / "pretrain" / "rae-p0" / "encoder.pt").write_bytes(b"damaged")
+    result = reproduce(build(ReproduceConfig, "smoke", out=str(out)), show_progress=False, echo=lambda line: None)
+    assert result.ran == ["pretrain-rae-p0", "evaluate-shapes"]
+    report = (out / "REPORT.md").read_text()
     for stage in result.ran:
         assert result.notes[stage].startswith("redone: its outputs were damaged") and result.notes[stage] in report
-    assert "resumed from last.ckpt" in result.notes["pretrain-rae-seed0"]
+    assert "resumed from last.ckpt" in result.notes["pretrain-rae-p0"]
 
 
 def test_a_moved_folder_still_skips_and_other_settings_exit_2(smoke_run, tmp_path):

@@ -12,14 +12,14 @@ NAN = float("nan")
 CASES = [
     # (config class, YAML-like overrides, what the one-line message must hold)
     (CollectConfig, {"variants": 5}, "variants must be a list of text values, got 5"),
-    (CollectConfig, {"sim": {"arena": 5}}, "sim.arena must be a list of 3 numbers, got 5"),
-    (CollectConfig, {"sim": {"arena": [1, 2]}}, "sim.arena must be a list of 3 numbers, got [1, 2]"),
+    (CollectConfig, {"sim": {"arena": 5}}, "sim.arena must be a list of 2 numbers, got 5"),
+    (CollectConfig, {"sim": {"arena": [1, 2, 3]}}, "sim.arena must be a list of 2 numbers, got [1, 2, 3]"),
     (CollectConfig, {"sim": {"control_period": NAN}}, "sim.control_period nan is not a finite number"),
     (CollectConfig, {"sim": {"mass": 0}}, "sim.mass 0.0 is out of range"),
     (CollectConfig, {"sim": {"mass": -1}}, "sim.mass -1.0 is out of range"),
     (CollectConfig, {"sim": {"physics_hz": 1_000_000_000}}, "sim.physics_hz 1000000000 is out of range"),
     (CollectConfig, {"sim": {"physics_hz": 5000, "control_period": 5.0}}, "physics steps per control step"),
-    (CollectConfig, {"sim": {"arena": [16, 16, float("inf")]}}, "sim.arena (16.0, 16.0, inf) is not a finite number"),
+    (CollectConfig, {"sim": {"arena": [16, float("inf")]}}, "sim.arena (16.0, inf) is not a finite number"),
     (CollectConfig, {"seed": -1}, "seed -1 is not valid"),
     (CollectConfig, {"episodes": 100_000_000}, "episodes 100000000 is out of range; need 1..100000"),
     (CollectConfig, {"sim": {"num_uavs": 10_000}}, "sim.num_uavs 10000 is out of range"),
@@ -34,7 +34,7 @@ CASES = [
     (FinetuneConfig, {"gamma": NAN, "encoder_mode": "scratch"}, "gamma nan is not a finite number"),
     (EvaluateConfig, {"policies": ["scripted"], "uav_counts": [2, 500]}, "uav_counts [2, 500] is not valid"),
     (EvaluateConfig, {"policies": ["scripted"], "confidence": NAN}, "confidence nan is not a finite number"),
-    (ReproduceConfig, {"seeds": 1000}, "seeds 1000 is out of range"),
+    (ReproduceConfig, {"eval_seeds": 5000}, "eval_seeds 5000 is out of range"),
 ]
 
 

@@ -81,6 +81,6 @@ class ReproduceConfig:
         positive("eval_episodes", self.eval_episodes, "at least 1 episode")
         positive("eval_seeds", self.eval_seeds, "at least 1 evaluation seed")
         positive("workers", self.workers, "at least 1 worker")
-        within("", self, {"seeds": (1, 100), "eval_episodes": (1, 1_000_000), "eval_seeds": (1, 1000),
+        within("", self, {"eval_episodes": (1, 1_000_000), "eval_seeds": (1, 1000),
                           "workers": (1, MAX_WORKERS)})
         check_device(self.device)
