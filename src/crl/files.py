@@ -12,6 +12,8 @@ import os
 from pathlib import Path
 from typing import Callable, Iterator
 
+from crl.checksums import replace_with_checksum
+
 
 def temporary_path(path: str | Path, suffix: str = "") -> Path:
     """``path`` with ``.tmp-<pid>`` added; ``suffix`` keeps an extension some writers insist on (``.npz``)."""
@@ -20,20 +22,26 @@ def temporary_path(path: str | Path, suffix: str = "") -> Path:
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | Path, suffix: str = "") -> Iterator[Path]:
-    """Yield a temporary path to write; on success it replaces ``path``, on an exception it is deleted."""
+def atomic_path(path: str | Path, suffix: str = "", checksum: bool = False) -> Iterator[Path]:
+    """Yield a temporary path to write; on success it replaces ``path``, on an exception it is deleted.
+
+    ``checksum``: also keep ``path``'s sha256 sidecar (``crl.checksums``), valid through a kill at any moment.
+    """
     path = Path(path)
     temporary = temporary_path(path, suffix)
     try:
         yield temporary
-        os.replace(temporary, path)
+        if checksum:
+            replace_with_checksum(temporary, path)
+        else:
+            os.replace(temporary, path)
     finally:
         temporary.unlink(missing_ok=True)
 
 
-def atomic_write(path: str | Path, write: Callable[[Path], object], suffix: str = "") -> Path:
-    """``write(temporary_path)``, then rename it to ``path``."""
-    with atomic_path(path, suffix) as temporary:
+def atomic_write(path: str | Path, write: Callable[[Path], object], suffix: str = "", checksum: bool = False) -> Path:
+    """``write(temporary_path)``, then rename it to ``path`` (with its sha256 sidecar if ``checksum``)."""
+    with atomic_path(path, suffix, checksum) as temporary:
         write(temporary)
     return Path(path)
 

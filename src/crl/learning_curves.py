@@ -52,6 +52,9 @@ def find_log(source: str | Path) -> Path:
     """A CSV log itself, or the newest ``*.csv`` under a run folder."""
     source = Path(source)
     if source.is_file():
+        if source.suffix.lower() != ".csv":
+            raise UserError(f"learning curves: {str(source)!r} is not a CSV log; give a finetune run folder or its "
+                            "metrics.csv")
         return source
     if (source / METRICS_CSV).is_file():  # a finetune run folder
         return source / METRICS_CSV
@@ -59,6 +62,21 @@ def find_log(source: str | Path) -> Path:
     if not logs:
         raise UserError(f"learning curves: {str(source)!r} is not a CSV log nor a folder holding one")
     return logs[-1]
+
+
+def read_logs(sources: list[str | Path]) -> list[dict[str, np.ndarray]]:
+    """The logs behind ``--learning-curves``; one that is missing, not CSV or holds no numbers is a UserError."""
+    logs = []
+    for source in sources:
+        path = find_log(source)
+        try:
+            log = read_log(path)
+        except (UnicodeDecodeError, csv.Error) as error:
+            raise UserError(f"learning curves: {str(path)!r} can't be read as CSV ({error})") from None
+        if not log:
+            raise UserError(f"learning curves: {str(path)!r} holds no numeric columns to plot")
+        logs.append(log)
+    return logs
 
 
 CURVE_X = ("episode", "step", "global_step", "epoch")
@@ -72,8 +90,8 @@ def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str
     each episode as a dot and the moving mean of ``CURVE_WINDOW`` episodes as the line. A finetune
     run folder's greedy evaluations (``evaluations.csv``) are drawn on its success panel as circles.
     ``name`` turns a run's label into the legend's text."""
+    logs = read_logs(sources)
     plt = pyplot()
-    logs = [read_log(find_log(s)) for s in sources]
     labels = labels or [Path(s).name for s in sources]
     evaluations = {label: read_log(Path(s) / EVALUATIONS_CSV) for s, label in zip(sources, labels)
                    if (Path(s) / EVALUATIONS_CSV).is_file()}

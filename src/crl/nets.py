@@ -23,6 +23,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from crl.checksums import verify_checksum
 from crl.files import atomic_write
 
 from crl.errors import UserError
@@ -315,8 +316,9 @@ def torch_threads(count: int = 1):
 
 
 def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:
-    """torch.save under a temporary name, then rename: a crash never leaves half a file at ``path``."""
-    atomic_write(path, lambda temporary: torch.save(payload, temporary))
+    """torch.save under a temporary name, then rename (a crash never leaves half a file at ``path``), with its
+    sha256 sidecar."""
+    atomic_write(path, lambda temporary: torch.save(payload, temporary), checksum=True)
 
 
 def save_encoder(
@@ -342,6 +344,7 @@ def read_encoder_file(path: str | Path, map_location: str | torch.device = "cpu"
     path = Path(path)
     if not path.is_file():
         raise UserError(f"encoder file {str(path)!r} does not exist; pass the encoder.pt that `crl pretrain` wrote")
+    verify_checksum(path, "encoder file", "pretrain it again (or restore the file)")
     try:
         payload = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as error:  # pickle, zip or weights-only errors all mean "not ours"

@@ -36,6 +36,7 @@ from typing import Any
 from crl.collect import collect
 from crl.config import (CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, ReproduceConfig, build,
                         dump_yaml, merge, preset_overrides, to_dict, validate)
+from crl.checksums import verify_checksum
 from crl.errors import UserError, check_choice
 from crl.evaluate import evaluate
 from crl.evaluate.between_runs import STUDY_SUITE, run_name
@@ -46,12 +47,13 @@ from crl.files import atomic_write_text
 from crl.jsonio import strict_dumps
 from crl.finetune import finetune
 from crl.finetune.methods import baseline_names
+from crl.locks import folder_lock
 from crl.pretrain import pretrain
 from crl.pretrain.objectives import get_objective
 from crl.progress import duration as _duration
 from crl.provenance import git_commit, machine  # noqa: F401 (re-exported: tests and notebooks read them here)
-from crl.run_files import (CHECKPOINTS_DIR, CONFIGS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, REPORT_MD,
-                           REPRODUCE_YAML, STAGES_DIR)
+from crl.run_files import (CHECKPOINTS_DIR, CONFIGS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_JSON, POLICY_PT,
+                           REPORT_MD, REPRODUCE_YAML, STAGES_DIR, TABLE_MD)
 from crl.sim.env import check_sim
 
 REPORT = REPORT_MD
@@ -84,6 +86,8 @@ class ReproduceResult:
     skipped: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     estimate_s: float = 0.0
+    notes: dict[str, str] = field(default_factory=dict)
+    """How a stage ran when not plainly: resumed (and from what), or redone because its outputs were damaged."""
     wall_s: float = 0.0
     """Wall-clock time of the stages this call ran (with --jobs > 1 less than their sum)."""
 
@@ -442,21 +446,55 @@ def _mark(out: Path, stage: Stage, seconds: float, summary: str) -> None:
                                           "out": str(out), "config": to_dict(stage.config)}, indent=1))
 
 
-def run_stage(stage: Stage, show_progress: bool) -> str:
-    """Call the stage function; an interrupted pretrain or finetune continues from its last checkpoint."""
+def outputs_problem(stage: Stage) -> str | None:
+    """Why a finished stage's outputs can't be used (missing or damaged), else None; cheap checks only."""
+    out = Path(stage.config.out)
+    try:
+        if stage.kind == "collect":
+            from crl.data import open_dataset
+
+            open_dataset(out)  # complete, every shard of its listed size, fingerprint intact
+        elif stage.kind in ("pretrain", "finetune"):
+            path = out / (ENCODER_PT if stage.kind == "pretrain" else POLICY_PT)
+            if not path.is_file():
+                return f"{path} is missing"
+            verify_checksum(path, path.name, "running the stage again")
+        else:
+            for name in (METRICS_JSON, TABLE_MD):
+                if not (out / name).is_file():
+                    return f"{out / name} is missing"
+            json.loads((out / METRICS_JSON).read_text())
+    except UserError as error:
+        return str(error)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return f"{out / METRICS_JSON} is not valid JSON"
+    return None
+
+
+def run_stage(stage: Stage, show_progress: bool) -> tuple[str, str | None]:
+    """Call the stage function; an interrupted pretrain or finetune continues from its last checkpoint.
+
+    Returns the stage's summary and, when it resumed, how.
+    """
     config = stage.config
     if stage.kind == "collect":
-        return collect(config, show_progress=show_progress).summary()
+        result = collect(config, show_progress=show_progress)
+        note = f"resumed: kept {result.shards_skipped} complete shard(s)" if result.shards_skipped else None
+        return result.summary(), note
     if stage.kind == "pretrain":
         if (Path(config.out) / CHECKPOINTS_DIR / LAST_CKPT).is_file():
             config = dataclasses.replace(config, resume="last")
         result = pretrain(config, show_progress=show_progress)
-        return f"{result.encoder_path} (step {result.global_step})"
+        note = None
+        if result.resumed_from:
+            note = f"resumed from {Path(result.resumed_from).name} (weights, optimizer and step restored by Lightning)"
+        return f"{result.encoder_path} (step {result.global_step})", note
     if stage.kind == "finetune":
         if (Path(config.out) / CHECKPOINTS_DIR / LAST_PT).is_file():
             config = dataclasses.replace(config, resume=True)
-        return finetune(config, show_progress=show_progress).summary()
-    return evaluate(config, show_progress=show_progress).summary()
+        result = finetune(config, show_progress=show_progress)
+        return result.summary(), result.resume_note
+    return evaluate(config, show_progress=show_progress).summary(), None
 
 
 # ---------------------------------------------------------------- the stage
@@ -504,7 +542,7 @@ def torch_threads(count: int):
         torch.set_num_threads(before)
 
 
-def run_stage_alone(stage: Stage, threads: int) -> str:
+def run_stage_alone(stage: Stage, threads: int) -> tuple[str, str | None]:
     """A stage in a process of its own (``--jobs`` > 1): its own torch threads, no progress bars."""
     with torch_threads(threads):
         return run_stage(stage, show_progress=False)
@@ -521,9 +559,14 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
 
     def started(stage: Stage) -> float:
         echo(f"[{number[stage.id]}/{total}] {stage.id}: {stage.describe} (estimated {_duration(stage.estimate_s)})")
+        if stage.id in result.notes:  # redone: its outputs were damaged
+            echo(f"[{number[stage.id]}/{total}] {stage.id}: {result.notes[stage.id]}")
         return time.perf_counter()
 
-    def finish(stage: Stage, start: float, summary: str) -> None:
+    def finish(stage: Stage, start: float, outcome: tuple[str, str | None]) -> None:
+        summary, note = outcome  # how it resumed, for REPORT.md
+        if note:
+            result.notes[stage.id] = f"{result.notes[stage.id]}; {note}" if stage.id in result.notes else note
         seconds = time.perf_counter() - start
         _mark(out, stage, seconds, summary)
         result.ran.append(stage.id)
@@ -535,8 +578,8 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
         for stage in waiting:
             start = started(stage)
             with torch_threads(cfg.torch_threads):
-                summary = run_stage(stage, show_progress)
-            finish(stage, start, summary)
+                outcome = run_stage(stage, show_progress)
+            finish(stage, start, outcome)
         return
     finished_ids = set(done)
     paths = critical_paths(stages)
@@ -559,7 +602,7 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
                 stage, executor, start = running.pop(future)
                 executor.shutdown()
                 try:
-                    summary = future.result()
+                    outcome = future.result()
                 except UserError:
                     raise
                 except Exception as error:  # noqa: BLE001 - reported below, after the others finish
@@ -567,7 +610,7 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
                     failures.append(f"{stage.id} ({cause})")
                     echo(f"[{number[stage.id]}/{total}] {stage.id}: did not finish: {cause}")
                     continue
-                finish(stage, start, summary)
+                finish(stage, start, outcome)
                 finished_ids.add(stage.id)
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -601,14 +644,28 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print, conf
     """Run (or with ``dry_run`` only print) the plan; a plan above ``LONG_RUN_S`` needs ``confirmed``."""
     stages = plan(cfg)
     out = Path(cfg.out)
+    with contextlib.ExitStack() as held:  # the study folder's writer lock, from its first write on
+        return _reproduce(cfg, stages, out, show_progress, echo, confirmed,
+                          lambda: held.enter_context(folder_lock(out, "study folder")))
+
+
+def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progress: bool, echo,
+               confirmed: bool, lock_out) -> ReproduceResult:
     done = {s.id for s in stages if finished(out, s)}
+    notes = {}
+    for stage in stages:  # a marker says a stage finished; its outputs must say so too
+        problem = outputs_problem(stage) if stage.id in done else None
+        if problem is not None:
+            done.discard(stage.id)
+            notes[stage.id] = f"redone: its outputs were damaged ({problem})"
     echo(format_plan(cfg, stages, done))
-    result = ReproduceResult(out, None, estimate_s=makespan(stages, cfg.jobs, done))
+    result = ReproduceResult(out, None, estimate_s=makespan(stages, cfg.jobs, done), notes=notes)
     if cfg.dry_run:
         result.ran = [s.id for s in stages if s.id not in done]
         result.skipped = sorted(done)
         return result
     confirm_long_run(f"crl reproduce --preset {cfg.preset} --out {cfg.out}", result.estimate_s, confirmed)
+    lock_out()
     out.mkdir(parents=True, exist_ok=True)
     dump_yaml(cfg, out / REPRODUCE_YAML)
     (out / CONFIGS_DIR).mkdir(exist_ok=True)

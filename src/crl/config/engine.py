@@ -18,6 +18,7 @@ from typing import Any
 
 import yaml
 
+from crl.config.checks import check_finite
 from crl.config.presets import PRESETS
 from crl.errors import UserError, check_choice
 from crl.files import atomic_write_text
@@ -204,6 +205,8 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
         raise UserError(f"config file {str(path)!r} does not exist")
     try:
         data = yaml.load(path.read_text(), YamlLoader) or {}
+    except UnicodeDecodeError as error:
+        raise UserError(f"config file {str(path)!r} is not UTF-8 text (byte {error.start}); save it as UTF-8") from None
     except yaml.YAMLError as error:
         raise UserError(f"config file {str(path)!r} is not valid YAML: {error}".splitlines()[0]) from None
     if not isinstance(data, dict):
@@ -249,6 +252,7 @@ def validate(config) -> None:
         value = getattr(config, f.name)
         if dataclasses.is_dataclass(value):
             validate(value)
+    check_finite(config, "sim" if getattr(config, "section", "") == "sim" else "")
     if hasattr(config, "validate"):
         config.validate()
 

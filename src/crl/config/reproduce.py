@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from crl.config.checks import check_device, positive
+from crl.config.checks import MAX_WORKERS, check_device, positive, within
 from crl.config.presets import PRESETS
 from crl.errors import UserError, check_choice
 
@@ -81,4 +81,6 @@ class ReproduceConfig:
         positive("eval_episodes", self.eval_episodes, "at least 1 episode")
         positive("eval_seeds", self.eval_seeds, "at least 1 evaluation seed")
         positive("workers", self.workers, "at least 1 worker")
+        within("", self, {"eval_episodes": (1, 1_000_000), "eval_seeds": (1, 1000),
+                          "workers": (1, MAX_WORKERS)})
         check_device(self.device)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.checks import at_least, positive
+from crl.config.checks import MAX_OBSTACLES, MAX_SEED, MAX_SUBSTEPS, MAX_UAVS, at_least, positive, within
 from crl.errors import UserError, check_choice
 
 
@@ -114,3 +114,25 @@ class SimConfig:
             raise UserError(
                 f"start-goal distance {list(self.start_goal_distance)} is not valid; give a horizontal range in metres, "
                 "0 <= shortest <= longest, such as 8,10")
+        if len(self.body_size) != 3:
+            raise UserError(f"sim.body_size {list(self.body_size)} is not valid; need 3 numbers: x, y and z")
+        within("sim", self, {
+            "num_uavs": (1, MAX_UAVS), "num_obstacles": (0, MAX_OBSTACLES), "obstacle_size": (None, 20.0),
+            "volume_margin": (0.0, 1000.0), "min_separation": (0.0, 100.0), "physics_hz": (1, 10_000),
+            "control_period": (None, 10.0), "max_forward_speed": (1e-3, 100.0), "max_vertical_speed": (1e-3, 100.0),
+            "max_yaw_rate": (1e-3, 10.0), "velocity_kp": (0.0, 1e3), "velocity_ki": (0.0, 1e3),
+            "velocity_kd": (0.0, 1e3), "angular_kp": (0.0, 1e3), "mass": (1e-3, 100.0),
+            "max_angular_velocity": (1e-3, 100.0), "collision_radius": (1e-3, 10.0), "stack": (1, 64),
+            "depth_max": (None, 1000.0), "sensor_noise": (0.0, 1.0), "max_steps": (1, 100_000),
+            "arrival_radius": (1e-3, 100.0), "safe_distance": (1e-3, 1000.0), "seed": (0, MAX_SEED),
+        })
+        if max(self.arena) > 1000.0 or max(self.flight_band) > 1000.0 or min(self.body_size) <= 0 \
+                or max(self.body_size) > 10.0:
+            raise UserError(f"sim.arena {list(self.arena)}, sim.flight_band {list(self.flight_band)} (up to 1000 m) or "
+                            f"sim.body_size {list(self.body_size)} (0..10 m) is out of range")
+        substeps = self.physics_hz * self.control_period
+        if not 1 <= substeps <= MAX_SUBSTEPS:
+            raise UserError(
+                f"sim.physics_hz {self.physics_hz} x sim.control_period {self.control_period} gives {substeps:g} physics "
+                f"steps per control step; need 1..{MAX_SUBSTEPS} (the default is 240 Hz x 0.2 s = 48)"
+            )

@@ -3,11 +3,16 @@
 A file under its final name is therefore always whole; an interrupted write leaves only a
 ``*.tmp-*`` file, which the next run deletes. The bytes depend only on what is appended (h5py
 stores no timestamps), so the same episodes give the same file and the same sha256.
+
+A shard is built in memory and written to disk in one go by Python: HDF5 failing a write on a
+full disk leaves its file in a state that no close can recover (dozens of tracebacks, then a
+segfault), while a failed Python write is one ``OSError`` with its errno.
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
 import uuid
@@ -17,6 +22,7 @@ import h5py
 import numpy as np
 
 import crl
+from crl.checksums import sha256_of  # noqa: F401  (re-exported: shards are hashed with it)
 from crl.data import schema
 
 TEMP_MARK = ".tmp-"
@@ -28,7 +34,7 @@ class ShardWriter:
     """Append whole episodes (rows + one episode-table entry each), then ``close()`` to publish."""
 
     def __init__(self, path: str | Path, layout: schema.Layout, compression: str, attrs: dict,
-                 version: int = schema.FORMAT_VERSION):
+                 in_memory: bool = True, version: int = schema.FORMAT_VERSION):
         """``version`` below the current one only to repack an older dataset in its own layout."""
         self.path = Path(path)
         self.layout = layout
@@ -40,9 +46,10 @@ class ShardWriter:
         self._rows = 0
         self._episodes: list[dict] = []
         self._file = None
+        self._memory = io.BytesIO() if in_memory else None
         # Ctrl-C can land anywhere: whatever stops the writer early deletes its temporary file.
         try:
-            self._file = h5py.File(self.temp_path, "w")
+            self._file = h5py.File(self._memory if in_memory else self.temp_path, "w")
             self._create_row_datasets(compression)
             for key, value in {**attrs, schema.ATTR_FORMAT: schema.FORMAT_NAME,
                                schema.ATTR_VERSION: version,
@@ -105,8 +112,15 @@ class ShardWriter:
             self._file.attrs[schema.ATTR_ROWS] = self._rows
             self._file.attrs[schema.ATTR_EPISODE_COUNT] = len(self._episodes)
             self._file.close()
-            with open(self.temp_path, "rb") as handle:
-                os.fsync(handle.fileno())
+            if self._memory is not None:
+                with open(self.temp_path, "wb") as handle:
+                    handle.write(self._memory.getbuffer())
+                    handle.flush()
+                    os.fsync(handle.fileno())
+                self._memory = None
+            else:
+                with open(self.temp_path, "rb") as handle:
+                    os.fsync(handle.fileno())
             os.replace(self.temp_path, self.path)
         except BaseException:
             self.abort()
@@ -149,6 +163,21 @@ def describe(dataset, field: schema.Field) -> None:
     dataset.attrs[schema.ATTR_DESCRIPTION] = field.description
 
 
+def content_sha256(handle: h5py.File, block_rows: int = 1024) -> str:
+    """sha256 of a file's array values, whatever their chunking and compression: per array (every group of
+    its version) the digest of its C-order bytes, read in row blocks; then one digest over those."""
+    version = int(handle.attrs.get(schema.ATTR_VERSION, 1))
+    lines = []
+    for group, fields in schema.groups(version):
+        for field in fields:
+            name = schema.label(group, field.name)
+            dataset, digest = handle[name], hashlib.sha256()
+            for start in range(0, dataset.shape[0], block_rows):
+                digest.update(np.ascontiguousarray(dataset[start:start + block_rows]).tobytes())
+            lines.append(f"{name}:{digest.hexdigest()}\n")
+    return hashlib.sha256("".join(sorted(lines)).encode()).hexdigest()
+
+
 def open_h5(path: str | Path) -> h5py.File:
     """Open a shard for reading with a chunk cache that holds several stacks' chunks."""
     try:
@@ -160,14 +189,6 @@ def open_h5(path: str | Path) -> h5py.File:
 
 def shard_name(index: int) -> str:
     return f"shard-{index:05d}.h5"
-
-
-def sha256_of(path: str | Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as handle:
-        for block in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
 
 
 def read_attrs(path: str | Path) -> dict:

@@ -1,6 +1,6 @@
 """``pretrain(cfg)``: train the encoder with Lightning, export ``encoder.pt``, probe it.
 
-The run folder holds ``config.yaml``, ``checkpoints/`` (``last.ckpt`` and the newest epoch's),
+The run folder holds ``config.yaml``, ``data_fingerprint.txt`` (the dataset's), ``checkpoints/`` (``last.ckpt`` and the newest epoch's),
 ``logs/version_N/metrics.csv`` and ``tensorboard/version_N/`` (one version per launch; its hparams
 tab holds the settings and the final probe metrics), ``wandb/`` with ``wandb_project`` set, the
 exported ``encoder.pt`` and the probes (``probe.json`` and PNGs) on the validation split.
@@ -8,6 +8,8 @@ exported ``encoder.pt`` and the probes (``probe.json`` and PNGs) on the validati
 
 from __future__ import annotations
 
+import contextlib
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -16,11 +18,12 @@ import crl
 from crl import seeds
 from crl.config import PretrainConfig, dump_yaml, to_dict, validate
 from crl.data import open_dataset
-from crl.errors import UserError
+from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error
+from crl.locks import folder_lock, is_secondary_rank
 from crl.pretrain.loss_forms import resolve_loss
 from crl.pretrain.objectives import get_objective
 from crl.progress import StageProgress, adopt_lightning_logging, interactive
-from crl.run_files import CHECKPOINTS_DIR, CONFIG_YAML, ENCODER_PT, LAST_CKPT
+from crl.run_files import CHECKPOINTS_DIR, CONFIG_YAML, DATA_FINGERPRINT_TXT, ENCODER_PT, LAST_CKPT
 
 if TYPE_CHECKING:
     from crl.data import PairedDepthDataset
@@ -43,7 +46,11 @@ class PretrainResult:
 
 
 def resolve_resume(resume: str | None, out: Path) -> str | None:
-    """``last`` means this run folder's last checkpoint; anything else is a checkpoint path."""
+    """``last`` means this run folder's newest intact checkpoint; anything else is a checkpoint path.
+
+    Lightning writes a checkpoint in place, so a kill while it writes leaves a truncated file; with
+    ``last`` the newest epoch checkpoint that is whole is taken instead of a damaged ``last.ckpt``.
+    """
     if resume is None:
         return None
     path = out / CHECKPOINTS_DIR / LAST_CKPT if resume == "last" else Path(resume)
@@ -52,7 +59,23 @@ def resolve_resume(resume: str | None, out: Path) -> str | None:
             f"checkpoint {str(path)!r} to resume from does not exist; pass a .ckpt path or 'last' "
             f"(which looks in {str(out / CHECKPOINTS_DIR)!r})"
         )
-    return str(path)
+    candidates = [path]
+    if resume == "last":  # epoch files are named by zero-padded epoch and step: name order is age order
+        candidates += sorted((out / CHECKPOINTS_DIR).glob("epoch*.ckpt"), reverse=True)
+    for candidate in candidates:
+        if checkpoint_is_whole(candidate):
+            return str(candidate)
+    raise UserError(f"checkpoint {str(path)!r} is damaged or truncated (its zip CRC check fails) and no intact "
+                    "epoch checkpoint is beside it; start a new run in another --out")
+
+
+def checkpoint_is_whole(path: Path) -> bool:
+    """A torch checkpoint is a zip archive with a CRC-32 per record: reading it through checks them all."""
+    try:
+        with zipfile.ZipFile(path) as archive:
+            return archive.testzip() is None
+    except (zipfile.BadZipFile, OSError, EOFError):
+        return False
 
 
 def loader_workers(requested: int, gpu: bool) -> int:
@@ -83,6 +106,44 @@ def _check_variants(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
         )
 
 
+RESUME_MAY_CHANGE = ("resume", "max_epochs", "max_steps", "num_workers", "accelerator", "devices", "num_nodes",
+                     "strategy", "out")
+"""Settings a resumed run may change (how long and where it trains); anything else must match the run's."""
+
+
+def check_resumable(cfg: PretrainConfig, checkpoint: str) -> None:
+    """Refuse to resume a run made with other settings, before anything is written.
+
+    The settings are the run folder's ``config.yaml`` (the checkpoint's folder, which is ``out``'s
+    for ``--resume last``). A changed objective would relabel the encoder; a changed feature size
+    can't load the weights.
+    """
+    import yaml
+
+    stored_path = Path(checkpoint).parent.parent / CONFIG_YAML
+    if not stored_path.is_file():
+        return  # a checkpoint from elsewhere: Lightning checks that its weights fit
+    try:
+        stored = yaml.safe_load(stored_path.read_text()) or {}
+    except (yaml.YAMLError, UnicodeDecodeError):
+        raise UserError(f"--resume: {str(stored_path)!r} is not readable YAML; start a new run in another --out") from None
+    current = to_dict(cfg)
+    same_data = stored_data_fingerprint(stored_path.parent) == open_dataset(cfg.data).manifest["fingerprint"]
+    differing = [f"{key}: {stored.get(key)!r} -> {current[key]!r}" for key in current
+                 if key not in RESUME_MAY_CHANGE and stored.get(key) != current[key]
+                 and not (key == "data" and same_data)]  # a moved dataset is the same dataset
+    if differing:
+        raise UserError(
+            f"--resume: the run in {str(stored_path.parent)!r} was trained with other settings "
+            f"({'; '.join(differing[:4])}); resume it with the same ones, or start a new run in another --out"
+        )
+
+
+def stored_data_fingerprint(run: Path) -> str | None:
+    path = run / DATA_FINGERPRINT_TXT
+    return path.read_text().strip() if path.is_file() else None
+
+
 def _plain_progress_callback(show: bool):
     """Plain log lines of steps done (for logs and pipes), in place of Lightning's redrawn bar."""
     import lightning.pytorch as pl
@@ -105,11 +166,27 @@ def _plain_progress_callback(show: bool):
 
 
 def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
-    """Train, export and probe; ``show_progress``: Lightning's bar on a terminal, plain lines otherwise."""
+    """Train, export and probe; from the first write on holding ``cfg.out``'s writer lock (not in the other
+    ranks of a distributed launch, which write nothing of their own). ``show_progress``: Lightning's bar on
+    a terminal, plain lines otherwise."""
     validate(cfg)
     get_objective(cfg.objective)
+    open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported or a file written
+    with contextlib.ExitStack() as held, disk_full_is_user_error(cfg.out, "continue with --resume last"):
+        def lock_out() -> None:
+            if not is_secondary_rank():
+                held.enter_context(folder_lock(cfg.out, "pretrain run folder"))
+
+        return _pretrain(cfg, lock_out, show_progress)
+
+
+def damaged_data_error(cfg: PretrainConfig, error: Exception) -> UserError:
+    return UserError(f"reading the dataset {str(cfg.data)!r} failed ({str(error).strip().splitlines()[0]}); "
+                     f"run `crl data check {cfg.data}` to see what is damaged")
+
+
+def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainResult:
     out = Path(cfg.out)
-    open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported
     if cfg.wandb_project:
         from crl.integrations.wandb import require_wandb
 
@@ -130,18 +207,23 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
     pretrain_seed = seeds.seed_of("pretrain", cfg.seed)
     pl.seed_everything(pretrain_seed, workers=True, verbose=False)
     accelerator_is_gpu = cfg.accelerator in ("gpu", "cuda") or (cfg.accelerator == "auto" and torch.cuda.is_available())
-    data = PairedDataModule(
-        cfg.data, cfg.stack, cfg.variants, cfg.batch_size, loader_workers(cfg.num_workers, accelerator_is_gpu),
-        cfg.val_fraction, cfg.seed,  # which collected episodes are held out: a split of the data, not a stream
-        pin_memory=accelerator_is_gpu,
-    )
-    _check_variants(cfg, data.train_set)
     ckpt_path = resolve_resume(cfg.resume, out)
     if ckpt_path is None and (out / CHECKPOINTS_DIR / LAST_CKPT).exists():
         raise UserError(
             f"{str(out)!r} already holds a pretrain run; continue it with --resume last, "
             "or choose another --out"
         )
+    if ckpt_path is not None:
+        check_resumable(cfg, ckpt_path)
+    try:
+        data = PairedDataModule(
+            cfg.data, cfg.stack, cfg.variants, cfg.batch_size, loader_workers(cfg.num_workers, accelerator_is_gpu),
+            cfg.val_fraction, cfg.seed,  # which collected episodes are held out: a split of the data, not a stream
+            pin_memory=accelerator_is_gpu,
+        )
+    except (OSError, KeyError) as error:  # h5py's errors for damaged files
+        raise damaged_data_error(cfg, error) from None
+    _check_variants(cfg, data.train_set)
     spec = EncoderSpec.for_dataset(data.train_set, feature_dim=cfg.feature_dim)
     module = PretrainModule.from_config(cfg, spec)
 
@@ -150,6 +232,10 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
         dirpath=out / CHECKPOINTS_DIR, filename="epoch{epoch:03d}-step{step:06d}", auto_insert_metric_name=False,
         save_last=True,
     )
+    devices = _devices(cfg.devices)
+    if isinstance(devices, list) and not (accelerator_is_gpu and torch.cuda.is_available()):
+        raise UserError(f"devices {cfg.devices!r} names GPU indices but this run trains on the CPU (no CUDA device "
+                        "or --accelerator cpu); give a count such as 1, or auto")
     steps_per_epoch = len(data.train_set) // cfg.batch_size
     # No placeholder hp_metric: the hparams tab gets the final probe metrics (log_run_summary).
     loggers = [CSVLogger(out, name="logs"), TensorBoardLogger(out, name="tensorboard", default_hp_metric=False)]
@@ -161,7 +247,7 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
     try:
         trainer = pl.Trainer(
             default_root_dir=out,
-            accelerator=cfg.accelerator, devices=_devices(cfg.devices), num_nodes=cfg.num_nodes,
+            accelerator=cfg.accelerator, devices=devices, num_nodes=cfg.num_nodes,
             strategy=cfg.strategy, precision=cfg.precision,
             max_epochs=cfg.max_epochs if cfg.max_epochs > 0 else None, max_steps=cfg.max_steps,
             # One version folder per launch: a resumed run adds logs/version_1 beside version_0.
@@ -179,9 +265,20 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
             f"Lightning refuses accelerator {cfg.accelerator!r}, devices {cfg.devices!r}, strategy "
             f"{cfg.strategy!r}, precision {cfg.precision!r} here: {str(error).splitlines()[0]}"
         ) from None
+    lock_out()  # everything above only read; a second writer is refused here, before the first write
     out.mkdir(parents=True, exist_ok=True)
     dump_yaml(cfg, out / CONFIG_YAML)
-    trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
+    (out / DATA_FINGERPRINT_TXT).write_text(open_dataset(cfg.data).manifest["fingerprint"] + "\n")
+    try:
+        trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
+    except SystemExit:
+        if trainer.interrupted:  # Lightning exits 1 after Ctrl-C; crl commands exit 130 for it
+            raise KeyboardInterrupt from None
+        raise
+    except OSError as error:  # a damaged chunk fails its Fletcher-32 checksum when read
+        if error.errno in DISK_FULL_ERRNOS:
+            raise
+        raise damaged_data_error(cfg, error) from None
 
     metrics = {k: float(v) for k, v in trainer.callback_metrics.items() if torch.is_tensor(v) and v.numel() == 1}
     encoder_path = out / ENCODER_PT
