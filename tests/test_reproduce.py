@@ -181,6 +181,21 @@ def test_an_interrupted_stage_resumes_from_its_checkpoint(smoke_run):
     result = reproduce(build(ReproduceConfig, "smoke", out=str(out)), show_progress=False, echo=lines.append)
     assert result.ran == ["finetune-crl-frozen-p0-f0"]
     assert (out / "stages" / "finetune-crl-frozen-p0-f0.json").is_file()
+    note = result.notes["finetune-crl-frozen-p0-f0"]
+    assert note.startswith("resumed from episode 2 without its replay buffer")  # the smoke study keeps none
+    assert note in (out / "REPORT.md").read_text()
+
+
+def test_a_finished_stage_with_damaged_outputs_is_redone_and_reported(smoke_run):
+    out, _ = smoke_run  # damaged in place: the redone stages leave the study whole for the tests after this one
+    shutil.rmtree(out / "eval" / "shapes")
+    (out / "pretrain" / "rae-p0" / "encoder.pt").write_bytes(b"damaged")
+    result = reproduce(build(ReproduceConfig, "smoke", out=str(out)), show_progress=False, echo=lambda line: None)
+    assert result.ran == ["pretrain-rae-p0", "evaluate-shapes"]
+    report = (out / "REPORT.md").read_text()
+    for stage in result.ran:
+        assert result.notes[stage].startswith("redone: its outputs were damaged") and result.notes[stage] in report
+    assert "resumed from last.ckpt" in result.notes["pretrain-rae-p0"]
 
 
 def test_a_moved_folder_still_skips_and_other_settings_exit_2(smoke_run, tmp_path):
@@ -236,8 +251,21 @@ def test_a_stage_killed_mid_way_is_run_again(tmp_path):
         deadline = time.monotonic() + 300
         while not started_unfinished() and process.poll() is None and time.monotonic() < deadline:
             time.sleep(0.05)
+        os.kill(process.pid, signal.SIGTERM)  # reproduce alone: it must end its stage processes with it
+        process.wait(timeout=60)
+        for _ in range(100):  # then the process group (its stage processes) empties
+            try:
+                os.killpg(process.pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            pytest.fail("stage processes outlived reproduce")
     finally:
-        os.killpg(process.pid, signal.SIGKILL)  # the whole group: reproduce and its stage processes
+        try:
+            os.killpg(process.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
         process.wait()
     killed = started_unfinished()
     assert killed, "no stage was running when the run was killed"

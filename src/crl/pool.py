@@ -13,6 +13,7 @@ import multiprocessing
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, Callable, Sequence
 
+from crl.orphans import exit_with_parent
 from crl.plugins import load_plugins
 
 _report = None
@@ -21,6 +22,7 @@ _run = None
 
 def _start_worker(queue, run, setup) -> None:
     global _report, _run
+    exit_with_parent()  # a parent killed with kill -9 leaves no worker (nor resource tracker) behind
     _report, _run = queue.put, run
     load_plugins()  # a spawned worker starts from the built-ins: registered plug-ins must be importable
     if setup is not None:

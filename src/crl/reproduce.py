@@ -24,6 +24,7 @@ import json
 import multiprocessing
 import os
 import shlex
+import signal
 import sys
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -35,6 +36,7 @@ from typing import Any
 from crl.collect import collect
 from crl.config import (CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, ReproduceConfig, build,
                         dump_yaml, merge, preset_overrides, to_dict, validate)
+from crl.checksums import verify_checksum
 from crl.errors import UserError, check_choice
 from crl.evaluate import evaluate
 from crl.evaluate.between_runs import STUDY_SUITE, run_name
@@ -45,12 +47,13 @@ from crl.files import atomic_write_text
 from crl.jsonio import strict_dumps
 from crl.finetune import finetune
 from crl.finetune.methods import baseline_names
+from crl.locks import folder_lock
 from crl.pretrain import pretrain
 from crl.pretrain.objectives import get_objective
 from crl.progress import duration as _duration
 from crl.provenance import git_commit, machine  # noqa: F401 (re-exported: tests and notebooks read them here)
-from crl.run_files import (CHECKPOINTS_DIR, CONFIGS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, REPORT_MD,
-                           REPRODUCE_YAML, STAGES_DIR)
+from crl.run_files import (CHECKPOINTS_DIR, CONFIGS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_JSON, POLICY_PT,
+                           REPORT_MD, REPRODUCE_YAML, STAGES_DIR, TABLE_MD)
 from crl.sim.env import check_sim
 
 REPORT = REPORT_MD
@@ -83,6 +86,8 @@ class ReproduceResult:
     skipped: list[str] = field(default_factory=list)
     seconds: dict[str, float] = field(default_factory=dict)
     estimate_s: float = 0.0
+    notes: dict[str, str] = field(default_factory=dict)
+    """How a stage ran when not plainly: resumed (and from what), or redone because its outputs were damaged."""
     wall_s: float = 0.0
     """Wall-clock time of the stages this call ran (with --jobs > 1 less than their sum)."""
 
@@ -307,12 +312,27 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
 # ---------------------------------------------------------------- time with --jobs
 
 
-def startable(waiting: list[Stage], running: list[Stage], finished: set[str], jobs: int) -> list[Stage]:
-    """The waiting stages to start now, in plan order: what they need has finished and their cores are free
-    (a stage wanting more cores than ``jobs`` starts alone)."""
+def critical_paths(stages: list[Stage]) -> dict[str, float]:
+    """Per stage: its estimate plus the longest chain of estimates of the stages that need it, transitively."""
+    needed_by: dict[str, list[Stage]] = {}
+    for stage in stages:
+        for need in stage.needs:
+            needed_by.setdefault(need, []).append(stage)
+    paths: dict[str, float] = {}
+    for stage in reversed(stages):  # plan order puts every stage after what it needs
+        paths[stage.id] = stage.estimate_s + max((paths[s.id] for s in needed_by.get(stage.id, [])), default=0.0)
+    return paths
+
+
+def startable(waiting: list[Stage], running: list[Stage], finished: set[str], jobs: int,
+              paths: dict[str, float] | None = None) -> list[Stage]:
+    """The waiting stages to start now: what they need has finished and their cores are free (a stage wanting more
+    cores than ``jobs`` starts alone); longest critical path first (``paths``), so that the pretraining every later
+    finetune waits for is not left behind the finetunes that could run beside it, then plan order."""
     used = sum(s.cores for s in running)
     chosen = []
-    for stage in waiting:
+    order = sorted(waiting, key=lambda s: -paths[s.id]) if paths else waiting
+    for stage in order:
         if all(n in finished for n in stage.needs) and (used + stage.cores <= jobs or used == 0):
             chosen.append(stage)
             used += stage.cores
@@ -321,13 +341,15 @@ def startable(waiting: list[Stage], running: list[Stage], finished: set[str], jo
 
 def makespan(stages: list[Stage], jobs: int, done: set[str] = frozenset()) -> float:
     """Wall time of the stages left when up to ``jobs`` cores' worth run at once: the scheduler's own rule
-    (plan order, a stage starts once what it needs has finished and its cores are free), on the estimates."""
+    (``startable``: a stage starts once what it needs has finished and its cores are free, longest critical path
+    first), on the estimates."""
     finish = {s.id: 0.0 for s in stages if s.id in done}
     running: list[tuple[float, Stage]] = []
     waiting = [s for s in stages if s.id not in done]
+    paths = critical_paths(stages)
     now = 0.0
     while waiting or running:
-        for stage in startable(waiting, [s for _, s in running], set(finish), jobs):
+        for stage in startable(waiting, [s for _, s in running], set(finish), jobs, paths):
             running.append((now + stage.estimate_s, stage))
             waiting.remove(stage)
         if not running:
@@ -424,21 +446,55 @@ def _mark(out: Path, stage: Stage, seconds: float, summary: str) -> None:
                                           "out": str(out), "config": to_dict(stage.config)}, indent=1))
 
 
-def run_stage(stage: Stage, show_progress: bool) -> str:
-    """Call the stage function; an interrupted pretrain or finetune continues from its last checkpoint."""
+def outputs_problem(stage: Stage) -> str | None:
+    """Why a finished stage's outputs can't be used (missing or damaged), else None; cheap checks only."""
+    out = Path(stage.config.out)
+    try:
+        if stage.kind == "collect":
+            from crl.data import open_dataset
+
+            open_dataset(out)  # complete, every shard of its listed size, fingerprint intact
+        elif stage.kind in ("pretrain", "finetune"):
+            path = out / (ENCODER_PT if stage.kind == "pretrain" else POLICY_PT)
+            if not path.is_file():
+                return f"{path} is missing"
+            verify_checksum(path, path.name, "running the stage again")
+        else:
+            for name in (METRICS_JSON, TABLE_MD):
+                if not (out / name).is_file():
+                    return f"{out / name} is missing"
+            json.loads((out / METRICS_JSON).read_text())
+    except UserError as error:
+        return str(error)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return f"{out / METRICS_JSON} is not valid JSON"
+    return None
+
+
+def run_stage(stage: Stage, show_progress: bool) -> tuple[str, str | None]:
+    """Call the stage function; an interrupted pretrain or finetune continues from its last checkpoint.
+
+    Returns the stage's summary and, when it resumed, how.
+    """
     config = stage.config
     if stage.kind == "collect":
-        return collect(config, show_progress=show_progress).summary()
+        result = collect(config, show_progress=show_progress)
+        note = f"resumed: kept {result.shards_skipped} complete shard(s)" if result.shards_skipped else None
+        return result.summary(), note
     if stage.kind == "pretrain":
         if (Path(config.out) / CHECKPOINTS_DIR / LAST_CKPT).is_file():
             config = dataclasses.replace(config, resume="last")
         result = pretrain(config, show_progress=show_progress)
-        return f"{result.encoder_path} (step {result.global_step})"
+        note = None
+        if result.resumed_from:
+            note = f"resumed from {Path(result.resumed_from).name} (weights, optimizer and step restored by Lightning)"
+        return f"{result.encoder_path} (step {result.global_step})", note
     if stage.kind == "finetune":
         if (Path(config.out) / CHECKPOINTS_DIR / LAST_PT).is_file():
             config = dataclasses.replace(config, resume=True)
-        return finetune(config, show_progress=show_progress).summary()
-    return evaluate(config, show_progress=show_progress).summary()
+        result = finetune(config, show_progress=show_progress)
+        return result.summary(), result.resume_note
+    return evaluate(config, show_progress=show_progress).summary(), None
 
 
 # ---------------------------------------------------------------- the stage
@@ -486,7 +542,7 @@ def torch_threads(count: int):
         torch.set_num_threads(before)
 
 
-def run_stage_alone(stage: Stage, threads: int) -> str:
+def run_stage_alone(stage: Stage, threads: int) -> tuple[str, str | None]:
     """A stage in a process of its own (``--jobs`` > 1): its own torch threads, no progress bars."""
     with torch_threads(threads):
         return run_stage(stage, show_progress=False)
@@ -503,9 +559,14 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
 
     def started(stage: Stage) -> float:
         echo(f"[{number[stage.id]}/{total}] {stage.id}: {stage.describe} (estimated {_duration(stage.estimate_s)})")
+        if stage.id in result.notes:  # redone: its outputs were damaged
+            echo(f"[{number[stage.id]}/{total}] {stage.id}: {result.notes[stage.id]}")
         return time.perf_counter()
 
-    def finish(stage: Stage, start: float, summary: str) -> None:
+    def finish(stage: Stage, start: float, outcome: tuple[str, str | None]) -> None:
+        summary, note = outcome  # how it resumed, for REPORT.md
+        if note:
+            result.notes[stage.id] = f"{result.notes[stage.id]}; {note}" if stage.id in result.notes else note
         seconds = time.perf_counter() - start
         _mark(out, stage, seconds, summary)
         result.ran.append(stage.id)
@@ -517,17 +578,19 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
         for stage in waiting:
             start = started(stage)
             with torch_threads(cfg.torch_threads):
-                summary = run_stage(stage, show_progress)
-            finish(stage, start, summary)
+                outcome = run_stage(stage, show_progress)
+            finish(stage, start, outcome)
         return
     finished_ids = set(done)
+    paths = critical_paths(stages)
     running: dict[Future, tuple[Stage, ProcessPoolExecutor, float]] = {}
     failures: list[str] = []
     context = multiprocessing.get_context("spawn")  # PyBullet and torch state must not be forked
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         while waiting or running:
             if not failures:
-                for stage in startable(waiting, [s for s, _, _ in running.values()], finished_ids, cfg.jobs):
+                for stage in startable(waiting, [s for s, _, _ in running.values()], finished_ids, cfg.jobs, paths):
                     start = started(stage)
                     executor = ProcessPoolExecutor(1, mp_context=context)
                     running[executor.submit(run_stage_alone, stage, cfg.torch_threads)] = (stage, executor, start)
@@ -539,7 +602,7 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
                 stage, executor, start = running.pop(future)
                 executor.shutdown()
                 try:
-                    summary = future.result()
+                    outcome = future.result()
                 except UserError:
                     raise
                 except Exception as error:  # noqa: BLE001 - reported below, after the others finish
@@ -547,16 +610,21 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
                     failures.append(f"{stage.id} ({cause})")
                     echo(f"[{number[stage.id]}/{total}] {stage.id}: did not finish: {cause}")
                     continue
-                finish(stage, start, summary)
+                finish(stage, start, outcome)
                 finished_ids.add(stage.id)
     finally:
+        signal.signal(signal.SIGTERM, previous)
         for _, executor, _ in running.values():
             executor.shutdown(wait=False, cancel_futures=True)
+        for child in multiprocessing.active_children():  # a stage still running (an error, Ctrl-C, SIGTERM) ends too:
+            child.kill()  # Lightning catches SIGTERM, and an orphan would keep writing into the run folder
     if failures:
         raise StageFailed(f"stage(s) {', '.join(failures)} did not finish; the finished ones are kept, run the same "
                           "command again to redo the rest")
 
 
+def _exit_on_sigterm(signum, frame):
+    raise SystemExit(128 + signum)
 
 
 LONG_RUN_S = 3 * 3600
@@ -576,14 +644,28 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print, conf
     """Run (or with ``dry_run`` only print) the plan; a plan above ``LONG_RUN_S`` needs ``confirmed``."""
     stages = plan(cfg)
     out = Path(cfg.out)
+    with contextlib.ExitStack() as held:  # the study folder's writer lock, from its first write on
+        return _reproduce(cfg, stages, out, show_progress, echo, confirmed,
+                          lambda: held.enter_context(folder_lock(out, "study folder")))
+
+
+def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progress: bool, echo,
+               confirmed: bool, lock_out) -> ReproduceResult:
     done = {s.id for s in stages if finished(out, s)}
+    notes = {}
+    for stage in stages:  # a marker says a stage finished; its outputs must say so too
+        problem = outputs_problem(stage) if stage.id in done else None
+        if problem is not None:
+            done.discard(stage.id)
+            notes[stage.id] = f"redone: its outputs were damaged ({problem})"
     echo(format_plan(cfg, stages, done))
-    result = ReproduceResult(out, None, estimate_s=makespan(stages, cfg.jobs, done))
+    result = ReproduceResult(out, None, estimate_s=makespan(stages, cfg.jobs, done), notes=notes)
     if cfg.dry_run:
         result.ran = [s.id for s in stages if s.id not in done]
         result.skipped = sorted(done)
         return result
     confirm_long_run(f"crl reproduce --preset {cfg.preset} --out {cfg.out}", result.estimate_s, confirmed)
+    lock_out()
     out.mkdir(parents=True, exist_ok=True)
     dump_yaml(cfg, out / REPRODUCE_YAML)
     (out / CONFIGS_DIR).mkdir(exist_ok=True)

@@ -13,6 +13,8 @@ ENCODER_PT = "encoder.pt"
 LAST_CKPT = "last.ckpt"
 """Lightning's newest checkpoint, inside ``CHECKPOINTS_DIR``."""
 PROBE_JSON = "probe.json"
+DATA_FINGERPRINT_TXT = "data_fingerprint.txt"
+"""The fingerprint of the dataset a pretrain run trained on (a resume may find the same data moved)."""
 
 # finetune
 POLICY_PT = "policy.pt"

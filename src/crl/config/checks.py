@@ -1,8 +1,23 @@
-"""Range checks shared by the configs' ``validate()``: one-line UserErrors naming the bad value."""
+"""Range checks shared by the configs' ``validate()``: one-line UserErrors naming the bad key and value."""
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 from crl.errors import UserError
+
+MAX_SEED = 2**32 - 1
+"""Seeds must fit numpy's and Lightning's seed_everything (unsigned 32-bit)."""
+MAX_EPISODES = 100_000
+"""Collect: ~0.5 TB at the paper's scale; the manifest lists each episode's seeds (~2.5 MB at this bound)."""
+MAX_UAVS = 100
+MAX_OBSTACLES = 200
+MAX_WORKERS = 1024
+MAX_REPLAY = 10_000_000
+"""Transitions; an image replay of this many 4-frame 84 px stacks would already need ~700 GB."""
+MAX_SUBSTEPS = 10_000
+"""Physics steps per control step (physics_hz x control_period): above it a single step takes minutes."""
 
 
 def check_device(device: str) -> None:
@@ -12,10 +27,31 @@ def check_device(device: str) -> None:
 
 
 def positive(name: str, value, accepted: str) -> None:
-    if value is None or value <= 0:
+    if value is None or not value > 0:  # "not >": NaN fails too
         raise UserError(f"{name} {value} is not valid; need {accepted}")
 
 
 def at_least(name: str, value, minimum) -> None:
-    if value is None or value < minimum:
+    if value is None or not value >= minimum:
         raise UserError(f"{name} {value} is not valid; need >= {minimum}")
+
+
+def within(section: str, config, ranges: dict[str, tuple]) -> None:
+    """Each named field within its inclusive (low, high) bounds; None leaves a side to the other checks."""
+    for name, (low, high) in ranges.items():
+        value = getattr(config, name)
+        if (low is not None and not value >= low) or (high is not None and not value <= high):
+            key = f"{section}.{name}" if section else name
+            accepted = f"{low}..{high}" if low is not None and high is not None else (
+                f"<= {high}" if low is None else f">= {low}")
+            raise UserError(f"{key} {value!r} is out of range; need {accepted}")
+
+
+def check_finite(config, where: str = "") -> None:
+    """Every float setting (and tuple of floats) of ``config`` is a finite number: NaN passes every comparison."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        values = value if isinstance(value, tuple) else (value,)
+        if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+            key = f"{where}.{f.name}" if where else f.name
+            raise UserError(f"{key} {value!r} is not a finite number")

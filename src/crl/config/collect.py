@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.checks import positive
+from crl.config.checks import MAX_EPISODES, MAX_SEED, MAX_WORKERS, positive, within
 from crl.config.sim import SimConfig
 from crl.errors import UserError, check_choice
 
@@ -53,3 +53,6 @@ class CollectConfig:
         check_choice("backend", self.backend, ("process", "ray"))
         if self.seed < 0:
             raise UserError(f"seed {self.seed} is not valid; need an integer >= 0")
+        # The manifest lists every episode's seeds, and the run plans every shard up front.
+        within("", self, {"episodes": (1, MAX_EPISODES), "episodes_per_shard": (1, 10_000), "workers": (1, MAX_WORKERS),
+                          "seed": (0, MAX_SEED)})

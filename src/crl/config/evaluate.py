@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.checks import positive
+from crl.config.checks import MAX_OBSTACLES, MAX_SEED, MAX_UAVS, MAX_WORKERS, positive, within
 from crl.config.sim import SimConfig
 from crl.errors import UserError
 
@@ -62,3 +62,8 @@ class EvaluateConfig:
                 ok = False
             if not ok:
                 raise UserError(f"{name} {counts} is not valid; need a list of counts >= {least} such as 2,4,6,8")
+            most = MAX_UAVS if name == "uav_counts" else MAX_OBSTACLES
+            if max(int(c) for c in counts) > most:
+                raise UserError(f"{name} {counts} is not valid; the simulator takes at most {most}")
+        within("", self, {"episodes": (1, 1_000_000), "seeds": (1, 1000), "workers": (1, MAX_WORKERS),
+                          "bootstrap_resamples": (1, 10_000_000), "seed": (0, MAX_SEED)})

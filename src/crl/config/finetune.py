@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.checks import at_least, check_device, positive
+from crl.config.checks import MAX_REPLAY, MAX_SEED, at_least, check_device, positive, within
 from crl.config.collect import INTERVENTION_VARIANTS
 from crl.config.loss import LossConfig
 from crl.config.sim import SimConfig
@@ -130,6 +130,16 @@ class FinetuneConfig:
                 raise UserError(f"{name} {getattr(self, name)} is outside [0, 1]")
         if self.batch_size > self.replay_capacity:
             raise UserError(f"batch size {self.batch_size} is larger than the replay capacity {self.replay_capacity}")
+        within("", self, {
+            "episodes": (1, 1_000_000), "updates_per_episode": (1, 1_000_000), "batch_size": (1, 65_536),
+            "replay_capacity": (1, MAX_REPLAY), "feature_dim": (1, 4096), "hidden_dim": (1, 65_536),
+            "warmup_episodes": (0, 1_000_000), "eval_every": (0, 1_000_000), "eval_episodes": (0, 100_000),
+            "checkpoint_every": (1, 1_000_000), "critic_target_update_every": (1, 1_000_000),
+            "actor_update_every": (1, 1_000_000), "torch_threads": (0, 1024), "seed": (0, MAX_SEED),
+            "lr": (None, 1.0), "encoder_lr": (None, 1.0), "alpha_lr": (None, 1.0), "init_temperature": (None, 1e3),
+            "se_reduction": (1, 32), "drac_coef": (0.0, 1e6), "decoder_weight_decay": (0.0, 1e6),
+            "log_std_min": (-100.0, 100.0), "log_std_max": (-100.0, 100.0),
+        })
         if not self.log_std_min < self.log_std_max:
             raise UserError(f"log-std bounds [{self.log_std_min}, {self.log_std_max}] must satisfy min < max")
         if not self.validation_weathers:

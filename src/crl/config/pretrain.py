@@ -5,9 +5,13 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.checks import at_least, positive
+from crl.config.checks import MAX_SEED, at_least, positive, within
 from crl.config.loss import LossConfig
-from crl.errors import UserError
+from crl.errors import UserError, check_choice
+
+ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps")
+PRECISIONS = ("64-true", "32-true", "16-mixed", "bf16-mixed", "16-true", "bf16-true", "64", "32", "16", "bf16")
+"""Lightning's precision names."""
 
 
 @dataclass
@@ -63,3 +67,16 @@ class PretrainConfig:
         if not 0.0 <= self.val_fraction < 1.0:
             raise UserError(f"val_fraction {self.val_fraction} is outside [0, 1)")
         at_least("decoder_weight_decay", self.decoder_weight_decay, 0.0)
+        within("", self, {
+            "batch_size": (2, 65_536), "lr": (None, 1.0), "feature_dim": (1, 4096), "max_epochs": (-1, 1_000_000),
+            "max_steps": (-1, 10**9), "num_workers": (-1, 64), "num_nodes": (1, 1024), "seed": (0, MAX_SEED),
+            "decoder_weight_decay": (0.0, 1e6),
+        })
+        if self.stack is not None:
+            within("", self, {"stack": (1, 64)})
+        check_choice("accelerator", self.accelerator, ACCELERATORS)
+        check_choice("precision", self.precision, PRECISIONS)
+        text = str(self.devices).strip()
+        indices = [part.strip() for part in text.split(",")]
+        if not (text == "auto" or all(part.isdigit() for part in indices)) or (text.isdigit() and int(text) < 1):
+            raise UserError(f"devices {self.devices!r} is not valid; use auto, a count such as 2, or indices such as 0,1")

@@ -7,8 +7,10 @@ trials do not depend on which other methods, workers or task order there were.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,6 +21,7 @@ import numpy as np
 from crl import seeds
 from crl.config import EvaluateConfig, SimConfig, to_dict, validate
 from crl.errors import UserError
+from crl import learning_curves
 from crl.evaluate import metrics, plots, tables
 from crl.evaluate.suites import SCENES, SEED_RULE, SUITES, Scenario, episode_seeds, suite_scenarios
 from crl.files import atomic_path, atomic_write_text
@@ -27,6 +30,7 @@ from crl.finetune.selection import SELECTIONS, resolve_policy_source
 from crl.integrations import SB3_PREFIX
 from crl.jsonio import strict_dumps
 from crl.nets import EncoderSpec
+from crl.locks import folder_lock
 from crl.pool import run_tasks
 from crl.policy_source import BUILT_IN, make_policy
 from crl.progress import StageProgress
@@ -273,19 +277,45 @@ class EvaluateResult:
         return "\n".join(lines)
 
 
+OUTPUT_FILES = (TRIALS_CSV, TRAJECTORIES_NPZ, METRICS_JSON, TABLE_MD)
+
+
 def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
+    """Evaluate into ``cfg.out`` holding its writer lock; a previous evaluation's outputs there are replaced."""
     validate(cfg)
     SUITES.check(cfg.suite)
     SCENES.check(cfg.scene)
     check_sim(cfg.sim)
+    with contextlib.ExitStack() as held:  # the folder's writer lock, from the first write on
+        return _evaluate(cfg, show_progress, lambda: held.enter_context(folder_lock(cfg.out, "evaluation folder")))
+
+
+def clear_previous_outputs(out: Path) -> None:
+    """Delete what an earlier evaluation wrote here, so no figure of another run survives beside this one's."""
+    names = OUTPUT_FILES + (plots.TRAJECTORIES_PNG, plots.DISTANCE_SPEED_PNG, plots.SCALABILITY_PNG,
+                            plots.LEARNING_CURVES_PNG)
+    previous = out / METRICS_JSON
+    if previous.is_file():
+        try:
+            names += tuple(Path(name).name for name in json.loads(previous.read_text()).get("figures", []))
+        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError, TypeError):
+            pass
+    for name in names:
+        (out / name).unlink(missing_ok=True)
+
+
+def _evaluate(cfg: EvaluateConfig, show_progress: bool, lock_out) -> EvaluateResult:
     entries = parse_policies(cfg.policies)
     labels = list(dict.fromkeys(e.label for e in entries))
     for entry in entries:
         check_policy(entry, cfg.sim)
+    if cfg.plots and cfg.learning_curves:
+        learning_curves.read_logs(cfg.learning_curves)  # a bad log fails now, not after the evaluation
     scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts, cfg.scene)
     tasks = plan_tasks(cfg, entries)
     out = Path(cfg.out)
-    out.mkdir(parents=True, exist_ok=True)
+    lock_out()  # everything above only read
+    clear_previous_outputs(out)
     total = len(tasks) * len(entries) * cfg.episodes
 
     start = time.perf_counter()

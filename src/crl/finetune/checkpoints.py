@@ -11,6 +11,7 @@ from pathlib import Path
 import torch
 
 import crl
+from crl.checksums import sidecar
 from crl.config import FinetuneConfig, to_dict
 from crl.errors import UserError
 from crl.files import atomic_write
@@ -73,10 +74,11 @@ def write_checkpoint(runner) -> Path:
                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []},
         "buffer": runner.buffer.state(), "replay_file": replay_file,
     }
-    path = atomic_write(checkpoint_path(runner.out), lambda temporary: torch.save(state, temporary))
+    path = atomic_write(checkpoint_path(runner.out), lambda temporary: torch.save(state, temporary), checksum=True)
     for old in folder.glob("replay-*.npz"):
         if old.name != replay_file:
             old.unlink()
+            sidecar(old).unlink(missing_ok=True)
     return path
 
 
@@ -100,5 +102,8 @@ def restore_checkpoint(runner) -> None:
     runner.buffer.load_state(state["buffer"])
     if state["replay_file"]:
         runner.buffer.load(path.parent / state["replay_file"])
+        runner.resume_note = f"resumed from episode {runner.episode} with its replay buffer (continues exactly)"
     else:  # no replay kept: refill from scratch, sampling still seeded
         runner.buffer.position = runner.buffer.size = 0
+        runner.resume_note = (f"resumed from episode {runner.episode} without its replay buffer (save_replay was off): "
+                              "the buffer refills from new episodes, so the run differs from an uninterrupted one")

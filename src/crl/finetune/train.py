@@ -17,6 +17,7 @@ replay this makes a resumed run continue exactly as an uninterrupted one would.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import time
 from dataclasses import dataclass, field
@@ -28,7 +29,7 @@ import torch
 import crl
 from crl import seeds
 from crl.config import FinetuneConfig, LossConfig, dump_yaml, from_dict, to_dict, validate
-from crl.errors import UserError
+from crl.errors import UserError, disk_full_is_user_error
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.checkpoints import checkpoint_path, restore_checkpoint, write_checkpoint
 from crl.finetune.methods import check_finetune, check_views
@@ -38,7 +39,8 @@ from crl.finetune.selection import validation_policy_path
 from crl.finetune.rollout import Rollout
 from crl.finetune.run_log import RunLog
 from crl.learning_curves import plot_learning_curves
-from crl.nets import EncoderSpec, check_spec, read_encoder_file
+from crl.locks import folder_lock
+from crl.nets import EncoderSpec, check_spec, read_encoder_file, torch_threads
 from crl.pretrain.loss_forms import resolve_loss
 from crl.progress import StageProgress
 from crl.run_files import CONFIG_YAML, LEARNING_CURVE_PNG, POLICY_PT
@@ -61,6 +63,8 @@ class FinetuneResult:
     """Mean training-episode success over the last (up to) 10 episodes."""
     evaluations: list[dict] = field(default_factory=list)
     resumed_from_episode: int | None = None
+    resume_note: str | None = None
+    """How it resumed: from which episode, and with or without its replay buffer."""
 
     def summary(self) -> str:
         text = (f"{self.out}: {self.episodes} episodes, {self.updates} updates, {self.uav_steps} UAV-steps in "
@@ -137,6 +141,7 @@ class Finetuner:
         self.seconds = 0.0
         self.evaluations: list[dict] = []
         self.checkpoint_episode: int | None = None
+        self.resume_note: str | None = None
         self.recent_success: list[float] = []
 
     # ------------------------------------------------------------ state
@@ -249,11 +254,18 @@ class Finetuner:
 
 
 def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
+    """Train in ``cfg.out`` (from its first write on, holding its writer lock) on ``torch_threads`` threads;
+    the caller's thread count comes back."""
     validate(cfg)
     check_finetune(cfg)
+    threads = torch_threads(cfg.torch_threads) if cfg.torch_threads else contextlib.nullcontext()
+    kept = "the last checkpoint is kept: free some space and continue with --resume"
+    with contextlib.ExitStack() as held, threads, disk_full_is_user_error(cfg.out, kept):
+        return _finetune(cfg, show_progress, lambda: held.enter_context(folder_lock(cfg.out, "finetune run folder")))
+
+
+def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneResult:
     out = Path(cfg.out)
-    if cfg.torch_threads:
-        torch.set_num_threads(cfg.torch_threads)
     if cfg.wandb_project:
         from crl.integrations.wandb import require_wandb
 
@@ -267,6 +279,7 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
         if cfg.resume:
             runner.load_checkpoint()
             resumed_from = runner.episode
+        lock_out()  # everything above only read; a second writer is refused here, before the first write
         out.mkdir(parents=True, exist_ok=True)
         dump_yaml(cfg, out / CONFIG_YAML)
         wandb_run = None
@@ -300,5 +313,5 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
         out=out, policy_path=out / POLICY_PT, checkpoint_path=checkpoint_path(out), episodes=runner.episode,
         updates=runner.updates, uav_steps=runner.uav_steps, seconds=runner.seconds,
         train_success_rate=float(np.mean(runner.recent_success)) if runner.recent_success else 0.0,
-        evaluations=list(runner.evaluations), resumed_from_episode=resumed_from,
+        evaluations=list(runner.evaluations), resumed_from_episode=resumed_from, resume_note=runner.resume_note,
     )
