@@ -1,0 +1,228 @@
+"""The study's plan: its arms, every stage with its config and estimate, and what it reduces against the paper."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from crl.config import (CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, ReproduceConfig, build,
+                        merge, preset_overrides, to_dict, validate)
+from crl.errors import check_choice
+from crl.evaluate.between_runs import STUDY_SUITE, run_name
+from crl.evaluate.suites import SUITES
+from crl.finetune.methods import baseline_names
+from crl.pretrain.objectives import get_objective
+from crl.run_files import CONFIGS_DIR, ENCODER_PT, REPORT_MD
+from crl.sim.env import check_sim
+from crl.reproduce.time_model import estimate_collect, estimate_evaluate, estimate_finetune, estimate_pretrain
+
+
+REPORT = REPORT_MD
+MAIN_METHODS = ("rae", "crl")
+"""The paper's comparison (tables 5, 6, figure 7): the other objectives fly only the ablation suite."""
+ABLATION_SUITES = ("cuboids",)
+REFERENCE_POLICIES = ("scripted",)
+"""Flown beside the trained policies in the ablation suite, to show what a hand-written controller reaches."""
+
+
+@dataclass
+class Stage:
+    id: str
+    kind: str
+    config: Any
+    describe: str
+    estimate_s: float
+    command: str
+    needs: tuple[str, ...] = ()
+    """Stages that must finish first (their outputs are this stage's inputs)."""
+    cores: int = 1
+    """Cores it keeps busy (collection and evaluation run ``workers`` processes)."""
+
+
+# ---------------------------------------------------------------- the plan
+
+
+def stage_config(cls, cfg: ReproduceConfig, overrides: dict[str, Any], **settings):
+    """The stage's config at the preset, with the reproduce reductions and this run's paths on top."""
+    # Not build(): a stage's defaults alone need not be valid (finetune's frozen mode wants an encoder).
+    config = merge(merge(cls(), preset_overrides(cls, cfg.preset)), overrides, cls.section)
+    config = merge(config, settings)
+    validate(config)
+    return config
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One method of the study: what it trains (objective, encoder mode) and which runs it gets."""
+
+    label: str
+    """``<objective or baseline>-<encoder mode>``, e.g. ``crl-frozen``: the name every table uses."""
+    method: str
+    mode: str
+    describe: str
+    pretrain_seeds: tuple[int | None, ...]
+    """``None``: no pretraining (table 7's baselines learn their encoder from scratch)."""
+    finetune_seeds: tuple[int, ...]
+
+    @property
+    def main(self) -> bool:
+        return self.method in MAIN_METHODS
+
+    def run_name(self, pretrain_seed: int | None, finetune_seed: int) -> str:
+        return run_name(self.label, pretrain_seed, finetune_seed)
+
+
+def arms(cfg: ReproduceConfig) -> list[Arm]:
+    """The study's arms: each objective's encoder under ``encoder_mode``, then table 7's baselines. RAE and CRL
+    get every pretrain x finetune seed; the others the first pretrain seed x ``secondary_runs`` finetune seeds."""
+    finetune_seeds = tuple(int(s) for s in cfg.finetune_seeds)
+    few = finetune_seeds[:cfg.secondary_runs]
+    out = []
+    for objective in cfg.objectives:
+        main = objective in MAIN_METHODS
+        out.append(Arm(f"{objective}-{cfg.encoder_mode}", objective, cfg.encoder_mode,
+                       f"{objective} encoder ({' + '.join(get_objective(objective).terms)}), {cfg.encoder_mode} in SAC",
+                       tuple(int(s) for s in (cfg.pretrain_seeds if main else cfg.pretrain_seeds[:1])),
+                       finetune_seeds if main else few))
+    for baseline in cfg.baselines:
+        out.append(Arm(f"{baseline}-scratch", baseline, "scratch", f"{baseline}: SAC+RAE from scratch on images",
+                       (None,), few))
+    return out
+
+
+def lightning_device(device: str) -> dict[str, str]:
+    """``--device`` in Lightning's terms: cuda:1 -> accelerator gpu on device index 1; auto stays Lightning's auto."""
+    if device == "auto":
+        return {}
+    if device == "cpu":
+        return {"accelerator": "cpu"}
+    index = device.partition(":")[2]
+    return {"accelerator": "gpu", **({"devices": f"{index},"} if index else {})}
+
+
+def _config_file(cfg: ReproduceConfig, stage_id: str) -> str:
+    return str(Path(cfg.out) / CONFIGS_DIR / f"{stage_id}.yaml")
+
+
+def plan(cfg: ReproduceConfig) -> list[Stage]:
+    """Every stage of the study, in an order that respects what each needs, with its config and estimated time."""
+    validate(cfg)
+    for name in cfg.objectives:
+        get_objective(name)
+    for name in cfg.baselines:
+        check_choice("baseline", name, baseline_names())
+    for name in cfg.suites:
+        SUITES.check(name)
+    out = Path(cfg.out)
+    stages = []
+    collect = stage_config(CollectConfig, cfg, cfg.collect, out=str(out / "data"), workers=cfg.workers)
+    check_sim(collect.sim, collect.variants)
+    stages.append(Stage("collect", "collect", collect,
+                        f"{collect.episodes} episodes x {collect.sim.num_uavs} UAVs, {collect.sim.image_size} px, "
+                        f"variants {','.join(collect.variants)}",
+                        estimate_collect(collect), f"crl collect --config {_config_file(cfg, 'collect')}",
+                        cores=min(cfg.workers, cfg.jobs)))
+    runs: dict[str, list[Stage]] = {}
+    for arm in arms(cfg):
+        for pretrain_seed in arm.pretrain_seeds:
+            encoder, needs, online = None, (), {}
+            if pretrain_seed is not None:
+                name = f"{arm.method}-p{pretrain_seed}"
+                pretrain = stage_config(PretrainConfig, cfg, cfg.pretrain, data=collect.out,
+                                        out=str(out / "pretrain" / name), objective=arm.method, seed=pretrain_seed,
+                                        **lightning_device(cfg.device))
+                steps = "" if pretrain.max_steps < 0 else f", at most {pretrain.max_steps} steps"
+                stages.append(Stage(f"pretrain-{name}", "pretrain", pretrain,
+                                    f"{arm.method}, pretrain seed {pretrain_seed}, {pretrain.max_epochs} epochs{steps}, "
+                                    f"batch {pretrain.batch_size}", estimate_pretrain(pretrain, collect),
+                                    f"crl pretrain {collect.out} --config {_config_file(cfg, f'pretrain-{name}')}",
+                                    needs=("collect",)))
+                encoder, needs = str(Path(pretrain.out) / ENCODER_PT), (f"pretrain-{name}",)
+                # Online, each objective keeps its own loss while SAC trains (rae: reconstruction only).
+                online = {"online_objective": arm.method} if arm.mode == "online-crl" else {}
+            for finetune_seed in arm.finetune_seeds:
+                name = arm.run_name(pretrain_seed, finetune_seed)
+                if encoder is None:
+                    settings = dict(overrides=cfg.baseline_finetune, method=arm.method, encoder_mode="scratch")
+                else:  # the finetune method is "crl" for every pretrained encoder; its objective is the arm
+                    settings = dict(encoder=encoder, encoder_mode=arm.mode, method="crl", **online)
+                overrides = settings.pop("overrides", {})
+                finetune = stage_config(FinetuneConfig, cfg, {**cfg.finetune, **overrides},
+                                        out=str(out / "finetune" / name), seed=finetune_seed, device=cfg.device,
+                                        **settings)
+                stage = Stage(f"finetune-{name}", "finetune", finetune,
+                              f"{arm.describe}; finetune seed {finetune_seed}, {finetune.episodes} episodes x "
+                              f"{finetune.updates_per_episode} updates, hidden {finetune.hidden_dim}",
+                              estimate_finetune(finetune), f"crl finetune --config {_config_file(cfg, f'finetune-{name}')}",
+                              needs=needs)
+                stages.append(stage)
+                runs.setdefault(arm.label, []).append(stage)
+    main = [a.label for a in arms(cfg) if a.main and a.label in runs] or list(runs)
+    for suite in cfg.suites:
+        labels = list(runs) if suite in ABLATION_SUITES else main
+        specs = [f"{label}={run.config.out}:{cfg.selection}" for label in labels for run in runs[label]]
+        if suite == STUDY_SUITE and cfg.sensitivity_last and cfg.selection != "last":
+            specs += [f"{label}-last={run.config.out}:last" for label in main for run in runs[label]]
+        if suite in ABLATION_SUITES:
+            specs += list(REFERENCE_POLICIES)
+        evaluate = stage_config(EvaluateConfig, cfg, cfg.evaluate, suite=suite, policies=specs,
+                                episodes=cfg.eval_episodes, seeds=cfg.eval_seeds, workers=cfg.workers,
+                                out=str(out / "eval" / suite))
+        shown = list(dict.fromkeys(spec.partition("=")[0] for spec in specs))
+        stages.append(Stage(f"evaluate-{suite}", "evaluate", evaluate,
+                            f"{', '.join(shown)} ({cfg.selection} of each run"
+                            f"{', and the last' if any(s.endswith(':last') for s in specs) and cfg.selection != 'last' else ''}"
+                            f"); {evaluate.episodes} episodes x {evaluate.seeds} seed(s) per scenario",
+                            estimate_evaluate(evaluate),
+                            f"crl evaluate --config {_config_file(cfg, f'evaluate-{suite}')}",
+                            needs=tuple(run.id for label in labels for run in runs[label]),
+                            cores=min(cfg.workers, cfg.jobs)))
+    return stages
+
+
+REPRODUCE_SCALE = ("pretrain_seeds", "finetune_seeds", "secondary_runs", "encoder_mode", "baselines",
+                   "baseline_finetune", "eval_episodes", "eval_seeds")
+MACHINE_SETTINGS = ("device", "accelerator", "devices", "workers", "num_workers", "torch_threads")
+"""Where and how fast a stage runs, not what it makes: a rerun on another machine may change them."""
+NOT_SCALE = ("out", "data", "encoder", "policies", "seed", "objective", "method") + MACHINE_SETTINGS
+"""Settings that are paths or machine choices, not the study's scale."""
+LISTED_ABOVE = {("evaluate", "episodes"), ("evaluate", "seeds"), ("finetune", "encoder_mode"),
+                ("finetune", "online_objective")}
+"""Stage settings that follow from a reproduce setting and need no second line."""
+
+
+def reductions(cfg: ReproduceConfig, stages: list[Stage]) -> list[tuple[str, Any, Any]]:
+    """(setting, the paper's scale, this run) for every setting this run changes against ``--preset paper``."""
+    paper = build(ReproduceConfig, "paper", out=cfg.out, objectives=cfg.objectives, suites=cfg.suites,
+                  workers=cfg.workers)
+    rows = [(f"reproduce.{name}", getattr(paper, name), getattr(cfg, name))
+            for name in REPRODUCE_SCALE if getattr(paper, name) != getattr(cfg, name)]
+    paper_stages = {}
+    for stage in plan(paper):  # the first stage of each kind (the main arms' come first)
+        paper_stages.setdefault(stage.kind, stage)
+    compared = set()
+    for stage in stages:
+        reference = paper_stages.get(stage.kind)
+        if reference is None or stage.kind in compared:  # one stage of each kind says it all
+            continue
+        compared.add(stage.kind)
+        for key, (ours, theirs) in _differences(to_dict(stage.config), to_dict(reference.config)).items():
+            leaf = key.split(".")[-1]
+            if leaf in NOT_SCALE or (stage.kind, leaf) in LISTED_ABOVE:
+                continue
+            rows.append((f"{stage.kind}.{key}", theirs, ours))
+    return rows
+
+
+def _differences(ours: dict, theirs: dict, prefix: str = "") -> dict[str, tuple[Any, Any]]:
+    out = {}
+    for key, value in ours.items():
+        other = theirs.get(key)
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and isinstance(other, dict):
+            out.update(_differences(value, other, name + "."))
+        elif value != other:
+            out[name] = (value, other)
+    return out
+

@@ -1,0 +1,244 @@
+"""Running the stages: finished-stage markers, one stage, and many at once with ``--jobs``."""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import multiprocessing
+import signal
+import time
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from crl.collect import collect
+from crl.config import ReproduceConfig, to_dict
+from crl.checksums import verify_checksum
+from crl.errors import UserError
+from crl.evaluate import evaluate
+from crl.files import atomic_write_text
+from crl.jsonio import strict_dumps
+from crl.finetune import finetune
+from crl.pretrain import pretrain
+from crl.progress import duration as _duration
+from crl.run_files import (CHECKPOINTS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_JSON, POLICY_PT,
+                           STAGES_DIR, TABLE_MD)
+from crl.reproduce.plan import MACHINE_SETTINGS, Stage, _differences
+from crl.reproduce.time_model import critical_paths, startable
+
+
+@dataclass
+class ReproduceResult:
+    out: Path
+    report: Path | None
+    ran: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    seconds: dict[str, float] = field(default_factory=dict)
+    estimate_s: float = 0.0
+    notes: dict[str, str] = field(default_factory=dict)
+    """How a stage ran when not plainly: resumed (and from what), or redone because its outputs were damaged."""
+    wall_s: float = 0.0
+    """Wall-clock time of the stages this call ran (with --jobs > 1 less than their sum)."""
+
+    def summary(self) -> str:
+        if self.report is None:
+            return f"dry run: {len(self.ran) + len(self.skipped)} stages, estimated {_duration(self.estimate_s)}"
+        return (f"{self.out}: ran {len(self.ran)} stage(s) in {_duration(self.wall_s)}, skipped {len(self.skipped)} "
+                f"finished before; report {self.report}")
+
+
+# ---------------------------------------------------------------- markers
+
+
+def _marker(out: Path, stage: Stage) -> Path:
+    return out / STAGES_DIR / f"{stage.id}.json"
+
+
+def _relative(settings: dict, out: str) -> dict:
+    """The settings with the run folder's path written as ``<out>``, so that a moved folder still matches."""
+    return json.loads(json.dumps(settings).replace(json.dumps(str(out))[1:-1], "<out>"))
+
+
+def _unmachined(settings: dict) -> dict:
+    return {k: v for k, v in settings.items() if k not in MACHINE_SETTINGS}
+
+
+def finished(out: Path, stage: Stage) -> bool:
+    """Whether the stage finished before with this very config; a marker with another config is an error."""
+    marker = _marker(out, stage)
+    if not marker.is_file():
+        return False
+    recorded = json.loads(marker.read_text())
+    before = _relative(_unmachined(recorded["config"]), recorded.get("out", str(out)))
+    now = _relative(_unmachined(to_dict(stage.config)), str(out))
+    if json.dumps(before, sort_keys=True) != json.dumps(now, sort_keys=True):
+        differs = sorted(_differences(now, before))
+        raise UserError(
+            f"stage {stage.id} in {str(out)!r} finished with other settings (differs in {', '.join(differs[:5])}); "
+            f"choose another --out, or delete {str(marker)!r} to run it again")
+    return True
+
+
+def _mark(out: Path, stage: Stage, seconds: float, summary: str) -> None:
+    marker = _marker(out, stage)
+    marker.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(marker, strict_dumps({"id": stage.id, "seconds": seconds,
+                                          "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"), "summary": summary,
+                                          "out": str(out), "config": to_dict(stage.config)}, indent=1))
+
+
+def outputs_problem(stage: Stage) -> str | None:
+    """Why a finished stage's outputs can't be used (missing or damaged), else None; cheap checks only."""
+    out = Path(stage.config.out)
+    try:
+        if stage.kind == "collect":
+            from crl.data import open_dataset
+
+            open_dataset(out)  # complete, every shard of its listed size, fingerprint intact
+        elif stage.kind in ("pretrain", "finetune"):
+            path = out / (ENCODER_PT if stage.kind == "pretrain" else POLICY_PT)
+            if not path.is_file():
+                return f"{path} is missing"
+            verify_checksum(path, path.name, "running the stage again")
+        else:
+            for name in (METRICS_JSON, TABLE_MD):
+                if not (out / name).is_file():
+                    return f"{out / name} is missing"
+            json.loads((out / METRICS_JSON).read_text())
+    except UserError as error:
+        return str(error)
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return f"{out / METRICS_JSON} is not valid JSON"
+    return None
+
+
+def run_stage(stage: Stage, show_progress: bool) -> tuple[str, str | None]:
+    """Call the stage function; an interrupted pretrain or finetune continues from its last checkpoint.
+
+    Returns the stage's summary and, when it resumed, how.
+    """
+    config = stage.config
+    if stage.kind == "collect":
+        result = collect(config, show_progress=show_progress)
+        note = f"resumed: kept {result.shards_skipped} complete shard(s)" if result.shards_skipped else None
+        return result.summary(), note
+    if stage.kind == "pretrain":
+        if (Path(config.out) / CHECKPOINTS_DIR / LAST_CKPT).is_file():
+            config = dataclasses.replace(config, resume="last")
+        result = pretrain(config, show_progress=show_progress)
+        note = None
+        if result.resumed_from:
+            note = f"resumed from {Path(result.resumed_from).name} (weights, optimizer and step restored by Lightning)"
+        return f"{result.encoder_path} (step {result.global_step})", note
+    if stage.kind == "finetune":
+        if (Path(config.out) / CHECKPOINTS_DIR / LAST_PT).is_file():
+            config = dataclasses.replace(config, resume=True)
+        result = finetune(config, show_progress=show_progress)
+        return result.summary(), result.resume_note
+    return evaluate(config, show_progress=show_progress).summary(), None
+
+
+class StageFailed(RuntimeError):
+    """A stage ended without finishing (an error, or its process was killed); its marker was not written."""
+
+
+@contextlib.contextmanager
+def torch_threads(count: int):
+    """torch on ``count`` CPU threads (0: leave torch's choice) while a stage runs, restored afterwards."""
+    import torch
+
+    before = torch.get_num_threads()
+    if count:
+        torch.set_num_threads(count)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def run_stage_alone(stage: Stage, threads: int) -> tuple[str, str | None]:
+    """A stage in a process of its own (``--jobs`` > 1): its own torch threads, no progress bars."""
+    with torch_threads(threads):
+        return run_stage(stage, show_progress=False)
+
+
+def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result: ReproduceResult,
+               show_progress: bool, echo) -> None:
+    """Run the stages not done: one after another in this process (``jobs`` 1), or up to ``jobs`` cores' worth at
+    once, each in a fresh process, as soon as what it needs has finished. Only a stage that returned gets its
+    marker, so a stage killed mid-way runs again on the next call (pretrain and finetune from their checkpoint)."""
+    out = Path(cfg.out)
+    number = {s.id: i for i, s in enumerate(stages, 1)}
+    total = len(stages)
+
+    def started(stage: Stage) -> float:
+        echo(f"[{number[stage.id]}/{total}] {stage.id}: {stage.describe} (estimated {_duration(stage.estimate_s)})")
+        if stage.id in result.notes:  # redone: its outputs were damaged
+            echo(f"[{number[stage.id]}/{total}] {stage.id}: {result.notes[stage.id]}")
+        return time.perf_counter()
+
+    def finish(stage: Stage, start: float, outcome: tuple[str, str | None]) -> None:
+        summary, note = outcome  # how it resumed, for REPORT.md
+        if note:
+            result.notes[stage.id] = f"{result.notes[stage.id]}; {note}" if stage.id in result.notes else note
+        seconds = time.perf_counter() - start
+        _mark(out, stage, seconds, summary)
+        result.ran.append(stage.id)
+        result.seconds[stage.id] = seconds
+        echo(f"[{number[stage.id]}/{total}] {stage.id}: done in {_duration(seconds)}")
+
+    waiting = [s for s in stages if s.id not in done]
+    if cfg.jobs == 1:
+        for stage in waiting:
+            start = started(stage)
+            with torch_threads(cfg.torch_threads):
+                outcome = run_stage(stage, show_progress)
+            finish(stage, start, outcome)
+        return
+    finished_ids = set(done)
+    paths = critical_paths(stages)
+    running: dict[Future, tuple[Stage, ProcessPoolExecutor, float]] = {}
+    failures: list[str] = []
+    context = multiprocessing.get_context("spawn")  # PyBullet and torch state must not be forked
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    try:
+        while waiting or running:
+            if not failures:
+                for stage in startable(waiting, [s for s, _, _ in running.values()], finished_ids, cfg.jobs, paths):
+                    start = started(stage)
+                    executor = ProcessPoolExecutor(1, mp_context=context)
+                    running[executor.submit(run_stage_alone, stage, cfg.torch_threads)] = (stage, executor, start)
+                    waiting.remove(stage)
+            if not running:
+                break
+            ended, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in ended:
+                stage, executor, start = running.pop(future)
+                executor.shutdown()
+                try:
+                    outcome = future.result()
+                except UserError:
+                    raise
+                except Exception as error:  # noqa: BLE001 - reported below, after the others finish
+                    cause = "its process was killed" if isinstance(error, BrokenProcessPool) else repr(error)
+                    failures.append(f"{stage.id} ({cause})")
+                    echo(f"[{number[stage.id]}/{total}] {stage.id}: did not finish: {cause}")
+                    continue
+                finish(stage, start, outcome)
+                finished_ids.add(stage.id)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        for _, executor, _ in running.values():
+            executor.shutdown(wait=False, cancel_futures=True)
+        for child in multiprocessing.active_children():  # a stage still running (an error, Ctrl-C, SIGTERM) ends too:
+            child.kill()  # Lightning catches SIGTERM, and an orphan would keep writing into the run folder
+    if failures:
+        raise StageFailed(f"stage(s) {', '.join(failures)} did not finish; the finished ones are kept, run the same "
+                          "command again to redo the rest")
+
+
+def _exit_on_sigterm(signum, frame):
+    raise SystemExit(128 + signum)
+

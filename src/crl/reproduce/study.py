@@ -1,0 +1,100 @@
+"""``reproduce(cfg)``: the plan printed, the stages run, ``REPORT.md`` written."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+from crl.config import ReproduceConfig, dump_yaml
+from crl.evaluate.study_report import write_report
+from crl.locks import folder_lock
+from crl.progress import duration as _duration
+from crl.run_files import CONFIGS_DIR, REPRODUCE_YAML
+from crl.reproduce.plan import Stage, plan, reductions
+from crl.reproduce.running import ReproduceResult, finished, outputs_problem, run_stages, _marker
+from crl.reproduce.time_model import confirm_long_run, makespan
+
+
+# ---------------------------------------------------------------- the plan, printed
+
+
+def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> str:
+    lines = [f"crl reproduce --preset {cfg.preset} --out {cfg.out}: {len(stages)} stages"]
+    width = max(len(s.id) for s in stages)
+    for i, stage in enumerate(stages, 1):
+        status = "done" if stage.id in done else f"~{_duration(stage.estimate_s)}"
+        lines.append(f"  {i:2d}. {stage.id:<{width}}  {status:>9}  {stage.describe}")
+    remaining = sum(s.estimate_s for s in stages if s.id not in done)
+    wall = makespan(stages, cfg.jobs, done)
+    lines.append(f"estimated time left: {_duration(wall)} with --jobs {cfg.jobs} ({_duration(remaining)} of stage time) "
+                 f"on a free 2-core machine like the one it was sized on (a model of measured CPU costs per unit of "
+                 f"work, torch on {cfg.torch_threads or 'all'} thread(s) per stage, collection and evaluation in "
+                 f"{cfg.workers} worker(s); not a measurement of this run)")
+    if any(s.kind == "finetune" and s.config.mode_name != "frozen" and s.id not in done for s in stages):
+        lines.append("  (SAC on images, the online-crl and scratch stages, is modelled at CPU speed: it wants a GPU, "
+                     "and its time there is not modelled)")
+    rows = reductions(cfg, stages)
+    if rows:
+        lines.append(f"reduced against the paper's scale ({len(rows)} settings):")
+        lines += [f"  {name}: paper {paper!r} -> {ours!r}" for name, paper, ours in rows]
+    else:
+        lines.append("the paper's scale: nothing reduced")
+    return "\n".join(lines)
+
+
+def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print, confirmed: bool = False) -> ReproduceResult:
+    """Run (or with ``dry_run`` only print) the plan; a plan above ``LONG_RUN_S`` needs ``confirmed``."""
+    stages = plan(cfg)
+    out = Path(cfg.out)
+    with contextlib.ExitStack() as held:  # the study folder's writer lock, from its first write on
+        return _reproduce(cfg, stages, out, show_progress, echo, confirmed,
+                          lambda: held.enter_context(folder_lock(out, "study folder")))
+
+
+def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progress: bool, echo,
+               confirmed: bool, lock_out) -> ReproduceResult:
+    done = {s.id for s in stages if finished(out, s)}
+    notes = {}
+    for stage in stages:  # a marker says a stage finished; its outputs must say so too
+        problem = outputs_problem(stage) if stage.id in done else None
+        if problem is not None:
+            done.discard(stage.id)
+            notes[stage.id] = f"redone: its outputs were damaged ({problem})"
+    echo(format_plan(cfg, stages, done))
+    result = ReproduceResult(out, None, estimate_s=makespan(stages, cfg.jobs, done), notes=notes)
+    if cfg.dry_run:
+        result.ran = [s.id for s in stages if s.id not in done]
+        result.skipped = sorted(done)
+        return result
+    confirm_long_run(f"crl reproduce --preset {cfg.preset} --out {cfg.out}", result.estimate_s, confirmed)
+    lock_out()
+    out.mkdir(parents=True, exist_ok=True)
+    dump_yaml(cfg, out / REPRODUCE_YAML)
+    (out / CONFIGS_DIR).mkdir(exist_ok=True)
+    for stage in stages:
+        dump_yaml(stage.config, out / CONFIGS_DIR / f"{stage.id}.yaml")
+    for stage in stages:
+        if stage.id in done:
+            result.skipped.append(stage.id)
+            result.seconds[stage.id] = json.loads(_marker(out, stage).read_text())["seconds"]
+    if result.skipped:
+        echo(f"skipped {len(result.skipped)} stage(s) finished before: {', '.join(result.skipped)}")
+    wall = time.perf_counter()
+    run_stages(cfg, stages, done, result, show_progress, echo)
+    result.wall_s = time.perf_counter() - wall
+    result.report = write_report(cfg, stages, result, reductions(cfg, stages), command_lines(cfg))
+    return result
+
+
+def command_lines(cfg: ReproduceConfig) -> str:
+    """The command as typed (when it came from the CLI) and its exact equivalent from the saved config."""
+    exact = f"crl reproduce --preset {cfg.preset} --config {shlex.quote(str(Path(cfg.out) / REPRODUCE_YAML))}"
+    if Path(sys.argv[0]).name in ("crl", "__main__.py") and "reproduce" in sys.argv[1:2]:
+        return "crl " + " ".join(shlex.quote(a) for a in sys.argv[1:]) + "\n" + exact
+    return exact
+
+

@@ -1,0 +1,150 @@
+"""How long the study takes: measured CPU costs per unit of work, and the schedule with ``--jobs``."""
+
+from __future__ import annotations
+
+import os
+from typing import TYPE_CHECKING
+
+from crl.config import CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig
+from crl.errors import UserError
+from crl.evaluate.runner import BUILT_IN
+from crl.evaluate.suites import suite_scenarios
+from crl.progress import duration as _duration
+
+if TYPE_CHECKING:
+    from crl.reproduce.plan import Stage
+
+
+# ---------------------------------------------------------------- time model
+# CPU seconds per unit of work on one core of the 2-core machine this was sized on, at 84 x 84 px
+# (torch at one thread; process time, so that the machine's other users did not inflate them).
+# Rendering and convolutions scale with the pixel count. Measured in isolation: a CRL step on 128
+# pairs 2.6 s, on 64 pairs 1.0 s; a frozen-encoder SAC update at hidden 1024 50 ms, at 256 5.4 ms;
+# an online-crl update on 128 image stacks 3.4 s; an env step of 8 UAVs 3.2 ms. Checked against
+# whole runs at the cpu preset: finetune 8 episodes x 400 updates took 38.8 CPU-s (5.6 ms per update
+# plus 2.8 ms per flown UAV-step: env, policy, replay), evaluate 6 episodes 11.9 CPU-s (2.8-3.2 ms
+# per flown UAV-step; the policy acts for the whole batch of UAVs every step).
+SECONDS = {
+    "collect_row": 2.5e-3,
+    "pretrain_image": 2.6 / 256,  # per image (batch x variants) forward + backward
+    "pretrain_overhead": 15.0,  # Lightning start, validation, export, probes
+    "sac_latent_base": 2.0e-3,
+    "sac_latent_hidden": 48e-3,  # x (hidden / 1024)^2 x batch / 128
+    "sac_image": {"online-crl": 3.4, "scratch": 2.4, "slow": 1.5},  # per update of 128 stacks
+    "uav_step_trained": 2.8e-3,  # env + policy (+ replay while training), per flown UAV-step
+    "uav_step_scripted": 0.8e-3,
+    "run_overhead": 3.0,
+}
+FLIGHT_FRACTION = {"collect": 0.25, "finetune": 0.6, "evaluate": 0.55}
+"""Mean share of the step limit a UAV flies (measured: scripted collection 33 of 150 steps, an early
+finetune 0.54, an evaluated policy 0.52)."""
+
+
+def _pixels(sim) -> float:
+    return max((sim.image_size / 84) ** 2, 0.15)
+
+
+def estimate_collect(cfg: CollectConfig) -> float:
+    rows = cfg.episodes * cfg.sim.num_uavs * cfg.sim.max_steps * FLIGHT_FRACTION["collect"]
+    per_row = SECONDS["collect_row"] * _pixels(cfg.sim) * (0.6 + 0.4 * len(cfg.variants) / 2)
+    return SECONDS["run_overhead"] + rows * per_row / max(1, min(cfg.workers, os.cpu_count() or 1))
+
+
+def estimate_pretrain(cfg: PretrainConfig, collect: CollectConfig) -> float:
+    rows = collect.episodes * collect.sim.num_uavs * collect.sim.max_steps * FLIGHT_FRACTION["collect"]
+    steps_per_epoch = max(1, int(rows * (1 - cfg.val_fraction)) // cfg.batch_size)
+    steps = steps_per_epoch * cfg.max_epochs
+    if cfg.max_steps > 0:
+        steps = min(steps, cfg.max_steps)
+    variants = len(cfg.variants or collect.variants)
+    return SECONDS["pretrain_overhead"] + steps * cfg.batch_size * variants * SECONDS["pretrain_image"] * _pixels(
+        collect.sim) * (1 + cfg.val_fraction / 3)
+
+
+def estimate_finetune(cfg: FinetuneConfig) -> float:
+    mode = cfg.mode_name
+    if mode == "frozen":
+        update = (SECONDS["sac_latent_base"]
+                  + SECONDS["sac_latent_hidden"] * (cfg.hidden_dim / 1024) ** 2 * cfg.batch_size / 128)
+    else:
+        update = SECONDS["sac_image"][mode] * cfg.batch_size / 128 * _pixels(cfg.sim)
+    episodes = cfg.episodes + cfg.eval_episodes * (1 + (cfg.episodes // cfg.eval_every if cfg.eval_every else 0))
+    flying = episodes * cfg.sim.num_uavs * cfg.sim.max_steps * FLIGHT_FRACTION["finetune"]
+    return SECONDS["run_overhead"] + cfg.episodes * cfg.updates_per_episode * update + flying * SECONDS[
+        "uav_step_trained"] * _pixels(cfg.sim)
+
+
+def estimate_evaluate(cfg: EvaluateConfig) -> float:
+    total = 0.0
+    for scenario in suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts, cfg.scene):
+        sim = scenario.config(cfg.sim)
+        uav_steps = cfg.episodes * cfg.seeds * sim.num_uavs * sim.max_steps * FLIGHT_FRACTION["evaluate"]
+        for policy in cfg.policies:
+            built_in = policy.rpartition("=")[2] in BUILT_IN
+            total += uav_steps * SECONDS["uav_step_scripted" if built_in else "uav_step_trained"] * _pixels(sim)
+    return SECONDS["run_overhead"] + total / max(1, min(cfg.workers, os.cpu_count() or 1))
+
+
+# ---------------------------------------------------------------- time with --jobs
+
+
+def critical_paths(stages: list[Stage]) -> dict[str, float]:
+    """Per stage: its estimate plus the longest chain of estimates of the stages that need it, transitively."""
+    needed_by: dict[str, list[Stage]] = {}
+    for stage in stages:
+        for need in stage.needs:
+            needed_by.setdefault(need, []).append(stage)
+    paths: dict[str, float] = {}
+    for stage in reversed(stages):  # plan order puts every stage after what it needs
+        paths[stage.id] = stage.estimate_s + max((paths[s.id] for s in needed_by.get(stage.id, [])), default=0.0)
+    return paths
+
+
+def startable(waiting: list[Stage], running: list[Stage], finished: set[str], jobs: int,
+              paths: dict[str, float] | None = None) -> list[Stage]:
+    """The waiting stages to start now: what they need has finished and their cores are free (a stage wanting more
+    cores than ``jobs`` starts alone); longest critical path first (``paths``), so that the pretraining every later
+    finetune waits for is not left behind the finetunes that could run beside it, then plan order."""
+    used = sum(s.cores for s in running)
+    chosen = []
+    order = sorted(waiting, key=lambda s: -paths[s.id]) if paths else waiting
+    for stage in order:
+        if all(n in finished for n in stage.needs) and (used + stage.cores <= jobs or used == 0):
+            chosen.append(stage)
+            used += stage.cores
+    return chosen
+
+
+def makespan(stages: list[Stage], jobs: int, done: set[str] = frozenset()) -> float:
+    """Wall time of the stages left when up to ``jobs`` cores' worth run at once: the scheduler's own rule
+    (``startable``: a stage starts once what it needs has finished and its cores are free, longest critical path
+    first), on the estimates."""
+    finish = {s.id: 0.0 for s in stages if s.id in done}
+    running: list[tuple[float, Stage]] = []
+    waiting = [s for s in stages if s.id not in done]
+    paths = critical_paths(stages)
+    now = 0.0
+    while waiting or running:
+        for stage in startable(waiting, [s for _, s in running], set(finish), jobs, paths):
+            running.append((now + stage.estimate_s, stage))
+            waiting.remove(stage)
+        if not running:
+            raise ValueError("the stages' needs form a cycle or name a missing stage")
+        running.sort(key=lambda item: item[0])
+        now, stage = running.pop(0)
+        finish[stage.id] = now
+    return now
+
+
+LONG_RUN_S = 3 * 3600
+"""A run estimated above this starts only when confirmed (``--yes``): no accidental 1,000-hour study."""
+
+
+def confirm_long_run(what: str, estimate_s: float, confirmed: bool) -> None:
+    """Refuse to start work estimated above ``LONG_RUN_S`` unless ``confirmed``."""
+    if estimate_s > LONG_RUN_S and not confirmed:
+        raise UserError(
+            f"{what} is estimated at {_duration(estimate_s)} on this machine (the CPU time model in crl.reproduce), "
+            f"above the {LONG_RUN_S / 3600:.0f} h that start without confirmation; add --yes to start it, "
+            "or choose a smaller --preset")
+
