@@ -25,14 +25,9 @@ from crl.pretrain.objectives import OBJECTIVES
 from crl.sim.builtin_policies import BUILT_IN_POLICIES
 from crl.sim.shapes import SCENE_VARIANTS, SHAPES, variant_names
 from crl.sim.weather import WEATHERS
+from crl.cli_data import _one_of, data_app
 
 load_plugins()  # entry-point plug-ins register before the help texts below read the registries
-
-
-def _one_of(names) -> str:
-    """Choices as help text, read from the registries (a registered plug-in shows up here)."""
-    names = list(names)
-    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
 
 
 DEFAULT_PRESET = "smoke"
@@ -50,7 +45,6 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 sim_app = typer.Typer(help="Look at the simulator.")
-data_app = typer.Typer(help="Inspect, validate, view, pack and export paired datasets.")
 config_app = typer.Typer(help="See the settings a stage runs with.")
 app.add_typer(sim_app, name="sim")
 app.add_typer(data_app, name="data")
@@ -113,7 +107,6 @@ STAGES = ("sim", "collect", "pretrain", "finetune", "evaluate", "reproduce")
 
 def _stage_class(stage: str):
     from crl import config
-    from crl.errors import check_choice
 
     check_choice("stage", stage, STAGES)
     return {"sim": config.SimConfig, "collect": config.CollectConfig, "pretrain": config.PretrainConfig,
@@ -202,79 +195,6 @@ def collect_command(
         typer.echo(f"interrupted: complete shards are kept; rerun the same command to resume {cfg.out}", err=True)
         sys.exit(130)
     typer.echo(result.summary())
-
-
-DatasetArgument = typer.Argument(..., help="Dataset folder or packed .h5 file.")
-
-
-@data_app.command("info")
-def data_info(path: Path = DatasetArgument) -> None:
-    """Rows, episodes, variants, image size, size on disk, compression ratio and config."""
-    from crl.data import info
-
-    typer.echo(info(path).describe())
-
-
-@data_app.command("check")
-def data_check(path: Path = DatasetArgument) -> None:
-    """Validate schema, checksums, counts, ordering and pairing; exit 1 naming each problem."""
-    from crl.data import check
-
-    report = check(path)
-    for problem in report.problems:
-        typer.echo(f"problem: {problem}", err=True)
-    if not report.ok:
-        typer.echo(f"{path}: {len(report.problems)} problem(s)", err=True)
-        sys.exit(1)  # not typer.Exit: app(standalone_mode=False) in main() returns its code instead of exiting
-    typer.echo(f"{path}: ok ({report.files_checked} file(s), {report.rows_checked} rows)")
-
-
-@data_app.command("view")
-def data_view(
-    path: Path = DatasetArgument,
-    out: Path = typer.Option(Path("pairs.png"), "--out", help="PNG to write."),
-    rows: Optional[str] = typer.Option(None, "--rows", help="Comma list of dataset rows (default: spread)."),
-    count: int = typer.Option(4, "--count", help="How many rows when --rows is not given."),
-) -> None:
-    """Write a PNG of paired frames, the variants of each row side by side."""
-    from crl.data import view
-
-    try:
-        chosen = [int(r) for r in rows.split(",")] if rows else None
-    except ValueError:
-        raise UserError(f"--rows {rows!r} must be a comma list of integers, e.g. 0,10,20") from None
-    typer.echo(f"wrote {view(path, out, chosen, count)}")
-
-
-@data_app.command("pack")
-def data_pack(
-    path: Path = typer.Argument(..., help="Dataset folder."),
-    out: Path = typer.Argument(..., help="The .h5 file to write."),
-) -> None:
-    """Join a dataset folder's shards into one self-contained .h5 for sharing."""
-    from crl.data import pack
-
-    typer.echo(f"wrote {pack(path, out)}")
-
-
-EXPORT_FORMATS = ("minari",)
-
-
-@data_app.command("export")
-def data_export(
-    path: Path = DatasetArgument,
-    format: str = typer.Option("minari", "--format", help=f"{_one_of(EXPORT_FORMATS)}."),
-    variant: Optional[str] = typer.Option(None, "--variant", help="Obstacle variant to export (default: the flown one)."),
-    dataset_id: Optional[str] = typer.Option(
-        None, "--dataset-id", help="Minari id (default crl/NAME-VARIANT-v0), written under MINARI_DATASETS_PATH."),
-) -> None:
-    """Export one variant for offline-RL tools: a Minari dataset, one episode per UAV flight (crl[rl])."""
-    check_choice("export format", format, EXPORT_FORMATS)
-    from crl.integrations.minari import export_minari
-
-    exported = export_minari(path, variant=variant, dataset_id=dataset_id)
-    typer.echo(f"wrote Minari dataset {exported.spec.dataset_id} ({exported.total_episodes} episodes, "
-               f"{exported.total_steps} steps) to {exported.spec.data_path}")
 
 
 # ---------------------------------------------------------------- pretrain + probe

@@ -1,0 +1,97 @@
+"""``crl data``: inspect, validate, view, pack and export paired datasets (the group ``crl.cli`` mounts).
+
+``_one_of`` lives here because both this group and ``crl.cli`` write choices with it.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from crl.errors import UserError, check_choice
+
+
+def _one_of(names) -> str:
+    """Choices as help text, read from the registries (a registered plug-in shows up here)."""
+    names = list(names)
+    return names[0] if len(names) == 1 else f"{', '.join(names[:-1])} or {names[-1]}"
+
+
+
+data_app = typer.Typer(help="Inspect, validate, view, pack and export paired datasets.")
+
+DatasetArgument = typer.Argument(..., help="Dataset folder or packed .h5 file.")
+
+
+@data_app.command("info")
+def data_info(path: Path = DatasetArgument) -> None:
+    """Rows, episodes, variants, image size, size on disk, compression ratio and config."""
+    from crl.data import info
+
+    typer.echo(info(path).describe())
+
+
+@data_app.command("check")
+def data_check(path: Path = DatasetArgument) -> None:
+    """Validate schema, checksums, counts, ordering and pairing; exit 1 naming each problem."""
+    from crl.data import check
+
+    report = check(path)
+    for problem in report.problems:
+        typer.echo(f"problem: {problem}", err=True)
+    if not report.ok:
+        typer.echo(f"{path}: {len(report.problems)} problem(s)", err=True)
+        sys.exit(1)  # not typer.Exit: app(standalone_mode=False) in main() returns its code instead of exiting
+    typer.echo(f"{path}: ok ({report.files_checked} file(s), {report.rows_checked} rows)")
+
+
+@data_app.command("view")
+def data_view(
+    path: Path = DatasetArgument,
+    out: Path = typer.Option(Path("pairs.png"), "--out", help="PNG to write."),
+    rows: Optional[str] = typer.Option(None, "--rows", help="Comma list of dataset rows (default: spread)."),
+    count: int = typer.Option(4, "--count", help="How many rows when --rows is not given."),
+) -> None:
+    """Write a PNG of paired frames, the variants of each row side by side."""
+    from crl.data import view
+
+    try:
+        chosen = [int(r) for r in rows.split(",")] if rows else None
+    except ValueError:
+        raise UserError(f"--rows {rows!r} must be a comma list of integers, e.g. 0,10,20") from None
+    typer.echo(f"wrote {view(path, out, chosen, count)}")
+
+
+@data_app.command("pack")
+def data_pack(
+    path: Path = typer.Argument(..., help="Dataset folder."),
+    out: Path = typer.Argument(..., help="The .h5 file to write."),
+) -> None:
+    """Join a dataset folder's shards into one self-contained .h5 for sharing."""
+    from crl.data import pack
+
+    typer.echo(f"wrote {pack(path, out)}")
+
+
+EXPORT_FORMATS = ("minari",)
+
+
+@data_app.command("export")
+def data_export(
+    path: Path = DatasetArgument,
+    format: str = typer.Option("minari", "--format", help=f"{_one_of(EXPORT_FORMATS)}."),
+    variant: Optional[str] = typer.Option(None, "--variant", help="Obstacle variant to export (default: the flown one)."),
+    dataset_id: Optional[str] = typer.Option(
+        None, "--dataset-id", help="Minari id (default crl/NAME-VARIANT-v0), written under MINARI_DATASETS_PATH."),
+) -> None:
+    """Export one variant for offline-RL tools: a Minari dataset, one episode per UAV flight (crl[rl])."""
+    check_choice("export format", format, EXPORT_FORMATS)
+    from crl.integrations.minari import export_minari
+
+    exported = export_minari(path, variant=variant, dataset_id=dataset_id)
+    typer.echo(f"wrote Minari dataset {exported.spec.dataset_id} ({exported.total_episodes} episodes, "
+               f"{exported.total_steps} steps) to {exported.spec.data_path}")
+
