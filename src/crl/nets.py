@@ -315,6 +315,11 @@ def torch_threads(count: int = 1):
         torch.set_num_threads(before)
 
 
+def cpu_state_dict(module: nn.Module) -> dict[str, torch.Tensor]:
+    """A module's weights detached on the CPU, so a saved file loads on any device."""
+    return {k: v.detach().cpu() for k, v in module.state_dict().items()}
+
+
 def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:
     """torch.save under a temporary name, then rename (a crash never leaves half a file at ``path``), with its
     sha256 sidecar."""
@@ -331,8 +336,8 @@ def save_encoder(
         "format": ENCODER_FORMAT,
         "version": ENCODER_FORMAT_VERSION,
         "spec": encoder.spec.to_dict(),
-        "encoder": {k: v.detach().cpu() for k, v in encoder.state_dict().items()},
-        "decoder": None if decoder is None else {k: v.detach().cpu() for k, v in decoder.state_dict().items()},
+        "encoder": cpu_state_dict(encoder),
+        "decoder": None if decoder is None else cpu_state_dict(decoder),
         "metadata": metadata or {},
     }
     atomic_torch_save(payload, path)

@@ -20,7 +20,7 @@ from crl.checksums import verify_checksum
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.errors import UserError
 from crl.finetune.methods import get_method
-from crl.nets import Actor, Encoder, EncoderSpec, atomic_torch_save, check_spec, torch_threads
+from crl.nets import Actor, Encoder, EncoderSpec, atomic_torch_save, check_spec, cpu_state_dict, torch_threads
 
 POLICY_FORMAT = "crl-policy"
 POLICY_FORMAT_VERSION = 1
@@ -41,8 +41,8 @@ def save_policy(path: str | Path, agent, cfg: FinetuneConfig, metadata: dict[str
         "hidden_dim": cfg.hidden_dim,
         "se_reduction": agent.se_reduction,
         "log_std_bounds": [cfg.log_std_min, cfg.log_std_max],
-        "encoder": {k: v.detach().cpu() for k, v in agent.actor_encoder.state_dict().items()},
-        "actor": {k: v.detach().cpu() for k, v in agent.actor.state_dict().items()},
+        "encoder": cpu_state_dict(agent.actor_encoder),
+        "actor": cpu_state_dict(agent.actor),
         "metadata": metadata or {},
     }
     atomic_torch_save(payload, path)
