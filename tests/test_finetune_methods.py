@@ -143,6 +143,8 @@ def test_online_crl_reads_the_encoders_pretraining_loss():
     loss = resolve(cfg, pretrained).loss
     assert loss.form == "authors" and (loss.beta, loss.inv_weight, loss.decor_lambda) == (0.1, 1.0, 1e-3)
     fresh = resolve(cfg, {}).loss  # no encoder: the default form with its own weights
-    assert fresh.form == "normalised" and fresh.inv_weight == LOSS_FORMS.get("normalised").weights["inv_weight"]
-    chosen = resolve(dataclasses.replace(cfg, loss=LossConfig(beta=0.5)), pretrained).loss  # set here: it wins
+    default = LossConfig().form
+    assert fresh.form == default and fresh.inv_weight == LOSS_FORMS.get(default).weights["inv_weight"]
+    set_here = LossConfig(form="normalised", beta=0.5)
+    chosen = resolve(dataclasses.replace(cfg, loss=set_here), pretrained).loss  # set here: it wins
     assert chosen.form == "normalised" and chosen.beta == 0.5

@@ -19,9 +19,10 @@ class LossConfig:
     (``crl.pretrain.losses.resolve_loss``), so a later change of a form's defaults changes no run.
     """
 
-    form: str = "normalised"
-    """``normalised`` (biased std, C = z^T z / N, depth in [0, 1], the authors' pressure converted:
-    docs/pretrain.md) or ``authors`` (their ccaloss bit for bit, the flown view's depth reconstructed in metres)."""
+    form: str = "authors"
+    """``authors`` (their ccaloss bit for bit, the flown view's depth reconstructed in metres; its pressure grows
+    with the batch, as theirs does) or ``normalised`` (biased std, C = z^T z / N, depth in [0, 1], the authors'
+    batch-128 pressure at any batch). Chosen by measurement: docs/pretrain.md, "The defaults in the new band"."""
     beta: float | None = None
     """Weight of the CRL term; unset: the form's."""
     inv_weight: float | None = None

@@ -26,14 +26,15 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "evaluate": {"episodes": 20, "seeds": 2},
         # The study (docs/cpu_study, STUDY.md), sized to finish with --jobs 2 on 2 cores in under 2.5 h: runs, not
         # episodes, are what the answer needs (between-run spread ~7-25 pp against ~2 pp within a run), so 3 pretrain
-        # x 3 finetune seeds per arm for RAE and CRL, frozen encoders, short pretraining (300 steps of three views),
-        # 100 finetune episodes (curves plateau near 50) with a validation every 20 on seen scenes, one test suite on 25 shared
-        # layouts. inv, decor and table 7's baselines are left out at this scale (their rows would not test anything).
-        "reproduce": {"preset": "cpu", "objectives": ["rae", "crl"], "baselines": [], "suites": ["generalisation"],
+        # x 3 finetune seeds per arm for the paper's RAE (cube view only, `rae-flown`) and CRL (the authors' loss form),
+        # frozen encoders, short pretraining (300 steps of three views), 80 finetune episodes (curves plateau near 50)
+        # with a validation every 20 on seen scenes, one test suite on 20 shared layouts. inv, decor and table 7's
+        # baselines are left out at this scale (their rows would not test anything).
+        "reproduce": {"preset": "cpu", "objectives": ["rae-flown", "crl"], "baselines": [], "suites": ["generalisation"],
                       "pretrain_seeds": [0, 1, 2], "finetune_seeds": [0, 1, 2], "encoder_mode": "frozen",
-                      "eval_episodes": 25, "eval_seeds": 1, "workers": 2, "jobs": 2,
+                      "eval_episodes": 20, "eval_seeds": 1, "workers": 2, "jobs": 2,
                       "pretrain": {"max_steps": 300, "batch_size": 64},
-                      "finetune": {"episodes": 100, "eval_every": 20, "eval_episodes": 4},
+                      "finetune": {"episodes": 80, "eval_every": 20, "eval_episodes": 4},
                       "baseline_finetune": {"episodes": 20, "updates_per_episode": 25, "batch_size": 32,
                                             "warmup_episodes": 2}},
     },

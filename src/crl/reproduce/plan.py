@@ -19,7 +19,7 @@ from crl.reproduce.time_model import estimate_collect, estimate_evaluate, estima
 
 
 REPORT = REPORT_MD
-MAIN_METHODS = ("rae", "crl")
+MAIN_METHODS = ("rae", "rae-flown", "crl")
 """The paper's comparison (tables 5, 6, figure 7): the other objectives fly only the ablation suite."""
 ABLATION_SUITES = ("cuboids",)
 REFERENCE_POLICIES = ("scripted",)
