@@ -75,6 +75,13 @@ def setup_logging(level: int = logging.INFO) -> None:
     logging.captureWarnings(True)
 
 
+def logging_level() -> int | None:
+    """The level ``setup_logging`` set in this process, for a spawned worker to set again; None: never set up
+    (crl used as a library, whose caller's logging stays alone)."""
+    handler = next((h for h in logging.getLogger().handlers if isinstance(h, _StderrHandler)), None)
+    return None if handler is None else handler.level
+
+
 def adopt_lightning_logging() -> None:
     """Once crl's handler is set up: Lightning's own console handler (added when ``lightning`` is
     imported) would print each message a second time, tips included; let the root handler print them."""

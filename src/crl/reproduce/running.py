@@ -22,7 +22,7 @@ from crl.files import atomic_write_text
 from crl.jsonio import strict_dumps
 from crl.finetune import finetune
 from crl.pretrain import pretrain
-from crl.progress import duration as _duration
+from crl.progress import duration as _duration, logging_level, setup_logging
 from crl.run_files import (CHECKPOINTS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_JSON, POLICY_PT,
                            STAGES_DIR, TABLE_MD)
 from crl.reproduce.plan import MACHINE_SETTINGS, Stage, _differences
@@ -158,8 +158,11 @@ def torch_threads(count: int):
         torch.set_num_threads(before)
 
 
-def run_stage_alone(stage: Stage, threads: int) -> tuple[str, str | None]:
-    """A stage in a process of its own (``--jobs`` > 1): its own torch threads, no progress bars."""
+def run_stage_alone(stage: Stage, threads: int, log_level: int | None) -> tuple[str, str | None]:
+    """A stage in a process of its own (``--jobs`` > 1): its own torch threads, no progress bars, the caller's
+    logging (a spawned process starts without it, so Lightning's tips would come back)."""
+    if log_level is not None:
+        setup_logging(log_level)
     with torch_threads(threads):
         return run_stage(stage, show_progress=False)
 
@@ -190,6 +193,7 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
         echo(f"[{number[stage.id]}/{total}] {stage.id}: done in {_duration(seconds)}")
 
     waiting = [s for s in stages if s.id not in done]
+    log_level = logging_level()
     if cfg.jobs == 1:
         for stage in waiting:
             start = started(stage)
@@ -209,7 +213,7 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
                 for stage in startable(waiting, [s for s, _, _ in running.values()], finished_ids, cfg.jobs, paths):
                     start = started(stage)
                     executor = ProcessPoolExecutor(1, mp_context=context)
-                    running[executor.submit(run_stage_alone, stage, cfg.torch_threads)] = (stage, executor, start)
+                    running[executor.submit(run_stage_alone, stage, cfg.torch_threads, log_level)] = (stage, executor, start)
                     waiting.remove(stage)
             if not running:
                 break
