@@ -393,14 +393,15 @@ def _os_error_line(error: OSError) -> str:
 
 
 def main() -> None:
-    """Entry point: a user or usage error is one line on stderr and exit 2; an OS error one line and exit 1."""
+    """Entry point: a user or usage error is one line on stderr and exit 2; an OS error (a full disk included)
+    one line and exit 1."""
     try:
         # Without standalone mode typer returns (not raises) the code of typer.Exit and Ctrl-C.
         code = app(standalone_mode=False)
         sys.exit(code if isinstance(code, int) else 0)
     except UserError as error:
         typer.echo(f"error: {' '.join(str(error).split())}", err=True)
-        sys.exit(2)
+        sys.exit(error.exit_code)
     except typer.TyperException as error:
         # typer >= 0.29 vendors click: its usage errors (unknown option or command, missing argument,
         # bad value) derive from typer.TyperException and carry click's exit code, 2.

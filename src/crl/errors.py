@@ -1,7 +1,8 @@
-"""The one exception type for mistakes a user can fix.
+"""The exception types for problems a user can fix.
 
-The CLI prints its message on one line and exits 2; any other exception is a bug and keeps
-its traceback.
+The CLI prints the message on one line and exits with the error's ``exit_code``: 2 for bad input
+(``UserError``), 1 when the machine refused (``DiskFullError``, like any other OS error). Any
+other exception is a bug and keeps its traceback.
 """
 
 import contextlib
@@ -10,6 +11,15 @@ import errno
 
 class UserError(Exception):
     """Bad input: the message names the bad value and what would be accepted."""
+
+    exit_code = 2
+
+
+class DiskFullError(UserError):
+    """The disk filled while writing: not the input's fault, so exit 1 as other OS errors do; the message
+    says what was kept and how to go on."""
+
+    exit_code = 1
 
 
 def check_choice(name: str, value: str, allowed) -> str:
@@ -31,4 +41,4 @@ def disk_full_is_user_error(where, kept: str):
     except OSError as error:
         if error.errno not in DISK_FULL_ERRNOS:
             raise
-        raise UserError(f"no space left writing {str(where)!r} ({error.strerror}); {kept}") from None
+        raise DiskFullError(f"no space left writing {str(where)!r} ({error.strerror}); {kept}") from None

@@ -43,10 +43,10 @@ def shard_digests(folder: Path) -> list[tuple[str, str]]:
     return [(entry["name"], entry["sha256"]) for entry in manifest["shards"]]
 
 
-def one_error_line(result: subprocess.CompletedProcess, *fragments: str) -> str:
-    """The result failed with exit 2 and exactly one line on stderr holding every fragment."""
+def one_error_line(result: subprocess.CompletedProcess, *fragments: str, code: int = 2) -> str:
+    """The result failed with exit ``code`` and exactly one line on stderr holding every fragment."""
     lines = [line for line in result.stderr.splitlines() if line.strip()]
-    assert result.returncode == 2, (result.returncode, result.stderr[-2000:])
+    assert result.returncode == code, (result.returncode, result.stderr[-2000:])
     assert len(lines) == 1, result.stderr[-2000:]
     for fragment in fragments:
         assert fragment in lines[0], lines[0]

@@ -127,7 +127,7 @@ def test_huge_episode_counts_are_refused_at_once():
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="mounting a small tmpfs needs root")
-def test_a_real_full_disk_exits_2_with_one_line(tmp_path):
+def test_a_real_full_disk_exits_1_with_one_line(tmp_path):
     import subprocess
 
     mount = tmp_path / "small"
@@ -136,7 +136,7 @@ def test_a_real_full_disk_exits_2_with_one_line(tmp_path):
         pytest.skip("can't mount a tmpfs here")
     try:
         result = run_crl(*collect_args(mount / "data", "--quiet"))  # no progress lines: the error line alone
-        one_error_line(result, "no space left writing", "rerun the same command to resume")
+        one_error_line(result, "no space left writing", "rerun the same command to resume", code=1)
         assert check(mount / "data").problems[0].startswith("collection unfinished")
     finally:
         subprocess.run(["umount", str(mount)])
