@@ -20,11 +20,11 @@ from crl.reproduce import makespan, plan, reproduce
 
 pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
 
-STAGES = ["collect"] + [stage for o in ("rae", "crl", "inv", "decor")
+STAGES = ["collect"] + [stage for o in ("rae-flown", "crl", "inv", "decor")
                          for stage in (f"pretrain-{o}-p0", f"finetune-{o}-frozen-p0-f0")] \
     + [f"finetune-{b}-scratch-f0" for b in ("autoaugment", "drac", "se")] \
     + [f"evaluate-{s}" for s in ("generalisation", "shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles")]
-SMALL = ["--objectives", "rae,crl", "--suites", "generalisation"]
+SMALL = ["--objectives", "rae-flown,crl", "--suites", "generalisation"]
 """The study's own stages only: collect, two pretrains, two finetunes, one evaluation."""
 
 
@@ -44,16 +44,16 @@ def test_plan_holds_every_stage_in_order():
     stages = plan(build(ReproduceConfig, "smoke", out="unused"))
     assert [s.id for s in stages] == STAGES
     cuboids = next(s for s in stages if s.id == "evaluate-cuboids").config
-    assert [p.split("=")[0] for p in cuboids.policies] == ["rae-frozen", "crl-frozen", "inv-frozen", "decor-frozen",
+    assert [p.split("=")[0] for p in cuboids.policies] == ["rae-flown-frozen", "crl-frozen", "inv-frozen", "decor-frozen",
                                                            "autoaugment-scratch", "drac-scratch", "se-scratch",
                                                            "scripted"]
     shapes = next(s for s in stages if s.id == "evaluate-shapes").config
-    assert [p.split("=")[0] for p in shapes.policies] == ["rae-frozen", "crl-frozen"]  # arrows compare to the first
+    assert [p.split("=")[0] for p in shapes.policies] == ["rae-flown-frozen", "crl-frozen"]  # arrows compare to the first
     assert all(p.endswith(":best") for p in shapes.policies)
     study = next(s for s in stages if s.id == "evaluate-generalisation")
-    assert [p.split("=")[0] for p in study.config.policies] == ["rae-frozen", "crl-frozen", "rae-frozen-last",
+    assert [p.split("=")[0] for p in study.config.policies] == ["rae-flown-frozen", "crl-frozen", "rae-flown-frozen-last",
                                                                 "crl-frozen-last"]
-    assert set(study.needs) == {"finetune-rae-frozen-p0-f0", "finetune-crl-frozen-p0-f0"}
+    assert set(study.needs) == {"finetune-rae-flown-frozen-p0-f0", "finetune-crl-frozen-p0-f0"}
 
 
 def test_nested_runs_share_finetune_seeds_across_arms():
@@ -63,9 +63,9 @@ def test_nested_runs_share_finetune_seeds_across_arms():
     for stage in finetunes:
         arm = stage.id.removeprefix("finetune-").rsplit("-p", 1)[0]
         by_arm.setdefault(arm, []).append((stage.config.encoder.split("/")[-2], stage.config.seed))
-    assert set(by_arm) == {"rae-frozen", "crl-frozen"}
+    assert set(by_arm) == {"rae-flown-frozen", "crl-frozen"}
     for arm, runs in by_arm.items():
-        method = arm.split("-")[0]
+        method = arm.removesuffix("-frozen")
         assert runs == [(f"{method}-p{p}", f) for p in (0, 1, 2) for f in (0, 1, 2)]
     assert sum(1 for s in stages if s.kind == "pretrain") == 6
 
@@ -83,7 +83,7 @@ def test_jobs_time_model_runs_independent_stages_side_by_side():
 def test_online_setting_keeps_each_objectives_terms():
     stages = {s.id: s.config for s in plan(build(ReproduceConfig, "paper", out="unused", pretrain_seeds=[0],
                                                  finetune_seeds=[0]))}
-    for objective in ("rae", "crl", "inv", "decor"):
+    for objective in ("rae-flown", "crl", "inv", "decor"):
         finetune = stages[f"finetune-{objective}-online-crl-p0-f0"]
         assert finetune.encoder_mode == "online-crl" and finetune.online_objective == objective
         assert finetune.encoder.endswith(f"pretrain/{objective}-p0/encoder.pt")
@@ -98,7 +98,7 @@ def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path):
     assert "estimated time left" in result.stdout and "reduced against the paper's scale" in result.stdout
     assert "reproduce.baselines: paper ['autoaugment', 'drac', 'se'] -> []" in result.stdout
     assert "with --jobs 2" in result.stdout
-    for stage in ("collect", "pretrain-crl-p2", "finetune-rae-frozen-p2-f2", "evaluate-generalisation"):
+    for stage in ("collect", "pretrain-crl-p2", "finetune-rae-flown-frozen-p2-f2", "evaluate-generalisation"):
         assert stage in result.stdout
     assert not (tmp_path / "never").exists()
 
@@ -189,13 +189,13 @@ def test_an_interrupted_stage_resumes_from_its_checkpoint(smoke_run):
 def test_a_finished_stage_with_damaged_outputs_is_redone_and_reported(smoke_run):
     out, _ = smoke_run  # damaged in place: the redone stages leave the study whole for the tests after this one
     shutil.rmtree(out / "eval" / "shapes")
-    (out / "pretrain" / "rae-p0" / "encoder.pt").write_bytes(b"damaged")
+    (out / "pretrain" / "rae-flown-p0" / "encoder.pt").write_bytes(b"damaged")
     result = reproduce(build(ReproduceConfig, "smoke", out=str(out)), show_progress=False, echo=lambda line: None)
-    assert result.ran == ["pretrain-rae-p0", "evaluate-shapes"]
+    assert result.ran == ["pretrain-rae-flown-p0", "evaluate-shapes"]
     report = (out / "REPORT.md").read_text()
     for stage in result.ran:
         assert result.notes[stage].startswith("redone: its outputs were damaged") and result.notes[stage] in report
-    assert "resumed from last.ckpt" in result.notes["pretrain-rae-p0"]
+    assert "resumed from last.ckpt" in result.notes["pretrain-rae-flown-p0"]
 
 
 def test_a_moved_folder_still_skips_and_other_settings_exit_2(smoke_run, tmp_path):
@@ -225,7 +225,7 @@ def test_jobs_2_gives_the_results_of_jobs_1(smoke_run, tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     study = "eval/generalisation/trials.csv"
     assert trial_rows(parallel / study, parallel) == trial_rows(out / study, out)
-    for run in ("rae-frozen-p0-f0", "crl-frozen-p0-f0"):
+    for run in ("rae-flown-frozen-p0-f0", "crl-frozen-p0-f0"):
         for name in ("evaluations.csv", "metrics.csv"):
             ours = [{k: v for k, v in r.items() if k not in ("seconds", "uav_steps_per_s", "updates_per_s")}
                     for r in csv.DictReader((parallel / "finetune" / run / name).open())]

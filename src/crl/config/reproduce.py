@@ -19,8 +19,9 @@ class ReproduceConfig:
     preset: str = "paper"
     """Scale of every stage's config (the stages' own preset sections), reduced further by the dicts below."""
     out: str = "runs/repro"
-    objectives: list[str] = field(default_factory=lambda: ["rae", "crl", "inv", "decor"])
-    """Pretrain objectives, one arm each; the first is the baseline every table compares against."""
+    objectives: list[str] = field(default_factory=lambda: ["rae-flown", "crl", "inv", "decor"])
+    """Pretrain objectives, one arm each; the first is the baseline every table compares against (the paper's
+    SAC+RAE, which reconstructs the flown view only)."""
     baselines: list[str] = field(default_factory=lambda: ["autoaugment", "drac", "se"])
     """Table 7's techniques on SAC+RAE, finetuned from scratch (image replay) and flown in the cuboids suite."""
     pretrain_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])

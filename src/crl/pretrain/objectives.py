@@ -55,9 +55,11 @@ def needs_views(name: str) -> bool:
 
 register_objective(Objective("crl", ("rec", "latent", "inv", "decor"), min_views=2, label="CRL (ours)",
                              paper_ablation_row="both"))
-register_objective(Objective("rae", ("rec", "latent"), label="SAC + RAE (all views)", paper_ablation_row="neither"))
-# The paper's SAC+RAE baseline never met the other shapes: it reconstructs the flown (cube) view alone.
-register_objective(Objective("rae-flown", ("rec", "latent"), views="flown", label="SAC + RAE (flown view)"))
+register_objective(Objective("rae", ("rec", "latent"), label="SAC + RAE (all views)"))
+# The paper's SAC+RAE baseline never met the other shapes: it reconstructs the flown (cube) view alone. It is
+# also table 8's "neither" row: CRL (authors' form, which reconstructs the flown view) without its two terms.
+register_objective(Objective("rae-flown", ("rec", "latent"), views="flown", label="SAC + RAE (flown view)",
+                             paper_ablation_row="neither"))
 register_objective(Objective("inv", ("rec", "latent", "inv"), min_views=2, label="Invariance only",
                              paper_ablation_row="invariance"))
 register_objective(Objective("decor", ("rec", "latent", "decor"), label="Decorrelation only",
