@@ -126,3 +126,16 @@ def test_scale_suite_plots_success_against_counts(tmp_path):
     assert (tmp_path / "scalability.png").is_file()
     assert [s["count"] for s in result.metrics["scenarios"]] == [1, 3]
     assert {t["num_obstacles"] for t in read_trials(tmp_path / "trials.csv")} == {1, 3}
+
+
+def test_tasks_split_by_policy_file_keep_one_file_in_one_task():
+    """With workers, each (scenario, seed) splits by policy file; a file listed twice (best = last) stays whole."""
+    from crl.evaluate.runner import plan_tasks
+
+    cfg = build(EvaluateConfig, "smoke", suite="generalisation", seeds=2, episodes=1, policies=["scripted"])
+    entries = parse_policies(["a=runs/a/policy.pt", "b=runs/b/policy.pt", "a-last=runs/a/policy.pt", "scripted"])
+    whole, split = plan_tasks(cfg, entries), plan_tasks(cfg, entries, by_policy=True)
+    assert len(whole) == 3 * 2 and all(t.policies == entries for t in whole)
+    assert len(split) == 3 * 2 * 3
+    assert [[e.label for e in t.policies] for t in split[:3]] == [["a", "a-last"], ["b"], ["scripted"]]
+    assert [(t.scenario.name, t.eval_seed) for t in split[::3]] == [(t.scenario.name, t.eval_seed) for t in whole]

@@ -1,8 +1,10 @@
 """``evaluate(cfg)``: fly every policy through every scenario of a suite on the same episodes.
 
-The work is split into (scenario, evaluation seed) tasks; each task builds one env and flies
-each policy through the task's episodes, every episode reset from its own seed, so a method's
-trials do not depend on which other methods, workers or task order there were.
+The work is split into (scenario, evaluation seed) tasks, and with more than one worker each of
+those by policy file, so that a suite of few scenarios still keeps every worker busy. A task
+builds one env and flies its policies through the task's episodes, every episode reset from its
+own seed, so a method's trials do not depend on which other methods, workers or task order there
+were; trials.csv is written in (scenario, seed, policy) order whatever the split.
 """
 
 from __future__ import annotations
@@ -178,15 +180,37 @@ def run_task(task: Task, on_episode: Callable[[int], None] | None = None) -> Tas
     return TaskResult(trials, trajectories)
 
 
-def plan_tasks(cfg: EvaluateConfig, entries: list[PolicyEntry]) -> list[Task]:
+def source_groups(entries: list[PolicyEntry]) -> list[list[PolicyEntry]]:
+    """Entries that name one file stay in one task, which flies it once (a best policy that is also the last)."""
+    groups: dict[str, list[PolicyEntry]] = {}
+    for entry in entries:
+        groups.setdefault(entry.source, []).append(entry)
+    return list(groups.values())
+
+
+def plan_tasks(cfg: EvaluateConfig, entries: list[PolicyEntry], by_policy: bool = False) -> list[Task]:
+    """One task per (scenario, seed); with ``by_policy``, one per (scenario, seed, policy file)."""
     scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts, cfg.scene)
+    groups = source_groups(entries) if by_policy else [entries]
     tasks = []
     for s, scenario in enumerate(scenarios):
         sim = scenario.config(cfg.sim)
         for j in range(cfg.seeds):
-            tasks.append(Task(scenario, sim, j, episode_seeds(cfg.seed, j, cfg.episodes), entries,
-                              record_trajectory=(s == trajectory_scenario(scenarios) and j == 0)))
+            for group in groups:
+                tasks.append(Task(scenario, sim, j, episode_seeds(cfg.seed, j, cfg.episodes), group,
+                                  record_trajectory=(s == trajectory_scenario(scenarios) and j == 0)))
     return tasks
+
+
+def ordered_trials(tasks: list[Task], results: list[TaskResult], entries: list[PolicyEntry]) -> list[dict]:
+    """Trials in (scenario, seed, policy) order, however the policies were split into tasks."""
+    position = {(e.label, e.index): i for i, e in enumerate(entries)}
+    cells: dict[tuple[str, int], int] = {}
+    keyed = []
+    for task, result in zip(tasks, results):
+        cell = cells.setdefault((task.scenario.name, task.eval_seed), len(cells))
+        keyed += [((cell, position[(t["policy"], t["checkpoint_index"])]), t) for t in result.trials]
+    return [trial for _, trial in sorted(keyed, key=lambda item: item[0])]
 
 
 def trajectory_scenario(scenarios: list[Scenario]) -> int:
@@ -312,18 +336,19 @@ def _evaluate(cfg: EvaluateConfig, show_progress: bool, lock_out) -> EvaluateRes
     if cfg.plots and cfg.learning_curves:
         learning_curves.read_logs(cfg.learning_curves)  # a bad log fails now, not after the evaluation
     scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts, cfg.scene)
-    tasks = plan_tasks(cfg, entries)
+    tasks = plan_tasks(cfg, entries, by_policy=cfg.workers > 1)
     out = Path(cfg.out)
     lock_out()  # everything above only read
     clear_previous_outputs(out)
-    total = len(tasks) * len(entries) * cfg.episodes
+    total = sum(len(task.policies) for task in tasks) * cfg.episodes
 
     start = time.perf_counter()
     with EpisodeProgress(total, f"evaluate {cfg.suite}", show_progress) as advance:
         results = run_tasks_on(tasks, cfg.workers, advance)
     seconds = time.perf_counter() - start
-    trials = [t for r in results for t in r.trials]
-    trajectories = {label: traj for r in results for label, traj in r.trajectories.items()}
+    trials = ordered_trials(tasks, results, entries)
+    flown = {label: traj for r in results for label, traj in r.trajectories.items()}
+    trajectories = {label: flown[label] for label in labels if label in flown}
 
     summary = summarise_suite(trials, scenarios, labels, cfg)
     document = {
@@ -350,7 +375,7 @@ def _evaluate(cfg: EvaluateConfig, show_progress: bool, lock_out) -> EvaluateRes
     files += figures + [out / METRICS_JSON, out / TABLE_MD]
     if cfg.video:
         files.append(write_video(cfg, entries[0], tasks[0]))
-    return EvaluateResult(out, cfg.suite, labels, len(tasks) * len(entries) * cfg.episodes, len(trials), seconds,
+    return EvaluateResult(out, cfg.suite, labels, total, len(trials), seconds,
                           files, document)
 
 
