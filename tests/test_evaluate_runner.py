@@ -139,3 +139,16 @@ def test_tasks_split_by_policy_file_keep_one_file_in_one_task():
     assert len(split) == 3 * 2 * 3
     assert [[e.label for e in t.policies] for t in split[:3]] == [["a", "a-last"], ["b"], ["scripted"]]
     assert [(t.scenario.name, t.eval_seed) for t in split[::3]] == [(t.scenario.name, t.eval_seed) for t in whole]
+
+
+def test_arm_labels_name_their_method_even_with_hyphens():
+    from crl.evaluate.paper import is_rae_arm, split_arm
+    from crl.evaluate.tables import method_name
+
+    assert split_arm("rae-flown-frozen-last") == ("rae-flown", "frozen-last")
+    assert split_arm("rae-frozen") == ("rae", "frozen") and split_arm("crl") == ("crl", "")
+    assert split_arm("autoaugment-scratch") == ("autoaugment", "scratch")
+    assert split_arm("my-run") == ("my", "run")  # no registered name: its first hyphen
+    assert method_name("rae-flown-frozen") == "SAC + RAE (flown view), frozen"
+    assert method_name("crl-frozen-last") == "CRL (ours), frozen, last"
+    assert is_rae_arm("rae-flown-frozen") and is_rae_arm("rae-frozen") and not is_rae_arm("crl-frozen")

@@ -8,6 +8,7 @@ reference for the shape of the result, not numbers ours should equal.
 
 from __future__ import annotations
 
+from crl.finetune.methods import METHODS
 from crl.pretrain.objectives import OBJECTIVES
 
 PAPER = {'source': 'Lin, Han, Wu et al., Sensors 2025, 25(11), 3303, tables 5-8 and section 4.4 (AirSim, 8 UAVs, 4 '
@@ -77,9 +78,26 @@ TABLE7_BASELINES = {"autoaugment": "SAC + RAE + AutoAugment", "drac": "SAC + RAE
 evaluated. (Our own policies' names come from the objective and finetune-method registries.)"""
 
 
+def split_arm(label: str) -> tuple[str, str]:
+    """``rae-flown-frozen-last`` -> (``rae-flown``, ``frozen-last``): an arm is labelled by its method, then what
+    it trains (and ``-last``). Names hold hyphens, so the method is the longest registered objective or finetune
+    method the label starts with; a label with none splits at its first hyphen."""
+    names = [name for name in (*OBJECTIVES.names(), *METHODS.names()) if label == name or label.startswith(name + "-")]
+    if names:
+        method = max(names, key=len)
+        return method, label[len(method) + 1:]
+    method, _, rest = label.partition("-")
+    return method, rest
+
+
 def arm_method(label: str) -> str:
-    """``crl-frozen`` -> ``crl``: an arm is labelled by its method, then its encoder mode (and ``-last``)."""
-    return label.split("-", 1)[0]
+    """``crl-frozen`` -> ``crl``, ``rae-flown-frozen`` -> ``rae-flown``."""
+    return split_arm(label)[0]
+
+
+def is_rae_arm(label: str) -> bool:
+    """A SAC + RAE arm (all views or the paper's flown view): what the paper's tables compare CRL against."""
+    return MAIN_METHODS.get(arm_method(label)) == "sac_rae"
 
 
 def paper_row(suite: str, scenario: str, label: str) -> list[float] | None:

@@ -11,7 +11,7 @@ from pathlib import Path
 from crl.evaluate import plots
 from crl.errors import UserError
 from crl.evaluate import between_runs
-from crl.evaluate.paper import PAPER, arm_method
+from crl.evaluate.paper import PAPER, arm_method, is_rae_arm
 from crl.evaluate.runner import read_trials
 from crl.evaluate.tables import _finite, _table, method_name, notes, suite_sections
 from crl.finetune.selection import SELECTION_RULE, read_scores, select
@@ -36,7 +36,7 @@ def answer(docs: dict[str, dict]) -> list[str]:
     """Does CRL beat RAE on unseen shapes, by how much, and is it more than the uncertainty?"""
     doc = docs.get("shapes")
     methods = [arm_method(label) for label in doc["labels"]] if doc else []
-    if doc is None or methods[0] != "rae" or "crl" not in methods or "unseen" not in doc["pooled"]:
+    if doc is None or not is_rae_arm(doc["labels"][0]) or "crl" not in methods or "unseen" not in doc["pooled"]:
         return ["The shapes suite with both rae and crl policies did not run, so this run cannot answer it."]
     pooled = doc["pooled"]["unseen"]
     rae, crl = doc["labels"][0], doc["labels"][methods.index("crl")]
@@ -57,7 +57,7 @@ def answer(docs: dict[str, dict]) -> list[str]:
                      f"{spread}. The paper: {paper[metric]:+.1f} pp (table 5, mean of its unseen rows).")
     lines.append("- **How those trials ended**, which says whether obstacles (where shape could matter) are what "
                  "separates the methods: " + "; ".join(
-                     f"{arm_method(label).upper()} {outcome_summary(results[label]['outcomes'])}" for label in (rae, crl)) + ".")
+                     f"{name} {outcome_summary(results[label]['outcomes'])}" for name, label in (("RAE", rae), ("CRL", crl))) + ".")
     sr = comparison["success_rate"]
     if not _finite(sr["difference"]):
         verdict = "No difference could be computed."
@@ -96,7 +96,7 @@ def study_statistics(stages, selection: str) -> dict[str, dict]:
     runs = finetune_runs(stages)
     labels = list(dict.fromkeys(t["policy"] for t in trials))
     main = [label for label in labels if not label.endswith("-last")]
-    reference = next((label for label in main if arm_method(label) == "rae"), None)
+    reference = next((label for label in main if is_rae_arm(label)), None)
     treatment = next((label for label in main if arm_method(label) == "crl"), None)
     if reference is None or treatment is None:
         return {}

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-from crl.evaluate.paper import PAPER, TABLE7_BASELINES, arm_method, paper_row, paper_success_at
+from crl.evaluate.paper import PAPER, TABLE7_BASELINES, arm_method, paper_row, paper_success_at, split_arm
 from crl.evaluate.suites import SUITES
 from crl.finetune.methods import METHODS
 from crl.pretrain.objectives import OBJECTIVES
@@ -23,7 +23,7 @@ OUTCOME_NAMES = {"arrived": "Arrived", "obstacle": "Obstacle", "uav": "UAV", "fl
 def method_name(label: str) -> str:
     """A policy label as tables name it: the registered objective's or finetune method's label, else itself.
     An arm's label (``crl-frozen``, ``crl-frozen-last``) adds what it trains after the method's name."""
-    method, _, rest = label.partition("-")
+    method, rest = split_arm(label)
     if rest and (method in OBJECTIVES or method in METHODS):
         return f"{method_name(method)}, {rest.replace('-last', ', last')}"
     if label in OBJECTIVES:
