@@ -9,6 +9,7 @@ from crl.config import CollectConfig, EvaluateConfig, FinetuneConfig, PretrainCo
 from crl.errors import UserError
 from crl.evaluate.runner import BUILT_IN
 from crl.evaluate.suites import suite_scenarios
+from crl.pretrain.objectives import get_objective
 from crl.progress import duration as _duration
 
 if TYPE_CHECKING:
@@ -23,10 +24,13 @@ if TYPE_CHECKING:
 # an online-crl update on 128 image stacks 3.4 s; an env step of 8 UAVs 3.2 ms. Checked against
 # whole runs at the cpu preset: finetune 8 episodes x 400 updates took 38.8 CPU-s (5.6 ms per update
 # plus 2.8 ms per flown UAV-step: env, policy, replay), evaluate 6 episodes 11.9 CPU-s (2.8-3.2 ms
-# per flown UAV-step; the policy acts for the whole batch of UAVs every step).
+# per flown UAV-step; the policy acts for the whole batch of UAVs every step). Pretraining was refitted on
+# the cpu study (300 steps of 64 instants x 3 views at 84 px, --jobs 2 on a quiet machine): CRL 617-632 s,
+# the flown-view RAE, which encodes one view of the three it reads, 280-307 s.
 SECONDS = {
     "collect_row": 2.5e-3,
-    "pretrain_image": 2.6 / 256,  # per image (batch x variants) forward + backward
+    "pretrain_image": 2.2 / 256,  # per image the objective encodes, forward + backward
+    "pretrain_read": 0.43 / 256,  # per image of every variant read from the dataset
     "pretrain_overhead": 15.0,  # Lightning start, validation, export, probes
     "sac_latent_base": 2.0e-3,
     "sac_latent_hidden": 48e-3,  # x (hidden / 1024)^2 x batch / 128
@@ -57,8 +61,10 @@ def estimate_pretrain(cfg: PretrainConfig, collect: CollectConfig) -> float:
     if cfg.max_steps > 0:
         steps = min(steps, cfg.max_steps)
     variants = len(cfg.variants or collect.variants)
-    return SECONDS["pretrain_overhead"] + steps * cfg.batch_size * variants * SECONDS["pretrain_image"] * _pixels(
-        collect.sim) * (1 + cfg.val_fraction / 3)
+    encoded = 1 if get_objective(cfg.objective).views == "flown" else variants
+    per_row = variants * SECONDS["pretrain_read"] + encoded * SECONDS["pretrain_image"]
+    return SECONDS["pretrain_overhead"] + steps * cfg.batch_size * per_row * _pixels(collect.sim) * (
+        1 + cfg.val_fraction / 3)
 
 
 def estimate_finetune(cfg: FinetuneConfig) -> float:
