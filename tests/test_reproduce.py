@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 
 from crl.config import ReproduceConfig, build
+from crl.errors import UserError
 from crl.evaluate.suites import SUITES
 from crl.evaluate.study_report import outcome_summary
 from crl.reproduce import makespan, plan, reproduce
@@ -78,6 +79,18 @@ def test_jobs_time_model_runs_independent_stages_side_by_side():
     assert 0.5 * serial <= parallel < 0.62 * serial  # two cores busy, bar collection and the last evaluation
     done = {s.id for s in stages if s.kind in ("collect", "pretrain")}
     assert makespan(stages, 2, done) < parallel
+
+
+def test_each_study_scene_flies_the_study_suite_on_the_same_policies():
+    stages = {s.id: s for s in plan(build(ReproduceConfig, "cpu", out="runs/x"))}
+    primary, hard = stages["evaluate-generalisation"].config, stages["evaluate-generalisation-hard"].config
+    assert (primary.scene, hard.scene) == ("paper", "hard")
+    assert hard.policies == primary.policies and hard.out == "runs/x/eval/generalisation-hard"
+    assert stages["evaluate-generalisation-hard"].needs == stages["evaluate-generalisation"].needs
+    with pytest.raises(UserError, match="unknown scene 'nosuch'"):
+        plan(build(ReproduceConfig, "cpu", out="unused", study_scenes=["paper", "nosuch"]))
+    with pytest.raises(UserError, match="each once"):
+        build(ReproduceConfig, "cpu", out="unused", study_scenes=["paper", "paper"])
 
 
 def test_online_setting_keeps_each_objectives_terms():

@@ -28,9 +28,11 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         # episodes, are what the answer needs (between-run spread ~7-25 pp against ~2 pp within a run), so 3 pretrain
         # x 3 finetune seeds per arm for the paper's RAE (cube view only, `rae-flown`) and CRL (the authors' loss form),
         # frozen encoders, short pretraining (300 steps of three views), 80 finetune episodes (curves plateau near 50)
-        # with a validation every 20 on seen scenes, one test suite on 20 shared layouts. inv, decor and table 7's
-        # baselines are left out at this scale (their rows would not test anything).
+        # with a validation every 20 on seen scenes, one test suite on 20 shared layouts, flown again in the hard
+        # scene (2.5 m obstacles) as the secondary analysis. inv, decor and table 7's baselines are left out at this
+        # scale (their rows would not test anything).
         "reproduce": {"preset": "cpu", "objectives": ["rae-flown", "crl"], "baselines": [], "suites": ["generalisation"],
+                      "study_scenes": ["paper", "hard"],
                       "pretrain_seeds": [0, 1, 2], "finetune_seeds": [0, 1, 2], "encoder_mode": "frozen",
                       "eval_episodes": 20, "eval_seeds": 1, "workers": 2, "jobs": 2,
                       "pretrain": {"max_steps": 300, "batch_size": 64},

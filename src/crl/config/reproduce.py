@@ -46,6 +46,10 @@ class ReproduceConfig:
     suites: list[str] = field(default_factory=lambda: ["generalisation", "shapes", "weather", "cuboids", "scale-uavs",
                                                        "scale-obstacles"])
     """``generalisation`` answers the study's question (cube, unseen shapes and no obstacles on shared layouts)."""
+    study_scenes: list[str] = field(default_factory=lambda: ["paper"])
+    """Scene options (``crl.evaluate.suites.SCENES``) the study suite flies in, on the same policies and layouts:
+    the first is the primary analysis the decision rule reads; each other one is a secondary analysis (``hard``,
+    where obstacles decide more outcomes, so that shapes have more to decide)."""
     eval_episodes: int = 50
     eval_seeds: int = 1
     """Evaluation seeds per trained policy (episode sets); seed-to-seed spread comes from the training seeds."""
@@ -67,6 +71,8 @@ class ReproduceConfig:
         check_choice("preset", self.preset, PRESETS)
         if not self.objectives:
             raise UserError("objectives is empty; give e.g. rae,crl,inv,decor")
+        if not self.study_scenes or len(set(self.study_scenes)) != len(self.study_scenes):
+            raise UserError(f"study_scenes {self.study_scenes} must name one or more scenes, each once (e.g. paper,hard)")
         if len(set(self.objectives)) != len(self.objectives):
             raise UserError(f"objectives {','.join(self.objectives)} repeat a name; give each once")
         check_choice("encoder mode", self.encoder_mode, ("frozen", "slow", "online-crl"))

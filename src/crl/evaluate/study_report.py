@@ -16,7 +16,7 @@ from crl.evaluate.runner import read_trials
 from crl.evaluate.tables import _finite, _table, method_name, notes, suite_sections
 from crl.finetune.selection import SELECTION_RULE, read_scores, select
 from crl.jsonio import strict_dumps
-from crl.evaluate.suites import SUITES
+from crl.evaluate.suites import SCENES, SUITES
 from crl.files import atomic_write_text
 from crl.learning_curves import CURVE_WINDOW
 from crl.provenance import git_commit, machine, versions
@@ -87,9 +87,15 @@ def interval_cell(e: dict, signed: bool = True) -> str:
     return f"{pp(e['value'], signed)} [{pp(e['low'], signed)}, {pp(e['high'], signed)}]"
 
 
-def study_statistics(stages, selection: str) -> dict[str, dict]:
-    """The between-run statistics of the study suite, for the selected policies and (if flown) the last ones."""
-    stage = next((s for s in stages if s.kind == "evaluate" and s.config.suite == between_runs.STUDY_SUITE), None)
+def study_stages(stages) -> list:
+    """The study suite's evaluations, one per study scene; the first is the primary analysis."""
+    return [s for s in stages if s.kind == "evaluate" and s.config.suite == between_runs.STUDY_SUITE]
+
+
+def study_statistics(stages, selection: str, stage=None) -> dict[str, dict]:
+    """The between-run statistics of one study evaluation (the primary by default), for the selected policies
+    and (if flown) the last ones."""
+    stage = stage or next(iter(study_stages(stages)), None)
     if stage is None or not (Path(stage.config.out) / "trials.csv").is_file():
         return {}
     trials = read_trials(Path(stage.config.out) / "trials.csv")
@@ -149,6 +155,28 @@ def study_section(cfg, stages, statistics: dict[str, dict]) -> list[str]:
                             interval_cell(a["f_obs"]), interval_cell(a["flip_rate"], False)]
                            for label, a in last["arms"].items()]), ""]
     return lines
+
+
+def secondary_sections(cfg, stages, selection: str) -> tuple[list[str], dict[str, dict]]:
+    """The study again in each secondary scene: the same policies and layouts, a world where obstacles decide
+    more. The decision rule reads the primary scene; these say whether its answer holds where shapes matter more."""
+    lines, statistics = [], {}
+    for stage in study_stages(stages)[1:]:
+        scene, result = stage.config.scene, study_statistics(stages, selection, stage)
+        primary = result.get(selection)
+        if not primary or "error" in primary:
+            continue
+        statistics[scene] = result
+        world = ", ".join(f"{k} {v}" for k, v in SCENES.get(scene).items()) or "the base world"
+        lines += [f"### Secondary analysis: the `{scene}` scene ({world}; the same policies, starts and goals)", "",
+                  *_endpoint_lines(primary, f"selected, {scene} scene"),
+                  *_table(["Arm", "SR cube (%)", "SR unseen (%)", "SR no obstacles (%)", "Unseen - cube (pp)",
+                           "f_obs (pp)", "Flip rate (%)"],
+                          [[method_name(label), interval_cell(a["sr_cube"], False), interval_cell(a["sr_unseen"], False),
+                            interval_cell(a["sr_no_obstacles"], False), interval_cell(a["shape_gap"]),
+                            interval_cell(a["f_obs"]), interval_cell(a["flip_rate"], False)]
+                           for label, a in primary["arms"].items()]), ""]
+    return lines, statistics
 
 
 def _endpoint_lines(result: dict, which: str) -> list[str]:
@@ -217,14 +245,15 @@ def probe_table(stages) -> list[str]:
         if path is None or not path.is_file():
             continue
         p = json.loads(path.read_text())
-        bearing = p.get("bearing_r2")
+        optional = [p.get(k) for k in ("d_min_obstacle_r2", "surface_distance_r2", "bearing_r2")]
         rows.append([stage.id.removeprefix("pretrain-"), f"{p['invariance_ratio']:.3f}",
                      f"{p['shape_probe_accuracy']:.3f} (chance {p['shape_chance']:.3f})", f"{p['d_min_r2']:.3f}",
-                     "—" if bearing is None else f"{bearing:.3f}", f"{p['mean_abs_correlation']:.3f}"])
+                     *["—" if v is None else f"{v:.3f}" for v in optional], f"{p['mean_abs_correlation']:.3f}"])
     if not rows:
         return []
     return _table(["Encoder", "Invariance ratio (lower: more shape-invariant)", "Shape probe accuracy",
-                   "d_min R²", "Bearing R²", "Mean abs. feature correlation"], rows)
+                   "d_min R²", "d_min R², obstacle rows", "Surface distance R²", "Bearing R²",
+                   "Mean abs. feature correlation"], rows)
 
 
 def write_report(cfg, stages, result, reductions, command: str) -> Path:
@@ -234,21 +263,24 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
     figures.mkdir(parents=True, exist_ok=True)
     docs = {}
     for stage in stages:
-        if stage.kind == "evaluate":
+        if stage.kind == "evaluate" and stage.config.suite not in docs:  # a suite's tables: its primary scene
             docs[stage.config.suite] = json.loads((Path(stage.config.out) / METRICS_JSON).read_text())
 
     def rel(path: Path) -> str:
         return os.path.relpath(path, out)
 
     statistics = study_statistics(stages, cfg.selection)
+    secondary, secondary_statistics = secondary_sections(cfg, stages, cfg.selection)
     if statistics:
-        atomic_write_text(out / STUDY_JSON, strict_dumps(statistics, indent=1))
+        atomic_write_text(out / STUDY_JSON, strict_dumps({**statistics, "secondary_scenes": secondary_statistics},
+                                                         indent=1))
     lines = [f"# crl reproduce: preset `{cfg.preset}`", "",
              "Reproduction of Lin, Han, Wu et al., *Improving Generalization in Collision Avoidance for Multiple "
              "UAVs via Causal Representation Learning* (Sensors 2025) in a PyBullet simulator instead of AirSim. "
              "Every number in the tables below is ours unless its column is headed **Paper**; the paper's numbers "
              "are printed beside ours for reference only (other simulator, other scenes).", "",
-             f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}.", "", *study_section(cfg, stages, statistics)]
+             f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}.", "", *study_section(cfg, stages, statistics),
+             *secondary]
     if "shapes" in docs:
         lines += ["## Does CRL beat RAE on unseen shapes? (table 5's suite, episodes resampled)", "", *answer(docs), ""]
     lines += ["## What ran", "", *stage_table(stages, result), "",

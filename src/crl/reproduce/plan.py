@@ -10,7 +10,7 @@ from crl.config import (CollectConfig, EvaluateConfig, FinetuneConfig, PretrainC
                         merge, preset_overrides, to_dict, validate)
 from crl.errors import check_choice
 from crl.evaluate.between_runs import STUDY_SUITE, run_name
-from crl.evaluate.suites import SUITES
+from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.methods import baseline_names
 from crl.pretrain.objectives import get_objective
 from crl.run_files import CONFIGS_DIR, ENCODER_PT, REPORT_MD
@@ -114,6 +114,8 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
         check_choice("baseline", name, baseline_names())
     for name in cfg.suites:
         SUITES.check(name)
+    for name in cfg.study_scenes:
+        SCENES.check(name)
     out = Path(cfg.out)
     stages = []
     collect = stage_config(CollectConfig, cfg, cfg.collect, out=str(out / "data"), workers=cfg.workers)
@@ -166,18 +168,23 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
             specs += [f"{label}-last={run.config.out}:last" for label in main for run in runs[label]]
         if suite in ABLATION_SUITES:
             specs += list(REFERENCE_POLICIES)
-        evaluate = stage_config(EvaluateConfig, cfg, cfg.evaluate, suite=suite, policies=specs,
-                                episodes=cfg.eval_episodes, seeds=cfg.eval_seeds, workers=cfg.workers,
-                                out=str(out / "eval" / suite))
-        shown = list(dict.fromkeys(spec.partition("=")[0] for spec in specs))
-        stages.append(Stage(f"evaluate-{suite}", "evaluate", evaluate,
-                            f"{', '.join(shown)} ({cfg.selection} of each run"
-                            f"{', and the last' if any(s.endswith(':last') for s in specs) and cfg.selection != 'last' else ''}"
-                            f"); {evaluate.episodes} episodes x {evaluate.seeds} seed(s) per scenario",
-                            estimate_evaluate(evaluate),
-                            f"crl evaluate --config {_config_file(cfg, f'evaluate-{suite}')}",
-                            needs=tuple(run.id for label in labels for run in runs[label]),
-                            cores=min(cfg.workers, cfg.jobs)))
+        # The study suite flies once per study scene; the first keeps the suite's own name (and folder).
+        scenes = cfg.study_scenes if suite == STUDY_SUITE else [None]
+        for index, scene in enumerate(scenes):
+            name = suite if index == 0 else f"{suite}-{scene}"
+            evaluate = stage_config(EvaluateConfig, cfg, cfg.evaluate, suite=suite, policies=specs,
+                                    episodes=cfg.eval_episodes, seeds=cfg.eval_seeds, workers=cfg.workers,
+                                    out=str(out / "eval" / name), **({"scene": scene} if scene else {}))
+            shown = list(dict.fromkeys(spec.partition("=")[0] for spec in specs))
+            stages.append(Stage(f"evaluate-{name}", "evaluate", evaluate,
+                                f"{', '.join(shown)} ({cfg.selection} of each run"
+                                f"{', and the last' if any(s.endswith(':last') for s in specs) and cfg.selection != 'last' else ''}"
+                                f"); {evaluate.episodes} episodes x {evaluate.seeds} seed(s) per scenario"
+                                + (f", scene {scene}" if index else ""),
+                                estimate_evaluate(evaluate),
+                                f"crl evaluate --config {_config_file(cfg, f'evaluate-{name}')}",
+                                needs=tuple(run.id for label in labels for run in runs[label]),
+                                cores=min(cfg.workers, cfg.jobs)))
     return stages
 
 

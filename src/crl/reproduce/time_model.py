@@ -39,9 +39,11 @@ SECONDS = {
     "uav_step_scripted": 0.8e-3,
     "run_overhead": 3.0,
 }
-FLIGHT_FRACTION = {"collect": 0.25, "finetune": 0.6, "evaluate": 0.55}
+FLIGHT_FRACTION = {"collect": 0.25, "finetune": 0.6, "evaluate": 0.3}
 """Mean share of the step limit a UAV flies (measured: scripted collection 33 of 150 steps, an early
-finetune 0.54, an evaluated policy 0.52)."""
+finetune 0.54; evaluated policies 0.52 when young, 0.26 when trained, as in the cpu study's 91-94 % success).
+Evaluation also flies a best policy that is the last one only once (24 of the study's 36 listed), which the
+plan cannot know, so its estimate stays on the high side."""
 
 
 def _pixels(sim) -> float:
