@@ -1,7 +1,7 @@
 preset: cpu
-out: runs/cpu_short
+out: runs/cpu
 objectives:
-- rae
+- rae-flown
 - crl
 baselines: []
 pretrain_seeds:
@@ -20,20 +20,20 @@ torch_threads: 1
 encoder_mode: frozen
 suites:
 - generalisation
-eval_episodes: 5
+study_scenes:
+- paper
+- hard
+eval_episodes: 20
 eval_seeds: 1
 workers: 2
-collect:
-  episodes: 30
+collect: {}
 pretrain:
-  max_steps: 50
+  max_steps: 300
   batch_size: 64
 finetune:
-  episodes: 10
-  eval_every: 5
-  eval_episodes: 2
-  warmup_episodes: 2
-  updates_per_episode: 400
+  episodes: 80
+  eval_every: 20
+  eval_episodes: 4
 baseline_finetune:
   episodes: 20
   updates_per_episode: 25

@@ -169,7 +169,7 @@ def secondary_sections(cfg, stages, selection: str) -> tuple[list[str], dict[str
         statistics[scene] = result
         world = ", ".join(f"{k} {v}" for k, v in SCENES.get(scene).items()) or "the base world"
         lines += [f"### Secondary analysis: the `{scene}` scene ({world}; the same policies, starts and goals)", "",
-                  *_endpoint_lines(primary, f"selected, {scene} scene"),
+                  *_endpoint_lines(primary, "selected"),
                   *_table(["Arm", "SR cube (%)", "SR unseen (%)", "SR no obstacles (%)", "Unseen - cube (pp)",
                            "f_obs (pp)", "Flip rate (%)"],
                           [[method_name(label), interval_cell(a["sr_cube"], False), interval_cell(a["sr_unseen"], False),
@@ -285,7 +285,9 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
         lines += ["## Does CRL beat RAE on unseen shapes? (table 5's suite, episodes resampled)", "", *answer(docs), ""]
     lines += ["## What ran", "", *stage_table(stages, result), "",
               f"Wall clock of this call: {result.wall_s:.0f} s ({result.wall_s / 3600:.2f} h) with --jobs {cfg.jobs}, "
-              f"torch on {cfg.torch_threads or 'all'} thread(s) per stage.", "",
+              f"torch on {cfg.torch_threads or 'all'} thread(s) per stage; of every stage, first start to last "
+              f"finish across calls: {getattr(result, 'span_s', 0.0):.0f} s ({getattr(result, 'span_s', 0.0) / 3600:.2f} h).",
+              "",
               "Estimates come from a model of measured per-unit CPU costs (one free core); see "
               "`crl.reproduce.SECONDS`.", ""]
     lines += ["## Reduced against the paper's scale", ""]

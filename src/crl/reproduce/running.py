@@ -41,6 +41,8 @@ class ReproduceResult:
     """How a stage ran when not plainly: resumed (and from what), or redone because its outputs were damaged."""
     wall_s: float = 0.0
     """Wall-clock time of the stages this call ran (with --jobs > 1 less than their sum)."""
+    span_s: float = 0.0
+    """Wall-clock time of every finished stage, across calls (``stage_span``)."""
 
     def summary(self) -> str:
         if self.report is None:
@@ -54,6 +56,19 @@ class ReproduceResult:
 
 def _marker(out: Path, stage: Stage) -> Path:
     return out / STAGES_DIR / f"{stage.id}.json"
+
+
+def stage_span(out: Path, stages: list[Stage]) -> float:
+    """First start to last finish over the finished stages' markers: the study's wall clock, whichever calls ran
+    them (the gaps between calls included)."""
+    spans = []
+    for stage in stages:
+        path = _marker(out, stage)
+        if path.is_file():
+            marker = json.loads(path.read_text())
+            end = time.mktime(time.strptime(marker["finished_at"], "%Y-%m-%d %H:%M:%S"))
+            spans.append((end - marker["seconds"], end))
+    return max(end for _, end in spans) - min(start for start, _ in spans) if spans else 0.0
 
 
 def _relative(settings: dict, out: str) -> dict:

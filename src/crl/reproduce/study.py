@@ -15,7 +15,7 @@ from crl.locks import folder_lock
 from crl.progress import duration as _duration
 from crl.run_files import CONFIGS_DIR, REPRODUCE_YAML
 from crl.reproduce.plan import Stage, plan, reductions
-from crl.reproduce.running import ReproduceResult, finished, outputs_problem, run_stages, _marker
+from crl.reproduce.running import ReproduceResult, finished, outputs_problem, run_stages, stage_span, _marker
 from crl.reproduce.time_model import confirm_long_run, makespan
 
 
@@ -86,6 +86,7 @@ def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progre
     wall = time.perf_counter()
     run_stages(cfg, stages, done, result, show_progress, echo)
     result.wall_s = time.perf_counter() - wall
+    result.span_s = stage_span(out, stages)
     result.report = write_report(cfg, stages, result, reductions(cfg, stages), command_lines(cfg))
     return result
 
