@@ -185,4 +185,6 @@ def test_rae_flown_reconstructs_only_the_flown_view():
     assert authors["latent"].item() == pytest.approx(latent_penalty(features[:, 0]).item(), rel=1e-6)
     assert parts["loss"].item() == pytest.approx(0.01 + 1e-6 * parts["latent"].item(), rel=1e-4)
     assert reconstructs_flown_view_only("rae-flown", "normalised") and not reconstructs_flown_view_only("rae", "normalised")
+    assert not reconstructs_flown_view_only("rae", "authors")  # rebuilding every view is what rae is
+    assert reconstructs_flown_view_only("crl", "authors") and not reconstructs_flown_view_only("crl", "normalised")
     assert reconstructs_flown_view_only("crl", "authors")  # they reconstruct the observation only

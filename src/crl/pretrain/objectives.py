@@ -25,6 +25,9 @@ class Objective:
     min_views: int = 1
     """Variants per instant the objective needs (2 for an invariance term: it compares views)."""
     views: str = "all"
+    reconstructs: str | None = None
+    """Views the decoder rebuilds: ``all``, ``flown``, or None for the loss form's choice (the authors' form
+    rebuilds the flown view). ``views="flown"`` rebuilds the flown view whatever this says."""
     label: str = ""
     """How tables and plots name a policy trained with it."""
     paper_ablation_row: str | None = None
@@ -33,6 +36,9 @@ class Objective:
     def __post_init__(self):
         if self.views not in VIEWS:
             raise ValueError(f"objective {self.name!r}: views {self.views!r} must be one of {', '.join(VIEWS)}")
+        if self.reconstructs not in (None, *VIEWS):
+            raise ValueError(f"objective {self.name!r}: reconstructs {self.reconstructs!r} must be None or one of "
+                             f"{', '.join(VIEWS)}")
         if self.min_views < 1 or (self.views == "flown" and self.min_views != 1):
             raise ValueError(f"objective {self.name!r}: min_views {self.min_views} does not fit views {self.views!r}")
 
@@ -55,7 +61,8 @@ def needs_views(name: str) -> bool:
 
 register_objective(Objective("crl", ("rec", "latent", "inv", "decor"), min_views=2, label="CRL (ours)",
                              paper_ablation_row="both"))
-register_objective(Objective("rae", ("rec", "latent"), label="SAC + RAE (all views)"))
+# Rebuilding every view is what this objective is, whatever the loss form (a shape augmentation of its own).
+register_objective(Objective("rae", ("rec", "latent"), reconstructs="all", label="SAC + RAE (all views)"))
 # The paper's SAC+RAE baseline never met the other shapes: it reconstructs the flown (cube) view alone. It is
 # also table 8's "neither" row: CRL (authors' form, which reconstructs the flown view) without its two terms.
 register_objective(Objective("rae-flown", ("rec", "latent"), views="flown", label="SAC + RAE (flown view)",
