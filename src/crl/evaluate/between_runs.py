@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from crl.evaluate.metrics import percentile_interval
+
 STUDY_SUITE = "generalisation"
 """The suite the study's question is answered on (``crl.evaluate.suites``)."""
 SEEN, UNSEEN, CONTROL = "cube", "mixed", "no-obstacles"
@@ -138,11 +140,6 @@ def one_level_samples(values: np.ndarray, resamples: int, rng: np.random.Generat
     return values.mean(axis=0)[picks].mean(axis=1)
 
 
-def interval(samples: np.ndarray, confidence: float) -> tuple[float, float]:
-    alpha = (1 - confidence) / 2
-    return float(np.quantile(samples, alpha)), float(np.quantile(samples, 1 - alpha))
-
-
 @dataclass
 class Estimate:
     value: float
@@ -161,8 +158,8 @@ def estimate(values: np.ndarray, confidence: float = 0.95, resamples: int = 2000
     """Mean of ``values`` [runs, layouts] with its two-level interval (and the one-level one beside it)."""
     values = np.asarray(values, dtype=float)
     rng = np.random.default_rng(seed)
-    low, high = interval(two_level_samples(values, resamples, rng), confidence)
-    one_low, one_high = interval(one_level_samples(values, resamples, rng), confidence)
+    low, high = percentile_interval(two_level_samples(values, resamples, rng), confidence)
+    one_low, one_high = percentile_interval(one_level_samples(values, resamples, rng), confidence)
     return Estimate(float(values.mean()), low, high, values.shape[0], values.shape[1], one_low, one_high)
 
 
@@ -175,8 +172,8 @@ def difference_estimate(a: np.ndarray, b: np.ndarray, paired: bool, confidence: 
     rng = np.random.default_rng(seed)
     samples = two_level_samples(a, resamples, rng) - two_level_samples(b, resamples, rng)
     one = one_level_samples(a, resamples, rng) - one_level_samples(b, resamples, rng)
-    low, high = interval(samples, confidence)
-    one_low, one_high = interval(one, confidence)
+    low, high = percentile_interval(samples, confidence)
+    one_low, one_high = percentile_interval(one, confidence)
     return Estimate(float(np.mean(a) - np.mean(b)), low, high, min(len(a), len(b)), np.shape(a)[1], one_low, one_high)
 
 

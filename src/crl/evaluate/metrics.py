@@ -104,6 +104,12 @@ def _group_sums(values: np.ndarray, groups: np.ndarray | None) -> tuple[np.ndarr
     return sums, counts
 
 
+def percentile_interval(samples: np.ndarray, confidence: float) -> tuple[float, float]:
+    """The central ``confidence`` share of bootstrap ``samples``."""
+    alpha = (1 - confidence) / 2
+    return float(np.quantile(samples, alpha)), float(np.quantile(samples, 1 - alpha))
+
+
 def bootstrap_interval(values: np.ndarray, groups: np.ndarray | None = None, confidence: float = 0.95,
                        resamples: int = 2000, seed: int = 0) -> tuple[float, float]:
     """Percentile bootstrap interval of the mean of ``values`` (NaN ignored).
@@ -118,9 +124,7 @@ def bootstrap_interval(values: np.ndarray, groups: np.ndarray | None = None, con
     picks = rng.integers(0, len(sums), size=(resamples, len(sums)))
     with np.errstate(invalid="ignore", divide="ignore"):
         means = sums[picks].sum(axis=1) / counts[picks].sum(axis=1)
-    means = means[np.isfinite(means)]
-    alpha = (1 - confidence) / 2
-    return float(np.quantile(means, alpha)), float(np.quantile(means, 1 - alpha))
+    return percentile_interval(means[np.isfinite(means)], confidence)
 
 
 def paired_difference(a: np.ndarray, b: np.ndarray, groups: np.ndarray | None = None, confidence: float = 0.95,
@@ -144,8 +148,7 @@ def paired_difference(a: np.ndarray, b: np.ndarray, groups: np.ndarray | None = 
     diffs = diffs[np.isfinite(diffs)]
     if diffs.size == 0:
         return float(point), float("nan"), float("nan")
-    alpha = (1 - confidence) / 2
-    return float(point), float(np.quantile(diffs, alpha)), float(np.quantile(diffs, 1 - alpha))
+    return (float(point), *percentile_interval(diffs, confidence))
 
 
 def over_groups(records: Records, key: Callable[[Mapping], object]) -> dict[str, dict[str, float]]:

@@ -140,24 +140,28 @@ def study_section(cfg, stages, statistics: dict[str, dict]) -> list[str]:
                         _selected_cell(stages, r, cfg.selection), pp(r["sr_cube"], False), pp(r["sr_unseen"], False),
                         pp(r["sr_no_obstacles"], False), pp(r["shape_gap"]), pp(r["f_obs"]), pp(r["flip_rate"], False)]
                        for r in primary["per_run"]]), ""]
-    lines += ["### Per arm (two-level 95% intervals)", "",
-              *_table(["Arm", "Runs", "SR cube (%)", "SR unseen (%)", "SR no obstacles (%)", "Unseen - cube (pp)",
-                       "f_obs (pp)", "Flip rate (%)"],
-                      [[method_name(label), a["runs"], interval_cell(a["sr_cube"], False),
-                        interval_cell(a["sr_unseen"], False), interval_cell(a["sr_no_obstacles"], False),
-                        interval_cell(a["shape_gap"]), interval_cell(a["f_obs"]), interval_cell(a["flip_rate"], False)]
-                       for label, a in primary["arms"].items()]), ""]
+    lines += ["### Per arm (two-level 95% intervals)", "", *_arm_table(primary["arms"], ARM_COLUMNS, runs=True), ""]
     last = statistics.get("last")
     if last and "error" not in last and cfg.selection != "last":
         lines += ["### Sensitivity: the last policy of every run", "", *_endpoint_lines(last, "last"),
-                  *_table(["Arm", "SR cube (%)", "SR unseen (%)", "f_obs (pp)", "Flip rate (%)"],
-                          [[method_name(label), interval_cell(a["sr_cube"], False), interval_cell(a["sr_unseen"], False),
-                            interval_cell(a["f_obs"]), interval_cell(a["flip_rate"], False)]
-                           for label, a in last["arms"].items()]), ""]
+                  *_arm_table(last["arms"], ("sr_cube", "sr_unseen", "f_obs", "flip_rate")), ""]
     return lines
 
 
-def secondary_sections(cfg, stages, selection: str) -> tuple[list[str], dict[str, dict]]:
+ARM_COLUMNS = {"sr_cube": ("SR cube (%)", False), "sr_unseen": ("SR unseen (%)", False),
+               "sr_no_obstacles": ("SR no obstacles (%)", False), "shape_gap": ("Unseen - cube (pp)", True),
+               "f_obs": ("f_obs (pp)", True), "flip_rate": ("Flip rate (%)", False)}
+"""An arm's between-run estimates as the report's tables show them: (header, signed)."""
+
+
+def _arm_table(arms: dict[str, dict], columns, runs: bool = False) -> list[str]:
+    """One row per arm: its name, (its run count,) and each of ``columns`` with its two-level interval."""
+    header = ["Arm", *(["Runs"] if runs else []), *(ARM_COLUMNS[c][0] for c in columns)]
+    return _table(header, [[method_name(label), *([a["runs"]] if runs else []),
+                            *(interval_cell(a[c], ARM_COLUMNS[c][1]) for c in columns)] for label, a in arms.items()])
+
+
+def secondary_sections(stages, selection: str) -> tuple[list[str], dict[str, dict]]:
     """The study again in each secondary scene: the same policies and layouts, a world where obstacles decide
     more. The decision rule reads the primary scene; these say whether its answer holds where shapes matter more."""
     lines, statistics = [], {}
@@ -169,13 +173,7 @@ def secondary_sections(cfg, stages, selection: str) -> tuple[list[str], dict[str
         statistics[scene] = result
         world = ", ".join(f"{k} {v}" for k, v in SCENES.get(scene).items()) or "the base world"
         lines += [f"### Secondary analysis: the `{scene}` scene ({world}; the same policies, starts and goals)", "",
-                  *_endpoint_lines(primary, "selected"),
-                  *_table(["Arm", "SR cube (%)", "SR unseen (%)", "SR no obstacles (%)", "Unseen - cube (pp)",
-                           "f_obs (pp)", "Flip rate (%)"],
-                          [[method_name(label), interval_cell(a["sr_cube"], False), interval_cell(a["sr_unseen"], False),
-                            interval_cell(a["sr_no_obstacles"], False), interval_cell(a["shape_gap"]),
-                            interval_cell(a["f_obs"]), interval_cell(a["flip_rate"], False)]
-                           for label, a in primary["arms"].items()]), ""]
+                  *_endpoint_lines(primary, "selected"), *_arm_table(primary["arms"], ARM_COLUMNS), ""]
     return lines, statistics
 
 
@@ -270,7 +268,7 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
         return os.path.relpath(path, out)
 
     statistics = study_statistics(stages, cfg.selection)
-    secondary, secondary_statistics = secondary_sections(cfg, stages, cfg.selection)
+    secondary, secondary_statistics = secondary_sections(stages, cfg.selection)
     if statistics:
         atomic_write_text(out / STUDY_JSON, strict_dumps({**statistics, "secondary_scenes": secondary_statistics},
                                                          indent=1))
@@ -286,7 +284,7 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
     lines += ["## What ran", "", *stage_table(stages, result), "",
               f"Wall clock of this call: {result.wall_s:.0f} s ({result.wall_s / 3600:.2f} h) with --jobs {cfg.jobs}, "
               f"torch on {cfg.torch_threads or 'all'} thread(s) per stage; of every stage, first start to last "
-              f"finish across calls: {getattr(result, 'span_s', 0.0):.0f} s ({getattr(result, 'span_s', 0.0) / 3600:.2f} h).",
+              f"finish across calls: {result.span_s:.0f} s ({result.span_s / 3600:.2f} h).",
               "",
               "Estimates come from a model of measured per-unit CPU costs (one free core); see "
               "`crl.reproduce.SECONDS`.", ""]

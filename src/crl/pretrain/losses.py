@@ -163,8 +163,10 @@ def reconstructs_flown_view_only(objective: str, form: str) -> bool:
     """The authors reconstruct the observation (the flown view) only; so does an objective on the flown view. An
     objective that names what it rebuilds (``rae``: every view) keeps that under any form."""
     chosen = get_objective(objective)
-    if chosen.views == "flown" or chosen.reconstructs is not None:
-        return chosen.views == "flown" or chosen.reconstructs == "flown"
+    if chosen.views == "flown":
+        return True
+    if chosen.reconstructs is not None:
+        return chosen.reconstructs == "flown"
     return LOSS_FORMS.get(form).flown_view_only
 
 

@@ -10,16 +10,17 @@ from crl.config import (CollectConfig, EvaluateConfig, FinetuneConfig, PretrainC
                         merge, preset_overrides, to_dict, validate)
 from crl.errors import check_choice
 from crl.evaluate.between_runs import STUDY_SUITE, run_name
+from crl.evaluate.paper import MAIN_METHODS as PAPER_METHODS
 from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.methods import baseline_names
-from crl.pretrain.objectives import get_objective
+from crl.pretrain.objectives import OBJECTIVES, get_objective
 from crl.run_files import CONFIGS_DIR, ENCODER_PT, REPORT_MD
 from crl.sim.env import check_sim
 from crl.reproduce.time_model import estimate_collect, estimate_evaluate, estimate_finetune, estimate_pretrain
 
 
 REPORT = REPORT_MD
-MAIN_METHODS = ("rae", "rae-flown", "crl")
+MAIN_METHODS = tuple(name for name in PAPER_METHODS if name in OBJECTIVES)
 """The paper's comparison (tables 5, 6, figure 7): the other objectives fly only the ablation suite."""
 ABLATION_SUITES = ("cuboids",)
 REFERENCE_POLICIES = ("scripted",)
@@ -169,18 +170,18 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
         if suite in ABLATION_SUITES:
             specs += list(REFERENCE_POLICIES)
         # The study suite flies once per study scene; the first keeps the suite's own name (and folder).
+        shown = list(dict.fromkeys(spec.partition("=")[0] for spec in specs))
+        described = (f"{', '.join(shown)} ({cfg.selection} of each run"
+                     f"{', and the last' if any(s.endswith(':last') for s in specs) and cfg.selection != 'last' else ''}"
+                     f"); {cfg.eval_episodes} episodes x {cfg.eval_seeds} seed(s) per scenario")
         scenes = cfg.study_scenes if suite == STUDY_SUITE else [None]
         for index, scene in enumerate(scenes):
             name = suite if index == 0 else f"{suite}-{scene}"
             evaluate = stage_config(EvaluateConfig, cfg, cfg.evaluate, suite=suite, policies=specs,
                                     episodes=cfg.eval_episodes, seeds=cfg.eval_seeds, workers=cfg.workers,
                                     out=str(out / "eval" / name), **({"scene": scene} if scene else {}))
-            shown = list(dict.fromkeys(spec.partition("=")[0] for spec in specs))
             stages.append(Stage(f"evaluate-{name}", "evaluate", evaluate,
-                                f"{', '.join(shown)} ({cfg.selection} of each run"
-                                f"{', and the last' if any(s.endswith(':last') for s in specs) and cfg.selection != 'last' else ''}"
-                                f"); {evaluate.episodes} episodes x {evaluate.seeds} seed(s) per scenario"
-                                + (f", scene {scene}" if index else ""),
+                                described + (f", scene {scene}" if index else ""),
                                 estimate_evaluate(evaluate),
                                 f"crl evaluate --config {_config_file(cfg, f'evaluate-{name}')}",
                                 needs=tuple(run.id for label in labels for run in runs[label]),
