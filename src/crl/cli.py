@@ -314,6 +314,8 @@ def evaluate_command(
     learning_curves: Optional[list[str]] = typer.Option(
         None, "--learning-curves", help="A finetune run folder (or CSV log) to plot; repeat for more.",
     ),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Write into a folder that holds other files (crl never replaces them)."),
     preset: str = PresetOption,
     config: Optional[Path] = ConfigOption,
     sets: Optional[list[str]] = SetOption,
@@ -330,7 +332,7 @@ def evaluate_command(
         seeds=seeds,
         seed=seed, out=out, video=video, workers=workers, learning_curves=learning_curves or None,
     )
-    result = evaluate(cfg, show_progress=show)
+    result = evaluate(cfg, show_progress=show, overwrite=overwrite)
     typer.echo(result.summary())
     for path in result.files:
         typer.echo(f"wrote {path}")

@@ -3,16 +3,26 @@
 Readers (a resumed run, ``crl data check``, a second process) see the old file or the whole new
 one, never a torn write. The temporary name carries the process id, so two processes writing the
 same path never share a temporary file.
+
+Output folders follow one rule (``claim_output_folder``): crl writes only into a folder that is
+new, empty or marked by crl for that kind of output, and deletes or replaces only the files its
+marker lists, ``--overwrite`` or not.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Callable, Iterable, Iterator
 
 from crl.checksums import replace_with_checksum
+from crl.errors import UserError
+from crl.locks import LOCK_NAME
+
+OUTPUTS_MARKER = ".crl-outputs.json"
+"""What crl wrote into an output folder: ``{"kind": ..., "files": [...]}``, written before the files."""
 
 
 def temporary_path(path: str | Path, suffix: str = "") -> Path:
@@ -48,3 +58,64 @@ def atomic_write(path: str | Path, write: Callable[[Path], object], suffix: str 
 
 def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write(path, lambda temporary: temporary.write_text(text))
+
+
+class OutputFolder:
+    """An output folder a command may write: ``owned`` are the names crl's marker lists there."""
+
+    def __init__(self, path: Path, kind: str, owned: Iterable[str]):
+        self.path, self.kind, self.owned = path, kind, set(owned)
+
+    def claim(self, names: Iterable[str]) -> None:
+        """List ``names`` in the marker before they are written, so that a kill after leaves them crl's."""
+        self.owned |= set(names)
+        atomic_write_text(self.path / OUTPUTS_MARKER, json.dumps({"kind": self.kind, "files": sorted(self.owned)}))
+
+    def clear(self) -> None:
+        """Delete every file the marker lists, and what a killed write of one of them left."""
+        for name in self.owned:
+            (self.path / name).unlink(missing_ok=True)
+            for leftover in self.path.glob(f"{name}.tmp-*"):
+                leftover.unlink(missing_ok=True)
+
+
+def read_outputs_marker(folder: Path) -> dict | None:
+    """The marker's contents, or None where there is none or it is not crl's (unreadable, not a listing)."""
+    try:
+        marker = json.loads((folder / OUTPUTS_MARKER).read_text())
+    except (OSError, ValueError):
+        return None
+    if isinstance(marker, dict) and isinstance(marker.get("kind"), str) and isinstance(marker.get("files"), list):
+        return marker
+    return None
+
+
+def claim_output_folder(folder: str | Path, kind: str, names: Iterable[str], overwrite: bool = False,
+                        earlier: Iterable[str] = ()) -> OutputFolder:
+    """Check that ``kind`` output ``names`` may be written into ``folder`` (held locked), and mark it.
+
+    The folder must be new, empty (but for its lock), or hold crl's marker for ``kind``; anything
+    else needs ``overwrite``. Even then a file of one of ``names`` that crl's marker does not list is
+    never replaced. ``earlier``: the files an older crl wrote there before markers existed,
+    recognised by the caller.
+    """
+    folder = Path(folder)
+    names = list(names)
+    marker = read_outputs_marker(folder)
+    if marker is not None and marker["kind"] != kind:
+        raise UserError(f"--out {str(folder)!r} holds crl {marker['kind']} output, not {kind} output; "
+                        "choose another --out")
+    owned = {str(name) for name in marker["files"]} if marker is not None else set(earlier)
+    present = {path.name for path in folder.iterdir() if path.name != LOCK_NAME
+               and not path.name.startswith(OUTPUTS_MARKER)} if folder.is_dir() else set()
+    if marker is None and not owned and present and not overwrite:
+        listed = ", ".join(sorted(present)[:3]) + (", ..." if len(present) > 3 else "")
+        raise UserError(f"--out {str(folder)!r} holds files crl did not write ({listed}); choose a new or empty "
+                        "folder, or pass --overwrite to write beside them")
+    clashes = sorted((present & set(names)) - owned)
+    if clashes:
+        raise UserError(f"--out {str(folder)!r} holds {', '.join(clashes)}, which crl did not write and will not "
+                        "replace; move it away or choose another --out")
+    output = OutputFolder(folder, kind, owned)
+    output.claim(names)
+    return output

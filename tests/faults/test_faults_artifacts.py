@@ -123,23 +123,17 @@ def test_finetune_restores_the_callers_torch_threads_even_when_it_fails(tmp_path
         torch.set_num_threads(before)
 
 
-def test_evaluate_clears_a_previous_runs_figures_and_refuses_a_text_learning_curve(tmp_path):
+def test_evaluate_refuses_a_text_learning_curve_before_touching_its_folder(tmp_path):
+    """Clearing an earlier run's figures is tests/faults/test_faults_user_files.py's."""
     from crl.evaluate import evaluate
 
     out = tmp_path / "eval"
-    out.mkdir()
-    (out / "scalability.png").write_bytes(b"a figure of an earlier scale-uavs run")
-    (out / "notes.txt").write_text("mine")
     text = tmp_path / "text.txt"
     text.write_text("not a log")
     cfg = build(EvaluateConfig, "smoke", policies=["scripted"], out=str(out), episodes=1, learning_curves=[str(text)])
     with pytest.raises(UserError, match="is not a CSV log"):
         evaluate(cfg, show_progress=False)
-    assert (out / "scalability.png").exists(), "refused before anything was touched"
-    result = evaluate(build(EvaluateConfig, "smoke", policies=["scripted"], out=str(out), episodes=1),
-                      show_progress=False)
-    assert not (out / "scalability.png").exists() and (out / "notes.txt").exists()
-    assert {p.name for p in out.glob("*.png")} == {p.name for p in result.files if p.suffix == ".png"}
+    assert not out.exists(), "refused before anything was written"
 
 
 def test_a_figure_path_without_suffix_is_reported_as_written(smoke_dataset, tmp_path):

@@ -26,7 +26,7 @@ from crl.errors import UserError
 from crl import learning_curves
 from crl.evaluate import metrics, plots, tables
 from crl.evaluate.suites import SCENES, SEED_RULE, SUITES, Scenario, episode_seeds, suite_scenarios
-from crl.files import atomic_path, atomic_write_text
+from crl.files import atomic_path, atomic_write_text, claim_output_folder
 from crl.finetune.policy_file import read_policy_file
 from crl.finetune.selection import SELECTIONS, resolve_policy_source
 from crl.integrations import SB3_PREFIX
@@ -137,7 +137,7 @@ def fly_episode(env: MultiUAVEnv, policy, reset_seed: int, record: bool = False)
         trajectory = {"positions": np.array(positions), "flying": np.array(flying), "starts": scene.starts,
                       "goals": scene.goals, "obstacle_positions": scene.obstacle_positions,
                       "obstacle_shapes": np.array(scene.obstacle_shapes, dtype=str),
-                      "obstacle_size": np.array(env.config.obstacle_size)}
+                      "obstacle_sizes": np.array([shape.size for shape, _, _ in scene.obstacles(env.config)])}
     return env.records(), trajectory
 
 
@@ -304,28 +304,37 @@ class EvaluateResult:
 OUTPUT_FILES = (TRIALS_CSV, TRAJECTORIES_NPZ, METRICS_JSON, TABLE_MD)
 
 
-def evaluate(cfg: EvaluateConfig, show_progress: bool = True) -> EvaluateResult:
-    """Evaluate into ``cfg.out`` holding its writer lock; a previous evaluation's outputs there are replaced."""
+def evaluate(cfg: EvaluateConfig, show_progress: bool = True, overwrite: bool = False) -> EvaluateResult:
+    """Evaluate into ``cfg.out`` holding its writer lock; a previous evaluation's outputs there are replaced.
+
+    ``overwrite``: also write into a folder holding files crl did not write (never replacing them).
+    """
     validate(cfg)
     SUITES.check(cfg.suite)
     SCENES.check(cfg.scene)
     check_sim(cfg.sim)
     with contextlib.ExitStack() as held:  # the folder's writer lock, from the first write on
-        return _evaluate(cfg, show_progress, lambda: held.enter_context(folder_lock(cfg.out, "evaluation folder")))
+        def lock_out() -> None:
+            held.enter_context(folder_lock(cfg.out, "evaluation folder"))
+            claim_output_folder(cfg.out, "evaluation", OUTPUT_FILES + FIGURES, overwrite,
+                                earlier_evaluation(Path(cfg.out))).clear()
+
+        return _evaluate(cfg, show_progress, lock_out)
 
 
-def clear_previous_outputs(out: Path) -> None:
-    """Delete what an earlier evaluation wrote here, so no figure of another run survives beside this one's."""
-    names = OUTPUT_FILES + (plots.TRAJECTORIES_PNG, plots.DISTANCE_SPEED_PNG, plots.SCALABILITY_PNG,
-                            plots.LEARNING_CURVES_PNG)
-    previous = out / METRICS_JSON
-    if previous.is_file():
-        try:
-            names += tuple(Path(name).name for name in json.loads(previous.read_text()).get("figures", []))
-        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError, TypeError):
-            pass
-    for name in names:
-        (out / name).unlink(missing_ok=True)
+FIGURES = (plots.TRAJECTORIES_PNG, plots.DISTANCE_SPEED_PNG, plots.SCALABILITY_PNG, plots.LEARNING_CURVES_PNG)
+
+
+def earlier_evaluation(out: Path) -> list[str]:
+    """The files of an evaluation written before output markers: its metrics.json holds crl's seed rule and
+    versions. A metrics.json of anyone else names nothing crl may delete."""
+    try:
+        document = json.loads((out / METRICS_JSON).read_text())
+        if "seed_rule" not in document or "crl" not in document["versions"]:
+            return []
+        return [*OUTPUT_FILES, *FIGURES, *(Path(name).name for name in document.get("figures", []))]
+    except (OSError, ValueError, AttributeError, TypeError, KeyError):
+        return []
 
 
 def _evaluate(cfg: EvaluateConfig, show_progress: bool, lock_out) -> EvaluateResult:
@@ -338,8 +347,7 @@ def _evaluate(cfg: EvaluateConfig, show_progress: bool, lock_out) -> EvaluateRes
     scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts, cfg.scene)
     tasks = plan_tasks(cfg, entries, by_policy=cfg.workers > 1)
     out = Path(cfg.out)
-    lock_out()  # everything above only read
-    clear_previous_outputs(out)
+    lock_out()  # everything above only read; a previous evaluation's files are gone from here on
     total = sum(len(task.policies) for task in tasks) * cfg.episodes
 
     start = time.perf_counter()
