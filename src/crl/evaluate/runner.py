@@ -137,7 +137,7 @@ def fly_episode(env: MultiUAVEnv, policy, reset_seed: int, record: bool = False)
         trajectory = {"positions": np.array(positions), "flying": np.array(flying), "starts": scene.starts,
                       "goals": scene.goals, "obstacle_positions": scene.obstacle_positions,
                       "obstacle_shapes": np.array(scene.obstacle_shapes, dtype=str),
-                      "obstacle_sizes": np.array([shape.size for shape, _, _ in scene.obstacles(env.config)])}
+                      "obstacle_size": np.array(env.config.obstacle_size)}
     return env.records(), trajectory
 
 
