@@ -24,8 +24,58 @@ from crl.errors import UserError, check_choice
 from crl.files import atomic_write_text
 
 
+MAX_YAML_VALUES = 100_000
+"""Values a YAML document may expand to through its aliases; a config has a few hundred (an alias bomb, 10^9)."""
+MAX_YAML_BYTES = 1_000_000
+"""A config file's largest size; ``crl config show`` writes a few KB."""
+
+
 class YamlLoader(yaml.SafeLoader):
-    """Safe YAML that reads ``1e-3`` as a number, as YAML 1.2 does (PyYAML's 1.1 rules need ``1.0e-3``)."""
+    """Safe YAML that reads ``1e-3`` as a number, as YAML 1.2 does (PyYAML's 1.1 rules need ``1.0e-3``), and
+    refuses what a config never holds: a key given twice (the last would silently win) and aliases that
+    expand past ``MAX_YAML_VALUES`` values (an alias bomb)."""
+
+    def compose_document(self):
+        node = super().compose_document()
+        if expanded_size(node) > MAX_YAML_VALUES:
+            raise yaml.composer.ComposerError(
+                None, None, f"its aliases expand to more than {MAX_YAML_VALUES:,} values", node.start_mark)
+        return node
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict = {}
+        for key_node, _ in node.value if isinstance(node, yaml.MappingNode) else []:
+            if key_node.tag == "tag:yaml.org,2002:merge":  # `<<: *base` then overriding a key is YAML's own idiom
+                continue
+            key, line = self.construct_object(key_node, deep=True), key_node.start_mark.line + 1
+            try:
+                if key in seen:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"the key {key!r} is given twice (lines {seen[key]} and {line})", key_node.start_mark)
+                seen[key] = line
+            except TypeError:  # an unhashable key: SafeLoader refuses it below
+                continue
+        return super().construct_mapping(node, deep)
+
+
+def expanded_size(root: yaml.Node) -> int:
+    """How many values ``root`` holds once every alias is expanded, counted up to just past the limit."""
+    sizes: dict[int, int] = {}
+
+    def size(node: yaml.Node) -> int:
+        if id(node) not in sizes:
+            sizes[id(node)] = MAX_YAML_VALUES + 1  # a node that holds itself never ends
+            children = node.value if isinstance(node, yaml.SequenceNode) else (
+                [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else [])
+            total = 1
+            for child in children:
+                total += size(child)
+                if total > MAX_YAML_VALUES:
+                    break
+            sizes[id(node)] = total
+        return sizes[id(node)]
+
+    return size(root)
 
 
 YamlLoader.add_implicit_resolver(
@@ -148,6 +198,8 @@ def merge(config, overrides: dict[str, Any], where: str = ""):
         path = f"{where}.{key}" if where else key
         if key not in names:
             raise _unknown_setting(config, path, where)
+        if key in changes:  # num-uavs and num_uavs
+            raise UserError(f"{path} is given twice; keep one")
         current = getattr(config, key)
         if dataclasses.is_dataclass(current) and isinstance(value, dict):
             changes[key] = merge(current, value, path)
@@ -203,6 +255,9 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise UserError(f"config file {str(path)!r} does not exist")
+    if path.stat().st_size > MAX_YAML_BYTES:
+        raise UserError(f"config file {str(path)!r} is {path.stat().st_size / 1e6:.0f} MB; a config file is at most "
+                        f"{MAX_YAML_BYTES / 1e6:.0f} MB (`crl config show` writes a few KB)")
     try:
         data = yaml.load(path.read_text(), YamlLoader) or {}
     except UnicodeDecodeError as error:

@@ -1,0 +1,66 @@
+"""Input crl cannot trust is bounded: YAML that repeats a key or explodes through aliases, oversized
+files; each is one line, at once."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from crl.config import CollectConfig, build
+from crl.errors import UserError
+
+from .faults_helpers import one_error_line, run_crl
+
+
+def alias_bomb(levels: int = 9, fan_out: int = 10) -> str:
+    """``sim.arena`` as nested anchors that expand to ``2 * fan_out ** levels`` numbers."""
+    items = ["&x0 [1, 1]"] + [f"&x{i} [" + ", ".join([f"*x{i - 1}"] * fan_out) + "]" for i in range(1, levels + 1)]
+    return f"sim:\n  arena: [{', '.join(items)}]\n"
+
+
+@pytest.mark.parametrize("text, message", [
+    ("episodes: 2\nseed: 1\nepisodes: 5\n", "the key 'episodes' is given twice (lines 1 and 3)"),
+    ("sim:\n  num_uavs: 2\nsim:\n  num_uavs: 3\n", "the key 'sim' is given twice (lines 1 and 3)"),
+    ("sim: {num_uavs: 2, num_uavs: 3}\n", "the key 'num_uavs' is given twice (lines 1 and 1)"),
+    ("sim:\n  num-uavs: 2\n  num_uavs: 3\n", "sim.num_uavs is given twice"),
+])
+def test_a_key_given_twice_is_refused_naming_it(tmp_path, text, message):
+    path = tmp_path / "twice.yaml"
+    path.write_text(text)
+    with pytest.raises(UserError) as error:
+        build(CollectConfig, "smoke", path)
+    assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_a_merge_key_may_still_override_what_it_merges(tmp_path):
+    path = tmp_path / "merge.yaml"
+    path.write_text("sim:\n  <<: {num_uavs: 2, num_obstacles: 3}\n  num_uavs: 4\n")
+    cfg = build(CollectConfig, "smoke", path)
+    assert (cfg.sim.num_uavs, cfg.sim.num_obstacles) == (4, 3)
+
+
+def test_an_alias_bomb_is_one_line_in_under_a_second(tmp_path):
+    """Case 12: 2 x 10^9 numbers under sim.arena hung `crl config show` past 60 s."""
+    path = tmp_path / "bomb.yaml"
+    path.write_text(alias_bomb())
+    start = time.perf_counter()
+    with pytest.raises(UserError, match="its aliases expand to more than 100,000 values"):
+        build(CollectConfig, "smoke", path)
+    assert time.perf_counter() - start < 1
+    one_error_line(run_crl("config", "show", "collect", "--config", path), "bomb.yaml", "aliases expand")
+
+
+def test_aliases_within_bounds_still_read(tmp_path):
+    path = tmp_path / "anchors.yaml"
+    path.write_text("sim:\n  arena: &square [12, 12]\n  start_goal_distance: *square\n")
+    assert build(CollectConfig, "smoke", path).sim.start_goal_distance == (12.0, 12.0)
+
+
+def test_an_oversized_config_file_is_refused_before_it_is_parsed(tmp_path):
+    path = tmp_path / "big.yaml"
+    path.write_text("episodes: 2\n" + "# padding\n" * 200_000)
+    start = time.perf_counter()
+    with pytest.raises(UserError, match="is 2 MB; a config file is at most 1 MB"):
+        build(CollectConfig, "smoke", path)
+    assert time.perf_counter() - start < 1
