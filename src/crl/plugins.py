@@ -12,19 +12,35 @@ Inside crl a new plug-in is one new ``register_*`` call beside the built-ins (do
 
 from __future__ import annotations
 
+import logging
+import multiprocessing
 from importlib.metadata import entry_points
 
 GROUP = "crl.plugins"
 _loaded: set[str] = set()
+_broken: set[str] = set()
+log = logging.getLogger(__name__)
 
 
 def load_plugins() -> list[str]:
-    """Import every ``crl.plugins`` entry point once; returns the names loaded by this call."""
+    """Import every ``crl.plugins`` entry point once; returns the names loaded by this call.
+
+    One that fails to import (a missing module, an exception at import) is one warning line naming it,
+    printed by the main process only: a broken package must not stop the commands that never need it.
+    """
     loaded = []
     for point in entry_points(group=GROUP):
-        if point.name in _loaded:
+        if point.name in _loaded or point.name in _broken:
             continue
-        point.load()
+        try:
+            point.load()
+        except Exception as error:  # any exception of another package's import code
+            _broken.add(point.name)
+            if multiprocessing.parent_process() is None:
+                reason = " ".join(f"{type(error).__name__}: {error}".split())
+                log.warning("warning: plug-in %r (%s) is not loaded, so what it registers is missing: %s",
+                            point.name, point.value, reason)
+            continue
         _loaded.add(point.name)
         loaded.append(point.name)
     return loaded

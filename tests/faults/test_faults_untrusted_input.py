@@ -3,6 +3,7 @@ files; each is one line, at once."""
 
 from __future__ import annotations
 
+import os
 import time
 
 import pytest
@@ -64,3 +65,34 @@ def test_an_oversized_config_file_is_refused_before_it_is_parsed(tmp_path):
     with pytest.raises(UserError, match="is 2 MB; a config file is at most 1 MB"):
         build(CollectConfig, "smoke", path)
     assert time.perf_counter() - start < 1
+
+
+@pytest.fixture
+def broken_plugins(tmp_path, monkeypatch):
+    """Two ``crl.plugins`` entry points on the path of every crl subprocess: a missing module and one that raises."""
+    site = tmp_path / "site"
+    info = site / "broken_crl_plugins-1.0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-crl-plugins\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text("[crl.plugins]\nmissing = no_such_module\nraising = raising_plugin\n")
+    (site / "raising_plugin.py").write_text("raise RuntimeError('broken on import\\nover two lines')\n")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(site), os.environ.get("PYTHONPATH")])))
+
+
+def plugin_warnings(result) -> list[str]:
+    return [line for line in result.stderr.splitlines() if line.startswith("warning: plug-in")]
+
+
+def test_a_broken_plugin_is_one_warning_line_and_every_command_still_runs(broken_plugins, tmp_path):
+    """Case 14: any command, `crl --help` included, ended in the plug-in's traceback."""
+    help_ = run_crl("--help")
+    assert help_.returncode == 0 and "Traceback" not in help_.stderr, help_.stderr[-2000:]
+    assert plugin_warnings(help_) == [
+        "warning: plug-in 'missing' (no_such_module) is not loaded, so what it registers is missing: "
+        "ModuleNotFoundError: No module named 'no_such_module'",
+        "warning: plug-in 'raising' (raising_plugin) is not loaded, so what it registers is missing: "
+        "RuntimeError: broken on import over two lines"]
+    evaluation = run_crl("evaluate", "--policy", "scripted", "--episodes", "1", "--seeds", "2", "--workers", "2",
+                         "--set", "plots=false", "--out", tmp_path / "eval", "--quiet")
+    assert evaluation.returncode == 0, evaluation.stderr[-2000:]
+    assert len(plugin_warnings(evaluation)) == 2, "the workers load plug-ins too, but say nothing more"
