@@ -27,6 +27,7 @@ from crl.config import SimConfig, merge
 from crl.errors import UserError, check_choice
 from crl.sim.env import MultiUAVEnv
 from crl.sim.builtin_policies import ScriptedPolicy
+from crl.sim.preview import FlightPainter
 
 OBSERVATIONS = ("dict", "box")
 RENDER_MODES = ["rgb_array"]
@@ -79,35 +80,25 @@ def episode_info(outcome: str, truncated: bool) -> dict:
 
 
 class _Picture:
-    """``render()`` for an adapter: the depth views and top-down map with each UAV's trail so far."""
+    """``render()`` for an adapter: the depth views and top-down map with each UAV's trail so far
+    (``crl.sim.preview.FlightPainter``); keeps no trails without a render mode."""
 
     def __init__(self, env: MultiUAVEnv, render_mode: str | None):
         if render_mode is not None:
             check_choice("render_mode", render_mode, RENDER_MODES)
-        self.env, self.render_mode = env, render_mode
-        self.trails: list[list[np.ndarray]] = []
+        self.render_mode = render_mode
+        self.painter = FlightPainter(env) if render_mode is not None else None
 
     def restart(self) -> None:
-        if self.render_mode is not None:
-            self.trails = [[p.copy()] for p in self.env.state.position]
+        if self.painter is not None:
+            self.painter.restart()
 
     def advance(self) -> None:
-        if self.render_mode is not None:
-            for trail, position in zip(self.trails, self.env.state.position):
-                trail.append(position.copy())
+        if self.painter is not None:
+            self.painter.advance()
 
     def draw(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:
-        if self.render_mode is None:
-            return None
-        import matplotlib.pyplot as plt
-
-        from crl.sim.preview import draw_frame, figure_to_rgb
-
-        fig = draw_frame(self.env, obs, [np.array(t) for t in self.trails])
-        try:
-            return figure_to_rgb(fig)
-        finally:
-            plt.close(fig)
+        return None if self.painter is None else self.painter.draw(obs)
 
 
 class _Rebuilt:

@@ -1,107 +1,100 @@
-"""Pictures of the simulator: every UAV's depth view beside a top-down map, and episode videos."""
+"""Pictures of the simulator: every UAV's depth view beside a top-down map, and episode videos.
+
+Drawn with OpenCV (``crl.data.view``'s drawing, shared with ``crl data view``), fast enough for
+``render()`` at every step: the map's static part is drawn once per scene (``FlightPainter``).
+"""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from crl.config import SimConfig
-from crl.errors import UserError
-from crl.sim.env import MultiUAVEnv
+from crl.data.view import Tile, TopDownMap, check_output, flight_picture, map_side, write_video
 from crl.sim.builtin_policies import ScriptedPolicy
+from crl.sim.env import MultiUAVEnv
+
+TILES_PER_ROW = 4
+STILL_SUFFIXES = (".png", ".jpg")
 
 
-def draw_frame(env: MultiUAVEnv, obs: dict[str, np.ndarray], trails: list[np.ndarray] | None = None):
-    """A matplotlib figure: the newest depth frame of each UAV and a top-down map of the scene."""
-    import matplotlib
+class FlightPainter:
+    """Draws an env's picture; keeps each UAV's trail and the map of the current scene between calls."""
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def __init__(self, env: MultiUAVEnv):
+        self.env = env
+        self.trails: list[list[np.ndarray]] = []
+        self._scene, self._map = None, None
 
-    n = env.num_uavs
-    cols = min(n, 4)
-    rows = int(np.ceil(n / cols))
-    fig = plt.figure(figsize=(3 * cols + 5, 3 * rows), dpi=80)
-    grid = fig.add_gridspec(rows, cols + 2)
-    cfg = env.config
-    for i in range(n):
-        ax = fig.add_subplot(grid[i // cols, i % cols])
-        ax.imshow(obs["depth"][i, -1], cmap="viridis_r", vmin=cfg.depth_min, vmax=cfg.depth_max)
-        ax.set_title(f"UAV {i} ({env.outcomes[i]})", fontsize=8)
-        ax.axis("off")
-    ax = fig.add_subplot(grid[:, cols:])
-    scene = env.scene
-    colours = plt.cm.tab10(np.arange(n) % 10)
-    for shape, centre, _ in scene.obstacles(cfg.obstacle_size):
-        ax.add_patch(plt.Circle(centre[:2], cfg.obstacle_size / 2, color="grey", alpha=0.7))
-        ax.annotate(shape.name, centre[:2], fontsize=7, ha="center", va="center")
-    for i in range(n):
-        ax.plot(*scene.starts[i, :2], "o", color=colours[i])
-        ax.plot(*scene.goals[i, :2], "*", color=colours[i], markersize=12)
-        if trails is not None:
-            ax.plot(trails[i][:, 0], trails[i][:, 1], "-", color=colours[i], lw=1)
-        ax.plot(*env.state.position[i, :2], "^", color=colours[i])
-    half_x, half_y = cfg.arena[0] / 2, cfg.arena[1] / 2
-    ax.set_xlim(-half_x - 1, half_x + 1)
-    ax.set_ylim(-half_y - 1, half_y + 1)
-    ax.set_aspect("equal")
-    ax.set_title(f"top-down: {cfg.shape}, {cfg.weather}, step {env.step_count}", fontsize=9)
-    fig.tight_layout()
-    return fig
+    def restart(self) -> None:
+        """Call after ``env.reset``: trails start at the UAVs' positions."""
+        self.trails = [[p.copy()] for p in self.env.state.position]
 
+    def advance(self) -> None:
+        """Call after ``env.step``."""
+        for trail, position in zip(self.trails, self.env.state.position):
+            trail.append(position.copy())
 
-def figure_to_rgb(fig) -> np.ndarray:
-    fig.canvas.draw()
-    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    def draw(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """uint8 RGB: the newest depth frame of each UAV (outcome and d_min on it) and the top-down map
+        with the trails since ``restart``."""
+        env, cfg = self.env, self.env.config
+        if self._scene is not env.scene:
+            obstacles = env.scene.obstacles(cfg)
+            self._map = TopDownMap(tuple(cfg.arena), np.array([centre for _, centre, _ in obstacles]),
+                                   [shape.name for shape, _, _ in obstacles],
+                                   np.array([shape.size for shape, _, _ in obstacles]), env.scene.starts,
+                                   env.scene.goals, map_side(-(-env.num_uavs // TILES_PER_ROW)))
+            self._scene = env.scene
+        tiles = []
+        for i in range(env.num_uavs):
+            depth = obs["depth"][i, -1]
+            outcome = "" if env.outcomes[i] == "flying" else env.outcomes[i]
+            tiles.append(Tile(depth, f"UAV {i}", outcome, f"d_min {depth.min():.1f} m"))
+        rows = [tiles[start:start + TILES_PER_ROW] for start in range(0, len(tiles), TILES_PER_ROW)]
+        trails = [np.array(trail) for trail in self.trails]
+        title = f"{cfg.shape}, {cfg.weather}, step {env.step_count}"
+        return flight_picture(rows, cfg.depth_max, self._map.draw(trails, list(range(env.num_uavs)), title))
 
 
 def preview(config: SimConfig, out: Path, video: Path | None = None) -> list[Path]:
     """Write ``out`` (PNG of the first instant) and optionally ``video`` (MP4 of a scripted episode)."""
-    import matplotlib.pyplot as plt
-
     written = []
     with MultiUAVEnv(config) as env:
         obs = env.reset(seed=config.seed)
         out = Path(out)
-        if out.suffix.lower() not in (".png", ".pdf", ".svg", ".jpg"):
-            out = out.with_name(out.name + ".png")  # what matplotlib would write; report the real name
+        if out.suffix.lower() not in STILL_SUFFIXES:
+            out = out.with_name(out.name + ".png")
         out.parent.mkdir(parents=True, exist_ok=True)
-        fig = draw_frame(env, obs)
-        fig.savefig(out)
-        plt.close(fig)
+        painter = FlightPainter(env)
+        painter.restart()
+        if not cv2.imwrite(str(out), cv2.cvtColor(painter.draw(obs), cv2.COLOR_RGB2BGR)):
+            raise OSError(f"OpenCV could not write {str(out)!r}")
         written.append(out)
         if video is not None:
             written.append(record_video(env, ScriptedPolicy(config), Path(video), seed=config.seed))
     return written
 
 
-def record_video(env: MultiUAVEnv, policy, path: Path, seed: int, fps: int = 5) -> Path:
-    """An MP4 of one episode: depth views and the top-down map at each 0.2 s step."""
-    import cv2
-    import matplotlib.pyplot as plt
+def record_video(env: MultiUAVEnv, policy, path: Path, seed: int) -> Path:
+    """An MP4 (or GIF) of one episode: depth views and the top-down map at each 0.2 s step."""
     from rich.progress import track
 
+    check_output(path, (".mp4", ".gif"), overwrite=True)
     obs = env.reset(seed=seed)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    trails = [[p.copy()] for p in env.state.position]
-    writer = None
-    try:
+    painter = FlightPainter(env)
+    painter.restart()
+
+    def frames():
+        nonlocal obs
         for _ in track(range(env.config.max_steps + 1), description="video", transient=True):
-            fig = draw_frame(env, obs, [np.array(t) for t in trails])
-            image = figure_to_rgb(fig)
-            plt.close(fig)
-            if writer is None:
-                writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, image.shape[1::-1])
-                if not writer.isOpened():
-                    raise UserError(f"can't write video {str(path)!r}; check the folder and the .mp4 suffix")
-            writer.write(cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+            yield painter.draw(obs)
             if not env.active.any():
-                break
+                return
             obs, *_ = env.step(policy.act(obs))
-            for i, position in enumerate(env.state.position):
-                trails[i].append(position.copy())
-    finally:
-        if writer is not None:
-            writer.release()
+            painter.advance()
+
+    write_video(frames(), path)
     return path
