@@ -27,11 +27,17 @@ DatasetArgument = typer.Argument(..., help="Dataset folder or packed .h5 file.")
 
 
 @data_app.command("info")
-def data_info(path: Path = DatasetArgument) -> None:
+def data_info(
+    path: Path = DatasetArgument,
+    as_json: bool = typer.Option(False, "--json", help="Print one JSON object (sizes in bytes) for scripts."),
+) -> None:
     """Rows, episodes, variants, image size, size on disk, compression ratio and config."""
+    import json
+
     from crl.data import info
 
-    typer.echo(info(path).describe())
+    found = info(path)
+    typer.echo(json.dumps(found.to_dict(), indent=2) if as_json else found.describe())
 
 
 @data_app.command("check")
@@ -51,18 +57,31 @@ def data_check(path: Path = DatasetArgument) -> None:
 @data_app.command("view")
 def data_view(
     path: Path = DatasetArgument,
-    out: Path = typer.Option(Path("pairs.png"), "--out", help="PNG to write."),
+    out: Optional[Path] = typer.Option(
+        None, "--out", help="PNG of rows (default pairs.png), or with --episode an .mp4 or .gif (default episode-K.mp4)."),
     rows: Optional[str] = typer.Option(None, "--rows", help="Comma list of dataset rows (default: spread)."),
     count: int = typer.Option(4, "--count", help="How many rows when --rows is not given."),
+    episode: Optional[int] = typer.Option(
+        None, "--episode", help="Write a video of this episode: every variant's depth, the map, step, outcome, d_min."),
+    uav: Optional[int] = typer.Option(None, "--uav", help="With --episode: only this UAV (default: all of them)."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it exists."),
 ) -> None:
-    """Write a PNG of paired frames, the variants of each row side by side."""
-    from crl.data import view
+    """Write a PNG of paired frames (the variants of each row side by side), or a video of one episode."""
+    from crl.data.view import view, view_episode
 
-    try:
-        chosen = [int(r) for r in rows.split(",")] if rows else None
-    except ValueError:
-        raise UserError(f"--rows {rows!r} must be a comma list of integers, e.g. 0,10,20") from None
-    typer.echo(f"wrote {view(path, out, chosen, count)}")
+    if episode is None:
+        if uav is not None:
+            raise UserError("--uav picks a UAV of an episode; give --episode K with it")
+        try:
+            chosen = [int(r) for r in rows.split(",")] if rows else None
+        except ValueError:
+            raise UserError(f"--rows {rows!r} must be a comma list of integers, e.g. 0,10,20") from None
+        typer.echo(f"wrote {view(path, out or Path('pairs.png'), chosen, count, overwrite)}")
+        return
+    if rows is not None:
+        raise UserError("--rows and --episode are two kinds of output; give one of them")
+    video = view_episode(path, episode, out or Path(f"episode-{episode}.mp4"), uav, overwrite)
+    typer.echo(f"wrote {video.path} ({video.frames} frames of {video.width} x {video.height} px, one per step)")
 
 
 @data_app.command("pack")

@@ -12,6 +12,11 @@ from crl.data.manifest import open_dataset
 from crl.data.shard import open_h5
 
 
+SUMMARY_KEYS = ("format", "version", "crl_version", "created", "rows", "episodes", "num_uavs", "num_obstacles",
+                "variants", "image_size", "compression")
+"""Manifest entries ``to_dict`` repeats at its top level."""
+
+
 @dataclass
 class DatasetInfo:
     path: Path
@@ -34,13 +39,27 @@ class DatasetInfo:
     def depth_compression_ratio(self) -> float:
         return self.depth_raw_bytes / max(self.depth_bytes_on_disk, 1)
 
+    @property
+    def status(self) -> str:
+        m = self.manifest
+        if self.damaged:
+            return f"damaged: {'; '.join(self.damaged[:3])}; run crl data check {self.path}"
+        return "complete" if m["complete"] else f"unfinished: {len(m['shards'])} of {m['shard_count']} shards"
+
+    def to_dict(self) -> dict:
+        """What ``describe`` says, for scripts (``crl data info --json``); sizes in bytes."""
+        m = self.manifest
+        summary = {key: m[key] for key in SUMMARY_KEYS}
+        return {"path": str(self.path), "packed": self.packed, "status": self.status, "complete": m["complete"],
+                "damaged": self.damaged, **summary, "files": self.files, "bytes_on_disk": self.bytes_on_disk,
+                "raw_bytes": self.raw_bytes, "depth_bytes_on_disk": self.depth_bytes_on_disk,
+                "depth_raw_bytes": self.depth_raw_bytes, "compression_ratio": self.compression_ratio,
+                "depth_compression_ratio": self.depth_compression_ratio, "seeds": m["seeds"], "config": m["config"]}
+
     def describe(self) -> str:
         m = self.manifest
         rows = max(m["rows"], 1)
-        done = len(m["shards"])
-        status = "complete" if m["complete"] else f"unfinished: {done} of {m['shard_count']} shards"
-        if self.damaged:
-            status = f"damaged: {'; '.join(self.damaged[:3])}; run crl data check {self.path}"
+        status = self.status
         lines = [
             f"dataset      {self.path}{' (packed)' if self.packed else ''}",
             f"format       {m['format']} v{m['version']}, written by crl {m['crl_version']} at {m['created']}",
