@@ -131,6 +131,19 @@ def config_show(
     cfg = build(_stage_class(stage), preset, config, sets, check=False)
     typer.echo(config_yaml(cfg), nl=False)
     validate(cfg)
+    if stage in STAGE_CHECKS:
+        STAGE_CHECKS[stage](cfg)
+
+
+def _plan_study(cfg) -> None:
+    """A study's per-stage settings (``pretrain.lr``) are checked where it builds each stage's config."""
+    from crl.reproduce import plan
+
+    plan(cfg)
+
+
+STAGE_CHECKS = {"reproduce": _plan_study}
+"""What a stage command refuses beyond ``validate()``, so that `config show` refuses it too."""
 
 
 # ---------------------------------------------------------------- sim
@@ -394,10 +407,19 @@ def _os_error_line(error: OSError) -> str:
     return f"error: {reason}: {' -> '.join(paths)}" if paths else f"error: {reason}"
 
 
+def _refuse_empty_out(args: list[str]) -> None:
+    """``--out ""`` would write into the current directory (``Path("")`` is ``.``), on any command."""
+    for arg, following in zip(args, args[1:] + [None]):
+        if (arg == "--out" and following is not None and not following.strip()) or (
+                arg.startswith("--out=") and not arg.removeprefix("--out=").strip()):
+            raise UserError("--out is empty; give a folder or file name, e.g. --out runs/NAME")
+
+
 def main() -> None:
     """Entry point: a user or usage error is one line on stderr and exit 2; an OS error (a full disk included)
     one line and exit 1."""
     try:
+        _refuse_empty_out(sys.argv[1:])
         # Without standalone mode typer returns (not raises) the code of typer.Exit and Ctrl-C.
         code = app(standalone_mode=False)
         sys.exit(code if isinstance(code, int) else 0)

@@ -42,6 +42,8 @@ def folder_lock(folder: str | Path, what: str, allow_read_only: bool = False):
     With ``allow_read_only`` a folder on read-only media yields False instead of failing, so the
     caller can still check that there is nothing left to write.
     """
+    if not str(folder).strip():  # Path("") is the current directory
+        raise UserError(f"the {what} is empty; give a folder, e.g. --out runs/NAME")
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise UserError(f"{what} {str(folder)!r} is a file; give a folder")
@@ -52,7 +54,9 @@ def folder_lock(folder: str | Path, what: str, allow_read_only: bool = False):
         if error.errno in READ_ONLY_ERRORS and allow_read_only and folder.is_dir():
             yield False
             return
-        raise UserError(f"can't write {what} {str(folder)!r}: {error.strerror.lower()}") from None
+        # The machine refused, not the input (a read-only --out, a lock file that is a folder): exit 1.
+        raise OSError(error.errno, f"can't write {what} ({(error.strerror or str(error)).lower()})",
+                      error.filename or str(folder)) from None
     try:
         try:
             fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
