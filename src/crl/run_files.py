@@ -4,8 +4,22 @@ Stages write them, and the stages, reports and tests that read another stage's o
 here instead of restating the strings.
 """
 
+from pathlib import Path
+
+from crl.errors import UserError
+
 CONFIG_YAML = "config.yaml"
 """The full config a run was made with (every stage)."""
+
+
+def run_config_for_resume(run: str | Path) -> Path:
+    """The run's ``config.yaml``, which ``--resume`` checks the settings against; a run without it is refused
+    (its resume could silently change anything, e.g. continue a crl encoder as rae)."""
+    path = Path(run) / CONFIG_YAML
+    if not path.is_file():
+        raise UserError(f"--resume: the run in {str(run)!r} has no {CONFIG_YAML}, so its settings can't be checked; "
+                        f"put its {CONFIG_YAML} back, or start a new run in another --out")
+    return path
 CHECKPOINTS_DIR = "checkpoints"
 
 # pretrain

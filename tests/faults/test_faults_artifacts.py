@@ -154,3 +154,33 @@ def test_pretrain_resume_last_skips_a_truncated_last_checkpoint(encoder_run):
     epoch.write_bytes(b"")
     with pytest.raises(UserError, match="is damaged or truncated"):
         resolve_resume("last", encoder_run)
+
+
+def test_a_run_without_its_config_yaml_refuses_resume(encoder_run, policy_run, smoke_dataset, smoke_encoder):
+    """Case 6: without config.yaml, `--resume last --objective rae` continued a crl run as rae."""
+    from crl.finetune import finetune
+    from crl.pretrain import pretrain
+
+    for run in (encoder_run, policy_run):
+        (run / "config.yaml").unlink()
+    before = {p.name: p.stat().st_mtime_ns for p in encoder_run.iterdir()}
+    with pytest.raises(UserError, match="--resume: the run in .* has no config.yaml, so its settings can't be checked"):
+        pretrain(build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(encoder_run), max_steps=2,
+                       resume="last", objective="rae"))
+    assert {p.name: p.stat().st_mtime_ns for p in encoder_run.iterdir()} == before
+    with pytest.raises(UserError, match="has no config.yaml"):
+        finetune(build(FinetuneConfig, "smoke", out=str(policy_run), encoder=str(smoke_encoder),
+                       encoder_mode="frozen", episodes=3, resume=True), show_progress=False)
+    assert not (policy_run / "config.yaml").exists()
+
+
+def test_probe_is_refused_while_another_process_writes_the_encoders_run(encoder_run, smoke_dataset, tmp_path):
+    """Case 4: probe read the encoder a `pretrain --resume` was about to replace, and wrote its probe.json."""
+    from crl.locks import folder_lock
+    from crl.pretrain import probe
+
+    with folder_lock(encoder_run, "pretrain run folder"):  # as the resumed pretrain holds it
+        with pytest.raises(UserError, match="is being written by another crl process"):
+            probe(encoder_run / "encoder.pt", smoke_dataset, tmp_path / "probe")
+    assert not (tmp_path / "probe" / "probe.json").exists()
+    assert probe(encoder_run / "encoder.pt", smoke_dataset, tmp_path / "probe").files

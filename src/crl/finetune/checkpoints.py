@@ -16,7 +16,7 @@ from crl.config import FinetuneConfig, to_dict
 from crl.errors import UserError
 from crl.files import atomic_write
 from crl.finetune.policy_file import read_torch_file
-from crl.run_files import CHECKPOINTS_DIR, LAST_PT
+from crl.run_files import CHECKPOINTS_DIR, LAST_PT, run_config_for_resume
 
 CHECKPOINT_FORMAT = "crl-finetune-checkpoint"
 CHECKPOINT_FORMAT_VERSION = 1
@@ -43,6 +43,7 @@ def _same_file(a, b) -> bool:
 
 def check_resumable(cfg: FinetuneConfig, state: dict) -> None:
     """The checkpoint was found in ``cfg.out``, however spelt; other paths compare as the files they name."""
+    run_config_for_resume(cfg.out)  # as pretrain: a run folder without its settings is not one crl left whole
     stored, current = state["config"], to_dict(cfg)
     same = {key: stored.get(key) == current[key] for key in current}
     same["out"] = True

@@ -17,6 +17,7 @@ encoder never saw); probing any other split fits on half of its episodes and sco
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -27,6 +28,7 @@ from crl.run_files import PROBE_JSON
 from crl.data import PairedDepthDataset
 from crl.errors import UserError
 from crl.jsonio import strict_dumps
+from crl.locks import folder_lock
 from crl.nets import Decoder, Encoder, EncoderSpec, check_spec, read_encoder_file
 from crl.pretrain.probe_fits import (OBSTACLE_MARGIN, Embeddings, add_scene_targets,  # noqa: F401
                                      correlation_matrix, embed, fit_test_split, invariance_ratio,
@@ -93,6 +95,18 @@ def probe(
     """
     if not 1 <= max_samples <= 10_000_000:
         raise UserError(f"max_samples {max_samples} is not valid; need 1..10000000 instants to embed")
+    run = Path(encoder_path).parent
+    out = Path(out) if out is not None else run
+    with contextlib.ExitStack() as held:
+        # The encoder's run folder is locked while it is read and probed, so `pretrain --resume` cannot
+        # replace it under the probe (a probe.json of the old encoder beside the new one); read-only: nobody can.
+        held.enter_context(folder_lock(run, "pretrain run folder", allow_read_only=True))
+        if out.resolve() != run.resolve():
+            held.enter_context(folder_lock(out, "probe folder"))
+        return _probe(encoder_path, data_path, out, split, val_fraction, seed, max_samples, batch_size, device)
+
+
+def _probe(encoder_path, data_path, out: Path, split, val_fraction, seed, max_samples, batch_size, device):
     loaded = read_encoder_file(encoder_path)
     training = loaded.metadata.get("config", {})
     val_fraction = training.get("val_fraction", 0.1) if val_fraction is None else val_fraction
@@ -103,7 +117,6 @@ def probe(
     fit_dataset = None
     if split == "val":  # fit the linear probes on the episodes the encoder trained on
         fit_dataset = PairedDepthDataset(data_path, loaded.spec.stack, variants, "train", val_fraction, seed)
-    out = Path(out) if out is not None else Path(encoder_path).parent
     return probe_encoder(
         loaded.encoder, loaded.decoder, dataset, out, str(encoder_path), split, max_samples, batch_size,
         device, loaded.metadata.get("objective"), seed, fit_dataset,

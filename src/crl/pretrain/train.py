@@ -19,11 +19,12 @@ from crl import seeds
 from crl.config import PretrainConfig, dump_yaml, to_dict, validate
 from crl.data import open_dataset
 from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error
-from crl.locks import folder_lock, is_secondary_rank
+from crl.locks import LOCK_NAME, folder_lock, is_secondary_rank
 from crl.pretrain.loss_forms import resolve_loss
 from crl.pretrain.objectives import get_objective
 from crl.progress import StageProgress, adopt_lightning_logging, interactive
-from crl.run_files import CHECKPOINTS_DIR, CONFIG_YAML, DATA_FINGERPRINT_TXT, ENCODER_PT, LAST_CKPT
+from crl.run_files import (CHECKPOINTS_DIR, CONFIG_YAML, DATA_FINGERPRINT_TXT, ENCODER_PT, LAST_CKPT,
+                           run_config_for_resume)
 
 if TYPE_CHECKING:
     from crl.data import PairedDepthDataset
@@ -120,9 +121,10 @@ def check_resumable(cfg: PretrainConfig, checkpoint: str) -> None:
     """
     import yaml
 
-    stored_path = Path(checkpoint).parent.parent / CONFIG_YAML
-    if not stored_path.is_file():
-        return  # a checkpoint from elsewhere: Lightning checks that its weights fit
+    run = Path(checkpoint).parent.parent
+    if not (run / CONFIG_YAML).is_file() and not (run / LOCK_NAME).exists() and run.resolve() != Path(cfg.out).resolve():
+        return  # a checkpoint from outside any crl run: Lightning checks that its weights fit
+    stored_path = run_config_for_resume(run)
     try:
         stored = yaml.safe_load(stored_path.read_text()) or {}
     except (yaml.YAMLError, UnicodeDecodeError):
