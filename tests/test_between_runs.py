@@ -1,10 +1,11 @@
-"""Two-level bootstrap, DiD, f_obs and the flip rate on synthetic and hand-made trials."""
+"""The study's endpoints, anchors, gates and verdicts on synthetic and hand-made trials."""
 
 import numpy as np
 import pytest
+from study_trials import rates, synthetic_trials
 
-from crl.evaluate.between_runs import (DECISION_MARGIN, Run, estimate, one_level_samples, run_folder, study,
-                                       two_level_samples)
+from crl.evaluate.between_runs import (DECISION_MARGIN, MIN_RUNS, SEPARATION, Estimate, Run, decide, estimate,
+                                       gap_reading, one_level_samples, run_folder, run_of, study, two_level_samples)
 
 
 def synthetic_runs(between_sd: float, runs: int = 9, layouts: int = 25, seed: int = 0) -> np.ndarray:
@@ -84,21 +85,140 @@ def test_did_main_effect_f_obs_and_flip_rate_on_hand_made_trials():
     row = result["per_run"][0]
     assert row == {"arm": "rae-frozen", "pretrain_seed": 0, "finetune_seed": 0, "sr_cube": 1.0, "sr_unseen": 0.5,
                    "sr_no_obstacles": 1.0, "shape_gap": -0.5, "f_obs": 0.0, "flip_rate": 0.5}
-    # No spread anywhere: the interval is the point, and the DiD of +50 pp lies above 0.
+    # No spread anywhere: the interval is the point.
     assert result["did"]["low"] == pytest.approx(0.5) and result["did"]["high"] == pytest.approx(0.5)
-    assert result["verdict"]["primary"].startswith("CRL generalises better")
-    assert "f_obs" in result["verdict"]["caveat"]  # rae's obstacles decide nothing here
-
-
-def test_a_did_interval_below_the_margin_says_no_useful_benefit():
-    trials, runs = hand_made_trials()
-    for trial in trials:  # crl now loses to unseen shapes like rae: DiD 0
-        if trial["policy"] == "crl-frozen" and trial["scenario"] == "cube":
-            trial["success"] = True
-    result = study(trials, runs, "rae-frozen", "crl-frozen", resamples=300)
-    assert result["did"]["value"] == pytest.approx(0.0) and result["did"]["high"] < DECISION_MARGIN
-    assert result["verdict"]["primary"].startswith("no useful shape-specific benefit")
+    # Two runs per arm, no spread, rae's SR cube 100% and f_obs 0: no verdict, and every failing gate is named.
+    verdict = result["verdict"]
+    assert not verdict["given"] and verdict["primary"] == verdict["secondary"] == "no verdict"
+    reasons = " | ".join(verdict["reasons"])
+    for phrase in ("rae-frozen has 2 run(s)", "crl-frozen has 2 run(s)", "main effect has zero variance",
+                   "DiD has zero variance", "rae-frozen's SR cube is 100.0%", "rae-frozen's f_obs is +0.0 pp"):
+        assert phrase in reasons, phrase
+    assert "crl-frozen's f_obs" not in reasons and "crl-frozen's SR cube" not in reasons  # 50%, +50 pp: fine
 
 
 def test_run_folder_of_either_policy_file():
     assert run_folder("runs/a/policies/episode-00020.pt") == run_folder("runs/a/policy.pt") == "runs/a"
+
+
+def test_a_run_is_found_from_a_relative_or_moved_checkpoint_path():
+    run = Run("crl-frozen", 0, 2)
+    runs = {"/old/place/study/finetune/crl-frozen-p0-f2": run}
+    for checkpoint in ("/old/place/study/finetune/crl-frozen-p0-f2/policy.pt",  # as written
+                       "../../finetune/crl-frozen-p0-f2/policies/episode-00040.pt",  # relative to the eval folder
+                       "/new/place/study/finetune/crl-frozen-p0-f2/policy.pt"):  # the study folder moved
+        assert run_of({"checkpoint": checkpoint, "policy": "crl-frozen"}, runs) == run
+    # Without a run map the folder name is read; a built-in policy is one run of its own.
+    assert run_of({"checkpoint": "x/random-frozen-f1/policy.pt", "policy": "random-frozen"}, {}) == Run(
+        "random-frozen", None, 1)
+    assert run_of({"checkpoint": "seeker", "policy": "seeker"}, {}) == Run("seeker", None, 0)
+    with pytest.raises(ValueError, match="no known run folder"):
+        run_of({"checkpoint": "x/not-a-run/policy.pt", "policy": "crl-frozen"}, {})
+
+
+# ---------------------------------------------------------------- gates, on hand-made studies
+
+RAE, CRL = "rae-flown-frozen", "crl-frozen"
+GOOD = {RAE: rates(0.6, 0.6, 0.9), CRL: rates(0.65, 0.7, 0.9)}
+
+
+def gated(arms=GOOD, **options) -> dict:
+    settings = dict(run_sd=0.04, layout_sd=0.05, seed=3)
+    settings.update(options)
+    return study(synthetic_trials(arms, **settings), {}, RAE, CRL, resamples=400)
+
+
+def test_a_study_that_passes_every_gate_gets_a_verdict_under_the_rule():
+    result = gated()
+    assert result["gates"] == [] and result["verdict"]["given"]
+    assert result["verdict"]["decisions"]["main_effect"] == decide(result["main_effect"])
+    assert result["anchors"]["missing"] == ["random", "seeker", "scripted"]  # none flown: said, not a gate
+    assert result["worlds"] == ["study"] and result["transfer"] is False
+
+
+def test_one_run_per_arm_gives_no_verdict():
+    result = gated(pretrain_seeds=(0,), finetune_seeds=(0,))
+    assert not result["verdict"]["given"]
+    assert any(f"has 1 run(s), fewer than the {MIN_RUNS}" in reason for reason in result["verdict"]["reasons"])
+
+
+def test_zero_variance_endpoints_give_no_verdict():
+    # Every run and layout the same: 5 of 8 UAVs arrive on cube, 6 on unseen, 8 without obstacles.
+    arms = {RAE: rates(5 / 8, 5 / 8, 1.0), CRL: rates(5 / 8, 6 / 8, 1.0)}
+    result = gated(arms, deterministic=True, run_sd=0.0, layout_sd=0.0)
+    reasons = result["verdict"]["reasons"]
+    assert result["main_effect"]["low"] == result["main_effect"]["high"] == pytest.approx(0.125)
+    assert any("main effect has zero variance" in r for r in reasons)
+    assert any("DiD has zero variance" in r for r in reasons)
+    assert not any("SR cube" in r or "f_obs" in r or "run(s)" in r for r in reasons)  # the other gates hold
+
+
+def test_f_obs_below_the_margin_gives_no_verdict():
+    arms = {RAE: rates(0.6, 0.6, 0.61), CRL: rates(0.65, 0.7, 0.9)}
+    result = gated(arms, deterministic=True, run_sd=0.0, layout_sd=0.2)
+    assert result["arms"][RAE]["f_obs"]["value"] < DECISION_MARGIN
+    assert [r for r in result["verdict"]["reasons"] if "f_obs" in r] == [
+        f"{RAE}'s f_obs is {100 * result['arms'][RAE]['f_obs']['value']:+.1f} pp, below the +3 pp margin: obstacles "
+        "decide too little for a shape effect of that size to exist"]
+
+
+@pytest.mark.parametrize("cube", [0.0, 1.0])
+def test_sr_cube_at_0_or_100_percent_gives_no_verdict(cube):
+    arms = {RAE: rates(cube, 0.5, 1.0), CRL: rates(0.6, 0.7, 0.95)}
+    result = gated(arms, deterministic=True, run_sd=0.0, layout_sd=0.0)
+    assert any(f"{RAE}'s SR cube is {100 * cube:.1f}%, outside 10-95%" in r for r in result["verdict"]["reasons"])
+    assert not result["verdict"]["given"]
+
+
+def test_smoke_sized_study_of_zeros_gives_no_verdict():
+    # What the smoke preset makes: one run per arm, nothing arrives anywhere.
+    arms = {RAE: rates(0.0, 0.0, 0.0), CRL: rates(0.0, 0.0, 0.0)}
+    result = gated(arms, pretrain_seeds=(0,), finetune_seeds=(0,), layouts=2, run_sd=0.0, layout_sd=0.0)
+    assert not result["verdict"]["given"] and len(result["verdict"]["reasons"]) >= 5
+
+
+# ---------------------------------------------------------------- anchors
+
+
+def test_anchors_and_the_separation_check():
+    arms = {**GOOD, "random-frozen": rates(0.5, 0.5, 0.8, sphere=0.5)}
+    arms = {label: {**r, "sphere": r.get("sphere", r["cube"])} for label, r in arms.items()}
+    built_in = {"seeker": rates(0.3, 0.35, 1.0, sphere=0.3), "scripted": rates(0.9, 0.9, 1.0, sphere=0.9)}
+    result = study(synthetic_trials(arms, built_in=built_in, run_sd=0.02, layout_sd=0.05, seed=5), {}, RAE, CRL,
+                   resamples=400)
+    anchors = result["anchors"]
+    assert anchors["missing"] == [] and set(anchors["rows"]) == {"random", "seeker", "scripted"}
+    assert anchors["rows"]["random"]["label"] == "random-frozen" and anchors["rows"]["seeker"]["runs"] == 1
+    for row in anchors["rows"].values():
+        assert {"sr_cube", "f_obs", "sphere_gap", "flip_rate"} <= set(row)
+    assert "sphere_gap" in result["arms"][RAE] and "sphere" in result["scenarios"]
+    # SAC + RAE 60% against the random encoder's 50%: 10 pp, under the 15 pp a discriminating world needs.
+    assert anchors["separation"]["value"] < SEPARATION and anchors["discriminating"] is False
+    assert any("not discriminating" in r for r in result["verdict"]["reasons"])
+    wider = {**arms, "random-frozen": {**arms["random-frozen"], "cube": 0.3}}
+    result = study(synthetic_trials(wider, built_in=built_in, run_sd=0.02, layout_sd=0.05, seed=5), {}, RAE, CRL,
+                   resamples=400)
+    assert result["anchors"]["discriminating"] is True and not any("discriminating" in r for r in result["gates"])
+
+
+# ---------------------------------------------------------------- the decision rule and its wording
+
+
+def interval(low: float, high: float) -> Estimate:
+    return Estimate((low + high) / 2, low, high, 9, 20, low, high)
+
+
+def test_decision_rule_on_each_kind_of_interval():
+    assert decide(interval(0.01, 0.08)) == "supports"
+    assert decide(interval(0.005, 0.02)) == "supports"  # real but smaller than the margin: still above 0
+    assert decide(interval(-0.05, 0.02)) == "refutes"  # rules out a benefit of the margin's size
+    assert decide(interval(-0.08, -0.01)) == "refutes"
+    assert decide(interval(-0.02, 0.06)) == "inconclusive"
+
+
+def test_gap_reading_names_the_arm_that_moves():
+    arms = {CRL: {"shape_gap": {"value": -0.003, "low": -0.045, "high": 0.037}},
+            RAE: {"shape_gap": {"value": 0.054, "low": 0.022, "high": 0.087}}}
+    text = gap_reading(arms, RAE, CRL)
+    assert "crl-frozen -0.3 [-4.5, +3.7] pp" in text and "rae-flown-frozen +5.4 [+2.2, +8.7] pp" in text
+    assert f"Only {RAE}'s gap excludes 0 (it gains on unseen shapes)" in text and "loses more" not in text

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 from crl.config import CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig
@@ -142,6 +144,41 @@ def makespan(stages: list[Stage], jobs: int, done: set[str] = frozenset()) -> fl
         now, stage = running.pop(0)
         finish[stage.id] = now
     return now
+
+
+@dataclass(frozen=True)
+class _Work:
+    """A stage as ``makespan`` sees it, for designs that have no plan yet."""
+
+    id: str
+    estimate_s: float
+    needs: tuple[str, ...] = ()
+    cores: int = 1
+
+
+def design_seconds(pretrain_seeds: int, finetune_seeds: int, layouts: int, pretrain_s: Mapping[str, float],
+                   finetune_s: Mapping[str, float], evaluate_s: float, jobs: int = 2, collect_s: float = 0.0,
+                   anchor_evaluate_s: float = 0.0) -> float:
+    """Wall time of a study design with ``jobs`` cores, from per-stage estimates the caller passes (measured in a
+    pilot, or this module's ``estimate_*``), on the scheduler's own rule (``makespan``): a collection, then per arm
+    (keys of ``finetune_s``) ``pretrain_seeds`` pretrainings (``pretrain_s[arm]`` seconds each; an arm absent from
+    ``pretrain_s`` or at 0 trains on no pretrained encoder) and ``pretrain_seeds x finetune_seeds`` finetunes
+    (``finetune_s[arm]`` each), then one evaluation of ``evaluate_s`` per (run, layout) on one core, spread over
+    ``jobs`` cores, plus ``anchor_evaluate_s`` per layout for the built-in anchors."""
+    work = [_Work("collect", collect_s)]
+    runs = 0
+    for arm, finetune in finetune_s.items():
+        for p in range(pretrain_seeds):
+            needs = ("collect",)
+            if pretrain_s.get(arm, 0.0) > 0:
+                work.append(_Work(f"pretrain-{arm}-p{p}", pretrain_s[arm], needs))
+                needs = (f"pretrain-{arm}-p{p}",)
+            for f in range(finetune_seeds):
+                work.append(_Work(f"finetune-{arm}-p{p}-f{f}", finetune, needs))
+                runs += 1
+    evaluate = (runs * evaluate_s + anchor_evaluate_s) * layouts / jobs
+    work.append(_Work("evaluate", evaluate, tuple(w.id for w in work if w.id.startswith("finetune-")), jobs))
+    return makespan(work, jobs)
 
 
 LONG_RUN_S = 3 * 3600

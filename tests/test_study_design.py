@@ -1,0 +1,132 @@
+"""The crossed bootstrap's coverage, the variance decomposition and what designs buy, on synthetic studies."""
+
+import time
+
+import numpy as np
+import pytest
+
+from crl.evaluate.between_runs import (Components, Design, best_design, candidate_designs, crossed_samples, decompose,
+                                       design_table, flat_arm, half_width, minimum_detectable_effect,
+                                       two_level_samples)
+from crl.reproduce.time_model import design_seconds
+
+
+def crossed_study(rng, pretrain=0.0, finetune=0.0, run=0.0, layout=0.0, within=0.0, shape=(3, 3, 20),
+                  uavs: int | None = 8, mean=0.6) -> np.ndarray:
+    """[pretrain, finetune, layouts] per-(run, layout) SRs: the mean plus normal effects with these sds (finetune
+    seeds crossed with pretrain seeds, layouts with runs), then ``uavs`` Bernoulli UAVs per layout (None: the
+    probability itself)."""
+    p, f, n = shape
+    value = (mean + rng.normal(0, pretrain, (p, 1, 1)) + rng.normal(0, finetune, (1, f, 1))
+             + rng.normal(0, run, (p, f, 1)) + rng.normal(0, layout, (1, 1, n)) + rng.normal(0, within, (p, f, n)))
+    if uavs is None:
+        return value
+    return rng.binomial(uavs, np.clip(value, 0, 1)) / uavs
+
+
+def test_crossed_interval_covers_where_the_nested_one_understates_a_layout_effect():
+    # A strong layout effect (sd 15 pp, shared by every run) and a weak run effect: 9 runs x 20 layouts, 8 UAVs.
+    started = time.perf_counter()
+    settings = dict(finetune=0.03, layout=0.15, within=0.05, shape=(1, 9, 20))
+    truth = float(np.clip(0.6 + np.random.default_rng(9).normal(0, np.sqrt(0.03 ** 2 + 0.15 ** 2 + 0.05 ** 2),
+                                                                2_000_000), 0, 1).mean())
+    rng = np.random.default_rng(0)
+    covered = {"crossed": 0, "nested": 0}
+    widths = {"crossed": [], "nested": []}
+    repeats = 150
+    for _ in range(repeats):
+        values = crossed_study(rng, **settings)
+        arm = flat_arm(values[0])
+        samples = {"crossed": values.mean() + crossed_samples([(1.0, arm, values)], 500, rng),
+                   "nested": two_level_samples(values[0], 500, rng)}
+        for name, x in samples.items():
+            low, high = np.quantile(x, [0.025, 0.975])
+            covered[name] += low <= truth <= high
+            widths[name].append(high - low)
+    coverage = {name: count / repeats for name, count in covered.items()}
+    assert 0.89 <= coverage["crossed"] <= 0.99, coverage  # nominal 95% (Monte Carlo sd ~1.8 pp)
+    assert coverage["nested"] < 0.85, coverage
+    assert np.mean(widths["crossed"]) > 1.3 * np.mean(widths["nested"])
+    assert time.perf_counter() - started < 5
+
+
+def test_crossed_bootstrap_variance_is_what_the_components_project():
+    rng = np.random.default_rng(4)
+    values = crossed_study(rng, pretrain=0.04, finetune=0.05, run=0.03, layout=0.06, within=0.05, shape=(4, 4, 30))
+    parts = decompose(values)
+    arm = flat_arm(values[0])  # reshaped below into the seeds' grid
+    arm.pretrain_seeds, arm.finetune_seeds, arm.present = (0, 1, 2, 3), (0, 1, 2, 3), np.ones((4, 4), dtype=bool)
+    samples = crossed_samples([(1.0, arm, values)], 20_000, rng)
+    assert samples.var() == pytest.approx(parts.variance(Design(4, 4, 30)), rel=0.1)
+    # The episodes-only replicates see layouts and within-run noise only.
+    within = crossed_samples([(1.0, arm, values)], 20_000, rng, runs_fixed=True)
+    assert within.var() == pytest.approx(parts.layout / 30 + parts.within_run / (16 * 30), rel=0.1)
+
+
+def test_decomposition_recovers_known_components():
+    sds = dict(pretrain=0.05, finetune=0.04, run=0.03, layout=0.06, within=0.08)
+    rng = np.random.default_rng(1)
+    found = [decompose(crossed_study(rng, **sds, shape=(8, 8, 40), uavs=None)) for _ in range(40)]
+    for name, sd in sds.items():
+        field = "within_run" if name == "within" else name
+        mean = np.mean([getattr(c, field) for c in found])
+        assert mean == pytest.approx(sd ** 2, rel=0.25), (name, mean, sd ** 2)
+    assert all(c.measured == Design(8, 8, 40) and not c.lower_bound for c in found)
+
+
+def test_decomposition_names_what_it_cannot_measure_and_what_it_clamps():
+    rng = np.random.default_rng(2)
+    one_pretrain = decompose(crossed_study(rng, finetune=0.05, within=0.05, shape=(1, 4, 20), uavs=None))
+    assert one_pretrain.pretrain is None and one_pretrain.finetune > 0 and one_pretrain.lower_bound
+    assert "one pretrain seed" in " ".join(one_pretrain.notes)
+    one_finetune = decompose(crossed_study(rng, pretrain=0.05, within=0.05, shape=(4, 1, 20), uavs=None))
+    assert one_finetune.finetune is None and one_finetune.pretrain > 0 and one_finetune.lower_bound
+    # No layout effect at all: its moment estimate comes out negative about half the time, and is clamped to 0.
+    clamped = [decompose(crossed_study(rng, pretrain=0.05, within=0.05, shape=(3, 3, 20), uavs=None))
+               for _ in range(20)]
+    hits = [c for c in clamped if "layout" in c.clamped]
+    assert hits and all(c.layout == 0.0 and "set to 0:" in " ".join(c.notes) for c in hits)
+    assert decompose(np.zeros((1, 1, 20))) is None  # one run: nothing to separate
+    # Runs missing from the design (a diverged run) drop its pretrain seed from the decomposition.
+    present = np.ones((3, 3), dtype=bool)
+    present[2, 1] = False
+    partial = decompose(crossed_study(rng, pretrain=0.05, within=0.05, uavs=None), present)
+    assert partial.measured == Design(2, 3, 20) and "incomplete pretrain seed" in partial.notes[0]
+
+
+def test_design_table_and_the_design_chosen_within_a_budget():
+    parts = Components(pretrain=0.002, finetune=0.001, run=0.0005, layout=0.0004, within_run=0.03,
+                       measured=Design(2, 2, 20))
+    # Hand-computed: 0.002/3 + 0.001/3 + 0.0005/9 + 0.0004/20 + 0.03/180.
+    variance = 0.002 / 3 + 0.001 / 3 + 0.0005 / 9 + 0.0004 / 20 + 0.03 / 180
+    assert parts.variance(Design(3, 3, 20)) == pytest.approx(variance)
+    assert half_width(parts, Design(3, 3, 20)) == pytest.approx(1.959964 * np.sqrt(variance), rel=1e-5)
+    assert minimum_detectable_effect(parts, Design(3, 3, 20)) == pytest.approx(
+        (1.959964 + 0.841621) * np.sqrt(variance), rel=1e-5)
+    designs = candidate_designs(range(1, 5), range(1, 5), (20, 40))
+
+    def seconds(d: Design) -> float:
+        return design_seconds(d.pretrain_seeds, d.finetune_seeds, d.layouts, {"crl": 660, "rae-flown": 290},
+                              {"crl": 315, "rae-flown": 315}, evaluate_s=3.0)
+
+    rows = design_table({"main_effect": parts, "did": None}, designs, seconds)
+    assert len(rows) == 32 and all(set(r["endpoints"]) == {"main_effect"} for r in rows)
+    budget = 2.5 * 3600
+    best = best_design(rows, budget)
+    fitting = [r for r in rows if r["seconds"] <= budget]
+    assert best["seconds"] <= budget
+    assert best["endpoints"]["main_effect"]["half_width"] == min(r["endpoints"]["main_effect"]["half_width"]
+                                                                  for r in fitting)
+    assert best_design(rows, 60.0) is None
+
+
+def test_design_seconds_follows_the_scheduler():
+    # One core: everything in sequence. 2 arms x 2 x 2 runs, one pretrain each per seed, 10 layouts at 1.5 s.
+    one_core = design_seconds(2, 2, 10, {"crl": 100.0}, {"crl": 50.0, "scratch": 20.0}, evaluate_s=1.5, jobs=1,
+                              collect_s=30.0, anchor_evaluate_s=2.0)
+    assert one_core == pytest.approx(30 + 2 * 100 + 4 * 50 + 4 * 20 + (8 * 1.5 + 2.0) * 10)
+    two_cores = design_seconds(2, 2, 10, {"crl": 100.0}, {"crl": 50.0, "scratch": 20.0}, evaluate_s=1.5, jobs=2,
+                               collect_s=30.0, anchor_evaluate_s=2.0)
+    assert one_core / 2 <= two_cores < one_core
+    assert design_seconds(3, 3, 20, {"crl": 660}, {"crl": 315}, 3.0) > design_seconds(3, 2, 20, {"crl": 660},
+                                                                                        {"crl": 315}, 3.0)
