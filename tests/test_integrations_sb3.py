@@ -105,3 +105,49 @@ def test_evaluate_refuses_an_sb3_model_for_other_observations(tmp_path):
         load_sb3_policy(f"sb3:{tmp_path / 'small.zip'}", gymnasium.make(SINGLE_UAV_ID, **SMOKE_SIM).unwrapped.config)
     with pytest.raises(UserError, match="does not exist"):
         load_sb3_policy(f"sb3:{tmp_path / 'none.zip'}", env.unwrapped.config)
+
+
+FLEET_SIM = {**SMOKE_SIM, "image_size": 16, "dynamics": "kinematic"}
+
+
+def test_a_single_uav_model_loads_on_the_fleet(tmp_path):
+    """One observation space for both envs: SB3 refused this with "Observation spaces do not match"."""
+    from stable_baselines3 import PPO
+
+    from crl.integrations.sb3 import supersuit_vec_env
+
+    model = PPO("MultiInputPolicy", gymnasium.make(SINGLE_UAV_ID, **FLEET_SIM), n_steps=8, batch_size=8, n_epochs=1,
+                policy_kwargs={"net_arch": [8]}, seed=0)
+    model.learn(8)
+    model.save(tmp_path / "single.zip")
+    fleet = supersuit_vec_env(observation="dict", **FLEET_SIM)
+    loaded = PPO.load(tmp_path / "single.zip", env=fleet)
+    actions, _ = loaded.predict(fleet.reset(), deterministic=True)
+    assert actions.shape == (FLEET_SIM["num_uavs"], 3)
+    fleet.close()
+
+
+def rollout_observations(seed: int) -> np.ndarray:
+    """[UAV, step, observation] of PPO's first rollout (8 steps per UAV)."""
+    from stable_baselines3 import PPO
+
+    from crl.integrations.sb3 import supersuit_vec_env
+
+    venv = supersuit_vec_env(observation="box", **FLEET_SIM)
+    model = PPO("MlpPolicy", venv, n_steps=8, batch_size=16, n_epochs=1, policy_kwargs={"net_arch": [8]}, seed=seed)
+    model.learn(8 * venv.num_envs)
+    venv.close()
+    # After training the buffer holds its arrays flattened UAV-major (SB3's swap_and_flatten).
+    return model.rollout_buffer.observations.reshape(venv.num_envs, 8, -1).copy()
+
+
+def test_ppo_seed_makes_the_supersuit_fleet_repeatable():
+    """The documented way: ``PPO(..., seed=s)`` on ``supersuit_vec_env`` seeds the worlds and the policy."""
+    from crl.sim import parallel_env
+
+    first = rollout_observations(seed=3)
+    np.testing.assert_array_equal(first, rollout_observations(seed=3))
+    world = parallel_env(black_death=True, observation="box", **FLEET_SIM)
+    reset, _ = world.reset(seed=3)  # the world PPO's first reset started: seeded, not the config's default
+    np.testing.assert_array_equal(first[:, 0], np.stack([reset[agent] for agent in world.possible_agents]))
+    assert not np.array_equal(first[:, 0], rollout_observations(seed=4)[:, 0])

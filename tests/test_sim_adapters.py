@@ -64,6 +64,30 @@ def test_record_video_writes_an_mp4(tmp_path):
     assert len(videos) == 1 and videos[0].stat().st_size > 1000
 
 
+@pytest.mark.parametrize("observation", ["dict", "box"])
+def test_every_adapter_has_one_observation_space(observation):
+    """So a model trained on the single-UAV env loads on the fleet (SB3 compares bounds and dtypes too)."""
+    single = gymnasium.make(SINGLE_UAV_ID, observation=observation, **SMALL)
+    fleet = parallel_env(black_death=True, observation=observation, **SMALL)
+    vector = gymnasium.make_vec(MULTI_UAV_ID, observation=observation, **SMALL)
+    assert single.observation_space == fleet.observation_space("uav_1") == vector.single_observation_space
+    assert parallel_env(observation=observation, **SMALL).observation_space("uav_0") == single.observation_space
+    for env in (single, fleet, vector):
+        env.close()
+
+
+def test_a_time_limit_cut_ends_as_a_timeout():
+    """``max_episode_steps`` below the env's own ``max_steps``: the TimeLimit cut is a failed episode for SB3."""
+    env = gymnasium.make(SINGLE_UAV_ID, max_episode_steps=3, **{**SMALL, "dynamics": "kinematic"})
+    env.reset(seed=0)
+    for step in range(3):
+        _, _, terminated, truncated, info = env.step(np.zeros(3, np.float32))  # hover: nothing ends on its own
+        assert truncated == (step == 2) and not terminated
+    assert info == {"outcome": "timeout", "is_success": False, "TimeLimit.truncated": True}
+    assert gymnasium.make(env.spec).spec.max_episode_steps == 3  # the spec rebuilds the same wrappers
+    env.close()
+
+
 def test_box_observation_is_the_flattened_dict():
     boxed = gymnasium.make(SINGLE_UAV_ID, observation="box", **SMALL)
     plain = gymnasium.make(SINGLE_UAV_ID, **SMALL)
@@ -161,17 +185,18 @@ def test_vector_env_over_all_uavs_resets_in_the_same_step():
 
 @pytest.mark.slow
 def test_sb3_ppo_flies_all_eight_uavs_through_supersuit():
-    """The paper's shared policy over every UAV, the standard SuperSuit route, with SB3's success rate."""
+    """The paper's shared policy over every UAV, the standard SuperSuit route, with SB3's success rate,
+    seeded by ``PPO(seed=...)`` and without SB3's render_mode warning."""
     pytest.importorskip("stable_baselines3")
-    import supersuit
     from stable_baselines3 import PPO
-    from stable_baselines3.common.utils import set_random_seed
     from stable_baselines3.common.vec_env import VecMonitor
 
-    set_random_seed(0)  # PPO(seed=...) would call ConcatVecEnv.seed, which SuperSuit lacks
-    vector = supersuit.pettingzoo_env_to_vec_env_v1(parallel_env(black_death=True, observation="box", **FLEET))
-    venv = VecMonitor(supersuit.concat_vec_envs_v1(vector, 1, num_cpus=0, base_class="stable_baselines3"))
-    model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=1)
+    from crl.integrations.sb3 import supersuit_vec_env
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        venv = VecMonitor(supersuit_vec_env(observation="box", **FLEET))
+    model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=1, seed=0)
     model.learn(8 * 32 * 3)
     assert model.num_timesteps == 8 * 32 * 3
     assert len(model.ep_success_buffer) >= 8  # every UAV's episode ended with info["is_success"]

@@ -23,9 +23,11 @@ from crl.integrations import SB3_PREFIX
 from crl.nets import Encoder, EncoderSpec, load_encoder, policy_input, torch_threads
 
 try:
+    import supersuit
     from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+    from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
 except ImportError:  # pragma: no cover - the message names the extra
-    raise UserError("crl.integrations.sb3 needs Stable-Baselines3: pip install 'crl[rl]'") from None
+    raise UserError("crl.integrations.sb3 needs Stable-Baselines3 and SuperSuit: pip install 'crl[rl]'") from None
 
 OBSERVATION_KEYS = ("depth", "goal", "velocity")
 
@@ -39,7 +41,7 @@ def observation_spec(observation_space: spaces.Dict, **architecture) -> EncoderS
     stack, height, width = depth.shape
     if height != width:
         raise UserError(f"depth images must be square, got {height} x {width}")
-    low = float(depth.low.min())  # 0 under black death (empty observations): keep the default range then
+    low = float(depth.low.min())  # crl's envs say 0 (black death's empty observation): keep the default range then
     return EncoderSpec(image_size=int(height), stack=int(stack), depth_min=low if low > 0 else EncoderSpec.depth_min,
                        depth_max=float(depth.high.max()), **architecture)
 
@@ -71,6 +73,36 @@ class EncoderFeaturesExtractor(BaseFeaturesExtractor):
         with torch.no_grad() if self.frozen else contextlib.nullcontext():
             features = self.encoder(observations["depth"])
         return policy_input(features, observations["goal"], observations["velocity"])
+
+
+class SeedableSuperSuitVecEnv(SB3VecEnvWrapper):
+    """SuperSuit's SB3 wrapper with the ``seed()`` SB3 calls for ``PPO(..., seed=...)`` (the seed goes to
+    the next reset; world copy ``i`` gets ``seed + i``, SuperSuit's rule) and a ``get_attr`` read from
+    each world's env (SB3 asks for ``render_mode``): SuperSuit's ``ConcatVecEnv`` has neither."""
+
+    _next_seed = None
+
+    def seed(self, seed: int | None = None):
+        self._next_seed = seed
+        return [seed] * self.num_envs
+
+    def reset(self, seed: int | None = None, options: dict | None = None):
+        seed, self._next_seed = (self._next_seed if seed is None else seed), None
+        observations, self.reset_infos = self.venv.reset(seed=seed, options=options)
+        return observations
+
+    def get_attr(self, attr_name: str, indices=None) -> list:
+        worlds = [vector.par_env for vector in self.venv.vec_envs for _ in range(vector.num_envs)]
+        return [getattr(worlds[i], attr_name) for i in self._get_indices(indices)]
+
+
+def supersuit_vec_env(copies: int = 1, **options) -> SeedableSuperSuitVecEnv:
+    """Every UAV of ``copies`` worlds as one SB3 VecEnv by SuperSuit's standard route (black death).
+    ``options`` go to ``crl.sim.parallel_env`` (``observation="box"`` or ``"dict"``, ``SimConfig`` fields)."""
+    from crl.sim import parallel_env
+
+    vector = supersuit.pettingzoo_env_to_vec_env_v1(parallel_env(black_death=True, **options))
+    return SeedableSuperSuitVecEnv(supersuit.concat_vec_envs_v1(vector, copies, num_cpus=0, base_class="gymnasium"))
 
 
 def load_model(path: str | Path):

@@ -36,13 +36,13 @@ STATE_BOUND = 1000.0
 """Loose bound of every global-state entry (m, m/s, rad); the arena is tens of metres."""
 
 
-def observation_space(config: SimConfig, observation: str = "dict", zero_allowed: bool = False) -> spaces.Space:
-    """One UAV's observation space; ``zero_allowed`` lets depth be 0 (black death's empty observation)."""
+def observation_space(config: SimConfig, observation: str = "dict") -> spaces.Space:
+    """One UAV's observation space, the same in every adapter, so a model trained on one loads on
+    another. Depth's lower bound is 0, not ``depth_min``: black death's empty observation is zeros."""
     check_choice("observation", observation, OBSERVATIONS)
     size = config.image_size
-    depth_low = 0.0 if zero_allowed else config.depth_min
     dict_space = spaces.Dict({
-        "depth": spaces.Box(depth_low, config.depth_max, (config.stack, size, size), np.float32),
+        "depth": spaces.Box(0.0, config.depth_max, (config.stack, size, size), np.float32),
         # Loose physical bounds: no UAV flies 50 m/s, no goal is 100 m away.
         "velocity": spaces.Box(-50.0, 50.0, (3,), np.float32),
         "goal": spaces.Box(-100.0, 100.0, (3,), np.float32),
@@ -77,6 +77,22 @@ def episode_info(outcome: str, truncated: bool) -> dict:
     if truncated:  # Stable-Baselines3 bootstraps from the final observation when it sees this
         info["TimeLimit.truncated"] = True
     return info
+
+
+class TimeLimitOutcome(gymnasium.Wrapper, gymnasium.utils.RecordConstructorArgs):
+    """Outside ``TimeLimit`` (the registry puts it there): a step that only the time limit ended says
+    ``outcome: timeout`` and ``is_success: False``, as the env's own limit does, so SB3's success rate
+    counts the episode. The env can't see a ``max_episode_steps`` shorter than its ``max_steps``."""
+
+    def __init__(self, env: gymnasium.Env):
+        gymnasium.utils.RecordConstructorArgs.__init__(self)
+        gymnasium.Wrapper.__init__(self, env)
+
+    def step(self, action):
+        obs, reward, terminated, truncated, info = self.env.step(action)
+        if truncated and "is_success" not in info:
+            info = {**info, **episode_info("timeout", truncated=True)}
+        return obs, reward, terminated, truncated, info
 
 
 class _Picture:
@@ -175,7 +191,7 @@ class MultiUAVParallelEnv(_Rebuilt, ParallelEnv):
         self.render_mode = render_mode
         self.state_space = state_space(self.config)
         self._dict_space = observation_space(self.config)
-        self._space = observation_space(self.config, observation, zero_allowed=self.black_death)
+        self._space = observation_space(self.config, observation)
         self._action_space = action_space()
         self._empty = {key: np.zeros(space.shape, space.dtype) for key, space in self._dict_space.spaces.items()}
         self._picture = _Picture(self.env, render_mode)
