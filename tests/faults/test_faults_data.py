@@ -90,3 +90,72 @@ def test_a_packed_file_carries_a_content_checksum_that_check_verifies(dataset, t
         reward = handle["reward"][:]
         handle["reward"][0] = np.float32(reward[0] + 1.0)
     assert any("content_sha256" in p for p in check(packed).problems)
+
+
+def flip_table_byte(path, name="reset_seed") -> None:
+    """One flipped bit in the stored bytes of ``episodes/NAME``, the file's layout untouched."""
+    with h5py.File(path, "r") as handle:
+        dataset = handle[f"episodes/{name}"]
+        offset = dataset.id.get_chunk_info(0).byte_offset if dataset.chunks else dataset.id.get_offset()
+    with open(path, "r+b") as handle:
+        handle.seek(offset)
+        byte = handle.read(1)[0]
+        handle.seek(offset)
+        handle.write(bytes([byte ^ 0x01]))
+
+
+def test_a_flipped_bit_in_the_episode_table_is_refused_by_every_reader(dataset):
+    """Case 5: a flipped episodes/reset_seed passed info, view, pretrain and export (another Minari seed)."""
+    from crl.data import PairedDepthDataset, iterate_episodes
+
+    from .faults_helpers import one_error_line, run_crl
+
+    shard = dataset / "shards" / "shard-00000.h5"
+    flip_table_byte(shard)
+    assert "shard-00000.h5 is altered (its sha256 differs from the manifest)" in check(dataset).problems
+    with pytest.raises(OSError, match="episode table .reset_seed. fails its Fletcher-32 checksum"):
+        list(iterate_episodes(dataset))
+    with pytest.raises(OSError, match="fails its Fletcher-32 checksum"):
+        PairedDepthDataset(dataset, 4)
+    assert any("fails its Fletcher-32 checksum" in line for line in info(dataset).damaged)
+    one_error_line(run_crl("data", "view", dataset, "--episode", "0", "--out", dataset.parent / "e.gif"),
+                   "fails its Fletcher-32 checksum", str(shard), code=1)
+
+
+def test_a_shard_whose_episode_table_has_no_checksum_still_reads(dataset):
+    """Shards written before the table had Fletcher-32 open as before (the manifest's sha256 covers them)."""
+    from crl.data import iterate_episodes
+    from crl.data.shard import sha256_of
+
+    shard = dataset / "shards" / "shard-00000.h5"
+    with h5py.File(shard, "r+") as handle:
+        for name in list(handle["episodes"]):
+            values, attrs = handle["episodes"][name][()], dict(handle["episodes"][name].attrs)
+            del handle["episodes"][name]
+            handle["episodes"].create_dataset(name, data=values).attrs.update(attrs)
+        assert not handle["episodes/reset_seed"].fletcher32
+    edit_manifest(dataset, lambda m: m["shards"][0].update(bytes=shard.stat().st_size, sha256=sha256_of(shard)))
+    assert check(dataset).ok, check(dataset).problems
+    assert len(list(iterate_episodes(dataset))) == 4
+
+
+def test_a_packed_file_without_its_content_checksum_fails_check(dataset, tmp_path, monkeypatch):
+    """Case 8: pack wrote content_sha256 after the rename, so a kill between left a file check passed."""
+    import os
+
+    import crl.data.shard as shard
+
+    real_replace, renamed = os.replace, []
+
+    def replace(source, target):  # the packed file takes its name only with its digest inside
+        with h5py.File(source, "r") as handle:
+            renamed.append("content_sha256" in handle.attrs)
+        real_replace(source, target)
+
+    monkeypatch.setattr(shard.os, "replace", replace)
+    packed = pack(dataset, tmp_path / "packed.h5")
+    assert renamed == [True] and check(packed).ok
+    with h5py.File(packed, "r+") as handle:
+        del handle.attrs["content_sha256"]
+    assert check(packed).problems == ["packed.h5 has no content_sha256 attribute, so its contents can't be "
+                                      "verified; pack it again"]

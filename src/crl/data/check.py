@@ -102,18 +102,24 @@ def _check_packed(path: Path) -> CheckReport:
     if report.problems:
         return report
     report.problems += [p for p in [fingerprint_problem(manifest)] if p]
-    report.problems += _check_file(path, path.name, manifest, 0, manifest["episodes"], manifest["rows"], report)
+    report.problems += _check_file(path, path.name, manifest, 0, manifest["episodes"], manifest["rows"], report,
+                                   packed=True)
     return report
 
 
 def _check_file(path: Path, name: str, manifest: dict, first_episode: int, episodes: int, rows: int,
-                report: CheckReport) -> list[str]:
-    """Schema, counts, ordering and pairing of one HDF5 file against what the manifest expects."""
+                report: CheckReport, packed: bool = False) -> list[str]:
+    """Schema, counts, ordering and pairing of one HDF5 file against what the manifest expects; a packed
+    file's content digest too, which it must carry (pack writes it before the file takes its name)."""
     try:
-        with open_h5(path) as handle:
+        with open_h5(path) as handle:  # which verifies the episode table's Fletcher-32
             problems = _check_open_file(handle, name, manifest, first_episode, episodes, rows)
+            if packed and schema.ATTR_CONTENT_SHA256 not in handle.attrs:
+                problems.append(f"{name} has no {schema.ATTR_CONTENT_SHA256} attribute, so its contents can't be "
+                                "verified; pack it again")
     except (OSError, KeyError, ValueError) as error:  # h5py's errors for damaged files and chunks
-        return [f"{name} cannot be read ({str(error).splitlines()[0]})"]
+        reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error).splitlines()[0]
+        return [f"{name} cannot be read ({reason})"]
     report.files_checked += 1
     report.rows_checked += rows
     return problems

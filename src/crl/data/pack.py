@@ -8,11 +8,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import h5py
-
 from crl.data import schema
 from crl.data.manifest import layout_of, open_dataset
-from crl.data.shard import ShardWriter, content_sha256, iter_episodes, sha256_of
+from crl.data.shard import ShardWriter, iter_episodes, sha256_of
 from crl.errors import UserError
 from crl.jsonio import strict_dumps
 
@@ -38,11 +36,10 @@ def pack(folder: str | Path, out: str | Path) -> Path:
     }
     # On disk, not in memory: a packed file holds the whole dataset. An older dataset packs in its own
     # version: the packed file holds exactly what the shards hold.
+    # Its own checksum (the packed file's bytes differ from every shard's), written before the rename.
     with ShardWriter(out, layout_of(manifest), manifest["compression"], attrs, in_memory=False,
-                     version=manifest["version"]) as writer:
+                     version=manifest["version"], content_digest=True) as writer:
         for path in dataset.files:
             for rows, episode, final in iter_episodes(path):
                 writer.append_episode(rows, episode, final)
-    with h5py.File(out, "r+") as handle:  # its own checksum: the packed file's bytes differ from every shard's
-        handle.attrs[schema.ATTR_CONTENT_SHA256] = content_sha256(handle)
     return out

@@ -11,6 +11,7 @@ segfault), while a failed Python write is one ``OSError`` with its errno.
 
 from __future__ import annotations
 
+import errno
 import hashlib
 import io
 import json
@@ -34,11 +35,13 @@ class ShardWriter:
     """Append whole episodes (rows + one episode-table entry each), then ``close()`` to publish."""
 
     def __init__(self, path: str | Path, layout: schema.Layout, compression: str, attrs: dict,
-                 in_memory: bool = True, version: int = schema.FORMAT_VERSION):
-        """``version`` below the current one only to repack an older dataset in its own layout."""
+                 in_memory: bool = True, version: int = schema.FORMAT_VERSION, content_digest: bool = False):
+        """``version`` below the current one only to repack an older dataset in its own layout;
+        ``content_digest``: store ``content_sha256`` before the rename (packed files, which no manifest lists)."""
         self.path = Path(path)
         self.layout = layout
         self.version = version
+        self.content_digest = content_digest
         self._final_rows = 0
         # A unique temporary name: two attempts at the same shard (Ray retries) never share a file.
         self.temp_path = self.path.with_name(f"{self.path.name}{TEMP_MARK}{uuid.uuid4().hex[:12]}")
@@ -108,9 +111,12 @@ class ShardWriter:
                 values = [e[field.name] for e in self._episodes]
                 values = (schema.text_array(values) if field.dtype == schema.TEXT
                           else np.array(values, dtype=field.dtype)).reshape(shape)
-                describe(group.create_dataset(field.name, data=values), field)
+                # Fletcher-32, as every row array: HDF5 then checks the table on every read (verify_episode_table).
+                describe(group.create_dataset(field.name, data=values, fletcher32=True), field)
             self._file.attrs[schema.ATTR_ROWS] = self._rows
             self._file.attrs[schema.ATTR_EPISODE_COUNT] = len(self._episodes)
+            if self.content_digest:  # before the rename: a file under its final name always carries it
+                self._file.attrs[schema.ATTR_CONTENT_SHA256] = content_sha256(self._file)
             self._file.close()
             if self._memory is not None:
                 with open(self.temp_path, "wb") as handle:
@@ -179,12 +185,33 @@ def content_sha256(handle: h5py.File, block_rows: int = 1024) -> str:
 
 
 def open_h5(path: str | Path) -> h5py.File:
-    """Open a shard for reading with a chunk cache that holds several stacks' chunks."""
+    """Open a shard for reading with a chunk cache that holds several stacks' chunks; its episode table
+    is verified first (``verify_episode_table``), so no reader acts on a damaged seed or row count."""
     try:
         import hdf5plugin  # noqa: F401  registers Blosc/Zstd for datasets written with it
     except ImportError:
         pass
-    return h5py.File(path, "r", rdcc_nbytes=CHUNK_CACHE_BYTES, rdcc_nslots=10007)
+    handle = h5py.File(path, "r", rdcc_nbytes=CHUNK_CACHE_BYTES, rdcc_nslots=10007)
+    try:
+        verify_episode_table(handle, path)
+    except BaseException:
+        handle.close()
+        raise
+    return handle
+
+
+def verify_episode_table(handle: h5py.File, path: str | Path) -> None:
+    """Read every Fletcher-32 array of the episode table, which makes HDF5 check it; a failure is an
+    ``OSError`` (EIO) naming the file. A table written before it had Fletcher-32 is read unchecked
+    (the manifest's sha256 still covers its bytes)."""
+    table = handle.get(schema.EPISODES_GROUP)
+    for name, dataset in (table.items() if isinstance(table, h5py.Group) else []):
+        if isinstance(dataset, h5py.Dataset) and dataset.fletcher32:
+            try:
+                dataset[()]
+            except OSError:
+                raise OSError(errno.EIO, f"its episode table ({name}) fails its Fletcher-32 checksum: the file is "
+                              "damaged; crl data check names every problem", str(path)) from None
 
 
 def shard_name(index: int) -> str:
