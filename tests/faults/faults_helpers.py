@@ -38,6 +38,34 @@ def kill9(process: subprocess.Popen) -> int:
     return process.wait(timeout=30)
 
 
+def _stat_fields(pid: int) -> list[str]:
+    """``/proc/PID/stat`` after the command name: state, parent pid, ...; empty once the process is gone."""
+    try:
+        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    except (OSError, IndexError):
+        return []
+
+
+def descendants(pid: int) -> list[int]:
+    """Every process below ``pid`` now: its children, theirs, and so on."""
+    parents = {}
+    for entry in os.listdir("/proc"):
+        fields = _stat_fields(int(entry)) if entry.isdigit() else []
+        if len(fields) > 1:
+            parents[int(entry)] = int(fields[1])
+    found, frontier = [], [pid]
+    while frontier:
+        below = [child for child, parent in parents.items() if parent in frontier]
+        found += below
+        frontier = below
+    return found
+
+
+def alive(pids: list[int]) -> list[int]:
+    """Those of ``pids`` still running (a zombie has ended)."""
+    return [pid for pid in pids if _stat_fields(pid)[:1] not in ([], ["Z"])]
+
+
 def shard_digests(folder: Path) -> list[tuple[str, str]]:
     manifest = json.loads((Path(folder) / "manifest.json").read_text())
     return [(entry["name"], entry["sha256"]) for entry in manifest["shards"]]

@@ -18,7 +18,7 @@ from crl.data import check
 from crl.errors import UserError
 from crl.locks import LOCK_NAME, folder_lock
 
-from .faults_helpers import kill9, one_error_line, run_crl, shard_digests, start_crl, wait_for
+from .faults_helpers import alive, descendants, kill9, one_error_line, run_crl, shard_digests, start_crl, wait_for
 
 EPISODES = 6
 
@@ -189,26 +189,7 @@ def test_workers_and_resource_tracker_end_with_a_killed_parent(tmp_path):
     out = tmp_path / "orphans"
     parent = start_crl("collect", "--preset", "smoke", "--episodes", 400, "--set", "episodes_per_shard=2", "--workers", 2,
                        "--out", out)
-
-    def children() -> list[int]:
-        found = []
-        for entry in os.listdir("/proc"):
-            try:
-                if entry.isdigit() and int(open(f"/proc/{entry}/stat").read().rsplit(")", 1)[1].split()[1]) == parent.pid:
-                    found.append(int(entry))
-            except (OSError, IndexError, ValueError):
-                pass
-        return found
-
-    assert wait_for(lambda: len(children()) >= 3, process=parent)  # two workers and the resource tracker
-    spawned = children()
+    assert wait_for(lambda: len(descendants(parent.pid)) >= 3, process=parent)  # two workers and the resource tracker
+    spawned = descendants(parent.pid)
     kill9(parent)
-    assert wait_for(lambda: not any(os.path.exists(f"/proc/{pid}") and "Z" not in _state(pid) for pid in spawned),
-                    timeout=10), "workers outlived their parent"
-
-
-def _state(pid: int) -> str:
-    try:
-        return open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()[0]
-    except OSError:
-        return "Z"
+    assert wait_for(lambda: not alive(spawned), timeout=10), "workers outlived their parent"

@@ -20,6 +20,7 @@ from crl.errors import UserError
 from crl.evaluate import evaluate
 from crl.files import atomic_write_text
 from crl.jsonio import strict_dumps
+from crl.orphans import exit_with_parent
 from crl.finetune import finetune
 from crl.pretrain import pretrain
 from crl.progress import duration as _duration, logging_level, setup_logging
@@ -227,7 +228,8 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
             if not failures:
                 for stage in startable(waiting, [s for s, _, _ in running.values()], finished_ids, cfg.jobs, paths):
                     start = started(stage)
-                    executor = ProcessPoolExecutor(1, mp_context=context)
+                    # Its process ends with this one, even on kill -9 (crl.orphans), as collect's workers do.
+                    executor = ProcessPoolExecutor(1, mp_context=context, initializer=exit_with_parent)
                     running[executor.submit(run_stage_alone, stage, cfg.torch_threads, log_level)] = (stage, executor, start)
                     waiting.remove(stage)
             if not running:
