@@ -105,12 +105,20 @@ def data_export(
     variant: Optional[str] = typer.Option(None, "--variant", help="Obstacle variant to export (default: the flown one)."),
     dataset_id: Optional[str] = typer.Option(
         None, "--dataset-id", help="Minari id (default crl/NAME-VARIANT-v0), written under MINARI_DATASETS_PATH."),
+    author: Optional[str] = typer.Option(None, "--author", help="Author named in the Minari metadata."),
+    author_email: Optional[str] = typer.Option(None, "--author-email", help="Contact in the Minari metadata."),
+    code_permalink: Optional[str] = typer.Option(
+        None, "--code-permalink", help="Link to the versioned code that made the data, for the Minari metadata."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a Minari dataset of the same id."),
 ) -> None:
     """Export one variant for offline-RL tools: a Minari dataset, one episode per UAV flight (crl[rl])."""
     check_choice("export format", format, EXPORT_FORMATS)
-    from crl.integrations.minari import export_minari
+    from crl.integrations.minari import Provenance, export_minari
 
-    exported = export_minari(path, variant=variant, dataset_id=dataset_id)
+    provenance = Provenance(author, author_email, code_permalink)
+    exported = export_minari(path, variant=variant, dataset_id=dataset_id, overwrite=overwrite, provenance=provenance)
+    if provenance.missing():
+        typer.echo(f"note: no {', '.join(provenance.missing())} given; the Minari metadata leaves them empty",
+                   err=True)
     typer.echo(f"wrote Minari dataset {exported.spec.dataset_id} ({exported.total_episodes} episodes, "
                f"{exported.total_steps} steps) to {exported.spec.data_path}")
-

@@ -3,9 +3,13 @@
 Each Minari episode is one UAV's flight (``crl.data.iterate_episodes``): ``T + 1`` Dict
 observations exactly as ``crl/SingleUAV-v0`` gives them (``depth`` float32 metres, stacked as
 the simulator stacks, ``velocity``, ``goal``), ``T`` actions, rewards, terminations and
-truncations; the episode's ``seed`` is its ``env.reset`` seed. ``recover_environment()`` makes
-``crl/SingleUAV-v0`` with the dataset's sim settings (obstacles of the exported variant), the
-Gymnasium env with the same spaces; there the other UAVs fly the scripted policy.
+truncations, and ``T + 1`` infos: ``agent`` (the UAV), ``reset_seed`` and ``outcome`` (bytes:
+``flying`` until the last step, then how it ended). The episode's ``seed`` is the world's
+``env.reset`` seed and its ``options`` are ``{"agent": UAV}``: ``recover_environment()`` makes
+``crl/SingleUAV-v0`` with the dataset's sim settings (obstacles of the exported variant), and
+``reset(seed=seed, options=options)`` there starts that UAV's flight, the other UAVs flying the
+scripted policy (the same flight again when the dataset was collected with ``--policy scripted``
+and the flown variant is exported).
 
 Minari writes under ``MINARI_DATASETS_PATH`` (default ``~/.minari/datasets``). Stacks are stored
 whole and as float32 (Minari has no frame stacking), so the export is much larger than crl's
@@ -16,9 +20,11 @@ from __future__ import annotations
 
 import dataclasses
 import re
+import warnings
 from pathlib import Path
 
 import gymnasium
+import numpy as np
 
 from crl.config import SimConfig, from_dict, to_dict
 from crl.data import schema
@@ -49,7 +55,29 @@ def env_spec(sim: SimConfig, variant: str) -> gymnasium.envs.registration.EnvSpe
     return dataclasses.replace(gymnasium.spec(SINGLE_UAV_ID), kwargs=kwargs, max_episode_steps=sim.max_steps)
 
 
-def export_minari(path: str | Path, variant: str | None = None, dataset_id: str | None = None):
+@dataclasses.dataclass
+class Provenance:
+    """Who made the export, for Minari's metadata. Minari's warning about each one left out is dropped;
+    ``missing`` names them for one line instead (``crl data export`` prints it)."""
+
+    author: str | None = None
+    author_email: str | None = None
+    code_permalink: str | None = None
+
+    def missing(self) -> list[str]:
+        return [f"--{field.name.replace('_', '-')}" for field in dataclasses.fields(self) if getattr(self, field.name) is None]
+
+
+def episode_infos(uav_episode) -> dict[str, np.ndarray]:
+    """Minari's per-step infos (one per observation): who flew, the world's seed, how it stood."""
+    steps = len(uav_episode) + 1
+    outcome = ["flying"] * (steps - 1) + [uav_episode.outcome]
+    return {"agent": np.full(steps, uav_episode.agent, np.int64),
+            "reset_seed": np.full(steps, uav_episode.reset_seed, np.int64), "outcome": schema.text_array(outcome)}
+
+
+def export_minari(path: str | Path, variant: str | None = None, dataset_id: str | None = None,
+                  provenance: Provenance | None = None, overwrite: bool = False):
     """Write the Minari dataset; returns the ``minari.MinariDataset``."""
     path = Path(path)
     manifest = open_dataset(path).manifest
@@ -61,30 +89,39 @@ def export_minari(path: str | Path, variant: str | None = None, dataset_id: str 
     check_choice("variant of this dataset", variant, variants)
     sim = from_dict(SimConfig, manifest["config"]["sim"])
     dataset_id = dataset_id or default_dataset_id(path, variant)
+    if dataset_id in minari.list_local_datasets():
+        if not overwrite:
+            raise UserError(f"Minari dataset {dataset_id!r} exists; pass --overwrite to replace it")
+        minari.delete_dataset(dataset_id)
+    provenance = provenance or Provenance()
     spec = env_spec(sim, variant)
     description = (f"crl paired depth dataset {path.name}, variant {variant}: one episode per UAV flight, "
                    f"{manifest['config']['policy']} behaviour policy, {sim.num_uavs} UAVs per world.")
     exported, pending = None, []
     for index, uav_episode in enumerate(iterate_episodes(path)):
         pending.append(EpisodeBuffer(
-            id=index, seed=uav_episode.reset_seed, observations=uav_episode.observations(sim.stack, variant),
-            actions=uav_episode.actions, rewards=uav_episode.rewards,
-            terminations=uav_episode.terminations, truncations=uav_episode.truncations))
+            id=index, seed=uav_episode.reset_seed, options={"agent": uav_episode.agent},
+            observations=uav_episode.observations(sim.stack, variant), actions=uav_episode.actions,
+            rewards=uav_episode.rewards, terminations=uav_episode.terminations, truncations=uav_episode.truncations,
+            infos=episode_infos(uav_episode)))
         if len(pending) == EPISODES_PER_WRITE:
-            exported = _write(exported, pending, dataset_id, spec, description, manifest)
+            exported = _write(exported, pending, dataset_id, spec, description, manifest, provenance)
             pending = []
     if pending or exported is None:
-        exported = _write(exported, pending, dataset_id, spec, description, manifest)
+        exported = _write(exported, pending, dataset_id, spec, description, manifest, provenance)
     return exported
 
 
-def _write(exported, buffers: list, dataset_id: str, spec, description: str, manifest: dict):
+def _write(exported, buffers: list, dataset_id: str, spec, description: str, manifest: dict, provenance: Provenance):
     if exported is not None:
         exported.update_dataset_from_buffer(buffers)
         return exported
     try:
-        return minari.create_dataset_from_buffers(
-            dataset_id, buffers, env=spec, eval_env=spec, algorithm_name=f"crl collect --policy {manifest['config']['policy']}",
-            description=description, requirements=["crl"])
-    except ValueError as error:  # an existing id, or one Minari can't parse
+        with warnings.catch_warnings():  # one per missing field, several lines each: Provenance.missing says it in one
+            warnings.filterwarnings("ignore", message=r"`(author|author_email|code_permalink)` is set to None")
+            return minari.create_dataset_from_buffers(
+                dataset_id, buffers, env=spec, eval_env=spec,
+                algorithm_name=f"crl collect --policy {manifest['config']['policy']}", description=description,
+                requirements=["crl"], **dataclasses.asdict(provenance))
+    except ValueError as error:  # an id Minari can't parse
         raise UserError(f"can't create Minari dataset {dataset_id!r}: {error}") from None

@@ -132,7 +132,11 @@ class _Rebuilt:
 
 
 class SingleUAVGymEnv(_Rebuilt, gymnasium.Env):
-    """UAV 0 is the agent; the other UAVs fly the scripted policy."""
+    """One UAV is the agent (UAV 0, or ``reset(options={"agent": i})``); the others fly the scripted policy.
+
+    The option is how a recorded flight of any UAV replays: the world's reset seed and the flown UAV
+    (what the Minari export stores per episode) give that UAV's episode again.
+    """
 
     metadata = {"render_modes": RENDER_MODES, "render_fps": RENDER_FPS}
 
@@ -147,25 +151,31 @@ class SingleUAVGymEnv(_Rebuilt, gymnasium.Env):
         self.action_space = action_space()
         self.render_mode = render_mode
         self._picture = _Picture(self.env, render_mode)
+        self.agent = 0
 
     def _agent_obs(self):
-        obs = {key: value[0] for key, value in self._obs.items()}
+        obs = {key: value[self.agent] for key, value in self._obs.items()}
         return spaces.flatten(self._dict_space, obs) if self.observation == "box" else obs
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
+        agent = (options or {}).get("agent", 0)
+        if not (isinstance(agent, (int, np.integer)) and 0 <= agent < self.config.num_uavs):
+            raise UserError(f"reset option agent {agent!r} is not a UAV of this world (0..{self.config.num_uavs - 1})")
+        self.agent = int(agent)
         self._obs = self.env.reset(seed=seed)
         self._picture.restart()
         return self._agent_obs(), {}
 
     def step(self, action):
+        i = self.agent
         actions = self.others.act(self._obs)
-        actions[0] = np.asarray(action, dtype=np.float32)
+        actions[i] = np.asarray(action, dtype=np.float32)
         self._obs, reward, terminated, truncated, info = self.env.step(actions)
         self._picture.advance()
-        done = bool(terminated[0] or truncated[0])
-        step_info = episode_info(info["outcome"][0], bool(truncated[0])) if done else {"outcome": info["outcome"][0]}
-        return self._agent_obs(), float(reward[0]), bool(terminated[0]), bool(truncated[0]), step_info
+        done = bool(terminated[i] or truncated[i])
+        step_info = episode_info(info["outcome"][i], bool(truncated[i])) if done else {"outcome": info["outcome"][i]}
+        return self._agent_obs(), float(reward[i]), bool(terminated[i]), bool(truncated[i]), step_info
 
     def render(self):
         return self._picture.draw(self._obs)
