@@ -33,7 +33,7 @@ def paper_unseen_difference() -> dict[str, float]:
 
 
 def answer(docs: dict[str, dict]) -> list[str]:
-    """Does CRL beat RAE on unseen shapes, by how much, and is it more than the uncertainty?"""
+    """Table 5's suite: CRL against RAE on unseen shapes with episodes resampled (within-run only: no verdict)."""
     doc = docs.get("shapes")
     methods = [arm_method(label) for label in doc["labels"]] if doc else []
     if doc is None or not is_rae_arm(doc["labels"][0]) or "crl" not in methods or "unseen" not in doc["pooled"]:
@@ -53,28 +53,26 @@ def answer(docs: dict[str, dict]) -> list[str]:
         lines.append(f"- **{name}** on the unseen shapes ({', '.join(pooled['scenarios'])}; "
                      f"{c['trials']} UAV trials per method): CRL {100 * crl_mean:.1f}% vs RAE {100 * rae_mean:.1f}%, "
                      f"difference **{100 * c['difference']:+.1f} pp**, 95% bootstrap interval "
-                     f"[{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp (paired, episodes resampled); "
+                     f"[{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp (paired, episodes resampled: within-run only); "
                      f"{spread}. The paper: {paper[metric]:+.1f} pp (table 5, mean of its unseen rows).")
     lines.append("- **How those trials ended**, which says whether obstacles (where shape could matter) are what "
                  "separates the methods: " + "; ".join(
                      f"{name} {outcome_summary(results[label]['outcomes'])}" for name, label in (("RAE", rae), ("CRL", crl))) + ".")
     sr = comparison["success_rate"]
     if not _finite(sr["difference"]):
-        verdict = "No difference could be computed."
-    elif sr["ci_low"] > 0:
-        verdict = (f"Here CRL beats RAE on unseen shapes by {100 * sr['difference']:.1f} pp of success, and the "
-                   "95% interval excludes zero: the difference is larger than its trial-to-trial uncertainty.")
-    elif sr["ci_high"] < 0:
-        verdict = (f"Here CRL does worse than RAE on unseen shapes, by {100 * -sr['difference']:.1f} pp of success, "
-                   "and the 95% interval excludes zero: this run does not reproduce the paper's claim.")
+        reading = "No difference could be computed."
     else:
-        verdict = (f"Here the success difference ({100 * sr['difference']:+.1f} pp) lies inside its 95% interval "
-                   "around zero: at this scale the run cannot tell CRL from RAE on unseen shapes, so it neither "
-                   "confirms nor refutes the paper's claim.")
+        excludes = sr["ci_low"] > 0 or sr["ci_high"] < 0
+        reading = (f"None from this section. Its interval ({100 * sr['difference']:+.1f} pp "
+                   f"[{100 * sr['ci_low']:+.1f}, {100 * sr['ci_high']:+.1f}]) is within-run only: it resamples the "
+                   "episodes of these training runs and holds the runs fixed, so "
+                   + ("its excluding 0 says that these networks differ, not that the methods do. "
+                      if excludes else "it cannot speak for the methods either way. ")
+                   + "The study's gated verdict above, with runs and layouts resampled, is the answer.")
     seeds = sr.get("over_seeds", {})
     if seeds.get("groups", 0) > 1 and _finite(seeds.get("std")) and abs(sr["difference"]) <= seeds["std"]:
-        verdict += " The seed-to-seed spread is as large as the difference itself."
-    return lines + ["", f"**Verdict.** {verdict}"]
+        reading += " The seed-to-seed spread is as large as the difference itself."
+    return lines + ["", f"**Verdict.** {reading}"]
 
 
 def pp(value: float | None, signed: bool = True) -> str:
@@ -114,25 +112,81 @@ def study_statistics(stages, selection: str, stage=None) -> dict[str, dict]:
     return out
 
 
-def study_section(cfg, stages, statistics: dict[str, dict]) -> list[str]:
-    """The study's question, its decision rule (stated before any number), the per-run table and the endpoints."""
+def paper_endpoints() -> dict[str, float]:
+    """The paper's own main effect (CRL - SAC + RAE on table 5's unseen rows) and DiD (that minus the same on its
+    seen rows, cube and sphere), in pp."""
+    rows = PAPER["table5_shapes"].values()
+    gain = {seen: [r["crl"][0] - r["sac_rae"][0] for r in rows if r["seen"] == seen] for seen in (True, False)}
+    main = sum(gain[False]) / len(gain[False])
+    return {"main_effect": main, "did": main - sum(gain[True]) / len(gain[True]),
+            "cube": PAPER["table5_shapes"]["cube"]["crl"][0] - PAPER["table5_shapes"]["cube"]["sac_rae"][0]}
+
+
+def study_design(cfg, primary: dict | None) -> between_runs.Design:
+    """The design that ran: the configured seeds and the layouts the study shared."""
+    layouts = primary["layouts"] if primary and "layouts" in primary else cfg.eval_seeds * cfg.eval_episodes
+    return between_runs.Design(len(cfg.pretrain_seeds), len(cfg.finetune_seeds), layouts)
+
+
+def detectable_lines(design: between_runs.Design, components: dict, source: str, confidence: float = 0.95) -> list[str]:
+    """Each endpoint's minimum detectable effect at 80% power for ``design``, from ``components`` (a pilot's, or
+    the study's own spread), or that it is not known."""
+    paper = paper_endpoints()
+    what = {"main_effect": ("**Primary: the main effect** SR_CRL(unseen) - SR_RAE(unseen), the paper's claim "
+                            f"(table 5: CRL {paper['main_effect']:+.1f} pp on unseen shapes on average, "
+                            f"{paper['cube']:+.1f} pp on the cube)"),
+            "did": ("**Secondary: the DiD** [SR_CRL(unseen) - SR_CRL(cube)] - [SR_RAE(unseen) - SR_RAE(cube)], the "
+                    f"paper's explanation, a gain specific to unseen shapes (the paper's own: {paper['did']:+.1f} pp)")}
+    lines = []
+    for name, text in what.items():
+        parts = components.get(name)
+        if parts is None:
+            detectable = ("minimum detectable effect not known: no pilot was given and this design's own spread "
+                          "cannot be measured (fewer than 2 runs or 2 layouts, or arms not paired)")
+        else:
+            mde = between_runs.minimum_detectable_effect(parts, design, confidence)
+            width = between_runs.half_width(parts, design, confidence)
+            bound = " at least (a variance part was not measured)" if parts.lower_bound else ""
+            detectable = (f"minimum detectable effect at {100 * between_runs.POWER:.0f}% power{bound}: "
+                          f"**{pp(mde, False)} pp** (expected 95% half-width {pp(width, False)} pp), {source}")
+        lines.append(f"- {text}; {detectable}.")
+    return lines
+
+
+def study_section(cfg, stages, statistics: dict[str, dict], pilot: dict | None = None) -> list[str]:
+    """The study's endpoints, their detectable effects, decision rules and gates (all before any number), the
+    validity anchors, then the endpoints and the verdict, the variance decomposition, per run and per arm.
+    ``pilot``: endpoint -> ``between_runs.Components`` measured before the run (``between_runs.components_of`` of
+    a pilot's study result); without it the detectable effects come from this study's own spread."""
+    primary = statistics.get(cfg.selection)
+    ran = primary and "error" not in primary
+    design = study_design(cfg, primary if ran else None)
+    if pilot:
+        components, source = pilot, "from the pilot's variance components"
+    else:
+        components = between_runs.components_of(primary) if ran else {}
+        source = "from this study's own spread (computed after the run; a pilot states it before)"
     lines = ["## The study: does CRL generalise better to unseen shapes than RAE?", "",
+             "### Endpoints, decision rules and gates, fixed before the run", "",
+             f"Design: {design.pretrain_seeds} pretrain seed(s) x {design.finetune_seeds} finetune seed(s) = "
+             f"{design.runs_per_arm} run(s) per arm, each flying the same {design.layouts} layouts.", "",
+             *detectable_lines(design, components, source), "",
              "**Decision rule, fixed before the run** (`crl.evaluate.between_runs.DECISION_RULE`): "
              + between_runs.DECISION_RULE, "",
-             f"**Checkpoint selection, fixed before the run** (`crl.finetune.selection`): {SELECTION_RULE}. "
-             f"This report tests the `{cfg.selection}` policy of every run; the last policy is reported beside it.", ""]
-    primary = statistics.get(cfg.selection)
-    if not primary or "error" in primary:
-        reason = (primary or {}).get("error", f"the {between_runs.UNSEEN} suite with rae and crl arms did not run")
-        return lines + [f"This run cannot answer it: {reason}.", ""]
+             f"**Gates, fixed before the run** (`crl.evaluate.between_runs.GATE_RULE`): {between_runs.GATE_RULE}", "",
+             f"**Checkpoint selection, fixed before the run** (`crl.finetune.selection`): {SELECTION_RULE}. This report tests the "
+             f"`{cfg.selection}` policy of every run; the last policy is reported beside it.", ""]
+    if not ran:
+        reason = (primary or {}).get("error", f"the {between_runs.STUDY_SUITE} suite with rae and crl arms did not run")
+        return lines + [f"**Verdict.** No verdict: {reason}.", ""]
     arms = list(primary["arms"])
-    lines += [f"Design: {len(primary['per_run']) // len(arms)} runs per arm (pretrain seeds "
-              f"{', '.join(map(str, cfg.pretrain_seeds))} x finetune seeds {', '.join(map(str, cfg.finetune_seeds))}; "
-              f"every arm trains on the same finetune seeds), each tested on the same {primary['layouts']} layouts in "
-              "three scenes: cube (seen), unseen shapes (one of triangle, cylinder, pentahedron, cuboid per obstacle) "
-              f"and no obstacles. Runs are paired across arms by (pretrain seed, finetune seed): "
-              f"{'yes' if primary['paired'] else 'no'}.", ""]
+    lines += [f"This run: {len(primary['per_run']) // len(arms)} runs per arm, tested on {primary['layouts']} shared "
+              f"layouts in the scenes {', '.join(primary.get('scenarios', []))}. Runs are paired across arms by "
+              f"(pretrain seed, finetune seed): {'yes' if primary['paired'] else 'no'}.", ""]
+    lines += anchor_lines(primary)
     lines += _endpoint_lines(primary, "selected")
+    lines += ["### Where the variance is (method of moments on runs crossed with layouts)", "",
+              *component_table(primary, design), ""]
     lines += ["### Per run (success rates in %, differences in pp)", "",
               *_table(["Arm", "Pretrain seed", "Finetune seed", "Selected (episode: validation success)",
                        "SR cube", "SR unseen", "SR no obstacles", "Unseen - cube", "f_obs", "Flip rate (%)"],
@@ -140,7 +194,9 @@ def study_section(cfg, stages, statistics: dict[str, dict]) -> list[str]:
                         _selected_cell(stages, r, cfg.selection), pp(r["sr_cube"], False), pp(r["sr_unseen"], False),
                         pp(r["sr_no_obstacles"], False), pp(r["shape_gap"]), pp(r["f_obs"]), pp(r["flip_rate"], False)]
                        for r in primary["per_run"]]), ""]
-    lines += ["### Per arm (two-level 95% intervals)", "", *_arm_table(primary["arms"], ARM_COLUMNS, runs=True), ""]
+    columns = [c for c in ARM_COLUMNS if all(c in a for a in primary["arms"].values())]
+    lines += ["### Per arm (crossed 95% intervals: runs and layouts resampled)", "",
+              *_arm_table(primary["arms"], columns, runs=True), ""]
     last = statistics.get("last")
     if last and "error" not in last and cfg.selection != "last":
         lines += ["### Sensitivity: the last policy of every run", "", *_endpoint_lines(last, "last"),
@@ -150,20 +206,133 @@ def study_section(cfg, stages, statistics: dict[str, dict]) -> list[str]:
 
 ARM_COLUMNS = {"sr_cube": ("SR cube (%)", False), "sr_unseen": ("SR unseen (%)", False),
                "sr_no_obstacles": ("SR no obstacles (%)", False), "shape_gap": ("Unseen - cube (pp)", True),
-               "f_obs": ("f_obs (pp)", True), "flip_rate": ("Flip rate (%)", False)}
+               "f_obs": ("f_obs (pp)", True), "sphere_gap": ("Sphere - cube (pp)", True),
+               "flip_rate": ("Flip rate (%)", False)}
 """An arm's between-run estimates as the report's tables show them: (header, signed)."""
 
 
 def _arm_table(arms: dict[str, dict], columns, runs: bool = False) -> list[str]:
-    """One row per arm: its name, (its run count,) and each of ``columns`` with its two-level interval."""
+    """One row per arm: its name, (its run count,) and each of ``columns`` with its crossed interval."""
     header = ["Arm", *(["Runs"] if runs else []), *(ARM_COLUMNS[c][0] for c in columns)]
     return _table(header, [[method_name(label), *([a["runs"]] if runs else []),
-                            *(interval_cell(a[c], ARM_COLUMNS[c][1]) for c in columns)] for label, a in arms.items()])
+                            *(interval_cell(a[c], ARM_COLUMNS[c][1]) if c in a else "—" for c in columns)]
+                           for label, a in arms.items()])
+
+
+ANCHOR_ROLES = {between_runs.RANDOM_ARM: "lower: SAC on a frozen randomly initialised encoder, the same budget",
+                between_runs.SEEKER: "lower: flies straight at the goal, blind to obstacles",
+                between_runs.SCRIPTED: "upper: the hand-written avoider"}
+
+
+def anchor_lines(result: dict) -> list[str]:
+    """The validity anchors beside the two arms, the separation check and which anchors were not flown."""
+    anchors = result.get("anchors", {"rows": {}, "missing": list(ANCHOR_ROLES)})
+    columns = ("sr_cube", "f_obs", "sphere_gap", "flip_rate")
+    header = ["Policy", "Anchor", "Runs", *(ARM_COLUMNS[c][0] for c in columns)]
+    rows = [[method_name(row["label"]), ANCHOR_ROLES[name], row["runs"],
+             *(interval_cell(row[c], ARM_COLUMNS[c][1]) if c in row else "—" for c in columns)]
+            for name, row in anchors["rows"].items()]
+    rows += [[method_name(label), "the study's arm", arm["runs"],
+              *(interval_cell(arm[c], ARM_COLUMNS[c][1]) if c in arm else "—" for c in columns)]
+             for label, arm in result["arms"].items()]
+    lines = ["### Validity anchors (read before the verdict)", "",
+             "f_obs = SR(no obstacles) - SR(cube): what obstacles decide at all; sphere - cube: a seen shape against "
+             "the cube, which should be near 0 where shapes block alike; flip rate: the share of (layout, UAV) trials "
+             "whose success differs between cube and unseen shapes. Crossed 95% intervals (a built-in policy is one "
+             "run: layouts only).", "", *_table(header, rows), ""]
+    separation = anchors.get("separation")
+    if separation is None:
+        lines.append("Separation check (SAC + RAE - random encoder on cube, at least "
+                     f"{100 * between_runs.SEPARATION:.0f} pp): not checked, the random-encoder arm was not flown.")
+    else:
+        verdict = ("the world discriminates" if anchors["discriminating"] else
+                   "**the world is not discriminating**: it cannot tell a trained representation from none, and the "
+                   "verdict is withheld")
+        lines.append(f"Separation check: SAC + RAE - random encoder on cube {interval_cell(separation)} pp against the "
+                     f"{100 * between_runs.SEPARATION:.0f} pp required: {verdict}.")
+    if anchors["missing"]:
+        lines.append("Anchors not flown in this evaluation: " + ", ".join(
+            f"{name} ({ANCHOR_ROLES[name].partition(':')[0]})" for name in anchors["missing"]) + ".")
+    return lines + [""]
+
+
+def component_table(result: dict, design: between_runs.Design) -> list[str]:
+    """Per endpoint: its variance components as standard deviations (pp) and shares of this design's variance,
+    the expected half-width and the minimum detectable effect."""
+    parts = between_runs.components_of(result)
+    names = {"main_effect": "Main effect (primary)", "did": "DiD (secondary)"}
+    names.update({f"{e}:{label}": f"{method_name(label)}: {e.removeprefix('sr_').replace('_', ' ')} SR"
+                  for label in result["arms"] for e in ("sr_cube", "sr_unseen")})
+    rows, notes = [], []
+    for key, name in names.items():
+        c = parts.get(key)
+        if c is None:
+            rows.append([name, *["—"] * 8])
+            continue
+        shares = c.shares()
+
+        def cell(value, share):
+            return "not measured" if value is None else f"{pp(value ** 0.5, False)} ({100 * share:.0f}%)"
+
+        rows.append([name, cell(c.pretrain, shares["pretrain"]), cell(c.finetune, shares["finetune"]),
+                     cell(c.run, shares["run"]), cell(c.layout, shares["layout"]),
+                     cell(c.within_run, shares["within_run"]), pp(c.finetune_within_pretrain ** 0.5, False),
+                     pp(between_runs.half_width(c, design), False),
+                     pp(between_runs.minimum_detectable_effect(c, design), False)])
+        notes += [f"{name}: {note}." for note in c.notes]
+    lines = ["Standard deviations in pp (share of this design's variance): pretrain seed; finetune seed (shared by "
+             "every encoder trained with it); a run's own (pretrain x finetune); layout (shared by every run); "
+             "within-run (run x layout and the UAVs of a layout). Negative moment estimates are set to 0 and said so.",
+             "", *_table(["Endpoint", "Pretrain seed", "Finetune seed", "Run's own", "Layout", "Within-run",
+                          "Finetune within pretrain (sd)", "Expected 95% half-width (pp)",
+                          f"MDE at {100 * between_runs.POWER:.0f}% power (pp)"], rows)]
+    return lines + ([""] + [f"- {n}" for n in notes] if notes else [])
+
+
+def design_section(rows: list[dict], budget_s: float | None = None, endpoint: str = "main_effect",
+                   limit: int = 15) -> list[str]:
+    """The pilot's design table (``between_runs.design_table``): the designs no cheaper one beats on ``endpoint``'s
+    half-width (up to twice the budget, at most ``limit``), the one ``between_runs.best_design`` picks within
+    ``budget_s`` first. Main effect and DiD columns."""
+    if not rows:
+        return []
+    best = between_runs.best_design(rows, budget_s, endpoint) if budget_s is not None else None
+    order = sorted(rows, key=lambda r: (r["seconds"], r["endpoints"].get(endpoint, {}).get("half_width", 1.0)))
+    frontier, narrowest = [], float("inf")
+    for row in order:  # designs no cheaper design beats
+        width = row["endpoints"].get(endpoint, {}).get("half_width", float("inf"))
+        if width < narrowest:
+            frontier.append(row)
+            narrowest = width
+    if budget_s is not None:
+        frontier = [r for r in frontier if r["seconds"] <= 2 * budget_s]
+    shown = ([best] if best else []) + [r for r in frontier if r is not best][-limit:]
+    names = [name for name in ("main_effect", "did") if any(name in r["endpoints"] for r in rows)]
+    header = ["Pretrain x finetune seeds", "Layouts", "Runs per arm", "Wall (--jobs 2)",
+              *(f"{n.replace('_', ' ')}: half-width / MDE (pp)" for n in names), ""]
+    table = []
+    for row in shown:
+        cells = []
+        for n in names:
+            e = row["endpoints"].get(n)
+            cells.append("—" if e is None else f"{pp(e['half_width'], False)} / {pp(e['mde'], False)}"
+                         + (" (lower bound)" if e["lower_bound"] else ""))
+        table.append([f"{row['pretrain_seeds']} x {row['finetune_seeds']}", row["layouts"], row["runs_per_arm"],
+                      f"{row['seconds'] / 3600:.2f} h", *cells, "**chosen**" if row is best else ""])
+    lines = ["### Designs from the pilot's variance components", "",
+             "Expected 95% half-widths and minimum detectable effects (80% power) for candidate designs, the "
+             "narrowest for its cost first" + (f"; the chosen one minimises the {endpoint.replace('_', ' ')}'s "
+                                                f"half-width within {budget_s / 3600:.2f} h" if budget_s else "") + ".",
+             "", *_table(header, table), ""]
+    if budget_s is not None and best is None:
+        lines += [f"No design fits in {budget_s / 3600:.2f} h.", ""]
+    return lines
 
 
 def secondary_sections(stages, selection: str) -> tuple[list[str], dict[str, dict]]:
     """The study again in each secondary scene: the same policies and layouts, a world where obstacles decide
-    more. The decision rule reads the primary scene; these say whether its answer holds where shapes matter more."""
+    more. The decision rule reads the primary scene; these say whether its answer holds where shapes matter more.
+    Policies flown in a world other than their training world are labelled transfer."""
     lines, statistics = [], {}
     for stage in study_stages(stages)[1:]:
         scene, result = stage.config.scene, study_statistics(stages, selection, stage)
@@ -172,25 +341,33 @@ def secondary_sections(stages, selection: str) -> tuple[list[str], dict[str, dic
             continue
         statistics[scene] = result
         world = ", ".join(f"{k} {v}" for k, v in SCENES.get(scene).items()) or "the base world"
+        transfer = (" **Transfer**: these policies were trained in another world than the one flown here, so this is "
+                    "a robustness probe, not a test in the training world." if primary.get("transfer") else "")
         lines += [f"### Secondary analysis: the `{scene}` scene ({world}; the same policies, starts and goals)", "",
-                  *_endpoint_lines(primary, "selected"), *_arm_table(primary["arms"], ARM_COLUMNS), ""]
+                  *([transfer.strip(), ""] if transfer else []), *_endpoint_lines(primary, "selected"),
+                  *_arm_table(primary["arms"], [c for c in ARM_COLUMNS
+                                                if all(c in a for a in primary["arms"].values())]), ""]
     return lines, statistics
 
 
 def _endpoint_lines(result: dict, which: str) -> list[str]:
-    did, main, seen = result["did"], result["main_effect"], result["seen_effect"]
-    rows = [["**DiD** (primary): [CRL unseen - cube] - [RAE unseen - cube]", interval_cell(did),
-             f"[{pp(did['one_level_low'])}, {pp(did['one_level_high'])}]"],
-            ["Main effect (secondary): CRL - RAE on unseen shapes", interval_cell(main),
-             f"[{pp(main['one_level_low'])}, {pp(main['one_level_high'])}]"],
-            ["CRL - RAE on the cube (seen)", interval_cell(seen),
-             f"[{pp(seen['one_level_low'])}, {pp(seen['one_level_high'])}]"]]
+    rows = []
+    for key, name in (("main_effect", "**Main effect** (primary): CRL - RAE on unseen shapes"),
+                      ("did", "**DiD** (secondary): [CRL unseen - cube] - [RAE unseen - cube]"),
+                      ("seen_effect", "CRL - RAE on the cube (seen)")):
+        e = result[key]
+        rows.append([name, interval_cell(e), f"[{pp(e['one_level_low'])}, {pp(e['one_level_high'])}]",
+                     f"[{pp(e.get('nested_low'))}, {pp(e.get('nested_high'))}]"])
     verdict = result["verdict"]
-    text = f"**Verdict ({which} policies).** DiD: {verdict['primary']}. Main effect: {verdict['secondary']}."
-    if verdict["caveat"]:
-        text += f" Note: {verdict['caveat']}."
-    return [*_table(["Endpoint", "pp [95% two-level interval]", "Episodes-only interval (runs fixed; for contrast)"],
-                    rows), "", text, ""]
+    if verdict.get("given"):
+        text = f"**Verdict ({which} policies).** Main effect: {verdict['primary']}. DiD: {verdict['secondary']}."
+    else:
+        text = (f"**Verdict ({which} policies).** No verdict: " + "; ".join(verdict.get("reasons", [])) + ".")
+    reference, treatment = result["reference"], result["treatment"]
+    return [*_table(["Endpoint", "pp [95% crossed interval]", "Within-run only (episodes resampled, runs fixed)",
+                     "Nested (layouts drawn within each run; understates, for contrast)"], rows), "", text, "",
+            between_runs.gap_reading({method_name(k): v for k, v in result["arms"].items()}, method_name(reference),
+                                     method_name(treatment)), ""]
 
 
 def finetune_runs(stages) -> dict[str, between_runs.Run]:
@@ -254,8 +431,11 @@ def probe_table(stages) -> list[str]:
                    "Mean abs. feature correlation"], rows)
 
 
-def write_report(cfg, stages, result, reductions, command: str) -> Path:
-    """Write ``REPORT.md`` (and the combined figures) into the run folder."""
+def write_report(cfg, stages, result, reductions, command: str, pilot: dict | None = None,
+                 designs: list[dict] | None = None, budget_s: float | None = None) -> Path:
+    """Write ``REPORT.md`` (and the combined figures) into the run folder. ``pilot``: endpoint ->
+    ``between_runs.Components`` measured before this run (the detectable effects are stated from them);
+    ``designs``: a ``between_runs.design_table`` to print, with the one chosen within ``budget_s``."""
     out = Path(cfg.out)
     figures = out / FIGURES_DIR
     figures.mkdir(parents=True, exist_ok=True)
@@ -270,15 +450,18 @@ def write_report(cfg, stages, result, reductions, command: str) -> Path:
     statistics = study_statistics(stages, cfg.selection)
     secondary, secondary_statistics = secondary_sections(stages, cfg.selection)
     if statistics:
-        atomic_write_text(out / STUDY_JSON, strict_dumps({**statistics, "secondary_scenes": secondary_statistics},
-                                                         indent=1))
+        planning = {"pilot": {k: (c.to_dict() if c else None) for k, c in pilot.items()}} if pilot else {}
+        if designs:
+            planning.update(designs=designs, budget_s=budget_s)
+        atomic_write_text(out / STUDY_JSON, strict_dumps({**statistics, "secondary_scenes": secondary_statistics,
+                                                          **planning}, indent=1))
     lines = [f"# crl reproduce: preset `{cfg.preset}`", "",
              "Reproduction of Lin, Han, Wu et al., *Improving Generalization in Collision Avoidance for Multiple "
              "UAVs via Causal Representation Learning* (Sensors 2025) in a PyBullet simulator instead of AirSim. "
              "Every number in the tables below is ours unless its column is headed **Paper**; the paper's numbers "
              "are printed beside ours for reference only (other simulator, other scenes).", "",
-             f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}.", "", *study_section(cfg, stages, statistics),
-             *secondary]
+             f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}.", "", *study_section(cfg, stages, statistics, pilot),
+             *design_section(designs or [], budget_s), *secondary]
     if "shapes" in docs:
         lines += ["## Does CRL beat RAE on unseen shapes? (table 5's suite, episodes resampled)", "", *answer(docs), ""]
     lines += ["## What ran", "", *stage_table(stages, result), "",

@@ -129,7 +129,7 @@ def comparison_table(doc: dict) -> list[str]:
     reference = method_name(labels[0])
     header = [first_column(doc["suite"]), "Method", f"Δ success vs {reference} (pp) [95% CI]",
               f"Δ SPL vs {reference} (pp) [95% CI]", "Δ success over seeds (pp, mean/std)", "Seeds",
-              "Interval excludes 0"]
+              "Interval excludes 0 (within-run only: episodes resampled, training runs fixed)"]
     blocks = [(s["label"], s) for s in doc["scenarios"]]
     blocks += [(f"All {split}", pooled) for split, pooled in doc.get("pooled", {}).items()]
     rows = []
@@ -188,7 +188,9 @@ def notes(doc: dict) -> list[str]:
         f"Ours: {doc['seeds']} evaluation seed(s) x {doc['episodes_per_seed']} episodes per scenario, the same "
         f"episodes for every method ({doc['seed_rule']}).",
         f"Success rate and SPL: mean over UAV trials [{confidence}% percentile bootstrap interval, resampling whole "
-        f"episodes]; (↑/↓ x): percentage points against {reference} on the same episodes.",
+        f"episodes]; (↑/↓ x): percentage points against {reference} on the same episodes. These intervals are "
+        "within-run only: they hold the training runs fixed, so they compare these networks, not the methods (the "
+        "study's crossed intervals resample runs and layouts).",
         "Extra distance (path minus straight start-goal distance) and average velocity (path / flight time): "
         "mean/std over the successful trials.",
         "Columns headed 'Paper' are the paper's own numbers (AirSim, 8 UAVs, 4 obstacles), printed for "

@@ -1,0 +1,80 @@
+"""The study's report sections: endpoints, detectable effects and rules before any number, anchors before the
+verdict, no verdict where a gate fails, and every "excludes 0" either crossed or labelled within-run only."""
+
+from types import SimpleNamespace
+
+from study_trials import rates, synthetic_trials
+
+from crl.evaluate.between_runs import Design, components_of, design_table, study
+from crl.evaluate.study_report import answer, design_section, study_section
+from crl.evaluate.tables import comparison_table
+
+RAE, CRL = "rae-flown-frozen", "crl-frozen"
+ARMS = {RAE: rates(0.6, 0.62, 0.9, sphere=0.6), CRL: rates(0.66, 0.7, 0.92, sphere=0.65)}
+ANCHORS = {"seeker": rates(0.3, 0.35, 1.0, sphere=0.3), "scripted": rates(0.9, 0.9, 1.0, sphere=0.9)}
+
+
+def config(pretrain=(0, 1, 2), finetune=(0, 1, 2)):
+    return SimpleNamespace(selection="best", pretrain_seeds=list(pretrain), finetune_seeds=list(finetune),
+                           eval_seeds=1, eval_episodes=20)
+
+
+def statistics(pretrain=(0, 1, 2), finetune=(0, 1, 2), arms=ARMS, built_in=ANCHORS, seed=0) -> dict:
+    trials = synthetic_trials(arms, pretrain, finetune, run_sd=0.04, layout_sd=0.05, seed=seed, built_in=built_in)
+    return {"best": study(trials, {}, RAE, CRL, resamples=300)}
+
+
+def test_endpoints_detectable_effects_and_rules_come_before_any_number_and_anchors_before_the_verdict():
+    text = "\n".join(study_section(config(), [], statistics()))
+    first_number = text.index("| **Main effect** (primary)")
+    for stated in ("**Primary: the main effect**", "**Secondary: the DiD**", "table 5: CRL +5.6 pp on unseen",
+                   "minimum detectable effect at 80% power", "**Decision rule, fixed before the run**",
+                   "**Gates, fixed before the run**"):
+        assert text.index(stated) < first_number, stated
+    assert text.index("### Validity anchors") < text.index("**Verdict (selected policies).**")
+    assert "from this study's own spread (computed after the run" in text
+    assert "Anchors not flown in this evaluation: random (lower)." in text  # seeker and scripted were flown
+    assert "| Seeker | lower: flies straight at the goal" in text
+    assert "**Verdict (selected policies).** Main effect: " in text and "policies).** No verdict" not in text
+    assert "Each arm's own gap" in text and "loses more" not in text
+
+
+def test_a_pilot_states_the_detectable_effect_and_one_run_gives_no_verdict():
+    pilot = components_of(statistics(pretrain=(0, 1), finetune=(0, 1), seed=2)["best"])
+    text = "\n".join(study_section(config((0,), (0,)), [], statistics((0,), (0,)), pilot=pilot))
+    assert "from the pilot's variance components" in text and "not known" not in text
+    assert "**Verdict (selected policies).** No verdict: " in text and "has 1 run(s)" in text
+    unknown = "\n".join(study_section(config((0,), (0,)), [], statistics((0,), (0,))))
+    assert unknown.count("minimum detectable effect not known") == 2
+
+
+def test_design_section_marks_the_chosen_design():
+    parts = components_of(statistics(pretrain=(0, 1), finetune=(0, 1), seed=2)["best"])
+    designs = [Design(p, f, 20) for p in (1, 2, 3) for f in (1, 2, 3)]
+    rows = design_table(parts, designs, lambda d: 600.0 * d.runs_per_arm)
+    text = "\n".join(design_section(rows, budget_s=3000.0))
+    chosen = [line for line in text.splitlines() if "**chosen**" in line]
+    # 600 s a run: 3000 s buys at most 5 runs per arm, and the most runs that fit (2 x 2) are the narrowest.
+    assert len(chosen) == 1 and chosen[0].startswith("| 2 x 2 | 20 | 4 | 0.67 h |")
+    assert "No design fits" in "\n".join(design_section(rows, budget_s=60.0))
+
+
+def comparison(low: float, high: float) -> dict:
+    return {"difference": (low + high) / 2, "ci_low": low, "ci_high": high, "trials": 160,
+            "over_seeds": {"mean": (low + high) / 2, "std": 0.1, "groups": 9}}
+
+
+def test_episode_level_excludes_0_is_labelled_within_run_only_and_gives_no_verdict():
+    doc = {"suite": "shapes", "labels": [RAE, CRL], "config": {"confidence": 0.95},
+           "scenarios": [{"label": "Mixed", "comparisons": {CRL: {"success_rate": comparison(-0.058, -0.004),
+                                                                   "spl": comparison(-0.05, -0.01)}}}]}
+    header = comparison_table(doc)[0]
+    assert "Interval excludes 0 (within-run only" in header
+    outcomes = {"arrived": 0.9, "obstacle": 0.05, "timeout": 0.05}
+    result = {"success_rate": {"mean": 0.9}, "spl": {"mean": 0.85}, "outcomes": outcomes}
+    docs = {"shapes": {"labels": [RAE, CRL], "pooled": {"unseen": {
+        "scenarios": ["triangle"], "results": {RAE: result, CRL: result},
+        "comparisons": {CRL: {"success_rate": comparison(-0.058, -0.004), "spl": comparison(-0.05, -0.01)}}}}}}
+    text = "\n".join(answer(docs))
+    assert "**Verdict.** None from this section" in text and "within-run only" in text
+    assert "does worse" not in text and "beats" not in text
