@@ -5,6 +5,7 @@ import math
 import numpy as np
 import pytest
 
+from crl.config import SimConfig
 from crl.pretrain.probes import (
     correlation_matrix, fit_test_split, invariance_ratio, linear_classifier_accuracy, linear_r2,
     mean_abs_off_diagonal, nearest_visible_bearing,
@@ -110,7 +111,7 @@ def test_obstacle_surface_distance_on_a_scene_with_a_known_distance():
     cubes = [(make_shape("cube", 1.0), c, y) for c, y in zip(centres, yaws)]
     np.testing.assert_allclose(obstacle_surface_distance(uav, cubes), [2.5, 1.5])
     scene_of = {7: (centres, yaws, [["cube", "sphere"], ["none", "none"]])}
-    distances = surface_distances(uav, np.array([7, 7]), scene_of, [0, 1], 1.0)
+    distances = surface_distances(uav, np.array([7, 7]), scene_of, [0, 1], SimConfig(obstacle_size=1.0))
     np.testing.assert_allclose(distances[:, 0], [2.5, 1.5])
     assert np.isnan(distances[:, 1]).all()  # the ``none`` view has no obstacle to be near
 

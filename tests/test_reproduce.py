@@ -23,7 +23,7 @@ pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast 
 
 STAGES = ["collect"] + [stage for o in ("rae-flown", "crl", "inv", "decor")
                          for stage in (f"pretrain-{o}-p0", f"finetune-{o}-frozen-p0-f0")] \
-    + [f"finetune-{b}-scratch-f0" for b in ("autoaugment", "drac", "se")] \
+    + [f"finetune-{b}-scratch-f0" for b in ("autoaugment", "drac", "se")] + ["finetune-random-frozen-f0"] \
     + [f"evaluate-{s}" for s in ("generalisation", "shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles")]
 SMALL = ["--objectives", "rae-flown,crl", "--suites", "generalisation"]
 """The study's own stages only: collect, two pretrains, two finetunes, one evaluation."""
@@ -52,14 +52,18 @@ def test_plan_holds_every_stage_in_order():
     assert [p.split("=")[0] for p in shapes.policies] == ["rae-flown-frozen", "crl-frozen"]  # arrows compare to the first
     assert all(p.endswith(":best") for p in shapes.policies)
     study = next(s for s in stages if s.id == "evaluate-generalisation")
-    assert [p.split("=")[0] for p in study.config.policies] == ["rae-flown-frozen", "crl-frozen", "rae-flown-frozen-last",
-                                                                "crl-frozen-last"]
-    assert set(study.needs) == {"finetune-rae-flown-frozen-p0-f0", "finetune-crl-frozen-p0-f0"}
+    assert [p.split("=")[0] for p in study.config.policies] == ["rae-flown-frozen", "crl-frozen", "random-frozen",
+                                                                "rae-flown-frozen-last", "crl-frozen-last", "seeker",
+                                                                "scripted"]
+    assert set(study.needs) == {"finetune-rae-flown-frozen-p0-f0", "finetune-crl-frozen-p0-f0",
+                                "finetune-random-frozen-f0"}
+    anchor = next(s for s in stages if s.id == "finetune-random-frozen-f0").config
+    assert (anchor.encoder, anchor.mode_name) == ("random", "frozen")
 
 
 def test_nested_runs_share_finetune_seeds_across_arms():
     stages = plan(build(ReproduceConfig, "cpu", out="unused"))
-    finetunes = [s for s in stages if s.kind == "finetune"]
+    finetunes = [s for s in stages if s.kind == "finetune" and s.config.encoder != "random"]
     by_arm = {}
     for stage in finetunes:
         arm = stage.id.removeprefix("finetune-").rsplit("-p", 1)[0]
@@ -82,7 +86,7 @@ def test_jobs_time_model_runs_independent_stages_side_by_side():
 
 
 def test_each_study_scene_flies_the_study_suite_on_the_same_policies():
-    stages = {s.id: s for s in plan(build(ReproduceConfig, "cpu", out="runs/x"))}
+    stages = {s.id: s for s in plan(build(ReproduceConfig, "cpu", out="runs/x", study_scenes=["paper", "hard"]))}
     primary, hard = stages["evaluate-generalisation"].config, stages["evaluate-generalisation-hard"].config
     assert (primary.scene, hard.scene) == ("paper", "hard")
     assert hard.policies == primary.policies and hard.out == "runs/x/eval/generalisation-hard"
@@ -122,7 +126,7 @@ def test_cpu_preset_is_sized_under_two_and_a_half_hours():
     stages = plan(cfg)
     assert cfg.jobs == 2 and makespan(stages, cfg.jobs) < 2.5 * 3600
     finetunes = [s.config for s in stages if s.kind == "finetune"]
-    assert len(finetunes) == 18 and all(config.mode_name == "frozen" for config in finetunes)
+    assert len(finetunes) == 18 + cfg.anchor_runs and all(config.mode_name == "frozen" for config in finetunes)
     assert all(config.eval_every > 0 and config.eval_episodes > 0 for config in finetunes)
 
 

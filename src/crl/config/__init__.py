@@ -10,7 +10,7 @@ from crl.config.collect import INTERVENTION_VARIANTS, CollectConfig
 from crl.config.engine import (build, config_yaml, dump_yaml, from_dict, load_yaml, merge, parse_sets, preset_overrides,
                                setting_names, to_dict, validate)
 from crl.config.evaluate import EvaluateConfig
-from crl.config.finetune import ENCODER_MODES, PRETRAINED_ENCODER_MODES, PRETRAINED_METHOD, FinetuneConfig
+from crl.config.finetune import ENCODER_MODES, PRETRAINED_ENCODER_MODES, PRETRAINED_METHOD, RANDOM_ENCODER, FinetuneConfig
 from crl.config.loss import LossConfig
 from crl.config.presets import PRESETS
 from crl.config.pretrain import PretrainConfig
@@ -19,6 +19,6 @@ from crl.config.sim import SimConfig
 
 __all__ = [
     "CollectConfig", "ENCODER_MODES", "EvaluateConfig", "FinetuneConfig", "INTERVENTION_VARIANTS", "LossConfig",
-    "PRESETS", "PRETRAINED_ENCODER_MODES", "PRETRAINED_METHOD", "PretrainConfig", "ReproduceConfig", "SimConfig", "build", "config_yaml", "dump_yaml",
+    "PRESETS", "PRETRAINED_ENCODER_MODES", "PRETRAINED_METHOD", "PretrainConfig", "RANDOM_ENCODER", "ReproduceConfig", "SimConfig", "build", "config_yaml", "dump_yaml",
     "from_dict", "load_yaml", "merge", "parse_sets", "preset_overrides", "setting_names", "to_dict", "validate",
 ]

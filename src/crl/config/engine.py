@@ -328,8 +328,27 @@ def to_dict(config) -> dict[str, Any]:
 
 
 def from_dict(cls, data: dict[str, Any]):
-    """Rebuild a config stored in an artifact."""
-    return merge(cls(), data)
+    """Rebuild a config stored in an artifact.
+
+    A field the artifact predates takes its ``absent_means`` metadata, the value that gave the old behaviour
+    (``shape_sizing: equal``), not today's default: an old dataset or run keeps meaning what it meant.
+    """
+    return merge(cls(), with_absent_values(cls, data))
+
+
+def with_absent_values(cls, data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with every field it lacks that declares ``absent_means`` filled in, nested configs too."""
+    if not isinstance(data, dict):
+        return data
+    filled = dict(data)
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.name not in filled:
+            if "absent_means" in f.metadata:
+                filled[f.name] = f.metadata["absent_means"]
+        elif dataclasses.is_dataclass(hints.get(f.name)):
+            filled[f.name] = with_absent_values(hints[f.name], filled[f.name])
+    return filled
 
 
 def config_yaml(config) -> str:

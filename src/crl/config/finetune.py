@@ -15,6 +15,8 @@ from crl.errors import UserError, check_choice
 ENCODER_MODES = ("frozen", "slow", "scratch", "online-crl")
 PRETRAINED_ENCODER_MODES = ("frozen", "slow")
 """Encoder modes that need ``--encoder``; ``online-crl`` may start from one, ``scratch`` never does."""
+RANDOM_ENCODER = "random"
+"""``--encoder random``: no file, the agent's seeded initial encoder weights."""
 PRETRAINED_METHOD = "crl"
 """The method that flies a pretrained (or online-CRL) encoder; every other registered finetune method
 (``crl.finetune.methods``: SAC+RAE and the table 7 techniques on it) trains its encoder from scratch."""
@@ -30,7 +32,9 @@ class FinetuneConfig:
     """The training scene: cube obstacles and clear weather by default, as the paper trains."""
     out: str = "runs/finetune"
     encoder: str | None = None
-    """``encoder.pt`` from ``crl pretrain``: needed by ``frozen`` and ``slow``, optional for ``online-crl``."""
+    """``encoder.pt`` from ``crl pretrain``: needed by ``frozen`` and ``slow``, optional for ``online-crl``;
+    ``random``: a randomly initialised encoder (seeded by the run's ``init`` stream), the study's lower anchor under
+    ``frozen``: what SAC learns from features that know nothing of depth."""
     encoder_mode: str | None = None
     """``frozen`` (features in the replay), ``slow``, ``scratch`` (SAC+RAE) or ``online-crl`` (algorithm 1);
     unset: ``scratch`` for the baseline methods, else ``frozen``."""
@@ -80,8 +84,12 @@ class FinetuneConfig:
     """Episodes per validation (the ``validation`` seed stream, never trained on, never tested on); 0: none.
     Every validation keeps its policy, for checkpoint selection (``crl evaluate --policy RUN:best``)."""
     validation_weathers: list[str] = field(default_factory=lambda: ["clear", "rain"])
-    """Validation scenes: the training shape in these (seen) weathers in turn; the unseen conditions are the
+    """Validation scenes: the seen shapes in these (seen) weathers in turn; the unseen conditions are the
     test's, and selecting a checkpoint on them would leak it."""
+    validation_shapes: list[str] = field(default_factory=lambda: ["cube", "sphere"],
+                                         metadata={"absent_means": ["cube"]})
+    """Seen obstacle shapes validation flies in turn (episode k: shape k mod n), so that selection rewards
+    avoiding both seen shapes (a run stored before this field validated on the cube alone)."""
     checkpoint_every: int = 10
     save_replay: bool = False
     """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
@@ -144,6 +152,8 @@ class FinetuneConfig:
             raise UserError(f"log-std bounds [{self.log_std_min}, {self.log_std_max}] must satisfy min < max")
         if not self.validation_weathers:
             raise UserError("validation_weathers is empty; give at least one seen weather, e.g. clear,rain")
+        if not self.validation_shapes or "mixed" in self.validation_shapes or "none" in self.validation_shapes:
+            raise UserError(f"validation_shapes {self.validation_shapes} is not valid; name seen shapes, e.g. cube,sphere")
         if self.drac_coef < 0:
             raise UserError(f"drac_coef {self.drac_coef} is not valid; need a weight >= 0")
         check_device(self.device)

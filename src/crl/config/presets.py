@@ -32,11 +32,11 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         # scene (2.5 m obstacles) as the secondary analysis. inv, decor and table 7's baselines are left out at this
         # scale (their rows would not test anything).
         "reproduce": {"preset": "cpu", "objectives": ["rae-flown", "crl"], "baselines": [], "suites": ["generalisation"],
-                      "study_scenes": ["paper", "hard"],
+                      "study_scenes": ["paper"],
                       "pretrain_seeds": [0, 1, 2], "finetune_seeds": [0, 1, 2], "encoder_mode": "frozen",
                       "eval_episodes": 20, "eval_seeds": 1, "workers": 2, "jobs": 2,
                       "pretrain": {"max_steps": 300, "batch_size": 64},
-                      "finetune": {"episodes": 80, "eval_every": 20, "eval_episodes": 4},
+                      "finetune": {"episodes": 80, "eval_every": 20, "eval_episodes": 8},
                       "baseline_finetune": {"episodes": 20, "updates_per_episode": 25, "batch_size": 32,
                                             "warmup_episodes": 2}},
     },

@@ -7,6 +7,7 @@ from typing import Any, ClassVar
 
 from crl.config.checks import MAX_WORKERS, check_device, positive, within
 from crl.config.presets import PRESETS
+from crl.config.worlds import WORLDS
 from crl.errors import UserError, check_choice
 
 
@@ -18,6 +19,9 @@ class ReproduceConfig:
 
     preset: str = "paper"
     """Scale of every stage's config (the stages' own preset sections), reduced further by the dicts below."""
+    world: str = "study"
+    """The registered world (``crl.config.worlds``) every stage runs in, collection to test: ``study`` is the one
+    calibrated so that obstacles, and so shapes, decide enough outcomes (docs/world.md)."""
     out: str = "runs/repro"
     objectives: list[str] = field(default_factory=lambda: ["rae-flown", "crl", "inv", "decor"])
     """Pretrain objectives, one arm each; the first is the baseline every table compares against (the paper's
@@ -29,6 +33,11 @@ class ReproduceConfig:
     finetune_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
     """One policy per seed on each encoder: nested runs, pretrain seed x finetune seed. Every arm gets the
     same finetune seeds (training scenes, warm-up actions), so arms pair run by run."""
+    anchors: bool = True
+    """Fly the study suite's validity anchors beside the arms: ``seeker`` (obstacle-blind) and SAC on a frozen
+    random encoder (``random-frozen``, the arms' SAC budget) below, ``scripted`` above."""
+    anchor_runs: int = 1
+    """Finetune seeds of the random-encoder anchor (the first of ``finetune_seeds``)."""
     secondary_runs: int = 1
     """Runs of the arms outside the main comparison (inv, decor, table 7's baselines): the first pretrain seed
     x this many finetune seeds. Their rows describe a method, they do not test one."""
@@ -69,6 +78,7 @@ class ReproduceConfig:
 
     def validate(self) -> None:
         check_choice("preset", self.preset, PRESETS)
+        WORLDS.check(self.world)
         if not self.objectives:
             raise UserError("objectives is empty; give e.g. rae,crl,inv,decor")
         if not self.study_scenes or len(set(self.study_scenes)) != len(self.study_scenes):
@@ -82,6 +92,7 @@ class ReproduceConfig:
                 raise UserError(f"{name} {values} is not valid; need distinct seeds >= 0, e.g. 0,1,2")
         check_choice("selection", self.selection, ("best", "last"))
         positive("secondary_runs", self.secondary_runs, "at least 1 run")
+        positive("anchor_runs", self.anchor_runs, "at least 1 run")
         positive("jobs", self.jobs, "at least 1 stage at a time")
         if self.torch_threads < 0:
             raise UserError(f"torch_threads {self.torch_threads} is not valid; need >= 0 (0: torch's choice)")

@@ -60,6 +60,8 @@ def new_manifest(config: dict, layout: schema.Layout, seeds: dict, shard_count: 
                  policy_sha256: str | None = None) -> dict:
     """The manifest of a dataset about to be collected; shards are added as they complete."""
     import crl
+    from crl.config import SimConfig, from_dict
+    from crl.config.worlds import world_record
 
     return {
         "format": schema.FORMAT_NAME,
@@ -68,6 +70,7 @@ def new_manifest(config: dict, layout: schema.Layout, seeds: dict, shard_count: 
         "created": now(),
         "complete": False,
         "config": config,
+        **world_record(from_dict(SimConfig, config["sim"])),
         "fingerprint": fingerprint(config, policy_sha256),
         "policy_sha256": policy_sha256,
         "seeds": seeds,

@@ -29,7 +29,9 @@ def plot_trajectories(trajectories: dict[str, dict[str, np.ndarray]], path: Path
         positions, flying = traj["positions"], traj["flying"]
         n = positions.shape[1]
         colours = plt.cm.tab20(np.arange(n) % 20)
-        size = float(traj["obstacle_size"])
+        obstacles = traj["obstacle_positions"]
+        # Per obstacle under matched sizing; trajectories written before it hold one size for all.
+        sizes = traj["obstacle_sizes"] if "obstacle_sizes" in traj else np.full(len(obstacles), float(traj["obstacle_size"]))
         axes = [fig.add_subplot(len(labels), 4, 4 * row + 1, projection="3d")]
         axes += [fig.add_subplot(len(labels), 4, 4 * row + c) for c in (2, 3, 4)]
         views = [None, (0, 1, "top: x-y"), (0, 2, "front: x-z"), (1, 2, "side: y-z")]
@@ -42,11 +44,10 @@ def plot_trajectories(trajectories: dict[str, dict[str, np.ndarray]], path: Path
                 ax.plot(flown[:, a], flown[:, b], color=colours[i], lw=1.2)
                 ax.plot(traj["starts"][i, a], traj["starts"][i, b], "o", color=colours[i], ms=4)
                 ax.plot(traj["goals"][i, a], traj["goals"][i, b], "*", color=colours[i], ms=8)
-        obstacles = traj["obstacle_positions"]
         if len(obstacles):
-            axes[0].scatter(*obstacles.T, color="grey", marker="s", s=120 * size, alpha=0.6)
+            axes[0].scatter(*obstacles.T, color="grey", marker="s", s=120 * sizes, alpha=0.6)
             for ax, (a, b, _) in zip(axes[1:], views[1:]):
-                for centre in obstacles:
+                for centre, size in zip(obstacles, sizes):
                     ax.add_patch(plt.Rectangle((centre[a] - size / 2, centre[b] - size / 2), size, size,
                                                color="grey", alpha=0.6))
         axes[0].set_title(f"{method_name(label)}: perspective", fontsize=9)

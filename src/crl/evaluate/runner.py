@@ -13,6 +13,7 @@ import contextlib
 import csv
 import dataclasses
 import json
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +22,8 @@ from typing import Callable
 import numpy as np
 
 from crl import seeds
-from crl.config import EvaluateConfig, SimConfig, to_dict, validate
+from crl.config import EvaluateConfig, SimConfig, from_dict, to_dict, validate
+from crl.config.worlds import world_id, world_name
 from crl.errors import UserError
 from crl import learning_curves
 from crl.evaluate import metrics, plots, tables
@@ -43,7 +45,10 @@ from crl.sim.preview import record_video
 
 TRIAL_FIELDS = ("suite", "scenario", "seen", "policy", "checkpoint", "checkpoint_index", "eval_seed", "episode",
                 "reset_seed", "agent", "outcome", "success", "crashed", "path_length", "flight_time",
-                "start_goal_distance", "num_uavs", "num_obstacles", "shape", "weather")
+                "start_goal_distance", "num_uavs", "num_obstacles", "shape", "weather", "world", "world_id", "transfer")
+"""``checkpoint`` is relative to the evaluation folder (a moved study folder keeps its report); ``world`` and
+``world_id`` name the world flown (``crl.config.worlds``), ``transfer`` marks a policy flown outside the world it
+was trained in."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +58,8 @@ class PolicyEntry:
     label: str
     source: str
     index: int = 0
+    world_id: str = ""
+    """The world the policy was trained in; empty for built-in and SB3 policies, which fly any world as it is."""
 
 
 def parse_policies(specs: list[str]) -> list[PolicyEntry]:
@@ -104,6 +111,13 @@ def check_policy(entry: PolicyEntry, sim: SimConfig) -> None:
     make_policy(entry.source, sim, 0)  # the whole file loads
 
 
+def trained_world(entry: PolicyEntry) -> PolicyEntry:
+    """``entry`` with the world its checkpoint was trained in (a file from before worlds: its stored sim's)."""
+    if entry.source in BUILT_IN or entry.source.startswith(SB3_PREFIX):
+        return entry
+    return dataclasses.replace(entry, world_id=world_id(from_dict(SimConfig, read_policy_file(entry.source)["sim"])))
+
+
 @dataclass(frozen=True)
 class Task:
     scenario: Scenario
@@ -137,13 +151,14 @@ def fly_episode(env: MultiUAVEnv, policy, reset_seed: int, record: bool = False)
         trajectory = {"positions": np.array(positions), "flying": np.array(flying), "starts": scene.starts,
                       "goals": scene.goals, "obstacle_positions": scene.obstacle_positions,
                       "obstacle_shapes": np.array(scene.obstacle_shapes, dtype=str),
-                      "obstacle_size": np.array(env.config.obstacle_size)}
+                      "obstacle_sizes": np.array([shape.size for shape, _, _ in scene.obstacles(env.config)])}
     return env.records(), trajectory
 
 
 def run_task(task: Task, on_episode: Callable[[int], None] | None = None) -> TaskResult:
     cfg, scenario = task.sim, task.scenario
     trials, trajectories = [], {}
+    world = {"world": world_name(cfg), "world_id": world_id(cfg)}
     flown: dict[str, list[list[dict]]] = {}  # a file listed twice (best = last) flies once: the same episodes
     with MultiUAVEnv(cfg) as env:
         for entry in task.policies:
@@ -174,6 +189,7 @@ def run_task(task: Task, on_episode: Callable[[int], None] | None = None) -> Tas
                         "path_length": r["path_length"], "flight_time": r["flight_time"],
                         "start_goal_distance": r["start_goal_distance"], "num_uavs": cfg.num_uavs,
                         "num_obstacles": cfg.num_obstacles, "shape": cfg.shape, "weather": cfg.weather,
+                        **world, "transfer": bool(entry.world_id) and entry.world_id != world["world_id"],
                     })
                 if on_episode is not None:
                     on_episode(1)
@@ -342,6 +358,7 @@ def _evaluate(cfg: EvaluateConfig, show_progress: bool, lock_out) -> EvaluateRes
     labels = list(dict.fromkeys(e.label for e in entries))
     for entry in entries:
         check_policy(entry, cfg.sim)
+    entries = [trained_world(entry) for entry in entries]
     if cfg.plots and cfg.learning_curves:
         learning_curves.read_logs(cfg.learning_curves)  # a bad log fails now, not after the evaluation
     scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts, cfg.scene)
@@ -366,7 +383,7 @@ def _evaluate(cfg: EvaluateConfig, show_progress: bool, lock_out) -> EvaluateRes
         "trajectory_scenario": scenarios[trajectory_scenario(scenarios)].name,
         "seconds": seconds, "versions": versions(), "config": to_dict(cfg), **summary,
     }
-    files = [write_trials(trials, out / TRIALS_CSV)]
+    files = [write_trials(trials, out / TRIALS_CSV, out)]
     if trajectories:
         with atomic_path(out / TRAJECTORIES_NPZ, suffix=".npz") as temporary:
             np.savez_compressed(temporary, **{f"{label}/{k}": v for label, traj in trajectories.items()
@@ -394,11 +411,17 @@ def write_video(cfg: EvaluateConfig, entry: PolicyEntry, task: Task) -> Path:
         return record_video(env, make_policy(entry.source, task.sim, policy_seed), Path(cfg.video), seed=reset_seed)
 
 
-def write_trials(trials: list[dict], path: Path) -> Path:
+def write_trials(trials: list[dict], path: Path, folder: Path | None = None) -> Path:
+    """``trials`` as CSV; with ``folder``, checkpoint paths relative to it (built-in policy names stay as they are)."""
+    def relative(source: str) -> str:
+        if folder is None or source in BUILT_IN or source.startswith(SB3_PREFIX):
+            return source
+        return os.path.relpath(Path(source).resolve(), Path(folder).resolve())
+
     with atomic_path(path) as temporary, temporary.open("w", newline="") as f:
         writer = csv.DictWriter(f, TRIAL_FIELDS)
         writer.writeheader()
-        writer.writerows(trials)
+        writer.writerows({**t, "checkpoint": relative(t["checkpoint"])} for t in trials)
     return path
 
 
@@ -413,8 +436,8 @@ def read_trials(path: str | Path) -> list[dict]:
                 row[k] = float(row[k])
             for k in ints:
                 row[k] = int(row[k])
-            for k in ("success", "crashed"):
-                row[k] = row[k] == "True"
+            for k in ("success", "crashed", "transfer"):
+                row[k] = row.get(k) == "True"  # trials.csv from before worlds has no transfer column
             row["seen"] = {"True": True, "False": False}.get(row["seen"])
             rows.append(row)
     return rows

@@ -98,10 +98,12 @@ def shape_rows() -> tuple[str, ...]:
 @register_suite("generalisation", "Generalisation: cube, unseen shapes and no obstacles on shared layouts (the study)",
                 "Scene")
 def generalisation(**counts) -> list[Scenario]:
-    """The study's suite: the seen shape, unseen shapes (one drawn per obstacle) and a control without obstacles,
+    """The study's suite: the seen shapes, unseen shapes (one drawn per obstacle) and a control without obstacles,
     on the same layouts (obstacles are drawn after the starts and goals), so that per layout SR(unseen) - SR(cube)
-    is the shape effect and SR(no obstacles) - SR(cube) what obstacles decide at all."""
+    is the shape effect, SR(sphere) - SR(cube) a seen-shape control (near 0 once shapes block alike) and
+    SR(no obstacles) - SR(cube) what obstacles decide at all."""
     return [Scenario("generalisation", "cube", "Cube", True, {"shape": "cube", "weather": "clear"}),
+            Scenario("generalisation", "sphere", "Sphere (seen control)", True, {"shape": "sphere", "weather": "clear"}),
             Scenario("generalisation", "mixed", "Unseen shapes (mixed)", False, {"shape": "mixed", "weather": "clear"}),
             Scenario("generalisation", "no-obstacles", "No obstacles", None,
                      {"shape": "cube", "weather": "clear", "num_obstacles": 0})]

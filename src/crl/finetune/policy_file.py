@@ -18,6 +18,7 @@ import torch
 
 from crl.checksums import verify_checksum
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
+from crl.config.worlds import world_record
 from crl.errors import UserError
 from crl.finetune.methods import get_method
 from crl.nets import Actor, Encoder, EncoderSpec, atomic_torch_save, check_spec, cpu_state_dict, torch_threads
@@ -35,6 +36,7 @@ def save_policy(path: str | Path, agent, cfg: FinetuneConfig, metadata: dict[str
         "version": POLICY_FORMAT_VERSION,
         "spec": agent.spec.to_dict(),
         "sim": to_dict(cfg.sim),
+        **world_record(cfg.sim),
         "finetune": to_dict(cfg),
         "method": cfg.method_name,
         "encoder_mode": cfg.mode_name,

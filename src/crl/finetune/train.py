@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,7 +29,8 @@ import torch
 
 import crl
 from crl import seeds
-from crl.config import FinetuneConfig, LossConfig, dump_yaml, from_dict, to_dict, validate
+from crl.config import RANDOM_ENCODER, FinetuneConfig, LossConfig, dump_yaml, from_dict, to_dict, validate
+from crl.config.worlds import world_id, world_name
 from crl.errors import UserError, disk_full_is_user_error
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.checkpoints import checkpoint_path, restore_checkpoint, write_checkpoint
@@ -46,6 +48,7 @@ from crl.progress import StageProgress
 from crl.run_files import CONFIG_YAML, LEARNING_CURVE_PNG, POLICY_PT
 from crl.sim import MultiUAVEnv
 
+logger = logging.getLogger(__name__)
 FINETUNE_STREAMS = ("train", "warmup", "replay", "init", "validation")
 """The ``crl.seeds`` streams a finetune run draws from; its policy files record them."""
 
@@ -89,9 +92,20 @@ def load_pretrained(cfg: FinetuneConfig):
     expected = EncoderSpec.from_sim(cfg.sim, feature_dim=cfg.feature_dim)
     if not cfg.encoder:
         return expected, None, None, {}
+    if cfg.encoder == RANDOM_ENCODER:  # the agent's seeded initial weights, kept as they are under frozen
+        return expected, None, None, {"objective": RANDOM_ENCODER}
     loaded = read_encoder_file(cfg.encoder)
     check_spec(loaded.spec, expected, where=f"encoder {cfg.encoder!r}")
+    warn_other_world(loaded.metadata, cfg)
     return loaded.spec, loaded.encoder, loaded.decoder, loaded.metadata
+
+
+def warn_other_world(encoder_metadata: dict, cfg: FinetuneConfig) -> None:
+    """Training on an encoder pretrained in another world is allowed (a transfer experiment), never silent."""
+    trained = encoder_metadata.get("world_id")
+    if trained and trained != world_id(cfg.sim):
+        logger.warning("encoder %s was pretrained in world %s (%s); this finetune flies world %s (%s)", cfg.encoder,
+                       encoder_metadata.get("world"), trained, world_name(cfg.sim), world_id(cfg.sim))
 
 
 def resolve(cfg: FinetuneConfig, encoder_metadata: dict) -> FinetuneConfig:
@@ -134,7 +148,7 @@ class Finetuner:
         self.random_actions = np.random.default_rng(seeds.stream("warmup", cfg.seed)[0])
         self.env = MultiUAVEnv(cfg.sim)
         self.rollout = Rollout(self.env, self.agent, self.buffer, self.other_variants, self.device)
-        self.validation_rollouts: dict[str, Rollout] = {}  # per weather, built at the first validation
+        self.validation_rollouts: dict[tuple[str, str], Rollout] = {}  # per (shape, weather), built when first met
         self.episode = 0  # completed training episodes
         self.updates = 0
         self.uav_steps = 0
@@ -210,25 +224,27 @@ class Finetuner:
         return LossNotFinite(
             f"training stopped: the {error} {where}; {kept}; a lower learning rate (--set lr=...) may help")
 
-    def _validation_rollout(self, weather: str) -> Rollout:
-        if weather not in self.validation_rollouts:
-            env = self.env if weather == self.cfg.sim.weather else MultiUAVEnv(
-                dataclasses.replace(self.cfg.sim, weather=weather))
-            self.validation_rollouts[weather] = Rollout(env, self.agent, self.buffer, [], self.device)
-        return self.validation_rollouts[weather]
+    def _validation_rollout(self, shape: str, weather: str) -> Rollout:
+        if (shape, weather) not in self.validation_rollouts:
+            sim = self.cfg.sim
+            env = self.env if (shape, weather) == (sim.shape, sim.weather) else MultiUAVEnv(
+                dataclasses.replace(sim, shape=shape, weather=weather))
+            self.validation_rollouts[shape, weather] = Rollout(env, self.agent, self.buffer, [], self.device)
+        return self.validation_rollouts[shape, weather]
 
     def evaluate(self) -> list[dict]:
-        """Validation: the greedy policy on ``eval_episodes`` seen scenes (the training shape; the weathers of
-        ``validation_weathers`` in turn) from the validation stream; nothing is stored or learnt. The policy is
-        kept, so that a checkpoint can be selected by these rows (``crl.finetune.selection``)."""
+        """Validation: the greedy policy on ``eval_episodes`` seen scenes (the ``validation_shapes`` in turn, each
+        round in the next of ``validation_weathers``) from the validation stream; nothing is stored or learnt. The
+        policy is kept, so that a checkpoint can be selected by these rows (``crl.finetune.selection``)."""
         cfg = self.cfg
+        shapes, weathers = cfg.validation_shapes, cfg.validation_weathers
         rows = []
         for k in range(cfg.eval_episodes):
-            weather = cfg.validation_weathers[k % len(cfg.validation_weathers)]
+            shape, weather = shapes[k % len(shapes)], weathers[(k // len(shapes)) % len(weathers)]
             reset_seed = seeds.validation_episode(cfg.seed, k)
-            stats = self._validation_rollout(weather).run(reset_seed, learn=False)
+            stats = self._validation_rollout(shape, weather).run(reset_seed, learn=False)
             rows.append({"uav_steps": self.uav_steps, "episode": self.episode, "validation_episode": k, "reset_seed": reset_seed,
-                         "shape": cfg.sim.shape, "weather": weather, "success_rate": stats.success_rate,
+                         "shape": shape, "weather": weather, "success_rate": stats.success_rate,
                          "collision_rate": stats.collision_rate, "timeout_rate": stats.timeout_rate,
                          "return": float(stats.returns.mean())})
         summary = {"uav_steps": self.uav_steps, "episode": self.episode, "episodes": cfg.eval_episodes,

@@ -12,7 +12,7 @@ from crl.data import PairedDepthDataset
 from crl.errors import UserError
 from crl.nets import Encoder
 from crl.sim.geometry import floor_distance_in_view
-from crl.sim.shapes import SHAPES, make_shape
+from crl.sim.shapes import SHAPES, obstacle_shape
 from crl.sim.world import obstacle_surface_distance
 
 OBSTACLE_MARGIN = 0.99
@@ -213,7 +213,7 @@ def add_scene_targets(dataset: PairedDepthDataset, embeddings: Embeddings) -> No
         return
     embeddings.bearing = nearest_visible_bearing(pose, centres, sim.fov_deg)
     embeddings.surface_distance = surface_distances(
-        pose[:, :3], embeddings.episode, scene_of, [stored.index(v) for v in dataset.variants], sim.obstacle_size)
+        pose[:, :3], embeddings.episode, scene_of, [stored.index(v) for v in dataset.variants], sim)
 
 
 def _text(value) -> str:
@@ -221,15 +221,15 @@ def _text(value) -> str:
 
 
 def surface_distances(positions: np.ndarray, episodes: np.ndarray, scene_of: dict, variant_columns: list[int],
-                      size: float) -> np.ndarray:
+                      sim) -> np.ndarray:
     """[N, V] distance from each position to its episode's nearest obstacle surface under each variant
-    (NaN for a variant without obstacles, such as ``none``)."""
+    (NaN for a variant without obstacles, such as ``none``), the shapes sized as the dataset's ``sim`` world."""
     result = np.full((len(positions), len(variant_columns)), np.nan)
     for episode in np.unique(episodes):
         rows = np.flatnonzero(episodes == episode)
         centres, yaws, shapes = scene_of[int(episode)]
         for v, column in enumerate(variant_columns):
-            obstacles = [(make_shape(name, size), centre, float(yaw))
+            obstacles = [(obstacle_shape(name, sim), centre, float(yaw))
                          for name, centre, yaw in zip(shapes[column], centres, yaws) if name in SHAPES]
             if obstacles:
                 result[rows, v] = obstacle_surface_distance(positions[rows], obstacles)

@@ -17,6 +17,7 @@ from typing import TYPE_CHECKING
 import crl
 from crl import seeds
 from crl.config import PretrainConfig, dump_yaml, to_dict, validate
+from crl.config.worlds import world_record
 from crl.data import open_dataset
 from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error
 from crl.locks import LOCK_NAME, folder_lock, is_secondary_rank
@@ -291,6 +292,7 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
             "crl_version": crl.__version__, "objective": cfg.objective, "config": to_dict(cfg), "loss": to_dict(loss),
             "global_step": int(trainer.global_step), "seed_streams": seeds.record(["pretrain"], cfg.seed),
             "dataset": str(cfg.data), "variants": list(data.train_set.variants),
+            **world_record(data.train_set.sim_config),
         }
         save_encoder(encoder_path, encoder, decoder, metadata)
         if data.has_validation:  # linear probes fit on the training episodes, score on the held-out ones

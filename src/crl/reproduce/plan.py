@@ -6,8 +6,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from crl.config import (CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, ReproduceConfig, build,
-                        merge, preset_overrides, to_dict, validate)
+from crl.config import (RANDOM_ENCODER, CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig,
+                        ReproduceConfig, build, merge, preset_overrides, to_dict, validate)
+from crl.config.worlds import WORLDS
 from crl.errors import check_choice
 from crl.evaluate.between_runs import STUDY_SUITE, run_name
 from crl.evaluate.paper import MAIN_METHODS as PAPER_METHODS
@@ -25,6 +26,10 @@ MAIN_METHODS = tuple(name for name in PAPER_METHODS if name in OBJECTIVES)
 ABLATION_SUITES = ("cuboids",)
 REFERENCE_POLICIES = ("scripted",)
 """Flown beside the trained policies in the ablation suite, to show what a hand-written controller reaches."""
+ANCHOR_POLICIES = ("seeker", "scripted")
+"""The study suite's built-in validity anchors: obstacle-blind below, a hand-written avoider above."""
+RANDOM_ANCHOR = "random"
+"""The trained lower anchor's method name: SAC on a frozen randomly initialised encoder (arm ``random-frozen``)."""
 
 
 @dataclass
@@ -45,9 +50,13 @@ class Stage:
 
 
 def stage_config(cls, cfg: ReproduceConfig, overrides: dict[str, Any], **settings):
-    """The stage's config at the preset, with the reproduce reductions and this run's paths on top."""
+    """The stage's config in the study's world at the preset (whose scale wins: smoke keeps its few obstacles),
+    with the reproduce reductions and this run's paths on top."""
     # Not build(): a stage's defaults alone need not be valid (finetune's frozen mode wants an encoder).
-    config = merge(merge(cls(), preset_overrides(cls, cfg.preset)), overrides, cls.section)
+    config = cls()
+    if hasattr(config, "sim"):
+        config = merge(config, {"sim": WORLDS.get(cfg.world)})
+    config = merge(merge(config, preset_overrides(cls, cfg.preset)), overrides, cls.section)
     config = merge(config, settings)
     validate(config)
     return config
@@ -89,6 +98,9 @@ def arms(cfg: ReproduceConfig) -> list[Arm]:
     for baseline in cfg.baselines:
         out.append(Arm(f"{baseline}-scratch", baseline, "scratch", f"{baseline}: SAC+RAE from scratch on images",
                        (None,), few))
+    if cfg.anchors:
+        out.append(Arm(f"{RANDOM_ANCHOR}-frozen", RANDOM_ANCHOR, "frozen", "random encoder, frozen in SAC (anchor)",
+                       (None,), finetune_seeds[:cfg.anchor_runs]))
     return out
 
 
@@ -146,7 +158,9 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                 online = {"online_objective": arm.method} if arm.mode == "online-crl" else {}
             for finetune_seed in arm.finetune_seeds:
                 name = arm.run_name(pretrain_seed, finetune_seed)
-                if encoder is None:
+                if arm.method == RANDOM_ANCHOR:  # the arms' SAC budget on features that know nothing of depth
+                    settings = dict(encoder=RANDOM_ENCODER, encoder_mode="frozen", method="crl")
+                elif encoder is None:
                     settings = dict(overrides=cfg.baseline_finetune, method=arm.method, encoder_mode="scratch")
                 else:  # the finetune method is "crl" for every pretrained encoder; its objective is the arm
                     settings = dict(encoder=encoder, encoder_mode=arm.mode, method="crl", **online)
@@ -161,14 +175,19 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                               needs=needs)
                 stages.append(stage)
                 runs.setdefault(arm.label, []).append(stage)
-    main = [a.label for a in arms(cfg) if a.main and a.label in runs] or list(runs)
+    anchor = [label for label in runs if label.startswith(f"{RANDOM_ANCHOR}-")]
+    main = [a.label for a in arms(cfg) if a.main and a.label in runs] or [label for label in runs if label not in anchor]
     for suite in cfg.suites:
-        labels = list(runs) if suite in ABLATION_SUITES else main
+        labels = [label for label in runs if label not in anchor] if suite in ABLATION_SUITES else main
+        if suite == STUDY_SUITE:
+            labels = labels + anchor
         specs = [f"{label}={run.config.out}:{cfg.selection}" for label in labels for run in runs[label]]
         if suite == STUDY_SUITE and cfg.sensitivity_last and cfg.selection != "last":
             specs += [f"{label}-last={run.config.out}:last" for label in main for run in runs[label]]
         if suite in ABLATION_SUITES:
             specs += list(REFERENCE_POLICIES)
+        if suite == STUDY_SUITE and cfg.anchors:
+            specs += list(ANCHOR_POLICIES)
         # The study suite flies once per study scene; the first keeps the suite's own name (and folder).
         shown = list(dict.fromkeys(spec.partition("=")[0] for spec in specs))
         described = (f"{', '.join(shown)} ({cfg.selection} of each run"

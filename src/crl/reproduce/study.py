@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from crl.config import ReproduceConfig, dump_yaml
+from crl.config.worlds import describe_world, world_id
 from crl.evaluate.study_report import write_report
 from crl.locks import folder_lock
 from crl.progress import duration as _duration
@@ -23,7 +24,7 @@ from crl.reproduce.time_model import confirm_long_run, makespan
 
 
 def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> str:
-    lines = [f"crl reproduce --preset {cfg.preset} --out {cfg.out}: {len(stages)} stages"]
+    lines = [f"crl reproduce --preset {cfg.preset} --out {cfg.out}: {len(stages)} stages", world_line(stages)]
     width = max(len(s.id) for s in stages)
     for i, stage in enumerate(stages, 1):
         status = "done" if stage.id in done else f"~{_duration(stage.estimate_s)}"
@@ -44,6 +45,13 @@ def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> st
     else:
         lines.append("the paper's scale: nothing reduced")
     return "\n".join(lines)
+
+
+def world_line(stages: list[Stage]) -> str:
+    """Where every stage runs: the world's name, what makes it and its fingerprint (one world, or each)."""
+    sims = {world_id(s.config.sim): s.config.sim for s in stages if hasattr(s.config, "sim")}
+    described = [describe_world(sim) for sim in sims.values()]
+    return ("world: " if len(described) == 1 else "worlds (the stages differ!): ") + "; ".join(described)
 
 
 def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print, confirmed: bool = False) -> ReproduceResult:

@@ -17,7 +17,7 @@ import numpy as np
 from crl.config import SimConfig
 from crl.errors import UserError
 from crl.sim import geometry
-from crl.sim.shapes import make_shape
+from crl.sim.shapes import obstacle_shape
 
 PARKED = (0.0, 0.0, -100.0)  # under the ground: out of every view
 RENDER_NEAR = 0.05  # below the 0.2 m clip so that close obstacles are not cut by the near plane
@@ -51,7 +51,7 @@ class VariantScene:
         self.obstacles = []
         for name, position, yaw in zip(shapes, positions, yaws):
             if name not in self._visuals:
-                self._visuals[name] = make_shape(name, self.config.obstacle_size).create_visual(self.client)
+                self._visuals[name] = obstacle_shape(name, self.config).create_visual(self.client)
             self.obstacles.append(self.client.createMultiBody(
                 baseMass=0, baseVisualShapeIndex=self._visuals[name], basePosition=position.tolist(),
                 baseOrientation=geometry.quaternion_from_euler(0, 0, float(yaw))))

@@ -129,3 +129,29 @@ def floor_distance_in_view(position: np.ndarray, euler: np.ndarray, fov_deg: flo
             planar = np.where(down > 1e-9, eye_height[rows, None] / np.maximum(down, 1e-9), np.inf)
         nearest[rows] = (planar * scale[None]).min(axis=1)
     return nearest
+
+
+def blocked_area(distance, reach: float, clearance: float, yaws: int = 16, tilts: tuple[float, ...] = (-0.25, 0.0, 0.25),
+                 grid: int = 40, samples: int = 80) -> float:
+    """Mean area (m^2) of the cross-section in which a straight flight line passes within ``clearance`` of a shape.
+
+    ``distance`` maps local points [..., 3] to the signed surface distance of a shape centred at the origin;
+    ``reach`` bounds its extent. Lines run along ``yaws`` evenly spaced headings at each vertical slope in
+    ``tilts`` (paths climb or sink up to 4 m over 8-10 m), through a regular ``grid`` x ``grid`` window: the
+    same lines for every shape, so two shapes' areas compare without sampling noise. It is the share of
+    straight paths a shape blocks, up to the window's area: equal areas, equal blocking.
+    """
+    half = reach + clearance
+    offsets = (np.arange(grid) + 0.5) / grid * 2 * half - half
+    along = np.linspace(-half, half, samples)
+    a, b, t = np.meshgrid(offsets, offsets, along, indexing="ij")
+    hits = []
+    for yaw in np.arange(yaws) * np.pi / yaws:  # a line and its reverse block alike: half a turn covers all
+        for slope in tilts:
+            direction = np.array([np.cos(yaw), np.sin(yaw), slope])
+            direction /= np.linalg.norm(direction)
+            side = np.array([-np.sin(yaw), np.cos(yaw), 0.0])
+            up = np.cross(direction, side)
+            points = a[..., None] * side + b[..., None] * up + t[..., None] * direction
+            hits.append((distance(points).min(axis=-1) < clearance).mean())
+    return float(np.mean(hits) * (2 * half) ** 2)

@@ -4,6 +4,11 @@
 size x size x 2 size (the paper's 0.1 x 0.1 x 0.2 m), the triangle prism has sides and height
 ``size``, the pentahedron (square pyramid) a size x size base and height ``size``.
 
+Sizing rules (``SimConfig.shape_sizing``): ``equal`` builds every shape at ``obstacle_size`` as above,
+so the shapes block different shares of the paths (the pentahedron a third of the cube's volume);
+``matched`` scales each shape by its ``blocking_scale`` so that it blocks as many straight flight lines
+as the cube (``geometry.blocked_area``), and "unseen - cube" compares shapes, not sizes.
+
 A new shape is one class decorated with ``@register_shape("name")``: a convex polytope gives
 only ``mesh`` (distance, bounding radius and visual follow from it); a curved shape gives
 ``distance``, ``bounding_radius`` and ``create_visual``. Registering a shape changes no existing
@@ -41,6 +46,9 @@ class Shape:
     name: ClassVar[str] = ""
     seen: ClassVar[bool] = False
     """Whether the paper's training meets this shape (cube and sphere); the shapes suite labels rows by it."""
+    blocking_scale: ClassVar[float | None] = None
+    """Size multiplier under ``matched`` sizing, precomputed by ``matched_scale`` at ``MATCHED_AT``; ``None``
+    (a plug-in shape) computes it on first use."""
 
     def __init__(self, size: float):
         self.size = float(size)
@@ -91,8 +99,44 @@ def register_shape(name: str, seen: bool = False):
     return add
 
 
-def make_shape(name: str, size: float) -> Shape:
-    return SHAPES.get(name)(size)
+SIZINGS = ("matched", "equal")
+"""``SimConfig.shape_sizing`` rules; a config stored before the field existed meant ``equal``."""
+MATCHED_AT = (1.5, 0.15)
+"""(obstacle size, collision radius) of the study world, where the built-in ``blocking_scale`` values were solved.
+The scale hardly depends on them (the clearance is a tenth of the size): tests/test_sim_geometry.py checks it."""
+
+
+def make_shape(name: str, size: float, sizing: str = "equal") -> Shape:
+    """Shape ``name`` for an ``obstacle_size`` of ``size`` under a sizing rule (``SIZINGS``)."""
+    cls = SHAPES.get(name)
+    if sizing == "equal":
+        return cls(size)
+    if sizing != "matched":
+        raise ValueError(f"unknown shape sizing {sizing!r}; known: {', '.join(SIZINGS)}")
+    scale = cls.blocking_scale if cls.blocking_scale is not None else matched_scale(name, *MATCHED_AT)
+    return cls(size * scale)
+
+
+def obstacle_shape(name: str, config) -> Shape:
+    """The shape an obstacle of this world has (its ``obstacle_size`` and ``shape_sizing``)."""
+    return make_shape(name, config.obstacle_size, config.shape_sizing)
+
+
+@functools.lru_cache(maxsize=None)
+def matched_scale(name: str, size: float, clearance: float, reference: str = "cube", iterations: int = 6) -> float:
+    """The size multiplier at which shape ``name`` blocks as many straight lines as the ``reference`` at ``size``.
+
+    Blocked area grows about as the square of the size, so each step rescales by the square root of the
+    area ratio; six steps settle it to well under a percent.
+    """
+
+    def area(shape: Shape) -> float:
+        return geometry.blocked_area(shape.distance, shape.bounding_radius, clearance)
+
+    target, scale = area(SHAPES.get(reference)(size)), 1.0
+    for _ in range(iterations):
+        scale *= float(np.sqrt(target / area(SHAPES.get(name)(size * scale))))
+    return scale
 
 
 def seen_shapes() -> tuple[str, ...]:
@@ -131,6 +175,7 @@ class _Box(Shape):
 
 @register_shape("cube", seen=True)
 class Cube(_Box):
+    blocking_scale = 1.0
     def half_extents(self) -> np.ndarray:
         return np.full(3, self.size / 2)
 
@@ -141,6 +186,7 @@ class Cube(_Box):
 
 @register_shape("sphere", seen=True)
 class Sphere(Shape):
+    blocking_scale = 1.3391
     @functools.cached_property
     def bounding_radius(self) -> float:
         return self.size / 2
@@ -156,6 +202,7 @@ class Sphere(Shape):
 
 @register_shape("triangle")
 class TrianglePrism(Shape):
+    blocking_scale = 1.0914
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
         s = self.size
         r = s / np.sqrt(3)  # circumradius of the equilateral triangle
@@ -168,6 +215,7 @@ class TrianglePrism(Shape):
 
 @register_shape("cylinder")
 class Cylinder(Shape):
+    blocking_scale = 1.1144
     @functools.cached_property
     def bounding_radius(self) -> float:
         return float(self.size / np.sqrt(2))
@@ -183,6 +231,7 @@ class Cylinder(Shape):
 
 @register_shape("pentahedron")
 class SquarePyramid(Shape):
+    blocking_scale = 1.3164
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
         h = self.size / 2
         vertices = np.array([[-h, -h, -h], [h, -h, -h], [h, h, -h], [-h, h, -h], [0, 0, h]])
@@ -192,6 +241,7 @@ class SquarePyramid(Shape):
 
 @register_shape("cuboid")
 class Cuboid(_Box):
+    blocking_scale = 0.7159
     def half_extents(self) -> np.ndarray:
         return np.array([self.size / 2, self.size / 2, self.size])
 

@@ -9,7 +9,7 @@ import numpy as np
 from crl.config import SimConfig
 from crl.errors import UserError
 from crl.sim import geometry
-from crl.sim.shapes import Shape, make_shape, scene_shapes
+from crl.sim.shapes import Shape, obstacle_shape, scene_shapes
 
 OUTCOMES = ("flying", "arrived", "obstacle", "uav", "floor", "out_of_volume", "timeout")
 CRASHES = ("obstacle", "uav", "floor", "out_of_volume")
@@ -24,10 +24,12 @@ class Scene:
     obstacle_yaws: np.ndarray  # [M]
     obstacle_shapes: list[str]  # flown shapes, one per obstacle
 
-    def obstacles(self, size: float) -> list[tuple[Shape, np.ndarray, float]]:
-        if getattr(self, "_obstacles", (None, None))[0] != size:  # built once per scene: a hot path
-            self._obstacles = (size, [(make_shape(name, size), pos, float(yaw)) for name, pos, yaw in
-                                      zip(self.obstacle_shapes, self.obstacle_positions, self.obstacle_yaws)])
+    def obstacles(self, config: SimConfig) -> list[tuple[Shape, np.ndarray, float]]:
+        """(shape, centre, yaw) of each obstacle in ``config``'s size and sizing rule."""
+        key = (config.obstacle_size, config.shape_sizing)
+        if getattr(self, "_obstacles", (None, None))[0] != key:  # built once per scene: a hot path
+            self._obstacles = (key, [(obstacle_shape(name, config), pos, float(yaw)) for name, pos, yaw in
+                                     zip(self.obstacle_shapes, self.obstacle_positions, self.obstacle_yaws)])
         return self._obstacles[1]
 
 
@@ -109,7 +111,7 @@ def detect_crashes(positions: np.ndarray, active: np.ndarray, scene: Scene, conf
     near_obstacle = np.zeros(len(positions), bool)
     if len(scene.obstacle_positions):
         centre_distance = np.linalg.norm(positions[:, None] - scene.obstacle_positions[None], axis=-1)
-        for j, (shape, centre, yaw) in enumerate(scene.obstacles(config.obstacle_size)):
+        for j, (shape, centre, yaw) in enumerate(scene.obstacles(config)):
             close = np.flatnonzero(centre_distance[:, j] < shape.bounding_radius + radius)
             if len(close):
                 hit = shape.distance(geometry.to_local(positions[close], centre, yaw)) < radius
