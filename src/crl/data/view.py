@@ -28,6 +28,8 @@ TILE = 96
 keep video encoding cheap: RecordVideo's cost is mostly encoding, in proportion to the pixels."""
 LABEL = 16
 """Height of the text band above each tile."""
+NOTE = 14
+"""Height of a note's band on a tile."""
 MAP_SIDE = 256
 """The top-down map's smallest side; it grows to the height of the tiles beside it (``map_side``)."""
 FONT = cv2.FONT_HERSHEY_SIMPLEX
@@ -54,6 +56,8 @@ class Tile:
     label: str
     top: str = ""
     bottom: str = ""
+    colour: tuple[int, int, int] = TEXT_COLOUR
+    """Of the label: the UAV's colour on the map links its tiles to its trail."""
 
 
 @dataclass
@@ -127,12 +131,13 @@ def flight_picture(rows: list[list[Tile]], depth_max: float, top_down: np.ndarra
     for tile, image, (y, x) in zip(tiles, coloured, corners):
         picture[y + LABEL:y + LABEL + TILE, x:x + TILE] = cv2.resize(image, (TILE, TILE),
                                                                       interpolation=cv2.INTER_NEAREST)
-        cv2.putText(picture, tile.label, (x + 2, y + LABEL - 4), FONT, 0.38, TEXT_COLOUR, 1, cv2.LINE_AA)
-        for text, offset in ((tile.top, 12), (tile.bottom, TILE - 4)):
-            if text:  # white on a dark outline reads on every colour of the colour map
-                at = (x + 3, y + LABEL + offset)
-                cv2.putText(picture, text, at, FONT, 0.38, (0, 0, 0), 2, cv2.LINE_AA)
-                cv2.putText(picture, text, at, FONT, 0.38, (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.putText(picture, tile.label, (x + 2, y + LABEL - 4), FONT, 0.38, tile.colour, 1, cv2.LINE_AA)
+        for text, offset in ((tile.top, 0), (tile.bottom, TILE - NOTE)):
+            if text:  # white on a dark band reads on every colour of the colour map
+                top = y + LABEL + offset
+                (width, _), _ = cv2.getTextSize(text, FONT, 0.36, 1)
+                cv2.rectangle(picture, (x, top), (x + width + 4, top + NOTE - 1), (40, 40, 40), -1)
+                cv2.putText(picture, text, (x + 2, top + NOTE - 4), FONT, 0.36, (255, 255, 255), 1, cv2.LINE_AA)
     picture[:top_down.shape[0], columns * TILE:] = top_down
     return picture
 
@@ -255,8 +260,8 @@ def episode_frames(stored: StoredEpisode) -> Iterator[np.ndarray]:
             outcome = stored.outcome[j] if step >= flown - 1 else "flying"
             depth = schema.millimetres_to_metres(stored.depth[j][at])
             note = "" if outcome == "flying" else outcome
-            tile_rows.append([Tile(depth[v], f"uav {uav} {name}", note, f"d_min {stored.d_min[j][at, v]:.1f} m")
-                              for v, name in enumerate(stored.variants)])
+            tile_rows.append([Tile(depth[v], f"uav {uav} {name}", note, f"d_min {stored.d_min[j][at, v]:.1f} m",
+                                   COLOURS[uav % 10]) for v, name in enumerate(stored.variants)])
             trails.append(stored.position[j][:at + 1])
             status.append(outcome)
         title = f"episode {stored.episode} step {step}/{stored.steps}"

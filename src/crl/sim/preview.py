@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from crl.config import SimConfig
-from crl.data.view import Tile, TopDownMap, check_output, flight_picture, map_side, write_video
+from crl.data.view import COLOURS, Tile, TopDownMap, check_output, flight_picture, map_side, write_video
 from crl.sim.builtin_policies import ScriptedPolicy
 from crl.sim.env import MultiUAVEnv
 
@@ -52,7 +52,7 @@ class FlightPainter:
         for i in range(env.num_uavs):
             depth = obs["depth"][i, -1]
             outcome = "" if env.outcomes[i] == "flying" else env.outcomes[i]
-            tiles.append(Tile(depth, f"UAV {i}", outcome, f"d_min {depth.min():.1f} m"))
+            tiles.append(Tile(depth, f"UAV {i}", outcome, f"d_min {depth.min():.1f} m", COLOURS[i % 10]))
         rows = [tiles[start:start + TILES_PER_ROW] for start in range(0, len(tiles), TILES_PER_ROW)]
         trails = [np.array(trail) for trail in self.trails]
         title = f"{cfg.shape}, {cfg.weather}, step {env.step_count}"
