@@ -222,3 +222,18 @@ def test_gap_reading_names_the_arm_that_moves():
     text = gap_reading(arms, RAE, CRL)
     assert "crl-frozen -0.3 [-4.5, +3.7] pp" in text and "rae-flown-frozen +5.4 [+2.2, +8.7] pp" in text
     assert f"Only {RAE}'s gap excludes 0 (it gains on unseen shapes)" in text and "loses more" not in text
+
+
+def test_a_run_that_diverged_in_one_arm_drops_its_pair_and_the_rest_stay_paired():
+    trials = synthetic_trials(GOOD, run_sd=0.04, layout_sd=0.05, seed=3)
+    gone = "crl-frozen-p1-f2"
+    trials = [t for t in trials if gone not in t["checkpoint"]]
+    result = study(trials, {}, RAE, CRL, resamples=300)
+    assert result["arms"][CRL]["runs"] == 8 and result["arms"][RAE]["runs"] == 9  # each arm's own estimates: all
+    assert result["paired"] and result["main_effect"]["runs"] == 8  # the endpoints: the 8 pairs both arms have
+    assert result["components"]["main_effect"] is not None
+    # Computed by hand from the per-run table: the mean over the 8 common pairs of CRL - RAE on unseen.
+    rows = {(r["arm"], r["pretrain_seed"], r["finetune_seed"]): r["sr_unseen"] for r in result["per_run"]}
+    pairs = [(p, f) for p in range(3) for f in range(3) if (p, f) != (1, 2)]
+    assert result["main_effect"]["value"] == pytest.approx(
+        np.mean([rows[(CRL, p, f)] - rows[(RAE, p, f)] for p, f in pairs]))

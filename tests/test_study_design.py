@@ -4,11 +4,14 @@ import time
 
 import numpy as np
 import pytest
+from study_trials import rates, synthetic_trials
 
+from crl.config import ReproduceConfig, build
 from crl.evaluate.between_runs import (Components, Design, best_design, candidate_designs, crossed_samples, decompose,
-                                       design_table, flat_arm, half_width, minimum_detectable_effect,
-                                       two_level_samples)
-from crl.reproduce.time_model import design_seconds
+                                       design_table, flat_arm, half_width, minimum_detectable_effect, plan_from_pilot,
+                                       study, two_level_samples)
+from crl.reproduce import makespan, plan
+from crl.reproduce.time_model import design_seconds, pilot_costs
 
 
 def crossed_study(rng, pretrain=0.0, finetune=0.0, run=0.0, layout=0.0, within=0.0, shape=(3, 3, 20),
@@ -121,7 +124,7 @@ def test_design_table_and_the_design_chosen_within_a_budget():
 
 
 def test_design_seconds_follows_the_scheduler():
-    # One core: everything in sequence. 2 arms x 2 x 2 runs, one pretrain each per seed, 10 layouts at 1.5 s.
+    # One core: everything in sequence. 2 arms x 2 x 2 runs (crl pretrained, scratch not), 10 layouts at 1.5 s.
     one_core = design_seconds(2, 2, 10, {"crl": 100.0}, {"crl": 50.0, "scratch": 20.0}, evaluate_s=1.5, jobs=1,
                               collect_s=30.0, anchor_evaluate_s=2.0)
     assert one_core == pytest.approx(30 + 2 * 100 + 4 * 50 + 4 * 20 + (8 * 1.5 + 2.0) * 10)
@@ -130,3 +133,22 @@ def test_design_seconds_follows_the_scheduler():
     assert one_core / 2 <= two_cores < one_core
     assert design_seconds(3, 3, 20, {"crl": 660}, {"crl": 315}, 3.0) > design_seconds(3, 2, 20, {"crl": 660},
                                                                                         {"crl": 315}, 3.0)
+
+
+def test_plan_from_pilot_picks_within_the_budget():
+    arms = {"rae-flown-frozen": rates(0.6, 0.62, 0.9), "crl-frozen": rates(0.66, 0.7, 0.92)}
+    pilot = study(synthetic_trials(arms, (0, 1), (0, 1), run_sd=0.05, layout_sd=0.05, seed=8), {},
+                  "rae-flown-frozen", "crl-frozen", resamples=200)
+    plan = plan_from_pilot(pilot, lambda d: 500.0 * d.runs_per_arm + 10.0 * d.layouts, budget_s=5000.0)
+    assert plan["chosen"]["seconds"] <= 5000.0 and len(plan["designs"]) == len(candidate_designs())
+    assert plan["components"]["main_effect"].measured == Design(2, 2, 20)
+
+
+def test_pilot_costs_time_the_cpu_plan_as_the_scheduler_does():
+    cfg = build(ReproduceConfig, "cpu", out="unused")
+    stages = plan(cfg)
+    costs = pilot_costs(stages, {}, "generalisation")  # no measured seconds: every stage at its estimate
+    assert {"rae-flown-frozen", "crl-frozen"} <= set(costs["finetune_s"])
+    assert not any(arm.startswith("random") for arm in costs["finetune_s"])  # anchor runs do not grow with a design
+    design = (len(cfg.pretrain_seeds), len(cfg.finetune_seeds), cfg.eval_episodes * cfg.eval_seeds)
+    assert design_seconds(*design, jobs=cfg.jobs, **costs) == pytest.approx(makespan(stages, cfg.jobs), rel=0.02)

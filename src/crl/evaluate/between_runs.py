@@ -25,7 +25,7 @@ Everything here is a pure function of trial records (``crl evaluate``'s ``trials
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from statistics import NormalDist
 
@@ -617,7 +617,7 @@ def study(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: str, tr
         for i, run in enumerate(arm.runs):
             per_run.append({"arm": label, "pretrain_seed": run.pretrain_seed, "finetune_seed": run.finetune_seed,
                             **{name: float(values[i]) for name, values in rows.items()}, "flip_rate": float(flips[i])})
-    t, r = arms[treatment], arms[reference]
+    t, r = paired_view(arms[treatment], arms[reference])
     endpoints = {"main_effect": [(1.0, t, t.rates[UNSEEN]), (-1.0, r, r.rates[UNSEEN])],
                  "did": _arm_terms(t, "shape_gap") + _arm_terms(r, "shape_gap", -1.0),
                  "seen_effect": [(1.0, t, t.rates[SEEN]), (-1.0, r, r.rates[SEEN])]}
@@ -638,6 +638,27 @@ def study(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: str, tr
             "worlds": sorted({str(trial["world"]) for trial in flown if trial.get("world")}),
             "transfer": any(_truthy(trial.get("transfer")) for trial in flown),
             "verdict": verdict(estimates["main_effect"], estimates["did"], failed)}
+
+
+def paired_view(a: Arm, b: Arm) -> tuple[Arm, Arm]:
+    """Two arms trained on the same seeds, restricted to the runs both have (a run that diverged in one arm drops
+    its pair), so that they stay paired; arms on other seeds, or sharing fewer than 2 runs, as they are."""
+    if (a.pretrain_seeds, a.finetune_seeds) != (b.pretrain_seeds, b.finetune_seeds):
+        return a, b
+    common = a.present & b.present
+    if common.sum() < 2 or (np.array_equal(common, a.present) and np.array_equal(common, b.present)):
+        return a, b
+    return replace(a, present=common), replace(b, present=common)
+
+
+def plan_from_pilot(result: dict, seconds: Callable[[Design], float], budget_s: float,
+                    designs: Sequence[Design] | None = None, confidence: float = 0.95) -> dict:
+    """What a pilot (``study``'s result, or its study.json entry) says about the study to run: its variance
+    components, the design table over ``designs`` (``candidate_designs()`` by default) timed by ``seconds``, and
+    the design that minimises the main effect's half-width within ``budget_s`` (None if none fits)."""
+    components = components_of(result)
+    rows = design_table(components, designs or candidate_designs(), seconds, confidence)
+    return {"components": components, "designs": rows, "chosen": best_design(rows, budget_s), "budget_s": budget_s}
 
 
 def components_of(result: dict) -> dict[str, Components | None]:

@@ -180,19 +180,27 @@ def study_section(cfg, stages, statistics: dict[str, dict], pilot: dict | None =
         reason = (primary or {}).get("error", f"the {between_runs.STUDY_SUITE} suite with rae and crl arms did not run")
         return lines + [f"**Verdict.** No verdict: {reason}.", ""]
     arms = list(primary["arms"])
+    worlds = primary.get("worlds") or []
     lines += [f"This run: {len(primary['per_run']) // len(arms)} runs per arm, tested on {primary['layouts']} shared "
-              f"layouts in the scenes {', '.join(primary.get('scenarios', []))}. Runs are paired across arms by "
-              f"(pretrain seed, finetune seed): {'yes' if primary['paired'] else 'no'}.", ""]
+              f"layouts in the scenes {', '.join(primary.get('scenarios', []))}"
+              + (f", in the world{'s' if len(worlds) > 1 else ''} {', '.join(f'`{w}`' for w in worlds)}" if worlds else "")
+              + (" (**transfer**: flown in another world than the one the policies were trained in)"
+                 if primary.get("transfer") else "")
+              + f". Runs are paired across arms by (pretrain seed, finetune seed): "
+              f"{'yes' if primary['paired'] else 'no'}.", ""]
     lines += anchor_lines(primary)
     lines += _endpoint_lines(primary, "selected")
     lines += ["### Where the variance is (method of moments on runs crossed with layouts)", "",
               *component_table(primary, design), ""]
+    sphere = all("sphere_gap" in r for r in primary["per_run"])
     lines += ["### Per run (success rates in %, differences in pp)", "",
               *_table(["Arm", "Pretrain seed", "Finetune seed", "Selected (episode: validation success)",
-                       "SR cube", "SR unseen", "SR no obstacles", "Unseen - cube", "f_obs", "Flip rate (%)"],
+                       "SR cube", "SR unseen", "SR no obstacles", "Unseen - cube", "f_obs",
+                       *(["Sphere - cube"] if sphere else []), "Flip rate (%)"],
                       [[method_name(r["arm"]), r["pretrain_seed"], r["finetune_seed"],
                         _selected_cell(stages, r, cfg.selection), pp(r["sr_cube"], False), pp(r["sr_unseen"], False),
-                        pp(r["sr_no_obstacles"], False), pp(r["shape_gap"]), pp(r["f_obs"]), pp(r["flip_rate"], False)]
+                        pp(r["sr_no_obstacles"], False), pp(r["shape_gap"]), pp(r["f_obs"]),
+                        *([pp(r["sphere_gap"])] if sphere else []), pp(r["flip_rate"], False)]
                        for r in primary["per_run"]]), ""]
     columns = [c for c in ARM_COLUMNS if all(c in a for a in primary["arms"].values())]
     lines += ["### Per arm (crossed 95% intervals: runs and layouts resampled)", "",

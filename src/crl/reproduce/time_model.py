@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 from crl.config import CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig
 from crl.errors import UserError
+from crl.evaluate.between_runs import RANDOM_ARM, parse_run_name
+from crl.evaluate.paper import arm_method
 from crl.evaluate.runner import BUILT_IN
 from crl.evaluate.suites import suite_scenarios
 from crl.pretrain.objectives import get_objective
@@ -158,27 +161,58 @@ class _Work:
 
 def design_seconds(pretrain_seeds: int, finetune_seeds: int, layouts: int, pretrain_s: Mapping[str, float],
                    finetune_s: Mapping[str, float], evaluate_s: float, jobs: int = 2, collect_s: float = 0.0,
-                   anchor_evaluate_s: float = 0.0) -> float:
+                   anchor_finetune_s: Sequence[float] = (), anchor_evaluate_s: float = 0.0) -> float:
     """Wall time of a study design with ``jobs`` cores, from per-stage estimates the caller passes (measured in a
-    pilot, or this module's ``estimate_*``), on the scheduler's own rule (``makespan``): a collection, then per arm
-    (keys of ``finetune_s``) ``pretrain_seeds`` pretrainings (``pretrain_s[arm]`` seconds each; an arm absent from
-    ``pretrain_s`` or at 0 trains on no pretrained encoder) and ``pretrain_seeds x finetune_seeds`` finetunes
-    (``finetune_s[arm]`` each), then one evaluation of ``evaluate_s`` per (run, layout) on one core, spread over
-    ``jobs`` cores, plus ``anchor_evaluate_s`` per layout for the built-in anchors."""
+    pilot, ``pilot_costs``, or this module's ``estimate_*``), on the scheduler's own rule (``makespan``): a
+    collection, then per arm (keys of ``finetune_s``) ``pretrain_seeds`` pretrainings (``pretrain_s[arm]`` seconds
+    each; an arm absent from ``pretrain_s`` or at 0 trains on no pretrained encoder) and ``pretrain_seeds x
+    finetune_seeds`` finetunes (``finetune_s[arm]`` each), the anchor runs whatever the design
+    (``anchor_finetune_s``, one entry a run), then one evaluation of ``evaluate_s`` per (run, layout) on one core,
+    spread over ``jobs`` cores, plus ``anchor_evaluate_s`` per layout for the built-in anchors."""
     work = [_Work("collect", collect_s)]
-    runs = 0
     for arm, finetune in finetune_s.items():
         for p in range(pretrain_seeds):
             needs = ("collect",)
             if pretrain_s.get(arm, 0.0) > 0:
                 work.append(_Work(f"pretrain-{arm}-p{p}", pretrain_s[arm], needs))
                 needs = (f"pretrain-{arm}-p{p}",)
-            for f in range(finetune_seeds):
-                work.append(_Work(f"finetune-{arm}-p{p}-f{f}", finetune, needs))
-                runs += 1
-    evaluate = (runs * evaluate_s + anchor_evaluate_s) * layouts / jobs
-    work.append(_Work("evaluate", evaluate, tuple(w.id for w in work if w.id.startswith("finetune-")), jobs))
+            work += [_Work(f"finetune-{arm}-p{p}-f{f}", finetune, needs) for f in range(finetune_seeds)]
+    work += [_Work(f"finetune-anchor-{i}", s, ("collect",)) for i, s in enumerate(anchor_finetune_s)]
+    runs = [w.id for w in work if w.id.startswith("finetune-")]
+    work.append(_Work("evaluate", (len(runs) * evaluate_s + anchor_evaluate_s) * layouts / jobs, tuple(runs), jobs))
     return makespan(work, jobs)
+
+
+def pilot_costs(stages: list[Stage], seconds: Mapping[str, float], suite: str) -> dict:
+    """``design_seconds``' per-stage estimates from a finished pilot (keyword arguments, bar the design):
+    ``seconds`` (stage id -> wall seconds, as ``crl reproduce`` measures them; a stage without one counts its
+    estimate); per arm the mean pretraining and finetune, the random-encoder anchor's runs apart (their number does
+    not grow with the design); the evaluation of ``suite`` per (run, layout) on one core (its wall time x its cores,
+    built-in anchors and every scene included)."""
+    def took(stage: Stage) -> float:
+        return float(seconds.get(stage.id, stage.estimate_s))
+
+    by_id = {stage.id: stage for stage in stages}
+    pretrain: dict[str, list[float]] = {}
+    finetune: dict[str, list[float]] = {}
+    anchors: list[float] = []
+    for stage in stages:
+        if stage.kind != "finetune":
+            continue
+        arm = parse_run_name(Path(stage.config.out).name).arm
+        if arm_method(arm) == RANDOM_ARM:
+            anchors.append(took(stage))
+            continue
+        finetune.setdefault(arm, []).append(took(stage))
+        pretrain.setdefault(arm, []).extend(took(by_id[n]) for n in stage.needs if by_id[n].kind == "pretrain")
+    evaluations = [s for s in stages if s.kind == "evaluate" and s.config.suite == suite]
+    runs = sum(len(v) for v in finetune.values()) + len(anchors)
+    layouts = evaluations[0].config.episodes * evaluations[0].config.seeds if evaluations else 0
+    cpu = sum(took(s) * s.cores for s in evaluations)
+    return {"collect_s": sum(took(s) for s in stages if s.kind == "collect"),
+            "pretrain_s": {arm: sum(v) / len(v) for arm, v in pretrain.items() if v},
+            "finetune_s": {arm: sum(v) / len(v) for arm, v in finetune.items()}, "anchor_finetune_s": anchors,
+            "evaluate_s": cpu / (runs * layouts) if runs and layouts else 0.0}
 
 
 LONG_RUN_S = 3 * 3600
