@@ -237,3 +237,13 @@ def test_a_run_that_diverged_in_one_arm_drops_its_pair_and_the_rest_stay_paired(
     pairs = [(p, f) for p in range(3) for f in range(3) if (p, f) != (1, 2)]
     assert result["main_effect"]["value"] == pytest.approx(
         np.mean([rows[(CRL, p, f)] - rows[(RAE, p, f)] for p, f in pairs]))
+
+
+def test_a_transfer_scene_gives_no_verdict():
+    trials = synthetic_trials(GOOD, run_sd=0.04, layout_sd=0.05, seed=3)
+    assert study(trials, {}, RAE, CRL, resamples=200)["verdict"]["given"]
+    for trial in trials:
+        trial["transfer"], trial["world"] = "True", "hard"  # as trials.csv reads back
+    result = study(trials, {}, RAE, CRL, resamples=200)
+    assert result["transfer"] and result["worlds"] == ["hard"] and not result["verdict"]["given"]
+    assert result["verdict"]["reasons"][0].startswith("the policies were flown in another world")

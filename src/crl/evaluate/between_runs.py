@@ -66,8 +66,9 @@ GATE_RULE = (
     f"variance; each arm's SR cube lies within {100 * SR_CUBE_RANGE[0]:.0f}-{100 * SR_CUBE_RANGE[1]:.0f}%; each "
     f"arm's f_obs = SR(no obstacles) - SR(cube) is at least the +{100 * DECISION_MARGIN:.0f} pp margin (no shape "
     "effect larger than f_obs can exist); and, where the random-encoder anchor was flown, SAC + RAE's SR cube exceeds "
-    f"it by at least {100 * SEPARATION:.0f} pp (else the world is not discriminating). A failing gate is named in "
-    "place of the verdict.")
+    f"it by at least {100 * SEPARATION:.0f} pp (else the world is not discriminating); and the policies are flown "
+    "in the world they were trained in (a transfer scene is a robustness probe). A failing gate is named in place "
+    "of the verdict.")
 
 
 @dataclass(frozen=True)
@@ -628,15 +629,16 @@ def study(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: str, tr
             components[f"{name}:{label}"] = endpoint_components(_arm_terms(arm, name))
     arm_stats = {label: arm_statistics(arm, options) for label, arm in arms.items()}
     flown = [trial for trial in trials if trial["policy"] in (reference, treatment)]
+    transfer = any(_truthy(trial.get("transfer")) for trial in flown)
     validity = anchors(trials, runs, r, layouts, scenarios, options)
-    failed = gates(arm_stats, estimates["main_effect"], estimates["did"], validity)
+    failed = gates(arm_stats, estimates["main_effect"], estimates["did"], validity, transfer)
     return {"reference": reference, "treatment": treatment, "layouts": len(layouts), "scenarios": scenarios,
             "paired": _same_runs(t, r), "confidence": confidence, "arms": arm_stats, "per_run": per_run,
             **{name: e.to_dict() for name, e in estimates.items()},
             "components": {name: (c.to_dict() if c else None) for name, c in components.items()},
             "anchors": validity, "gates": failed,
             "worlds": sorted({str(trial["world"]) for trial in flown if trial.get("world")}),
-            "transfer": any(_truthy(trial.get("transfer")) for trial in flown),
+            "transfer": transfer,
             "verdict": verdict(estimates["main_effect"], estimates["did"], failed)}
 
 
@@ -703,9 +705,11 @@ def anchors(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: Arm, 
 # ---------------------------------------------------------------- gates and the decision rule
 
 
-def gates(arms: Mapping[str, dict], main: Estimate, did: Estimate, validity: dict | None = None) -> list[str]:
+def gates(arms: Mapping[str, dict], main: Estimate, did: Estimate, validity: dict | None = None,
+          transfer: bool = False) -> list[str]:
     """Every gate the study fails, named (empty: a verdict may be given); see ``GATE_RULE``."""
-    failed = []
+    failed = ["the policies were flown in another world than the one they were trained in (transfer): a robustness "
+              "probe, not the study's test"] if transfer else []
     for label, arm in arms.items():
         if arm["runs"] < MIN_RUNS:
             failed.append(f"{label} has {arm['runs']} run(s), fewer than the {MIN_RUNS} a verdict needs")
@@ -737,17 +741,27 @@ def decide(e: Estimate | dict, margin: float = DECISION_MARGIN) -> str:
     return "inconclusive"
 
 
-def _decision_text(e: Estimate, what: str, margin: float) -> str:
+ENDPOINT_CLAIMS = {
+    "main_effect": ("the paper's claim (CRL beats RAE on unseen shapes)", "a useful benefit of CRL on unseen shapes",
+                    "RAE does better on unseen shapes"),
+    "did": ("a benefit specific to unseen shapes", "a useful benefit specific to unseen shapes",
+            "RAE's own gap, unseen - cube, is the larger: read each arm's gap"),
+}
+"""Per endpoint: what its interval above 0 supports, what one below the margin refutes, and what below 0 says."""
+
+
+def _decision_text(e: Estimate, endpoint_name: str, margin: float) -> str:
+    supported, refuted, below_zero = ENDPOINT_CLAIMS[endpoint_name]
     interval = f"[{100 * e.low:+.1f}, {100 * e.high:+.1f}] pp"
     decision = decide(e, margin)
     if decision == "supports":
-        text = f"supports {what}: its interval {interval} lies above 0"
+        text = f"supports {supported}: its interval {interval} lies above 0"
         if e.high < margin:
             text += f", though wholly below +{100 * margin:.0f} pp (a real benefit, smaller than the margin)"
         return text
     if decision == "refutes":
-        text = f"refutes a useful benefit: its interval {interval} lies below +{100 * margin:.0f} pp"
-        return text + (" and below 0: RAE does better here" if e.high < 0 else "")
+        text = f"refutes {refuted}: its interval {interval} lies below +{100 * margin:.0f} pp"
+        return text + (f" and below 0 ({below_zero})" if e.high < 0 else "")
     return f"inconclusive at this scale: its interval {interval} reaches both 0 and +{100 * margin:.0f} pp"
 
 
@@ -756,8 +770,8 @@ def verdict(main: Estimate, did: Estimate, failed: Sequence[str]) -> dict:
     if failed:
         return {"given": False, "primary": "no verdict", "secondary": "no verdict", "reasons": list(failed)}
     margin = DECISION_MARGIN
-    return {"given": True, "primary": _decision_text(main, "the paper's claim (CRL beats RAE on unseen shapes)", margin),
-            "secondary": _decision_text(did, "a benefit specific to unseen shapes", margin), "reasons": [],
+    return {"given": True, "primary": _decision_text(main, "main_effect", margin),
+            "secondary": _decision_text(did, "did", margin), "reasons": [],
             "decisions": {"main_effect": decide(main, margin), "did": decide(did, margin)}}
 
 
