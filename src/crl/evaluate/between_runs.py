@@ -4,11 +4,12 @@ decomposition that sizes a design, and the gated verdict.
 A method's success on a scene varies far more between training runs (~7-25 pp) than between test episodes of
 one run (~2 pp), so an interval over episodes of one network says that two networks differ, not two methods.
 Every run flies the same layouts (starts, goals and obstacle positions, shared by every scenario), so layouts
-are crossed with runs: a hard layout is hard for every run. The interval resamples, per replicate, the run
-effects within each arm (pretrain seeds, then finetune seeds within them; paired arms are first combined run by
-run, pairing by pretrain and finetune seed) and one shared set of layout effects for every run and arm, each
-reflated to its method-of-moments variance (``crossed_samples``). Drawing layouts afresh within each run (the
-nested scheme, kept for contrast) averages a layout's difficulty away over runs and understates the interval.
+are crossed with runs: a hard layout is hard for every run; and every pretrain seed is finetuned with the same
+finetune seeds (the same training scenes), so finetune seeds are crossed with pretrain seeds. The interval
+resamples, per replicate, each arm's pretrain-seed, finetune-seed and run effects (paired arms first combined
+run by run) and one shared set of layout effects for every run and arm, each reflated to its method-of-moments
+variance (``crossed_samples``, ``decompose``). Drawing layouts afresh within each run (the nested scheme, kept
+for contrast) averages a layout's difficulty away over runs and understates the interval.
 
 Per run and layout, SR(scenario) = share of the layout's UAVs that arrived. The endpoints:
 - main effect = SR_CRL(unseen) - SR_RAE(unseen): the paper's claim (table 5), the primary endpoint;
@@ -58,9 +59,10 @@ DECISION_RULE = (
     "shapes): DiD = [SR_CRL(unseen) - SR_CRL(cube)] - [SR_RAE(unseen) - SR_RAE(cube)]. Each is estimated per run "
     "pair on the layouts every run flew, with a 95% crossed bootstrap interval (pretrain seeds, finetune seeds and "
     "one shared set of layouts resampled per replicate). For each endpoint: if its interval lies wholly above 0 it "
-    "**supports** the claim (if it also lies wholly below +3 pp, the benefit is real but smaller than the margin); "
-    "if it lies wholly below +3 pp (the margin, the smallest benefit of interest) and reaches 0, it **refutes** a "
-    "useful benefit; otherwise it is **inconclusive** at this scale.")
+    f"**supports** the claim (if it also lies wholly below +{100 * DECISION_MARGIN:.0f} pp, the benefit is real but "
+    f"smaller than the margin); if it lies wholly below +{100 * DECISION_MARGIN:.0f} pp (the margin, the smallest "
+    "benefit of interest) and reaches 0, it **refutes** a useful benefit; otherwise it is **inconclusive** at this "
+    "scale.")
 GATE_RULE = (
     f"No verdict at all unless every gate holds: at least {MIN_RUNS} runs per arm; neither endpoint has zero "
     f"variance; each arm's SR cube lies within {100 * SR_CUBE_RANGE[0]:.0f}-{100 * SR_CUBE_RANGE[1]:.0f}%; each "

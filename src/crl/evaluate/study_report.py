@@ -288,10 +288,17 @@ def component_table(result: dict, design: between_runs.Design) -> list[str]:
                      pp(between_runs.half_width(c, design), False),
                      pp(between_runs.minimum_detectable_effect(c, design), False)])
         notes += [f"{name}: {note}." for note in c.notes]
+    measured = parts["main_effect"].measured if parts.get("main_effect") else None
+    freedom = (f" Measured on {measured.pretrain_seeds} pretrain x {measured.finetune_seeds} finetune seeds x "
+               f"{measured.layouts} layouts: the pretrain part rests on {measured.pretrain_seeds - 1} degree(s) of "
+               f"freedom, the finetune part on {measured.finetune_seeds - 1}, a run's own on "
+               f"{(measured.pretrain_seeds - 1) * (measured.finetune_seeds - 1)}; on 2, the true variance may be 4 "
+               "times smaller or 40 times larger (95%), so projections from few seeds are rough."
+               if measured else "")
     lines = ["Standard deviations in pp (share of this design's variance): pretrain seed; finetune seed (shared by "
              "every encoder trained with it); a run's own (pretrain x finetune); layout (shared by every run); "
-             "within-run (run x layout and the UAVs of a layout). Negative moment estimates are set to 0 and said so.",
-             "", *_table(["Endpoint", "Pretrain seed", "Finetune seed", "Run's own", "Layout", "Within-run",
+             "within-run (run x layout and the UAVs of a layout). Negative moment estimates are set to 0 and said so."
+             + freedom, "", *_table(["Endpoint", "Pretrain seed", "Finetune seed", "Run's own", "Layout", "Within-run",
                           "Finetune within pretrain (sd)", "Expected 95% half-width (pp)",
                           f"MDE at {100 * between_runs.POWER:.0f}% power (pp)"], rows)]
     return lines + ([""] + [f"- {n}" for n in notes] if notes else [])
