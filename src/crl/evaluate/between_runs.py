@@ -138,10 +138,14 @@ def run_of(trial: Mapping, runs: Mapping[str, Run]) -> Run:
 def success_table(trials: Sequence[Mapping], policy: str, runs: Mapping[str, Run]) -> dict:
     """{run: {scenario: {layout: [success per UAV, in agent order]}}} for one policy label."""
     table: dict = {}
+    found: dict[str, Run] = {}  # run_of per checkpoint, not per trial
     for trial in trials:
         if trial["policy"] != policy:
             continue
-        run = run_of(trial, runs)
+        checkpoint = str(trial["checkpoint"])
+        if checkpoint not in found:
+            found[checkpoint] = run_of(trial, runs)
+        run = found[checkpoint]
         per_layout = table.setdefault(run, {}).setdefault(trial["scenario"], {})
         per_layout.setdefault(layout_key(trial), {})[int(trial["agent"])] = _success(trial)
     return {run: {scenario: {layout: [agents[a] for a in sorted(agents)] for layout, agents in layouts.items()}
@@ -290,10 +294,19 @@ def crossed_samples(terms: Sequence[Term], resamples: int, rng: np.random.Genera
         for part, pool in group.pools.items():
             if (runs_fixed and part not in ("layout", "within_run")) or not pool.any():
                 continue
-            picks = layout_picks if part == "layout" else rng.integers(0, pool.size,
-                                                                      size=(resamples, group.counts[part]))
-            total += pool[picks].mean(axis=1)
+            draws = group.counts[part]
+            if part == "layout":
+                total += pool[layout_picks].mean(axis=1)
+            elif draws > LARGE_DRAW:  # the mean of this many draws from a centred pool is normal to the eye
+                total += rng.normal(0.0, float(np.sqrt(np.mean(pool ** 2) / draws)), resamples)
+            else:
+                total += pool[rng.integers(0, pool.size, size=(resamples, draws))].mean(axis=1)
     return total
+
+
+LARGE_DRAW = 400
+"""Above this many draws per replicate (within-run residuals: runs x layouts), their mean is drawn from its normal
+limit instead: the same variance, a tenth of the time."""
 
 
 def two_level_samples(values: np.ndarray, resamples: int, rng: np.random.Generator) -> np.ndarray:
