@@ -53,6 +53,32 @@ def test_crossed_interval_covers_where_the_nested_one_understates_a_layout_effec
     assert time.perf_counter() - started < 5
 
 
+def test_crossed_interval_of_a_paired_difference_covers_where_layouts_favour_one_arm():
+    # Each arm has its own layout effect (sd 10 pp): some layouts suit CRL, some RAE, the same for every run.
+    rng = np.random.default_rng(6)
+    seeds = (0, 1, 2)
+    covered = {"crossed": 0, "nested": 0}
+    repeats = 120
+    for _ in range(repeats):
+        arms = []
+        for mean in (0.6, 0.65):
+            values = crossed_study(rng, pretrain=0.02, finetune=0.02, run=0.02, layout=0.10, within=0.05, mean=mean)
+            arms.append((flat_arm(values[0]), values))
+        terms = []
+        for sign, (arm, values) in zip((1.0, -1.0), arms):
+            arm.pretrain_seeds, arm.finetune_seeds, arm.present = seeds, seeds, np.ones((3, 3), dtype=bool)
+            terms.append((sign, arm, values))
+        value = arms[0][1].mean() - arms[1][1].mean()
+        samples = {"crossed": value + crossed_samples(terms, 400, rng),
+                   "nested": two_level_samples((arms[0][1] - arms[1][1]).reshape(9, 20), 400, rng)}
+        for name, x in samples.items():
+            low, high = np.quantile(x, [0.025, 0.975])
+            covered[name] += low <= -0.05 <= high  # the true difference (no clipping at these rates, to 0.1 pp)
+    coverage = {name: count / repeats for name, count in covered.items()}
+    assert 0.88 <= coverage["crossed"] <= 0.99, coverage
+    assert coverage["nested"] < 0.85, coverage
+
+
 def test_crossed_bootstrap_variance_is_what_the_components_project():
     rng = np.random.default_rng(4)
     values = crossed_study(rng, pretrain=0.04, finetune=0.05, run=0.03, layout=0.06, within=0.05, shape=(4, 4, 30))
