@@ -1,12 +1,13 @@
 """The study's report sections: endpoints, detectable effects and rules before any number, anchors before the
 verdict, no verdict where a gate fails, and every "excludes 0" either crossed or labelled within-run only."""
 
+import csv
 from types import SimpleNamespace
 
 from study_trials import rates, synthetic_trials
 
 from crl.evaluate.between_runs import Design, components_of, design_table, study
-from crl.evaluate.study_report import answer, design_section, study_section
+from crl.evaluate.study_report import answer, design_section, secondary_sections, study_section
 from crl.evaluate.tables import comparison_table
 
 RAE, CRL = "rae-flown-frozen", "crl-frozen"
@@ -78,3 +79,33 @@ def test_episode_level_excludes_0_is_labelled_within_run_only_and_gives_no_verdi
     text = "\n".join(answer(docs))
     assert "**Verdict.** None from this section" in text and "within-run only" in text
     assert "does worse" not in text and "beats" not in text
+
+
+def write_trials(path, trials):
+    """``trials`` as ``crl evaluate`` writes them (the fields ``read_trials`` types included)."""
+    fields = {"suite": "generalisation", "seen": "True", "checkpoint_index": 0, "reset_seed": 0, "outcome": "arrived",
+              "crashed": False, "path_length": 1.0, "flight_time": 1.0, "start_goal_distance": 1.0, "num_uavs": 8,
+              "num_obstacles": 4}
+    rows = [{**fields, **t} for t in trials]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def test_a_secondary_scene_flown_in_another_world_is_labelled_transfer_and_gets_no_verdict(tmp_path):
+    def stage(name, scene=None):
+        config = SimpleNamespace(suite="generalisation", scene=scene, out=str(tmp_path / name), confidence=0.95,
+                                 bootstrap_resamples=200, seed=0)
+        return SimpleNamespace(kind="evaluate", config=config, id=f"evaluate-{name}")
+
+    stages = [stage("generalisation"), stage("generalisation-hard", "hard")]
+    trials = synthetic_trials(ARMS, run_sd=0.04, layout_sd=0.05, seed=1)
+    write_trials(tmp_path / "generalisation" / "trials.csv", trials)
+    write_trials(tmp_path / "generalisation-hard" / "trials.csv",
+                 [{**t, "world": "hard", "transfer": True} for t in trials])
+    lines, found = secondary_sections(stages, "best")
+    text = "\n".join(lines)
+    assert found["hard"]["best"]["transfer"] and "**Transfer**" in text
+    assert "**Verdict (selected policies).** No verdict: the policies were flown in another world" in text

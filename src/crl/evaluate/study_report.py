@@ -380,7 +380,7 @@ def _endpoint_lines(result: dict, which: str) -> list[str]:
         text = (f"**Verdict ({which} policies).** No verdict: " + "; ".join(verdict.get("reasons", [])) + ".")
     reference, treatment = result["reference"], result["treatment"]
     return [*_table(["Endpoint", "pp [95% crossed interval]", "Within-run only (episodes resampled, runs fixed)",
-                     "Nested (layouts drawn within each run; understates, for contrast)"], rows), "", text, "",
+                     "Nested (layouts drawn afresh within each run: the former interval, for contrast)"], rows), "", text, "",
             between_runs.gap_reading({method_name(k): v for k, v in result["arms"].items()}, method_name(reference),
                                      method_name(treatment)), ""]
 
