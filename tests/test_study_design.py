@@ -7,9 +7,9 @@ import pytest
 from study_trials import rates, synthetic_trials
 
 from crl.config import ReproduceConfig, build
-from crl.evaluate.between_runs import (Components, Design, best_design, candidate_designs, crossed_samples, decompose,
-                                       design_table, flat_arm, half_width, minimum_detectable_effect, plan_from_pilot,
-                                       study, two_level_samples)
+from crl.evaluate.between_runs import (Components, Design, best_design, candidate_designs, cheapest_design,
+                                       crossed_samples, decompose, design_table, flat_arm, half_width, least_levels,
+                                       minimum_detectable_effect, plan_from_pilot, study, two_level_samples)
 from crl.reproduce import makespan, plan
 from crl.reproduce.time_model import design_seconds, pilot_costs
 
@@ -178,3 +178,15 @@ def test_pilot_costs_time_the_cpu_plan_as_the_scheduler_does():
     assert not any(arm.startswith("random") for arm in costs["finetune_s"])  # anchor runs do not grow with a design
     design = (len(cfg.pretrain_seeds), len(cfg.finetune_seeds), cfg.eval_episodes * cfg.eval_seeds)
     assert design_seconds(*design, jobs=cfg.jobs, **costs) == pytest.approx(makespan(stages, cfg.jobs), rel=0.02)
+
+
+def test_what_a_target_half_width_needs():
+    parts = Components(pretrain=0.0, finetune=0.03, run=0.0, layout=0.0004, within_run=0.03,
+                       measured=Design(3, 3, 20))
+    # The finetune part alone must stay under (0.06 / 1.96)^2 = 0.000937: F >= 0.03 / 0.000937 = 32.02 -> 33.
+    assert least_levels(parts, 0.06) == {"pretrain_seeds": 1, "finetune_seeds": 33, "layouts": 1}
+    rows = design_table({"main_effect": parts}, candidate_designs(), lambda d: 100.0 * d.runs_per_arm + d.layouts)
+    assert cheapest_design(rows, "main_effect", 0.06) is None  # 12 finetune seeds at most among the candidates
+    reachable = cheapest_design(rows, "main_effect", 0.12)
+    assert reachable["endpoints"]["main_effect"]["half_width"] <= 0.12
+    assert all(r["seconds"] >= reachable["seconds"] for r in rows if r["endpoints"]["main_effect"]["half_width"] <= 0.12)

@@ -6,8 +6,8 @@ from types import SimpleNamespace
 
 from study_trials import rates, synthetic_trials
 
-from crl.evaluate.between_runs import Design, components_of, design_table, study
-from crl.evaluate.study_report import answer, design_section, secondary_sections, study_section
+from crl.evaluate.between_runs import Design, components_of, design_table, plan_from_pilot, study
+from crl.evaluate.study_report import answer, design_section, pilot_lines, secondary_sections, study_section
 from crl.evaluate.tables import comparison_table
 
 RAE, CRL = "rae-flown-frozen", "crl-frozen"
@@ -109,3 +109,16 @@ def test_a_secondary_scene_flown_in_another_world_is_labelled_transfer_and_gets_
     text = "\n".join(lines)
     assert found["hard"]["best"]["transfer"] and "**Transfer**" in text
     assert "**Verdict (selected policies).** No verdict: the policies were flown in another world" in text
+
+
+def test_pilot_lines_report_the_components_and_the_chosen_design():
+    pilot = statistics(pretrain=(0, 1), finetune=(0, 1), seed=2)["best"]
+    plan = plan_from_pilot(pilot, lambda d: 600.0 * d.runs_per_arm, budget_s=3000.0,
+                           designs=[Design(p, f, 20) for p in (1, 2, 3) for f in (1, 2, 3)])
+    text = "\n".join(pilot_lines(pilot, plan))
+    assert "Pilot: 2 pretrain x 2 finetune seeds per arm, 20 shared layouts" in text
+    assert "| Main effect (primary) |" in text and "**chosen**" in text
+    assert "Chosen: 2 pretrain x 2 finetune seeds, 20 layouts (0.67 h with --jobs 2)" in text
+    assert "- A 6.0 pp half-width on the main effect: " in text and "- A 4.0 pp half-width on the did: " in text
+    one_run = statistics(pretrain=(0,), finetune=(0,))["best"]
+    assert "cannot size the study" in "\n".join(pilot_lines(one_run, {"designs": []}))

@@ -344,6 +344,43 @@ def design_section(rows: list[dict], budget_s: float | None = None, endpoint: st
     return lines
 
 
+def pilot_lines(pilot: dict, plan: dict) -> list[str]:
+    """A pilot's report (the table to commit beside the study): its endpoints, where their variance is, and the
+    designs it projects (``between_runs.plan_from_pilot``), the chosen one first."""
+    if "error" in pilot:
+        return [f"The pilot cannot size the study: {pilot['error']}.", ""]
+    measured = between_runs.components_of(pilot).get("main_effect")
+    if measured is None:
+        return ["The pilot cannot size the study: its main effect's variance could not be decomposed (fewer than "
+                "2 runs or 2 layouts, or arms not paired).", ""]
+    design = measured.measured
+    chosen = plan.get("chosen")
+    lines = ["## Pilot: where the variance is and what designs buy", "",
+             f"Pilot: {design.pretrain_seeds} pretrain x {design.finetune_seeds} finetune seeds per arm, "
+             f"{design.layouts} shared layouts; {method_name(pilot['treatment'])} against "
+             f"{method_name(pilot['reference'])}.", "", *_endpoint_lines(pilot, "pilot"),
+             "### Where the variance is (method of moments on runs crossed with layouts)", "",
+             *component_table(pilot, design), "", *design_section(plan["designs"], plan.get("budget_s"))]
+    if chosen:
+        e = chosen["endpoints"]
+        lines += [f"Chosen: {chosen['pretrain_seeds']} pretrain x {chosen['finetune_seeds']} finetune seeds, "
+                  f"{chosen['layouts']} layouts ({chosen['seconds'] / 3600:.2f} h with --jobs 2): main effect half-width "
+                  f"{pp(e['main_effect']['half_width'], False)} pp, detectable {pp(e['main_effect']['mde'], False)} pp"
+                  + (f"; DiD {pp(e['did']['half_width'], False)} pp, detectable {pp(e['did']['mde'], False)} pp"
+                     if "did" in e else "") + ".", ""]
+    for name, need in plan.get("needed", {}).items():
+        what = f"A {pp(need['target'], False)} pp half-width on the {name.replace('_', ' ')}"
+        row, least = need["cheapest"], need["at_least"]
+        if row:
+            lines.append(f"- {what}: {row['pretrain_seeds']} x {row['finetune_seeds']} seeds, {row['layouts']} layouts, "
+                         f"{row['seconds'] / 3600:.2f} h with --jobs 2 (the quickest candidate that reaches it).")
+        elif least:
+            lines.append(f"- {what}: no candidate design reaches it; any design needs at least "
+                         f"{least['pretrain_seeds']} pretrain seeds, {least['finetune_seeds']} finetune seeds and "
+                         f"{least['layouts']} layouts (each variance part alone within the target).")
+    return lines + ([""] if plan.get("needed") else [])
+
+
 def secondary_sections(stages, selection: str) -> tuple[list[str], dict[str, dict]]:
     """The study again in each secondary scene: the same policies and layouts, a world where obstacles decide
     more. The decision rule reads the primary scene; these say whether its answer holds where shapes matter more.
