@@ -119,6 +119,6 @@ def test_pilot_lines_report_the_components_and_the_chosen_design():
     assert "Pilot: 2 pretrain x 2 finetune seeds per arm, 20 shared layouts" in text
     assert "| Main effect (primary) |" in text and "**chosen**" in text
     assert "Chosen: 2 pretrain x 2 finetune seeds, 20 layouts (0.67 h with --jobs 2)" in text
-    assert "- A 6.0 pp half-width on the main effect: " in text and "- A 4.0 pp half-width on the did: " in text
+    assert "- A 6.0 pp half-width on the main effect: " in text and "- A 4.0 pp half-width on the DiD: " in text
     one_run = statistics(pretrain=(0,), finetune=(0,))["best"]
     assert "cannot size the study" in "\n".join(pilot_lines(one_run, {"designs": []}))

@@ -304,6 +304,9 @@ def component_table(result: dict, design: between_runs.Design) -> list[str]:
     return lines + ([""] + [f"- {n}" for n in notes] if notes else [])
 
 
+ENDPOINT_NAMES = {"main_effect": "main effect", "did": "DiD"}
+
+
 def design_section(rows: list[dict], budget_s: float | None = None, endpoint: str = "main_effect",
                    limit: int = 15) -> list[str]:
     """The pilot's design table (``between_runs.design_table``): the designs no cheaper one beats on ``endpoint``'s
@@ -324,7 +327,7 @@ def design_section(rows: list[dict], budget_s: float | None = None, endpoint: st
     shown = ([best] if best else []) + [r for r in frontier if r is not best][-limit:]
     names = [name for name in ("main_effect", "did") if any(name in r["endpoints"] for r in rows)]
     header = ["Pretrain x finetune seeds", "Layouts", "Runs per arm", "Wall (--jobs 2)",
-              *(f"{n.replace('_', ' ')}: half-width / MDE (pp)" for n in names), ""]
+              *(f"{ENDPOINT_NAMES[n]}: half-width / MDE (pp)" for n in names), ""]
     table = []
     for row in shown:
         cells = []
@@ -336,7 +339,7 @@ def design_section(rows: list[dict], budget_s: float | None = None, endpoint: st
                       f"{row['seconds'] / 3600:.2f} h", *cells, "**chosen**" if row is best else ""])
     lines = ["### Designs from the pilot's variance components", "",
              "Expected 95% half-widths and minimum detectable effects (80% power) for candidate designs, the "
-             "narrowest for its cost first" + (f"; the chosen one minimises the {endpoint.replace('_', ' ')}'s "
+             "narrowest for its cost first" + (f"; the chosen one minimises the {ENDPOINT_NAMES[endpoint]}'s "
                                                 f"half-width within {budget_s / 3600:.2f} h" if budget_s else "") + ".",
              "", *_table(header, table), ""]
     if budget_s is not None and best is None:
@@ -369,7 +372,7 @@ def pilot_lines(pilot: dict, plan: dict) -> list[str]:
                   + (f"; DiD {pp(e['did']['half_width'], False)} pp, detectable {pp(e['did']['mde'], False)} pp"
                      if "did" in e else "") + ".", ""]
     for name, need in plan.get("needed", {}).items():
-        what = f"A {pp(need['target'], False)} pp half-width on the {name.replace('_', ' ')}"
+        what = f"A {pp(need['target'], False)} pp half-width on the {ENDPOINT_NAMES[name]}"
         row, least = need["cheapest"], need["at_least"]
         if row:
             lines.append(f"- {what}: {row['pretrain_seeds']} x {row['finetune_seeds']} seeds, {row['layouts']} layouts, "
