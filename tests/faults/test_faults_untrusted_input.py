@@ -10,6 +10,7 @@ import pytest
 
 from crl.config import CollectConfig, build
 from crl.errors import UserError
+from crl.finetune.selection import read_scores
 
 from .faults_helpers import one_error_line, run_crl
 
@@ -96,3 +97,28 @@ def test_a_broken_plugin_is_one_warning_line_and_every_command_still_runs(broken
                          "--set", "plots=false", "--out", tmp_path / "eval", "--quiet")
     assert evaluation.returncode == 0, evaluation.stderr[-2000:]
     assert len(plugin_warnings(evaluation)) == 2, "the workers load plug-ins too, but say nothing more"
+
+
+EVALUATIONS_HEADER = "uav_steps,episode,validation_episode,success_rate,return\n"
+
+
+def test_a_non_number_in_a_runs_evaluations_csv_is_one_line_naming_file_and_row(tmp_path):
+    """Case 13: `crl evaluate --policy a=RUN:last` ended in a 58-line ValueError traceback."""
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "evaluations.csv").write_text(EVALUATIONS_HEADER + "10,0,0,0.5,1\n10,0,1,1.0,2\n20,twenty,0,0.5,1\n")
+    result = run_crl("evaluate", "--policy", f"a={run}:last", "--episodes", 1, "--out", tmp_path / "eval")
+    one_error_line(result, str(run / "evaluations.csv"), "row 3 (line 4) has 'twenty' for episode, not an integer")
+    assert not (tmp_path / "eval").exists()
+
+
+@pytest.mark.parametrize("rows, message", [
+    ("10,0,0,0.5,1\n20,20,0,", "its last row (line 3) has no line break, so it was cut short"),
+    ("10,0,0,nan,1\n", "row 1 (line 2) has 'nan' for success_rate, not a finite number"),
+    ("10,0,0,,1\n", "row 1 (line 2) has no value for success_rate"),
+])
+def test_a_torn_or_non_finite_row_of_evaluations_csv_is_reported_not_read(tmp_path, rows, message):
+    (tmp_path / "evaluations.csv").write_text(EVALUATIONS_HEADER + rows)
+    with pytest.raises(UserError) as error:
+        read_scores(tmp_path)
+    assert message in str(error.value) and "\n" not in str(error.value)

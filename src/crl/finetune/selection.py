@@ -11,8 +11,11 @@ selection never looks at a test condition.
 from __future__ import annotations
 
 import csv
+import io
+import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Iterable
 
 from crl.errors import UserError
 from crl.run_files import EVALUATIONS_CSV, POLICIES_DIR
@@ -35,11 +38,31 @@ def validation_policy_path(run: str | Path, episode: int) -> Path:
 
 def validation_scores(rows: list[dict]) -> list[ValidationScore]:
     """evaluations.csv rows (one per validation episode) -> one score per validation, in episode order."""
+    return _scores(((number + 1, row) for number, row in enumerate(rows, start=1)), EVALUATIONS_CSV)
+
+
+def _scores(lines: Iterable[tuple[int, dict]], source: str) -> list[ValidationScore]:
+    """``lines``: (line number, row); a cell that is not a finite number is one line naming ``source`` and the row."""
     grouped: dict[int, list[float]] = {}
-    for row in rows:
-        grouped.setdefault(int(row["episode"]), []).append(float(row["success_rate"]))
+    for row_number, (line, row) in enumerate(lines, start=1):
+        episode = _cell(row, "episode", int, source, row_number, line)
+        grouped.setdefault(episode, []).append(_cell(row, "success_rate", float, source, row_number, line))
     return [ValidationScore(episode, sum(values) / len(values), len(values))
             for episode, values in sorted(grouped.items())]
+
+
+def _cell(row: dict, column: str, kind: type, source: str, row_number: int, line: int):
+    value = row.get(column)
+    try:
+        number = kind(value)
+    except (TypeError, ValueError):
+        number = None
+    if number is None or not math.isfinite(number):
+        found = "no value" if value in (None, "") else repr(value)
+        need = "an integer" if kind is int else "a finite number"
+        raise UserError(f"{source}: row {row_number} (line {line}) has {found} for {column}, not {need}; "
+                        "fix or delete that row")
+    return number
 
 
 def select(scores: list[ValidationScore], rule: str) -> ValidationScore:
@@ -54,11 +77,24 @@ def select(scores: list[ValidationScore], rule: str) -> ValidationScore:
 
 
 def read_scores(run: str | Path) -> list[ValidationScore]:
+    """The run's validations from its ``evaluations.csv``; a torn or non-numeric row is one line naming it."""
     path = Path(run) / EVALUATIONS_CSV
     if not path.is_file():
         raise UserError(f"finetune run {str(run)!r} has no evaluations.csv to select a checkpoint by")
-    with path.open(newline="") as handle:
-        return validation_scores(list(csv.DictReader(handle)))
+    try:
+        text = path.read_bytes().decode()
+    except UnicodeDecodeError as error:
+        raise UserError(f"{str(path)!r} is not UTF-8 text (byte {error.start}); it is not a finetune log") from None
+    reader = csv.DictReader(io.StringIO(text, newline=""))
+    lines = [(reader.line_num, row) for row in reader]
+    if text and not text.endswith("\n"):
+        # finetune ends every row it writes with a line break: a row without one was cut short by a kill
+        raise UserError(f"{str(path)!r}: its last row (line {reader.line_num}) has no line break, so it was cut "
+                        "short while written (a killed run?); delete that row to select from the validations before it")
+    missing = [column for column in ("episode", "success_rate") if column not in (reader.fieldnames or [])]
+    if missing:
+        raise UserError(f"{str(path)!r} has no {' or '.join(missing)} column; it is not a finetune log")
+    return _scores(lines, repr(str(path)))
 
 
 def selected_policy(run: str | Path, rule: str) -> tuple[Path, ValidationScore]:
