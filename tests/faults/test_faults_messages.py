@@ -38,10 +38,15 @@ def test_an_empty_out_is_one_line_on_every_command(command, spelling, monkeypatc
     assert capsys.readouterr().err == "error: --out is empty; give a folder or file name, e.g. --out runs/NAME\n"
 
 
-def test_an_empty_out_from_a_setting_is_refused_before_the_current_directory_is_touched(tmp_path, monkeypatch):
+@pytest.mark.parametrize("command, folder", [
+    (["evaluate", "--policy", "scripted", "--episodes", "1"], "evaluation folder"),
+    (["collect", "--preset", "smoke"], "dataset folder"),  # it wrote its dataset into the current directory
+])
+def test_an_empty_out_from_a_setting_is_refused_before_the_current_directory_is_touched(tmp_path, monkeypatch,
+                                                                                        command, folder):
     monkeypatch.chdir(tmp_path)
-    result = run_crl("evaluate", "--policy", "scripted", "--episodes", "1", "--set", 'out=""', "--quiet")
-    one_error_line(result, "the evaluation folder is empty")
+    result = run_crl(*command, "--set", 'out=""', "--quiet")
+    one_error_line(result, f"the {folder} is empty")
     assert list(tmp_path.iterdir()) == []
 
 

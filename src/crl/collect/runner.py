@@ -66,7 +66,9 @@ def collect(cfg: CollectConfig, show_progress: bool = True) -> CollectResult:
     behaviour_policy(config.policy, config.sim)  # refuse a bad policy before any work
     folder = Path(config.out)
     kept = "complete shards are kept: free some space and rerun the same command to resume"
-    with folder_lock(folder, "dataset folder", allow_read_only=True) as writable, disk_full_is_user_error(folder, kept):
+    # config.out, not folder: Path("") is ".", and folder_lock refuses an empty --out only as the string it was given
+    with (folder_lock(config.out, "dataset folder", allow_read_only=True) as writable,
+          disk_full_is_user_error(folder, kept)):
         return _collect_locked(config, folder, writable, show_progress)
 
 
