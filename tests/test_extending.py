@@ -55,7 +55,7 @@ def test_a_new_objective_with_a_new_term_pretrains(variance_objective, smoke_dat
     cfg = build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(tmp_path / "run"),
                 objective=variance_objective, max_steps=2)
     result = pretrain(cfg)
-    assert read_encoder_file(result.encoder_path).metadata["objective"] == variance_objective
+    assert read_encoder_file(result.encoder_path).metadata.objective == variance_objective
     logged = next((tmp_path / "run" / "logs").rglob("metrics.csv"))
     header = logged.read_text().splitlines()[0].split(",")
     assert "train/variance" in header and "train/rec" in header  # every registered term is logged

@@ -7,7 +7,7 @@ import torch
 
 from crl.errors import UserError
 from crl.nets import (
-    Actor, Critic, Decoder, Encoder, EncoderSpec, conv_output_size, load_encoder, normalise_depth,
+    Actor, Critic, Decoder, Encoder, EncoderMetadata, EncoderSpec, conv_output_size, load_encoder, normalise_depth,
     read_encoder_file, save_encoder, torch_threads,
 )
 
@@ -88,13 +88,14 @@ def test_twin_critic():
 def test_encoder_file_round_trip(tmp_path):
     spec = EncoderSpec(image_size=32, stack=2, feature_dim=6)
     encoder, decoder = Encoder(spec), Decoder(spec)
-    path = save_encoder(tmp_path / "encoder.pt", encoder, decoder, {"objective": "crl"})
+    path = save_encoder(tmp_path / "encoder.pt", encoder, decoder, EncoderMetadata(objective="crl"))
     depth = torch.rand(2, 2, 32, 32) * 20
     loaded = load_encoder(path, expected_spec=EncoderSpec(image_size=32, stack=2))
     assert loaded.spec == spec
     assert torch.equal(loaded(depth), encoder(depth))
     contents = read_encoder_file(path)
-    assert contents.metadata == {"objective": "crl"}
+    assert contents.metadata == EncoderMetadata(objective="crl")
+    assert torch.load(path, weights_only=True)["metadata"] == {"objective": "crl"}  # only the fields set are stored
     assert torch.equal(contents.decoder(encoder(depth)), decoder(encoder(depth)))
 
 

@@ -41,7 +41,7 @@ def test_smoke_run_per_objective_through_cli(objective, form, smoke_dataset, tmp
     assert "probes: invariance ratio" in result.output
     encoder = load_encoder(out / "encoder.pt", expected_spec=SMOKE_SPEC)
     assert encoder(torch.rand(3, 4, 32, 32) * 20).shape == (3, 50)
-    assert read_encoder_file(out / "encoder.pt").metadata["objective"] == objective
+    assert read_encoder_file(out / "encoder.pt").metadata.objective == objective
     assert (out / "checkpoints" / "last.ckpt").is_file()
     assert (out / "config.yaml").is_file()
     assert (out / "logs" / "version_0" / "metrics.csv").is_file()
@@ -54,7 +54,7 @@ def test_smoke_run_per_objective_through_cli(objective, form, smoke_dataset, tmp
     assert (out / "probe_reconstruction.png").stat().st_size > 0
     assert {"d_min_obstacle_r2", "obstacle_row_share", "surface_distance_r2"} <= set(probe)
     # The weights the form gave are written into the artifacts, so later defaults can't change them.
-    stored = read_encoder_file(out / "encoder.pt").metadata["loss"]
+    stored = read_encoder_file(out / "encoder.pt").metadata.loss
     assert stored["form"] == form and stored["beta"] == LOSS_FORMS.get(form).weights["beta"]
     assert stored["inv_weight"] == LOSS_FORMS.get(form).weights["inv_weight"]
 
@@ -89,7 +89,7 @@ def test_exported_encoder_matches_checkpoint(smoke_encoder):
     with torch.no_grad():
         assert torch.equal(contents.encoder(depth), module.encoder.eval()(depth))
         assert torch.equal(contents.decoder(contents.encoder(depth)), module.decoder(module.encoder(depth)))
-    assert contents.metadata["config"]["objective"] == "crl"
+    assert contents.metadata.config["objective"] == "crl"
 
 
 @pytest.mark.slow

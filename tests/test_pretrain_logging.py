@@ -46,8 +46,8 @@ def test_pretrain_on_two_cpu_processes_with_ddp(smoke_dataset, smoke_encoder, tm
     assert "GLOBAL_RANK: 1" in result.stderr and "distributed_backend=gloo" in result.stderr
     assert result.stdout.count("wrote ") == 1  # only rank 0 writes and reports
     ddp = read_encoder_file(out / "encoder.pt").metadata
-    assert ddp["global_step"] == single["global_step"] == 2
-    assert ddp["config"]["devices"] == "2" and ddp["config"]["strategy"] == "ddp"
+    assert ddp.global_step == single.global_step == 2
+    assert ddp.config["devices"] == "2" and ddp.config["strategy"] == "ddp"
     load_encoder(out / "encoder.pt")
 
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -23,13 +23,11 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from crl.checksums import verify_checksum
-from crl.files import atomic_write
-
+from crl.artifacts import ArtifactFormat, read_artifact, write_artifact
 from crl.errors import UserError
 
-ENCODER_FORMAT = "crl-encoder"
-ENCODER_FORMAT_VERSION = 1
+ENCODER_FILE = ArtifactFormat("crl-encoder", 1, "encoder file", "pass the encoder.pt that `crl pretrain` wrote",
+                              damaged_hint="pretrain it again (or restore the file)")
 
 
 @dataclass(frozen=True)
@@ -289,6 +287,41 @@ class Critic(nn.Module):
 # ---------------------------------------------------------------- encoder files
 
 
+@dataclass(frozen=True)
+class EncoderMetadata:
+    """What an encoder file records of the run that made it (``crl pretrain`` fills every field).
+
+    Stored as a plain dict of the fields that are set, so a file written by hand or by an older crl,
+    with fewer of them, reads with the rest unset.
+    """
+
+    crl_version: str | None = None
+    objective: str | None = None
+    """The pretraining objective (``crl.pretrain.objectives``), or ``random`` for the anchor's fresh weights."""
+    config: dict[str, Any] = field(default_factory=dict)
+    """The ``PretrainConfig`` it was trained with, as plain data."""
+    loss: dict[str, Any] | None = None
+    """The ``LossConfig`` in use, its form's weights written in (``resolve_loss``)."""
+    global_step: int | None = None
+    seed_streams: dict[str, Any] | None = None
+    dataset: str | None = None
+    variants: list[str] | None = None
+    world: str | None = None
+    world_id: str | None = None
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "EncoderMetadata":
+        known = {f.name for f in dataclasses.fields(cls)}
+        return cls(**{k: v for k, v in data.items() if k in known and v is not None})
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: v for k, v in dataclasses.asdict(self).items() if v is not None and v != {}}
+
+    def pretraining_loss(self) -> dict[str, Any] | None:
+        """The loss as stored: resolved, else as set in the config (a file from before the loss had its own entry)."""
+        return self.loss if self.loss is not None else self.config.get("loss")
+
+
 @dataclass
 class EncoderFile:
     """The contents of an exported ``encoder.pt``."""
@@ -296,7 +329,7 @@ class EncoderFile:
     spec: EncoderSpec
     encoder: Encoder
     decoder: Decoder | None
-    metadata: dict[str, Any]
+    metadata: EncoderMetadata
 
 
 @contextlib.contextmanager
@@ -320,50 +353,21 @@ def cpu_state_dict(module: nn.Module) -> dict[str, torch.Tensor]:
     return {k: v.detach().cpu() for k, v in module.state_dict().items()}
 
 
-def atomic_torch_save(payload: dict[str, Any], path: Path) -> None:
-    """torch.save under a temporary name, then rename (a crash never leaves half a file at ``path``), with its
-    sha256 sidecar."""
-    atomic_write(path, lambda temporary: torch.save(payload, temporary), checksum=True)
-
-
 def save_encoder(
-    path: str | Path, encoder: Encoder, decoder: Decoder | None = None, metadata: dict[str, Any] | None = None,
+    path: str | Path, encoder: Encoder, decoder: Decoder | None = None, metadata: EncoderMetadata | None = None,
 ) -> Path:
-    """Write the encoder (and optionally its decoder) with its spec; ``metadata`` is plain data."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    payload = {
-        "format": ENCODER_FORMAT,
-        "version": ENCODER_FORMAT_VERSION,
+    """Write the encoder (and optionally its decoder) with its spec and metadata (``crl.artifacts``)."""
+    return write_artifact(path, ENCODER_FILE, {
         "spec": encoder.spec.to_dict(),
         "encoder": cpu_state_dict(encoder),
         "decoder": None if decoder is None else cpu_state_dict(decoder),
-        "metadata": metadata or {},
-    }
-    atomic_torch_save(payload, path)
-    return path
+        "metadata": (metadata or EncoderMetadata()).to_dict(),
+    })
 
 
 def read_encoder_file(path: str | Path, map_location: str | torch.device = "cpu") -> EncoderFile:
     """Load everything in an encoder file; a missing or foreign file is a UserError."""
-    path = Path(path)
-    if not path.is_file():
-        raise UserError(f"encoder file {str(path)!r} does not exist; pass the encoder.pt that `crl pretrain` wrote")
-    verify_checksum(path, "encoder file", "pretrain it again (or restore the file)")
-    try:
-        payload = torch.load(path, map_location=map_location, weights_only=True)
-    except Exception as error:  # pickle, zip or weights-only errors all mean "not ours"
-        raise UserError(
-            f"{str(path)!r} is not a crl encoder file ({type(error).__name__}); "
-            "pass the encoder.pt that `crl pretrain` wrote"
-        ) from None
-    if not isinstance(payload, dict) or payload.get("format") != ENCODER_FORMAT:
-        raise UserError(f"{str(path)!r} is not a crl encoder file; pass the encoder.pt that `crl pretrain` wrote")
-    if payload.get("version") != ENCODER_FORMAT_VERSION:
-        raise UserError(
-            f"encoder file {str(path)!r} has format version {payload.get('version')}; "
-            f"this crl reads version {ENCODER_FORMAT_VERSION}"
-        )
+    payload = read_artifact(path, ENCODER_FILE, map_location)
     spec = EncoderSpec.from_dict(payload["spec"])
     encoder = Encoder(spec)
     encoder.load_state_dict(payload["encoder"])
@@ -371,7 +375,7 @@ def read_encoder_file(path: str | Path, map_location: str | torch.device = "cpu"
     if payload.get("decoder") is not None:
         decoder = Decoder(spec)
         decoder.load_state_dict(payload["decoder"])
-    return EncoderFile(spec, encoder, decoder, dict(payload.get("metadata") or {}))
+    return EncoderFile(spec, encoder, decoder, EncoderMetadata.from_dict(payload.get("metadata") or {}))
 
 
 def check_spec(found: EncoderSpec, expected: EncoderSpec, where: str = "encoder") -> None:

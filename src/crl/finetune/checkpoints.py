@@ -11,15 +11,14 @@ from pathlib import Path
 import torch
 
 import crl
+from crl.artifacts import ArtifactFormat, read_artifact, write_artifact
 from crl.checksums import sidecar
 from crl.config import FinetuneConfig, to_dict
 from crl.errors import UserError
-from crl.files import atomic_write
-from crl.finetune.policy_file import read_torch_file
 from crl.run_files import CHECKPOINTS_DIR, LAST_PT, run_config_for_resume
 
-CHECKPOINT_FORMAT = "crl-finetune-checkpoint"
-CHECKPOINT_FORMAT_VERSION = 1
+CHECKPOINT_FILE = ArtifactFormat("crl-finetune-checkpoint", 1, "finetune checkpoint",
+                                 "start a new run in another --out")
 
 RESUME_MAY_CHANGE = ("episodes", "resume", "device", "torch_threads", "checkpoint_every", "save_replay", "eval_every",
                      "eval_episodes")
@@ -31,8 +30,7 @@ def checkpoint_path(out: Path) -> Path:
 
 
 def read_checkpoint(path: Path) -> dict:
-    return read_torch_file(path, CHECKPOINT_FORMAT, CHECKPOINT_FORMAT_VERSION, "crl finetune checkpoint",
-                           "start a new run in another --out")
+    return read_artifact(path, CHECKPOINT_FILE)
 
 
 def _same_file(a, b) -> bool:
@@ -65,7 +63,7 @@ def write_checkpoint(runner) -> Path:
         replay_file = f"replay-{runner.episode:05d}.npz"
         runner.buffer.save(folder / replay_file)
     state = {
-        "format": CHECKPOINT_FORMAT, "version": CHECKPOINT_FORMAT_VERSION, "crl_version": crl.__version__,
+        "crl_version": crl.__version__,
         "config": to_dict(runner.cfg), "spec": runner.agent.spec.to_dict(),
         "agent": runner.agent.training_state(),
         "episode": runner.episode, "updates": runner.updates, "uav_steps": runner.uav_steps,
@@ -75,7 +73,7 @@ def write_checkpoint(runner) -> Path:
                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []},
         "buffer": runner.buffer.state(), "replay_file": replay_file,
     }
-    path = atomic_write(checkpoint_path(runner.out), lambda temporary: torch.save(state, temporary), checksum=True)
+    path = write_artifact(checkpoint_path(runner.out), CHECKPOINT_FILE, state)
     for old in folder.glob("replay-*.npz"):
         if old.name != replay_file:
             old.unlink()

@@ -16,24 +16,19 @@ from typing import Any
 import numpy as np
 import torch
 
-from crl.checksums import verify_checksum
+from crl.artifacts import ArtifactFormat, read_artifact, write_artifact
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.config.worlds import world_record
 from crl.errors import UserError
 from crl.finetune.methods import get_method
-from crl.nets import Actor, Encoder, EncoderSpec, atomic_torch_save, check_spec, cpu_state_dict, torch_threads
+from crl.nets import Actor, Encoder, EncoderSpec, check_spec, cpu_state_dict, torch_threads
 
-POLICY_FORMAT = "crl-policy"
-POLICY_FORMAT_VERSION = 1
+POLICY_FILE = ArtifactFormat("crl-policy", 1, "policy file", "pass the policy.pt that `crl finetune` wrote")
 
 
 def save_policy(path: str | Path, agent, cfg: FinetuneConfig, metadata: dict[str, Any] | None = None) -> Path:
-    """Write the agent's actor and actor encoder with the spec and configs (under a temporary name first)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    payload = {
-        "format": POLICY_FORMAT,
-        "version": POLICY_FORMAT_VERSION,
+    """Write the agent's actor and actor encoder with the spec and configs (``crl.artifacts``)."""
+    return write_artifact(path, POLICY_FILE, {
         "spec": agent.spec.to_dict(),
         "sim": to_dict(cfg.sim),
         **world_record(cfg.sim),
@@ -46,9 +41,7 @@ def save_policy(path: str | Path, agent, cfg: FinetuneConfig, metadata: dict[str
         "encoder": cpu_state_dict(agent.actor_encoder),
         "actor": cpu_state_dict(agent.actor),
         "metadata": metadata or {},
-    }
-    atomic_torch_save(payload, path)
-    return path
+    })
 
 
 class TrainedPolicy:
@@ -79,27 +72,8 @@ class TrainedPolicy:
         return mu.cpu().numpy().astype(np.float32)
 
 
-def read_torch_file(path: str | Path, file_format: str, version: int, what: str, hint: str) -> dict[str, Any]:
-    """A weights-only torch file of ``file_format`` at ``version``; anything else is a UserError ending in ``hint``."""
-    path = Path(path)
-    verify_checksum(path, what, hint)
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as error:  # pickle, zip or weights-only errors all mean "not ours"
-        raise UserError(f"{str(path)!r} is not a {what} ({type(error).__name__}); {hint}") from None
-    if not isinstance(payload, dict) or payload.get("format") != file_format:
-        raise UserError(f"{str(path)!r} is not a {what}; {hint}")
-    if payload.get("version") != version:
-        raise UserError(f"{what} {str(path)!r} has format version {payload.get('version')}; "
-                        f"this crl reads version {version}")
-    return payload
-
-
 def read_policy_file(path: str | Path) -> dict[str, Any]:
-    hint = "pass the policy.pt that `crl finetune` wrote"
-    if not Path(path).is_file():
-        raise UserError(f"policy file {str(path)!r} does not exist; {hint}")
-    return read_torch_file(path, POLICY_FORMAT, POLICY_FORMAT_VERSION, "crl policy file", hint)
+    return read_artifact(path, POLICY_FILE)
 
 
 def load_policy(path: str | Path, sim_config: SimConfig | None = None,

@@ -42,7 +42,7 @@ from crl.finetune.rollout import Rollout
 from crl.finetune.run_log import RunLog
 from crl.learning_curves import plot_learning_curves
 from crl.locks import folder_lock
-from crl.nets import EncoderSpec, check_spec, read_encoder_file, torch_threads
+from crl.nets import EncoderMetadata, EncoderSpec, check_spec, read_encoder_file, torch_threads
 from crl.pretrain.loss_forms import resolve_loss
 from crl.progress import StageProgress
 from crl.run_files import CONFIG_YAML, LEARNING_CURVE_PNG, POLICY_PT
@@ -91,38 +91,38 @@ def load_pretrained(cfg: FinetuneConfig):
     """(spec, encoder, decoder, metadata) for the run: the pretrained file's, checked against the sim, or a fresh spec."""
     expected = EncoderSpec.from_sim(cfg.sim, feature_dim=cfg.feature_dim)
     if not cfg.encoder:
-        return expected, None, None, {}
+        return expected, None, None, EncoderMetadata()
     if cfg.encoder == RANDOM_ENCODER:  # the agent's seeded initial weights, kept as they are under frozen
-        return expected, None, None, {"objective": RANDOM_ENCODER}
+        return expected, None, None, EncoderMetadata(objective=RANDOM_ENCODER)
     loaded = read_encoder_file(cfg.encoder)
     check_spec(loaded.spec, expected, where=f"encoder {cfg.encoder!r}")
     warn_other_world(loaded.metadata, cfg)
     return loaded.spec, loaded.encoder, loaded.decoder, loaded.metadata
 
 
-def warn_other_world(encoder_metadata: dict, cfg: FinetuneConfig) -> None:
+def warn_other_world(encoder_metadata: EncoderMetadata, cfg: FinetuneConfig) -> None:
     """Training on an encoder pretrained in another world is allowed (a transfer experiment), never silent."""
-    trained = encoder_metadata.get("world_id")
+    trained = encoder_metadata.world_id
     if trained and trained != world_id(cfg.sim):
         logger.warning("encoder %s was pretrained in world %s (%s); this finetune flies world %s (%s)", cfg.encoder,
-                       encoder_metadata.get("world"), trained, world_name(cfg.sim), world_id(cfg.sim))
+                       encoder_metadata.world, trained, world_name(cfg.sim), world_id(cfg.sim))
 
 
-def resolve(cfg: FinetuneConfig, encoder_metadata: dict) -> FinetuneConfig:
+def resolve(cfg: FinetuneConfig, encoder_metadata: EncoderMetadata) -> FinetuneConfig:
     """The config with every default that depends on something else filled in, as checkpoints record it."""
     objective = cfg.online_objective
     if cfg.mode_name == "online-crl" and objective is None:
-        objective = encoder_metadata.get("objective", "crl")
+        objective = encoder_metadata.objective or "crl"
     if cfg.mode_name == "online-crl":
         check_views(cfg, objective)
     return dataclasses.replace(cfg, encoder_mode=cfg.mode_name, method=cfg.method_name, online_objective=objective,
                                loss=resolve_loss(cfg.loss or pretraining_loss(encoder_metadata)))
 
 
-def pretraining_loss(encoder_metadata: dict) -> LossConfig:
+def pretraining_loss(encoder_metadata: EncoderMetadata) -> LossConfig:
     """The loss form and weights the encoder was pretrained with: one home for the CRL weights
     (the defaults without an encoder, or for a file from before the loss had its own section)."""
-    stored = encoder_metadata.get("loss", encoder_metadata.get("config", {}).get("loss"))  # resolved, else as set
+    stored = encoder_metadata.pretraining_loss()
     return from_dict(LossConfig, stored) if isinstance(stored, dict) else LossConfig()
 
 
@@ -168,7 +168,7 @@ class Finetuner:
     def save_policy(self, path: Path | None = None) -> Path:
         return save_policy(path or self.out / POLICY_PT, self.agent, self.cfg, {
             "episode": self.episode, "updates": self.updates, "encoder": self.cfg.encoder,
-            "encoder_objective": self.encoder_metadata.get("objective"), "crl_version": crl.__version__,
+            "encoder_objective": self.encoder_metadata.objective, "crl_version": crl.__version__,
             "seed_streams": seeds.record(FINETUNE_STREAMS, self.cfg.seed),
         })
 

@@ -108,7 +108,7 @@ def probe(
 
 def _probe(encoder_path, data_path, out: Path, split, val_fraction, seed, max_samples, batch_size, device):
     loaded = read_encoder_file(encoder_path)
-    training = loaded.metadata.get("config", {})
+    training = loaded.metadata.config
     val_fraction = training.get("val_fraction", 0.1) if val_fraction is None else val_fraction
     seed = training.get("seed", 0) if seed is None else seed
     variants = training.get("variants")
@@ -119,7 +119,7 @@ def _probe(encoder_path, data_path, out: Path, split, val_fraction, seed, max_sa
         fit_dataset = PairedDepthDataset(data_path, loaded.spec.stack, variants, "train", val_fraction, seed)
     return probe_encoder(
         loaded.encoder, loaded.decoder, dataset, out, str(encoder_path), split, max_samples, batch_size,
-        device, loaded.metadata.get("objective"), seed, fit_dataset,
+        device, loaded.metadata.objective, seed, fit_dataset,
     )
 
 

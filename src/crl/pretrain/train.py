@@ -200,7 +200,7 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
     from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
-    from crl.nets import EncoderSpec, save_encoder
+    from crl.nets import EncoderMetadata, EncoderSpec, save_encoder
     from crl.pretrain.datamodule import PairedDataModule
     from crl.pretrain.module import PretrainModule
     from crl.pretrain.probes import probe_encoder
@@ -288,12 +288,12 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
     probe_result = None
     if trainer.is_global_zero:
         encoder, decoder = module.encoder.float().cpu(), module.decoder.float().cpu()
-        metadata = {
-            "crl_version": crl.__version__, "objective": cfg.objective, "config": to_dict(cfg), "loss": to_dict(loss),
-            "global_step": int(trainer.global_step), "seed_streams": seeds.record(["pretrain"], cfg.seed),
-            "dataset": str(cfg.data), "variants": list(data.train_set.variants),
+        metadata = EncoderMetadata(
+            crl_version=crl.__version__, objective=cfg.objective, config=to_dict(cfg), loss=to_dict(loss),
+            global_step=int(trainer.global_step), seed_streams=seeds.record(["pretrain"], cfg.seed),
+            dataset=str(cfg.data), variants=list(data.train_set.variants),
             **world_record(data.train_set.sim_config),
-        }
+        )
         save_encoder(encoder_path, encoder, decoder, metadata)
         if data.has_validation:  # linear probes fit on the training episodes, score on the held-out ones
             probe_set, probe_split, fit_set = data.val_set, "val", data.train_set
