@@ -33,8 +33,10 @@ def synthetic_final(episode: int) -> dict:
             "pose": rng.normal(size=(2, 6)), "velocity": rng.normal(size=(2, 3)), "goal": rng.normal(size=(2, 3))}
 
 
-def synthetic_episode(episode: int, rng: np.random.Generator) -> tuple[dict, dict]:
-    lengths = LENGTHS[episode]
+def synthetic_episode(episode: int, rng: np.random.Generator, lengths: tuple[int, int] | None = None
+                      ) -> tuple[dict, dict]:
+    """One episode's rows and table entry; ``lengths``: steps per UAV (default ``LENGTHS[episode]``)."""
+    lengths = LENGTHS[episode] if lengths is None else lengths
     agent = np.concatenate([np.full(n, a) for a, n in enumerate(lengths)])
     step = np.concatenate([np.arange(n) for n in lengths])
     count, size = len(step), LAYOUT.image_size
@@ -55,22 +57,27 @@ def synthetic_episode(episode: int, rng: np.random.Generator) -> tuple[dict, dic
     return rows, entry
 
 
-def write_synthetic(folder: Path, version: int = schema.FORMAT_VERSION) -> dict:
-    """A hand-made dataset in two shards at schema ``version``; returns every episode's rows."""
+def write_synthetic(folder: Path, version: int = schema.FORMAT_VERSION, lengths: dict | None = None,
+                    shards: tuple[tuple[int, ...], ...] = SHARDS) -> dict:
+    """A hand-made dataset at schema ``version``, episodes in ``shards`` (default: two shards); returns every
+    episode's rows. ``lengths``: steps per UAV of each episode (default ``LENGTHS``)."""
+    lengths = LENGTHS if lengths is None else lengths
     config = to_dict(CollectConfig(sim=SimConfig(num_uavs=2, num_obstacles=1, image_size=16),
-                                   variants=list(VARIANTS), episodes=3, episodes_per_shard=2))
-    manifest = new_manifest(config, LAYOUT, {"base": 0, "rule": "synthetic", "episodes": []}, len(SHARDS))
+                                   variants=list(VARIANTS), episodes=len(lengths),
+                                   episodes_per_shard=max(map(len, shards))))
+    manifest = new_manifest(config, LAYOUT, {"base": 0, "rule": "synthetic", "episodes": []}, len(shards))
     manifest["version"] = version
     rng = np.random.default_rng(0)
     written = {}
-    for index, episodes in enumerate(SHARDS):
+    for index, episodes in enumerate(shards):
         path = folder / "shards" / shard_name(index)
         attrs = {schema.ATTR_CONFIG: json.dumps(config), schema.ATTR_FINGERPRINT: manifest["fingerprint"],
                  schema.ATTR_FIRST_EPISODE: episodes[0]}
         with ShardWriter(path, LAYOUT, "gzip", attrs, version=version) as writer:
             for episode in episodes:
-                written[episode] = synthetic_episode(episode, rng)[0]
-                writer.append_episode(written[episode], synthetic_episode(episode, np.random.default_rng(episode))[1],
+                written[episode] = synthetic_episode(episode, rng, lengths[episode])[0]
+                entry = synthetic_episode(episode, np.random.default_rng(episode), lengths[episode])[1]
+                writer.append_episode(written[episode], entry,
                                       synthetic_final(episode) if schema.has_final(version) else None)
         manifest["shards"].append({"name": path.name, "first_episode": episodes[0], "episodes": len(episodes),
                                    "rows": writer.rows, "bytes": path.stat().st_size, "sha256": sha256_of(path)})

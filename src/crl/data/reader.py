@@ -1,12 +1,15 @@
 """``PairedDepthDataset``: paired depth stacks and the low-dimensional fields, for torch.
 
 The small per-row fields are read into memory once; depth is read lazily from HDF5 handles that
-each DataLoader worker opens for itself (h5py handles do not survive fork or pickling).
+each DataLoader worker opens for itself (h5py handles do not survive fork or pickling), at most
+``MAX_OPEN_FILES`` at a time: a dataset of thousands of shards stays under the open-file limit, and
+the chunk caches (``crl.data.shard.CHUNK_CACHE_BYTES`` each) stay bounded.
 """
 
 from __future__ import annotations
 
 import os
+from collections import OrderedDict
 from pathlib import Path
 
 import h5py
@@ -21,6 +24,8 @@ from crl.errors import UserError, check_choice
 
 LOW_DIMENSIONAL = ("velocity", "goal", "action", "reward", "d_min", "episode", "agent", "step")
 SPLITS = ("train", "val", "all")
+MAX_OPEN_FILES = 32
+"""Depth handles kept open per process, least recently used closed first."""
 
 
 def split_episodes(episodes: np.ndarray, split: str, val_fraction: float, seed: int) -> np.ndarray:
@@ -73,7 +78,7 @@ class PairedDepthDataset(torch.utils.data.Dataset):
         self._fields = {name: values[keep] for name, values in fields.items()}
         self._file_of_row = file_of_row[keep]
         self._row_in_file = row_in_file[keep]
-        self._handles: dict[int, h5py.File] = {}
+        self._handles: OrderedDict[int, h5py.File] = OrderedDict()
         self._pid = None
 
     def _read_low_dimensional(self):
@@ -98,9 +103,14 @@ class PairedDepthDataset(torch.utils.data.Dataset):
 
     def _handle(self, index: int) -> h5py.File:
         if self._pid != os.getpid():  # a fresh process (DataLoader worker): inherited handles are unusable
-            self._handles, self._pid = {}, os.getpid()
-        if index not in self._handles:
-            self._handles[index] = open_h5(self.files[index])
+            self._handles, self._pid = OrderedDict(), os.getpid()
+        if index in self._handles:
+            self._handles.move_to_end(index)
+            return self._handles[index]
+        if len(self._handles) >= MAX_OPEN_FILES:
+            self._handles.popitem(last=False)[1].close()
+        # Its episode table was verified when the index was read (_read_low_dimensional).
+        self._handles[index] = open_h5(self.files[index], verify=False)
         return self._handles[index]
 
     def depth_stack(self, item: int) -> np.ndarray:
@@ -126,10 +136,10 @@ class PairedDepthDataset(torch.utils.data.Dataset):
 
     def __getstate__(self):
         state = dict(self.__dict__)
-        state["_handles"], state["_pid"] = {}, None
+        state["_handles"], state["_pid"] = OrderedDict(), None
         return state
 
     def close(self) -> None:
         for handle in self._handles.values():
             handle.close()
-        self._handles = {}
+        self._handles = OrderedDict()

@@ -184,14 +184,18 @@ def content_sha256(handle: h5py.File, block_rows: int = 1024) -> str:
     return hashlib.sha256("".join(sorted(lines)).encode()).hexdigest()
 
 
-def open_h5(path: str | Path) -> h5py.File:
+def open_h5(path: str | Path, verify: bool = True) -> h5py.File:
     """Open a shard for reading with a chunk cache that holds several stacks' chunks; its episode table
-    is verified first (``verify_episode_table``), so no reader acts on a damaged seed or row count."""
+    is verified first (``verify_episode_table``), so no reader acts on a damaged seed or row count.
+    ``verify=False`` only to reopen a file whose table this reader verified already (it costs a read of
+    every table array, more than the open itself)."""
     try:
         import hdf5plugin  # noqa: F401  registers Blosc/Zstd for datasets written with it
     except ImportError:
         pass
     handle = h5py.File(path, "r", rdcc_nbytes=CHUNK_CACHE_BYTES, rdcc_nslots=10007)
+    if not verify:
+        return handle
     try:
         verify_episode_table(handle, path)
     except BaseException:
@@ -249,8 +253,9 @@ def iter_episodes(path: str | Path):
             start, count = int(table["row_start"][index]), int(table["row_count"][index])
             rows = {name: handle[name][start:start + count] for name in schema.ROW_FIELD_NAMES}
             final = None
-            if final_group is not None:
-                entries = np.flatnonzero(final_episode == table["episode"][index])
-                span = slice(int(entries[0]), int(entries[-1]) + 1) if len(entries) else slice(0, 0)
+            if final_group is not None:  # entries are in row order: each episode's are one sorted run
+                episode_id = table["episode"][index]
+                span = slice(int(np.searchsorted(final_episode, episode_id, "left")),
+                             int(np.searchsorted(final_episode, episode_id, "right")))
                 final = {name: final_group[name][span] for name in schema.FINAL_OBSERVATION}
             yield rows, {name: values[index] for name, values in table.items()}, final
