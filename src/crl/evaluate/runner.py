@@ -24,7 +24,7 @@ import numpy as np
 from crl import seeds
 from crl.config import EvaluateConfig, SimConfig, from_dict, to_dict, validate
 from crl.config.worlds import world_id, world_name
-from crl.errors import UserError
+from crl.errors import UserError, disk_full_is_user_error
 from crl import learning_curves
 from crl.evaluate import metrics, plots, tables
 from crl.evaluate.suites import SCENES, SEED_RULE, SUITES, Scenario, episode_seeds, suite_scenarios
@@ -332,6 +332,8 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True, overwrite: bool = 
     with contextlib.ExitStack() as held:  # the folder's writer lock, from the first write on
         def lock_out() -> None:
             held.enter_context(folder_lock(cfg.out, "evaluation folder"))
+            held.enter_context(disk_full_is_user_error(cfg.out, "an evaluation writes its files at its end, so none "
+                                                                "is complete: free some space and run it again"))
             claim_output_folder(cfg.out, "evaluation", OUTPUT_FILES + FIGURES, overwrite,
                                 earlier_evaluation(Path(cfg.out))).clear()
 
