@@ -136,13 +136,14 @@ def test_online_crl_reads_the_encoders_pretraining_loss():
     """One home for the CRL weights: online-crl takes the loss form and weights the encoder was pretrained with."""
     from crl.config import LossConfig
     from crl.finetune.train import resolve
+    from crl.nets import EncoderMetadata
     from crl.pretrain.loss_forms import AUTHORS_WEIGHTS, LOSS_FORMS
 
     cfg = FinetuneConfig(encoder_mode="online-crl")
-    pretrained = {"objective": "crl", "loss": {**vars(LossConfig(form="authors")), **AUTHORS_WEIGHTS}}
+    pretrained = EncoderMetadata(objective="crl", loss={**vars(LossConfig(form="authors")), **AUTHORS_WEIGHTS})
     loss = resolve(cfg, pretrained).loss
     assert loss.form == "authors" and (loss.beta, loss.inv_weight, loss.decor_lambda) == (0.1, 1.0, 1e-3)
-    fresh = resolve(cfg, {}).loss  # no encoder: the default form with its own weights
+    fresh = resolve(cfg, EncoderMetadata()).loss  # no encoder: the default form with its own weights
     default = LossConfig().form
     assert fresh.form == default and fresh.inv_weight == LOSS_FORMS.get(default).weights["inv_weight"]
     set_here = LossConfig(form="normalised", beta=0.5)
