@@ -8,8 +8,8 @@ import torch
 from crl.pretrain.loss_forms import AUTHORS_WEIGHTS, LOSS_FORMS, normalised_weights_from_authors
 from crl.pretrain.losses import (
     LossWeights, authors_cca_loss, authors_cca_terms, causal_terms, decorrelation_loss, feature_correlation,
-    invariance_loss, latent_penalty, objective_loss, reconstructs_flown_view_only, standardise_over_batch,
-    standardise_per_instance,
+    invariance_loss, latent_penalty, objective_loss, reconstructs_flown_view_only, representation_loss,
+    standardise_over_batch, standardise_per_instance,
 )
 
 
@@ -188,3 +188,26 @@ def test_rae_flown_reconstructs_only_the_flown_view():
     assert not reconstructs_flown_view_only("rae", "authors")  # rebuilding every view is what rae is
     assert reconstructs_flown_view_only("crl", "authors") and not reconstructs_flown_view_only("crl", "normalised")
     assert reconstructs_flown_view_only("crl", "authors")  # they reconstruct the observation only
+
+
+@pytest.mark.parametrize("objective, form, rebuilt_views", [
+    ("crl", "normalised", 3), ("crl", "authors", 1), ("rae", "authors", 3), ("rae-flown", "normalised", 1)])
+def test_representation_loss_encodes_every_view_and_rebuilds_the_ones_it_should(objective, form, rebuilt_views):
+    """The sequence pretraining and online-crl share, step by step: encode, decode the rebuilt views, score."""
+    from crl.nets import Decoder, Encoder, EncoderSpec
+
+    torch.manual_seed(2)
+    spec = EncoderSpec(image_size=32, stack=2, feature_dim=6)
+    encoder, decoder = Encoder(spec), Decoder(spec)
+    views = torch.rand(5, 3, 2, 32, 32) * 20
+    weights = LossWeights(**AUTHORS_WEIGHTS) if form == "authors" else LossWeights()
+    parts = representation_loss(encoder, decoder, views, objective, weights, form=form)
+    used = views[:, :1] if objective == "rae-flown" else views
+    features = encoder(used.flatten(0, 1)).view(5, used.shape[1], -1)
+    rebuilt = used[:, :rebuilt_views]
+    reconstruction = decoder(features[:, :rebuilt_views].flatten(0, 1)).view(5, rebuilt_views, 2, 32, 32)
+    target = encoder.normalise(rebuilt)
+    expected = objective_loss(objective, features, reconstruction, target, weights, form=form, depth_range=19.8)
+    assert set(parts) == set(expected)
+    for name in parts:
+        assert torch.equal(parts[name], expected[name]), name

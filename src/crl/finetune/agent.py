@@ -32,7 +32,7 @@ from crl.errors import UserError
 from crl.finetune.augment import augment
 from crl.finetune.methods import get_method
 from crl.nets import ACTION_DIM, Actor, Critic, Decoder, Encoder, EncoderSpec
-from crl.pretrain.losses import LossWeights, logged_terms, objective_loss, reconstructs_flown_view_only
+from crl.pretrain.losses import LossWeights, logged_terms, representation_loss
 from crl.pretrain.objectives import needs_views
 
 DECODER_MODES = ("scratch", "online-crl")
@@ -255,21 +255,12 @@ class SACAgent(nn.Module):
 
     def update_representation(self, batch: dict) -> dict[str, float]:
         """The RAE term (scratch) or RAE + CRL terms on the paired views (online-crl)."""
-        depth = batch["depth"]
-        views = depth[:, None]
+        views = batch["depth"][:, None]
         if self.views_needed:
             views = torch.cat([views, batch["variants"]], dim=1)
-        size, variants = views.shape[:2]
         objective = self.online_objective if self.mode == "online-crl" else "rae"
-        form = self.loss_config.form
-        features = self.encoder(views.flatten(0, 1)).view(size, variants, -1)
-        rebuilt = views[:, :1] if reconstructs_flown_view_only(objective, form) else views
-        flat = rebuilt.flatten(0, 1)
-        reconstruction = self.decoder(features[:, :rebuilt.shape[1]].flatten(0, 1))
-        target = self.encoder.normalise(flat)
-        parts = objective_loss(
-            objective, features, reconstruction.view(size, -1, *flat.shape[1:]), target.view(size, -1, *flat.shape[1:]),
-            self.loss_weights, self.loss_config.instance_norm, form, self.spec.depth_max - self.spec.depth_min)
+        parts = representation_loss(self.encoder, self.decoder, views, objective, self.loss_weights,
+                                    self.loss_config.instance_norm, self.loss_config.form)
         check_finite("representation", parts["loss"])
         self.optimizers["encoder"].zero_grad()
         self.optimizers["decoder"].zero_grad()

@@ -269,3 +269,27 @@ def objective_loss(
         base = inputs.features.new_zeros(())
     loss = base + weights.beta * causal
     return {"loss": loss, **{name: value.detach() for name, value in values.items()}}
+
+
+def representation_loss(
+    encoder, decoder, views: torch.Tensor, objective: str, weights: LossWeights = LossWeights(),
+    instance_norm: bool = False, form: str = "normalised",
+) -> dict[str, torch.Tensor]:
+    """``objective_loss`` of an encoder and decoder on ``views`` [N, V, stack, H, W] of depth in metres (the flown
+    view first): what pretraining and online-crl finetuning both minimise.
+
+    Every view goes through the encoder in one pass (only the first for an objective on the flown view); the
+    decoder rebuilds the views ``reconstructs_flown_view_only`` leaves, against their depth scaled to [0, 1].
+    """
+    if get_objective(objective).views == "flown":
+        views = views[:, :1]
+    size, variants = views.shape[:2]
+    features = encoder(views.flatten(0, 1)).view(size, variants, -1)
+    rebuilt = views[:, :1] if reconstructs_flown_view_only(objective, form) else views
+    reconstruction = decoder(features[:, :rebuilt.shape[1]].flatten(0, 1))
+    target = encoder.normalise(rebuilt.flatten(0, 1))
+    return objective_loss(
+        objective, features, reconstruction.view(size, -1, *reconstruction.shape[1:]),
+        target.view(size, -1, *target.shape[1:]), weights, instance_norm, form,
+        depth_range=encoder.spec.depth_max - encoder.spec.depth_min,
+    )

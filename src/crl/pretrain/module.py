@@ -11,7 +11,7 @@ import torch
 
 from crl.config import LossConfig, from_dict, to_dict
 from crl.nets import Decoder, Encoder, EncoderSpec
-from crl.pretrain.losses import LossWeights, objective_loss, reconstructs_flown_view_only
+from crl.pretrain.losses import LossWeights, representation_loss
 from crl.pretrain.objectives import get_objective
 
 
@@ -28,7 +28,6 @@ class PretrainModule(pl.LightningModule):
         self.objective = objective
         self.loss_config = from_dict(LossConfig, loss or {})
         self.weights = LossWeights.from_config(self.loss_config)
-        self.flown_view_only = reconstructs_flown_view_only(objective, self.loss_config.form)
         self.lr = lr
         self.decoder_weight_decay = decoder_weight_decay
         self.encoder = Encoder(self.spec)
@@ -39,19 +38,8 @@ class PretrainModule(pl.LightningModule):
         return self.encoder(depth)
 
     def losses(self, depth: torch.Tensor) -> dict[str, torch.Tensor]:
-        if get_objective(self.objective).views == "flown":
-            depth = depth[:, :1]
-        batch, variants = depth.shape[:2]
-        features = self.encoder(depth.flatten(0, 1)).view(batch, variants, -1)  # every variant in one pass
-        rebuilt = depth[:, :1] if self.flown_view_only else depth
-        reconstruction = self.decoder(features[:, :rebuilt.shape[1]].flatten(0, 1))
-        target = self.encoder.normalise(rebuilt.flatten(0, 1))
-        return objective_loss(
-            self.objective, features,
-            reconstruction.view(batch, -1, *reconstruction.shape[1:]), target.view(batch, -1, *target.shape[1:]),
-            self.weights, self.loss_config.instance_norm, self.loss_config.form,
-            depth_range=self.spec.depth_max - self.spec.depth_min,
-        )
+        return representation_loss(self.encoder, self.decoder, depth, self.objective, self.weights,
+                                   self.loss_config.instance_norm, self.loss_config.form)
 
     def training_step(self, batch: dict, batch_index: int) -> torch.Tensor:
         parts = self.losses(batch["depth"])
