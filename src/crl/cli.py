@@ -388,7 +388,10 @@ def reproduce_command(
         pretrain_seeds=pretrain_seeds, finetune_seeds=finetune_seeds, jobs=jobs, selection=selection,
         objectives=objectives, suites=suites, eval_episodes=eval_episodes, workers=workers,
     )
-    typer.echo(reproduce(cfg, show_progress=show, echo=typer.echo, confirmed=yes).summary())
+    from crl.reproduce.running import STUDY_KEPT, disk_full_in_study
+
+    with disk_full_in_study(cfg.out, STUDY_KEPT):  # the study's own files (REPORT.md, configs); stages name theirs
+        typer.echo(reproduce(cfg, show_progress=show, echo=typer.echo, confirmed=yes).summary())
 
 
 # ---------------------------------------------------------------- the entry point

@@ -17,9 +17,16 @@ class UserError(Exception):
 
 class DiskFullError(UserError):
     """The disk filled while writing: not the input's fault, so exit 1 as other OS errors do; the message
-    says what was kept and how to go on."""
+    names where and says what was kept and how to go on."""
 
     exit_code = 1
+
+    def __init__(self, where, reason: str, kept: str):
+        super().__init__(str(where), reason, kept)  # the args rebuild it when it crosses a process boundary
+        self.where, self.reason, self.kept = str(where), reason, kept
+
+    def __str__(self) -> str:
+        return f"no space left writing {self.where!r} ({self.reason}); {self.kept}"
 
 
 def check_choice(name: str, value: str, allowed) -> str:
@@ -41,4 +48,4 @@ def disk_full_is_user_error(where, kept: str):
     except OSError as error:
         if error.errno not in DISK_FULL_ERRNOS:
             raise
-        raise DiskFullError(f"no space left writing {str(where)!r} ({error.strerror}); {kept}") from None
+        raise DiskFullError(where, error.strerror or str(error), kept) from None

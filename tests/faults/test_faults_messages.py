@@ -3,6 +3,7 @@ machine refuses is one line naming the path and exit 1; `config show` refuses wh
 
 from __future__ import annotations
 
+import errno
 import sys
 
 import pytest
@@ -63,3 +64,47 @@ def test_a_lock_file_that_is_a_folder_is_an_os_error(tmp_path):
     result = run_crl("evaluate", "--policy", "scripted", "--episodes", "1", "--out", tmp_path / "eval")
     one_error_line(result, "can't write evaluation folder (is a directory)", str(tmp_path / "eval" / ".crl-lock"),
                    code=1)
+
+
+def no_space(*args, **kwargs):
+    raise OSError(errno.ENOSPC, "No space left on device")  # as write() reports it: no file name
+
+
+def test_a_full_disk_during_evaluate_names_the_folder_and_what_was_kept(tmp_path, monkeypatch, capsys):
+    """Case 15: it printed 'No space left on device' alone."""
+    from crl.evaluate import runner
+
+    monkeypatch.setattr(runner, "atomic_write_text", no_space)
+    out = tmp_path / "eval"
+    monkeypatch.setattr(sys, "argv", ["crl", "evaluate", "--policy", "scripted", "--episodes", "1", "--seeds", "1",
+                                      "--set", "plots=false", "--out", str(out), "--quiet"])
+    with pytest.raises(SystemExit) as exit_:
+        cli.main()
+    assert exit_.value.code == 1
+    assert capsys.readouterr().err == (f"error: no space left writing {str(out)!r} (No space left on device); an "
+                                       "evaluation writes its files at its end, so none is complete: free some space "
+                                       "and run it again\n")
+
+
+def test_a_full_disk_during_reproduce_names_the_stage_folder_and_says_the_same_command_goes_on(tmp_path, monkeypatch):
+    """Case 15 for reproduce: a stage's own advice (--resume) becomes the study's, and its marker's write is named."""
+    from crl.config import ReproduceConfig, build
+    from crl.errors import DiskFullError
+    from crl.reproduce import plan, running
+
+    stages = {stage.kind: stage for stage in plan(build(ReproduceConfig, "smoke", out=str(tmp_path / "study")))}
+
+    def pretrain_fills_the_disk(config, **kwargs):
+        raise DiskFullError(config.out, "No space left on device", "continue with --resume last")
+
+    monkeypatch.setattr(running, "collect", no_space)
+    monkeypatch.setattr(running, "pretrain", pretrain_fills_the_disk)
+    monkeypatch.setattr(running, "atomic_write_text", no_space)
+    for kind, where in [("collect", stages["collect"].config.out), ("pretrain", stages["pretrain"].config.out)]:
+        with pytest.raises(DiskFullError) as error:
+            running.run_stage(stages[kind], show_progress=False)
+        assert str(error.value) == (f"no space left writing {str(where)!r} (No space left on device); stage "
+                                    f"{stages[kind].id} did not finish and resumes from what it kept; {running.STUDY_KEPT}")
+    with pytest.raises(DiskFullError, match="stage .* finished but has no marker, so it runs again") as error:
+        running._mark(tmp_path / "study", stages["collect"], 1.0, "done")
+    assert error.value.where == str(running._marker(tmp_path / "study", stages["collect"]))

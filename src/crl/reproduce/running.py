@@ -16,7 +16,7 @@ from pathlib import Path
 from crl.collect import collect
 from crl.config import ReproduceConfig, to_dict
 from crl.checksums import verify_checksum
-from crl.errors import UserError
+from crl.errors import DiskFullError, UserError, disk_full_is_user_error
 from crl.evaluate import evaluate
 from crl.files import atomic_write_text
 from crl.jsonio import strict_dumps
@@ -50,6 +50,20 @@ class ReproduceResult:
             return f"dry run: {len(self.ran) + len(self.skipped)} stages, estimated {_duration(self.estimate_s)}"
         return (f"{self.out}: ran {len(self.ran)} stage(s) in {_duration(self.wall_s)}, skipped {len(self.skipped)} "
                 f"finished before; report {self.report}")
+
+
+STUDY_KEPT = "the finished stages are kept: free some space and run the same crl reproduce command again to go on"
+
+
+@contextlib.contextmanager
+def disk_full_in_study(where, kept: str):
+    """A full disk as one line naming ``where`` (or the file a stage named) and what ``kept`` says: a stage's own
+    advice (``--resume``) is replaced, since in a study the same reproduce command goes on."""
+    try:
+        with disk_full_is_user_error(where, kept):
+            yield
+    except DiskFullError as error:
+        raise DiskFullError(error.where, error.reason, kept) from None
 
 
 # ---------------------------------------------------------------- markers
@@ -99,10 +113,12 @@ def finished(out: Path, stage: Stage) -> bool:
 
 def _mark(out: Path, stage: Stage, seconds: float, summary: str) -> None:
     marker = _marker(out, stage)
-    marker.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(marker, strict_dumps({"id": stage.id, "seconds": seconds,
-                                          "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"), "summary": summary,
-                                          "out": str(out), "config": to_dict(stage.config)}, indent=1))
+    with disk_full_in_study(marker, f"stage {stage.id} finished but has no marker, so it runs again; {STUDY_KEPT}"):
+        marker.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(marker, strict_dumps({"id": stage.id, "seconds": seconds,
+                                              "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
+                                              "summary": summary, "out": str(out), "config": to_dict(stage.config)},
+                                             indent=1))
 
 
 def outputs_problem(stage: Stage) -> str | None:
@@ -135,6 +151,12 @@ def run_stage(stage: Stage, show_progress: bool) -> tuple[str, str | None]:
 
     Returns the stage's summary and, when it resumed, how.
     """
+    with disk_full_in_study(stage.config.out, f"stage {stage.id} did not finish and resumes from what it kept; "
+                                              f"{STUDY_KEPT}"):
+        return _run_stage(stage, show_progress)
+
+
+def _run_stage(stage: Stage, show_progress: bool) -> tuple[str, str | None]:
     config = stage.config
     if stage.kind == "collect":
         result = collect(config, show_progress=show_progress)
