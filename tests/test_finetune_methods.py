@@ -149,3 +149,64 @@ def test_online_crl_reads_the_encoders_pretraining_loss():
     set_here = LossConfig(form="normalised", beta=0.5)
     chosen = resolve(dataclasses.replace(cfg, loss=set_here), pretrained).loss  # set here: it wins
     assert chosen.form == "normalised" and chosen.beta == 0.5
+
+
+def test_a_method_owns_its_settings_with_defaults_ranges_and_a_set_spelling(tmp_path):
+    from crl.finetune.methods import DracSettings, SqueezeExcitationSettings, check_finetune, get_method
+
+    assert get_method("drac").settings_of(method_config("drac")) == DracSettings(coef=0.1)
+    assert get_method("rae").settings_of(method_config("rae")) is None
+    cfg = build(FinetuneConfig, "smoke", method="se", sets=["method_settings.se.reduction=4"])
+    assert get_method("se").settings_of(cfg) == SqueezeExcitationSettings(reduction=4)
+    assert get_method("se").stored_settings(cfg) == {"se": {"reduction": 4}}
+    agent = SACAgent(cfg, SPEC)
+    assert agent.encoder.excitations[0].squeeze.out_features == 8  # 32 filters / 4
+    assert SACAgent(method_config("drac"), SPEC).method_settings.coef == 0.1
+    for sets, message in ((["method_settings.drac.coef=-1"], r"method_settings.drac.coef -1.0 is out of range"),
+                          (["method_settings.se.reduction=64"], r"method_settings.se.reduction 64 is out of range"),
+                          (["method_settings.se.ratio=4"], r"unknown setting 'method_settings.se.ratio'"),
+                          (["method_settings.dropout.p=1"], r"unknown method 'dropout'"),
+                          (["method_settings.rae.coef=1"], r"method 'rae' has no settings")):
+        with pytest.raises(UserError, match=message):
+            check_finetune(build(FinetuneConfig, "smoke", method="drac", sets=sets))
+
+
+def test_a_policy_file_from_before_methods_owned_their_settings_loads(tmp_path):
+    """Policy files stored drac_coef and se_reduction in their finetune config (and se_reduction beside it)."""
+    from crl.finetune.methods import stored_finetune_config
+    from crl.finetune.policy_file import save_policy
+
+    cfg = build(FinetuneConfig, "smoke", method="se", sets=["method_settings.se.reduction=4"])
+    agent = SACAgent(cfg, SPEC)
+    path = save_policy(tmp_path / "policy.pt", agent, cfg)
+    payload = torch.load(path, weights_only=True)
+    old_config = {k: v for k, v in payload["finetune"].items() if k != "method_settings"}
+    payload["finetune"] = {**old_config, "drac_coef": 0.1, "se_reduction": 4}
+    payload["se_reduction"] = 4
+    path.unlink()
+    path.with_name("policy.pt.sha256").unlink()
+    torch.save(payload, path)
+    policy = load_policy(path)
+    assert isinstance(policy.encoder, SEEncoder) and policy.encoder.reduction == 4
+    depth = depth_batch(2)
+    assert torch.equal(policy.encoder(depth), agent.actor_encoder.eval()(depth))
+    # the run's own method keeps its former field; another method's unused value goes
+    upgraded = stored_finetune_config({"method": "drac", "drac_coef": 0.5, "se_reduction": 8, "lr": 1e-3})
+    assert upgraded == {"method": "drac", "lr": 1e-3, "method_settings": {"drac": {"coef": 0.5}}}
+
+
+def test_a_registered_method_brings_its_own_settings(tmp_path):
+    from dataclasses import dataclass
+
+    from crl.finetune.methods import METHODS, FinetuneMethod, register_method
+
+    @dataclass
+    class DropSettings:
+        rate: float = 0.25
+
+    register_method(FinetuneMethod("drop", "SAC + RAE + drop", settings=DropSettings))
+    try:
+        cfg = build(FinetuneConfig, "smoke", method="drop", sets=["method_settings.drop.rate=0.5"])
+        assert SACAgent(cfg, SPEC).method_settings == DropSettings(rate=0.5)
+    finally:
+        METHODS.unregister("drop")

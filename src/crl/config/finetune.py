@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from crl.config.checks import MAX_REPLAY, MAX_SEED, at_least, check_device, positive, within
 from crl.config.collect import INTERVENTION_VARIANTS
@@ -45,10 +45,10 @@ class FinetuneConfig:
     online_objective: str | None = None
     """online-crl: the representation loss kept online, ``crl``, ``rae``, ``inv`` or ``decor``; unset: the
     pretrained encoder's own objective (``crl`` without an encoder)."""
-    drac_coef: float = 0.1
-    """drac: weight of its critic and actor regularisers."""
-    se_reduction: int = 8
-    """se: channel reduction of each squeeze-excitation block (32 filters -> 4)."""
+    method_settings: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """A method's own settings by its name, e.g. ``{drac: {coef: 0.3}}`` (``--set method_settings.drac.coef=0.3``);
+    each method registers their fields, defaults and checks (``crl.finetune.methods``), and a run records its
+    method's in full."""
     feature_dim: int = 50
     """Feature size of a scratch encoder (a pretrained encoder brings its own)."""
     episodes: int = 150
@@ -131,7 +131,7 @@ class FinetuneConfig:
             positive(name, getattr(self, name), "an integer >= 1")
         for name in ("warmup_episodes", "eval_every", "eval_episodes", "seed", "torch_threads"):
             at_least(name, getattr(self, name), 0)
-        for name in ("lr", "encoder_lr", "alpha_lr", "init_temperature", "se_reduction"):
+        for name in ("lr", "encoder_lr", "alpha_lr", "init_temperature"):
             positive(name, getattr(self, name), "a value > 0")
         for name in ("gamma", "tau_q", "tau_encoder"):
             if not 0.0 <= getattr(self, name) <= 1.0:
@@ -145,7 +145,7 @@ class FinetuneConfig:
             "checkpoint_every": (1, 1_000_000), "critic_target_update_every": (1, 1_000_000),
             "actor_update_every": (1, 1_000_000), "torch_threads": (0, 1024), "seed": (0, MAX_SEED),
             "lr": (None, 1.0), "encoder_lr": (None, 1.0), "alpha_lr": (None, 1.0), "init_temperature": (None, 1e3),
-            "se_reduction": (1, 32), "drac_coef": (0.0, 1e6), "decoder_weight_decay": (0.0, 1e6),
+            "decoder_weight_decay": (0.0, 1e6),
             "log_std_min": (-100.0, 100.0), "log_std_max": (-100.0, 100.0),
         })
         if not self.log_std_min < self.log_std_max:
@@ -154,8 +154,6 @@ class FinetuneConfig:
             raise UserError("validation_weathers is empty; give at least one seen weather, e.g. clear,rain")
         if not self.validation_shapes or "mixed" in self.validation_shapes or "none" in self.validation_shapes:
             raise UserError(f"validation_shapes {self.validation_shapes} is not valid; name seen shapes, e.g. cube,sphere")
-        if self.drac_coef < 0:
-            raise UserError(f"drac_coef {self.drac_coef} is not valid; need a weight >= 0")
         check_device(self.device)
 
     @property

@@ -101,7 +101,8 @@ class SACAgent(nn.Module):
             raise UserError(f"unknown encoder mode {self.mode!r}; choose one of: {', '.join(ENCODER_MODES)}")
         self.target_entropy = -float(ACTION_DIM)
         self.technique = get_method(self.method)
-        self.se_reduction = cfg.se_reduction if self.method == "se" else None  # recorded in policy files
+        self.method_settings = self.technique.settings_of(cfg)
+        """The method's own settings (``crl.finetune.methods``), or None."""
         self.online_objective = cfg.online_objective or "crl"
 
         self.encoder = self.make_encoder()
@@ -150,7 +151,7 @@ class SACAgent(nn.Module):
 
     def make_encoder(self) -> Encoder:
         build = self.technique.build_encoder
-        return Encoder(self.spec) if build is None else build(self.spec, self.cfg)
+        return Encoder(self.spec) if build is None else build(self.spec, self.method_settings)
 
     # ---------------------------------------------------------------- setup
     def _make_optimizers(self) -> dict[str, torch.optim.Optimizer]:
@@ -220,7 +221,7 @@ class SACAgent(nn.Module):
             q1_augmented, q2_augmented = self.critic(augmented, batch["goal"], batch["velocity"], batch["action"])
             regulariser = drac_critic_term(q1_augmented, q2_augmented, q1, q2)
             logged["drac_critic"] = regulariser.item()
-            loss = loss + self.cfg.drac_coef * regulariser
+            loss = loss + self.method_settings.coef * regulariser
         check_finite("critic", loss)
         self._step("critic", loss)
         return {"critic": loss.item(), "q": q1.mean().item(), **logged}
@@ -236,7 +237,7 @@ class SACAgent(nn.Module):
             regulariser = self.policy_shift(features.detach(), self.actor_encoder(batch["augmented"], detach_conv=True),
                                             batch["goal"], batch["velocity"])
             logged["drac_actor"] = regulariser.item()
-            loss = loss + self.cfg.drac_coef * regulariser
+            loss = loss + self.method_settings.coef * regulariser
         check_finite("actor", loss)
         alpha_loss = temperature_loss(self.log_alpha, log_pi, self.target_entropy)
         check_finite("temperature", alpha_loss)

@@ -15,6 +15,7 @@ from crl.artifacts import ArtifactFormat, read_artifact, write_artifact
 from crl.checksums import sidecar
 from crl.config import FinetuneConfig, to_dict
 from crl.errors import UserError
+from crl.finetune.methods import stored_finetune_config
 from crl.run_files import CHECKPOINTS_DIR, LAST_PT, run_config_for_resume
 
 CHECKPOINT_FILE = ArtifactFormat("crl-finetune-checkpoint", 1, "finetune checkpoint",
@@ -42,7 +43,7 @@ def _same_file(a, b) -> bool:
 def check_resumable(cfg: FinetuneConfig, state: dict) -> None:
     """The checkpoint was found in ``cfg.out``, however spelt; other paths compare as the files they name."""
     run_config_for_resume(cfg.out)  # as pretrain: a run folder without its settings is not one crl left whole
-    stored, current = state["config"], to_dict(cfg)
+    stored, current = stored_finetune_config(state["config"]), to_dict(cfg)
     same = {key: stored.get(key) == current[key] for key in current}
     same["out"] = True
     same["encoder"] = _same_file(stored.get("encoder"), current["encoder"])

@@ -20,7 +20,7 @@ from crl.artifacts import ArtifactFormat, read_artifact, write_artifact
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.config.worlds import world_record
 from crl.errors import UserError
-from crl.finetune.methods import get_method
+from crl.finetune.methods import get_method, stored_finetune_config
 from crl.nets import Actor, Encoder, EncoderSpec, check_spec, cpu_state_dict, torch_threads
 
 POLICY_FILE = ArtifactFormat("crl-policy", 1, "policy file", "pass the policy.pt that `crl finetune` wrote")
@@ -36,7 +36,6 @@ def save_policy(path: str | Path, agent, cfg: FinetuneConfig, metadata: dict[str
         "method": cfg.method_name,
         "encoder_mode": cfg.mode_name,
         "hidden_dim": cfg.hidden_dim,
-        "se_reduction": agent.se_reduction,
         "log_std_bounds": [cfg.log_std_min, cfg.log_std_max],
         "encoder": cpu_state_dict(agent.actor_encoder),
         "actor": cpu_state_dict(agent.actor),
@@ -83,8 +82,12 @@ def load_policy(path: str | Path, sim_config: SimConfig | None = None,
     spec = EncoderSpec.from_dict(payload["spec"])
     if sim_config is not None:
         check_spec(spec, EncoderSpec.from_sim(sim_config), where=f"policy {str(path)!r}")
-    build = get_method(payload["method"]).build_encoder
-    encoder = Encoder(spec) if build is None else build(spec, from_dict(FinetuneConfig, payload["finetune"]))
+    method = get_method(payload["method"])
+    if method.build_encoder is None:
+        encoder = Encoder(spec)
+    else:
+        settings = method.settings_of(from_dict(FinetuneConfig, stored_finetune_config(payload["finetune"])))
+        encoder = method.build_encoder(spec, settings)
     encoder.load_state_dict(payload["encoder"])
     log_std_min, log_std_max = payload["log_std_bounds"]
     actor = Actor(spec.feature_dim, hidden_dim=int(payload["hidden_dim"]), log_std_min=log_std_min,

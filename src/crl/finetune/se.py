@@ -47,8 +47,3 @@ class SEEncoder(Encoder):
             for name in ("squeeze", "excite"):
                 getattr(mine, name).weight = getattr(theirs, name).weight
                 getattr(mine, name).bias = getattr(theirs, name).bias
-
-
-def make_encoder(spec: EncoderSpec, se_reduction: int | None = None) -> Encoder:
-    """The plain SAC+AE encoder, or the SE one when ``se_reduction`` is given."""
-    return Encoder(spec) if se_reduction is None else SEEncoder(spec, se_reduction)

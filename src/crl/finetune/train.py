@@ -34,7 +34,7 @@ from crl.config.worlds import world_id, world_name
 from crl.errors import UserError, disk_full_is_user_error
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.checkpoints import checkpoint_path, restore_checkpoint, write_checkpoint
-from crl.finetune.methods import check_finetune, check_views
+from crl.finetune.methods import check_finetune, check_views, get_method
 from crl.finetune.policy_file import save_policy
 from crl.finetune.replay import ImageReplayBuffer, LatentReplayBuffer
 from crl.finetune.selection import validation_policy_path
@@ -116,7 +116,8 @@ def resolve(cfg: FinetuneConfig, encoder_metadata: EncoderMetadata) -> FinetuneC
     if cfg.mode_name == "online-crl":
         check_views(cfg, objective)
     return dataclasses.replace(cfg, encoder_mode=cfg.mode_name, method=cfg.method_name, online_objective=objective,
-                               loss=resolve_loss(cfg.loss or pretraining_loss(encoder_metadata)))
+                               loss=resolve_loss(cfg.loss or pretraining_loss(encoder_metadata)),
+                               method_settings=get_method(cfg.method_name).stored_settings(cfg))
 
 
 def pretraining_loss(encoder_metadata: EncoderMetadata) -> LossConfig:
