@@ -195,3 +195,19 @@ def test_image_buffer_keeps_millimetres_and_the_next_stack(tmp_path):
     with pytest.raises(ValueError, match="shifted"):
         buffer.add(frames[:, :4], zeros, zeros, zeros, np.ones(3), np.zeros(3, bool), frames[:, :4], zeros, zeros,
                    variants=variants)
+
+
+def test_run_state_is_what_a_checkpoint_keeps_entry_by_entry():
+    """The typed run state a checkpoint serialises: its fields are the checkpoint's entries, as before it was typed."""
+    import numpy as np
+
+    from crl.finetune.checkpoints import RunState
+
+    state = RunState(episode=3, updates=6, uav_steps=40, seconds=1.5, recent_success=[0.0, 0.5],
+                     evaluations=[{"episode": 3, "success_rate": 0.5}])
+    stored = state.to_dict()
+    assert list(stored) == ["episode", "updates", "uav_steps", "seconds", "recent_success", "evaluations"]
+    assert RunState.from_dict({**stored, "rng": {}, "replay_file": None}) == state
+    loaded = RunState.from_dict({**stored, "episode": np.int64(3), "seconds": 2, "recent_success": (1.0,)})
+    assert type(loaded.episode) is int and type(loaded.seconds) is float and loaded.recent_success == [1.0]
+    assert RunState() == RunState(0, 0, 0, 0.0, [], [])

@@ -1,11 +1,15 @@
 """A finetune run's checkpoint (``checkpoints/last.pt``): everything a resumed run needs to continue exactly.
 
-It holds the agent and its optimizers, the counters, every RNG state and the replay buffer's
-counters; with ``save_replay`` the buffer's contents go beside it (``replay-NNNNN.npz``).
+It holds the agent and its optimizers, the run's ``RunState`` (counters, recent success, validations),
+every RNG state and the replay buffer's counters; with ``save_replay`` the buffer's contents go beside
+it (``replay-NNNNN.npz``).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import typing
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import torch
@@ -24,6 +28,32 @@ CHECKPOINT_FILE = ArtifactFormat("crl-finetune-checkpoint", 1, "finetune checkpo
 RESUME_MAY_CHANGE = ("episodes", "resume", "device", "torch_threads", "checkpoint_every", "save_replay", "eval_every",
                      "eval_episodes")
 """Settings a resumed run may change; anything else must match the checkpoint."""
+
+
+@dataclass
+class RunState:
+    """A finetune run's progress: what its checkpoint keeps (one entry per field) and a resumed run continues from."""
+
+    episode: int = 0
+    """Completed training episodes."""
+    updates: int = 0
+    uav_steps: int = 0
+    seconds: float = 0.0
+    """Rollout and update time so far, every launch of the run together."""
+    recent_success: list[float] = field(default_factory=list)
+    """Training success of the last (up to) 10 episodes."""
+    evaluations: list[dict] = field(default_factory=list)
+    """Each validation's summary row."""
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, stored: dict) -> "RunState":
+        """The state in a checkpoint's entries (each field's own; the rest of the checkpoint is left)."""
+        types = typing.get_type_hints(cls)
+        return cls(**{f.name: (typing.get_origin(types[f.name]) or types[f.name])(stored[f.name])
+                      for f in dataclasses.fields(cls)})
 
 
 def checkpoint_path(out: Path) -> Path:
@@ -61,15 +91,13 @@ def write_checkpoint(runner) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     replay_file = None
     if runner.cfg.save_replay:
-        replay_file = f"replay-{runner.episode:05d}.npz"
+        replay_file = f"replay-{runner.state.episode:05d}.npz"
         runner.buffer.save(folder / replay_file)
     state = {
         "crl_version": crl.__version__,
         "config": to_dict(runner.cfg), "spec": runner.agent.spec.to_dict(),
         "agent": runner.agent.training_state(),
-        "episode": runner.episode, "updates": runner.updates, "uav_steps": runner.uav_steps,
-        "seconds": runner.seconds, "recent_success": list(runner.recent_success),
-        "evaluations": list(runner.evaluations),
+        **runner.state.to_dict(),
         "rng": {"torch": torch.get_rng_state(), "random_actions": runner.random_actions.bit_generator.state,
                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []},
         "buffer": runner.buffer.state(), "replay_file": replay_file,
@@ -82,8 +110,9 @@ def write_checkpoint(runner) -> Path:
     return path
 
 
-def restore_checkpoint(runner) -> None:
-    """Load ``runner``'s last checkpoint after checking that it was made with the same settings."""
+def restore_checkpoint(runner) -> str:
+    """Load ``runner``'s last checkpoint after checking that it was made with the same settings; returns how it
+    resumed (with or without its replay buffer)."""
     path = checkpoint_path(runner.out)
     if not path.is_file():
         raise UserError(f"--resume: {str(runner.out)!r} holds no checkpoint ({str(path)!r} is missing); "
@@ -91,10 +120,7 @@ def restore_checkpoint(runner) -> None:
     state = read_checkpoint(path)
     check_resumable(runner.cfg, state)
     runner.agent.load_training_state(state["agent"])
-    runner.episode, runner.updates = int(state["episode"]), int(state["updates"])
-    runner.uav_steps, runner.seconds = int(state["uav_steps"]), float(state["seconds"])
-    runner.recent_success = list(state["recent_success"])
-    runner.evaluations = list(state["evaluations"])
+    runner.state = RunState.from_dict(state)
     torch.set_rng_state(state["rng"]["torch"])
     if state["rng"]["cuda"] and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(state["rng"]["cuda"])
@@ -102,8 +128,7 @@ def restore_checkpoint(runner) -> None:
     runner.buffer.load_state(state["buffer"])
     if state["replay_file"]:
         runner.buffer.load(path.parent / state["replay_file"])
-        runner.resume_note = f"resumed from episode {runner.episode} with its replay buffer (continues exactly)"
-    else:  # no replay kept: refill from scratch, sampling still seeded
-        runner.buffer.position = runner.buffer.size = 0
-        runner.resume_note = (f"resumed from episode {runner.episode} without its replay buffer (save_replay was off): "
-                              "the buffer refills from new episodes, so the run differs from an uninterrupted one")
+        return f"resumed from episode {runner.state.episode} with its replay buffer (continues exactly)"
+    runner.buffer.position = runner.buffer.size = 0  # no replay kept: refill from scratch, sampling still seeded
+    return (f"resumed from episode {runner.state.episode} without its replay buffer (save_replay was off): "
+            "the buffer refills from new episodes, so the run differs from an uninterrupted one")

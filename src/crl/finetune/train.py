@@ -33,7 +33,7 @@ from crl.config import RANDOM_ENCODER, FinetuneConfig, LossConfig, dump_yaml, fr
 from crl.config.worlds import world_id, world_name
 from crl.errors import UserError, disk_full_is_user_error
 from crl.finetune.agent import LossNotFinite, SACAgent
-from crl.finetune.checkpoints import checkpoint_path, restore_checkpoint, write_checkpoint
+from crl.finetune.checkpoints import RunState, checkpoint_path, restore_checkpoint, write_checkpoint
 from crl.finetune.methods import check_finetune, check_views, get_method
 from crl.finetune.policy_file import save_policy
 from crl.finetune.replay import ImageReplayBuffer, LatentReplayBuffer
@@ -150,39 +150,35 @@ class Finetuner:
         self.env = MultiUAVEnv(cfg.sim)
         self.rollout = Rollout(self.env, self.agent, self.buffer, self.other_variants, self.device)
         self.validation_rollouts: dict[tuple[str, str], Rollout] = {}  # per (shape, weather), built when first met
-        self.episode = 0  # completed training episodes
-        self.updates = 0
-        self.uav_steps = 0
-        self.seconds = 0.0
-        self.evaluations: list[dict] = []
+        self.state = RunState()
+        """Counters, recent success and validations: what a checkpoint keeps beside the agent, RNGs and replay."""
         self.checkpoint_episode: int | None = None
         self.resume_note: str | None = None
-        self.recent_success: list[float] = []
 
     # ------------------------------------------------------------ state
     def save_checkpoint(self) -> Path:
         path = write_checkpoint(self)
         self.save_policy()
-        self.checkpoint_episode = self.episode
+        self.checkpoint_episode = self.state.episode
         return path
 
     def save_policy(self, path: Path | None = None) -> Path:
         return save_policy(path or self.out / POLICY_PT, self.agent, self.cfg, {
-            "episode": self.episode, "updates": self.updates, "encoder": self.cfg.encoder,
+            "episode": self.state.episode, "updates": self.state.updates, "encoder": self.cfg.encoder,
             "encoder_objective": self.encoder_metadata.objective, "crl_version": crl.__version__,
             "seed_streams": seeds.record(FINETUNE_STREAMS, self.cfg.seed),
         })
 
     def load_checkpoint(self) -> None:
-        restore_checkpoint(self)
-        self.checkpoint_episode = self.episode
+        self.resume_note = restore_checkpoint(self)
+        self.checkpoint_episode = self.state.episode
 
     # ------------------------------------------------------------ steps
     def train_episode(self) -> dict:
         cfg = self.cfg
-        warmup = self.episode < cfg.warmup_episodes
+        warmup = self.state.episode < cfg.warmup_episodes
         started = time.perf_counter()
-        reset_seed = seeds.training_episode(cfg.seed, self.episode)
+        reset_seed = seeds.training_episode(cfg.seed, self.state.episode)
         stats = self.rollout.run(reset_seed, self.random_actions if warmup else None)
         rollout_seconds = time.perf_counter() - started
         losses: dict[str, list[float]] = {}
@@ -192,21 +188,22 @@ class Finetuner:
             for _ in range(cfg.updates_per_episode):
                 batch = self.buffer.sample(cfg.batch_size, self.device)
                 try:
-                    values = self.agent.update(batch, self.updates)
+                    values = self.agent.update(batch, self.state.updates)
                 except LossNotFinite as error:
                     raise self._diverged(error) from None
                 for key, value in values.items():
                     losses.setdefault(key, []).append(value)
-                self.updates += 1
+                self.state.updates += 1
                 updates += 1
         update_seconds = time.perf_counter() - update_started
-        self.episode += 1
-        self.uav_steps += stats.uav_steps
-        self.seconds += rollout_seconds + update_seconds
-        self.recent_success = (self.recent_success + [stats.success_rate])[-10:]
+        self.state.episode += 1
+        self.state.uav_steps += stats.uav_steps
+        self.state.seconds += rollout_seconds + update_seconds
+        self.state.recent_success = (self.state.recent_success + [stats.success_rate])[-10:]
         row = {
-            "episode": self.episode, "reset_seed": reset_seed, "uav_steps": self.uav_steps, "updates": self.updates,
-            "seconds": round(self.seconds, 2), "return": float(stats.returns.mean()),
+            "episode": self.state.episode, "reset_seed": reset_seed, "uav_steps": self.state.uav_steps,
+            "updates": self.state.updates,
+            "seconds": round(self.state.seconds, 2), "return": float(stats.returns.mean()),
             "success_rate": stats.success_rate, "collision_rate": stats.collision_rate,
             "timeout_rate": stats.timeout_rate, "episode_steps": stats.steps, "random_actions": int(warmup),
             "uav_steps_per_s": stats.uav_steps / max(rollout_seconds, 1e-9),
@@ -216,7 +213,7 @@ class Finetuner:
         return row
 
     def _diverged(self, error: LossNotFinite) -> LossNotFinite:
-        where = f"at update {self.updates} (episode {self.episode + 1})"
+        where = f"at update {self.state.updates} (episode {self.state.episode + 1})"
         if self.checkpoint_episode is None:
             kept = "no checkpoint had been written yet"
         else:
@@ -244,24 +241,25 @@ class Finetuner:
             shape, weather = shapes[k % len(shapes)], weathers[(k // len(shapes)) % len(weathers)]
             reset_seed = seeds.validation_episode(cfg.seed, k)
             stats = self._validation_rollout(shape, weather).run(reset_seed, learn=False)
-            rows.append({"uav_steps": self.uav_steps, "episode": self.episode, "validation_episode": k, "reset_seed": reset_seed,
+            rows.append({"uav_steps": self.state.uav_steps, "episode": self.state.episode, "validation_episode": k,
+                         "reset_seed": reset_seed,
                          "shape": shape, "weather": weather, "success_rate": stats.success_rate,
                          "collision_rate": stats.collision_rate, "timeout_rate": stats.timeout_rate,
                          "return": float(stats.returns.mean())})
-        summary = {"uav_steps": self.uav_steps, "episode": self.episode, "episodes": cfg.eval_episodes,
+        summary = {"uav_steps": self.state.uav_steps, "episode": self.state.episode, "episodes": cfg.eval_episodes,
                    **{key: float(np.mean([r[key] for r in rows]))
                       for key in ("success_rate", "collision_rate", "timeout_rate", "return")}}
-        self.evaluations.append(summary)
-        self.save_policy(validation_policy_path(self.out, self.episode))
+        self.state.evaluations.append(summary)
+        self.save_policy(validation_policy_path(self.out, self.state.episode))
         return rows
 
     def evaluation_due(self) -> bool:
         cfg = self.cfg
         if cfg.eval_episodes == 0:
             return False
-        if self.episode == cfg.episodes:
+        if self.state.episode == cfg.episodes:
             return True
-        return cfg.eval_every > 0 and self.episode % cfg.eval_every == 0
+        return cfg.eval_every > 0 and self.state.episode % cfg.eval_every == 0
 
     def close(self) -> None:
         for rollout in self.validation_rollouts.values():
@@ -295,7 +293,7 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneRes
     try:
         if cfg.resume:
             runner.load_checkpoint()
-            resumed_from = runner.episode
+            resumed_from = runner.state.episode
         lock_out()  # everything above only read; a second writer is refused here, before the first write
         out.mkdir(parents=True, exist_ok=True)
         dump_yaml(cfg, out / CONFIG_YAML)
@@ -304,22 +302,23 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneRes
             from crl.integrations.wandb import start_run
 
             wandb_run = start_run(cfg.wandb_project, out, to_dict(cfg), resume=cfg.resume)
-        log = RunLog(out, resumed_from, resume_step=runner.uav_steps, wandb_run=wandb_run)
+        log = RunLog(out, resumed_from, resume_step=runner.state.uav_steps, wandb_run=wandb_run)
         try:
-            with StageProgress("finetune", cfg.episodes, runner.episode, show_progress) as progress:
-                if runner.episode == 0 and cfg.eval_every > 0 and cfg.eval_episodes > 0:
+            with StageProgress("finetune", cfg.episodes, runner.state.episode, show_progress) as progress:
+                if runner.state.episode == 0 and cfg.eval_every > 0 and cfg.eval_episodes > 0:
                     log.evaluation(runner.evaluate())  # the untrained policy, for the curve's start
-                while runner.episode < cfg.episodes:
+                while runner.state.episode < cfg.episodes:
                     row = runner.train_episode()
                     log.episode(row)
                     if runner.evaluation_due():
                         log.evaluation(runner.evaluate())
-                    if runner.episode % cfg.checkpoint_every == 0 or runner.episode == cfg.episodes:
+                    if runner.state.episode % cfg.checkpoint_every == 0 or runner.state.episode == cfg.episodes:
                         runner.save_checkpoint()
-                    progress.update(runner.episode, (
+                    progress.update(runner.state.episode, (
                         f"return {row['return']:7.2f}  success {100 * row['success_rate']:5.1f}% "
-                        f"(last 10: {100 * np.mean(runner.recent_success):5.1f}%)  {row['updates_per_s']:6.1f} upd/s"))
-            if runner.checkpoint_episode != runner.episode:  # e.g. resumed at the end already
+                        f"(last 10: {100 * np.mean(runner.state.recent_success):5.1f}%)  "
+                        f"{row['updates_per_s']:6.1f} upd/s"))
+            if runner.checkpoint_episode != runner.state.episode:  # e.g. resumed at the end already
                 runner.save_checkpoint()
         finally:
             log.close()
@@ -327,8 +326,8 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneRes
     finally:
         runner.close()
     return FinetuneResult(
-        out=out, policy_path=out / POLICY_PT, checkpoint_path=checkpoint_path(out), episodes=runner.episode,
-        updates=runner.updates, uav_steps=runner.uav_steps, seconds=runner.seconds,
-        train_success_rate=float(np.mean(runner.recent_success)) if runner.recent_success else 0.0,
-        evaluations=list(runner.evaluations), resumed_from_episode=resumed_from, resume_note=runner.resume_note,
+        out=out, policy_path=out / POLICY_PT, checkpoint_path=checkpoint_path(out), episodes=runner.state.episode,
+        updates=runner.state.updates, uav_steps=runner.state.uav_steps, seconds=runner.state.seconds,
+        train_success_rate=float(np.mean(runner.state.recent_success)) if runner.state.recent_success else 0.0,
+        evaluations=list(runner.state.evaluations), resumed_from_episode=resumed_from, resume_note=runner.resume_note,
     )
