@@ -369,6 +369,10 @@ def reproduce_command(
     suites: Optional[str] = typer.Option(None, "--suites", help=f"Comma list of {_one_of(SUITES.names())}."),
     eval_episodes: Optional[int] = typer.Option(None, "--eval-episodes", help="Episodes per scenario and seed."),
     workers: Optional[int] = typer.Option(None, "--workers", help="Collection and evaluation processes."),
+    backend: Optional[str] = typer.Option(
+        None, "--backend", help="process (this machine) or ray (each stage a Ray task)."),
+    ray_address: Optional[str] = typer.Option(
+        None, "--ray-address", help="Ray cluster address for --backend ray (else RAY_ADDRESS, else a local Ray)."),
     preset: str = PresetOption,
     config: Optional[Path] = ConfigOption,
     sets: Optional[list[str]] = SetOption,
@@ -386,7 +390,8 @@ def reproduce_command(
     cfg = build(
         ReproduceConfig, preset, config, sets, out=out, dry_run=True if dry_run else None, device=device,
         pretrain_seeds=pretrain_seeds, finetune_seeds=finetune_seeds, jobs=jobs, selection=selection,
-        objectives=objectives, suites=suites, eval_episodes=eval_episodes, workers=workers,
+        objectives=objectives, suites=suites, eval_episodes=eval_episodes, workers=workers, backend=backend,
+        ray_address=ray_address,
     )
     from crl.reproduce.running import STUDY_KEPT, disk_full_in_study
 

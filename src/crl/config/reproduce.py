@@ -75,6 +75,12 @@ class ReproduceConfig:
     """Print the plan and its estimated time; run nothing."""
     device: str = "auto"
     """Where pretrain and finetune train: ``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
+    backend: str = "process"
+    """How stages run: ``process`` (this machine, ``jobs`` cores' worth at once) or ``ray`` (each stage a Ray task
+    asking for its cores, and a GPU share with ``device`` cuda; on a local Ray instance of ``jobs`` CPUs, or the
+    cluster at ``ray_address``)."""
+    ray_address: str | None = None
+    """The Ray cluster for ``backend`` ray (``ray://HEAD:10001``; else ``RAY_ADDRESS``, else a local instance)."""
 
     def validate(self) -> None:
         check_choice("preset", self.preset, PRESETS)
@@ -102,3 +108,8 @@ class ReproduceConfig:
         within("", self, {"eval_episodes": (1, 1_000_000), "eval_seeds": (1, 1000),
                           "workers": (1, MAX_WORKERS)})
         check_device(self.device)
+        check_choice("backend", self.backend, ("process", "ray"))
+        if self.ray_address and self.backend != "ray":
+            raise UserError(f"ray_address {self.ray_address!r} needs backend ray (--backend ray)")
+        if self.backend == "ray" and self.device.startswith("cuda:"):
+            raise UserError(f"device {self.device!r} with backend ray: give cuda (Ray picks each stage's GPU)")
