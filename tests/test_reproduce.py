@@ -136,7 +136,7 @@ def test_smoke_reproduce_writes_every_table_and_figure(smoke_run):
     for title in (SUITES.get(name).title for name in SUITES):
         assert title in report
     for heading in ("The study: does CRL generalise better", "Decision rule, fixed before the run", "Per run",
-                    "**DiD** (primary)", "Sensitivity: the last policy", "Verdict (selected policies)",
+                    "**Main effect** (primary)", "Sensitivity: the last policy", "Verdict (selected policies)",
                     "Does CRL beat RAE on unseen shapes?", "**Verdict.**", "**How those trials ended**",
                     "Reduced against the paper's scale",
                     "Difference against SAC + RAE", "How the trials ended", "Running it again",
@@ -152,7 +152,7 @@ def test_smoke_reproduce_writes_every_table_and_figure(smoke_run):
         assert (out / "configs" / f"{stage}.yaml").is_file()
     assert (out / "finetune" / "crl-frozen-p0-f0" / "policy.pt").is_file()
     assert (out / "finetune" / "crl-frozen-p0-f0" / "policies" / "episode-00002.pt").is_file()
-    assert report.index("Decision rule") < report.index("**DiD** (primary)")  # the rule comes before the numbers
+    assert report.index("Decision rule") < report.index("**Main effect** (primary)")  # the rule comes before the numbers
 
 
 def test_every_json_artifact_parses_strictly(smoke_run):

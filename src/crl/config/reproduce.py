@@ -73,6 +73,11 @@ class ReproduceConfig:
     evaluate: dict[str, Any] = field(default_factory=dict)
     dry_run: bool = False
     """Print the plan and its estimated time; run nothing."""
+    pilot: str = ""
+    """A pilot study's ``study.json``: its variance parts state this study's detectable effects before it runs."""
+    budget_h: float = 2.5
+    """Hours of this machine (``jobs`` cores) the next study may take: the design the study's own spread
+    recommends (``PILOT.md``, written when there are >= 2 pretrain and >= 2 finetune seeds) is the best within it."""
     device: str = "auto"
     """Where pretrain and finetune train: ``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
     backend: str = "process"
@@ -113,3 +118,5 @@ class ReproduceConfig:
             raise UserError(f"ray_address {self.ray_address!r} needs backend ray (--backend ray)")
         if self.backend == "ray" and self.device.startswith("cuda:"):
             raise UserError(f"device {self.device!r} with backend ray: give cuda (Ray picks each stage's GPU)")
+        if not 0 < self.budget_h <= 10_000:
+            raise UserError(f"budget_h {self.budget_h} is not valid; give hours > 0, e.g. 2.5")

@@ -284,6 +284,8 @@ def summarise_suite(trials: list[dict], scenarios: list[Scenario], labels: list[
         rows = [t for t in trials if t["scenario"] == scenario.name]
         out["scenarios"].append({"name": scenario.name, "label": scenario.label, "seen": scenario.seen,
                                  "count": scenario.count, "sim": scenario.sim,
+                                 "transfer": [label for label in labels
+                                              if any(t["transfer"] for t in rows if t["policy"] == label)],
                                  **summarise_trials(rows, labels, cfg)})
     splits = {"seen": [s.name for s in scenarios if s.seen is True],
               "unseen": [s.name for s in scenarios if s.seen is False]}

@@ -108,7 +108,8 @@ def main_table(doc: dict) -> list[str]:
                 quoted = paper_success_at(suite, scenario["count"], label)
                 paper = None if quoted is None else [quoted] + [math.nan] * 5
             paper_cells = _paper_cells(paper) if paper is None or _finite(paper[1]) else [f"{paper[0]:.1f}"] + ["—"] * 3
-            rows.append([scenario["label"], seen_cell(scenario["seen"]), method_name(label),
+            transfer = " (transfer)" if label in scenario.get("transfer", ()) else ""  # flown outside its world
+            rows.append([scenario["label"], seen_cell(scenario["seen"]), method_name(label) + transfer,
                          rate_cell(result["success_rate"], comparison.get("success_rate")),
                          rate_cell(result["spl"], comparison.get("spl")),
                          mean_std_cell(result["extra_distance"]), mean_std_cell(result["avg_velocity"]),

@@ -11,13 +11,16 @@ from pathlib import Path
 
 from crl.config import ReproduceConfig, dump_yaml
 from crl.config.worlds import describe_world, world_id
-from crl.evaluate.study_report import write_report
+from crl.errors import UserError
+from crl.evaluate import between_runs
+from crl.evaluate.study_report import pilot_lines, study_statistics, write_report
+from crl.files import atomic_write_text
 from crl.locks import folder_lock
 from crl.progress import duration as _duration
-from crl.run_files import CONFIGS_DIR, REPRODUCE_YAML
+from crl.run_files import CONFIGS_DIR, PILOT_MD, REPRODUCE_YAML
 from crl.reproduce.plan import Stage, plan, reductions
 from crl.reproduce.running import ReproduceResult, finished, outputs_problem, run_stages, stage_span, _marker
-from crl.reproduce.time_model import confirm_long_run, makespan
+from crl.reproduce.time_model import confirm_long_run, design_seconds, makespan, pilot_costs
 
 
 # ---------------------------------------------------------------- the plan, printed
@@ -65,6 +68,7 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print, conf
 
 def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progress: bool, echo,
                confirmed: bool, lock_out) -> ReproduceResult:
+    pilot = read_pilot(cfg.pilot)  # a bad pilot file fails now, not after the study
     done = {s.id for s in stages if finished(out, s)}
     notes = {}
     for stage in stages:  # a marker says a stage finished; its outputs must say so too
@@ -95,8 +99,37 @@ def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progre
     run_stages(cfg, stages, done, result, show_progress, echo)
     result.wall_s = time.perf_counter() - wall
     result.span_s = stage_span(out, stages)
-    result.report = write_report(cfg, stages, result, reductions(cfg, stages), command_lines(cfg))
+    plan = size_next_study(cfg, stages, out)
+    result.report = write_report(cfg, stages, result, reductions(cfg, stages), command_lines(cfg),
+                                 pilot=pilot, designs=plan and plan["designs"],
+                                 budget_s=plan and plan["budget_s"])
     return result
+
+
+def read_pilot(path: str) -> dict | None:
+    """The variance parts of a pilot's study.json (its selected policies), or None without one."""
+    if not path:
+        return None
+    try:
+        document = json.loads(Path(path).read_text())
+        return between_runs.components_of(document.get("best") or document[next(iter(document))])
+    except (OSError, ValueError, KeyError, StopIteration, TypeError, AttributeError) as error:
+        raise UserError(f"pilot {path!r} is not a study.json that crl reproduce wrote ({error})") from None
+
+
+def size_next_study(cfg: ReproduceConfig, stages: list[Stage], out: Path) -> dict | None:
+    """With >= 2 pretrain and >= 2 finetune seeds a study is its own pilot: from its variance parts, the design
+    that minimises the main effect's half-width within ``budget_h`` (``PILOT.md``). Stages are timed by the time
+    model (a free machine), not by this call's wall clock, which other work may have slowed."""
+    statistics = study_statistics(stages, cfg.selection).get(cfg.selection)
+    if not statistics or len(cfg.pretrain_seeds) < 2 or len(cfg.finetune_seeds) < 2:
+        return None
+    costs = pilot_costs(stages, {}, between_runs.STUDY_SUITE)
+    plan = between_runs.plan_from_pilot(
+        statistics, lambda d: design_seconds(d.pretrain_seeds, d.finetune_seeds, d.layouts, jobs=cfg.jobs, **costs),
+        budget_s=cfg.budget_h * 3600)
+    atomic_write_text(out / PILOT_MD, "\n".join(pilot_lines(statistics, plan)))
+    return plan
 
 
 def command_lines(cfg: ReproduceConfig) -> str:
