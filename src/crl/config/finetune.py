@@ -90,6 +90,10 @@ class FinetuneConfig:
                                          metadata={"absent_means": ["cube"]})
     """Seen obstacle shapes validation flies in turn (episode k: shape k mod n), so that selection rewards
     avoiding both seen shapes (a run stored before this field validated on the cube alone)."""
+    keep_on_divergence: bool = False
+    """At a non-finite loss, stop training but keep what was validated before it (``RUN:best`` selects among
+    those) and record the divergence in ``diverged.json`` instead of failing: a study of many runs survives one
+    unstable run and counts it (``crl reproduce`` sets it). Off: the run fails with the loss named."""
     checkpoint_every: int = 10
     save_replay: bool = False
     """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""

@@ -20,7 +20,7 @@ from crl.evaluate.suites import SCENES, SUITES
 from crl.files import atomic_write_text
 from crl.learning_curves import CURVE_WINDOW
 from crl.provenance import git_commit, machine, versions
-from crl.run_files import FIGURES_DIR, METRICS_CSV, METRICS_JSON, PROBE_JSON, REPORT_MD, STUDY_JSON
+from crl.run_files import DIVERGED_JSON, FIGURES_DIR, METRICS_CSV, METRICS_JSON, PROBE_JSON, REPORT_MD, STUDY_JSON
 from crl.sim.shapes import seen_shapes
 from crl.sim.weather import seen_weathers
 
@@ -453,10 +453,21 @@ def outcome_summary(outcomes: dict[str, float]) -> str:
     return ", ".join(f"{name.replace('_', ' ')} {100 * share:.0f}%" for name, share in parts if share >= 0.005)
 
 
+def divergence(stage) -> str | None:
+    """Where a finetune stage's training stopped at a non-finite loss (``diverged.json``), else None."""
+    path = Path(stage.config.out) / DIVERGED_JSON
+    if stage.kind != "finetune" or not path.is_file():
+        return None
+    record = json.loads(path.read_text())
+    return f"diverged in episode {record['episode']} (update {record['updates']}); its validated best is tested"
+
+
 def stage_table(stages, result) -> list[str]:
     rows = []
     for stage in stages:
         status = "skipped (finished before)" if stage.id in result.skipped else "ran"
+        if divergence(stage):
+            status += f": {divergence(stage)}"
         if getattr(result, "notes", {}).get(stage.id):  # resumed, or redone because its outputs were damaged
             status += f": {result.notes[stage.id]}"
         seconds = result.seconds.get(stage.id)
@@ -465,7 +476,10 @@ def stage_table(stages, result) -> list[str]:
     total = sum(result.seconds.values())
     rows.append(["**total**", "", f"{total:.0f} s ({total / 3600:.2f} h)",
                  f"{sum(s.estimate_s for s in stages):.0f} s", ""])
-    return _table(["Stage", "What", "Took", "Estimated", "This run"], rows)
+    lines = _table(["Stage", "What", "Took", "Estimated", "This run"], rows)
+    diverged = [stage.id.removeprefix("finetune-") for stage in stages if divergence(stage)]
+    return lines + ["", f"Runs that diverged (training stopped at a non-finite loss; instability is a result): "
+                        f"{', '.join(diverged) if diverged else 'none'}."]
 
 
 def probe_table(stages) -> list[str]:

@@ -45,7 +45,9 @@ from crl.locks import folder_lock
 from crl.nets import EncoderMetadata, EncoderSpec, check_spec, read_encoder_file, torch_threads
 from crl.pretrain.loss_forms import resolve_loss
 from crl.progress import StageProgress
-from crl.run_files import CONFIG_YAML, LEARNING_CURVE_PNG, POLICY_PT
+from crl.files import atomic_write_text
+from crl.jsonio import strict_dumps
+from crl.run_files import CONFIG_YAML, DIVERGED_JSON, LEARNING_CURVE_PNG, POLICY_PT
 from crl.sim import MultiUAVEnv
 
 logger = logging.getLogger(__name__)
@@ -68,6 +70,8 @@ class FinetuneResult:
     resumed_from_episode: int | None = None
     resume_note: str | None = None
     """How it resumed: from which episode, and with or without its replay buffer."""
+    diverged: str | None = None
+    """Where and why training stopped at a non-finite loss (``keep_on_divergence``), else None."""
 
     def summary(self) -> str:
         text = (f"{self.out}: {self.episodes} episodes, {self.updates} updates, {self.uav_steps} UAV-steps in "
@@ -76,6 +80,8 @@ class FinetuneResult:
             last = self.evaluations[-1]
             text += (f"; greedy evaluation after episode {last['episode']}: success {100 * last['success_rate']:.1f}%, "
                      f"collisions {100 * last['collision_rate']:.1f}%")
+        if self.diverged:
+            text += f"; {self.diverged}"
         return text + f"; policy {self.policy_path}"
 
 
@@ -303,12 +309,19 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneRes
 
             wandb_run = start_run(cfg.wandb_project, out, to_dict(cfg), resume=cfg.resume)
         log = RunLog(out, resumed_from, resume_step=runner.state.uav_steps, wandb_run=wandb_run)
+        diverged = None
         try:
             with StageProgress("finetune", cfg.episodes, runner.state.episode, show_progress) as progress:
                 if runner.state.episode == 0 and cfg.eval_every > 0 and cfg.eval_episodes > 0:
                     log.evaluation(runner.evaluate())  # the untrained policy, for the curve's start
                 while runner.state.episode < cfg.episodes:
-                    row = runner.train_episode()
+                    try:
+                        row = runner.train_episode()
+                    except LossNotFinite as error:
+                        if not (cfg.keep_on_divergence and runner.state.evaluations):
+                            raise
+                        diverged = record_divergence(out, str(error), runner.state.episode, runner.state.updates)
+                        break
                     log.episode(row)
                     if runner.evaluation_due():
                         log.evaluation(runner.evaluate())
@@ -318,7 +331,7 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneRes
                         f"return {row['return']:7.2f}  success {100 * row['success_rate']:5.1f}% "
                         f"(last 10: {100 * np.mean(runner.state.recent_success):5.1f}%)  "
                         f"{row['updates_per_s']:6.1f} upd/s"))
-            if runner.checkpoint_episode != runner.state.episode:  # e.g. resumed at the end already
+            if diverged is None and runner.checkpoint_episode != runner.state.episode:  # e.g. resumed at the end
                 runner.save_checkpoint()
         finally:
             log.close()
@@ -330,4 +343,13 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneRes
         updates=runner.state.updates, uav_steps=runner.state.uav_steps, seconds=runner.state.seconds,
         train_success_rate=float(np.mean(runner.state.recent_success)) if runner.state.recent_success else 0.0,
         evaluations=list(runner.state.evaluations), resumed_from_episode=resumed_from, resume_note=runner.resume_note,
+        diverged=diverged,
     )
+
+
+def record_divergence(out: Path, error: str, episode: int, updates: int) -> str:
+    """Write ``diverged.json`` and warn: the run ends here with its validated policies kept."""
+    text = f"diverged in episode {episode + 1} (update {updates}): {error}"
+    atomic_write_text(out / DIVERGED_JSON, strict_dumps({"episode": episode + 1, "updates": updates, "error": error}))
+    logger.warning("%s: %s; the policies validated before it are kept", out, text)
+    return text

@@ -165,9 +165,10 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                 else:  # the finetune method is "crl" for every pretrained encoder; its objective is the arm
                     settings = dict(encoder=encoder, encoder_mode=arm.mode, method="crl", **online)
                 overrides = settings.pop("overrides", {})
+                # One unstable run must not stop a study of many: it ends, is counted and its validated best tested.
                 finetune = stage_config(FinetuneConfig, cfg, {**cfg.finetune, **overrides},
                                         out=str(out / "finetune" / name), seed=finetune_seed, device=cfg.device,
-                                        **settings)
+                                        keep_on_divergence=True, **settings)
                 stage = Stage(f"finetune-{name}", "finetune", finetune,
                               f"{arm.describe}; finetune seed {finetune_seed}, {finetune.episodes} episodes x "
                               f"{finetune.updates_per_episode} updates, hidden {finetune.hidden_dim}",
