@@ -5,12 +5,14 @@ import math
 import pytest
 import torch
 
-from crl.pretrain.loss_forms import AUTHORS_WEIGHTS, LOSS_FORMS, normalised_weights_from_authors
+from crl.pretrain.loss_forms import AUTHORS_WEIGHTS, LOSS_FORMS, LossForm, LossWeights, normalised_weights_from_authors
 from crl.pretrain.losses import (
-    LossWeights, authors_cca_loss, authors_cca_terms, causal_terms, decorrelation_loss, feature_correlation,
+    authors_cca_loss, authors_cca_terms, causal_terms, decorrelation_loss, feature_correlation,
     invariance_loss, latent_penalty, objective_loss, reconstructs_flown_view_only, representation_loss,
     standardise_over_batch, standardise_per_instance,
 )
+
+NORMALISED, AUTHORS = LOSS_FORMS.get("normalised"), LOSS_FORMS.get("authors")
 
 
 def test_standardise_over_batch_by_hand():
@@ -30,7 +32,7 @@ def test_identical_views_give_zero_invariance():
     h = torch.randn(16, 8)
     z = standardise_over_batch(h)
     assert invariance_loss(z, z.clone()) == 0
-    assert causal_terms(torch.stack([h, h], dim=1))["inv"] == 0
+    assert causal_terms(torch.stack([h, h], dim=1), NORMALISED)["inv"] == 0
 
 
 def test_invariance_by_hand():
@@ -58,7 +60,7 @@ def test_decorrelation_by_hand():
 def test_pairs_summed_over_three_variants():
     torch.manual_seed(0)
     features = torch.randn(32, 3, 5)
-    terms = causal_terms(features)
+    terms = causal_terms(features, NORMALISED)
     z = [standardise_over_batch(features[:, v]) for v in range(3)]
     expected_inv = invariance_loss(z[0], z[1]) + invariance_loss(z[0], z[2]) + invariance_loss(z[1], z[2])
     expected_decor = 2 * sum(decorrelation_loss(zv) for zv in z)  # each view is in two pairs
@@ -78,7 +80,7 @@ def test_objective_weights_each_term(objective, has_inv, has_decor):
     features = torch.randn(8, 2, 4)
     reconstruction, target = torch.rand(8, 2, 1, 4, 4), torch.rand(8, 2, 1, 4, 4)
     weights = LossWeights(rec_weight=2.0, latent_weight=0.5, beta=0.3, inv_weight=0.7, decor_lambda=0.11)
-    parts = objective_loss(objective, features, reconstruction, target, weights)
+    parts = objective_loss(objective, features, reconstruction, target, weights, NORMALISED)
     expected = 2.0 * parts["rec"] + 0.5 * parts["latent"]
     expected = expected + 0.3 * (0.7 * parts["inv"] * has_inv + 0.11 * parts["decor"] * has_decor)
     assert parts["loss"].item() == pytest.approx(expected.item(), rel=1e-6)
@@ -90,7 +92,8 @@ def test_gradients_flow_to_both_views(instance_norm):
     h1 = torch.randn(16, 6, requires_grad=True)
     h2 = torch.randn(16, 6, requires_grad=True)
     reconstruction = torch.rand(16, 2, 1, 3, 3, requires_grad=True)
-    parts = objective_loss("crl", torch.stack([h1, h2], 1), reconstruction, torch.rand(16, 2, 1, 3, 3),
+    parts = objective_loss("crl", torch.stack([h1, h2], 1), reconstruction, torch.rand(16, 2, 1, 3, 3), LossWeights(),
+                           NORMALISED,
                            instance_norm=instance_norm)
     parts["loss"].backward()
     for tensor in (h1, h2, reconstruction):
@@ -102,12 +105,12 @@ def test_invariance_gradient_pulls_views_together():
     h = torch.randn(64, 4)
     h2 = (h + 0.5 * torch.randn(64, 4)).requires_grad_()
     optimiser = torch.optim.SGD([h2], lr=10.0)  # the loss averages over N = 64
-    before = causal_terms(torch.stack([h, h2], 1))["inv"].item()
+    before = causal_terms(torch.stack([h, h2], 1), NORMALISED)["inv"].item()
     for _ in range(30):
         optimiser.zero_grad()
-        causal_terms(torch.stack([h, h2], 1))["inv"].backward()
+        causal_terms(torch.stack([h, h2], 1), NORMALISED)["inv"].backward()
         optimiser.step()
-    assert causal_terms(torch.stack([h, h2.detach()], 1))["inv"].item() < 0.1 * before
+    assert causal_terms(torch.stack([h, h2.detach()], 1), NORMALISED)["inv"].item() < 0.1 * before
 
 
 # ---------------------------------------------------------------- the authors' form
@@ -142,7 +145,7 @@ def test_authors_form_is_their_update_decoder_loss_over_three_views():
     features = torch.randn(16, 3, 5)  # cube, sphere, none
     reconstruction, target = torch.rand(16, 1, 2, 4, 4), torch.rand(16, 1, 2, 4, 4)
     weights = LossWeights(**AUTHORS_WEIGHTS)
-    parts = objective_loss("crl", features, reconstruction, target, weights, form="authors", depth_range=19.8)
+    parts = objective_loss("crl", features, reconstruction, target, weights, AUTHORS, depth_range=19.8)
     cube, sphere, none = features[:, 0], features[:, 1], features[:, 2]
     rec = torch.nn.functional.mse_loss(reconstruction * 19.8, target * 19.8)  # metres
     latent = (0.5 * cube.pow(2).sum(1)).mean()
@@ -165,7 +168,7 @@ def test_normalised_weights_carry_the_authors_pressure():
     n, d, scale = 12, 5, 3.0
     h = torch.randn(n, 3, d, requires_grad=True)
     weights = normalised_weights_from_authors(batch_size=n, feature_dim=d, depth_range=scale)
-    theirs_terms, ours_terms = causal_terms(h, form="authors"), causal_terms(h)
+    theirs_terms, ours_terms = causal_terms(h, AUTHORS), causal_terms(h, NORMALISED)
     theirs = 0.1 * (theirs_terms["inv"] + 1e-3 * theirs_terms["decor"]) / scale**2
     ours = weights["beta"] * (weights["inv_weight"] * ours_terms["inv"] + weights["decor_lambda"] * ours_terms["decor"])
     grad_theirs, = torch.autograd.grad(theirs, h)
@@ -177,17 +180,17 @@ def test_rae_flown_reconstructs_only_the_flown_view():
     torch.manual_seed(5)
     features = torch.randn(8, 3, 4)
     target = torch.rand(8, 1, 1, 4, 4)
-    parts = objective_loss("rae-flown", features[:, :1], target + 0.1, target)
+    parts = objective_loss("rae-flown", features[:, :1], target + 0.1, target, LossWeights(), NORMALISED)
     assert parts["rec"].item() == pytest.approx(0.01, rel=1e-4)
     assert parts["latent"].item() == pytest.approx(latent_penalty(features[:, 0]).item(), rel=1e-6)
-    authors = objective_loss("crl", features, target + 0.1, target, form="authors", depth_range=2.0)
+    authors = objective_loss("crl", features, target + 0.1, target, LossWeights(), AUTHORS, depth_range=2.0)
     assert authors["rec"].item() == pytest.approx(0.04, rel=1e-4)  # metres: (0.1 x 2 m)^2
     assert authors["latent"].item() == pytest.approx(latent_penalty(features[:, 0]).item(), rel=1e-6)
     assert parts["loss"].item() == pytest.approx(0.01 + 1e-6 * parts["latent"].item(), rel=1e-4)
-    assert reconstructs_flown_view_only("rae-flown", "normalised") and not reconstructs_flown_view_only("rae", "normalised")
-    assert not reconstructs_flown_view_only("rae", "authors")  # rebuilding every view is what rae is
-    assert reconstructs_flown_view_only("crl", "authors") and not reconstructs_flown_view_only("crl", "normalised")
-    assert reconstructs_flown_view_only("crl", "authors")  # they reconstruct the observation only
+    assert reconstructs_flown_view_only("rae-flown", NORMALISED) and not reconstructs_flown_view_only("rae", NORMALISED)
+    assert not reconstructs_flown_view_only("rae", AUTHORS)  # rebuilding every view is what rae is
+    assert reconstructs_flown_view_only("crl", AUTHORS) and not reconstructs_flown_view_only("crl", NORMALISED)
+    assert reconstructs_flown_view_only("crl", AUTHORS)  # they reconstruct the observation only
 
 
 @pytest.mark.parametrize("objective, form, rebuilt_views", [
@@ -201,13 +204,35 @@ def test_representation_loss_encodes_every_view_and_rebuilds_the_ones_it_should(
     encoder, decoder = Encoder(spec), Decoder(spec)
     views = torch.rand(5, 3, 2, 32, 32) * 20
     weights = LossWeights(**AUTHORS_WEIGHTS) if form == "authors" else LossWeights()
-    parts = representation_loss(encoder, decoder, views, objective, weights, form=form)
+    parts = representation_loss(encoder, decoder, views, objective, weights, LOSS_FORMS.get(form))
     used = views[:, :1] if objective == "rae-flown" else views
     features = encoder(used.flatten(0, 1)).view(5, used.shape[1], -1)
     rebuilt = used[:, :rebuilt_views]
     reconstruction = decoder(features[:, :rebuilt_views].flatten(0, 1)).view(5, rebuilt_views, 2, 32, 32)
     target = encoder.normalise(rebuilt)
-    expected = objective_loss(objective, features, reconstruction, target, weights, form=form, depth_range=19.8)
+    expected = objective_loss(objective, features, reconstruction, target, weights, LOSS_FORMS.get(form),
+                              depth_range=19.8)
     assert set(parts) == set(expected)
     for name in parts:
         assert torch.equal(parts[name], expected[name]), name
+
+
+def test_a_loss_form_is_one_registration_with_its_pair_terms():
+    """A new form is one ``register_form``: its weights, units, views and pair terms (here L_inv alone, no L_decor)."""
+    from crl.pretrain.loss_forms import register_form
+
+    def inv_only(h_a, h_b, instance_norm):
+        return invariance_loss(standardise_over_batch(h_a), standardise_over_batch(h_b)), h_a.new_zeros(())
+
+    form = register_form(LossForm("inv-only", {"beta": 1.0, "inv_weight": 1.0, "decor_lambda": 0.0}, inv_only))
+    try:
+        torch.manual_seed(6)
+        features = torch.randn(8, 2, 4)
+        terms = causal_terms(features, LOSS_FORMS.get("inv-only"))
+        assert terms["decor"] == 0 and terms["inv"] == causal_terms(features, NORMALISED)["inv"]
+        from crl.config import LossConfig
+
+        assert LossWeights.from_config(LossConfig(form="inv-only")).decor_lambda == 0.0
+        assert form.pair_terms is inv_only
+    finally:
+        LOSS_FORMS.unregister("inv-only")

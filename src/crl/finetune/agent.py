@@ -32,7 +32,8 @@ from crl.errors import UserError
 from crl.finetune.augment import augment
 from crl.finetune.methods import get_method
 from crl.nets import ACTION_DIM, Actor, Critic, Decoder, Encoder, EncoderSpec
-from crl.pretrain.losses import LossWeights, logged_terms, representation_loss
+from crl.pretrain.loss_forms import LOSS_FORMS, LossWeights
+from crl.pretrain.losses import logged_terms, representation_loss
 from crl.pretrain.objectives import needs_views
 
 DECODER_MODES = ("scratch", "online-crl")
@@ -134,6 +135,7 @@ class SACAgent(nn.Module):
                 self.decoder.load_state_dict(decoder.state_dict())
         self.loss_config = cfg.loss or LossConfig()  # finetune resolves it: the encoder's pretraining loss
         self.loss_weights = LossWeights.from_config(self.loss_config)
+        self.loss_form = LOSS_FORMS.get(self.loss_config.form)
         self.to(device)
         self.device = torch.device(device)
         self.optimizers = self._make_optimizers()
@@ -260,8 +262,8 @@ class SACAgent(nn.Module):
         if self.views_needed:
             views = torch.cat([views, batch["variants"]], dim=1)
         objective = self.online_objective if self.mode == "online-crl" else "rae"
-        parts = representation_loss(self.encoder, self.decoder, views, objective, self.loss_weights,
-                                    self.loss_config.instance_norm, self.loss_config.form)
+        parts = representation_loss(self.encoder, self.decoder, views, objective, self.loss_weights, self.loss_form,
+                                    self.loss_config.instance_norm)
         check_finite("representation", parts["loss"])
         self.optimizers["encoder"].zero_grad()
         self.optimizers["decoder"].zero_grad()

@@ -1,6 +1,7 @@
-"""CRL losses as pure functions of feature batches (paper 3.4; docs/pretrain.md), registered as loss terms and forms.
+"""CRL losses as pure functions of feature batches (paper 3.4; docs/pretrain.md), registered as loss terms.
 
-Two loss forms (``LOSS_FORMS``), both summed over every pair of the batch's variants:
+Two loss forms (``crl.pretrain.loss_forms.LOSS_FORMS``, whose pair terms are ``normalised_pair_terms``
+and ``authors_pair_terms`` here), both summed over every pair of the batch's variants:
 
 - ``normalised``: for features h_1, h_2 in R^{N x d}, z = (h - mean_N h) / std_N h (biased std);
   L_inv = (1/N) sum_i ||z1_i - z2_i||^2, L_decor = ||C_1 - I||_F^2 + ||C_2 - I||_F^2 with
@@ -12,7 +13,8 @@ Two loss forms (``LOSS_FORMS``), both summed over every pair of the batch's vari
 
 Every registered term is computed for every objective and logged; only the objective's own terms
 (``crl.pretrain.objectives``) enter the total: L = sum of base terms x weight + beta x (sum of
-causal terms x weight).
+causal terms x weight). A loss is computed with a ``LossForm`` and ``LossWeights`` the caller
+looked up (``LOSS_FORMS.get(loss.form)``, ``LossWeights.from_config(loss)``).
 """
 
 from __future__ import annotations
@@ -20,15 +22,16 @@ from __future__ import annotations
 import functools
 from dataclasses import dataclass
 from itertools import combinations
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import torch
 from torch.nn import functional as F
 
-from crl.config import LossConfig
-from crl.pretrain.loss_forms import LOSS_FORMS, resolve_loss
 from crl.pretrain.objectives import get_objective
 from crl.registry import Registry
+
+if TYPE_CHECKING:  # the registry imports the pair terms below when a loss is first computed
+    from crl.pretrain.loss_forms import LossForm, LossWeights
 
 EPSILON = 1e-5  # keeps a constant dimension from dividing by zero
 
@@ -101,56 +104,27 @@ def latent_penalty(h: torch.Tensor) -> torch.Tensor:
     return 0.5 * h.pow(2).sum(dim=-1).mean()
 
 
-PAIR_TERMS: Registry[Callable[[torch.Tensor, torch.Tensor, bool], tuple[torch.Tensor, torch.Tensor]]] = Registry(
-    "loss form's pair terms")
-"""Per registered loss form (``crl.pretrain.loss_forms``): (raw features of view a, of view b, instance_norm)
--> (L_inv, L_decor(a) + L_decor(b))."""
-
-
-def register_pair_terms(form: str, replace: bool = False):
-    def add(compute):
-        return PAIR_TERMS.register(form, compute, replace=replace)
-
-    return add
-
-
-@register_pair_terms("normalised")
-def _normalised_pair(h_a: torch.Tensor, h_b: torch.Tensor, instance_norm: bool) -> tuple[torch.Tensor, torch.Tensor]:
+def normalised_pair_terms(h_a: torch.Tensor, h_b: torch.Tensor, instance_norm: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``normalised`` form's (L_inv, L_decor(a) + L_decor(b)) of two views' raw features."""
     z_a, z_b = normalise_features(h_a, instance_norm), normalise_features(h_b, instance_norm)
     return invariance_loss(z_a, z_b), decorrelation_loss(z_a) + decorrelation_loss(z_b)
 
 
-@register_pair_terms("authors")
-def _authors_pair(h_a: torch.Tensor, h_b: torch.Tensor, instance_norm: bool) -> tuple[torch.Tensor, torch.Tensor]:
+def authors_pair_terms(h_a: torch.Tensor, h_b: torch.Tensor, instance_norm: bool) -> tuple[torch.Tensor, torch.Tensor]:
+    """The ``authors`` form's: their ``ccaloss`` terms."""
     if instance_norm:
         raise ValueError("the authors' form standardises over the batch; instance_norm is the normalised form's")
     return authors_cca_terms(h_a, h_b)
 
 
-@dataclass(frozen=True)
-class LossWeights:
-    """L = rec_weight * L_rec + latent_weight * latent + beta * (inv_weight * L_inv + decor_lambda * L_decor)."""
-
-    rec_weight: float = 1.0
-    latent_weight: float = 1e-6
-    beta: float = LOSS_FORMS.get("normalised").weights["beta"]
-    inv_weight: float = LOSS_FORMS.get("normalised").weights["inv_weight"]
-    decor_lambda: float = LOSS_FORMS.get("normalised").weights["decor_lambda"]
-
-    @classmethod
-    def from_config(cls, loss: LossConfig) -> "LossWeights":
-        resolved = resolve_loss(loss)
-        return cls(resolved.rec_weight, resolved.latent_weight, resolved.beta, resolved.inv_weight, resolved.decor_lambda)
-
-
-def causal_terms(features: torch.Tensor, instance_norm: bool = False, form: str = "normalised") -> dict[str, torch.Tensor]:
+def causal_terms(features: torch.Tensor, form: LossForm, instance_norm: bool = False) -> dict[str, torch.Tensor]:
     """L_inv and L_decor summed over every pair of variants, in the loss form ``form``.
 
     ``features`` is [N, V, d]: the same N instants seen under V obstacle variants. For each
     pair (a, b), L_inv(a, b) and L_decor(a) + L_decor(b) are added (for V = 3 the authors'
     three ccalosses); with V = 1 only the decorrelation of the one view is defined.
     """
-    pair_terms = PAIR_TERMS.get(LOSS_FORMS.get(form).name)
+    pair_terms = form.pair_terms
     num_variants = features.shape[1]
     pairs = list(combinations(range(num_variants), 2))
     if not pairs:
@@ -159,7 +133,7 @@ def causal_terms(features: torch.Tensor, instance_norm: bool = False, form: str 
     return {"inv": sum(inv for inv, _ in terms), "decor": sum(decor for _, decor in terms)}
 
 
-def reconstructs_flown_view_only(objective: str, form: str) -> bool:
+def reconstructs_flown_view_only(objective: str, form: LossForm) -> bool:
     """The authors reconstruct the observation (the flown view) only; so does an objective on the flown view. An
     objective that names what it rebuilds (``rae``: every view) keeps that under any form."""
     chosen = get_objective(objective)
@@ -167,7 +141,7 @@ def reconstructs_flown_view_only(objective: str, form: str) -> bool:
         return True
     if chosen.reconstructs is not None:
         return chosen.reconstructs == "flown"
-    return LOSS_FORMS.get(form).flown_view_only
+    return form.flown_view_only
 
 
 @dataclass(frozen=True)
@@ -197,21 +171,21 @@ class LossInputs:
     """One batch's features [N, V, d], reconstructions and targets [N, V', stack, H, W] of its first V' views
     (V' = V, or 1 where only the flown view is reconstructed), shared by the terms."""
 
-    def __init__(self, features: torch.Tensor, reconstruction: torch.Tensor, target: torch.Tensor,
-                 instance_norm: bool = False, form: str = "normalised", depth_range: float = 1.0):
+    def __init__(self, features: torch.Tensor, reconstruction: torch.Tensor, target: torch.Tensor, form: LossForm,
+                 instance_norm: bool = False, depth_range: float = 1.0):
         self.features, self.reconstruction, self.target = features, reconstruction, target
         self.instance_norm, self.form, self.depth_range = instance_norm, form, depth_range
 
     @functools.cached_property
     def causal(self) -> dict[str, torch.Tensor]:
         """L_inv and L_decor together: they share the normalised features."""
-        return causal_terms(self.features, self.instance_norm, self.form)
+        return causal_terms(self.features, self.form, self.instance_norm)
 
 
 @register_term("rec", weight="rec_weight")
 def _reconstruction(inputs: LossInputs) -> torch.Tensor:
     rec = reconstruction_loss(inputs.reconstruction, inputs.target)
-    if LOSS_FORMS.get(inputs.form).depth_in_metres:  # the MSE of depth in metres, ``depth_range`` m per unit
+    if inputs.form.depth_in_metres:  # the MSE of depth in metres, ``depth_range`` m per unit
         rec = rec * inputs.depth_range**2
     return rec
 
@@ -245,8 +219,7 @@ def logged_terms(objective: str) -> tuple[str, ...]:
 
 def objective_loss(
     objective: str, features: torch.Tensor, reconstruction: torch.Tensor, target: torch.Tensor,
-    weights: LossWeights = LossWeights(), instance_norm: bool = False, form: str = "normalised",
-    depth_range: float = 1.0,
+    weights: LossWeights, form: LossForm, instance_norm: bool = False, depth_range: float = 1.0,
 ) -> dict[str, torch.Tensor]:
     """The total loss of ``objective`` and every registered term (unweighted, detached), for logging.
 
@@ -255,7 +228,7 @@ def objective_loss(
     """
     own = get_objective(objective).terms
     # Batch statistics and z^T z lose too much in half precision: keep the losses in float32.
-    inputs = LossInputs(features.float(), reconstruction.float(), target.float(), instance_norm, form, depth_range)
+    inputs = LossInputs(features.float(), reconstruction.float(), target.float(), form, instance_norm, depth_range)
     values = {name: term.compute(inputs) for name, term in LOSS_TERMS.items()}
     base, causal = None, inputs.features.new_zeros(())
     for name in own:
@@ -272,8 +245,8 @@ def objective_loss(
 
 
 def representation_loss(
-    encoder, decoder, views: torch.Tensor, objective: str, weights: LossWeights = LossWeights(),
-    instance_norm: bool = False, form: str = "normalised",
+    encoder, decoder, views: torch.Tensor, objective: str, weights: LossWeights, form: LossForm,
+    instance_norm: bool = False,
 ) -> dict[str, torch.Tensor]:
     """``objective_loss`` of an encoder and decoder on ``views`` [N, V, stack, H, W] of depth in metres (the flown
     view first): what pretraining and online-crl finetuning both minimise.
@@ -290,6 +263,6 @@ def representation_loss(
     target = encoder.normalise(rebuilt.flatten(0, 1))
     return objective_loss(
         objective, features, reconstruction.view(size, -1, *reconstruction.shape[1:]),
-        target.view(size, -1, *target.shape[1:]), weights, instance_norm, form,
+        target.view(size, -1, *target.shape[1:]), weights, form, instance_norm,
         depth_range=encoder.spec.depth_max - encoder.spec.depth_min,
     )

@@ -11,7 +11,8 @@ import torch
 
 from crl.config import LossConfig, from_dict, to_dict
 from crl.nets import Decoder, Encoder, EncoderSpec
-from crl.pretrain.losses import LossWeights, representation_loss
+from crl.pretrain.loss_forms import LOSS_FORMS, LossWeights
+from crl.pretrain.losses import representation_loss
 from crl.pretrain.objectives import get_objective
 
 
@@ -28,6 +29,7 @@ class PretrainModule(pl.LightningModule):
         self.objective = objective
         self.loss_config = from_dict(LossConfig, loss or {})
         self.weights = LossWeights.from_config(self.loss_config)
+        self.loss_form = LOSS_FORMS.get(self.loss_config.form)
         self.lr = lr
         self.decoder_weight_decay = decoder_weight_decay
         self.encoder = Encoder(self.spec)
@@ -38,8 +40,8 @@ class PretrainModule(pl.LightningModule):
         return self.encoder(depth)
 
     def losses(self, depth: torch.Tensor) -> dict[str, torch.Tensor]:
-        return representation_loss(self.encoder, self.decoder, depth, self.objective, self.weights,
-                                   self.loss_config.instance_norm, self.loss_config.form)
+        return representation_loss(self.encoder, self.decoder, depth, self.objective, self.weights, self.loss_form,
+                                   self.loss_config.instance_norm)
 
     def training_step(self, batch: dict, batch_index: int) -> torch.Tensor:
         parts = self.losses(batch["depth"])
