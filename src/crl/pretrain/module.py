@@ -10,7 +10,9 @@ import lightning.pytorch as pl
 import torch
 
 from crl.config import LossConfig, from_dict, to_dict
+from crl.locks import is_secondary_rank
 from crl.nets import Decoder, Encoder, EncoderSpec
+from crl.orphans import exit_with_parent
 from crl.pretrain.loss_forms import LOSS_FORMS, LossWeights
 from crl.pretrain.losses import representation_loss
 from crl.pretrain.objectives import get_objective
@@ -23,6 +25,8 @@ class PretrainModule(pl.LightningModule):
     ):
         """``spec`` and ``loss`` (a ``LossConfig``) are plain dicts so that checkpoints hold plain hyperparameters."""
         super().__init__()
+        if is_secondary_rank():  # a DDP rank Lightning started (crl.orphans): it ends with rank 0, kill -9 included
+            exit_with_parent()
         get_objective(objective)  # an unknown name fails here, before any network is built
         self.save_hyperparameters()
         self.spec = EncoderSpec.from_dict(spec)
