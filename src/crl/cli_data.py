@@ -41,7 +41,8 @@ def data_info(
 
 
 @data_app.command("check")
-def data_check(path: Path = DatasetArgument) -> None:
+def data_check(path: Path = DatasetArgument, quiet: bool = typer.Option(
+        False, "--quiet", "-q", help="Problems only; nothing on stdout for a dataset that is ok.")) -> None:
     """Validate schema, checksums, counts, ordering and pairing; exit 1 naming each problem."""
     from crl.data import check
 
@@ -51,7 +52,8 @@ def data_check(path: Path = DatasetArgument) -> None:
     if not report.ok:
         typer.echo(f"{path}: {len(report.problems)} problem(s)", err=True)
         sys.exit(1)  # not typer.Exit: app(standalone_mode=False) in main() returns its code instead of exiting
-    typer.echo(f"{path}: ok ({report.files_checked} file(s), {report.rows_checked} rows)")
+    if not quiet:
+        typer.echo(f"{path}: ok ({report.files_checked} file(s), {report.rows_checked} rows)")
 
 
 @data_app.command("view")

@@ -35,6 +35,25 @@ def is_secondary_rank() -> bool:
     return any(os.environ.get(name, "0") not in ("", "0") for name in ("RANK", "LOCAL_RANK", "NODE_RANK"))
 
 
+def lock_holder(folder: str | Path) -> str | None:
+    """Who writes ``folder`` now (``pid N: crl collect``), or None; for readers, which take no lock.
+
+    It asks for a shared lock and lets go at once: a writer starting in that instant is refused as
+    if the folder were busy.
+    """
+    try:
+        handle = os.open(lock_path(folder), os.O_RDONLY)
+    except OSError:  # no lock file: nobody has written there since locks exist
+        return None
+    try:
+        fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return os.pread(handle, 200, 0).decode(errors="replace").strip() or "unknown"
+    finally:
+        os.close(handle)  # releases a lock it got
+    return None
+
+
 @contextlib.contextmanager
 def folder_lock(folder: str | Path, what: str, allow_read_only: bool = False):
     """Hold ``folder``'s writer lock for the block (creating the folder); yields whether it is writable.

@@ -159,3 +159,29 @@ def test_a_packed_file_without_its_content_checksum_fails_check(dataset, tmp_pat
         del handle.attrs["content_sha256"]
     assert check(packed).problems == ["packed.h5 has no content_sha256 attribute, so its contents can't be "
                                       "verified; pack it again"]
+
+
+def test_pack_deletes_what_a_killed_pack_left_and_refuses_one_under_way(dataset, tmp_path):
+    """Minor: kill -9 during pack left `X.h5.tmp-*` beside the output, for good."""
+    out = tmp_path / "packed.h5"
+    killed = tmp_path / "packed.h5.tmp-0123456789ab"  # what a killed pack leaves: a file nobody has open
+    killed.write_bytes(b"\x89HDF half a file")
+    (tmp_path / "other.h5.tmp-0123456789ab").write_bytes(b"another output's")
+    with h5py.File(tmp_path / "packed.h5.tmp-live", "w"):  # HDF5 holds a flock on a file it writes
+        with pytest.raises(UserError, match="is being packed by another process"):
+            pack(dataset, out)
+    (tmp_path / "packed.h5.tmp-live").unlink()
+    assert check(pack(dataset, out)).ok
+    assert sorted(p.name for p in tmp_path.glob("*.tmp-*")) == ["other.h5.tmp-0123456789ab"]
+
+
+def test_check_during_a_collect_says_it_is_in_progress(dataset):
+    """Minor: a shard written before the manifest lists it was 'in shards/ but not in the manifest'."""
+    from crl.locks import folder_lock
+
+    edit_manifest(dataset, lambda m: m.update(shards=m["shards"][:1], complete=False))
+    assert "is in shards/ but not in the manifest" in " ".join(check(dataset).problems)  # no collect holds it
+    with folder_lock(dataset, "dataset folder"):  # as `crl collect` holds it while it writes
+        problems = check(dataset).problems
+    assert len(problems) == 1 and problems[0].startswith("collection in progress (pid ")
+    assert problems[0].endswith("1 of 2 shards complete")

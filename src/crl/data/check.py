@@ -12,6 +12,7 @@ from crl.data import schema
 from crl.data.manifest import (SHARDS_DIR, fingerprint, fingerprint_problem, layout_of, load_manifest, manifest_problems,
                                packed_manifest)
 from crl.data.shard import TEMP_MARK, content_sha256, open_h5, sha256_of
+from crl.locks import lock_holder
 
 BLOCK_ROWS = 1024
 
@@ -44,9 +45,11 @@ def _check_folder(folder: Path) -> CheckReport:
         return report
     report.problems += [p for p in [fingerprint_problem(manifest)] if p]
     listed = manifest["shards"]
+    writer = lock_holder(folder)  # a collect under way writes shards before the manifest lists them
     if not manifest["complete"] or len(listed) != manifest["shard_count"]:
         report.problems.append(
-            f"collection unfinished: {len(listed)} of {manifest['shard_count']} shards complete"
+            f"collection {'in progress (' + writer + ')' if writer else 'unfinished'}: {len(listed)} of "
+            f"{manifest['shard_count']} shards complete"
         )
     next_episode = 0
     for entry in sorted(listed, key=lambda e: e["name"]):
@@ -56,7 +59,8 @@ def _check_folder(folder: Path) -> CheckReport:
             )
         next_episode = entry["first_episode"] + entry["episodes"]
         report.problems += _check_listed_shard(folder / SHARDS_DIR / entry["name"], entry, manifest, report)
-    report.problems += _unlisted_files(folder / SHARDS_DIR, {e["name"] for e in listed})
+    if writer is None:
+        report.problems += _unlisted_files(folder / SHARDS_DIR, {e["name"] for e in listed})
     if manifest["complete"]:
         report.problems += _check_totals(manifest, sum(e["episodes"] for e in listed), sum(e["rows"] for e in listed))
     return report

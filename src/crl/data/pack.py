@@ -1,16 +1,21 @@
 """``crl data pack``: join a dataset folder's shards into one self-contained ``.h5`` for sharing.
 
 The packed file has a shard's layout (rows of every episode, one episode table) plus the folder's
-manifest as the ``manifest`` attribute, so every reader takes it in place of the folder.
+manifest as the ``manifest`` attribute, so every reader takes it in place of the folder. It is
+written as ``OUT.h5.tmp-*`` and renamed when whole; what a killed pack left is deleted by the next
+pack to the same name.
 """
 
 from __future__ import annotations
 
+import errno
+import fcntl
+import os
 from pathlib import Path
 
 from crl.data import schema
 from crl.data.manifest import layout_of, open_dataset
-from crl.data.shard import ShardWriter, iter_episodes, sha256_of
+from crl.data.shard import TEMP_MARK, ShardWriter, iter_episodes, sha256_of
 from crl.errors import UserError
 from crl.jsonio import strict_dumps
 
@@ -24,6 +29,7 @@ def pack(folder: str | Path, out: str | Path) -> Path:
         raise UserError(f"pack output {str(out)!r} must end in .h5")
     if out.exists():
         raise UserError(f"{str(out)!r} exists; remove it or choose another name")
+    remove_killed_packs(out)
     manifest = dataset.manifest
     for entry, path in zip(manifest["shards"], dataset.files):
         if not path.is_file() or path.stat().st_size != entry["bytes"] or sha256_of(path) != entry["sha256"]:
@@ -43,3 +49,28 @@ def pack(folder: str | Path, out: str | Path) -> Path:
             for rows, episode, final in iter_episodes(path):
                 writer.append_episode(rows, episode, final)
     return out
+
+
+def remove_killed_packs(out: Path) -> None:
+    """Delete the temporary files of packs of ``out`` that were killed: those no process has open for writing
+    (HDF5 holds an exclusive ``flock`` on a file it writes). A pack to the same name under way is refused.
+    With HDF5's locking turned off nothing tells a live pack's file from a dead one's, so nothing is deleted."""
+    if os.environ.get("HDF5_USE_FILE_LOCKING", "").upper() == "FALSE":
+        return
+    for temporary in out.parent.glob(f"{out.name}{TEMP_MARK}*"):
+        try:
+            handle = os.open(temporary, os.O_RDONLY)
+        except FileNotFoundError:  # its pack just finished or gave up
+            continue
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise UserError(f"{str(out)!r} is being packed by another process ({temporary.name} is open); "
+                            "wait for it, or choose another name") from None
+        except OSError as error:  # no flock on this file system: leave the file, it may be another's
+            if error.errno not in (errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL):
+                raise
+            continue
+        finally:
+            os.close(handle)
+        temporary.unlink(missing_ok=True)
