@@ -42,11 +42,11 @@ def test_ddp_ranks_end_with_a_killed_rank_0(smoke_dataset, tmp_path):
                        "--set", "strategy=ddp", "--set", "accelerator=cpu", "--set", "max_epochs=100000", "--quiet")
     ranks = []
     try:
-        assert wait_for(lambda: secondary_ranks(parent.pid), timeout=300, process=parent), "no rank 1 started"
+        assert wait_for(lambda: secondary_ranks(parent.pid), timeout=120, process=parent), "no rank 1 started"
         ranks = secondary_ranks(parent.pid)
         kill9(parent)
         # rank 1 ends once its imports are done (about 2 s on an idle machine); before, it waited 30 minutes
-        assert wait_for(lambda: not alive(ranks), timeout=60), f"{alive(ranks)} outlived rank 0"
+        assert wait_for(lambda: not alive(ranks), timeout=30), f"{alive(ranks)} outlived rank 0"
     finally:
         kill9(parent)
         for pid in alive(ranks):
