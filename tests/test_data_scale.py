@@ -6,6 +6,7 @@ import os
 import h5py
 import numpy as np
 import pytest
+import torch
 
 from crl.data import PairedDepthDataset, open_dataset
 from crl.data.reader import MAX_OPEN_FILES
@@ -88,3 +89,98 @@ def test_many_small_shards_open_in_linear_time(many_shards, monkeypatch):
     assert 1.8 <= per_shard["h5_opens"] <= 2, per_shard
     assert per_shard["array_reads"] <= 8 + 15 + 1, per_shard
     assert per_shard["file_opens"] <= 2 and per_shard["stats"] <= 8, per_shard
+
+
+@pytest.fixture(scope="module")
+def episodes_of_varied_length(tmp_path_factory):
+    """A dataset of 12 episodes in 4 shards, UAV flights of 1 to 12 steps (so blocks are cut short by files)."""
+    folder = tmp_path_factory.mktemp("varied") / "paired"
+    lengths = {e: (1 + e % 5, 12 - e % 7) for e in range(12)}
+    write_synthetic(folder, lengths=lengths, shards=((0, 1, 2), (3, 4, 5), (6, 7, 8), (9, 10, 11)))
+    return folder
+
+
+@pytest.fixture(scope="module")
+def varied_rows(episodes_of_varied_length):
+    """Every row of ``episodes_of_varied_length`` as written (the same seeded draws again)."""
+    lengths = {e: (1 + e % 5, 12 - e % 7) for e in range(12)}
+    return write_synthetic(episodes_of_varied_length.parent / "again", lengths=lengths,
+                           shards=((0, 1, 2), (3, 4, 5), (6, 7, 8), (9, 10, 11)))
+
+
+def keys(batch) -> list[tuple[int, int, int]]:
+    return list(zip(batch["episode"].tolist(), batch["agent"].tolist(), batch["step"].tolist()))
+
+
+def epoch_order(data, epoch: int) -> list[int]:
+    sampler = data.train_sampler()
+    sampler.set_epoch(epoch)
+    return list(sampler)
+
+
+@pytest.mark.parametrize("block_rows", [1, 4])
+def test_shuffles_cover_every_item_of_the_split_once_per_epoch(episodes_of_varied_length, block_rows):
+    from crl.pretrain.datamodule import PairedDataModule
+
+    data = PairedDataModule(str(episodes_of_varied_length), 2, batch_size=8, num_workers=0, val_fraction=0.25,
+                            shuffle_block_rows=block_rows)
+    for epoch in (0, 1):
+        order = epoch_order(data, epoch)
+        assert sorted(order) == list(range(len(data.train_set))), "each training item exactly once"
+    assert epoch_order(data, 0) != epoch_order(data, 1)
+    again = PairedDataModule(str(episodes_of_varied_length), 2, batch_size=8, num_workers=0, val_fraction=0.25,
+                             shuffle_block_rows=block_rows)
+    assert epoch_order(again, 1) == epoch_order(data, 1), "the order follows from (seed, epoch) alone"
+    other = PairedDataModule(str(episodes_of_varied_length), 2, batch_size=8, num_workers=0, val_fraction=0.25,
+                             seed=1, shuffle_block_rows=block_rows)
+    assert epoch_order(other, 0) != epoch_order(data, 0)
+    assert not set(data.train_set.episodes) & set(data.val_set.episodes), "the split is still by episode"
+
+
+def test_block_shuffle_keeps_blocks_of_consecutive_rows_in_one_batch(episodes_of_varied_length):
+    from crl.pretrain.datamodule import PairedDataModule
+
+    data = PairedDataModule(str(episodes_of_varied_length), 2, batch_size=8, num_workers=0, val_fraction=0.25,
+                            shuffle_block_rows=4)
+    starts = data.train_set.blocks(4)
+    block_of = np.searchsorted(starts, np.arange(len(data.train_set)), side="right") - 1
+    order = np.array(epoch_order(data, 0))
+    rows, files = data.train_set._row_in_file, data.train_set._file_of_row
+    lengths = np.diff(np.r_[starts, len(data.train_set)])
+    assert lengths.max() == 4 and lengths.min() >= 1
+    for start, length in zip(starts, lengths):  # a block is consecutive rows of one file
+        assert len(set(files[start:start + length])) == 1 and np.all(np.diff(rows[start:start + length]) == 1)
+    blocks_per_batch = [len(set(block_of[order[k:k + 8]])) for k in range(0, len(order), 8)]
+    # Each batch of 8 is one shuffle buffer: it holds two blocks of 4, more where blocks are cut short by files or
+    # split across the batch's edges; a full shuffle gives nearly 8.
+    assert np.mean(blocks_per_batch) <= 4, blocks_per_batch
+
+
+@pytest.mark.parametrize("block_rows", [1, 4])
+def test_shuffled_batches_do_not_depend_on_dataloader_workers(episodes_of_varied_length, block_rows):
+    from crl.pretrain.datamodule import PairedDataModule
+
+    def epoch(workers):
+        data = PairedDataModule(str(episodes_of_varied_length), 2, batch_size=8, num_workers=workers,
+                                val_fraction=0.25, persistent_workers=False, shuffle_block_rows=block_rows)
+        return [(keys(batch), batch["depth"]) for batch in data.train_dataloader()]
+
+    serial, parallel = epoch(0), epoch(2)
+    assert [k for k, _ in serial] == [k for k, _ in parallel]
+    for (_, one), (_, other) in zip(serial, parallel, strict=True):
+        assert torch.equal(one, other)
+
+
+def test_batched_reads_give_each_item_its_own_stack(episodes_of_varied_length, varied_rows):
+    dataset = PairedDepthDataset(episodes_of_varied_length, stack=4, split="all")
+    items = [5, 3, 4, len(dataset) - 1, 0, 40, 41, 39, 6]  # unordered, neighbours and far apart, across files
+    frames = varied_rows["depth"] / np.float32(1000)  # [rows, V, H, W]; item k of split "all" is row k
+    for item, sample in zip(items, dataset.__getitems__(items), strict=True):
+        rows = item - np.minimum(np.arange(3, -1, -1), varied_rows["step"][item])
+        np.testing.assert_array_equal(sample["depth"].numpy(), frames[rows].transpose(1, 0, 2, 3))
+        for name in ("episode", "agent", "step", "reward"):
+            assert sample[name].item() == pytest.approx(varied_rows[name][item]), name
+        one = dataset[item]
+        for name in one:
+            assert one[name].dtype == sample[name].dtype and torch.equal(one[name], sample[name]), name
+    assert dataset.__getitems__([]) == []

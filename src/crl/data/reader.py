@@ -115,24 +115,63 @@ class PairedDepthDataset(torch.utils.data.Dataset):
 
     def depth_stack(self, item: int) -> np.ndarray:
         """float32 [variants, stack, H, W] metres for dataset item ``item``."""
-        row, step = int(self._row_in_file[item]), int(self._fields["step"][item])
-        rows = schema.stack_rows(row, step, self.stack)
-        first = int(rows[0])
-        frames = self._handle(int(self._file_of_row[item]))["depth"][first:row + 1]  # one contiguous read
-        frames = frames[rows - first][:, self._variant_index]  # [stack, V, H, W]
-        return schema.millimetres_to_metres(frames.transpose(1, 0, 2, 3))
+        return self._depth_stacks([item])[0]
+
+    def _depth_stacks(self, items: list[int]) -> list[np.ndarray]:
+        """Depth stacks of ``items``; the items of one file that lie close together share one contiguous read, so
+        a batch of neighbouring rows (``blocks``) decompresses each chunk once instead of once per stack it serves,
+        and each row is converted to metres once."""
+        if not len(items):
+            return []
+        rows, steps, files = self._row_in_file[items], self._fields["step"][items], self._file_of_row[items]
+        starts = rows - np.minimum(steps, self.stack - 1)  # the oldest frame of each stack
+        order = np.lexsort((rows, files))
+        gap = schema.rows_per_chunk(self.layout)  # rows between two stacks worth reading through: in shared chunks
+        stacks: list[np.ndarray | None] = [None] * len(items)
+        group = [order[0]]
+        for position in list(order[1:]) + [None]:
+            if position is not None and files[position] == files[group[-1]] and \
+                    starts[position] <= rows[group[-1]] + gap:
+                group.append(position)
+                continue
+            first, last = int(starts[group].min()), int(rows[group].max())
+            frames = self._handle(int(files[group[0]]))["depth"][first:last + 1]  # one contiguous read
+            frames = schema.millimetres_to_metres(frames[:, self._variant_index])  # each row converted once
+            for member in group:
+                picked = frames[schema.stack_rows(int(rows[member]), int(steps[member]), self.stack) - first]
+                stacks[member] = picked.transpose(1, 0, 2, 3)
+            group = [position]
+        return stacks
+
+    def blocks(self, block_rows: int) -> np.ndarray:
+        """First item of each block: runs of up to ``block_rows`` items that are consecutive rows of one file, the
+        unit a chunk-aware shuffle (``crl.pretrain.datamodule.BlockShuffle``) keeps together."""
+        if block_rows < 1:
+            raise UserError(f"block_rows {block_rows} is not valid; need >= 1")
+        if not len(self):
+            return np.zeros(0, dtype=np.int64)
+        run_start = np.r_[True, (np.diff(self._file_of_row) != 0) | (np.diff(self._row_in_file) != 1)]
+        first_of_run = np.maximum.accumulate(np.where(run_start, np.arange(len(self)), 0))
+        return np.flatnonzero((np.arange(len(self)) - first_of_run) % block_rows == 0)
 
     def __getitem__(self, item: int) -> dict[str, torch.Tensor]:
-        if not -len(self) <= item < len(self):
-            raise IndexError(item)
-        item = item % len(self)
-        sample = {"depth": torch.from_numpy(self.depth_stack(item))}
+        return self.__getitems__([item])[0]
+
+    def __getitems__(self, items: list[int]) -> list[dict[str, torch.Tensor]]:
+        """The samples of ``items`` (the DataLoader's batched fetch: one call per batch)."""
+        for item in items:
+            if not -len(self) <= item < len(self):
+                raise IndexError(item)
+        items = [item % len(self) for item in items]
+        if not items:
+            return []
+        # Each field read for the whole batch at once, then one view per sample: Python costs per item add up at
+        # thousands of stacks/s.
+        batch = {"depth": torch.from_numpy(np.stack(self._depth_stacks(items)))}
         for name, values in self._fields.items():
-            value = values[item]
-            if name == "d_min":
-                value = value[self._variant_index]
-            sample[name] = torch.as_tensor(np.asarray(value))
-        return sample
+            values = values[items]
+            batch[name] = torch.from_numpy(values[:, self._variant_index] if name == "d_min" else values)
+        return [{name: values[k] for name, values in batch.items()} for k in range(len(items))]
 
     def __getstate__(self):
         state = dict(self.__dict__)

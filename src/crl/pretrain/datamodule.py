@@ -30,6 +30,32 @@ class EpochShuffle(torch.utils.data.Sampler):
         return iter(torch.randperm(self.size, generator=torch.Generator().manual_seed(seed)).tolist())
 
 
+class BlockShuffle(EpochShuffle):
+    """Chunk-aware shuffle (WebDataset's shard + buffer shuffle, FFCV's quasi-random order): the blocks of
+    consecutive rows (``PairedDepthDataset.blocks``) in a seeded random order, then the items within each window
+    of ``buffer`` items of that stream permuted. With ``buffer`` = the batch size every batch is one window, so
+    the reader (``__getitems__``) reads each block of a batch in one contiguous read: a depth chunk is
+    decompressed about once per epoch instead of once per stack it serves. Every item once per epoch, the
+    order from (seed, epoch) alone, whatever the DataLoader's workers."""
+
+    def __init__(self, block_starts: np.ndarray, size: int, buffer: int, seed: int):
+        super().__init__(size, seed)
+        self.block_starts, self.buffer = np.asarray(block_starts, dtype=np.int64), int(buffer)
+
+    def __iter__(self):
+        rng = np.random.default_rng(np.random.SeedSequence([self.seed, self.epoch]))
+        starts = self.block_starts
+        lengths = np.diff(np.r_[starts, self.size])
+        order = rng.permutation(len(starts))
+        # Items of the blocks in their shuffled order: each block's start repeated over its length, plus 0, 1, ...
+        lengths_in_order = lengths[order]
+        offsets = np.arange(self.size) - np.repeat(np.cumsum(lengths_in_order) - lengths_in_order, lengths_in_order)
+        items = np.repeat(starts[order], lengths_in_order) + offsets
+        for start in range(0, self.size, self.buffer):
+            items[start:start + self.buffer] = rng.permutation(items[start:start + self.buffer])
+        return iter(items.tolist())
+
+
 class PairedDataModule(pl.LightningDataModule):
     """Train and validation loaders over ``PairedDepthDataset``; validation holds whole episodes.
 
@@ -40,8 +66,10 @@ class PairedDataModule(pl.LightningDataModule):
     def __init__(
         self, path: str, stack: int | None, variants: list[str] | None = None, batch_size: int = 128,
         num_workers: int = 2, val_fraction: float = 0.1, seed: int = 0, pin_memory: bool = False,
-        prefetch_factor: int | None = None, persistent_workers: bool = True,
+        prefetch_factor: int | None = None, persistent_workers: bool = True, shuffle_block_rows: int = 1,
     ):
+        """``shuffle_block_rows`` 1: a full shuffle of the training items (``EpochShuffle``); more: the chunk-aware
+        ``BlockShuffle`` over blocks of that many consecutive rows, one batch per shuffle buffer."""
         super().__init__()
         if stack is None:
             stack = int(open_dataset(path).manifest["config"]["sim"]["stack"])
@@ -50,6 +78,9 @@ class PairedDataModule(pl.LightningDataModule):
         self.val_fraction, self.seed = val_fraction, seed
         self.pin_memory, self.prefetch_factor = pin_memory, prefetch_factor
         self.persistent_workers = persistent_workers
+        if shuffle_block_rows < 1:
+            raise UserError(f"shuffle_block_rows {shuffle_block_rows} is not valid; need >= 1 (1: a full shuffle)")
+        self.shuffle_block_rows = shuffle_block_rows
         # Opening is cheap (manifest + small fields); do it now so bad paths fail before training.
         self.train_set = PairedDepthDataset(path, stack, variants, "train", val_fraction, seed)
         self.val_set = PairedDepthDataset(path, stack, variants, "val", val_fraction, seed)
@@ -63,7 +94,13 @@ class PairedDataModule(pl.LightningDataModule):
     def has_validation(self) -> bool:
         return len(self.val_set) > 0
 
-    def _loader(self, dataset, shuffle: bool, drop_last: bool) -> DataLoader:
+    def train_sampler(self) -> EpochShuffle:
+        if self.shuffle_block_rows == 1:
+            return EpochShuffle(len(self.train_set), self.seed)
+        return BlockShuffle(self.train_set.blocks(self.shuffle_block_rows), len(self.train_set), self.batch_size,
+                            self.seed)
+
+    def _loader(self, dataset, sampler: EpochShuffle | None, drop_last: bool) -> DataLoader:
         workers = self.num_workers
         options = {}
         if workers > 0:
@@ -71,12 +108,12 @@ class PairedDataModule(pl.LightningDataModule):
             if self.prefetch_factor is not None:
                 options["prefetch_factor"] = self.prefetch_factor
         return DataLoader(
-            dataset, batch_size=self.batch_size, sampler=EpochShuffle(len(dataset), self.seed) if shuffle else None,
+            dataset, batch_size=self.batch_size, sampler=sampler,
             drop_last=drop_last, num_workers=workers, pin_memory=self.pin_memory, **options,
         )
 
     def train_dataloader(self) -> DataLoader:
-        return self._loader(self.train_set, shuffle=True, drop_last=True)
+        return self._loader(self.train_set, self.train_sampler(), drop_last=True)
 
     def val_dataloader(self) -> DataLoader:
-        return self._loader(self.val_set, shuffle=False, drop_last=len(self.val_set) >= self.batch_size)
+        return self._loader(self.val_set, None, drop_last=len(self.val_set) >= self.batch_size)
