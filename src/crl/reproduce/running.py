@@ -1,4 +1,4 @@
-"""Running the stages: finished-stage markers, one stage, and many at once with ``--jobs``."""
+"""Running the stages: finished-stage markers, one stage, and many at once with ``--jobs`` or as Ray tasks."""
 
 from __future__ import annotations
 
@@ -6,6 +6,7 @@ import contextlib
 import dataclasses
 import json
 import multiprocessing
+import os
 import signal
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -182,6 +183,11 @@ class StageFailed(RuntimeError):
     """A stage ended without finishing (an error, or its process was killed); its marker was not written."""
 
 
+def stage_failed(failures: list[str]) -> StageFailed:
+    return StageFailed(f"stage(s) {', '.join(failures)} did not finish; the finished ones are kept, run the same "
+                       "command again to redo the rest")
+
+
 @contextlib.contextmanager
 def torch_threads(count: int):
     """torch on ``count`` CPU threads (0: leave torch's choice) while a stage runs, restored afterwards."""
@@ -208,8 +214,9 @@ def run_stage_alone(stage: Stage, threads: int, log_level: int | None) -> tuple[
 def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result: ReproduceResult,
                show_progress: bool, echo) -> None:
     """Run the stages not done: one after another in this process (``jobs`` 1), or up to ``jobs`` cores' worth at
-    once, each in a fresh process, as soon as what it needs has finished. Only a stage that returned gets its
-    marker, so a stage killed mid-way runs again on the next call (pretrain and finetune from their checkpoint)."""
+    once, each in a fresh process, as soon as what it needs has finished (``backend`` ray: each a Ray task,
+    ``run_on_ray``). Only a stage that returned gets its marker, so a stage killed mid-way runs again on the next
+    call (pretrain and finetune from their checkpoint)."""
     out = Path(cfg.out)
     number = {s.id: i for i, s in enumerate(stages, 1)}
     total = len(stages)
@@ -220,11 +227,11 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
             echo(f"[{number[stage.id]}/{total}] {stage.id}: {result.notes[stage.id]}")
         return time.perf_counter()
 
-    def finish(stage: Stage, start: float, outcome: tuple[str, str | None]) -> None:
+    def finish(stage: Stage, start: float, outcome: tuple[str, str | None], seconds: float | None = None) -> None:
         summary, note = outcome  # how it resumed, for REPORT.md
         if note:
             result.notes[stage.id] = f"{result.notes[stage.id]}; {note}" if stage.id in result.notes else note
-        seconds = time.perf_counter() - start
+        seconds = time.perf_counter() - start if seconds is None else seconds
         _mark(out, stage, seconds, summary)
         result.ran.append(stage.id)
         result.seconds[stage.id] = seconds
@@ -232,6 +239,8 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
 
     waiting = [s for s in stages if s.id not in done]
     log_level = logging_level()
+    if cfg.backend == "ray":
+        return run_on_ray(cfg, stages, waiting, set(done), started, finish, echo, log_level)
     if cfg.jobs == 1:
         for stage in waiting:
             start = started(stage)
@@ -278,10 +287,97 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
         for child in multiprocessing.active_children():  # a stage still running (an error, Ctrl-C, SIGTERM) ends too:
             child.kill()  # Lightning catches SIGTERM, and an orphan would keep writing into the run folder
     if failures:
-        raise StageFailed(f"stage(s) {', '.join(failures)} did not finish; the finished ones are kept, run the same "
-                          "command again to redo the rest")
+        raise stage_failed(failures)
 
 
 def _exit_on_sigterm(signum, frame):
     raise SystemExit(128 + signum)
+
+
+# ---------------------------------------------------------------- Ray
+
+GPU_SHARE = 1 / 16
+"""GPU a training stage asks for with ``device`` cuda: sixteen stages share one GPU, so that on a node of 16 cores
+and one GPU the cores, not the GPU, bound how many train at once (their nets are small: docs/gpu.md)."""
+
+
+def timed_stage(stage: Stage, threads: int, log_level: int | None) -> tuple[tuple[str, str | None], float]:
+    """``run_stage_alone`` and its own seconds: a Ray task may wait for resources before it starts."""
+    start = time.perf_counter()
+    outcome = run_stage_alone(stage, threads, log_level)
+    return outcome, time.perf_counter() - start
+
+
+def ray_resources(stage: Stage, device: str, cluster_cpus: float) -> dict[str, float]:
+    """A stage's Ray request: its cores (at most the cluster's CPUs, else it could never start) and, where it trains
+    on CUDA, a GPU share."""
+    request = {"num_cpus": min(stage.cores, max(1, int(cluster_cpus)))}
+    if stage.kind in ("pretrain", "finetune") and device.startswith("cuda"):
+        request["num_gpus"] = GPU_SHARE
+    return request
+
+
+def run_on_ray(cfg: ReproduceConfig, stages: list[Stage], waiting: list[Stage], finished_ids: set[str], started,
+               finish, echo, log_level: int | None) -> None:
+    """Each stage a Ray task, submitted once what it needs has finished (longest critical path first); Ray starts it
+    where its resources are free. The markers, skipping and resuming are ``--jobs``'s: this process writes a marker
+    when a task returns. Without ``ray_address`` (or ``RAY_ADDRESS``) a local Ray of ``jobs`` CPUs is started and
+    shut down again; on a cluster, ``out`` must be on storage every node sees."""
+    try:
+        import ray
+    except ImportError:
+        raise UserError("backend 'ray' needs Ray: pip install 'crl[ray]', or use --backend process") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        address = cfg.ray_address or os.environ.get("RAY_ADDRESS")
+        try:
+            ray.init(address=address, num_cpus=None if address else cfg.jobs, include_dashboard=False,
+                     log_to_driver=False)
+        except ConnectionError as error:
+            raise UserError(f"can't reach the Ray cluster at {address!r}: {error}".splitlines()[0]) from None
+    cluster = ray.cluster_resources()
+    if cfg.device.startswith("cuda") and not cluster.get("GPU"):
+        if started_here:
+            ray.shutdown()
+        raise UserError(f"device {cfg.device!r} but the Ray cluster has no GPU; give --device cpu or a cluster "
+                        "with GPUs")
+    # A node that dies takes its task with it: Ray runs it again, and pretrain and finetune resume from their
+    # last checkpoint there (run_stage); a stage that raises is not retried.
+    remote = ray.remote(max_retries=2)(timed_stage)
+    paths = critical_paths(stages)
+    running: dict = {}
+    failures: list[str] = []
+    try:
+        while waiting or running:
+            ready = [] if failures else [s for s in waiting if all(n in finished_ids for n in s.needs)]
+            for stage in sorted(ready, key=lambda s: -paths[s.id]):
+                start = started(stage)
+                options = ray_resources(stage, cfg.device, cluster.get("CPU", 1))
+                running[remote.options(**options).remote(stage, cfg.torch_threads, log_level)] = (stage, start)
+                waiting.remove(stage)
+            if not running:
+                break
+            ended, _ = ray.wait(list(running), num_returns=1)
+            stage, start = running.pop(ended[0])
+            try:
+                outcome, seconds = ray.get(ended[0])
+            except ray.exceptions.RayTaskError as error:
+                if isinstance(error.cause, UserError):
+                    raise error.cause from None
+                cause = repr(error.cause)
+            except ray.exceptions.RayError as error:  # its worker or node died, retries spent
+                cause = type(error).__name__
+            else:
+                finish(stage, start, outcome, seconds)
+                finished_ids.add(stage.id)
+                continue
+            failures.append(f"{stage.id} ({cause})")
+            echo(f"{stage.id}: did not finish: {cause}")
+    finally:
+        for reference in running:  # an error or Ctrl-C here: no task keeps writing into the run folder
+            ray.cancel(reference, force=True)
+        if started_here:
+            ray.shutdown()
+    if failures:
+        raise stage_failed(failures)
 

@@ -1,0 +1,57 @@
+"""``crl reproduce --backend ray`` on a local Ray instance: each stage a Ray task, the same study as ``--jobs 2``.
+
+Ray 2.x has no local mode, so this starts a small local instance (2 CPUs) and shuts it down again.
+"""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from crl.config import ReproduceConfig, build
+from crl.reproduce import plan
+from crl.reproduce.running import GPU_SHARE, ray_resources
+from crl.run_files import STAGES_DIR, STUDY_JSON
+
+pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
+
+ray = pytest.importorskip("ray")
+
+LEAN = ["--preset", "smoke", "--jobs", "2", "--set", "objectives=[rae-flown,crl]", "--set", "suites=[generalisation]"]
+"""The study's own stages only: collect, two pretrains, two finetunes (and the random-encoder anchor), one
+evaluation."""
+
+
+def reproduce(out, *args):
+    """Ray gives its raylet a fixed 30 s to start; a machine busy with other jobs can miss that once."""
+    command = [sys.executable, "-m", "crl", "reproduce", "--out", str(out), *LEAN, *args]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=1800)
+    if result.returncode != 0 and "timed out during startup" in result.stderr:
+        result = subprocess.run(command, capture_output=True, text=True, timeout=1800)  # finished stages are kept
+    assert result.returncode == 0, result.stderr[-3000:]
+    return result.stdout
+
+
+def study_numbers(out):
+    return json.loads((out / STUDY_JSON).read_text().replace(str(out), "<out>"))
+
+
+def test_ray_backend_gives_the_study_of_jobs_2(tmp_path):
+    on_ray, on_processes = tmp_path / "ray", tmp_path / "processes"
+    reproduce(on_ray, "--backend", "ray")
+    reproduce(on_processes)
+    assert study_numbers(on_ray) == study_numbers(on_processes)
+    markers = sorted(p.name for p in (on_ray / STAGES_DIR).iterdir())
+    assert markers == sorted(p.name for p in (on_processes / STAGES_DIR).iterdir()) and len(markers) >= 6
+    again = reproduce(on_ray, "--backend", "ray")  # every stage finished: skipped, the report written again
+    assert f"skipped {len(markers)} stage(s) finished before" in again
+    assert study_numbers(on_ray) == study_numbers(on_processes)
+
+
+def test_ray_requests_each_stage_s_cores_and_a_gpu_share_for_training():
+    stages = {s.kind: s for s in plan(build(ReproduceConfig, "smoke", out="unused", workers=2, jobs=4))}
+    assert ray_resources(stages["collect"], "cuda", 16) == {"num_cpus": 2}
+    assert ray_resources(stages["finetune"], "cuda", 16) == {"num_cpus": 1, "num_gpus": GPU_SHARE}
+    assert ray_resources(stages["pretrain"], "cpu", 16) == {"num_cpus": 1}
+    assert ray_resources(stages["evaluate"], "cuda", 1) == {"num_cpus": 1}  # never more than the cluster has
