@@ -347,6 +347,7 @@ def run_on_ray(cfg: ReproduceConfig, stages: list[Stage], waiting: list[Stage], 
     paths = critical_paths(stages)
     running: dict = {}
     failures: list[str] = []
+    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)  # so that the tasks are cancelled below
     try:
         while waiting or running:
             ready = [] if failures else [s for s in waiting if all(n in finished_ids for n in s.needs)]
@@ -357,7 +358,9 @@ def run_on_ray(cfg: ReproduceConfig, stages: list[Stage], waiting: list[Stage], 
                 waiting.remove(stage)
             if not running:
                 break
-            ended, _ = ray.wait(list(running), num_returns=1)
+            ended, _ = ray.wait(list(running), num_returns=1, timeout=1.0)  # a timeout: Ctrl-C is seen here
+            if not ended:
+                continue
             stage, start = running.pop(ended[0])
             try:
                 outcome, seconds = ray.get(ended[0])
@@ -374,6 +377,7 @@ def run_on_ray(cfg: ReproduceConfig, stages: list[Stage], waiting: list[Stage], 
             failures.append(f"{stage.id} ({cause})")
             echo(f"{stage.id}: did not finish: {cause}")
     finally:
+        signal.signal(signal.SIGTERM, previous)
         for reference in running:  # an error or Ctrl-C here: no task keeps writing into the run folder
             ray.cancel(reference, force=True)
         if started_here:
