@@ -16,7 +16,7 @@ import typer
 
 import crl
 from crl.config import ENCODER_MODES
-from crl.errors import UserError, check_choice
+from crl.errors import UserError
 from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.methods import METHODS
 from crl.plugins import load_plugins
@@ -25,13 +25,11 @@ from crl.pretrain.objectives import OBJECTIVES
 from crl.sim.builtin_policies import BUILT_IN_POLICIES
 from crl.sim.shapes import SCENE_VARIANTS, SHAPES, variant_names
 from crl.sim.weather import WEATHERS
+from crl.cli_config import ConfigOption, PresetOption, SetOption, SETTINGS_HELP, config_app
 from crl.cli_data import _one_of, data_app
 
 load_plugins()  # entry-point plug-ins register before the help texts below read the registries
 
-
-DEFAULT_PRESET = "smoke"
-"""What runs without --preset: a seconds-long check that the command works, never a long job."""
 
 app = typer.Typer(
     name="crl",
@@ -45,24 +43,10 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 sim_app = typer.Typer(help="Look at the simulator.")
-config_app = typer.Typer(help="See the settings a stage runs with.")
 app.add_typer(sim_app, name="sim")
 app.add_typer(data_app, name="data")
 app.add_typer(config_app, name="config")
 
-SETTINGS_HELP = (
-    "Settings come from defaults < --preset < --config < flags < --set; "
-    "`crl config show {stage} --preset P` prints every setting with its value."
-)
-PresetOption = typer.Option(
-    DEFAULT_PRESET, "--preset",
-    help="Scale: smoke (default; seconds, checks that it runs), cpu (hours on a laptop) or paper (the paper's scale).",
-)
-ConfigOption = typer.Option(None, "--config", help="YAML file of settings, e.g. from `crl config show`.")
-SetOption = typer.Option(
-    None, "--set", metavar="KEY=VALUE",
-    help="Any setting, e.g. --set sim.num_uavs=4 (repeatable; values are YAML: 3, 1e-3, true, cube,sphere).",
-)
 QuietOption = typer.Option(False, "--quiet", "-q", help="Warnings and errors only; no progress.")
 VerboseOption = typer.Option(False, "--verbose", "-v", help="Debug messages, and tracebacks of OS errors.")
 YesOption = typer.Option(False, "--yes", "-y", help="Start even when the estimate is above 3 hours.")
@@ -99,51 +83,6 @@ def _main(
 
 for _group in (sim_app, data_app, config_app):
     _group.callback(invoke_without_command=True)(_help_without_command)
-
-
-# ---------------------------------------------------------------- config
-STAGES = ("sim", "collect", "pretrain", "finetune", "evaluate", "reproduce")
-
-
-def _stage_class(stage: str):
-    from crl import config
-
-    check_choice("stage", stage, STAGES)
-    return {"sim": config.SimConfig, "collect": config.CollectConfig, "pretrain": config.PretrainConfig,
-            "finetune": config.FinetuneConfig, "evaluate": config.EvaluateConfig,
-            "reproduce": config.ReproduceConfig}[stage]
-
-
-@config_app.command("show")
-def config_show(
-    stage: str = typer.Argument(..., help=f"One of: {', '.join(STAGES)} (sim: `crl sim preview`)."),
-    preset: str = PresetOption,
-    config: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
-) -> None:
-    """Print, as YAML, every setting the stage would run with; pass it back with --config.
-
-    A setting the stage would refuse (e.g. finetune's frozen mode without an encoder) is printed
-    and named on stderr, with exit 2.
-    """
-    from crl.config import build, config_yaml, validate
-
-    cfg = build(_stage_class(stage), preset, config, sets, check=False)
-    typer.echo(config_yaml(cfg), nl=False)
-    validate(cfg)
-    if stage in STAGE_CHECKS:
-        STAGE_CHECKS[stage](cfg)
-
-
-def _plan_study(cfg) -> None:
-    """A study's per-stage settings (``pretrain.lr``) are checked where it builds each stage's config."""
-    from crl.reproduce import plan
-
-    plan(cfg)
-
-
-STAGE_CHECKS = {"reproduce": _plan_study}
-"""What a stage command refuses beyond ``validate()``, so that `config show` refuses it too."""
 
 
 # ---------------------------------------------------------------- sim
