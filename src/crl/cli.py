@@ -285,9 +285,10 @@ def evaluate_command(
         seed=seed, out=out, video=video, workers=workers, learning_curves=learning_curves or None,
     )
     result = evaluate(cfg, show_progress=show, overwrite=overwrite)
-    typer.echo(result.summary())
-    for path in result.files:
-        typer.echo(f"wrote {path}")
+    if not quiet:  # warnings and errors only
+        typer.echo(result.summary())
+        for path in result.files:
+            typer.echo(f"wrote {path}")
 
 
 @app.command("reproduce", epilog=SETTINGS_HELP.format(stage="reproduce"))

@@ -108,3 +108,14 @@ def test_a_full_disk_during_reproduce_names_the_stage_folder_and_says_the_same_c
     with pytest.raises(DiskFullError, match="stage .* finished but has no marker, so it runs again") as error:
         running._mark(tmp_path / "study", stages["collect"], 1.0, "done")
     assert error.value.where == str(running._marker(tmp_path / "study", stages["collect"]))
+
+
+def test_quiet_evaluate_and_data_check_print_nothing_on_success(tmp_path, smoke_dataset, monkeypatch, capsys):
+    """Minor: `crl evaluate --quiet` printed its summary; `crl data check` had no --quiet."""
+    for argv in (["evaluate", "--policy", "scripted", "--episodes", "1", "--seeds", "1", "--set", "plots=false",
+                  "--out", str(tmp_path / "eval"), "--quiet"], ["data", "check", str(smoke_dataset), "--quiet"]):
+        monkeypatch.setattr(sys, "argv", ["crl", *argv])
+        with pytest.raises(SystemExit) as exit_:
+            cli.main()
+        assert exit_.value.code == 0 and capsys.readouterr().out == ""
+    assert (tmp_path / "eval" / "table.md").is_file()
