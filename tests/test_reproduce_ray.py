@@ -37,6 +37,7 @@ def study_numbers(out):
     return json.loads((out / STUDY_JSON).read_text().replace(str(out), "<out>"))
 
 
+@pytest.mark.timeout(1800)  # three smoke studies, one starting Ray
 def test_ray_backend_gives_the_study_of_jobs_2(tmp_path):
     on_ray, on_processes = tmp_path / "ray", tmp_path / "processes"
     reproduce(on_ray, "--backend", "ray")
