@@ -196,6 +196,8 @@ def probe_command(
     split: str = typer.Option("val", "--split", help="train, val or all (the split the encoder was trained with)."),
     max_samples: int = typer.Option(4096, "--max-samples", help="Instants to embed at most."),
     device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N or auto (CUDA when present)."),
+    overwrite: bool = typer.Option(
+        False, "--overwrite", help="Write into a folder that holds other files (crl never replaces them)."),
     quiet: bool = QuietOption,
     verbose: bool = VerboseOption,
 ) -> None:
@@ -204,7 +206,8 @@ def probe_command(
     from crl.pretrain import probe
 
     _log(quiet, verbose)
-    result = probe(encoder, data, out, split=split, max_samples=max_samples, device=str(resolve_device(device)))
+    result = probe(encoder, data, out, split=split, max_samples=max_samples, device=str(resolve_device(device)),
+                   overwrite=overwrite)
     typer.echo(f"probes: {result.summary()}")
     for path in result.files:
         typer.echo(f"wrote {path}")

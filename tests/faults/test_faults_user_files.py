@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from pathlib import Path
 
 import pytest
 
@@ -92,3 +93,88 @@ def test_a_folder_of_another_kind_of_crl_output_is_refused(tmp_path):
     (out / OUTPUTS_MARKER).write_text(json.dumps({"kind": "probe", "files": ["table.md"]}))
     with pytest.raises(UserError, match="holds crl probe output, not evaluation output"):
         evaluate(smoke_evaluation(out), show_progress=False, overwrite=True)
+
+
+def smoke_probe(encoder, dataset, out, overwrite=False):
+    from crl.pretrain import probe
+
+    return probe(encoder, dataset, out, split="all", max_samples=16, overwrite=overwrite)
+
+
+def test_probe_refuses_a_folder_crl_did_not_write_and_overwrite_writes_beside_it(user_folder, smoke_encoder,
+                                                                                smoke_dataset):
+    with pytest.raises(UserError, match="holds files crl did not write"):
+        smoke_probe(smoke_encoder, smoke_dataset, user_folder)
+    result = smoke_probe(smoke_encoder, smoke_dataset, user_folder, overwrite=True)
+    assert {Path(f).name for f in result.files} <= set(json.loads((user_folder / OUTPUTS_MARKER).read_text())["files"])
+
+
+def test_probe_never_replaces_a_users_probe_json_and_a_rerun_replaces_its_own(tmp_path, smoke_encoder, smoke_dataset):
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "probe.json").write_text("{}")
+    with pytest.raises(UserError, match="holds probe.json, which crl did not write"):
+        smoke_probe(smoke_encoder, smoke_dataset, mine, overwrite=True)
+    assert (mine / "probe.json").read_text() == "{}"
+    out = tmp_path / "probe"
+    first = json.loads(Path(smoke_probe(smoke_encoder, smoke_dataset, out).files[-1]).read_text())
+    (out / "probe_reconstruction.png").write_text("an earlier probe's picture")  # listed by the marker: crl's
+    (out / "notes.txt").write_text("mine")
+    smoke_probe(smoke_encoder, smoke_dataset, out)
+    assert json.loads((out / "probe.json").read_text())["invariance_ratio"] == first["invariance_ratio"]
+    assert (out / "probe_reconstruction.png").read_bytes() != b"an earlier probe's picture"
+    assert (out / "notes.txt").read_text() == "mine"
+
+
+def test_probe_cli_refuses_a_users_folder_in_one_line(user_folder, smoke_encoder, smoke_dataset):
+    result = run_crl("probe", smoke_encoder, smoke_dataset, "--out", user_folder, "--split", "all",
+                     "--max-samples", 16)
+    one_error_line(result, "holds files crl did not write", "--overwrite")
+
+
+@pytest.fixture
+def minari_export(smoke_dataset, tmp_path, monkeypatch):
+    """``export(overwrite)`` exports the smoke dataset as crl/smoke-cube-v0; returns it and the dataset's folder."""
+    pytest.importorskip("minari")
+    from crl.integrations.minari import export_minari
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    folder = tmp_path / "minari" / "crl" / "smoke-cube-v0"
+
+    def export(overwrite=False):
+        return export_minari(smoke_dataset, dataset_id="crl/smoke-cube-v0", overwrite=overwrite)
+
+    return export, folder
+
+
+def test_export_overwrite_never_deletes_a_file_beside_crls_export(minari_export):
+    export, folder = minari_export
+    export()
+    (folder / "notes.txt").write_text("mine")
+    with pytest.raises(UserError, match="holds notes.txt, which crl did not write and will not delete"):
+        export(overwrite=True)  # minari.delete_dataset removed the whole folder, notes.txt with it
+    assert (folder / "notes.txt").read_text() == "mine" and (folder / "data" / "main_data.hdf5").is_file()
+    (folder / "notes.txt").unlink()
+    assert export(overwrite=True).total_episodes > 0 and (folder / OUTPUTS_MARKER).is_file()
+
+
+def test_export_overwrite_never_deletes_a_minari_dataset_crl_did_not_make(minari_export):
+    export, folder = minari_export
+    export()
+    (folder / OUTPUTS_MARKER).unlink()
+    metadata = json.loads((folder / "data" / "metadata.json").read_text())
+    (folder / "data" / "metadata.json").write_text(json.dumps({**metadata, "requirements": ["d4rl"],
+                                                                "algorithm_name": "another tool"}))
+    before = digests(folder / "data")
+    with pytest.raises(UserError, match="was not exported by crl, which will not delete it"):
+        export(overwrite=True)
+    assert digests(folder / "data") == before
+
+
+def test_an_export_made_before_markers_is_still_crls(minari_export):
+    export, folder = minari_export
+    export()
+    (folder / OUTPUTS_MARKER).unlink()  # as an older crl left it: Minari's metadata names crl
+    export(overwrite=True)
+    assert json.loads((folder / OUTPUTS_MARKER).read_text()) == {"kind": "minari export",
+                                                                "files": ["data/main_data.hdf5", "data/metadata.json"]}

@@ -14,11 +14,17 @@ and the flown variant is exported).
 Minari writes under ``MINARI_DATASETS_PATH`` (default ``~/.minari/datasets``). Stacks are stored
 whole and as float32 (Minari has no frame stacking), so the export is much larger than crl's
 uint16 single frames; the paired variants, the integrity checks and the mm depth stay crl's own.
+
+Minari writes only a dataset folder that does not exist yet, so ``--overwrite`` deletes the
+earlier export first, but only one crl made (its ``.crl-outputs.json`` marker, or for an export
+from before markers its metadata naming crl) and only when nothing else is in the folder: a
+Minari dataset of another tool, or a file a user put beside crl's, is never deleted.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 import warnings
 from pathlib import Path
@@ -31,6 +37,8 @@ from crl.data import schema
 from crl.data.episodes import iterate_episodes
 from crl.data.manifest import open_dataset
 from crl.errors import UserError, check_choice
+from crl.files import OUTPUTS_MARKER, OutputFolder, read_outputs_marker
+from crl.locks import LOCK_NAME
 from crl.sim import SINGLE_UAV_ID
 
 try:
@@ -41,6 +49,9 @@ except ImportError:  # pragma: no cover - the message names the extra
 
 EPISODES_PER_WRITE = 8
 """UAV episodes held in memory between writes (stacked float32 depth is large)."""
+EXPORT_KIND = "minari export"
+MINARI_FILES = ("data/main_data.hdf5", "data/metadata.json")
+"""What ``minari.create_dataset_from_buffers`` writes into a dataset's folder."""
 
 
 def default_dataset_id(path: Path, variant: str) -> str:
@@ -89,10 +100,8 @@ def export_minari(path: str | Path, variant: str | None = None, dataset_id: str 
     check_choice("variant of this dataset", variant, variants)
     sim = from_dict(SimConfig, manifest["config"]["sim"])
     dataset_id = dataset_id or default_dataset_id(path, variant)
-    if dataset_id in minari.list_local_datasets():
-        if not overwrite:
-            raise UserError(f"Minari dataset {dataset_id!r} exists; pass --overwrite to replace it")
-        minari.delete_dataset(dataset_id)
+    folder = minari.storage.get_dataset_path(dataset_id)
+    remove_earlier_export(dataset_id, folder, overwrite)
     provenance = provenance or Provenance()
     spec = env_spec(sim, variant)
     description = (f"crl paired depth dataset {path.name}, variant {variant}: one episode per UAV flight, "
@@ -109,7 +118,45 @@ def export_minari(path: str | Path, variant: str | None = None, dataset_id: str 
             pending = []
     if pending or exported is None:
         exported = _write(exported, pending, dataset_id, spec, description, manifest, provenance)
+    OutputFolder(folder, EXPORT_KIND, ()).claim(MINARI_FILES)  # Minari made the folder; an older export is known
     return exported
+
+
+def remove_earlier_export(dataset_id: str, folder: Path, overwrite: bool) -> None:
+    """Make way for an export into ``folder`` (Minari's folder of ``dataset_id``): with ``overwrite`` delete an
+    export crl made there, unless the folder holds anything else."""
+    if not folder.exists():
+        return
+    if not overwrite:
+        raise UserError(f"Minari dataset {dataset_id!r} exists ({str(folder)!r}); pass --overwrite to replace it")
+    marker = read_outputs_marker(folder)
+    if marker is not None and marker["kind"] != EXPORT_KIND:
+        raise UserError(f"{str(folder)!r} holds crl {marker['kind']} output, not a Minari export; "
+                        "choose another --dataset-id")
+    owned = set(map(str, marker["files"])) if marker is not None else set(MINARI_FILES) if _made_by_crl(folder) else set()
+    files = {str(path.relative_to(folder)) for path in folder.rglob("*") if not path.is_dir()}
+    if files and not owned:
+        raise UserError(f"Minari dataset {dataset_id!r} ({str(folder)!r}) was not exported by crl, which will not "
+                        "delete it; delete it yourself (minari delete) or choose another --dataset-id")
+    foreign = sorted(files - owned - {OUTPUTS_MARKER, LOCK_NAME})
+    if foreign:
+        listed = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
+        raise UserError(f"{str(folder)!r} holds {listed}, which crl did not write and will not delete (Minari "
+                        "writes only a new folder); move them away or choose another --dataset-id")
+    for name in sorted(files & (owned | {OUTPUTS_MARKER, LOCK_NAME})):
+        (folder / name).unlink()
+    for directory in sorted((p for p in folder.rglob("*") if p.is_dir()), key=lambda p: len(p.parts), reverse=True):
+        directory.rmdir()
+    folder.rmdir()
+
+
+def _made_by_crl(folder: Path) -> bool:
+    """An export from before markers: Minari's metadata names crl as the requirement and the collector."""
+    try:
+        metadata = json.loads((folder / "data" / "metadata.json").read_text())
+        return metadata.get("requirements") == ["crl"] and str(metadata.get("algorithm_name")).startswith("crl ")
+    except (OSError, ValueError, AttributeError):
+        return False
 
 
 def _write(exported, buffers: list, dataset_id: str, spec, description: str, manifest: dict, provenance: Provenance):

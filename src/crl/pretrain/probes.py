@@ -27,6 +27,7 @@ import torch
 from crl.run_files import PROBE_JSON
 from crl.data import PairedDepthDataset
 from crl.errors import UserError
+from crl.files import OutputFolder, claim_output_folder
 from crl.jsonio import strict_dumps
 from crl.locks import folder_lock
 from crl.nets import Decoder, Encoder, EncoderSpec, check_spec, read_encoder_file
@@ -39,6 +40,7 @@ from crl.pretrain.probe_fits import (OBSTACLE_MARGIN, Embeddings, add_scene_targ
 PROBE_FILE = PROBE_JSON
 CORRELATION_PNG = "probe_correlation.png"
 RECONSTRUCTION_PNG = "probe_reconstruction.png"
+PROBE_OUTPUTS = (PROBE_FILE, CORRELATION_PNG, RECONSTRUCTION_PNG)
 
 
 # ---------------------------------------------------------------- the probe stage
@@ -86,12 +88,14 @@ class ProbeResult:
 def probe(
     encoder_path: str | Path, data_path: str | Path, out: str | Path | None = None, split: str = "val",
     val_fraction: float | None = None, seed: int | None = None, max_samples: int = 4096,
-    batch_size: int = 256, device: str = "cpu",
+    batch_size: int = 256, device: str = "cpu", overwrite: bool = False,
 ) -> ProbeResult:
     """Probe an exported encoder on a split of a dataset; write probe.json and PNGs to ``out``.
 
     ``val_fraction`` and ``seed`` default to the ones the encoder was trained with (stored in
-    its file), so ``split="val"`` is the held-out split of that training run.
+    its file), so ``split="val"`` is the held-out split of that training run. An ``out`` other than
+    the encoder's run folder follows the output-folder rule (``crl.files.claim_output_folder``):
+    ``overwrite`` writes into a folder of other files, never replacing them.
     """
     if not 1 <= max_samples <= 10_000_000:
         raise UserError(f"max_samples {max_samples} is not valid; need 1..10000000 instants to embed")
@@ -101,12 +105,16 @@ def probe(
         # The encoder's run folder is locked while it is read and probed, so `pretrain --resume` cannot
         # replace it under the probe (a probe.json of the old encoder beside the new one); read-only: nobody can.
         held.enter_context(folder_lock(run, "pretrain run folder", allow_read_only=True))
+        output = None  # the run folder's probe files are its pretrain's own
         if out.resolve() != run.resolve():
             held.enter_context(folder_lock(out, "probe folder"))
-        return _probe(encoder_path, data_path, out, split, val_fraction, seed, max_samples, batch_size, device)
+            output = claim_output_folder(out, "probe", PROBE_OUTPUTS, overwrite)
+        return _probe(encoder_path, data_path, out, split, val_fraction, seed, max_samples, batch_size, device,
+                      output)
 
 
-def _probe(encoder_path, data_path, out: Path, split, val_fraction, seed, max_samples, batch_size, device):
+def _probe(encoder_path, data_path, out: Path, split, val_fraction, seed, max_samples, batch_size, device,
+           output: OutputFolder | None):
     loaded = read_encoder_file(encoder_path)
     training = loaded.metadata.config
     val_fraction = training.get("val_fraction", 0.1) if val_fraction is None else val_fraction
@@ -117,6 +125,8 @@ def _probe(encoder_path, data_path, out: Path, split, val_fraction, seed, max_sa
     fit_dataset = None
     if split == "val":  # fit the linear probes on the episodes the encoder trained on
         fit_dataset = PairedDepthDataset(data_path, loaded.spec.stack, variants, "train", val_fraction, seed)
+    if output is not None:  # everything above only read; no picture of an earlier probe survives this one
+        output.clear()
     return probe_encoder(
         loaded.encoder, loaded.decoder, dataset, out, str(encoder_path), split, max_samples, batch_size,
         device, loaded.metadata.objective, seed, fit_dataset,
