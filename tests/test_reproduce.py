@@ -62,7 +62,8 @@ def test_plan_holds_every_stage_in_order():
 
 
 def test_nested_runs_share_finetune_seeds_across_arms():
-    stages = plan(build(ReproduceConfig, "cpu", out="unused"))
+    cfg = build(ReproduceConfig, "cpu", out="unused")
+    stages = plan(cfg)
     finetunes = [s for s in stages if s.kind == "finetune" and s.config.encoder != "random"]
     by_arm = {}
     for stage in finetunes:
@@ -71,8 +72,8 @@ def test_nested_runs_share_finetune_seeds_across_arms():
     assert set(by_arm) == {"rae-flown-frozen", "crl-frozen"}
     for arm, runs in by_arm.items():
         method = arm.removesuffix("-frozen")
-        assert runs == [(f"{method}-p{p}", f) for p in (0, 1, 2) for f in (0, 1, 2)]
-    assert sum(1 for s in stages if s.kind == "pretrain") == 6
+        assert runs == [(f"{method}-p{p}", f) for p in cfg.pretrain_seeds for f in cfg.finetune_seeds]
+    assert sum(1 for s in stages if s.kind == "pretrain") == 2 * len(cfg.pretrain_seeds)
 
 
 def test_jobs_time_model_runs_independent_stages_side_by_side():
@@ -126,7 +127,8 @@ def test_cpu_preset_is_sized_under_two_and_a_half_hours():
     stages = plan(cfg)
     assert cfg.jobs == 2 and makespan(stages, cfg.jobs) < 2.5 * 3600
     finetunes = [s.config for s in stages if s.kind == "finetune"]
-    assert len(finetunes) == 18 + cfg.anchor_runs and all(config.mode_name == "frozen" for config in finetunes)
+    runs = len(cfg.objectives) * len(cfg.pretrain_seeds) * len(cfg.finetune_seeds)
+    assert len(finetunes) == runs + cfg.anchor_runs and all(config.mode_name == "frozen" for config in finetunes)
     assert all(config.eval_every > 0 and config.eval_episodes > 0 for config in finetunes)
 
 

@@ -1,5 +1,6 @@
 preset: cpu
-out: runs/cpu
+world: study
+out: /work/pilot
 objectives:
 - rae-flown
 - crl
@@ -7,23 +8,22 @@ baselines: []
 pretrain_seeds:
 - 0
 - 1
-- 2
 finetune_seeds:
 - 0
 - 1
-- 2
+anchors: true
+anchor_runs: 1
 secondary_runs: 1
 selection: best
-sensitivity_last: true
-jobs: 2
+sensitivity_last: false
+jobs: 3
 torch_threads: 1
 encoder_mode: frozen
 suites:
 - generalisation
 study_scenes:
 - paper
-- hard
-eval_episodes: 20
+eval_episodes: 12
 eval_seeds: 1
 workers: 2
 collect: {}
@@ -33,7 +33,7 @@ pretrain:
 finetune:
   episodes: 80
   eval_every: 20
-  eval_episodes: 4
+  eval_episodes: 8
 baseline_finetune:
   episodes: 20
   updates_per_episode: 25
