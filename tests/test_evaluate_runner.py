@@ -135,8 +135,8 @@ def test_tasks_split_by_policy_file_keep_one_file_in_one_task():
     cfg = build(EvaluateConfig, "smoke", suite="generalisation", seeds=2, episodes=1, policies=["scripted"])
     entries = parse_policies(["a=runs/a/policy.pt", "b=runs/b/policy.pt", "a-last=runs/a/policy.pt", "scripted"])
     whole, split = plan_tasks(cfg, entries), plan_tasks(cfg, entries, by_policy=True)
-    assert len(whole) == 3 * 2 and all(t.policies == entries for t in whole)
-    assert len(split) == 3 * 2 * 3
+    assert len(whole) == 4 * 2 and all(t.policies == entries for t in whole)  # cube, sphere, mixed, none
+    assert len(split) == 4 * 2 * 3
     assert [[e.label for e in t.policies] for t in split[:3]] == [["a", "a-last"], ["b"], ["scripted"]]
     assert [(t.scenario.name, t.eval_seed) for t in split[::3]] == [(t.scenario.name, t.eval_seed) for t in whole]
 
