@@ -9,10 +9,13 @@ through a queue; ``on_result(index, result)`` is called as each task finishes.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+import os
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, Callable, Sequence
 
+from crl.errors import UserError
 from crl.orphans import exit_with_parent
 from crl.plugins import load_plugins
 
@@ -75,3 +78,26 @@ def run_tasks(run: Callable[[Any, Callable[[int], None]], Any], tasks: Sequence,
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
     return [results[i] for i in range(len(tasks))]
+
+
+@contextlib.contextmanager
+def ray_session(address: str | None, num_cpus: int):
+    """Ray for a ``--backend ray`` command: the caller's if it is running, else started here (at ``address`` or
+    ``RAY_ADDRESS``, or a local Ray of ``num_cpus``) and shut down when the block ends, whatever ends it."""
+    try:
+        import ray
+    except ImportError:
+        raise UserError("backend 'ray' needs Ray: pip install 'crl[ray]', or use --backend process") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        address = address or os.environ.get("RAY_ADDRESS")
+        try:
+            ray.init(address=address, num_cpus=None if address else num_cpus, include_dashboard=False,
+                     log_to_driver=False)
+        except ConnectionError as error:
+            raise UserError(f"can't reach the Ray cluster at {address!r}: {error}".splitlines()[0]) from None
+    try:
+        yield ray
+    finally:
+        if started_here:
+            ray.shutdown()

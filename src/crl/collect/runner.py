@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import os
 import shutil
 import time
 from dataclasses import dataclass
@@ -27,7 +26,7 @@ from crl.data.schema import COMPRESSIONS
 from crl.data.shard import TEMP_MARK, sha256_of
 from crl.errors import UserError, check_choice, disk_full_is_user_error
 from crl.locks import LOCK_NAME, folder_lock
-from crl.pool import run_tasks
+from crl.pool import ray_session, run_tasks
 from crl.seeds import RULES
 from crl.progress import StageProgress
 from crl.sim.env import check_sim
@@ -229,26 +228,11 @@ def run_on_processes(tasks: list[ShardTask], workers: int, on_episode: Callable[
 
 def run_on_ray(tasks: list[ShardTask], config: CollectConfig, on_shard: Callable[[ShardInfo], None]) -> None:
     """The same shard tasks as Ray tasks; retries are safe because a task skips a complete shard."""
-    try:
-        import ray
-    except ImportError:
-        raise UserError("backend 'ray' needs Ray: pip install 'crl[ray]', or use --backend process") from None
-    started_here = not ray.is_initialized()
-    if started_here:
-        address = config.ray_address or os.environ.get("RAY_ADDRESS")
-        try:
-            ray.init(address=address, num_cpus=None if address else config.workers,
-                     include_dashboard=False, log_to_driver=False)
-        except ConnectionError as error:
-            raise UserError(f"can't reach the Ray cluster at {address!r}: {error}".splitlines()[0]) from None
-    remote = ray.remote(num_cpus=1, max_retries=3)(collect_shard)
-    try:
+    with ray_session(config.ray_address, config.workers) as ray:
+        remote = ray.remote(num_cpus=1, max_retries=3)(collect_shard)
         running = [remote.remote(task) for task in tasks]
         while running:
             finished, running = ray.wait(running, num_returns=1, timeout=0.2)
             raise_if_interrupted()
             if finished:
                 on_shard(ray.get(finished[0]))
-    finally:
-        if started_here:
-            ray.shutdown()

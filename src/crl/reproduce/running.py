@@ -6,7 +6,6 @@ import contextlib
 import dataclasses
 import json
 import multiprocessing
-import os
 import signal
 import time
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
@@ -20,6 +19,7 @@ from crl.checksums import verify_checksum
 from crl.errors import DiskFullError, UserError, disk_full_is_user_error
 from crl.evaluate import evaluate
 from crl.files import atomic_write_text
+from crl.pool import ray_session
 from crl.jsonio import strict_dumps
 from crl.orphans import exit_with_parent
 from crl.finetune import finetune
@@ -323,65 +323,50 @@ def run_on_ray(cfg: ReproduceConfig, stages: list[Stage], waiting: list[Stage], 
     where its resources are free. The markers, skipping and resuming are ``--jobs``'s: this process writes a marker
     when a task returns. Without ``ray_address`` (or ``RAY_ADDRESS``) a local Ray of ``jobs`` CPUs is started and
     shut down again; on a cluster, ``out`` must be on storage every node sees."""
-    try:
-        import ray
-    except ImportError:
-        raise UserError("backend 'ray' needs Ray: pip install 'crl[ray]', or use --backend process") from None
-    started_here = not ray.is_initialized()
-    if started_here:
-        address = cfg.ray_address or os.environ.get("RAY_ADDRESS")
+    with ray_session(cfg.ray_address, cfg.jobs) as ray:
+        cluster = ray.cluster_resources()
+        if cfg.device.startswith("cuda") and not cluster.get("GPU"):
+            raise UserError(f"device {cfg.device!r} but the Ray cluster has no GPU; give --device cpu or a cluster "
+                            "with GPUs")
+        # A node that dies takes its task with it: Ray runs it again, and pretrain and finetune resume from their
+        # last checkpoint there (run_stage); a stage that raises is not retried.
+        remote = ray.remote(max_retries=2)(timed_stage)
+        paths = critical_paths(stages)
+        running: dict = {}
+        failures: list[str] = []
+        previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)  # so that the tasks are cancelled below
         try:
-            ray.init(address=address, num_cpus=None if address else cfg.jobs, include_dashboard=False,
-                     log_to_driver=False)
-        except ConnectionError as error:
-            raise UserError(f"can't reach the Ray cluster at {address!r}: {error}".splitlines()[0]) from None
-    cluster = ray.cluster_resources()
-    if cfg.device.startswith("cuda") and not cluster.get("GPU"):
-        if started_here:
-            ray.shutdown()
-        raise UserError(f"device {cfg.device!r} but the Ray cluster has no GPU; give --device cpu or a cluster "
-                        "with GPUs")
-    # A node that dies takes its task with it: Ray runs it again, and pretrain and finetune resume from their
-    # last checkpoint there (run_stage); a stage that raises is not retried.
-    remote = ray.remote(max_retries=2)(timed_stage)
-    paths = critical_paths(stages)
-    running: dict = {}
-    failures: list[str] = []
-    previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)  # so that the tasks are cancelled below
-    try:
-        while waiting or running:
-            ready = [] if failures else [s for s in waiting if all(n in finished_ids for n in s.needs)]
-            for stage in sorted(ready, key=lambda s: -paths[s.id]):
-                start = started(stage)
-                options = ray_resources(stage, cfg.device, cluster.get("CPU", 1))
-                running[remote.options(**options).remote(stage, cfg.torch_threads, log_level)] = (stage, start)
-                waiting.remove(stage)
-            if not running:
-                break
-            ended, _ = ray.wait(list(running), num_returns=1, timeout=1.0)  # a timeout: Ctrl-C is seen here
-            if not ended:
-                continue
-            stage, start = running.pop(ended[0])
-            try:
-                outcome, seconds = ray.get(ended[0])
-            except ray.exceptions.RayTaskError as error:
-                if isinstance(error.cause, UserError):
-                    raise error.cause from None
-                cause = repr(error.cause)
-            except ray.exceptions.RayError as error:  # its worker or node died, retries spent
-                cause = type(error).__name__
-            else:
-                finish(stage, start, outcome, seconds)
-                finished_ids.add(stage.id)
-                continue
-            failures.append(f"{stage.id} ({cause})")
-            echo(f"{stage.id}: did not finish: {cause}")
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-        for reference in running:  # an error or Ctrl-C here: no task keeps writing into the run folder
-            ray.cancel(reference, force=True)
-        if started_here:
-            ray.shutdown()
+            while waiting or running:
+                ready = [] if failures else [s for s in waiting if all(n in finished_ids for n in s.needs)]
+                for stage in sorted(ready, key=lambda s: -paths[s.id]):
+                    start = started(stage)
+                    options = ray_resources(stage, cfg.device, cluster.get("CPU", 1))
+                    running[remote.options(**options).remote(stage, cfg.torch_threads, log_level)] = (stage, start)
+                    waiting.remove(stage)
+                if not running:
+                    break
+                ended, _ = ray.wait(list(running), num_returns=1, timeout=1.0)  # a timeout: Ctrl-C is seen here
+                if not ended:
+                    continue
+                stage, start = running.pop(ended[0])
+                try:
+                    outcome, seconds = ray.get(ended[0])
+                except ray.exceptions.RayTaskError as error:
+                    if isinstance(error.cause, UserError):
+                        raise error.cause from None
+                    cause = repr(error.cause)
+                except ray.exceptions.RayError as error:  # its worker or node died, retries spent
+                    cause = type(error).__name__
+                else:
+                    finish(stage, start, outcome, seconds)
+                    finished_ids.add(stage.id)
+                    continue
+                failures.append(f"{stage.id} ({cause})")
+                echo(f"{stage.id}: did not finish: {cause}")
+        finally:
+            signal.signal(signal.SIGTERM, previous)
+            for reference in running:  # an error or Ctrl-C here: no task keeps writing into the run folder
+                ray.cancel(reference, force=True)
     if failures:
         raise stage_failed(failures)
 
