@@ -89,18 +89,20 @@ def _label_for_path(path: Path) -> str:
     return path.parent.name if path.parent.name not in ("", ".") else path.stem
 
 
-def check_policy(entry: PolicyEntry, sim: SimConfig) -> None:
-    """Fail before any episode if a checkpoint is missing or was trained for other observations."""
+def checked_policy(entry: PolicyEntry, sim: SimConfig) -> PolicyEntry:
+    """``entry`` with the world its checkpoint was trained in (a file from before worlds: its stored sim's), after
+    failing before any episode if the checkpoint is missing or was trained for other observations."""
     if entry.source in BUILT_IN:
-        return
+        return entry
     if entry.source.startswith(SB3_PREFIX):
         make_policy(entry.source, sim, 0)  # loads the model and checks its observation space
-        return
+        return entry
     if not Path(entry.source).is_file():
         raise UserError(
             f"policy checkpoint {entry.source!r} does not exist; pass {', '.join(BUILT_IN)} or the policy file "
             "that `crl finetune` wrote")
-    trained = EncoderSpec.from_dict(read_policy_file(entry.source)["spec"])
+    payload = read_policy_file(entry.source)
+    trained = EncoderSpec.from_dict(payload["spec"])
     rendered = EncoderSpec.from_sim(sim, feature_dim=trained.feature_dim)
     differs = trained.input_mismatches(rendered)
     if differs:
@@ -109,13 +111,7 @@ def check_policy(entry: PolicyEntry, sim: SimConfig) -> None:
             f"{rendered.describe()} (differs in {', '.join(differs)}); evaluate at the preset it was trained with "
             + (f"or pass --set sim.image_size={trained.image_size}" if "image_size" in differs else "or with its sim settings"))
     make_policy(entry.source, sim, 0)  # the whole file loads
-
-
-def trained_world(entry: PolicyEntry) -> PolicyEntry:
-    """``entry`` with the world its checkpoint was trained in (a file from before worlds: its stored sim's)."""
-    if entry.source in BUILT_IN or entry.source.startswith(SB3_PREFIX):
-        return entry
-    return dataclasses.replace(entry, world_id=world_id(from_dict(SimConfig, read_policy_file(entry.source)["sim"])))
+    return dataclasses.replace(entry, world_id=world_id(from_dict(SimConfig, payload["sim"])))
 
 
 @dataclass(frozen=True)
@@ -360,9 +356,7 @@ def earlier_evaluation(out: Path) -> list[str]:
 def _evaluate(cfg: EvaluateConfig, show_progress: bool, lock_out) -> EvaluateResult:
     entries = parse_policies(cfg.policies)
     labels = list(dict.fromkeys(e.label for e in entries))
-    for entry in entries:
-        check_policy(entry, cfg.sim)
-    entries = [trained_world(entry) for entry in entries]
+    entries = [checked_policy(entry, cfg.sim) for entry in entries]
     if cfg.plots and cfg.learning_curves:
         learning_curves.read_logs(cfg.learning_curves)  # a bad log fails now, not after the evaluation
     scenarios = suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts, cfg.scene)
