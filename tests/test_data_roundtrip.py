@@ -186,7 +186,8 @@ def test_plain_h5py_reads_a_paired_stack_without_crl(synthetic):
     shard = folder / "shards" / shard_name(0)
     example = docs_h5py_example()
     assert len(example.strip().splitlines()) == 5
-    snippet = "import sys\n" + re.sub(r"\b100\b", "7", example.replace("data/paired/shards/shard-00000.h5", str(shard)))
+    # Row 100 becomes 7 before the path goes in: a temporary folder's name may hold "100" too (pytest-100).
+    snippet = "import sys\n" + re.sub(r"\b100\b", "7", example).replace("data/paired/shards/shard-00000.h5", str(shard))
     snippet += '\nprint(",".join(map(str, variants)), stack.shape, rows.tolist(), float(stack[-1, 1, 0, 0]), "crl" in sys.modules)\n'
     output = subprocess.run([sys.executable, "-c", snippet], capture_output=True, text=True, check=True).stdout
     expected = rows["depth"][7, 1, 0, 0] / 1000.0
