@@ -56,6 +56,21 @@ def data_check(path: Path = DatasetArgument, quiet: bool = typer.Option(
         typer.echo(f"{path}: ok ({report.files_checked} file(s), {report.rows_checked} rows)")
 
 
+@data_app.command("card")
+def data_card(
+    path: Path = typer.Argument(..., help="Dataset folder (complete)."),
+    license: Optional[str] = typer.Option(
+        None, "--license", "--licence", help="Licence, an SPDX id such as cc-by-4.0 (default: what the card says)."),
+    author: Optional[str] = typer.Option(None, "--author", help="Who made the dataset (default: what the card says)."),
+    author_email: Optional[str] = typer.Option(None, "--author-email", help="Contact (default: what the card says)."),
+) -> None:
+    """Rewrite the dataset card: README.md (what, how, counts, depth statistics, licence, author) and stats.json."""
+    from crl.data.card import CardFields, card
+
+    written = card(path, CardFields(license=license, author=author, author_email=author_email))
+    typer.echo(f"wrote {', '.join(str(p) for p in written)}")
+
+
 @data_app.command("view")
 def data_view(
     path: Path = DatasetArgument,

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import shutil
 import time
 from dataclasses import dataclass
@@ -20,6 +21,7 @@ from crl.collect.interrupt import install_handler, interrupt_at_safe_points, rai
 from crl.collect.behaviour import BUILT_IN, behaviour_policy
 from crl.collect.worker import ShardInfo, ShardTask, collect_shard, episode_seeds, finished_shard, layout_for
 from crl.config import CollectConfig, to_dict, validate
+from crl.data.card import card_exists, remove_card, write_card
 from crl.data.manifest import (MANIFEST_NAME, SHARDS_DIR, fingerprint, load_manifest, new_manifest, save_manifest,
                                setting_differences)
 from crl.data.schema import COMPRESSIONS
@@ -32,6 +34,7 @@ from crl.progress import StageProgress
 from crl.sim.env import check_sim
 
 SEED_RULE = RULES["collect"]
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -98,6 +101,8 @@ def _collect_locked(config: CollectConfig, folder: Path, writable: bool, show_pr
             on_disk = json.loads(json.dumps(manifest))
 
     record()  # the manifest exists before the first new shard (and shards/ itself) does
+    if pending and writable:
+        remove_card(folder)  # the data is about to change; a card never describes other data
 
     start = time.perf_counter()
     with (interrupt_at_safe_points(),
@@ -111,8 +116,18 @@ def _collect_locked(config: CollectConfig, folder: Path, writable: bool, show_pr
         else:
             run_on_processes(pending, config.workers, progress.advance_episode, record)
     seconds = time.perf_counter() - start
+    if writable and manifest["complete"] and (pending or not card_exists(folder)):
+        write_dataset_card(folder)
     return CollectResult(folder, config.episodes, manifest["rows"], len(pending), skipped, progress.rows_written,
                          seconds, sum(info.bytes for info in done.values()))
+
+
+def write_dataset_card(folder: Path) -> None:
+    """The card of a finished dataset; a README or stats.json that a user put there is left as it is, said once."""
+    try:
+        write_card(folder)
+    except UserError as error:
+        logger.warning("no dataset card written: %s", error)
 
 
 def plan_shards(config: CollectConfig, data_fingerprint: str) -> list[ShardTask]:
@@ -158,6 +173,7 @@ def prepare_folder(folder: Path, manifest: dict, overwrite: bool, writable: bool
         shutil.rmtree(folder / SHARDS_DIR, ignore_errors=True)  # nothing but leftovers when there is no manifest
         for stale in [folder / MANIFEST_NAME, *folder.glob(f"{MANIFEST_NAME}{TEMP_MARK}*")]:
             stale.unlink(missing_ok=True)
+        remove_card(folder)
         return manifest, None
     if writable:  # partial shards and manifests of an interrupted run
         for leftover in [*(folder / SHARDS_DIR).glob(f"*{TEMP_MARK}*"), *folder.glob(f"{MANIFEST_NAME}{TEMP_MARK}*")]:

@@ -1,4 +1,5 @@
-"""``crl data check``: validate schema, checksums, counts, ordering and pairing, naming each problem."""
+"""``crl data check``: validate schema, checksums, counts, ordering and pairing, naming each problem; a folder's
+``stats.json`` is recomputed from the depth blocks the pairing check reads anyway (no second pass)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,8 @@ from crl.data import schema
 from crl.data.manifest import (SHARDS_DIR, fingerprint, fingerprint_problem, layout_of, load_manifest, manifest_problems,
                                packed_manifest)
 from crl.data.shard import TEMP_MARK, content_sha256, open_h5, sha256_of
+from crl.data.stats import STATS_NAME, StatsAccumulator, read_stats, stats_disagreement
+from crl.errors import UserError
 from crl.locks import lock_holder
 
 BLOCK_ROWS = 1024
@@ -51,6 +54,7 @@ def _check_folder(folder: Path) -> CheckReport:
             f"collection {'in progress (' + writer + ')' if writer else 'unfinished'}: {len(listed)} of "
             f"{manifest['shard_count']} shards complete"
         )
+    stored_stats, accumulator = _stored_stats(folder, manifest, report)
     next_episode = 0
     for entry in sorted(listed, key=lambda e: e["name"]):
         if entry["first_episode"] != next_episode:
@@ -58,15 +62,34 @@ def _check_folder(folder: Path) -> CheckReport:
                 f"{entry['name']} starts at episode {entry['first_episode']}, expected {next_episode}"
             )
         next_episode = entry["first_episode"] + entry["episodes"]
-        report.problems += _check_listed_shard(folder / SHARDS_DIR / entry["name"], entry, manifest, report)
+        report.problems += _check_listed_shard(folder / SHARDS_DIR / entry["name"], entry, manifest, report,
+                                               accumulator)
     if writer is None:
         report.problems += _unlisted_files(folder / SHARDS_DIR, {e["name"] for e in listed})
     if manifest["complete"]:
         report.problems += _check_totals(manifest, sum(e["episodes"] for e in listed), sum(e["rows"] for e in listed))
+    if accumulator is not None and not report.problems:  # damaged data makes every statistic differ: said above
+        disagreement = stats_disagreement(stored_stats, accumulator.result())
+        if disagreement:
+            report.problems.append(f"{STATS_NAME} disagrees with the data ({disagreement}); "
+                                   f"rewrite it with crl data card {folder}")
     return report
 
 
-def _check_listed_shard(path: Path, entry: dict, manifest: dict, report: CheckReport) -> list[str]:
+def _stored_stats(folder: Path, manifest: dict, report: CheckReport) -> tuple[dict | None, StatsAccumulator | None]:
+    """The folder's ``stats.json`` and an accumulator to recompute it, or Nones where there is none to verify."""
+    try:
+        stored = read_stats(folder)
+    except UserError as error:
+        report.problems.append(str(error))
+        return None, None
+    if stored is None or not manifest["complete"]:
+        return stored, None
+    return stored, StatsAccumulator(manifest)
+
+
+def _check_listed_shard(path: Path, entry: dict, manifest: dict, report: CheckReport,
+                        accumulator: StatsAccumulator | None = None) -> list[str]:
     name = entry["name"]
     if not path.is_file():
         return [f"{name} is missing"]
@@ -77,7 +100,8 @@ def _check_listed_shard(path: Path, entry: dict, manifest: dict, report: CheckRe
         return [f"{name} is altered ({size} bytes, the manifest says {entry['bytes']})"]
     if sha256_of(path) != entry["sha256"]:
         return [f"{name} is altered (its sha256 differs from the manifest)"]
-    return _check_file(path, name, manifest, entry["first_episode"], entry["episodes"], entry["rows"], report)
+    return _check_file(path, name, manifest, entry["first_episode"], entry["episodes"], entry["rows"], report,
+                       accumulator=accumulator)
 
 
 def _unlisted_files(shards: Path, listed: set[str]) -> list[str]:
@@ -112,12 +136,15 @@ def _check_packed(path: Path) -> CheckReport:
 
 
 def _check_file(path: Path, name: str, manifest: dict, first_episode: int, episodes: int, rows: int,
-                report: CheckReport, packed: bool = False) -> list[str]:
+                report: CheckReport, packed: bool = False, accumulator: StatsAccumulator | None = None) -> list[str]:
     """Schema, counts, ordering and pairing of one HDF5 file against what the manifest expects; a packed
-    file's content digest too, which it must carry (pack writes it before the file takes its name)."""
+    file's content digest too, which it must carry (pack writes it before the file takes its name).
+    ``accumulator`` gets the file's rows for the statistics."""
     try:
         with open_h5(path) as handle:  # which verifies the episode table's Fletcher-32
-            problems = _check_open_file(handle, name, manifest, first_episode, episodes, rows)
+            problems = _check_open_file(handle, name, manifest, first_episode, episodes, rows, accumulator)
+            if accumulator is not None and not problems:
+                accumulator.add_rows(handle)
             if packed and schema.ATTR_CONTENT_SHA256 not in handle.attrs:
                 problems.append(f"{name} has no {schema.ATTR_CONTENT_SHA256} attribute, so its contents can't be "
                                 "verified; pack it again")
@@ -129,7 +156,8 @@ def _check_file(path: Path, name: str, manifest: dict, first_episode: int, episo
     return problems
 
 
-def _check_open_file(handle, name: str, manifest: dict, first_episode: int, episodes: int, rows: int) -> list[str]:
+def _check_open_file(handle, name: str, manifest: dict, first_episode: int, episodes: int, rows: int,
+                     accumulator: StatsAccumulator | None = None) -> list[str]:
     attrs = handle.attrs
     if attrs.get(schema.ATTR_FORMAT) != schema.FORMAT_NAME:
         return [f"{name} is not a {schema.FORMAT_NAME} file (format {attrs.get(schema.ATTR_FORMAT)!r})"]
@@ -148,7 +176,7 @@ def _check_open_file(handle, name: str, manifest: dict, first_episode: int, epis
     if problems:
         return problems
     problems += _check_order(handle, name, first_episode, episodes)
-    problems += _check_pairing(handle, name, rows)
+    problems += _check_pairing(handle, name, rows, accumulator)
     if schema.has_final(version):
         problems += _check_final(handle, name)
     if schema.ATTR_CONTENT_SHA256 in attrs and attrs[schema.ATTR_CONTENT_SHA256] != content_sha256(handle, BLOCK_ROWS):
@@ -234,11 +262,13 @@ def _check_order(handle, name: str, first_episode: int, episodes: int) -> list[s
     return problems
 
 
-def _check_pairing(handle, name: str, rows: int) -> list[str]:
+def _check_pairing(handle, name: str, rows: int, accumulator: StatsAccumulator | None = None) -> list[str]:
     """Every row holds one frame per variant, and d_min is the minimum of each variant's frame."""
     depth, d_min = handle["depth"], handle["d_min"]
     for start in range(0, rows, BLOCK_ROWS):
         block = depth[start:start + BLOCK_ROWS]
+        if accumulator is not None:
+            accumulator.add_depth(block)
         expected = schema.millimetres_to_metres(block.reshape(*block.shape[:2], -1).min(axis=2))
         bad = np.flatnonzero(~np.isclose(d_min[start:start + BLOCK_ROWS], expected, atol=1e-4).all(axis=1))
         if len(bad):
