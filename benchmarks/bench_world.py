@@ -4,10 +4,12 @@ Two measurements, both on the same seeded layouts for every policy and shape:
 (a) per candidate world (``--worlds``: registered names or ``SIZExCOUNT``, e.g. ``1.5x8``): the scripted avoider's
     and the obstacle-blind goal seeker's SR cube, SR without obstacles, f_obs = SR(no obstacles) - SR(cube) and how
     their cube trials end. Trained policies are measured by ``crl reproduce`` (docs/world.md has both);
-(b) in each world of ``--shapes-worlds``, per shape and sizing rule (``matched``, ``equal``): the seeker's and the
-    scripted avoider's obstacle-crash rate, and its difference to the cube's (the matching target: within +/- 3 pp).
+(b) in each world of ``--shapes-worlds``, per shape and sizing rule (``--sizings``: ``paths``, ``matched``,
+    ``equal``): the seeker's and the scripted avoider's obstacle-crash rate, and its difference to the cube's (the
+    matching target: within +/- 3 pp).
 
-    python benchmarks/bench_world.py [--episodes 63] [--worlds paper,study] [--shapes-worlds study,paper] [--json out.json]
+    python benchmarks/bench_world.py [--episodes 63] [--worlds paper,study] [--shapes-worlds study,paper]
+        [--sizings paths,matched,equal] [--json out.json]
 
 The camera's image size does not change what blocks a path; 32 px (``--image-size``) keeps the run short.
 """
@@ -46,9 +48,9 @@ def world_row(sim: SimConfig, episodes: int, seed: int) -> dict:
     return row
 
 
-def shape_rows(sim: SimConfig, episodes: int, seed: int) -> dict:
+def shape_rows(sim: SimConfig, episodes: int, seed: int, sizings: list[str]) -> dict:
     rows = {}
-    for sizing in ("equal", "matched"):
+    for sizing in sizings:
         for name in SHAPES.names():
             flown = dataclasses.replace(sim, shape=name, shape_sizing=sizing)
             rows[f"{sizing}/{name}"] = {policy: shares(fly(flown, policy, episodes, seed, frame_share=False)["outcomes"])
@@ -63,6 +65,7 @@ def main() -> None:
     parser.add_argument("--image-size", type=int, default=32)
     parser.add_argument("--worlds", default="paper,study", help="registered worlds or SIZExCOUNT, comma-separated")
     parser.add_argument("--shapes-worlds", default="study,paper", help="worlds of the shape table ('' skips it)")
+    parser.add_argument("--sizings", default="paths,matched,equal", help="sizing rules of the shape table")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", default=None, help="also write the numbers here")
     args = parser.parse_args()
@@ -78,11 +81,12 @@ def main() -> None:
                   f"f_obs {r['f_obs']:+6.1%}  cube ends {r['cube_outcomes']} ({r['trials']} trials)", flush=True)
         print(f"{spec:>10}: {time.perf_counter() - start:.0f} s", flush=True)
     for world in filter(None, args.shapes_worlds.split(",")):
-        rows = results["shapes"][world] = shape_rows(candidate(world, base), args.episodes, args.seed)
+        sizings = args.sizings.split(",")
+        rows = results["shapes"][world] = shape_rows(candidate(world, base), args.episodes, args.seed, sizings)
         trials = args.episodes * args.uavs
         print(f"obstacle-crash rate per shape in {world} ({trials} trials each; difference to the cube, "
               "pp; the matching target is +/- 3 pp for the seeker)")
-        for sizing in ("equal", "matched"):
+        for sizing in sizings:
             cube = rows[f"{sizing}/cube"]
             for name in SHAPES.names():
                 cells = "  ".join(f"{policy} {rows[f'{sizing}/{name}'][policy]:6.1%} "

@@ -11,9 +11,11 @@ from crl.config import EvaluateConfig, SimConfig, build, from_dict, to_dict
 from crl.config.worlds import WORLDS, world_config, world_id, world_name, world_record
 from crl.data import manifest as manifest_module
 from crl.data.reader import PairedDepthDataset
-from crl.evaluate.runner import evaluate, read_trials
+from crl.evaluate.runner import evaluate
+from crl.evaluate.trials_file import read_trials
 from crl.sim import geometry
 from crl.sim.shapes import MATCHED_AT, SHAPES, make_shape
+from crl.sim.world import PATHS_AT, obstacle_shape, path_blocking, path_layouts, solve_path_scale
 
 
 def blocked(name: str, sizing: str, size: float = MATCHED_AT[0]) -> float:
@@ -25,6 +27,26 @@ def test_matched_shapes_block_as_many_straight_lines_as_the_cube():
     cube = blocked("cube", "matched")
     for name in SHAPES.names():
         assert blocked(name, "matched") == pytest.approx(cube, rel=0.05), name
+
+
+def test_path_matched_shapes_block_as_many_of_the_world_s_paths_as_the_cube():
+    sim = dataclasses.replace(SimConfig(), **PATHS_AT)
+    local = path_layouts(300)
+
+    def share(name, sizing):
+        return path_blocking(obstacle_shape(name, dataclasses.replace(sim, shape_sizing=sizing)), local,
+                             sim.collision_radius)
+
+    cube = share("cube", "paths")
+    assert cube == share("cube", "equal") and 0.1 < cube < 0.25
+    for name in SHAPES.names():
+        assert share(name, "paths") == pytest.approx(cube, rel=0.04), name
+    assert share("pentahedron", "equal") < 0.9 * cube < share("pentahedron", "matched") < 0.99 * cube  # why paths
+    assert SimConfig().shape_sizing == "paths"
+
+
+def test_a_plug_in_shape_s_path_scale_is_solved_like_the_built_in_ones():
+    assert solve_path_scale("cylinder", layouts=300) == pytest.approx(SHAPES.get("cylinder").path_scale, abs=0.03)
 
 
 def test_equal_sizing_keeps_the_old_unequal_blocking():
@@ -45,7 +67,7 @@ def test_a_config_stored_before_the_sizing_rule_keeps_its_old_meaning():
     del old["shape_sizing"]
     assert from_dict(SimConfig, old).shape_sizing == "equal"
     assert from_dict(SimConfig, {**old, "shape_sizing": "matched"}).shape_sizing == "matched"
-    assert SimConfig().shape_sizing == "matched"
+    assert from_dict(SimConfig, {**old, "shape_sizing": "paths"}).shape_sizing == "paths"
 
 
 def test_world_identity_ignores_what_suites_vary_and_names_registered_worlds():
@@ -69,7 +91,7 @@ def test_an_old_dataset_loads_under_its_old_sizing_rule(smoke_dataset, tmp_path)
     document["fingerprint"] = manifest_module.fingerprint(document["config"], document.get("policy_sha256"))
     (copy / "manifest.json").write_text(json.dumps(document))
     assert PairedDepthDataset(copy).sim_config.shape_sizing == "equal"
-    assert PairedDepthDataset(smoke_dataset).sim_config.shape_sizing == "matched"
+    assert PairedDepthDataset(smoke_dataset).sim_config.shape_sizing == "paths"
 
 
 def test_datasets_encoders_and_policies_record_their_world(smoke_dataset, smoke_encoder, smoke_policy):

@@ -24,9 +24,11 @@ class SimConfig:
     registering a new shape changes no ``mixed`` scene, dataset or seed."""
     obstacle_size: float = 1.0
     """Side (cube), diameter (sphere) or comparable extent in metres; the paper's 0.1 m is 2 px at 2 m."""
-    shape_sizing: str = field(default="matched", metadata={"absent_means": "equal"})
-    """``matched``: each shape scaled to block as many straight paths as the cube (``crl.sim.shapes``);
-    ``equal``: every shape built at ``obstacle_size`` (what datasets and runs made before this field meant)."""
+    shape_sizing: str = field(default="paths", metadata={"absent_means": "equal"})
+    """``paths``: each shape scaled to block as many of the UAVs' paths as the cube, placed as the world places
+    obstacles (``crl.sim.shapes``, docs/world.md); ``matched``: the first matching rule, on straight lines through
+    a uniform window; ``equal``: every shape built at ``obstacle_size`` (what datasets and runs made before this
+    field meant)."""
     arena: tuple[float, float] = (16.0, 16.0)
     """Starts, goals and obstacles are drawn inside this x, y box (metres, centred at x = y = 0)."""
     flight_band: tuple[float, float] = (3.0, 7.0)
@@ -83,7 +85,7 @@ class SimConfig:
         check_choice("dynamics", self.dynamics, ("quadrotor", "kinematic"))
         check_choice("depth mode", self.depth_mode, ("perspective", "planar"))
         check_choice("renderer", self.renderer, ("tiny", "egl"))
-        check_choice("shape sizing", self.shape_sizing, ("matched", "equal"))
+        check_choice("shape sizing", self.shape_sizing, ("paths", "matched", "equal"))
         positive("num_uavs", self.num_uavs, "at least 1 UAV")
         at_least("num_obstacles", self.num_obstacles, 0)
         positive("obstacle_size", self.obstacle_size, "a size in metres > 0")

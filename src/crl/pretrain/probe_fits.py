@@ -12,8 +12,8 @@ from crl.data import PairedDepthDataset
 from crl.errors import UserError
 from crl.nets import Encoder
 from crl.sim.geometry import floor_distance_in_view
-from crl.sim.shapes import SHAPES, obstacle_shape
-from crl.sim.world import obstacle_surface_distance
+from crl.sim.shapes import SHAPES
+from crl.sim.world import obstacle_shape, obstacle_surface_distance
 
 OBSTACLE_MARGIN = 0.99
 """A frame is an obstacle row when d_min is below this share of the floor's depth (the floor model matches

@@ -17,7 +17,7 @@ import numpy as np
 from crl.config import SimConfig
 from crl.errors import UserError
 from crl.sim import geometry
-from crl.sim.shapes import obstacle_shape
+from crl.sim.world import obstacle_shape
 
 PARKED = (0.0, 0.0, -100.0)  # under the ground: out of every view
 RENDER_NEAR = 0.05  # below the 0.2 m clip so that close obstacles are not cut by the near plane

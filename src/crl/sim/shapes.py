@@ -6,8 +6,11 @@ size x size x 2 size (the paper's 0.1 x 0.1 x 0.2 m), the triangle prism has sid
 
 Sizing rules (``SimConfig.shape_sizing``): ``equal`` builds every shape at ``obstacle_size`` as above,
 so the shapes block different shares of the paths (the pentahedron a third of the cube's volume);
-``matched`` scales each shape by its ``blocking_scale`` so that it blocks as many straight flight lines
-as the cube (``geometry.blocked_area``), and "unseen - cube" compares shapes, not sizes.
+``paths`` (the default) scales each shape by its ``path_scale`` so that, placed as the world places
+obstacles, it blocks as many of the UAVs' start-goal paths as the cube (``crl.sim.world.path_blocking``),
+and "unseen - cube" compares shapes, not sizes; ``matched`` (this round's first rule, kept so runs made
+with it mean what they meant) scales by ``blocking_scale``, matched on straight lines through a uniform
+window (``geometry.blocked_area``), which undercounts how often flat-topped and low shapes meet a path.
 
 A new shape is one class decorated with ``@register_shape("name")``: a convex polytope gives
 only ``mesh`` (distance, bounding radius and visual follow from it); a curved shape gives
@@ -49,6 +52,9 @@ class Shape:
     blocking_scale: ClassVar[float | None] = None
     """Size multiplier under ``matched`` sizing, precomputed by ``matched_scale`` at ``MATCHED_AT``; ``None``
     (a plug-in shape) computes it on first use."""
+    path_scale: ClassVar[float | None] = None
+    """Size multiplier under ``paths`` sizing, precomputed by ``crl.sim.world.solve_path_scale``; ``None`` (a
+    plug-in shape) solves it on first use in each process (seconds; set it on the class to skip that)."""
 
     def __init__(self, size: float):
         self.size = float(size)
@@ -99,7 +105,7 @@ def register_shape(name: str, seen: bool = False):
     return add
 
 
-SIZINGS = ("matched", "equal")
+SIZINGS = ("paths", "matched", "equal")
 """``SimConfig.shape_sizing`` rules; a config stored before the field existed meant ``equal``."""
 MATCHED_AT = (1.5, 0.15)
 """(obstacle size, collision radius) of the study world, where the built-in ``blocking_scale`` values were solved.
@@ -107,19 +113,16 @@ The scale hardly depends on them (the clearance is a tenth of the size): tests/t
 
 
 def make_shape(name: str, size: float, sizing: str = "equal") -> Shape:
-    """Shape ``name`` for an ``obstacle_size`` of ``size`` under a sizing rule (``SIZINGS``)."""
+    """Shape ``name`` for an ``obstacle_size`` of ``size`` under the ``equal`` or ``matched`` rule (``paths``
+    needs the world's placement: ``crl.sim.world.obstacle_shape``)."""
     cls = SHAPES.get(name)
     if sizing == "equal":
         return cls(size)
     if sizing != "matched":
-        raise ValueError(f"unknown shape sizing {sizing!r}; known: {', '.join(SIZINGS)}")
+        raise ValueError(f"shape sizing {sizing!r} is not built here; known: equal, matched "
+                         "(paths: crl.sim.world.obstacle_shape)")
     scale = cls.blocking_scale if cls.blocking_scale is not None else matched_scale(name, *MATCHED_AT)
     return cls(size * scale)
-
-
-def obstacle_shape(name: str, config) -> Shape:
-    """The shape an obstacle of this world has (its ``obstacle_size`` and ``shape_sizing``)."""
-    return make_shape(name, config.obstacle_size, config.shape_sizing)
 
 
 @functools.lru_cache(maxsize=None)
@@ -175,7 +178,7 @@ class _Box(Shape):
 
 @register_shape("cube", seen=True)
 class Cube(_Box):
-    blocking_scale = 1.0
+    blocking_scale = path_scale = 1.0
     def half_extents(self) -> np.ndarray:
         return np.full(3, self.size / 2)
 
@@ -186,7 +189,7 @@ class Cube(_Box):
 
 @register_shape("sphere", seen=True)
 class Sphere(Shape):
-    blocking_scale = 1.3391
+    blocking_scale, path_scale = 1.3391, 1.3721
     @functools.cached_property
     def bounding_radius(self) -> float:
         return self.size / 2
@@ -202,7 +205,7 @@ class Sphere(Shape):
 
 @register_shape("triangle")
 class TrianglePrism(Shape):
-    blocking_scale = 1.0914
+    blocking_scale, path_scale = 1.0914, 1.1996
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
         s = self.size
         r = s / np.sqrt(3)  # circumradius of the equilateral triangle
@@ -215,7 +218,7 @@ class TrianglePrism(Shape):
 
 @register_shape("cylinder")
 class Cylinder(Shape):
-    blocking_scale = 1.1144
+    blocking_scale, path_scale = 1.1144, 1.1572
     @functools.cached_property
     def bounding_radius(self) -> float:
         return float(self.size / np.sqrt(2))
@@ -231,7 +234,7 @@ class Cylinder(Shape):
 
 @register_shape("pentahedron")
 class SquarePyramid(Shape):
-    blocking_scale = 1.3164
+    blocking_scale, path_scale = 1.3164, 1.5120
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
         h = self.size / 2
         vertices = np.array([[-h, -h, -h], [h, -h, -h], [h, h, -h], [-h, h, -h], [0, 0, h]])
@@ -241,7 +244,7 @@ class SquarePyramid(Shape):
 
 @register_shape("cuboid")
 class Cuboid(_Box):
-    blocking_scale = 0.7159
+    blocking_scale, path_scale = 0.7159, 0.7770
     def half_extents(self) -> np.ndarray:
         return np.array([self.size / 2, self.size / 2, self.size])
 

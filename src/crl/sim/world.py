@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -9,7 +11,7 @@ import numpy as np
 from crl.config import SimConfig
 from crl.errors import UserError
 from crl.sim import geometry
-from crl.sim.shapes import Shape, obstacle_shape, scene_shapes
+from crl.sim.shapes import SHAPES, Shape, make_shape, scene_shapes
 
 OUTCOMES = ("flying", "arrived", "obstacle", "uav", "floor", "out_of_volume", "timeout")
 CRASHES = ("obstacle", "uav", "floor", "out_of_volume")
@@ -94,6 +96,66 @@ def sample_scene(config: SimConfig, rng: np.random.Generator, max_tries: int = 2
         obstacle_yaws=rng.uniform(-np.pi, np.pi, config.num_obstacles),
         obstacle_shapes=scene_shapes(config.shape, config.num_obstacles, shape_rng, config.mixed_shapes),
     )
+
+
+def obstacle_shape(name: str, config: SimConfig) -> Shape:
+    """The shape an obstacle of this world has (its ``obstacle_size`` and ``shape_sizing``)."""
+    if config.shape_sizing == "paths":
+        return SHAPES.get(name)(config.obstacle_size * path_scale(name))
+    return make_shape(name, config.obstacle_size, config.shape_sizing)
+
+
+PATHS_AT = {"obstacle_size": 1.5, "num_obstacles": 1}
+"""Where the built-in ``path_scale`` values were solved: the study world's 1.5 m obstacles in ``SimConfig``'s
+arena, band, path lengths and placement, one obstacle per layout (so the scale does not follow the suites'
+obstacle counts). The cube's share of blocked paths there is ~0.16 per obstacle."""
+
+
+@functools.lru_cache(maxsize=4)
+def path_layouts(layouts: int = 1500, samples: int = 64, seed: int = 7) -> np.ndarray:
+    """Points along every straight start-goal path of ``layouts`` seeded layouts at ``PATHS_AT``, in the frame of
+    the one obstacle each places [layouts, UAVs, samples, 3]: the same points for every shape and scale."""
+    sim = dataclasses.replace(SimConfig(), **PATHS_AT)
+    along = np.linspace(0.0, 1.0, samples)[None, :, None]
+    local = []
+    for k in range(layouts):
+        scene = sample_scene(sim, np.random.default_rng([seed, k]))
+        points = scene.starts[:, None] + along * (scene.goals - scene.starts)[:, None]
+        local.append(geometry.to_local(points, scene.obstacle_positions[0], scene.obstacle_yaws[0]))
+    return np.stack(local)
+
+
+def path_blocking(shape: Shape, local: np.ndarray, clearance: float) -> float:
+    """Share of the paths in ``local`` (``path_layouts``) that pass within ``clearance`` of ``shape``: how often an
+    obstacle-blind UAV flying straight at its goal would meet it."""
+    near = np.linalg.norm(local, axis=-1).min(axis=-1) < shape.bounding_radius + clearance
+    hit = np.zeros(near.shape, bool)
+    hit[near] = shape.distance(local[near]).min(axis=-1) < clearance
+    return float(hit.mean())
+
+
+def solve_path_scale(name: str, layouts: int = 1500, reference: str = "cube", iterations: int = 12) -> float:
+    """The size multiplier at which shape ``name`` blocks as many paths as the ``reference`` at ``PATHS_AT``.
+
+    Blocking grows with the size (a larger convex shape about the same centre holds the smaller), so bisection
+    on [0.5, 2] settles it to ~1e-3 in twelve steps; the paths are shared, so there is no sampling noise
+    between two scales.
+    """
+    local, size, clearance = path_layouts(layouts), PATHS_AT["obstacle_size"], SimConfig().collision_radius
+    target = path_blocking(SHAPES.get(reference)(size), local, clearance)
+    low, high = 0.5, 2.0
+    for _ in range(iterations):
+        middle = (low + high) / 2
+        low, high = (middle, high) if path_blocking(SHAPES.get(name)(size * middle), local, clearance) < target \
+            else (low, middle)
+    return round((low + high) / 2, 4)
+
+
+@functools.lru_cache(maxsize=None)
+def path_scale(name: str) -> float:
+    """``name``'s ``paths`` multiplier: the class's precomputed value, or solved once per process (a plug-in)."""
+    scale = SHAPES.get(name).path_scale
+    return scale if scale is not None else solve_path_scale(name, layouts=500)
 
 
 def obstacle_surface_distance(points: np.ndarray, obstacles: list[tuple[Shape, np.ndarray, float]]) -> np.ndarray:
