@@ -24,13 +24,43 @@ def test_tensorboard_and_csv_are_indexed_by_environment_steps(smoke_policy):
     steps = [int(r[STEP]) for r in rows]
     assert steps == sorted(steps) and steps[0] > 0 and len(set(steps)) == len(steps)
     logged = scalars(run)
-    assert [step for step, _ in logged["train/return"]] == steps
-    assert [value for _, value in logged["train/episode"]] == [float(r["episode"]) for r in rows]
-    assert [step for step, _ in logged["loss/critic"]] == [int(r[STEP]) for r in rows if r["critic"]]
+    assert [step for step, _ in logged["rollout/ep_rew_mean"]] == steps
+    assert [value for _, value in logged["rollout/ep_rew_mean"]] == pytest.approx([float(r["return"]) for r in rows])
+    assert [value for _, value in logged["time/episode"]] == [float(r["episode"]) for r in rows]
+    assert [step for step, _ in logged["train/critic_loss"]] == [int(r[STEP]) for r in rows if r["critic"]]
     with (run / "evaluations.csv").open() as handle:
         evaluations = list(csv.DictReader(handle))
-    assert [step for step, _ in logged["eval/success_rate"]] == [int(r[STEP]) for r in evaluations]
+    validations = sorted({int(r[STEP]) for r in evaluations})
+    assert [step for step, _ in logged["eval/success_rate"]] == validations
     assert int(evaluations[-1][STEP]) == steps[-1]  # the last evaluation follows the last episode
+
+
+def test_tags_follow_sb3_where_they_mean_the_same_and_the_run_has_an_hparams_tab(smoke_policy):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    from crl.finetune.run_log import loss_columns, tag
+
+    run = smoke_policy.parent
+    logged = scalars(run)
+    sb3 = {"rollout/ep_rew_mean", "rollout/success_rate", "train/actor_loss", "train/critic_loss", "train/ent_coef",
+           "train/ent_coef_loss", "train/n_updates", "eval/mean_reward", "eval/success_rate"}
+    assert sb3 <= set(logged)
+    assert not any(name.startswith("loss/") for name in logged) and "train/return" not in logged
+    tags = [tag(column) for column in ("episode", "return", "success_rate", "updates", *loss_columns())]
+    assert len(set(tags)) == len(tags)  # no two columns share a tag
+    for name, points in logged.items():  # each point once
+        assert len({step for step, _ in points}) == len(points), name
+    assert len(list((run / "tensorboard").rglob("events.out.tfevents.*"))) == 1
+    accumulator = EventAccumulator(str(run / "tensorboard"))
+    accumulator.Reload()
+    plugin = accumulator.PluginTagToContent("hparams")
+    session = [plugin_data_pb2.HParamsPluginData.FromString(c) for c in plugin.values()]
+    (start,) = [s.session_start_info for s in session if s.HasField("session_start_info")]
+    assert start.hparams["encoder_mode"].string_value == "frozen" and "sim/num_uavs" in start.hparams
+    (experiment,) = [s.experiment for s in session if s.HasField("experiment")]
+    assert {m.name.tag for m in experiment.metric_infos} == {"eval/success_rate", "eval/mean_reward",
+                                                             "rollout/success_rate", "rollout/ep_rew_mean"}
 
 
 def test_wandb_missing_is_one_line_for_finetune(tmp_path, monkeypatch):
@@ -59,6 +89,7 @@ def test_wandb_offline_run_gets_the_finetune_curves(tmp_path):
     assert result.returncode == 0, result.stderr[-3000:]
     (log,) = (out / "wandb").glob("offline-run-*/run-*.wandb")
     recorded = log.read_bytes()
-    for name in (b"train/return", b"train/success_rate", b"loss/critic", b"eval/success_rate", b"encoder_mode"):
+    for name in (b"rollout/ep_rew_mean", b"rollout/success_rate", b"train/critic_loss", b"eval/success_rate",
+                 b"encoder_mode"):
         assert name in recorded, name
     assert (out / "wandb_run_id").is_file()

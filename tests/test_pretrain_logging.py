@@ -30,6 +30,17 @@ def test_hparams_tab_gets_the_settings_and_the_final_probes(smoke_encoder):
     starts = [s.session_start_info for s in session if s.HasField("session_start_info")]
     assert starts and {"objective", "lr", "batch_size", "seed"} <= set(starts[-1].hparams)
     assert starts[-1].hparams["objective"].string_value == "crl"
+    experiment = [s.experiment for s in session if s.HasField("experiment")][-1]
+    assert {"train/loss", "probe/d_min_r2"} <= {m.name.tag for m in experiment.metric_infos}
+
+
+def test_a_run_writes_one_event_file_with_each_point_once(smoke_encoder):
+    events = list((smoke_encoder.parent / "tensorboard").rglob("events.out.tfevents.*"))
+    assert len(events) == 1, events
+    run = tensorboard_run(smoke_encoder.parent)
+    for name in run.Tags()["scalars"]:
+        steps = [event.step for event in run.Scalars(name)]
+        assert len(set(steps)) == len(steps), (name, steps)
 
 
 @pytest.mark.slow

@@ -4,6 +4,10 @@ and, with ``wandb_project``, Weights & Biases.
 Curves are indexed by environment steps: ``uav_steps``, the transitions every UAV has taken so
 far, which is what Stable-Baselines3 counts as ``num_timesteps`` over a SuperSuit vector env with
 one sub-env per UAV, so finetune's curves overlay SB3's and CleanRL's. The episode stays a column.
+TensorBoard and W&B tags take SB3's names where a column means the same thing (``SB3_TAGS``:
+``rollout/ep_rew_mean``, ``train/critic_loss``, ...), and SB3's groups for the rest
+(``rollout/collision_rate``, ``train/q``, ``time/updates_per_s``); ``metrics.csv`` keeps crl's
+column names, which every reader of it uses. A new run's event file holds the hparams tab too.
 
 The loss columns come from the registries: SAC's own, the representation total, every
 registered pretraining loss term and every finetune method's extra columns, so a new term or
@@ -16,6 +20,7 @@ import csv
 from pathlib import Path
 
 from crl.finetune.methods import METHODS
+from crl.hparams import write_hparams
 from crl.pretrain.losses import LOSS_TERMS
 from crl.run_files import EVALUATIONS_CSV, METRICS_CSV, TENSORBOARD_DIR
 
@@ -27,6 +32,28 @@ EPISODE_COLUMNS = (STEP, "episode", "reset_seed", "updates", "seconds", "return"
 EVALUATION_COLUMNS = (STEP, "episode", "validation_episode", "reset_seed", "shape", "weather", "success_rate",
                       "collision_rate", "timeout_rate", "return")
 """One row per validation episode; ``episode`` is the number of training episodes before that validation."""
+SB3_TAGS = {"return": "rollout/ep_rew_mean", "success_rate": "rollout/success_rate", "updates": "train/n_updates",
+            "critic": "train/critic_loss", "actor": "train/actor_loss", "alpha": "train/ent_coef",
+            "alpha_loss": "train/ent_coef_loss"}
+"""Columns logged under the SB3 tag that means the same (SAC's ``train/*``, off-policy algorithms' ``rollout/*``).
+Not mapped, as they differ: ``episode_steps`` counts the world's steps (SB3's ``ep_len_mean`` one UAV's),
+``uav_steps_per_s`` the rollout alone (SB3's ``time/fps`` includes training), ``episode`` world episodes."""
+ROLLOUT_COLUMNS = ("return", "success_rate", "collision_rate", "timeout_rate", "episode_steps")
+TIME_COLUMNS = ("episode", "uav_steps_per_s", "updates_per_s")
+LOGGED_EPISODE_COLUMNS = ROLLOUT_COLUMNS + ("updates",) + TIME_COLUMNS
+EVALUATION_TAGS = {"return": "eval/mean_reward", "success_rate": "eval/success_rate",
+                   "collision_rate": "eval/collision_rate"}
+"""Means over one validation's episodes, under SB3's ``EvalCallback`` names where it has them."""
+HPARAMS_METRICS = ("eval/success_rate", "eval/mean_reward", "rollout/success_rate", "rollout/ep_rew_mean")
+"""The curves the hparams tab shows beside the settings (their newest values)."""
+
+
+def tag(column: str) -> str:
+    """The TensorBoard and W&B tag of a ``metrics.csv`` column."""
+    if column in SB3_TAGS:
+        return SB3_TAGS[column]
+    group = "rollout" if column in ROLLOUT_COLUMNS else "time" if column in TIME_COLUMNS else "train"
+    return f"{group}/{column}"
 
 
 def loss_columns() -> tuple[str, ...]:
@@ -49,9 +76,11 @@ def read_csv(path: Path) -> list[dict]:
 class RunLog:
     """metrics.csv, evaluations.csv and TensorBoard; a resumed run drops rows after its checkpoint."""
 
-    def __init__(self, out: Path, resume_episode: int | None, resume_step: int = 0, wandb_run=None):
+    def __init__(self, out: Path, resume_episode: int | None, resume_step: int = 0, wandb_run=None,
+                 settings: dict | None = None):
         """``resume_step``: the checkpoint's ``uav_steps``; TensorBoard drops what was logged after it.
-        ``wandb_run``: a started W&B run that gets every row too (``crl.integrations.wandb``)."""
+        ``wandb_run``: a started W&B run that gets every row too (``crl.integrations.wandb``).
+        ``settings``: the run's config for the hparams tab, written once when the run starts."""
         from torch.utils.tensorboard import SummaryWriter  # tensorboard only where a run logs
 
         self.metric_columns, self.loss_columns = metric_columns(), loss_columns()
@@ -66,6 +95,8 @@ class RunLog:
                 writer.writerows(kept)
         purge = None if resume_episode is None else resume_step + 1
         self.tensorboard = SummaryWriter(str(out / TENSORBOARD_DIR), purge_step=purge)
+        if settings is not None and resume_episode is None:  # a resumed run's first event file has it
+            write_hparams(self.tensorboard, settings, HPARAMS_METRICS)
         self.wandb_run = wandb_run
 
     def _append(self, path: Path, columns, row: dict) -> None:
@@ -74,17 +105,15 @@ class RunLog:
 
     def episode(self, row: dict) -> None:
         self._append(self.metrics_path, self.metric_columns, row)
-        scalars = {f"train/{key}": row[key] for key in (
-            "episode", "return", "success_rate", "collision_rate", "timeout_rate", "episode_steps", "updates",
-            "uav_steps_per_s", "updates_per_s")}
-        scalars.update({f"loss/{key}": row[key] for key in self.loss_columns if row.get(key, "") != ""})
+        scalars = {tag(key): row[key] for key in LOGGED_EPISODE_COLUMNS}
+        scalars.update({tag(key): row[key] for key in self.loss_columns if row.get(key, "") != ""})
         self._scalars(scalars, int(row[STEP]))
 
     def evaluation(self, rows: list[dict]) -> None:
         for row in rows:
             self._append(self.evaluations_path, EVALUATION_COLUMNS, row)
-        self._scalars({f"eval/{key}": sum(r[key] for r in rows) / len(rows)
-                       for key in ("success_rate", "collision_rate", "return")}, int(rows[0][STEP]))
+        self._scalars({name: sum(r[key] for r in rows) / len(rows) for key, name in EVALUATION_TAGS.items()},
+                      int(rows[0][STEP]))
 
     def _scalars(self, scalars: dict, step: int) -> None:
         for key, value in scalars.items():

@@ -308,7 +308,7 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneRes
             from crl.integrations.wandb import start_run
 
             wandb_run = start_run(cfg.wandb_project, out, to_dict(cfg), resume=cfg.resume)
-        log = RunLog(out, resumed_from, resume_step=runner.state.uav_steps, wandb_run=wandb_run)
+        log = RunLog(out, resumed_from, resume_step=runner.state.uav_steps, wandb_run=wandb_run, settings=to_dict(cfg))
         diverged = None
         try:
             with StageProgress("finetune", cfg.episodes, runner.state.episode, show_progress) as progress:

@@ -1,8 +1,9 @@
 """``pretrain(cfg)``: train the encoder with Lightning, export ``encoder.pt``, probe it.
 
 The run folder holds ``config.yaml``, ``data_fingerprint.txt`` (the dataset's), ``checkpoints/`` (``last.ckpt`` and the newest epoch's),
-``logs/version_N/metrics.csv`` and ``tensorboard/version_N/`` (one version per launch; its hparams
-tab holds the settings and the final probe metrics), ``wandb/`` with ``wandb_project`` set, the
+``logs/version_N/metrics.csv`` and ``tensorboard/version_N/`` (one version per launch, one event file, each
+point once; its hparams tab holds the settings beside the final metrics and probes), ``wandb/`` with
+``wandb_project`` set, the
 exported ``encoder.pt`` and the probes (``probe.json`` and PNGs) on the validation split.
 """
 
@@ -198,7 +199,7 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
     import torch
     from lightning.fabric.utilities.exceptions import MisconfigurationException
     from lightning.pytorch.callbacks import ModelCheckpoint, TQDMProgressBar
-    from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
+    from lightning.pytorch.loggers import CSVLogger
 
     from crl.nets import EncoderMetadata, EncoderSpec, save_encoder
     from crl.pretrain.datamodule import PairedDataModule
@@ -240,8 +241,7 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
         raise UserError(f"devices {cfg.devices!r} names GPU indices but this run trains on the CPU (no CUDA device "
                         "or --accelerator cpu); give a count such as 1, or auto")
     steps_per_epoch = len(data.train_set) // cfg.batch_size
-    # No placeholder hp_metric: the hparams tab gets the final probe metrics (log_run_summary).
-    loggers = [CSVLogger(out, name="logs"), TensorBoardLogger(out, name="tensorboard", default_hp_metric=False)]
+    loggers = [CSVLogger(out, name="logs"), run_tensorboard_logger(out)]
     if cfg.wandb_project:
         from crl.integrations.wandb import lightning_logger
 
@@ -337,10 +337,32 @@ def log_run_summary(loggers, cfg: PretrainConfig, metrics: dict[str, float], pro
     run summary). The CSV log keeps its per-step columns; probe.json has the probes."""
     from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
+    from crl.hparams import write_hparams
+
     summary = summary_metrics(metrics, probe_result)
+    probes = {name: value for name, value in summary.items() if name not in metrics}
     for logger in loggers:
-        if isinstance(logger, TensorBoardLogger):
-            logger.log_hyperparams(to_dict(cfg), metrics=summary, step=step)
+        if isinstance(logger, TensorBoardLogger):  # the curves hold the rest: each point once, in one event file
+            logger.hparams.update(to_dict(cfg))  # for its hparams.yaml
+            logger.log_metrics(probes, step=step)
+            write_hparams(logger.experiment, to_dict(cfg), summary, step)
+            logger.experiment.close()
         elif not isinstance(logger, CSVLogger):
             logger.log_metrics(summary, step=step)
         logger.save()
+
+
+def run_tensorboard_logger(out: Path):
+    """Lightning's TensorBoard logger, but its writer stays open after fit (``finalize`` only flushes) for the run
+    summary, which ``log_run_summary`` writes and closes: a closed writer opens a second event file when used."""
+    from lightning.pytorch.loggers import TensorBoardLogger
+
+    class RunTensorBoardLogger(TensorBoardLogger):
+        def finalize(self, status: str) -> None:
+            if self._experiment is not None:
+                self.experiment.flush()
+            if status == "success":
+                self.save()
+
+    # No placeholder hp_metric: the hparams tab gets the final metrics and probes.
+    return RunTensorBoardLogger(out, name="tensorboard", default_hp_metric=False)
