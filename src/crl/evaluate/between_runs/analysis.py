@@ -1,0 +1,139 @@
+"""``study``: one pair of arms compared on the layouts every run flew: per-run table, per-arm estimates, the main
+effect and the DiD with their variance components, the validity anchors, the gates and the verdict."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from dataclasses import replace
+
+import numpy as np
+
+from crl.evaluate.between_runs.bootstrap import endpoint
+from crl.evaluate.between_runs.rules import SEPARATION, gates, verdict
+from crl.evaluate.between_runs.runs import (CONTROL, SEEN, SEEN_CONTROL, UNSEEN, Arm, Run, Term, _same_runs,
+                                            arm_rates, shared_layouts, success_table)
+from crl.evaluate.between_runs.variance import endpoint_components
+from crl.evaluate.paper import arm_method
+
+RANDOM_ARM, SEEKER, SCRIPTED = "random", "seeker", "scripted"
+"""The validity anchors: a policy on a frozen randomly initialised encoder and the obstacle-blind seeker (lower
+anchors), the hand-written avoider (upper anchor)."""
+
+
+ARM_ENDPOINTS = {"sr_cube": ((1, SEEN),), "sr_unseen": ((1, UNSEEN),), "sr_no_obstacles": ((1, CONTROL),),
+                 "shape_gap": ((1, UNSEEN), (-1, SEEN)), "f_obs": ((1, CONTROL), (-1, SEEN)),
+                 "sr_sphere": ((1, SEEN_CONTROL),), "sphere_gap": ((1, SEEN_CONTROL), (-1, SEEN))}
+"""An arm's estimates as combinations of its scenarios' rates."""
+
+
+def _arm_terms(arm: Arm, name: str, sign: float = 1.0) -> list[Term]:
+    return [(sign * c, arm, arm.rates[s]) for c, s in ARM_ENDPOINTS[name]]
+
+
+def _available(arm: Arm, name: str) -> bool:
+    return all(s in arm.rates for _, s in ARM_ENDPOINTS[name])
+
+
+def arm_statistics(arm: Arm, options: dict) -> dict:
+    """Every estimate of one arm (crossed intervals), the flip rate included; sphere ones where it was flown."""
+    out = {"runs": int(arm.present.sum())}
+    for name in ARM_ENDPOINTS:
+        if _available(arm, name):
+            out[name] = endpoint(_arm_terms(arm, name), **options).to_dict()
+    out["flip_rate"] = endpoint([(1.0, arm, arm.flips)], **options).to_dict()
+    return out
+
+
+def _truthy(value) -> bool:
+    return value is True or str(value) == "True"
+
+
+def study(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: str, treatment: str,
+          confidence: float = 0.95, resamples: int = 2000, seed: int = 0) -> dict:
+    """Per-run table, per-arm estimates, the main effect and the DiD of ``treatment`` against ``reference``
+    (policy labels), their variance components, the validity anchors, the gates and the verdict, all on the
+    layouts every run flew in the cube, unseen and no-obstacle scenes (and the sphere where every run flew it)."""
+    trials = list(trials)
+    tables = {label: success_table(trials, label, runs) for label in (reference, treatment)}
+    if not all(tables.values()):
+        return {"error": f"no trials of {reference!r} and {treatment!r} to compare"}
+    scenarios = [SEEN, UNSEEN, CONTROL]
+    if all(SEEN_CONTROL in scenes for table in tables.values() for scenes in table.values()):
+        scenarios.append(SEEN_CONTROL)
+    layouts = sorted(set.intersection(*[set(shared_layouts(t, scenarios)) for t in tables.values()]))
+    if not layouts:
+        return {"error": "no layouts shared by every run in the cube, unseen and no-obstacle scenes"}
+    options = dict(confidence=confidence, resamples=resamples, seed=seed)
+    arms = {label: arm_rates(table, label, scenarios, layouts) for label, table in tables.items()}
+    per_run = []
+    for label, arm in arms.items():
+        rows = {name: arm.per_run(sum(c * v for c, _, v in _arm_terms(arm, name)))
+                for name in ARM_ENDPOINTS if _available(arm, name)}
+        flips = arm.per_run(arm.flips)
+        for i, run in enumerate(arm.runs):
+            per_run.append({"arm": label, "pretrain_seed": run.pretrain_seed, "finetune_seed": run.finetune_seed,
+                            **{name: float(values[i]) for name, values in rows.items()}, "flip_rate": float(flips[i])})
+    t, r = paired_view(arms[treatment], arms[reference])
+    endpoints = {"main_effect": [(1.0, t, t.rates[UNSEEN]), (-1.0, r, r.rates[UNSEEN])],
+                 "did": _arm_terms(t, "shape_gap") + _arm_terms(r, "shape_gap", -1.0),
+                 "seen_effect": [(1.0, t, t.rates[SEEN]), (-1.0, r, r.rates[SEEN])]}
+    estimates = {name: endpoint(terms, **options) for name, terms in endpoints.items()}
+    components = {name: endpoint_components(terms) for name, terms in endpoints.items() if name != "seen_effect"}
+    for label, arm in arms.items():
+        for name in ("sr_cube", "sr_unseen"):
+            components[f"{name}:{label}"] = endpoint_components(_arm_terms(arm, name))
+    arm_stats = {label: arm_statistics(arm, options) for label, arm in arms.items()}
+    flown = [trial for trial in trials if trial["policy"] in (reference, treatment)]
+    transfer = any(_truthy(trial.get("transfer")) for trial in flown)
+    validity = anchors(trials, runs, r, layouts, scenarios, options)
+    failed = gates(arm_stats, estimates["main_effect"], estimates["did"], validity, transfer)
+    return {"reference": reference, "treatment": treatment, "layouts": len(layouts), "scenarios": scenarios,
+            "paired": _same_runs(t, r), "confidence": confidence, "arms": arm_stats, "per_run": per_run,
+            **{name: e.to_dict() for name, e in estimates.items()},
+            "components": {name: (c.to_dict() if c else None) for name, c in components.items()},
+            "anchors": validity, "gates": failed,
+            "worlds": sorted({str(trial["world"]) for trial in flown if trial.get("world")}),
+            "transfer": transfer,
+            "verdict": verdict(estimates["main_effect"], estimates["did"], failed)}
+
+
+def paired_view(a: Arm, b: Arm) -> tuple[Arm, Arm]:
+    """Two arms trained on the same seeds, restricted to the runs both have (a run that diverged in one arm drops
+    its pair), so that they stay paired; arms on other seeds, or sharing fewer than 2 runs, as they are."""
+    if (a.pretrain_seeds, a.finetune_seeds) != (b.pretrain_seeds, b.finetune_seeds):
+        return a, b
+    common = a.present & b.present
+    if common.sum() < 2 or (np.array_equal(common, a.present) and np.array_equal(common, b.present)):
+        return a, b
+    return replace(a, present=common), replace(b, present=common)
+
+
+def anchor_labels(labels: Sequence[str]) -> dict[str, str | None]:
+    """Which flown label is each anchor (None: not flown): the random-encoder arm, the seeker, the scripted."""
+    main = [label for label in labels if not label.endswith("-last")]
+    return {RANDOM_ARM: next((label for label in main if arm_method(label) == RANDOM_ARM), None),
+            SEEKER: SEEKER if SEEKER in main else None, SCRIPTED: SCRIPTED if SCRIPTED in main else None}
+
+
+def anchors(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: Arm, layouts: Sequence[tuple],
+            scenarios: Sequence[str], options: dict) -> dict:
+    """The lower anchors (random encoder, seeker) and the upper one (scripted) on the study's layouts, each with
+    SR cube, f_obs, SR(sphere) - SR(cube) and the flip rate, and the separation of SAC + RAE from the random
+    encoder on cube. Which were not flown (or not on these layouts) is listed."""
+    labels = anchor_labels(list(dict.fromkeys(trial["policy"] for trial in trials)))
+    rows, missing = {}, []
+    for name, label in labels.items():
+        table = success_table(trials, label, runs) if label else {}
+        if not table or set(layouts) - set(shared_layouts(table, scenarios)):
+            missing.append(name)
+            continue
+        arm = arm_rates(table, label, scenarios, layouts)
+        rows[name] = {"label": label, "arm": arm, **arm_statistics(arm, options)}
+    separation = None
+    if RANDOM_ARM in rows:
+        random_arm = rows[RANDOM_ARM]["arm"]
+        separation = endpoint(_arm_terms(reference, "sr_cube") + _arm_terms(random_arm, "sr_cube", -1.0),
+                              **options).to_dict()
+    return {"rows": {name: {k: v for k, v in row.items() if k != "arm"} for name, row in rows.items()},
+            "missing": missing, "separation": separation,
+            "discriminating": None if separation is None else bool(separation["value"] >= SEPARATION)}
