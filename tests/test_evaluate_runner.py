@@ -7,8 +7,10 @@ import pytest
 
 from crl.config import EvaluateConfig, SimConfig, build
 from crl.evaluate import evaluate
-from crl.evaluate.runner import parse_policies, read_trials, run_task, Task, PolicyEntry
+from crl.evaluate.flying import run_task
+from crl.evaluate.planning import PolicyEntry, Task, parse_policies
 from crl.evaluate.suites import SUITES, episode_seeds, suite_scenarios
+from crl.evaluate.trials_file import read_trials
 
 
 def test_suites_hold_the_papers_scenarios():
@@ -130,7 +132,7 @@ def test_scale_suite_plots_success_against_counts(tmp_path):
 
 def test_tasks_split_by_policy_file_keep_one_file_in_one_task():
     """With workers, each (scenario, seed) splits by policy file; a file listed twice (best = last) stays whole."""
-    from crl.evaluate.runner import plan_tasks
+    from crl.evaluate.planning import plan_tasks
 
     cfg = build(EvaluateConfig, "smoke", suite="generalisation", seeds=2, episodes=1, policies=["scripted"])
     entries = parse_policies(["a=runs/a/policy.pt", "b=runs/b/policy.pt", "a-last=runs/a/policy.pt", "scripted"])

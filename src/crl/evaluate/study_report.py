@@ -12,7 +12,7 @@ from crl.evaluate import plots
 from crl.errors import UserError
 from crl.evaluate import between_runs
 from crl.evaluate.paper import PAPER, arm_method, is_rae_arm
-from crl.evaluate.runner import read_trials
+from crl.evaluate.trials_file import read_trials
 from crl.evaluate.tables import _finite, _table, method_name, notes, suite_sections
 from crl.finetune.selection import SELECTION_RULE, read_scores, select
 from crl.jsonio import strict_dumps

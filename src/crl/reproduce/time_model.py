@@ -12,7 +12,7 @@ from crl.config import CollectConfig, EvaluateConfig, FinetuneConfig, PretrainCo
 from crl.errors import UserError
 from crl.evaluate.between_runs import RANDOM_ARM, parse_run_name
 from crl.evaluate.paper import arm_method
-from crl.evaluate.runner import BUILT_IN
+from crl.policy_source import BUILT_IN
 from crl.evaluate.suites import suite_scenarios
 from crl.pretrain.objectives import get_objective
 from crl.progress import duration as _duration

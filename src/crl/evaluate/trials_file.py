@@ -1,0 +1,51 @@
+"""``trials.csv``: one row per UAV trial, written with checkpoint paths relative to the evaluation folder and
+read back with its fields typed."""
+
+from __future__ import annotations
+
+import csv
+import os
+from pathlib import Path
+
+from crl.files import atomic_path
+from crl.integrations import SB3_PREFIX
+from crl.policy_source import BUILT_IN
+
+TRIAL_FIELDS = ("suite", "scenario", "seen", "policy", "checkpoint", "checkpoint_index", "eval_seed", "episode",
+                "reset_seed", "agent", "outcome", "success", "crashed", "path_length", "flight_time",
+                "start_goal_distance", "num_uavs", "num_obstacles", "shape", "weather", "world", "world_id", "transfer")
+"""``checkpoint`` is relative to the evaluation folder (a moved study folder keeps its report); ``world`` and
+``world_id`` name the world flown (``crl.config.worlds``), ``transfer`` marks a policy flown outside the world it
+was trained in."""
+
+
+def write_trials(trials: list[dict], path: Path, folder: Path | None = None) -> Path:
+    """``trials`` as CSV; with ``folder``, checkpoint paths relative to it (built-in policy names stay as they are)."""
+    def relative(source: str) -> str:
+        if folder is None or source in BUILT_IN or source.startswith(SB3_PREFIX):
+            return source
+        return os.path.relpath(Path(source).resolve(), Path(folder).resolve())
+
+    with atomic_path(path) as temporary, temporary.open("w", newline="") as f:
+        writer = csv.DictWriter(f, TRIAL_FIELDS)
+        writer.writeheader()
+        writer.writerows({**t, "checkpoint": relative(t["checkpoint"])} for t in trials)
+    return path
+
+
+def read_trials(path: str | Path) -> list[dict]:
+    """Trial records back from ``trials.csv`` with their numeric and boolean fields typed."""
+    floats = ("path_length", "flight_time", "start_goal_distance")
+    ints = ("checkpoint_index", "eval_seed", "episode", "reset_seed", "agent", "num_uavs", "num_obstacles")
+    rows = []
+    with Path(path).open(newline="") as f:
+        for row in csv.DictReader(f):
+            for k in floats:
+                row[k] = float(row[k])
+            for k in ints:
+                row[k] = int(row[k])
+            for k in ("success", "crashed", "transfer"):
+                row[k] = row.get(k) == "True"  # trials.csv from before worlds has no transfer column
+            row["seen"] = {"True": True, "False": False}.get(row["seen"])
+            rows.append(row)
+    return rows
