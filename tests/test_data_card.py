@@ -136,3 +136,17 @@ def test_collect_rerun_and_overwrite_rewrite_the_same_card(dataset):
     assert (dataset / STATS_NAME).read_bytes() == stats
     assert (dataset / CARD_NAME).read_text().split("crl collect` (crl")[1].split("):")[1] == \
         card.decode().split("crl collect` (crl")[1].split("):")[1], "only the creation time may differ"
+
+
+def test_the_minari_export_takes_the_author_from_the_card(dataset, tmp_path, monkeypatch):
+    pytest.importorskip("minari")
+    import minari
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+    assert runner.invoke(app, ["data", "card", str(dataset), "--author", "Ada", "--author-email", "a@b.org"]).exit_code == 0
+    result = runner.invoke(app, ["data", "export", str(dataset), "--dataset-id", "crl/card-cube-v0",
+                                 "--code-permalink", "https://example.org/crl"])
+    assert result.exit_code == 0, result.output
+    assert "note:" not in result.output  # nothing left empty
+    metadata = minari.load_dataset("crl/card-cube-v0").storage.metadata
+    assert metadata["author"] == {"Ada"} and metadata["author_email"] == {"a@b.org"}

@@ -122,17 +122,21 @@ def data_export(
     variant: Optional[str] = typer.Option(None, "--variant", help="Obstacle variant to export (default: the flown one)."),
     dataset_id: Optional[str] = typer.Option(
         None, "--dataset-id", help="Minari id (default crl/NAME-VARIANT-v0), written under MINARI_DATASETS_PATH."),
-    author: Optional[str] = typer.Option(None, "--author", help="Author named in the Minari metadata."),
-    author_email: Optional[str] = typer.Option(None, "--author-email", help="Contact in the Minari metadata."),
+    author: Optional[str] = typer.Option(
+        None, "--author", help="Author named in the Minari metadata (default: the dataset card's)."),
+    author_email: Optional[str] = typer.Option(
+        None, "--author-email", help="Contact in the Minari metadata (default: the dataset card's)."),
     code_permalink: Optional[str] = typer.Option(
         None, "--code-permalink", help="Link to the versioned code that made the data, for the Minari metadata."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a Minari dataset of the same id."),
 ) -> None:
     """Export one variant for offline-RL tools: a Minari dataset, one episode per UAV flight (crl[rl])."""
     check_choice("export format", format, EXPORT_FORMATS)
+    from crl.data.card import CardFields, read_card_fields
     from crl.integrations.minari import Provenance, export_minari
 
-    provenance = Provenance(author, author_email, code_permalink)
+    card = read_card_fields(path) if path.is_dir() else CardFields()  # the dataset card's, where not given
+    provenance = Provenance(author or card.author, author_email or card.author_email, code_permalink)
     exported = export_minari(path, variant=variant, dataset_id=dataset_id, overwrite=overwrite, provenance=provenance)
     if provenance.missing():
         typer.echo(f"note: no {', '.join(provenance.missing())} given; the Minari metadata leaves them empty",
