@@ -16,8 +16,8 @@ import pytest
 from crl.config import ReproduceConfig, build
 from crl.errors import UserError
 from crl.evaluate.suites import SUITES
-from crl.evaluate.study_report import outcome_summary
 from crl.reproduce import makespan, plan, reproduce
+from crl.reproduce.report import outcome_summary
 
 pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
 

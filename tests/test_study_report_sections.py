@@ -7,8 +7,10 @@ from types import SimpleNamespace
 from study_trials import rates, synthetic_trials
 
 from crl.evaluate.between_runs import Design, components_of, design_table, plan_from_pilot, study
-from crl.evaluate.study_report import answer, design_section, pilot_lines, secondary_sections, study_section
 from crl.evaluate.tables import comparison_table
+from crl.reproduce.report import answer
+from crl.reproduce.report_designs import design_section, pilot_lines
+from crl.reproduce.report_study import secondary_sections, study_section
 
 RAE, CRL = "rae-flown-frozen", "crl-frozen"
 ARMS = {RAE: rates(0.6, 0.62, 0.9, sphere=0.6), CRL: rates(0.66, 0.7, 0.92, sphere=0.65)}

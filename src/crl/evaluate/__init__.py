@@ -1,5 +1,5 @@
 """``crl evaluate``: metrics, scenario suites, the runner, tables in the paper's layout (``tables``), plots,
-and the reproduce study's REPORT.md (``study_report``).
+and the study's between-run statistics (``between_runs``), which ``crl.reproduce.report`` writes up.
 
 ``metrics`` and ``suites`` are pure and import neither torch nor matplotlib; ``evaluate`` (the
 runner) is imported on first use.

@@ -17,7 +17,9 @@ pretrain or finetune from its last checkpoint, and refuses a marker made with ot
 
 The package: ``plan`` (arms, stages and their configs, reductions against the paper), ``time_model``
 (estimates and the ``--jobs`` schedule), ``running`` (markers and stage running), ``study``
-(``reproduce`` itself). Every name is re-exported here, where callers import it.
+(``reproduce`` itself), ``report`` (REPORT.md, with ``report_study`` for the study's sections and
+``report_designs`` for what a pilot says to run). Every name of the first four is re-exported here, where
+callers import it.
 """
 
 from crl.provenance import git_commit, machine  # noqa: F401 (re-exported: tests and notebooks read them here)

@@ -13,7 +13,9 @@ from crl.config import ReproduceConfig, dump_yaml
 from crl.config.worlds import describe_world, world_id
 from crl.errors import UserError
 from crl.evaluate import between_runs
-from crl.evaluate.study_report import pilot_lines, study_statistics, write_report
+from crl.reproduce.report import write_report
+from crl.reproduce.report_designs import pilot_lines
+from crl.reproduce.report_study import study_statistics
 from crl.files import atomic_write_text
 from crl.locks import folder_lock
 from crl.progress import duration as _duration
