@@ -102,7 +102,11 @@ def write_card(folder: str | Path, fields: CardFields | None = None) -> list[Pat
     fields = (fields or CardFields()).over(read_card_fields(folder))
     manifest = open_dataset(folder).manifest
     stats = dataset_stats(folder)
-    dataset_folder(folder).claim(CARD_FILES)  # listed before they are written: a kill leaves them crl's
+    output = dataset_folder(folder)
+    for name in sorted(set(CARD_FILES) & output.owned):  # what a write killed earlier left
+        for leftover in folder.glob(f"{name}.tmp-*"):
+            leftover.unlink(missing_ok=True)
+    output.claim(CARD_FILES)  # listed before they are written: a kill leaves them crl's
     atomic_write_text(folder / STATS_NAME, strict_dumps(stats, indent=2) + "\n")
     atomic_write_text(folder / CARD_NAME, card_text(folder.name, manifest, stats, fields))
     return [folder / STATS_NAME, folder / CARD_NAME]
