@@ -62,10 +62,11 @@ def test_killed_and_interrupted_runs_resume_to_the_uninterrupted_result(tmp_path
     assert finish.returncode == 0, finish.stderr
     assert "kept from before" in finish.stdout
     assert shard_digests(folder) == shard_digests(reference)
-    # The dataset card too: made from the manifest and the data alone (the two runs began at other times).
+    # The dataset card too: made from the manifest and the data alone (but the folder's name and start time).
     assert (folder / "stats.json").read_bytes() == (reference / "stats.json").read_bytes()
     created = [json.loads((f / "manifest.json").read_text())["created"] for f in (folder, reference)]
-    assert (folder / "README.md").read_text().replace(created[0], created[1]) == (reference / "README.md").read_text()
+    card = (folder / "README.md").read_text().replace(created[0], created[1]).replace(folder.name, reference.name)
+    assert card == (reference / "README.md").read_text()
     assert check(folder).ok
 
 
