@@ -79,14 +79,16 @@ def read_logs(sources: list[str | Path]) -> list[dict[str, np.ndarray]]:
     return logs
 
 
-CURVE_X = ("episode", "step", "global_step", "epoch")
+CURVE_X = ("uav_steps", "episode", "step", "global_step", "epoch")
+"""The x axis, first found: a finetune log's environment steps (UAV-steps, SB3's ``total_timesteps`` axis, so
+that curves of runs with different episode lengths or fleet sizes overlay), else its episodes or a step count."""
 CURVE_Y = ("success_rate", "return", "critic", "actor")  # columns of finetune's metrics.csv
 CURVE_WINDOW = 10  # episodes in the moving mean drawn over each noisy per-episode curve
 
 
 def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str] | None = None,
                          name: Callable[[str], str] = str) -> Path:
-    """One panel per logged quantity (success, return, losses) over episodes, one line per run:
+    """One panel per logged quantity (success, return, losses) over environment steps, one line per run:
     each episode as a dot and the moving mean of ``CURVE_WINDOW`` episodes as the line. A finetune
     run folder's greedy evaluations (``evaluations.csv``) are drawn on its success panel as circles.
     ``name`` turns a run's label into the legend's text."""
@@ -114,8 +116,8 @@ def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str
             ax.plot(x, y, ".", color=line.get_color(), alpha=0.25, ms=3)
             ax.set_xlabel(x_name or "row")
             greedy = evaluations.get(label, {})
-            if quantity in greedy and "episode" in greedy:
-                ax.plot(greedy["episode"], greedy[quantity], "o", color=line.get_color(), mfc="none",
+            if quantity in greedy and x_name in greedy:
+                ax.plot(greedy[x_name], greedy[quantity], "o", color=line.get_color(), mfc="none",
                         label=f"{name(label)}: greedy evaluation")
         ax.set_title(quantity.replace("_", " "), fontsize=9)
         ax.grid(alpha=0.3)
