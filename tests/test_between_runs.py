@@ -201,6 +201,19 @@ def test_anchors_and_the_separation_check():
     assert result["anchors"]["discriminating"] is True and not any("discriminating" in r for r in result["gates"])
 
 
+def test_a_world_check_without_a_crl_arm_gives_the_anchors_and_the_separation():
+    # Calibrating a world: SAC + RAE and the anchors flown, no CRL arm (`--set objectives=[rae-flown]`).
+    arms = {RAE: rates(0.7, 0.7, 0.9), "random-frozen": rates(0.8, 0.8, 0.95)}
+    built_in = {"seeker": rates(0.2, 0.2, 1.0)}
+    result = study(synthetic_trials(arms, built_in=built_in, run_sd=0.02, layout_sd=0.05, seed=5), {}, RAE, None,
+                   resamples=400)
+    assert "error" in result and "verdict" not in result
+    check = result["world_check"]
+    assert set(check["arms"]) == {RAE} and check["arms"][RAE]["runs"] == 9 and check["layouts"] > 0
+    assert check["anchors"]["missing"] == ["scripted"] and check["anchors"]["discriminating"] is False
+    assert check["anchors"]["separation"]["value"] == pytest.approx(-0.1, abs=0.06)
+
+
 # ---------------------------------------------------------------- the decision rule and its wording
 
 

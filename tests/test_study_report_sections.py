@@ -51,6 +51,15 @@ def test_a_pilot_states_the_detectable_effect_and_one_run_gives_no_verdict():
     assert unknown.count("minimum detectable effect not known") == 2
 
 
+def test_a_world_check_reports_the_anchors_and_the_separation_before_saying_no_verdict():
+    arms = {RAE: ARMS[RAE], "random-frozen": rates(0.7, 0.7, 0.95, sphere=0.7)}
+    trials = synthetic_trials(arms, run_sd=0.04, layout_sd=0.05, seed=0, built_in=ANCHORS)
+    text = "\n".join(study_section(config(), [], {"best": study(trials, {}, RAE, None, resamples=300)}))
+    assert text.index("### Validity anchors") < text.index("Separation check: SAC + RAE - random encoder on cube")
+    assert "**the world is not discriminating**" in text and "| random-frozen | lower: SAC on a frozen" in text
+    assert text.index("Separation check") < text.index("**Verdict.** No verdict: no trials of a 'crl' arm")
+
+
 def test_design_section_marks_the_chosen_design():
     parts = components_of(statistics(pretrain=(0, 1), finetune=(0, 1), seed=2)["best"])
     designs = [Design(p, f, 20) for p in (1, 2, 3) for f in (1, 2, 3)]

@@ -45,7 +45,7 @@ def study_statistics(stages: list[Stage], selection: str, stage: Stage | None = 
     main = [label for label in labels if not label.endswith("-last")]
     reference = next((label for label in main if is_rae_arm(label)), None)
     treatment = next((label for label in main if arm_method(label) == "crl"), None)
-    if reference is None or treatment is None:
+    if reference is None:
         return {}
     options = dict(confidence=stage.config.confidence, resamples=stage.config.bootstrap_resamples,
                    seed=stage.config.seed)
@@ -122,7 +122,8 @@ def study_section(cfg: ReproduceConfig, stages: list[Stage], statistics: dict[st
              f"`{cfg.selection}` policy of every run; the last policy is reported beside it.", ""]
     if not ran:
         reason = (primary or {}).get("error", f"the {between_runs.STUDY_SUITE} suite with rae and crl arms did not run")
-        return lines + [f"**Verdict.** No verdict: {reason}.", ""]
+        check = (primary or {}).get("world_check")
+        return lines + (anchor_lines(check) if check else []) + [f"**Verdict.** No verdict: {reason}.", ""]
     arms = list(primary["arms"])
     worlds = primary.get("worlds") or []
     lines += [f"This run: {len(primary['per_run']) // len(arms)} runs per arm, tested on {primary['layouts']} shared "

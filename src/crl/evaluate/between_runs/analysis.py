@@ -48,22 +48,31 @@ def _truthy(value) -> bool:
     return value is True or str(value) == "True"
 
 
-def study(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: str, treatment: str,
+def study(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: str, treatment: str | None,
           confidence: float = 0.95, resamples: int = 2000, seed: int = 0) -> dict:
     """Per-run table, per-arm estimates, the main effect and the DiD of ``treatment`` against ``reference``
     (policy labels), their variance components, the validity anchors, the gates and the verdict, all on the
-    layouts every run flew in the cube, unseen and no-obstacle scenes (and the sphere where every run flew it)."""
+    layouts every run flew in the cube, unseen and no-obstacle scenes (and the sphere where every run flew it).
+
+    Without ``treatment`` trials (a world being calibrated: SAC + RAE and the anchors alone) there is nothing to
+    compare, and the result is that error with a ``world_check``: the reference arm's estimates and the anchors."""
     trials = list(trials)
-    tables = {label: success_table(trials, label, runs) for label in (reference, treatment)}
-    if not all(tables.values()):
+    tables = {label: success_table(trials, label, runs) for label in (reference, treatment) if label}
+    flown = [table for table in tables.values() if table]
+    if not tables.get(reference):
         return {"error": f"no trials of {reference!r} and {treatment!r} to compare"}
     scenarios = [SEEN, UNSEEN, CONTROL]
-    if all(SEEN_CONTROL in scenes for table in tables.values() for scenes in table.values()):
+    if all(SEEN_CONTROL in scenes for table in flown for scenes in table.values()):
         scenarios.append(SEEN_CONTROL)
-    layouts = sorted(set.intersection(*[set(shared_layouts(t, scenarios)) for t in tables.values()]))
+    layouts = sorted(set.intersection(*[set(shared_layouts(t, scenarios)) for t in flown]))
     if not layouts:
         return {"error": "no layouts shared by every run in the cube, unseen and no-obstacle scenes"}
     options = dict(confidence=confidence, resamples=resamples, seed=seed)
+    if len(flown) < 2:
+        arm = arm_rates(tables[reference], reference, scenarios, layouts)
+        return {"error": f"no trials of a {treatment or 'crl'!r} arm to compare with {reference!r}",
+                "world_check": {"layouts": len(layouts), "arms": {reference: arm_statistics(arm, options)},
+                                "anchors": anchors(trials, runs, arm, layouts, scenarios, options)}}
     arms = {label: arm_rates(table, label, scenarios, layouts) for label, table in tables.items()}
     per_run = []
     for label, arm in arms.items():
