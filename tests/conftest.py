@@ -1,4 +1,9 @@
-"""Shared fixtures: one tiny real dataset and one tiny encoder that many tests reuse."""
+"""Shared fixtures: one tiny real dataset and one tiny encoder that many tests reuse, and one lean study."""
+
+import subprocess
+import sys
+from dataclasses import dataclass
+from pathlib import Path
 
 import pytest
 import torch
@@ -11,6 +16,28 @@ torch.set_num_threads(1)
 def require_gpu():
     if not torch.cuda.is_available():
         pytest.skip("needs a CUDA device")
+
+
+@pytest.fixture
+def crl_in_process(monkeypatch, capsys):
+    """Run ``crl ARGS`` through the console script's entry point (``crl.cli.main``) in this process and return a
+    ``subprocess.CompletedProcess`` (exit code, stdout, stderr). It skips a new interpreter's imports, a second or
+    more a call; whether anything prints on import is left to the tests that run the real script."""
+    from crl.cli import main
+
+    def run(*args):
+        argv = ["crl", *map(str, args)]
+        monkeypatch.setattr(sys, "argv", argv)
+        capsys.readouterr()
+        try:
+            main()
+            code = 0
+        except SystemExit as exit_:
+            code = exit_.code if isinstance(exit_.code, int) else int(exit_.code is not None)
+        out, err = capsys.readouterr()
+        return subprocess.CompletedProcess(argv, code, out, err)
+
+    return run
 
 
 @pytest.fixture(scope="session")
@@ -50,3 +77,24 @@ def smoke_policy(smoke_encoder, tmp_path_factory):
     out = tmp_path_factory.mktemp("smoke_policy") / "run"
     cfg = build(FinetuneConfig, "smoke", out=str(out), encoder=str(smoke_encoder), encoder_mode="frozen")
     return finetune(cfg, show_progress=False).policy_path
+
+
+@dataclass(frozen=True)
+class Study:
+    """A finished ``crl reproduce`` folder and the arguments (bar ``--out``) it was run with."""
+
+    out: Path
+    args: tuple[str, ...]
+
+
+@pytest.fixture(scope="session")
+def lean_study_on_two_jobs(tmp_path_factory):
+    """``crl reproduce --preset smoke --jobs 2`` on the study's own stages only (collect, two pretrains, two
+    finetunes and the random-encoder anchor, one evaluation), run once for the tests that compare it with
+    ``--jobs 1`` and with ``--backend ray``. Read it, don't change it."""
+    args = ("--preset", "smoke", "--jobs", "2", "--objectives", "rae-flown,crl", "--suites", "generalisation")
+    out = tmp_path_factory.mktemp("lean_study") / "study"
+    result = subprocess.run([sys.executable, "-m", "crl", "reproduce", "--out", str(out), *args],
+                            capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    return Study(out, args)

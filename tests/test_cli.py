@@ -1,7 +1,9 @@
 """The command line a new user meets: usage errors, --set, config show, the plan guard, resume, imports.
 
-Usage errors run the installed ``crl`` console script in a subprocess, as a user would: each must
-be exit 2 and one line on stderr, with no traceback, whatever typer version the declared range allows.
+Usage errors go through the console script's entry point (``crl.cli.main``), most of them in this process (a new
+interpreter's imports cost a second a call) and a few through the installed ``crl`` script in a subprocess, as a
+user would: each must be exit 2 and one line on stderr, with no traceback, whatever typer version the declared
+range allows.
 """
 
 import ast
@@ -68,9 +70,17 @@ USAGE_ERRORS = [
 
 
 @pytest.mark.parametrize("args, expected", USAGE_ERRORS, ids=[" ".join(a) for a, _ in USAGE_ERRORS])
-def test_usage_errors_are_one_line_and_exit_2(args, expected):
-    line = one_error_line(crl(*args))
+def test_usage_errors_are_one_line_and_exit_2(args, expected, crl_in_process):
+    line = one_error_line(crl_in_process(*args))
     assert expected in line, line
+
+
+def test_the_console_script_in_its_own_process_gives_the_same_one_line():
+    """What the runs in this process can't see: a library printing as it is imported, or the script's own entry."""
+    for args, expected in ((["collect", "--episode", "3"], "--episodes"),  # typer's usage error, before any import
+                           (["evaluate", "--policy", "scripted", "--set", "num_uavs=4"], "did you mean sim.num_uavs")):
+        line = one_error_line(crl(*args))
+        assert expected in line, line
 
 
 @pytest.mark.parametrize("text, expected", [
@@ -80,21 +90,21 @@ def test_usage_errors_are_one_line_and_exit_2(args, expected):
     ("sim: 3\n", "sim must be a mapping"),
     ("variants: {a: 1}\n", "variants must be a list"),
 ])
-def test_bad_yaml_values_are_one_line_and_exit_2(tmp_path, text, expected):
+def test_bad_yaml_values_are_one_line_and_exit_2(tmp_path, text, expected, crl_in_process):
     (tmp_path / "bad.yaml").write_text(text)
-    line = one_error_line(crl("collect", "--config", tmp_path / "bad.yaml", "--out", tmp_path / "data"))
+    line = one_error_line(crl_in_process("collect", "--config", tmp_path / "bad.yaml", "--out", tmp_path / "data"))
     assert expected in line and not (tmp_path / "data").exists(), line
 
 
-def test_an_os_error_on_the_output_path_is_one_line_naming_it(tmp_path):
+def test_an_os_error_on_the_output_path_is_one_line_naming_it(tmp_path, crl_in_process):
     (tmp_path / "file").write_text("not a folder")
-    line = one_error_line(crl("sim", "preview", "--out", tmp_path / "file" / "p.png"), code=1)
+    line = one_error_line(crl_in_process("sim", "preview", "--out", tmp_path / "file" / "p.png"), code=1)
     assert str(tmp_path / "file") in line, line
 
 
-def test_bare_groups_print_their_help():
+def test_bare_groups_print_their_help(crl_in_process):
     for args in ([], ["data"], ["config"]):
-        result = crl(*args)
+        result = crl_in_process(*args)
         assert result.returncode == 0 and "Usage:" in result.stdout, result.stderr
 
 
@@ -192,8 +202,8 @@ def test_shown_config_is_what_collect_and_pretrain_run_with(tmp_path):
 
 
 # ---------------------------------------------------------------- the plan guard and the default preset
-def test_a_plan_above_the_limit_refuses_without_yes(tmp_path):
-    result = crl("reproduce", "--preset", "paper", "--out", tmp_path / "study")
+def test_a_plan_above_the_limit_refuses_without_yes(tmp_path, crl_in_process):
+    result = crl_in_process("reproduce", "--preset", "paper", "--out", tmp_path / "study")
     line = one_error_line(result)
     assert "--yes" in line and " h " in line, line
     assert "estimated time left" in result.stdout and "pretrain-crl-p0" in result.stdout  # the plan is shown
@@ -207,16 +217,16 @@ def test_confirm_long_run():
         confirm_long_run("x", LONG_RUN_S + 1, confirmed=False)
 
 
-def test_a_finetune_above_the_limit_refuses_without_yes(tmp_path):
-    line = one_error_line(crl("finetune", "--preset", "paper", "--method", "rae", "--out", tmp_path / "run"))
+def test_a_finetune_above_the_limit_refuses_without_yes(tmp_path, crl_in_process):
+    line = one_error_line(crl_in_process("finetune", "--preset", "paper", "--method", "rae", "--out", tmp_path / "run"))
     assert "--yes" in line and not (tmp_path / "run").exists(), line
 
 
-def test_the_default_preset_is_smoke_and_help_says_so():
-    result = crl("reproduce", "--out", "never", "--dry-run")
+def test_the_default_preset_is_smoke_and_help_says_so(crl_in_process):
+    result = crl("reproduce", "--out", "never", "--dry-run")  # the installed script: its plan, its imports
     assert result.returncode == 0 and result.stdout.startswith("crl reproduce --preset smoke"), result.stderr
-    assert "smoke (default" in crl("collect", "--help").stdout
-    assert "crl config show" in crl("finetune", "--help").stdout
+    assert "smoke (default" in crl_in_process("collect", "--help").stdout
+    assert "crl config show" in crl_in_process("finetune", "--help").stdout
 
 
 def test_reproduce_device_reaches_pretrain_and_finetune():

@@ -3,8 +3,6 @@
 import dataclasses
 import json
 import shutil
-import subprocess
-import sys
 
 import h5py
 import numpy as np
@@ -148,14 +146,14 @@ def test_a_file_that_is_not_a_policy_is_refused_before_any_work(tmp_path):
     (["data", "check", "{tmp}/foreign.txt"], "neither a dataset folder nor an HDF5 file"),
     (["data", "info", "{tmp}/future"], "schema version 99, newer than this crl reads"),
 ])
-def test_bad_inputs_give_one_line_and_exit_2(arguments, message, tmp_path):
+def test_bad_inputs_give_one_line_and_exit_2(arguments, message, tmp_path, crl_in_process):
     (tmp_path / "foreign.txt").write_text("not a dataset")
     (tmp_path / "future").mkdir()
     (tmp_path / "future/manifest.json").write_text(json.dumps({"format": "crl-paired-depth", "version": 99}))
     arguments = [a.format(tmp=tmp_path) for a in arguments]
     if arguments[0] == "collect":
         arguments += ["--preset", "smoke", "--out", str(tmp_path / "out")]
-    result = subprocess.run([sys.executable, "-m", "crl", *arguments], capture_output=True, text=True, timeout=60)
+    result = crl_in_process(*arguments)
     assert result.returncode == 2, result.stderr
     lines = [line for line in result.stderr.splitlines() if line.startswith("error:")]
     assert len(lines) == 1 and message in lines[0], result.stderr

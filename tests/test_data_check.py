@@ -2,8 +2,6 @@
 
 import json
 import shutil
-import subprocess
-import sys
 
 import h5py
 import pytest
@@ -56,7 +54,7 @@ def test_missing_shard_is_named(dataset):
     assert check(dataset).problems == ["shard-00001.h5 is missing"]
 
 
-def test_every_problem_is_listed_and_cli_exits_1(dataset):
+def test_every_problem_is_listed_and_cli_exits_1(dataset, crl_in_process):
     shard(dataset, 1).unlink()
     (dataset / "shards" / "shard-00001.h5.tmp-abc").write_bytes(b"partial")
     flip_byte(shard(dataset, 0), 4000)
@@ -66,7 +64,7 @@ def test_every_problem_is_listed_and_cli_exits_1(dataset):
         "shard-00001.h5 is missing",
         "shard-00001.h5.tmp-abc is a partial shard left by an interrupted collection",
     ]
-    result = subprocess.run([sys.executable, "-m", "crl", "data", "check", str(dataset)], capture_output=True, text=True)
+    result = crl_in_process("data", "check", dataset)
     assert result.returncode == 1
     assert "shard-00001.h5 is missing" in result.stderr and "3 problem(s)" in result.stderr
 

@@ -38,34 +38,35 @@ def test_evaluate_a_trained_policy_with_video_and_learning_curves(smoke_policy, 
     assert "| Four cuboids | Unseen | CRL (ours) |" in table and "| 74.4 | 62.5 |" in table
 
 
-def test_unknown_suite_exits_2():
-    one_error_line(crl("evaluate", "--policy", "scripted", "--suite", "moon", "--preset", "smoke"),
+def test_unknown_suite_exits_2(crl_in_process):
+    one_error_line(crl_in_process("evaluate", "--policy", "scripted", "--suite", "moon", "--preset", "smoke"),
                    "unknown suite 'moon'", "shapes", "scale-obstacles")
 
 
-def test_missing_checkpoint_exits_2(tmp_path):
-    one_error_line(crl("evaluate", "--policy", str(tmp_path / "nope.pt"), "--preset", "smoke", "--out", str(tmp_path)),
+def test_missing_checkpoint_exits_2(tmp_path, crl_in_process):
+    one_error_line(crl_in_process("evaluate", "--policy", str(tmp_path / "nope.pt"), "--preset", "smoke", "--out", str(tmp_path)),
                    "nope.pt", "does not exist", "scripted, seeker, random")
 
 
-def test_a_file_that_is_not_a_policy_exits_2(tmp_path):
+def test_a_file_that_is_not_a_policy_exits_2(tmp_path, crl_in_process):
     bogus = tmp_path / "policy.pt"
     bogus.write_text("not a checkpoint")
-    one_error_line(crl("evaluate", "--policy", str(bogus), "--preset", "smoke", "--out", str(tmp_path)),
+    one_error_line(crl_in_process("evaluate", "--policy", str(bogus), "--preset", "smoke", "--out", str(tmp_path)),
                    "is not a crl policy file")
 
 
 def test_checkpoint_from_another_image_size_exits_2(smoke_policy, tmp_path):
-    # Trained at the smoke preset's 32 px; the cpu preset renders 84 px.
+    # Trained at the smoke preset's 32 px; the cpu preset renders 84 px. A process of its own, as a user runs it:
+    # the refusal comes after torch and the policy file are loaded, where a library printing would show.
     one_error_line(crl("evaluate", "--policy", str(smoke_policy), "--preset", "cpu", "--episodes", "1",
                        "--out", str(tmp_path)), "32x32", "84x84", "image_size", "--set sim.image_size=32")
 
 
-def test_no_policy_exits_2(tmp_path):
-    one_error_line(crl("evaluate", "--preset", "smoke", "--out", str(tmp_path)), "no policy given")
+def test_no_policy_exits_2(tmp_path, crl_in_process):
+    one_error_line(crl_in_process("evaluate", "--preset", "smoke", "--out", str(tmp_path)), "no policy given")
 
 
 @pytest.mark.parametrize("flag, value, expected", [("--episodes", "0", "episodes 0"), ("--seeds", "-1", "seeds -1")])
-def test_bad_counts_exit_2(flag, value, expected, tmp_path):
-    one_error_line(crl("evaluate", "--policy", "scripted", flag, value, "--preset", "smoke", "--out", str(tmp_path)),
+def test_bad_counts_exit_2(flag, value, expected, tmp_path, crl_in_process):
+    one_error_line(crl_in_process("evaluate", "--policy", "scripted", flag, value, "--preset", "smoke", "--out", str(tmp_path)),
                    expected)

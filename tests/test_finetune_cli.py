@@ -121,8 +121,8 @@ def big_encoder(tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_bad_inputs_exit_2_with_one_line(tmp_path, big_encoder):
-    base = [sys.executable, "-m", "crl", "finetune", "--preset", "smoke", "--no-progress"]
+def test_bad_inputs_exit_2_with_one_line(tmp_path, big_encoder, crl_in_process):
+    base = ["finetune", "--preset", "smoke", "--no-progress"]
     cases = {
         "no encoder": (["--out", str(tmp_path / "a")], ["encoder mode 'frozen' needs --encoder"]),
         "missing file": (["--out", str(tmp_path / "b"), "--encoder", str(tmp_path / "nope.pt")],
@@ -132,14 +132,16 @@ def test_bad_inputs_exit_2_with_one_line(tmp_path, big_encoder):
         "unknown mode": (["--out", str(tmp_path / "d"), "--encoder-mode", "thawed"],
                          ["thawed", "frozen, slow, scratch, online-crl"]),
     }
-    running = {name: subprocess.Popen(base + args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-               for name, (args, _) in cases.items()}
-    for name, process in running.items():
-        stdout, stderr = process.communicate(timeout=120)
-        lines = [line for line in stderr.splitlines() if line.strip() and "pybullet build time" not in line]
-        assert process.returncode == 2, (name, stderr)
-        assert len(lines) == 1 and lines[0].startswith("error: "), (name, stderr)
-        for fragment in cases[name][1]:
+    for name, (args, fragments) in cases.items():
+        if name == "mismatched spec":  # a process of its own, refused once torch and the encoder file are loaded
+            result = subprocess.run([sys.executable, "-m", "crl", *base, *args], capture_output=True, text=True,
+                                    timeout=120)
+        else:
+            result = crl_in_process(*base, *args)
+        lines = [line for line in result.stderr.splitlines() if line.strip() and "pybullet build time" not in line]
+        assert result.returncode == 2, (name, result.stderr)
+        assert len(lines) == 1 and lines[0].startswith("error: "), (name, result.stderr)
+        for fragment in fragments:
             assert fragment in lines[0], (name, lines[0])
-        out = cases[name][0][1]
+        out = args[1]
         assert not (tmp_path / out).exists(), name  # refused before the run folder was made

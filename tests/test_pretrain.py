@@ -152,12 +152,12 @@ def test_mismatched_spec_fails_with_both_specs(smoke_encoder, smoke_dataset, tmp
 
 
 @pytest.mark.parametrize("damage", ["missing", "foreign"])
-def test_missing_or_foreign_dataset_exits_2(damage, tmp_path):
+def test_missing_or_foreign_dataset_exits_2(damage, tmp_path, crl_in_process):
     data = tmp_path / "data"
     if damage == "foreign":
         data.mkdir()
         (data / "notes.txt").write_text("not a dataset")
-    completed = run_cli("pretrain", data, "--out", tmp_path / "run", "--preset", "smoke")
+    completed = crl_in_process("pretrain", data, "--out", tmp_path / "run", "--preset", "smoke")
     assert completed.returncode == 2, completed.stderr
     assert completed.stderr.startswith("error: ") and completed.stderr.count("\n") == 1
     assert str(data) in completed.stderr
@@ -165,10 +165,10 @@ def test_missing_or_foreign_dataset_exits_2(damage, tmp_path):
 
 
 @pytest.mark.slow
-def test_foreign_encoder_file_exits_2(smoke_dataset, tmp_path):
+def test_foreign_encoder_file_exits_2(smoke_dataset, tmp_path, crl_in_process):
     fake = tmp_path / "encoder.pt"
     shutil.copy(smoke_dataset / "manifest.json", fake)
-    completed = run_cli("probe", fake, smoke_dataset, "--out", tmp_path / "probe")
+    completed = crl_in_process("probe", fake, smoke_dataset, "--out", tmp_path / "probe")
     assert completed.returncode == 2 and "is not a crl encoder file" in completed.stderr
 
 

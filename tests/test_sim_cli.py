@@ -49,8 +49,8 @@ def test_preview_writes_a_picture_and_a_video(tmp_path):
     (["--set", "image_size=8"], ["8", "16..512"]),
     (["--config", "missing.yaml"], ["missing.yaml"]),
 ])
-def test_bad_input_is_one_clear_line_and_exit_2(tmp_path, args, words):
-    result = crl("sim", "preview", "--preset", "smoke", "--out", str(tmp_path / "p.png"), *args)
+def test_bad_input_is_one_clear_line_and_exit_2(tmp_path, args, words, crl_in_process):
+    result = crl_in_process("sim", "preview", "--preset", "smoke", "--out", str(tmp_path / "p.png"), *args)
     assert result.returncode == 2
     assert "Traceback" not in result.stderr
     message = result.stderr.strip()
@@ -58,8 +58,8 @@ def test_bad_input_is_one_clear_line_and_exit_2(tmp_path, args, words):
 
 
 @pytest.mark.slow
-def test_negative_obstacle_size_from_a_config_file(tmp_path):
+def test_negative_obstacle_size_from_a_config_file(tmp_path, crl_in_process):
     config = tmp_path / "bad.yaml"
     config.write_text("obstacle_size: -1\n")
-    result = crl("sim", "preview", "--config", str(config), "--out", str(tmp_path / "p.png"))
+    result = crl_in_process("sim", "preview", "--config", str(config), "--out", str(tmp_path / "p.png"))
     assert result.returncode == 2 and "obstacle_size" in result.stderr and "Traceback" not in result.stderr
