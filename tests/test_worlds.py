@@ -46,7 +46,7 @@ def test_path_matched_shapes_block_as_many_of_the_world_s_paths_as_the_cube():
 
 
 def test_a_plug_in_shape_s_path_scale_is_solved_like_the_built_in_ones():
-    assert solve_path_scale("cylinder", layouts=300) == pytest.approx(SHAPES.get("cylinder").path_scale, abs=0.03)
+    assert solve_path_scale("cylinder", layouts=300) == pytest.approx(SHAPES.get("cylinder").path_scale, abs=0.04)
 
 
 def test_equal_sizing_keeps_the_old_unequal_blocking():

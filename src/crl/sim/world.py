@@ -105,14 +105,14 @@ def obstacle_shape(name: str, config: SimConfig) -> Shape:
     return make_shape(name, config.obstacle_size, config.shape_sizing)
 
 
-PATHS_AT = {"obstacle_size": 1.5, "num_obstacles": 1}
-"""Where the built-in ``path_scale`` values were solved: the study world's 1.5 m obstacles in ``SimConfig``'s
+PATHS_AT = {"obstacle_size": 1.75, "num_obstacles": 1}
+"""Where the built-in ``path_scale`` values were solved: the study world's 1.75 m obstacles in ``SimConfig``'s
 arena, band, path lengths and placement, one obstacle per layout (so the scale does not follow the suites'
-obstacle counts). The cube's share of blocked paths there is ~0.16 per obstacle."""
+obstacle counts). The scales hardly depend on the size (solved at 1.5, 1.75 and 2 m they differ by under 4 %)."""
 
 
 @functools.lru_cache(maxsize=4)
-def path_layouts(layouts: int = 1500, samples: int = 64, seed: int = 7) -> np.ndarray:
+def path_layouts(layouts: int = 4000, samples: int = 64, seed: int = 7) -> np.ndarray:
     """Points along every straight start-goal path of ``layouts`` seeded layouts at ``PATHS_AT``, in the frame of
     the one obstacle each places [layouts, UAVs, samples, 3]: the same points for every shape and scale."""
     sim = dataclasses.replace(SimConfig(), **PATHS_AT)
@@ -134,12 +134,12 @@ def path_blocking(shape: Shape, local: np.ndarray, clearance: float) -> float:
     return float(hit.mean())
 
 
-def solve_path_scale(name: str, layouts: int = 1500, reference: str = "cube", iterations: int = 12) -> float:
+def solve_path_scale(name: str, layouts: int = 4000, reference: str = "cube", iterations: int = 12) -> float:
     """The size multiplier at which shape ``name`` blocks as many paths as the ``reference`` at ``PATHS_AT``.
 
     Blocking grows with the size (a larger convex shape about the same centre holds the smaller), so bisection
     on [0.5, 2] settles it to ~1e-3 in twelve steps; the paths are shared, so there is no sampling noise
-    between two scales.
+    between two scales. Between two draws of 4,000 layouts the scales move by ~1 % (of 1,500: up to 4 %).
     """
     local, size, clearance = path_layouts(layouts), PATHS_AT["obstacle_size"], SimConfig().collision_radius
     target = path_blocking(SHAPES.get(reference)(size), local, clearance)
