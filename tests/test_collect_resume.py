@@ -19,7 +19,7 @@ from crl.config import to_dict
 
 pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
 
-EPISODES = 20
+EPISODES = 12  # stopped after 2 shards, then 2 more: enough left for the rerun to finish
 
 
 def shard_digests(folder) -> list[tuple[str, str]]:

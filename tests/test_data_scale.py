@@ -12,12 +12,13 @@ from crl.data import PairedDepthDataset, open_dataset
 from crl.data.reader import MAX_OPEN_FILES
 from test_data_roundtrip import write_synthetic
 
-SHARD_COUNTS = (50, 100, 200)
+SHARD_COUNTS = (40, 80, 160)
+"""Each train split (90 % of the shards) holds more files than the reader keeps open (``MAX_OPEN_FILES``)."""
 
 
 @pytest.fixture(scope="module")
 def many_shards(tmp_path_factory):
-    """Folders of 50, 100 and 200 one-episode shards (2 UAVs of 2 and 1 steps each)."""
+    """A folder of one-episode shards (2 UAVs of 2 and 1 steps each) for each of ``SHARD_COUNTS``."""
     folders = {}
     for count in SHARD_COUNTS:
         folder = tmp_path_factory.mktemp(f"shards{count}") / "paired"
@@ -78,6 +79,7 @@ def counted_open(folder, monkeypatch) -> dict[str, int]:
 
 
 def test_many_small_shards_open_in_linear_time(many_shards, monkeypatch):
+    assert 0.9 * min(SHARD_COUNTS) > MAX_OPEN_FILES  # every size evicts open files, the smallest too
     counted = {count: counted_open(folder, monkeypatch) for count, folder in many_shards.items()}
     small, middle, large = (counted[n] for n in SHARD_COUNTS)
     for name in small:
