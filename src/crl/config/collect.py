@@ -20,23 +20,23 @@ class CollectConfig:
     section: ClassVar[str] = "collect"
 
     sim: SimConfig = field(default_factory=SimConfig)
-    out: str = "data/paired"
-    episodes: int = 20
+    out: str = field(default="data/paired", metadata={"role": "run"})
+    episodes: int = field(default=20, metadata={"role": "resume-safe"})
     episodes_per_shard: int = 10
-    workers: int = 1
+    workers: int = field(default=1, metadata={"role": "machine"})
     variants: list[str] = field(default_factory=lambda: list(INTERVENTION_VARIANTS))
     """Obstacle variants rendered at every instant; the first is the one the UAVs fly with (authors: cube, sphere, none)."""
     policy: str = "scripted"
     """``scripted``, ``seeker`` (goal seeking blind to obstacles), ``random`` or a policy checkpoint from ``crl finetune``."""
-    backend: str = "process"
+    backend: str = field(default="process", metadata={"role": "machine"})
     """``process`` (local worker processes) or ``ray`` (the same shard tasks on a Ray cluster)."""
-    ray_address: str | None = None
+    ray_address: str | None = field(default=None, metadata={"role": "machine"})
     """Ray cluster address; unset means ``RAY_ADDRESS`` from the environment, else a local Ray."""
     compression: str = "gzip"
     """Depth compression: gzip (+shuffle), lzf, zstd (Blosc, needs hdf5plugin) or none; see docs/dataset.md."""
-    seed: int = 0
+    seed: int = field(default=0, metadata={"role": "arm"})
     """Base seed: episode k is seeded from (seed, k) alone."""
-    overwrite: bool = False
+    overwrite: bool = field(default=False, metadata={"role": "run"})
     """Delete a dataset already in ``out`` and start over (else a rerun resumes it)."""
 
     def validate(self) -> None:

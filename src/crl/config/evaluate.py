@@ -18,7 +18,7 @@ class EvaluateConfig:
 
     sim: SimConfig = field(default_factory=SimConfig)
     """The base world; each scenario of the suite overrides a few fields (shape, weather, counts)."""
-    policies: list[str] = field(default_factory=list)
+    policies: list[str] = field(default_factory=list, metadata={"role": "input"})
     """``scripted``, ``seeker``, ``random`` or policy checkpoints, each optionally ``LABEL=PATH``. The first is the
     reference the tables compare against; checkpoints sharing a label are that method's training seeds."""
     suite: str = "shapes"
@@ -31,20 +31,20 @@ class EvaluateConfig:
     """Episodes per scenario and evaluation seed; every method meets the same ones."""
     seeds: int = 3
     """Evaluation seeds: each is its own set of ``episodes`` episodes (spread over seeds)."""
-    seed: int = 0
+    seed: int = field(default=0, metadata={"role": "arm"})
     """Base seed: episode k of evaluation seed j is seeded from (seed, j, k) alone."""
-    out: str = "runs/eval"
-    video: str | None = None
+    out: str = field(default="runs/eval", metadata={"role": "run"})
+    video: str | None = field(default=None, metadata={"role": "run"})
     """Also write an MP4 of the first policy's first episode in the first scenario."""
     uav_counts: list[int] = field(default_factory=lambda: [2, 4, 6, 8, 10, 12, 14])
     obstacle_counts: list[int] = field(default_factory=lambda: [2, 4, 6, 8])
-    workers: int = 1
+    workers: int = field(default=1, metadata={"role": "machine"})
     """Processes running (scenario, seed) tasks side by side."""
     confidence: float = 0.95
     bootstrap_resamples: int = 2000
-    learning_curves: list[str] = field(default_factory=list)
+    learning_curves: list[str] = field(default_factory=list, metadata={"role": "input"})
     """Finetune run folders (or their CSV logs) to plot as learning curves."""
-    plots: bool = True
+    plots: bool = field(default=True, metadata={"role": "run"})
 
     def validate(self) -> None:
         if not self.policies:

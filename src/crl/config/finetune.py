@@ -30,19 +30,19 @@ class FinetuneConfig:
 
     sim: SimConfig = field(default_factory=SimConfig)
     """The training scene: cube obstacles and clear weather by default, as the paper trains."""
-    out: str = "runs/finetune"
-    encoder: str | None = None
+    out: str = field(default="runs/finetune", metadata={"role": "run"})
+    encoder: str | None = field(default=None, metadata={"role": "input"})
     """``encoder.pt`` from ``crl pretrain``: needed by ``frozen`` and ``slow``, optional for ``online-crl``;
     ``random``: a randomly initialised encoder (seeded by the run's ``init`` stream), the study's lower anchor under
     ``frozen``: what SAC learns from features that know nothing of depth."""
-    encoder_mode: str | None = None
+    encoder_mode: str | None = field(default=None, metadata={"role": "arm"})
     """``frozen`` (features in the replay), ``slow``, ``scratch`` (SAC+RAE) or ``online-crl`` (algorithm 1);
     unset: ``scratch`` for the baseline methods, else ``frozen``."""
-    method: str | None = None
+    method: str | None = field(default=None, metadata={"role": "arm"})
     """A registered finetune method: ``crl``, or a table 7 baseline: ``rae`` (SAC+RAE), ``autoaugment``, ``drac`` or
     ``se`` (SAC+RAE plus augmented replay, the DrAC regulariser or squeeze-excitation blocks); unset: ``rae`` for
     scratch, else ``crl``."""
-    online_objective: str | None = None
+    online_objective: str | None = field(default=None, metadata={"role": "arm"})
     """online-crl: the representation loss kept online, ``crl``, ``rae``, ``inv`` or ``decor``; unset: the
     pretrained encoder's own objective (``crl`` without an encoder)."""
     method_settings: dict[str, dict[str, Any]] = field(default_factory=dict)
@@ -51,7 +51,7 @@ class FinetuneConfig:
     method's in full."""
     feature_dim: int = 50
     """Feature size of a scratch encoder (a pretrained encoder brings its own)."""
-    episodes: int = 150
+    episodes: int = field(default=150, metadata={"role": "resume-safe"})
     updates_per_episode: int = 400
     """Table 4 "update times": SAC updates after each episode."""
     batch_size: int = 128
@@ -78,9 +78,9 @@ class FinetuneConfig:
     decoder_weight_decay: float = 1e-7
     intervention_variants: list[str] = field(default_factory=lambda: list(INTERVENTION_VARIANTS))
     """online-crl: shapes every instant is rendered with; the flown shape's view is the observation itself."""
-    eval_every: int = 0
+    eval_every: int = field(default=0, metadata={"role": "resume-safe"})
     """Validation every this many episodes (and before the first and after the last); 0: only after."""
-    eval_episodes: int = 10
+    eval_episodes: int = field(default=10, metadata={"role": "resume-safe"})
     """Episodes per validation (the ``validation`` seed stream, never trained on, never tested on); 0: none.
     Every validation keeps its policy, for checkpoint selection (``crl evaluate --policy RUN:best``)."""
     validation_weathers: list[str] = field(default_factory=lambda: ["clear", "rain"])
@@ -94,19 +94,19 @@ class FinetuneConfig:
     """At a non-finite loss, stop training but keep what was validated before it (``RUN:best`` selects among
     those) and record the divergence in ``diverged.json`` instead of failing: a study of many runs survives one
     unstable run and counts it (``crl reproduce`` sets it). Off: the run fails with the loss named."""
-    checkpoint_every: int = 10
-    save_replay: bool = False
+    checkpoint_every: int = field(default=10, metadata={"role": "resume-safe"})
+    save_replay: bool = field(default=False, metadata={"role": "resume-safe"})
     """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
-    device: str = "auto"
+    device: str = field(default="auto", metadata={"role": "machine"})
     """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
-    torch_threads: int = 1
+    torch_threads: int = field(default=1, metadata={"role": "machine"})
     """CPU threads for torch (0: torch's default); one is fastest on a small CPU machine (measured: docs/finetune.md)."""
-    resume: bool = False
+    resume: bool = field(default=False, metadata={"role": "run"})
     """Continue the run in ``out`` from its last checkpoint."""
     wandb_project: str | None = None
     """Also log to this Weights & Biases project (extra ``crl[wandb]``; ``WANDB_MODE=offline`` works
     without an account). None: off."""
-    seed: int = 0
+    seed: int = field(default=0, metadata={"role": "arm"})
 
     def validate(self) -> None:
         if self.encoder_mode is not None:

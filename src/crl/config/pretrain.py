@@ -20,9 +20,9 @@ class PretrainConfig:
 
     section: ClassVar[str] = "pretrain"
 
-    data: str = "data/paired"
-    out: str = "runs/pretrain"
-    objective: str = "crl"
+    data: str = field(default="data/paired", metadata={"role": "input"})
+    out: str = field(default="runs/pretrain", metadata={"role": "run"})
+    objective: str = field(default="crl", metadata={"role": "arm"})
     """A registered objective (``crl.pretrain.objectives``): ``crl`` (rec + inv + decor), ``rae`` (rec of every view),
     ``rae-flown`` (rec of the flown view only: the paper's SAC+RAE), ``inv`` or ``decor`` (table 8 ablations)."""
     variants: list[str] | None = None
@@ -30,28 +30,28 @@ class PretrainConfig:
     stack: int | None = None
     """Frames per observation; None takes the dataset's ``sim.stack`` so finetune's spec matches."""
     feature_dim: int = 50
-    max_epochs: int = 20
-    max_steps: int = -1
+    max_epochs: int = field(default=20, metadata={"role": "resume-safe"})
+    max_steps: int = field(default=-1, metadata={"role": "resume-safe"})
     batch_size: int = 128
     lr: float = 1e-3
     loss: LossConfig = field(default_factory=LossConfig)
     """The loss form and its weights; online-crl finetuning from this encoder reads the same (``FinetuneConfig.loss``)."""
     decoder_weight_decay: float = 1e-7
     val_fraction: float = 0.1
-    num_workers: int = -1
+    num_workers: int = field(default=-1, metadata={"role": "machine"})
     """DataLoader worker processes; -1: 0 when training on the CPU, 2 on a GPU (measured: docs/pretrain.md,
     "Input pipeline")."""
-    accelerator: str = "auto"
-    devices: str = "auto"
-    num_nodes: int = 1
-    strategy: str = "auto"
+    accelerator: str = field(default="auto", metadata={"role": "machine"})
+    devices: str = field(default="auto", metadata={"role": "machine"})
+    num_nodes: int = field(default=1, metadata={"role": "machine"})
+    strategy: str = field(default="auto", metadata={"role": "machine"})
     precision: str = "32-true"
-    resume: str | None = None
+    resume: str | None = field(default=None, metadata={"role": "run"})
     """A Lightning ``.ckpt`` to continue, or ``last`` for ``out``'s newest."""
     wandb_project: str | None = None
     """Also log to this Weights & Biases project (extra ``crl[wandb]``; ``WANDB_MODE=offline`` works
     without an account). None: off."""
-    seed: int = 0
+    seed: int = field(default=0, metadata={"role": "arm"})
 
     def validate(self) -> None:
         if self.batch_size is None or self.batch_size < 2:

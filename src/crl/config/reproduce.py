@@ -22,7 +22,7 @@ class ReproduceConfig:
     world: str = "study"
     """The registered world (``crl.config.worlds``) every stage runs in, collection to test: ``study`` is the one
     calibrated so that obstacles, and so shapes, decide enough outcomes (docs/world.md)."""
-    out: str = "runs/repro"
+    out: str = field(default="runs/repro", metadata={"role": "run"})
     objectives: list[str] = field(default_factory=lambda: ["rae-flown", "crl", "inv", "decor"])
     """Pretrain objectives, one arm each; the first is the baseline every table compares against (the paper's
     SAC+RAE, which reconstructs the flown view only)."""
@@ -46,9 +46,9 @@ class ReproduceConfig:
     validation success, ties to the later (``crl.finetune.selection``), or ``last``."""
     sensitivity_last: bool = True
     """Also test the main arms' last policies on the study suite, reported beside the selected ones."""
-    jobs: int = 1
+    jobs: int = field(default=1, metadata={"role": "machine"})
     """Stages run at once (each in its own process) where the stages they need have finished."""
-    torch_threads: int = 1
+    torch_threads: int = field(default=1, metadata={"role": "machine"})
     """torch CPU threads of each stage (the same whatever --jobs is, so results do not depend on it)."""
     encoder_mode: str = "online-crl"
     """Finetune encoder mode: the paper's online CRL (each objective's terms kept online), or ``frozen``."""
@@ -59,10 +59,11 @@ class ReproduceConfig:
     """Scene options (``crl.evaluate.suites.SCENES``) the study suite flies in, on the same policies and layouts:
     the first is the primary analysis the decision rule reads; each other one is a secondary analysis (``hard``,
     where obstacles decide more outcomes, so that shapes have more to decide)."""
-    eval_episodes: int = 50
-    eval_seeds: int = 1
+    eval_episodes: int = field(default=50, metadata={"sets": ("evaluate.episodes",)})
+    """Episodes per scenario of every evaluate stage (``sets``: the stage settings it decides, listed once as its own)."""
+    eval_seeds: int = field(default=1, metadata={"sets": ("evaluate.seeds",)})
     """Evaluation seeds per trained policy (episode sets); seed-to-seed spread comes from the training seeds."""
-    workers: int = 1
+    workers: int = field(default=1, metadata={"role": "machine"})
     """Collection and evaluation processes."""
     collect: dict[str, Any] = field(default_factory=dict)
     """Overrides on the preset's CollectConfig (e.g. fewer episodes)."""
@@ -71,20 +72,20 @@ class ReproduceConfig:
     baseline_finetune: dict[str, Any] = field(default_factory=dict)
     """Overrides for the table 7 baselines' finetune, on top of ``finetune`` (they learn from images: slow on CPUs)."""
     evaluate: dict[str, Any] = field(default_factory=dict)
-    dry_run: bool = False
+    dry_run: bool = field(default=False, metadata={"role": "run"})
     """Print the plan and its estimated time; run nothing."""
-    pilot: str = ""
+    pilot: str = field(default="", metadata={"role": "input"})
     """A pilot study's ``study.json``: its variance parts state this study's detectable effects before it runs."""
     budget_h: float = 2.5
     """Hours of this machine (``jobs`` cores) the next study may take: the design the study's own spread
     recommends (``PILOT.md``, written when there are >= 2 pretrain and >= 2 finetune seeds) is the best within it."""
-    device: str = "auto"
+    device: str = field(default="auto", metadata={"role": "machine"})
     """Where pretrain and finetune train: ``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
-    backend: str = "process"
+    backend: str = field(default="process", metadata={"role": "machine"})
     """How stages run: ``process`` (this machine, ``jobs`` cores' worth at once) or ``ray`` (each stage a Ray task
     asking for its cores, and a GPU share with ``device`` cuda; on a local Ray instance of ``jobs`` CPUs, or the
     cluster at ``ray_address``)."""
-    ray_address: str | None = None
+    ray_address: str | None = field(default=None, metadata={"role": "machine"})
     """The Ray cluster for ``backend`` ray (``ray://HEAD:10001``; else ``RAY_ADDRESS``, else a local instance)."""
 
     def validate(self) -> None:

@@ -79,7 +79,7 @@ class SimConfig:
     collision_penalty: float = -10.0
     avoid_weight: float = 0.05
     safe_distance: float = 5.0
-    seed: int = 0
+    seed: int = field(default=0, metadata={"role": "arm"})
 
     def validate(self) -> None:
         check_choice("dynamics", self.dynamics, ("quadrotor", "kinematic"))

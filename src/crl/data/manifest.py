@@ -15,6 +15,7 @@ from pathlib import Path
 
 import h5py
 
+from crl.config import RESUME_MAY_CHANGE, CollectConfig, differences, without_roles
 from crl.data import schema
 from crl.errors import UserError
 from crl.files import atomic_write_text
@@ -22,38 +23,29 @@ from crl.jsonio import strict_dumps
 
 MANIFEST_NAME = "manifest.json"
 SHARDS_DIR = "shards"
-RUN_ONLY_SETTINGS = ("out", "workers", "backend", "ray_address", "overwrite")
-"""Collect settings that change how a dataset is made but not what it holds."""
+MADE_BY = ("machine", "run")
+"""Roles of the collect settings that change how a dataset is made but not what it holds."""
 
 
 def data_settings(config: dict) -> dict:
-    return {k: v for k, v in config.items() if k not in RUN_ONLY_SETTINGS}
+    return without_roles(config, CollectConfig, MADE_BY)
 
 
 def fingerprint(config: dict, policy_sha256: str | None = None) -> str:
     """sha256 of what decides the data: the data settings and, for a checkpoint policy, its bytes."""
     import hashlib
 
-    # Not the episode count: episode k is seeded from (seed, k) alone, so more episodes extend the same data.
-    identity = {k: v for k, v in data_settings(config).items() if k != "episodes"}
+    # Nor the episode count, which a rerun may raise: episode k is seeded from (seed, k) alone, so more extend the data.
+    identity = without_roles(config, CollectConfig, RESUME_MAY_CHANGE)
     if policy_sha256 is not None:  # a checkpoint rewritten under the same path is another policy
         identity = {**identity, "policy_sha256": policy_sha256}
     return hashlib.sha256(json.dumps(identity, sort_keys=True).encode()).hexdigest()
 
 
-def setting_differences(old: dict, new: dict, where: str = "") -> list[str]:
+def setting_differences(old: dict, new: dict) -> list[str]:
     """``["sim.num_uavs: 2 -> 4", ...]`` for the data settings that differ."""
-    changes = []
-    for key in sorted(set(old) | set(new)):
-        if not where and key in RUN_ONLY_SETTINGS:
-            continue
-        path = f"{where}.{key}" if where else key
-        before, after = old.get(key), new.get(key)
-        if isinstance(before, dict) and isinstance(after, dict):
-            changes += setting_differences(before, after, path)
-        elif before != after:
-            changes.append(f"{path}: {before!r} -> {after!r}")
-    return changes
+    return [f"{path}: {before!r} -> {after!r}"
+            for path, (before, after) in sorted(differences(old, new, MADE_BY, CollectConfig).items())]
 
 
 def new_manifest(config: dict, layout: schema.Layout, seeds: dict, shard_count: int,

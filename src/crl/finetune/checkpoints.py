@@ -17,18 +17,13 @@ import torch
 import crl
 from crl.artifacts import ArtifactFormat, read_artifact, write_artifact
 from crl.checksums import sidecar
-from crl.config import FinetuneConfig, to_dict
+from crl.config import RESUME_MAY_CHANGE, FinetuneConfig, differences, to_dict
 from crl.errors import UserError
 from crl.finetune.methods import stored_finetune_config
 from crl.run_files import CHECKPOINTS_DIR, LAST_PT, run_config_for_resume
 
 CHECKPOINT_FILE = ArtifactFormat("crl-finetune-checkpoint", 1, "finetune checkpoint",
                                  "start a new run in another --out")
-
-RESUME_MAY_CHANGE = ("episodes", "resume", "device", "torch_threads", "checkpoint_every", "save_replay", "eval_every",
-                     "eval_episodes")
-"""Settings a resumed run may change; anything else must match the checkpoint."""
-
 
 @dataclass
 class RunState:
@@ -74,10 +69,9 @@ def check_resumable(cfg: FinetuneConfig, state: dict) -> None:
     """The checkpoint was found in ``cfg.out``, however spelt; other paths compare as the files they name."""
     run_config_for_resume(cfg.out)  # as pretrain: a run folder without its settings is not one crl left whole
     stored, current = stored_finetune_config(state["config"]), to_dict(cfg)
-    same = {key: stored.get(key) == current[key] for key in current}
-    same["out"] = True
-    same["encoder"] = _same_file(stored.get("encoder"), current["encoder"])
-    differing = [key for key in current if key not in RESUME_MAY_CHANGE and not same[key]]
+    differing = differences(stored, current, RESUME_MAY_CHANGE, FinetuneConfig)
+    if _same_file(stored.get("encoder"), current["encoder"]):
+        differing.pop("encoder", None)
     if differing:
         raise UserError(
             f"--resume: the run in {cfg.out!r} was made with other settings ({', '.join(differing)}); "

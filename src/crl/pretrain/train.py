@@ -17,7 +17,7 @@ from typing import TYPE_CHECKING
 
 import crl
 from crl import seeds
-from crl.config import PretrainConfig, dump_yaml, to_dict, validate
+from crl.config import RESUME_MAY_CHANGE, PretrainConfig, differences, dump_yaml, to_dict, validate
 from crl.config.worlds import world_record
 from crl.data import open_dataset
 from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error
@@ -109,11 +109,6 @@ def _check_variants(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
         )
 
 
-RESUME_MAY_CHANGE = ("resume", "max_epochs", "max_steps", "num_workers", "accelerator", "devices", "num_nodes",
-                     "strategy", "out")
-"""Settings a resumed run may change (how long and where it trains); anything else must match the run's."""
-
-
 def check_resumable(cfg: PretrainConfig, checkpoint: str) -> None:
     """Refuse to resume a run made with other settings, before anything is written.
 
@@ -133,9 +128,10 @@ def check_resumable(cfg: PretrainConfig, checkpoint: str) -> None:
         raise UserError(f"--resume: {str(stored_path)!r} is not readable YAML; start a new run in another --out") from None
     current = to_dict(cfg)
     same_data = stored_data_fingerprint(stored_path.parent) == open_dataset(cfg.data).manifest["fingerprint"]
-    differing = [f"{key}: {stored.get(key)!r} -> {current[key]!r}" for key in current
-                 if key not in RESUME_MAY_CHANGE and stored.get(key) != current[key]
-                 and not (key == "data" and same_data)]  # a moved dataset is the same dataset
+    changes = differences(stored, current, RESUME_MAY_CHANGE, PretrainConfig)
+    if same_data:  # a moved dataset is the same dataset
+        changes.pop("data", None)
+    differing = [f"{key}: {before!r} -> {after!r}" for key, (before, after) in changes.items()]
     if differing:
         raise UserError(
             f"--resume: the run in {str(stored_path.parent)!r} was trained with other settings "

@@ -23,9 +23,8 @@ callers import it.
 """
 
 from crl.provenance import git_commit, machine  # noqa: F401 (re-exported: tests and notebooks read them here)
-from crl.reproduce.plan import (ABLATION_SUITES, LISTED_ABOVE, MACHINE_SETTINGS, MAIN_METHODS, NOT_SCALE,  # noqa: F401
-                                REFERENCE_POLICIES, REPORT, REPRODUCE_SCALE, Arm, Stage, arms, lightning_device,
-                                plan, reductions, stage_config)
+from crl.reproduce.plan import (ABLATION_SUITES, MAIN_METHODS, REFERENCE_POLICIES, REPORT,  # noqa: F401
+                                REPRODUCE_SCALE, Arm, Stage, arms, lightning_device, plan, reductions, stage_config)
 from crl.reproduce.running import (ReproduceResult, StageFailed, finished, outputs_problem, run_stage,  # noqa: F401
                                    run_stage_alone, run_stages, torch_threads)
 from crl.reproduce.study import command_lines, format_plan, reproduce  # noqa: F401

@@ -8,6 +8,7 @@ from typing import Any
 
 from crl.config import (RANDOM_ENCODER, CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig,
                         ReproduceConfig, build, merge, preset_overrides, to_dict, validate)
+from crl.config.roles import REPRODUCE_NEVER_LISTS, differences, settings_set_by
 from crl.config.worlds import WORLDS
 from crl.errors import check_choice
 from crl.evaluate.between_runs import STUDY_SUITE, run_name
@@ -211,13 +212,6 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
 
 REPRODUCE_SCALE = ("pretrain_seeds", "finetune_seeds", "secondary_runs", "encoder_mode", "baselines",
                    "baseline_finetune", "eval_episodes", "eval_seeds")
-MACHINE_SETTINGS = ("device", "accelerator", "devices", "workers", "num_workers", "torch_threads")
-"""Where and how fast a stage runs, not what it makes: a rerun on another machine may change them."""
-NOT_SCALE = ("out", "data", "encoder", "policies", "seed", "objective", "method") + MACHINE_SETTINGS
-"""Settings that are paths or machine choices, not the study's scale."""
-LISTED_ABOVE = {("evaluate", "episodes"), ("evaluate", "seeds"), ("finetune", "encoder_mode"),
-                ("finetune", "online_objective")}
-"""Stage settings that follow from a reproduce setting and need no second line."""
 
 
 def reductions(cfg: ReproduceConfig, stages: list[Stage]) -> list[tuple[str, Any, Any]]:
@@ -229,28 +223,16 @@ def reductions(cfg: ReproduceConfig, stages: list[Stage]) -> list[tuple[str, Any
     paper_stages = {}
     for stage in plan(paper):  # the first stage of each kind (the main arms' come first)
         paper_stages.setdefault(stage.kind, stage)
-    compared = set()
+    compared, set_by_reproduce = set(), settings_set_by(ReproduceConfig)
     for stage in stages:
         reference = paper_stages.get(stage.kind)
         if reference is None or stage.kind in compared:  # one stage of each kind says it all
             continue
         compared.add(stage.kind)
-        for key, (ours, theirs) in _differences(to_dict(stage.config), to_dict(reference.config)).items():
-            leaf = key.split(".")[-1]
-            if leaf in NOT_SCALE or (stage.kind, leaf) in LISTED_ABOVE:
-                continue
-            rows.append((f"{stage.kind}.{key}", theirs, ours))
+        for key, (theirs, ours) in differences(to_dict(reference.config), to_dict(stage.config),
+                                               REPRODUCE_NEVER_LISTS, type(stage.config)).items():
+            if f"{stage.kind}.{key}" not in set_by_reproduce:  # its reproduce setting has a line already
+                rows.append((f"{stage.kind}.{key}", theirs, ours))
     return rows
 
-
-def _differences(ours: dict, theirs: dict, prefix: str = "") -> dict[str, tuple[Any, Any]]:
-    out = {}
-    for key, value in ours.items():
-        other = theirs.get(key)
-        name = f"{prefix}{key}"
-        if isinstance(value, dict) and isinstance(other, dict):
-            out.update(_differences(value, other, name + "."))
-        elif value != other:
-            out[name] = (value, other)
-    return out
 

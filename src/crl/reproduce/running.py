@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from crl.collect import collect
-from crl.config import ReproduceConfig, to_dict
+from crl.config import ReproduceConfig, differences, to_dict, without_roles
 from crl.checksums import verify_checksum
 from crl.errors import DiskFullError, UserError, disk_full_is_user_error
 from crl.evaluate import evaluate
@@ -27,7 +27,7 @@ from crl.pretrain import pretrain
 from crl.progress import duration as _duration, logging_level, setup_logging
 from crl.run_files import (CHECKPOINTS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_JSON, POLICY_PT,
                            STAGES_DIR, TABLE_MD)
-from crl.reproduce.plan import MACHINE_SETTINGS, Stage, _differences
+from crl.reproduce.plan import Stage
 from crl.reproduce.time_model import critical_paths, startable
 
 
@@ -92,8 +92,9 @@ def _relative(settings: dict, out: str) -> dict:
     return json.loads(json.dumps(settings).replace(json.dumps(str(out))[1:-1], "<out>"))
 
 
-def _unmachined(settings: dict) -> dict:
-    return {k: v for k, v in settings.items() if k not in MACHINE_SETTINGS}
+def _unmachined(settings: dict, stage: Stage) -> dict:
+    """A rerun on another machine (its device, workers) finds the stage finished."""
+    return without_roles(settings, type(stage.config), ("machine",))
 
 
 def finished(out: Path, stage: Stage) -> bool:
@@ -102,10 +103,10 @@ def finished(out: Path, stage: Stage) -> bool:
     if not marker.is_file():
         return False
     recorded = json.loads(marker.read_text())
-    before = _relative(_unmachined(recorded["config"]), recorded.get("out", str(out)))
-    now = _relative(_unmachined(to_dict(stage.config)), str(out))
+    before = _relative(_unmachined(recorded["config"], stage), recorded.get("out", str(out)))
+    now = _relative(_unmachined(to_dict(stage.config), stage), str(out))
     if json.dumps(before, sort_keys=True) != json.dumps(now, sort_keys=True):
-        differs = sorted(_differences(now, before))
+        differs = sorted(differences(before, now))
         raise UserError(
             f"stage {stage.id} in {str(out)!r} finished with other settings (differs in {', '.join(differs[:5])}); "
             f"choose another --out, or delete {str(marker)!r} to run it again")
