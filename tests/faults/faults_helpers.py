@@ -79,3 +79,30 @@ def one_error_line(result: subprocess.CompletedProcess, *fragments: str, code: i
     for fragment in fragments:
         assert fragment in lines[0], lines[0]
     return lines[0]
+
+
+def invoke(*args) -> subprocess.CompletedProcess:
+    """``crl ARGS`` run by crl's own entry point in this process (no interpreter start-up), its exit code and
+    streams as a subprocess's; an exception the entry point lets through is exit code "traceback", its text on
+    stderr."""
+    import contextlib
+    import io
+    import traceback
+
+    from crl.cli import main
+
+    stdout, stderr = io.StringIO(), io.StringIO()
+    argv, sys.argv = sys.argv, ["crl", *map(str, args)]
+    try:
+        with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+            try:
+                main()
+                code = 0
+            except SystemExit as exit_:
+                code = exit_.code if isinstance(exit_.code, int) else 1
+            except Exception:  # noqa: BLE001 - what a user would see as a traceback
+                code = "traceback"
+                stderr.write(traceback.format_exc())
+    finally:
+        sys.argv = argv
+    return subprocess.CompletedProcess(args, code, stdout.getvalue(), stderr.getvalue())

@@ -174,10 +174,29 @@ def fingerprint_problem(manifest: dict) -> str | None:
     return None
 
 
+def copy_problem(manifest: dict) -> str | None:
+    """The entries that repeat a setting of the config (which the fingerprint covers) or add up the shard entries
+    must agree with them: readers take the seed, variants and sizes from these, and a flipped digit there would
+    otherwise be read as another dataset's."""
+    config = manifest["config"]
+    sim = config.get("sim") if isinstance(config.get("sim"), dict) else {}
+    copies = {"seeds.base": (manifest["seeds"]["base"], config.get("seed")),
+              "variants": (manifest["variants"], config.get("variants")),
+              "compression": (manifest["compression"], config.get("compression")),
+              "episodes_per_shard": (manifest["episodes_per_shard"], config.get("episodes_per_shard")),
+              **{key: (manifest[key], sim.get(key)) for key in ("image_size", "stack", "num_uavs", "num_obstacles")}}
+    if manifest["complete"]:
+        copies["rows"] = (manifest["rows"], sum(entry["rows"] for entry in manifest["shards"]))
+    differing = [f"{key} {stored!r}, the config says {expected!r}" if key != "rows" else
+                 f"rows {stored!r}, its shards hold {expected!r}"
+                 for key, (stored, expected) in copies.items() if stored != expected]
+    return f"manifest {differing[0]} (it was edited or damaged)" if differing else None
+
+
 def usable_manifest(manifest: dict, where: str) -> dict:
-    """``manifest`` if it is well formed and its fingerprint holds, else a one-line UserError."""
+    """``manifest`` if it is well formed, its fingerprint holds and its copies agree, else a one-line UserError."""
     problems = manifest_problems(manifest)
-    problem = problems[0] if problems else fingerprint_problem(manifest)
+    problem = problems[0] if problems else fingerprint_problem(manifest) or copy_problem(manifest)
     if problem is not None:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
         raise UserError(f"{where!r}: {problem}{more}; run crl data check for the whole list")

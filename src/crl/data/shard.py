@@ -185,8 +185,9 @@ def content_sha256(handle: h5py.File, block_rows: int = 1024) -> str:
 
 
 def open_h5(path: str | Path, verify: bool = True) -> h5py.File:
-    """Open a shard for reading with a chunk cache that holds several stacks' chunks; its episode table
-    is verified first (``verify_episode_table``), so no reader acts on a damaged seed or row count.
+    """Open a shard for reading with a chunk cache that holds several stacks' chunks; its metadata and episode
+    table are verified first (``verify_metadata``, ``verify_episode_table``), so no reader acts on a damaged
+    layout, seed or row count.
     ``verify=False`` only to reopen a file whose table this reader verified already (it costs a read of
     every table array, more than the open itself)."""
     try:
@@ -197,11 +198,73 @@ def open_h5(path: str | Path, verify: bool = True) -> h5py.File:
     if not verify:
         return handle
     try:
+        verify_metadata(handle, path)
         verify_episode_table(handle, path)
     except BaseException:
         handle.close()
         raise
     return handle
+
+
+METADATA_ERRORS = (KeyError, RuntimeError, ValueError, TypeError)
+"""What h5py raises (besides OSError) where a file's metadata is damaged: opening an object, iterating a group."""
+
+
+def verify_metadata(handle: h5py.File, path: str | Path) -> None:
+    """Check the metadata HDF5 does not checksum (superblock, object headers, group heaps, chunk indexes): every
+    array of the schema opens with its dtype, its shape agrees with its maximum shape and with its group's count
+    (the rows or episodes attribute), and its chunk index covers it once with every filter applied. A flipped
+    dimension would otherwise read as extra zero rows, a flipped chunk coordinate as zeros, a flipped filter mask as
+    undecoded bytes and a flipped byte-order bit as other numbers, all silently; a damaged heap as a KeyError or
+    RuntimeError of h5py's. A failure is an ``OSError`` (EIO) naming the file."""
+    try:
+        problem = _metadata_problem(handle)
+    except METADATA_ERRORS as error:
+        problem = " ".join(str(error).strip("'\"").split()) or type(error).__name__
+    if problem is not None:
+        raise OSError(errno.EIO, f"its HDF5 metadata is damaged ({problem}); crl data check names every problem",
+                      str(path))
+
+
+def _metadata_problem(handle: h5py.File) -> str | None:
+    attrs = handle.attrs
+    counts = {"": attrs.get(schema.ATTR_ROWS), schema.EPISODES_GROUP: attrs.get(schema.ATTR_EPISODE_COUNT)}
+    for group, fields in schema.groups(int(attrs.get(schema.ATTR_VERSION, 1))):
+        expected = None if counts.get(group) is None else int(counts[group])
+        for field in fields:
+            name = schema.label(group, field.name)
+            if name not in handle:  # a missing array: crl data check names it
+                continue
+            dataset = handle[name]  # not handle.get, which calls an object that fails to open missing
+            if not isinstance(dataset, h5py.Dataset):
+                return f"{name} is not an array"
+            expected = dataset.shape[0] if expected is None else expected
+            problem = _array_problem(name, dataset, field, expected)
+            if problem is not None:
+                return problem
+        if group in handle:
+            list(handle[group].items())  # a damaged group heap fails here, not in a reader
+    return None
+
+
+def _array_problem(name: str, dataset: h5py.Dataset, field: schema.Field, rows: int) -> str | None:
+    shape, maximum = dataset.shape, dataset.maxshape
+    if dataset.dtype != field.dtype:
+        return f"{name} is {dataset.dtype}, not {field.dtype}"
+    if shape[0] != rows or shape[1:] != maximum[1:] or maximum[0] not in (None, shape[0]):
+        return f"{name} has shape {shape} (at most {maximum}), where its group holds {rows} rows"
+    if dataset.chunks is None:
+        return None
+    found = []
+    dataset.id.chunk_iter(lambda chunk: found.append((chunk.chunk_offset, chunk.filter_mask)))
+    expected = int(np.prod([-(-extent // size) for extent, size in zip(shape, dataset.chunks)]))
+    misplaced = [offset for offset, _ in found
+                 if any(o % c or o >= extent for o, c, extent in zip(offset, dataset.chunks, shape))]
+    if len(found) != expected or len({offset for offset, _ in found}) != expected or misplaced:
+        return f"the chunk index of {name} does not cover its {shape[0]} rows"
+    if any(mask for _, mask in found):
+        return f"a chunk of {name} is marked as stored without its filters"
+    return None
 
 
 def verify_episode_table(handle: h5py.File, path: str | Path) -> None:
