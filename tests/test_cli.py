@@ -178,12 +178,12 @@ def test_config_show_names_what_the_stage_would_refuse():
 
 
 @pytest.mark.slow
-def test_shown_config_is_what_collect_and_pretrain_run_with(tmp_path):
-    shown = crl("config", "show", "collect", "--preset", "smoke", "--set", "sim.num_uavs=3",
+def test_shown_config_is_what_collect_and_pretrain_run_with(tmp_path, crl_in_process):
+    shown = crl_in_process("config", "show", "collect", "--preset", "smoke", "--set", "sim.num_uavs=3",
                 "--set", f"out={tmp_path / 'data'}", "--set", "episodes=1")
     assert shown.returncode == 0, shown.stderr
     (tmp_path / "collect.yaml").write_text(shown.stdout)
-    ran = crl("collect", "--config", tmp_path / "collect.yaml", "--preset", "paper", cwd=tmp_path)
+    ran = crl("collect", "--config", tmp_path / "collect.yaml", "--preset", "paper", cwd=tmp_path)  # the script
     assert ran.returncode == 0, ran.stderr
     manifest = json.loads((tmp_path / "data" / "manifest.json").read_text())
     assert manifest["config"] == yaml.safe_load(shown.stdout) and manifest["num_uavs"] == 3
@@ -191,7 +191,7 @@ def test_shown_config_is_what_collect_and_pretrain_run_with(tmp_path):
     assert "collect: 1/1 episodes (100%)" in ran.stderr and "\r" not in ran.stderr and "\x1b[" not in ran.stderr
 
     # pretrain takes its dataset from the YAML (no DATA argument) and stores exactly the shown config.
-    shown = crl("config", "show", "pretrain", "--set", f"data={tmp_path / 'data'}", "--set", "max_steps=1",
+    shown = crl_in_process("config", "show", "pretrain", "--set", f"data={tmp_path / 'data'}", "--set", "max_steps=1",
                 "--set", f"out={tmp_path / 'run'}", "--set", "objective=rae")
     assert shown.returncode == 0, shown.stderr
     (tmp_path / "pretrain.yaml").write_text(shown.stdout)
