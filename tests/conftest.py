@@ -90,9 +90,10 @@ class Study:
 @pytest.fixture(scope="session")
 def lean_study_on_two_jobs(tmp_path_factory):
     """``crl reproduce --preset smoke --jobs 2`` on the study's own stages only (collect, two pretrains, two
-    finetunes and the random-encoder anchor, one evaluation), run once for the tests that compare it with
-    ``--jobs 1`` and with ``--backend ray``. Read it, don't change it."""
-    args = ("--preset", "smoke", "--jobs", "2", "--objectives", "rae-flown,crl", "--suites", "generalisation")
+    finetunes and the random-encoder anchor, one evaluation; no baselines, which only the cuboids suite flies), run
+    once for the tests that compare it with ``--jobs 1`` and with ``--backend ray``. Read it, don't change it."""
+    args = ("--preset", "smoke", "--jobs", "2", "--objectives", "rae-flown,crl", "--suites", "generalisation",
+            "--set", "baselines=[]")
     out = tmp_path_factory.mktemp("lean_study") / "study"
     result = subprocess.run([sys.executable, "-m", "crl", "reproduce", "--out", str(out), *args],
                             capture_output=True, text=True, timeout=600)

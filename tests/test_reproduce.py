@@ -25,12 +25,10 @@ STAGES = ["collect"] + [stage for o in ("rae-flown", "crl", "inv", "decor")
                          for stage in (f"pretrain-{o}-p0", f"finetune-{o}-frozen-p0-f0")] \
     + [f"finetune-{b}-scratch-f0" for b in ("autoaugment", "drac", "se")] + ["finetune-random-frozen-f0"] \
     + [f"evaluate-{s}" for s in ("generalisation", "shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles")]
-SMALL = ["--objectives", "rae-flown,crl", "--suites", "generalisation"]
-"""The study's own stages only: collect, two pretrains, two finetunes, one evaluation."""
 
 
-def crl(*args, cwd=None):
-    return subprocess.run([sys.executable, "-m", "crl", *args], capture_output=True, text=True, timeout=600, cwd=cwd)
+def crl(*args):
+    return subprocess.run([sys.executable, "-m", "crl", *args], capture_output=True, text=True, timeout=600)
 
 
 @pytest.fixture(scope="module")
@@ -110,8 +108,8 @@ def test_online_setting_keeps_each_objectives_terms():
         assert stages[f"finetune-{baseline}-scratch-f0"].method == baseline
 
 
-def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path):
-    result = crl("reproduce", "--preset", "cpu", "--out", str(tmp_path / "never"), "--dry-run")
+def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path, crl_in_process):
+    result = crl_in_process("reproduce", "--preset", "cpu", "--out", str(tmp_path / "never"), "--dry-run")
     assert result.returncode == 0, result.stderr
     assert "estimated time left" in result.stdout and "reduced against the paper's scale" in result.stdout
     assert "reproduce.baselines: paper ['autoaugment', 'drac', 'se'] -> []" in result.stdout
@@ -175,10 +173,10 @@ def test_training_validation_and_test_rows_carry_their_reset_seeds(smoke_run):
     assert not (train & validation) and not (test & (train | validation))
 
 
-def test_evaluate_takes_best_or_last_of_a_run(smoke_run, tmp_path):
+def test_evaluate_takes_best_or_last_of_a_run(smoke_run, tmp_path, crl_in_process):
     out, _ = smoke_run
     run = out / "finetune" / "crl-frozen-p0-f0"
-    result = crl("evaluate", "--preset", "smoke", "--suite", "cuboids", "--policy", f"{run}:best",
+    result = crl_in_process("evaluate", "--preset", "smoke", "--suite", "cuboids", "--policy", f"{run}:best",
                  "--policy", f"{run}:last", "--episodes", "1", "--set", "plots=false", "--out", str(tmp_path / "eval"))
     assert result.returncode == 0, result.stderr
     rows = list(csv.DictReader((tmp_path / "eval" / "trials.csv").open()))
@@ -217,15 +215,15 @@ def test_a_finished_stage_with_damaged_outputs_is_redone_and_reported(smoke_run)
     assert "resumed from last.ckpt" in result.notes["pretrain-rae-flown-p0"]
 
 
-def test_a_moved_folder_still_skips_and_other_settings_exit_2(smoke_run, tmp_path):
+def test_a_moved_folder_still_skips_and_other_settings_exit_2(smoke_run, tmp_path, crl_in_process):
     out, _ = smoke_run
     moved = tmp_path / "moved"
     shutil.copytree(out, moved)
-    dry = crl("reproduce", "--preset", "smoke", "--out", str(moved), "--dry-run")
+    dry = crl_in_process("reproduce", "--preset", "smoke", "--out", str(moved), "--dry-run")
     assert dry.returncode == 0, dry.stderr
     stage_lines = [line for line in dry.stdout.splitlines() if re.match(r"\s+\d+\. ", line)]
     assert len(stage_lines) == len(STAGES) and all(" done " in line for line in stage_lines)
-    result = crl("reproduce", "--preset", "smoke", "--out", str(moved), "--eval-episodes", "3")
+    result = crl_in_process("reproduce", "--preset", "smoke", "--out", str(moved), "--eval-episodes", "3")
     assert result.returncode == 2
     (line,) = result.stderr.strip().splitlines()
     assert "stage evaluate-generalisation" in line and "finished with other settings" in line and "episodes" in line
@@ -237,11 +235,9 @@ def trial_rows(path, out):
 
 
 @pytest.mark.slow
-def test_jobs_2_gives_the_results_of_jobs_1(smoke_run, tmp_path):
+def test_jobs_2_gives_the_results_of_jobs_1(smoke_run, lean_study_on_two_jobs):
     out, _ = smoke_run
-    parallel = tmp_path / "parallel"
-    result = crl("reproduce", "--preset", "smoke", "--out", str(parallel), "--jobs", "2", *SMALL)
-    assert result.returncode == 0, result.stderr[-3000:]
+    parallel = lean_study_on_two_jobs.out  # the study's own stages, run with --jobs 2
     study = "eval/generalisation/trials.csv"
     assert trial_rows(parallel / study, parallel) == trial_rows(out / study, out)
     for run in ("rae-flown-frozen-p0-f0", "crl-frozen-p0-f0"):
@@ -256,9 +252,9 @@ def test_jobs_2_gives_the_results_of_jobs_1(smoke_run, tmp_path):
 @pytest.mark.slow
 def test_a_stage_killed_mid_way_is_run_again(tmp_path):
     out = tmp_path / "killed"
-    settings = dict(objectives=["rae"], suites=["generalisation"])
+    settings = dict(objectives=["rae"], suites=["generalisation"], baselines=[])  # the cuboids suite's baselines
     command = [sys.executable, "-m", "crl", "reproduce", "--preset", "smoke", "--out", str(out), "--jobs", "2",
-               "--objectives", "rae", "--suites", "generalisation"]
+               "--objectives", "rae", "--suites", "generalisation", "--set", "baselines=[]"]
     stages = plan(build(ReproduceConfig, "smoke", out=str(out), **settings))
 
     def started_unfinished():
@@ -296,11 +292,11 @@ def test_a_stage_killed_mid_way_is_run_again(tmp_path):
     assert all((out / "stages" / f"{s.id}.json").is_file() for s in stages)
 
 
-def test_bad_reproduce_inputs_exit_2(tmp_path):
+def test_bad_reproduce_inputs_exit_2(tmp_path, crl_in_process):
     for args, expected in ((["--preset", "huge"], "unknown preset 'huge'"),
                            (["--preset", "smoke", "--objectives", "crl,vae"], "unknown objective 'vae'"),
                            (["--preset", "smoke", "--suites", "shapes,moon"], "unknown suite 'moon'")):
-        result = crl("reproduce", "--out", str(tmp_path / "x"), "--dry-run", *args)
+        result = crl_in_process("reproduce", "--out", str(tmp_path / "x"), "--dry-run", *args)
         assert result.returncode == 2, args
         (line,) = result.stderr.strip().splitlines()
         assert expected in line

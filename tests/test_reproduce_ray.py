@@ -18,14 +18,10 @@ pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast 
 
 ray = pytest.importorskip("ray")
 
-LEAN = ["--preset", "smoke", "--jobs", "2", "--set", "objectives=[rae-flown,crl]", "--set", "suites=[generalisation]"]
-"""The study's own stages only: collect, two pretrains, two finetunes (and the random-encoder anchor), one
-evaluation."""
-
 
 def reproduce(out, *args):
     """Ray gives its raylet a fixed 30 s to start; a machine busy with other jobs can miss that once."""
-    command = [sys.executable, "-m", "crl", "reproduce", "--out", str(out), *LEAN, *args]
+    command = [sys.executable, "-m", "crl", "reproduce", "--out", str(out), *args]
     result = subprocess.run(command, capture_output=True, text=True, timeout=1800)
     if result.returncode != 0 and "timed out during startup" in result.stderr:
         result = subprocess.run(command, capture_output=True, text=True, timeout=1800)  # finished stages are kept
@@ -37,15 +33,14 @@ def study_numbers(out):
     return json.loads((out / STUDY_JSON).read_text().replace(str(out), "<out>"))
 
 
-@pytest.mark.timeout(1800)  # three smoke studies, one starting Ray
-def test_ray_backend_gives_the_study_of_jobs_2(tmp_path):
-    on_ray, on_processes = tmp_path / "ray", tmp_path / "processes"
-    reproduce(on_ray, "--backend", "ray")
-    reproduce(on_processes)
+@pytest.mark.timeout(1200)  # two smoke studies on Ray (the second skips every stage); --jobs 2's is shared
+def test_ray_backend_gives_the_study_of_jobs_2(lean_study_on_two_jobs, tmp_path):
+    on_ray, on_processes, lean = tmp_path / "ray", lean_study_on_two_jobs.out, lean_study_on_two_jobs.args
+    reproduce(on_ray, *lean, "--backend", "ray")
     assert study_numbers(on_ray) == study_numbers(on_processes)
     markers = sorted(p.name for p in (on_ray / STAGES_DIR).iterdir())
     assert markers == sorted(p.name for p in (on_processes / STAGES_DIR).iterdir()) and len(markers) >= 6
-    again = reproduce(on_ray, "--backend", "ray")  # every stage finished: skipped, the report written again
+    again = reproduce(on_ray, *lean, "--backend", "ray")  # every stage finished: skipped, the report written again
     assert f"skipped {len(markers)} stage(s) finished before" in again
     assert study_numbers(on_ray) == study_numbers(on_processes)
 
