@@ -10,6 +10,7 @@ through a queue; ``on_result(index, result)`` is called as each task finishes.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import multiprocessing
 import os
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -23,13 +24,25 @@ _report = None
 _run = None
 
 
-def _start_worker(queue, run, setup) -> None:
+def _start_worker(queue, run: str, setup: str | None) -> None:
     global _report, _run
     exit_with_parent()  # a parent killed with kill -9 leaves no worker (nor resource tracker) behind
-    _report, _run = queue.put, run
+    _report, _run = queue.put, _function(run)
     load_plugins()  # a spawned worker starts from the built-ins: registered plug-ins must be importable
     if setup is not None:
-        setup()
+        _function(setup)()
+
+
+def _name(function: Callable) -> str:
+    """A module-level function by name: a worker imports its module only after ``exit_with_parent``, where passing
+    the function itself would import it (torch, PyBullet: seconds) first, and a parent killed meanwhile would leave
+    the worker running until then."""
+    return f"{function.__module__}:{function.__qualname__}"
+
+
+def _function(name: str) -> Callable:
+    module, _, attribute = name.partition(":")
+    return getattr(importlib.import_module(module), attribute)
 
 
 def _run_in_worker(task):
@@ -58,7 +71,7 @@ def run_tasks(run: Callable[[Any, Callable[[int], None]], Any], tasks: Sequence,
     context = multiprocessing.get_context("spawn")
     queue = context.Queue()
     pool = ProcessPoolExecutor(min(workers, len(tasks)), mp_context=context, initializer=_start_worker,
-                               initargs=(queue, run, worker_setup))
+                               initargs=(queue, _name(run), worker_setup and _name(worker_setup)))
 
     def drain() -> None:
         while not queue.empty():

@@ -11,15 +11,49 @@ import pytest
 from .faults_helpers import alive, descendants, kill9, start_crl, wait_for
 
 
+def survivors(pids: list[int], folder) -> list[int]:
+    """Of ``pids`` (the processes below the killed one) and any process whose command line names ``folder``, those
+    still running: a child that was started after the scan, or re-parented, is caught by its arguments."""
+    named = []
+    for entry in filter(str.isdigit, os.listdir("/proc")):
+        try:
+            if str(folder).encode() in open(f"/proc/{entry}/cmdline", "rb").read():
+                named.append(int(entry))
+        except OSError:
+            pass
+    return alive(sorted(set(pids) | set(named)))
+
+
+KILL_MATRIX = {
+    "collect --workers 2": (("collect", "--preset", "smoke", "--episodes", 6, "--workers", 2, "--out", "{out}"), 2),
+    "evaluate --workers 2": (("evaluate", "--preset", "smoke", "--policy", "scripted", "--episodes", 4, "--workers", 2,
+                              "--out", "{out}"), 2),
+    "reproduce --jobs 2": (("reproduce", "--preset", "smoke", "--jobs", 2, "--out", "{out}", "--quiet"), 2),
+}
+"""Each multi-process command, and how many processes it has below it once under way (workers, or a stage and
+multiprocessing's resource tracker). Case 10 was the reproduce row: its stage worker (~490 MB) and the resource
+tracker lived on minutes after kill -9. A DDP pretrain's ranks: test_ddp_ranks_end_with_a_killed_rank_0."""
+
+
 @pytest.mark.slow
-def test_reproduce_stage_processes_end_with_a_killed_parent(tmp_path):
-    """Case 10: the stage worker (~490 MB) and the resource tracker lived on minutes after kill -9."""
-    parent = start_crl("reproduce", "--preset", "smoke", "--jobs", 2, "--out", tmp_path / "study", "--quiet")
-    assert wait_for(lambda: len(descendants(parent.pid)) >= 2, timeout=120, process=parent)  # a stage and the tracker
-    time.sleep(2)  # the stage under way, with whatever processes of its own it starts
-    spawned = descendants(parent.pid)
-    kill9(parent)
-    assert wait_for(lambda: not alive(spawned), timeout=10), f"{alive(spawned)} outlived their parent"
+@pytest.mark.parametrize("command", list(KILL_MATRIX))
+def test_kill_9_of_a_multi_process_command_leaves_no_survivor(command, tmp_path):
+    args, spawned_count = KILL_MATRIX[command]
+    out = tmp_path / "out"
+    parent = start_crl(*(str(a).format(out=out) for a in args))
+    spawned = []
+    try:
+        assert wait_for(lambda: len(descendants(parent.pid)) >= spawned_count, timeout=120, process=parent)
+        time.sleep(2)  # under way, with whatever processes of their own the workers start
+        spawned = descendants(parent.pid)
+        kill9(parent)
+        time.sleep(3)  # a few seconds: each must end with its parent, not when its work is done
+        assert wait_for(lambda: not survivors(spawned, tmp_path), timeout=10), \
+            f"{survivors(spawned, tmp_path)} outlived their parent"
+    finally:
+        kill9(parent)
+        for pid in survivors(spawned, tmp_path):
+            os.kill(pid, signal.SIGKILL)
 
 
 def secondary_ranks(pid: int) -> list[int]:
