@@ -184,3 +184,34 @@ def test_probe_is_refused_while_another_process_writes_the_encoders_run(encoder_
             probe(encoder_run / "encoder.pt", smoke_dataset, tmp_path / "probe")
     assert not (tmp_path / "probe" / "probe.json").exists()
     assert probe(encoder_run / "encoder.pt", smoke_dataset, tmp_path / "probe").files
+
+
+def test_finetune_resume_takes_its_encoder_however_spelt_and_refuses_another(smoke_encoder, tmp_path, monkeypatch):
+    """Minor of issue 25: the same encoder spelt as another path was refused on resume."""
+    import torch.nn
+
+    from crl.finetune import finetune
+    from crl.nets import read_encoder_file, save_encoder
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "pre").mkdir()
+    shutil.copy(smoke_encoder, tmp_path / "pre" / "encoder.pt")
+    shutil.copy(f"{smoke_encoder}.sha256", tmp_path / "pre" / "encoder.pt.sha256")
+    (tmp_path / "link.pt").symlink_to(tmp_path / "pre" / "encoder.pt")
+    loaded = read_encoder_file(smoke_encoder)
+    torch.nn.init.zeros_(next(loaded.encoder.parameters()))
+    save_encoder(tmp_path / "other.pt", loaded.encoder, loaded.decoder, loaded.metadata)
+
+    def run(encoder, episodes):
+        cfg = build(FinetuneConfig, "smoke", out=str(tmp_path / "run"), encoder=encoder, encoder_mode="frozen",
+                    eval_episodes=0, episodes=episodes, resume=episodes > 1)
+        return finetune(cfg, show_progress=False)
+
+    run(str(tmp_path / "pre" / "encoder.pt"), 1)
+    for episodes, spelling in enumerate(("pre/encoder.pt", "./pre/encoder.pt", "link.pt", "pre/../pre/encoder.pt"),
+                                        start=2):
+        assert run(spelling, episodes).resumed_from_episode == episodes - 1, spelling
+    monkeypatch.chdir(tmp_path / "pre")  # the checkpoint's relative path was the last launch's, from tmp_path
+    assert run("encoder.pt", 6).resumed_from_episode == 5
+    with pytest.raises(UserError, match=r"was made with other settings \(encoder\)"):
+        run(str(tmp_path / "other.pt"), 7)

@@ -16,7 +16,7 @@ import torch
 
 import crl
 from crl.artifacts import ArtifactFormat, read_artifact, write_artifact
-from crl.checksums import sidecar
+from crl.checksums import sha256_of, sidecar
 from crl.config import RESUME_MAY_CHANGE, FinetuneConfig, differences, to_dict
 from crl.errors import UserError
 from crl.finetune.methods import stored_finetune_config
@@ -65,12 +65,20 @@ def _same_file(a, b) -> bool:
     return Path(a).expanduser().resolve() == Path(b).expanduser().resolve()
 
 
+def encoder_digest(encoder: str | None) -> str | None:
+    """The sha256 of the encoder file a run trains on (None without one), which a resume compares where the paths
+    differ: a relative path in the checkpoint was the first launch's, from its working folder."""
+    return sha256_of(encoder) if encoder and Path(encoder).is_file() else None
+
+
 def check_resumable(cfg: FinetuneConfig, state: dict) -> None:
-    """The checkpoint was found in ``cfg.out``, however spelt; other paths compare as the files they name."""
+    """The checkpoint was found in ``cfg.out``, however spelt; other paths compare as the files they name, and the
+    encoder also as its bytes."""
     run_config_for_resume(cfg.out)  # as pretrain: a run folder without its settings is not one crl left whole
     stored, current = stored_finetune_config(state["config"]), to_dict(cfg)
     differing = differences(stored, current, RESUME_MAY_CHANGE, FinetuneConfig)
-    if _same_file(stored.get("encoder"), current["encoder"]):
+    if _same_file(stored.get("encoder"), current["encoder"]) or (
+            state.get("encoder_sha256") is not None and state["encoder_sha256"] == encoder_digest(current["encoder"])):
         differing.pop("encoder", None)
     if differing:
         raise UserError(
@@ -95,6 +103,7 @@ def write_checkpoint(runner) -> Path:
         "rng": {"torch": torch.get_rng_state(), "random_actions": runner.random_actions.bit_generator.state,
                 "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []},
         "buffer": runner.buffer.state(), "replay_file": replay_file,
+        "encoder_sha256": encoder_digest(runner.cfg.encoder),
     }
     path = write_artifact(checkpoint_path(runner.out), CHECKPOINT_FILE, state)
     for old in folder.glob("replay-*.npz"):
