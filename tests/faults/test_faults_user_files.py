@@ -178,3 +178,29 @@ def test_an_export_made_before_markers_is_still_crls(minari_export):
     export(overwrite=True)
     assert json.loads((folder / OUTPUTS_MARKER).read_text()) == {"kind": "minari export",
                                                                 "files": ["data/main_data.hdf5", "data/metadata.json"]}
+
+
+RUN_COMMANDS = {
+    "pretrain": lambda folder, data: ("pretrain", data, "--preset", "smoke", "--max-steps", 2, "--out", folder),
+    "finetune": lambda folder, data: ("finetune", "--preset", "smoke", "--episodes", 1, "--encoder-mode", "scratch",
+                                      "--no-progress", "--out", folder),
+    "reproduce": lambda folder, data: ("reproduce", "--preset", "smoke", "--out", folder),
+}
+
+
+@pytest.mark.parametrize("overwrite", [False, True], ids=["plain", "--overwrite"])
+@pytest.mark.parametrize("command", [pytest.param("pretrain"), pytest.param("finetune"),
+                                     pytest.param("reproduce", marks=pytest.mark.slow)])
+def test_run_commands_keep_every_byte_of_a_users_out_folder(user_folder, smoke_dataset, command, overwrite):
+    """pretrain, finetune and reproduce --out: the fixture checks every file's hash after the command. They have
+    no --overwrite (usage error, one line); without it they do not follow the output-folder rule yet: they write
+    their run beside a user's files instead of refusing the folder (xfail below)."""
+    from .faults_helpers import invoke
+
+    result = invoke(*RUN_COMMANDS[command](user_folder, smoke_dataset), "--quiet", *(["--overwrite"] * overwrite))
+    if overwrite:
+        one_error_line(result, "No such option: --overwrite")
+        return
+    if result.returncode == 0:
+        pytest.xfail(f"crl {command} writes its run into a folder of files it did not write (output-folder rule)")
+    one_error_line(result, "holds files crl did not write")
