@@ -12,6 +12,7 @@ import pytest
 import crl.config
 from crl.config import (RESULT, RESUME_MAY_CHANGE, ROLES, CollectConfig, FinetuneConfig, PretrainConfig,
                         ReproduceConfig, build, differences, role_of, to_dict, without_roles)
+from crl.config.checks import Above
 from crl.config.roles import REPRODUCE_NEVER_LISTS, settings_set_by
 from crl.data.manifest import data_settings, fingerprint, setting_differences
 from crl.errors import UserError
@@ -42,7 +43,7 @@ def test_every_config_field_declares_a_role_of_the_closed_vocabulary():
     for cls in classes:
         for f in dataclasses.fields(cls):
             assert role_of(cls, f.name) in set(ROLES) | {RESULT}, f"{cls.__name__}.{f.name}"
-            assert set(f.metadata) <= {"role", "absent_means", "sets"}, f"{cls.__name__}.{f.name}: {dict(f.metadata)}"
+            assert set(f.metadata) <= {"role", "absent_means", "sets", "range"}, f"{cls.__name__}.{f.name}: {dict(f.metadata)}"
 
 
 def test_a_role_outside_the_vocabulary_is_refused():
@@ -129,3 +130,21 @@ def test_a_finetune_resume_may_change_how_long_and_where_but_nothing_else(tmp_pa
 
 def test_a_study_lists_what_its_settings_set_once():
     assert settings_set_by(ReproduceConfig) == {"evaluate.episodes", "evaluate.seeds"}
+
+
+def test_a_finetune_field_is_refused_just_past_the_range_its_metadata_declares():
+    bounded = [f for f in dataclasses.fields(FinetuneConfig) if "range" in f.metadata]
+    assert len(bounded) == 24
+    beside = {"batch_size": {"replay_capacity": 100_000}, "replay_capacity": {"batch_size": 1}, "log_std_min": {"log_std_max": 100.0},
+              "log_std_max": {"log_std_min": -100.0}}  # the checks between fields pass at every tested value
+    for f in bounded:
+        low, high = f.metadata["range"]
+        step = 1 if isinstance(low, int) else 1e-3
+        inside = [float(low) + step if isinstance(low, Above) else low, high]
+        for value in inside[:1] if f.name == "log_std_min" else inside[1:] if f.name == "log_std_max" else inside:
+            assert getattr(finetune_config(**beside.get(f.name, {}), **{f.name: value}), f.name) == value
+        for value in (float(low) if isinstance(low, Above) else low - step, high + step):
+            with pytest.raises(UserError, match=f"^{f.name} .* is out of range; need "):
+                finetune_config(**beside.get(f.name, {}), **{f.name: value})
+    with pytest.raises(UserError, match=r"lr 0.0 is out of range; need > 0.0 and <= 1.0"):
+        finetune_config(lr=0.0)

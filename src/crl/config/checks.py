@@ -36,15 +36,28 @@ def at_least(name: str, value, minimum) -> None:
         raise UserError(f"{name} {value} is not valid; need >= {minimum}")
 
 
+class Above(float):
+    """A lower bound the value must exceed, not reach: ``(Above(0.0), 1.0)`` is a learning rate's range."""
+
+
 def within(section: str, config, ranges: dict[str, tuple]) -> None:
-    """Each named field within its inclusive (low, high) bounds; None leaves a side to the other checks."""
+    """Each named field within its inclusive (low, high) bounds (an ``Above`` low excluded); None leaves a side open."""
     for name, (low, high) in ranges.items():
         value = getattr(config, name)
-        if (low is not None and not value >= low) or (high is not None and not value <= high):
+        above = isinstance(low, Above)
+        if (low is not None and not (value > low if above else value >= low)) or (high is not None and not value <= high):
             key = f"{section}.{name}" if section else name
-            accepted = f"{low}..{high}" if low is not None and high is not None else (
-                f"<= {high}" if low is None else f">= {low}")
+            if above:
+                accepted = f"> {float(low)}" + (f" and <= {high}" if high is not None else "")
+            else:
+                accepted = f"{low}..{high}" if low is not None and high is not None else (
+                    f"<= {high}" if low is None else f">= {low}")
             raise UserError(f"{key} {value!r} is out of range; need {accepted}")
+
+
+def check_ranges(section: str, config) -> None:
+    """Every field of ``config`` within the ``range`` its metadata declares (``within``'s bounds), once per field."""
+    within(section, config, {f.name: f.metadata["range"] for f in dataclasses.fields(config) if "range" in f.metadata})
 
 
 def check_finite(config, where: str = "") -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from crl.config.checks import MAX_REPLAY, MAX_SEED, at_least, check_device, positive, within
+from crl.config.checks import MAX_REPLAY, MAX_SEED, Above, check_device, check_ranges
 from crl.config.collect import INTERVENTION_VARIANTS
 from crl.config.loss import LossConfig
 from crl.config.sim import SimConfig
@@ -49,38 +49,38 @@ class FinetuneConfig:
     """A method's own settings by its name, e.g. ``{drac: {coef: 0.3}}`` (``--set method_settings.drac.coef=0.3``);
     each method registers their fields, defaults and checks (``crl.finetune.methods``), and a run records its
     method's in full."""
-    feature_dim: int = 50
+    feature_dim: int = field(default=50, metadata={"range": (1, 4096)})
     """Feature size of a scratch encoder (a pretrained encoder brings its own)."""
-    episodes: int = field(default=150, metadata={"role": "resume-safe"})
-    updates_per_episode: int = 400
+    episodes: int = field(default=150, metadata={"range": (1, 1_000_000), "role": "resume-safe"})
+    updates_per_episode: int = field(default=400, metadata={"range": (1, 1_000_000)})
     """Table 4 "update times": SAC updates after each episode."""
-    batch_size: int = 128
-    replay_capacity: int = 20_000
-    warmup_episodes: int = 5
+    batch_size: int = field(default=128, metadata={"range": (1, 65_536)})
+    replay_capacity: int = field(default=20_000, metadata={"range": (1, MAX_REPLAY)})
+    warmup_episodes: int = field(default=5, metadata={"range": (0, 1_000_000)})
     """Episodes flown with uniform random actions before the policy acts (updates run from the first)."""
-    gamma: float = 0.99
-    lr: float = 1e-3
+    gamma: float = field(default=0.99, metadata={"range": (0.0, 1.0)})
+    lr: float = field(default=1e-3, metadata={"range": (Above(0.0), 1.0)})
     """Actor and critic learning rate; also the encoder's and decoder's in scratch and online-crl (SAC+AE)."""
-    encoder_lr: float = 1e-4
+    encoder_lr: float = field(default=1e-4, metadata={"range": (Above(0.0), 1.0)})
     """The ``slow`` mode's encoder learning rate."""
-    alpha_lr: float = 1e-4
-    init_temperature: float = 0.1
-    tau_q: float = 0.01
-    tau_encoder: float = 0.05
-    critic_target_update_every: int = 2
-    actor_update_every: int = 2
-    log_std_min: float = -10.0
-    log_std_max: float = 2.0
-    hidden_dim: int = 1024
+    alpha_lr: float = field(default=1e-4, metadata={"range": (Above(0.0), 1.0)})
+    init_temperature: float = field(default=0.1, metadata={"range": (Above(0.0), 1e3)})
+    tau_q: float = field(default=0.01, metadata={"range": (0.0, 1.0)})
+    tau_encoder: float = field(default=0.05, metadata={"range": (0.0, 1.0)})
+    critic_target_update_every: int = field(default=2, metadata={"range": (1, 1_000_000)})
+    actor_update_every: int = field(default=2, metadata={"range": (1, 1_000_000)})
+    log_std_min: float = field(default=-10.0, metadata={"range": (-100.0, 100.0)})
+    log_std_max: float = field(default=2.0, metadata={"range": (-100.0, 100.0)})
+    hidden_dim: int = field(default=1024, metadata={"range": (1, 65_536)})
     loss: LossConfig | None = None
     """scratch and online-crl: the representation loss (form and weights); unset: the pretrained encoder's own
     (``PretrainConfig.loss`` stored in its file), else the defaults, so pretraining and online CRL share one home."""
-    decoder_weight_decay: float = 1e-7
+    decoder_weight_decay: float = field(default=1e-7, metadata={"range": (0.0, 1e6)})
     intervention_variants: list[str] = field(default_factory=lambda: list(INTERVENTION_VARIANTS))
     """online-crl: shapes every instant is rendered with; the flown shape's view is the observation itself."""
-    eval_every: int = field(default=0, metadata={"role": "resume-safe"})
+    eval_every: int = field(default=0, metadata={"range": (0, 1_000_000), "role": "resume-safe"})
     """Validation every this many episodes (and before the first and after the last); 0: only after."""
-    eval_episodes: int = field(default=10, metadata={"role": "resume-safe"})
+    eval_episodes: int = field(default=10, metadata={"range": (0, 100_000), "role": "resume-safe"})
     """Episodes per validation (the ``validation`` seed stream, never trained on, never tested on); 0: none.
     Every validation keeps its policy, for checkpoint selection (``crl evaluate --policy RUN:best``)."""
     validation_weathers: list[str] = field(default_factory=lambda: ["clear", "rain"])
@@ -94,19 +94,19 @@ class FinetuneConfig:
     """At a non-finite loss, stop training but keep what was validated before it (``RUN:best`` selects among
     those) and record the divergence in ``diverged.json`` instead of failing: a study of many runs survives one
     unstable run and counts it (``crl reproduce`` sets it). Off: the run fails with the loss named."""
-    checkpoint_every: int = field(default=10, metadata={"role": "resume-safe"})
+    checkpoint_every: int = field(default=10, metadata={"range": (1, 1_000_000), "role": "resume-safe"})
     save_replay: bool = field(default=False, metadata={"role": "resume-safe"})
     """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
     device: str = field(default="auto", metadata={"role": "machine"})
     """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
-    torch_threads: int = field(default=1, metadata={"role": "machine"})
+    torch_threads: int = field(default=1, metadata={"range": (0, 1024), "role": "machine"})
     """CPU threads for torch (0: torch's default); one is fastest on a small CPU machine (measured: docs/finetune.md)."""
     resume: bool = field(default=False, metadata={"role": "run"})
     """Continue the run in ``out`` from its last checkpoint."""
     wandb_project: str | None = None
     """Also log to this Weights & Biases project (extra ``crl[wandb]``; ``WANDB_MODE=offline`` works
     without an account). None: off."""
-    seed: int = field(default=0, metadata={"role": "arm"})
+    seed: int = field(default=0, metadata={"range": (0, MAX_SEED), "role": "arm"})
 
     def validate(self) -> None:
         if self.encoder_mode is not None:
@@ -130,28 +130,9 @@ class FinetuneConfig:
                 f"encoder mode 'scratch' starts from random weights but --encoder {self.encoder!r} was given; "
                 "drop --encoder or choose frozen, slow or online-crl"
             )
-        for name in ("episodes", "updates_per_episode", "batch_size", "replay_capacity", "feature_dim",
-                     "hidden_dim", "checkpoint_every", "critic_target_update_every", "actor_update_every"):
-            positive(name, getattr(self, name), "an integer >= 1")
-        for name in ("warmup_episodes", "eval_every", "eval_episodes", "seed", "torch_threads"):
-            at_least(name, getattr(self, name), 0)
-        for name in ("lr", "encoder_lr", "alpha_lr", "init_temperature"):
-            positive(name, getattr(self, name), "a value > 0")
-        for name in ("gamma", "tau_q", "tau_encoder"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise UserError(f"{name} {getattr(self, name)} is outside [0, 1]")
+        check_ranges("", self)  # each field's own range (its metadata)
         if self.batch_size > self.replay_capacity:
             raise UserError(f"batch size {self.batch_size} is larger than the replay capacity {self.replay_capacity}")
-        within("", self, {
-            "episodes": (1, 1_000_000), "updates_per_episode": (1, 1_000_000), "batch_size": (1, 65_536),
-            "replay_capacity": (1, MAX_REPLAY), "feature_dim": (1, 4096), "hidden_dim": (1, 65_536),
-            "warmup_episodes": (0, 1_000_000), "eval_every": (0, 1_000_000), "eval_episodes": (0, 100_000),
-            "checkpoint_every": (1, 1_000_000), "critic_target_update_every": (1, 1_000_000),
-            "actor_update_every": (1, 1_000_000), "torch_threads": (0, 1024), "seed": (0, MAX_SEED),
-            "lr": (None, 1.0), "encoder_lr": (None, 1.0), "alpha_lr": (None, 1.0), "init_temperature": (None, 1e3),
-            "decoder_weight_decay": (0.0, 1e6),
-            "log_std_min": (-100.0, 100.0), "log_std_max": (-100.0, 100.0),
-        })
         if not self.log_std_min < self.log_std_max:
             raise UserError(f"log-std bounds [{self.log_std_min}, {self.log_std_max}] must satisfy min < max")
         if not self.validation_weathers:
