@@ -29,10 +29,11 @@ WORLDS: Registry[dict[str, Any]] = Registry("world")
 WORLDS.register("paper", {"obstacle_size": 1.0, "num_obstacles": 4, "shape_sizing": "paths"})
 """``SimConfig``'s defaults: the authors' layout at 1 m obstacles. Obstacles decide ~3-4 pp of a trained policy's
 trials there (the first cpu study), too few for a shape effect to show."""
-WORLDS.register("study", {"obstacle_size": 1.75, "num_obstacles": 8, "max_steps": 200, "shape_sizing": "paths"})
-"""The study world (docs/world.md, chosen by a sweep with trained runs): trained SAC+RAE succeeds on 72 % of cube
-trials, obstacles decide 16 pp of its outcomes and crashes outnumber timeouts; a 40 s episode (200 steps) turns
-the timeouts of larger obstacles into outcomes. Not discriminating: a random frozen encoder does as well there."""
+WORLDS.register("study", {"obstacle_size": 2.0, "num_obstacles": 8, "max_steps": 200, "shape_sizing": "paths"})
+"""The study world (docs/world.md, chosen by a sweep with trained runs): trained SAC+RAE succeeds on 76 % of cube
+trials, obstacles decide 22 pp of its outcomes, crashes outnumber timeouts, and SAC on a frozen random encoder
+is 21 pp below it (2 runs each; the interval is wide). A 40 s episode (200 steps) turns the timeouts of larger
+obstacles into outcomes."""
 WORLDS.register("study-hard", {"obstacle_size": 2.5, "num_obstacles": 8, "max_steps": 200, "shape_sizing": "paths"})
 """The study world under the ``hard`` scene option (2.5 m obstacles): flown only as transfer."""
 WORLDS.register("study-v1", {"obstacle_size": 1.5, "num_obstacles": 8, "shape_sizing": "matched"})

@@ -189,7 +189,7 @@ class Cube(_Box):
 
 @register_shape("sphere", seen=True)
 class Sphere(Shape):
-    blocking_scale, path_scale = 1.3391, 1.3333
+    blocking_scale, path_scale = 1.3391, 1.3487
     @functools.cached_property
     def bounding_radius(self) -> float:
         return self.size / 2
@@ -205,7 +205,7 @@ class Sphere(Shape):
 
 @register_shape("triangle")
 class TrianglePrism(Shape):
-    blocking_scale, path_scale = 1.0914, 1.1495
+    blocking_scale, path_scale = 1.0914, 1.1564
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
         s = self.size
         r = s / np.sqrt(3)  # circumradius of the equilateral triangle
@@ -218,7 +218,7 @@ class TrianglePrism(Shape):
 
 @register_shape("cylinder")
 class Cylinder(Shape):
-    blocking_scale, path_scale = 1.1144, 1.1308
+    blocking_scale, path_scale = 1.1144, 1.1487
     @functools.cached_property
     def bounding_radius(self) -> float:
         return float(self.size / np.sqrt(2))
@@ -234,7 +234,7 @@ class Cylinder(Shape):
 
 @register_shape("pentahedron")
 class SquarePyramid(Shape):
-    blocking_scale, path_scale = 1.3164, 1.4000
+    blocking_scale, path_scale = 1.3164, 1.3923
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
         h = self.size / 2
         vertices = np.array([[-h, -h, -h], [h, -h, -h], [h, h, -h], [-h, h, -h], [0, 0, h]])
@@ -244,7 +244,7 @@ class SquarePyramid(Shape):
 
 @register_shape("cuboid")
 class Cuboid(_Box):
-    blocking_scale, path_scale = 0.7159, 0.7455
+    blocking_scale, path_scale = 0.7159, 0.7569
     def half_extents(self) -> np.ndarray:
         return np.array([self.size / 2, self.size / 2, self.size])
 

@@ -105,8 +105,8 @@ def obstacle_shape(name: str, config: SimConfig) -> Shape:
     return make_shape(name, config.obstacle_size, config.shape_sizing)
 
 
-PATHS_AT = {"obstacle_size": 1.75, "num_obstacles": 1}
-"""Where the built-in ``path_scale`` values were solved: the study world's 1.75 m obstacles in ``SimConfig``'s
+PATHS_AT = {"obstacle_size": 2.0, "num_obstacles": 1}
+"""Where the built-in ``path_scale`` values were solved: the study world's 2 m obstacles in ``SimConfig``'s
 arena, band, path lengths and placement, one obstacle per layout (so the scale does not follow the suites'
 obstacle counts). The scales hardly depend on the size (solved at 1.5, 1.75 and 2 m they differ by under 4 %)."""
 
