@@ -73,11 +73,12 @@ def resolve_resume(resume: str | None, out: Path) -> str | None:
 
 
 def checkpoint_is_whole(path: Path) -> bool:
-    """A torch checkpoint is a zip archive with a CRC-32 per record: reading it through checks them all."""
+    """A torch checkpoint is a zip archive with a CRC-32 per record: reading it through checks them all (a
+    damaged directory can also fail to decode a member's name: ValueError)."""
     try:
         with zipfile.ZipFile(path) as archive:
             return archive.testzip() is None
-    except (zipfile.BadZipFile, OSError, EOFError):
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError):
         return False
 
 
