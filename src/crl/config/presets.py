@@ -24,17 +24,18 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         # lr 3e-4, not table 4's 1e-3: frozen-CRL runs diverged at 1e-3 (docs/finetune.md, "Learning rate").
         "finetune": {"episodes": 150, "hidden_dim": 256, "lr": 3e-4, "eval_every": 50, "eval_episodes": 6},
         "evaluate": {"episodes": 20, "seeds": 2},
-        # The study (docs/cpu_study, STUDY.md), sized to finish with --jobs 2 on 2 cores in under 2.5 h: runs, not
-        # episodes, are what the answer needs (between-run spread ~7-25 pp against ~2 pp within a run), so 3 pretrain
-        # x 3 finetune seeds per arm for the paper's RAE (cube view only, `rae-flown`) and CRL (the authors' loss form),
-        # frozen encoders, short pretraining (300 steps of three views), 80 finetune episodes (curves plateau near 50)
-        # with a validation every 20 on seen scenes, one test suite on 20 shared layouts, flown again in the hard
-        # scene (2.5 m obstacles) as the secondary analysis. inv, decor and table 7's baselines are left out at this
-        # scale (their rows would not test anything).
+        # The study (docs/cpu_study, STUDY.md), in the `study` world (docs/world.md): runs, not episodes, are what the
+        # answer needs (between-run spread ~7-25 pp against ~2 pp within a run), so 3 pretrain x 3 finetune seeds
+        # per arm for the paper's RAE (cube view only, `rae-flown`) and CRL (the authors' loss form), frozen
+        # encoders, short pretraining (300 steps of three views), 80 finetune episodes with a validation every 20 on
+        # seen scenes, one test suite on 20 shared layouts, and 3 runs of the random-encoder anchor (the world's
+        # separation check: 2 runs gave +20.6 pp [-0.3, +42.5]). The time model says 2.4 h with --jobs 2; finetunes
+        # in this world measured ~1.8x its figure on a shared machine (~4 h). inv, decor and table 7's baselines
+        # are left out at this scale (their rows would not test anything).
         "reproduce": {"preset": "cpu", "objectives": ["rae-flown", "crl"], "baselines": [], "suites": ["generalisation"],
                       "study_scenes": ["paper"],
                       "pretrain_seeds": [0, 1, 2], "finetune_seeds": [0, 1, 2], "encoder_mode": "frozen",
-                      "eval_episodes": 20, "eval_seeds": 1, "workers": 2, "jobs": 2,
+                      "eval_episodes": 20, "eval_seeds": 1, "workers": 2, "jobs": 2, "anchor_runs": 3,
                       "pretrain": {"max_steps": 300, "batch_size": 64},
                       "finetune": {"episodes": 80, "eval_every": 20, "eval_episodes": 8},
                       "baseline_finetune": {"episodes": 20, "updates_per_episode": 25, "batch_size": 32,
