@@ -54,7 +54,8 @@ def _check_folder(folder: Path) -> CheckReport:
             f"collection {'in progress (' + writer + ')' if writer else 'unfinished'}: {len(listed)} of "
             f"{manifest['shard_count']} shards complete"
         )
-    stored_stats, accumulator = _stored_stats(folder, manifest, report)
+    # A manifest that does not match its own fingerprint may lack what the statistics read: said above, not checked.
+    stored_stats, accumulator = _stored_stats(folder, manifest, report) if not report.problems else (None, None)
     next_episode = 0
     for entry in sorted(listed, key=lambda e: e["name"]):
         if entry["first_episode"] != next_episode:
