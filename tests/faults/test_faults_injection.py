@@ -158,7 +158,7 @@ def read_pairs(path: Path) -> subprocess.CompletedProcess:
 
 
 def read_trials(path: Path) -> subprocess.CompletedProcess:
-    from crl.evaluate.runner import read_trials as read
+    from crl.evaluate.trials_file import read_trials as read
 
     return in_process(lambda: repr(read(path)))
 
@@ -235,22 +235,27 @@ TARGETS = {
 }
 
 slow = pytest.mark.slow
+exhaustive = [pytest.mark.slow, pytest.mark.exhaustive]
+"""Sweeps of every region of a large file, or resumes per flip: 5-20 min each, run with ``pytest -m exhaustive``.
+Known open (docs/reliability.md): dense shard metadata flips that change ``data info``'s output, damaged
+``last.ckpt`` / ``config.yaml`` resumes that finish with another encoder."""
 CASES = [
-    pytest.param("shard", "data check", marks=slow),  # a listed shard's sha256 refuses any flip: long, not telling
+    pytest.param("shard", "data check", marks=exhaustive),  # a listed shard's sha256 refuses any flip: long, not telling
     *(pytest.param("shard", reader) for reader in ("data info", "dataset reader")),
-    pytest.param("shard (dense)", "dataset reader", marks=slow),
-    pytest.param("shard (dense)", "data info", marks=slow),
+    pytest.param("shard (dense)", "dataset reader", marks=exhaustive),
+    pytest.param("shard (dense)", "data info", marks=exhaustive),
     *(pytest.param("packed dataset", reader) for reader in ("packed check", "packed info", "packed reader")),
     *(pytest.param("manifest", reader) for reader in ("data check", "data info", "dataset reader")),
     pytest.param("encoder file", "finetune --encoder"),
     pytest.param("policy file", "evaluate"),
     pytest.param("finetune checkpoint", "finetune --resume"),
-    pytest.param("pretrain checkpoint", "pretrain --resume", marks=slow),
-    pytest.param("pretrain config.yaml", "pretrain --resume", marks=slow),
-    pytest.param("finetune config.yaml", "finetune --resume", marks=slow),
-    pytest.param("evaluations.csv", "evaluate RUN:last", marks=slow),
+    pytest.param("pretrain checkpoint", "pretrain --resume", marks=exhaustive),
+    pytest.param("pretrain config.yaml", "pretrain --resume", marks=exhaustive),
+    pytest.param("finetune config.yaml", "finetune --resume", marks=exhaustive),
+    pytest.param("evaluations.csv", "evaluate RUN:last", marks=exhaustive),
     pytest.param("trials.csv", "study report's read_trials", marks=pytest.mark.xfail(
-        strict=True, reason="read_trials (crl.evaluate.runner) ends a damaged cell in a ValueError traceback")),
+        strict=True, reason="trials.csv has no checksum: a flip that keeps the CSV well-formed (a header letter, the "
+                            "last byte, a line break) is read as other data; a non-number cell is one line")),
 ]
 
 

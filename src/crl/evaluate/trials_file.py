@@ -7,7 +7,9 @@ import csv
 import os
 from pathlib import Path
 
+from crl.errors import UserError
 from crl.files import atomic_path
+from crl.finetune.selection import csv_number
 from crl.integrations import SB3_PREFIX
 from crl.policy_source import BUILT_IN
 
@@ -34,18 +36,25 @@ def write_trials(trials: list[dict], path: Path, folder: Path | None = None) -> 
 
 
 def read_trials(path: str | Path) -> list[dict]:
-    """Trial records back from ``trials.csv`` with their numeric and boolean fields typed."""
+    """Trial records back from ``trials.csv`` with their numeric and boolean fields typed; a damaged file or cell
+    is one line naming the file (and row)."""
     floats = ("path_length", "flight_time", "start_goal_distance")
     ints = ("checkpoint_index", "eval_seed", "episode", "reset_seed", "agent", "num_uavs", "num_obstacles")
     rows = []
-    with Path(path).open(newline="") as f:
-        for row in csv.DictReader(f):
-            for k in floats:
-                row[k] = float(row[k])
-            for k in ints:
-                row[k] = int(row[k])
-            for k in ("success", "crashed", "transfer"):
-                row[k] = row.get(k) == "True"  # trials.csv from before worlds has no transfer column
-            row["seen"] = {"True": True, "False": False}.get(row["seen"])
-            rows.append(row)
+    try:
+        with Path(path).open(newline="") as f:
+            reader = csv.DictReader(f)
+            for number, row in enumerate(reader, start=1):
+                for kinds, kind in ((floats, float), (ints, int)):
+                    for k in kinds:
+                        row[k] = csv_number(row, k, kind, str(path), number, reader.line_num)
+                for k in ("success", "crashed", "transfer"):
+                    row[k] = row.get(k) == "True"  # trials.csv from before worlds has no transfer column
+                row["seen"] = {"True": True, "False": False}.get(row.get("seen"))
+                if not isinstance(row.get("policy"), str) or not isinstance(row.get("scenario"), str):
+                    raise UserError(f"{str(path)}: row {number} (line {reader.line_num}) has no policy or scenario; "
+                                    "fix or delete that row")
+                rows.append(row)
+    except (UnicodeDecodeError, csv.Error) as error:
+        raise UserError(f"{str(path)} is not a readable trials.csv ({error}); evaluate again into a new --out") from None
     return rows

@@ -45,13 +45,15 @@ def _scores(lines: Iterable[tuple[int, dict]], source: str) -> list[ValidationSc
     """``lines``: (line number, row); a cell that is not a finite number is one line naming ``source`` and the row."""
     grouped: dict[int, list[float]] = {}
     for row_number, (line, row) in enumerate(lines, start=1):
-        episode = _cell(row, "episode", int, source, row_number, line)
-        grouped.setdefault(episode, []).append(_cell(row, "success_rate", float, source, row_number, line))
+        episode = csv_number(row, "episode", int, source, row_number, line)
+        grouped.setdefault(episode, []).append(csv_number(row, "success_rate", float, source, row_number, line))
     return [ValidationScore(episode, sum(values) / len(values), len(values))
             for episode, values in sorted(grouped.items())]
 
 
-def _cell(row: dict, column: str, kind: type, source: str, row_number: int, line: int):
+def csv_number(row: dict, column: str, kind: type, source: str, row_number: int, line: int):
+    """One cell of a CSV crl reads back (evaluations.csv, trials.csv) as a finite number, else one line naming the
+    file, the row and the column."""
     value = row.get(column)
     try:
         number = kind(value)
