@@ -7,6 +7,7 @@ here instead of restating the strings.
 from pathlib import Path
 
 from crl.errors import UserError
+from crl.files import claim_output_folder, read_outputs_marker
 
 CONFIG_YAML = "config.yaml"
 """The full config a run was made with (every stage)."""
@@ -59,3 +60,29 @@ DIVERGED_JSON = "diverged.json"
 PILOT_MD = "PILOT.md"
 """What a study's own spread says about the next one: its variance parts and the designs they project."""
 """The study's between-run statistics (``crl.evaluate.between_runs``), strict JSON."""
+
+
+RUN_FOLDERS = {
+    "pretrain run": ((CONFIG_YAML, DATA_FINGERPRINT_TXT, CHECKPOINTS_DIR, "logs", TENSORBOARD_DIR, ENCODER_PT,
+                      f"{ENCODER_PT}.sha256", PROBE_JSON, "probe_correlation.png", "probe_reconstruction.png", "wandb"),
+                     (CONFIG_YAML, CHECKPOINTS_DIR)),
+    "finetune run": ((CONFIG_YAML, CHECKPOINTS_DIR, METRICS_CSV, EVALUATIONS_CSV, POLICIES_DIR, LEARNING_CURVE_PNG,
+                      TENSORBOARD_DIR, POLICY_PT, f"{POLICY_PT}.sha256", DIVERGED_JSON, "wandb"),
+                     (CONFIG_YAML, CHECKPOINTS_DIR)),
+    "study": ((REPORT_MD, REPRODUCE_YAML, STAGES_DIR, CONFIGS_DIR, FIGURES_DIR, STUDY_JSON, PILOT_MD, "data", "pretrain",
+               "finetune", "eval"), (REPRODUCE_YAML, STAGES_DIR)),
+}
+"""Per kind of run folder: the names crl writes at its top, and the ones that together say an older crl made it
+(before folders carried a marker)."""
+
+
+def claim_run_folder(out: str | Path, kind: str) -> None:
+    """A run or study folder follows the output-folder rule (``crl.files.claim_output_folder``): new, empty, crl's
+    marker for ``kind``, or a folder an older crl made (its signature files); a folder of other files is refused
+    in one line, before anything is written into it."""
+    folder = Path(out)
+    names, signature = RUN_FOLDERS[kind]
+    earlier = []
+    if read_outputs_marker(folder) is None and all((folder / name).exists() for name in signature):
+        earlier = [name for name in names if (folder / name).exists()]
+    claim_output_folder(folder, kind, names, earlier=earlier)

@@ -192,15 +192,33 @@ RUN_COMMANDS = {
 @pytest.mark.parametrize("command", [pytest.param("pretrain"), pytest.param("finetune"),
                                      pytest.param("reproduce", marks=pytest.mark.slow)])
 def test_run_commands_keep_every_byte_of_a_users_out_folder(user_folder, smoke_dataset, command, overwrite):
-    """pretrain, finetune and reproduce --out: the fixture checks every file's hash after the command. They have
-    no --overwrite (usage error, one line); without it they do not follow the output-folder rule yet: they write
-    their run beside a user's files instead of refusing the folder (xfail below)."""
+    """pretrain, finetune and reproduce --out: the fixture checks every file's hash after the command. A folder of a
+    user's files is refused in one line before anything is written (``crl.run_files.claim_run_folder``); they have
+    no --overwrite (usage error, one line): a run is written into a new folder, never beside other files."""
     from .faults_helpers import invoke
 
     result = invoke(*RUN_COMMANDS[command](user_folder, smoke_dataset), "--quiet", *(["--overwrite"] * overwrite))
     if overwrite:
         one_error_line(result, "No such option: --overwrite")
         return
-    if result.returncode == 0:
-        pytest.xfail(f"crl {command} writes its run into a folder of files it did not write (output-folder rule)")
     one_error_line(result, "holds files crl did not write")
+
+
+def test_a_run_folder_an_older_crl_made_is_still_crls(tmp_path):
+    """Before markers, a run folder is recognised by its signature files; a user's folder with one of them is not."""
+    from crl.files import read_outputs_marker
+    from crl.run_files import claim_run_folder
+
+    old = tmp_path / "old"
+    (old / "checkpoints").mkdir(parents=True)
+    (old / "config.yaml").write_text("seed: 0\n")
+    (old / "metrics.csv").write_text("episode\n")
+    claim_run_folder(old, "finetune run")
+    assert {"config.yaml", "checkpoints", "metrics.csv"} <= set(read_outputs_marker(old)["files"])
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "config.yaml").write_text("mine: 1\n")
+    with pytest.raises(UserError, match="holds files crl did not write"):
+        claim_run_folder(mine, "pretrain run")
+    with pytest.raises(UserError, match="holds crl finetune run output, not study output"):
+        claim_run_folder(old, "study")

@@ -47,7 +47,7 @@ from crl.pretrain.loss_forms import resolve_loss
 from crl.progress import StageProgress
 from crl.files import atomic_write_text
 from crl.jsonio import strict_dumps
-from crl.run_files import CONFIG_YAML, DIVERGED_JSON, LEARNING_CURVE_PNG, POLICY_PT
+from crl.run_files import CONFIG_YAML, DIVERGED_JSON, LEARNING_CURVE_PNG, POLICY_PT, claim_run_folder
 from crl.sim import MultiUAVEnv
 
 logger = logging.getLogger(__name__)
@@ -282,7 +282,11 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
     threads = torch_threads(cfg.torch_threads) if cfg.torch_threads else contextlib.nullcontext()
     kept = "the last checkpoint is kept: free some space and continue with --resume"
     with contextlib.ExitStack() as held, threads, disk_full_is_user_error(cfg.out, kept):
-        return _finetune(cfg, show_progress, lambda: held.enter_context(folder_lock(cfg.out, "finetune run folder")))
+        def lock_out() -> None:
+            held.enter_context(folder_lock(cfg.out, "finetune run folder"))
+            claim_run_folder(cfg.out, "finetune run")
+
+        return _finetune(cfg, show_progress, lock_out)
 
 
 def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneResult:

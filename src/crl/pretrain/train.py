@@ -25,7 +25,7 @@ from crl.locks import LOCK_NAME, folder_lock, is_secondary_rank
 from crl.pretrain.loss_forms import resolve_loss
 from crl.pretrain.objectives import get_objective
 from crl.progress import StageProgress, adopt_lightning_logging, interactive
-from crl.run_files import (CHECKPOINTS_DIR, CONFIG_YAML, DATA_FINGERPRINT_TXT, ENCODER_PT, LAST_CKPT,
+from crl.run_files import (CHECKPOINTS_DIR, CONFIG_YAML, DATA_FINGERPRINT_TXT, ENCODER_PT, LAST_CKPT, claim_run_folder,
                            run_config_for_resume)
 
 if TYPE_CHECKING:
@@ -177,6 +177,7 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
         def lock_out() -> None:
             if not is_secondary_rank():
                 held.enter_context(folder_lock(cfg.out, "pretrain run folder"))
+                claim_run_folder(cfg.out, "pretrain run")
 
         return _pretrain(cfg, lock_out, show_progress)
 
