@@ -338,8 +338,9 @@ def reproduce_command(
     )
     from crl.reproduce.running import STUDY_KEPT, disk_full_in_study
 
+    say = typer.echo if show or cfg.dry_run else lambda *_: None  # --quiet: the plan only when it is the output
     with disk_full_in_study(cfg.out, STUDY_KEPT):  # the study's own files (REPORT.md, configs); stages name theirs
-        typer.echo(reproduce(cfg, show_progress=show, echo=typer.echo, confirmed=yes).summary())
+        say(reproduce(cfg, show_progress=show, echo=say, confirmed=yes).summary())
 
 
 # ---------------------------------------------------------------- the entry point

@@ -91,13 +91,13 @@ def read_outputs_marker(folder: Path) -> dict | None:
 
 
 def claim_output_folder(folder: str | Path, kind: str, names: Iterable[str], overwrite: bool = False,
-                        earlier: Iterable[str] = ()) -> OutputFolder:
+                        earlier: Iterable[str] = (), offers_overwrite: bool = True) -> OutputFolder:
     """Check that ``kind`` output ``names`` may be written into ``folder`` (held locked), and mark it.
 
     The folder must be new, empty (but for its lock), or hold crl's marker for ``kind``; anything
     else needs ``overwrite``. Even then a file of one of ``names`` that crl's marker does not list is
     never replaced. ``earlier``: the files an older crl wrote there before markers existed,
-    recognised by the caller.
+    recognised by the caller. ``offers_overwrite``: whether the command has ``--overwrite`` (the refusal says so).
     """
     folder = Path(folder)
     names = list(names)
@@ -111,7 +111,7 @@ def claim_output_folder(folder: str | Path, kind: str, names: Iterable[str], ove
     if marker is None and not owned and present and not overwrite:
         listed = ", ".join(sorted(present)[:3]) + (", ..." if len(present) > 3 else "")
         raise UserError(f"--out {str(folder)!r} holds files crl did not write ({listed}); choose a new or empty "
-                        "folder, or pass --overwrite to write beside them")
+                        "folder" + (", or pass --overwrite to write beside them" if offers_overwrite else ""))
     clashes = sorted((present & set(names)) - owned)
     if clashes:
         raise UserError(f"--out {str(folder)!r} holds {', '.join(clashes)}, which crl did not write and will not "

@@ -85,4 +85,4 @@ def claim_run_folder(out: str | Path, kind: str) -> None:
     earlier = []
     if read_outputs_marker(folder) is None and all((folder / name).exists() for name in signature):
         earlier = [name for name in names if (folder / name).exists()]
-    claim_output_folder(folder, kind, names, earlier=earlier)
+    claim_output_folder(folder, kind, names, earlier=earlier, offers_overwrite=False)

@@ -218,7 +218,8 @@ def test_a_run_folder_an_older_crl_made_is_still_crls(tmp_path):
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "config.yaml").write_text("mine: 1\n")
-    with pytest.raises(UserError, match="holds files crl did not write"):
+    with pytest.raises(UserError, match="holds files crl did not write") as refused:
         claim_run_folder(mine, "pretrain run")
+    assert "--overwrite" not in str(refused.value)  # run commands have none
     with pytest.raises(UserError, match="holds crl finetune run output, not study output"):
         claim_run_folder(old, "study")
