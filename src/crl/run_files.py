@@ -4,10 +4,12 @@ Stages write them, and the stages, reports and tests that read another stage's o
 here instead of restating the strings.
 """
 
+import contextlib
 from pathlib import Path
 
 from crl.errors import UserError
 from crl.files import claim_output_folder, read_outputs_marker
+from crl.locks import folder_lock
 
 CONFIG_YAML = "config.yaml"
 """The full config a run was made with (every stage)."""
@@ -86,3 +88,12 @@ def claim_run_folder(out: str | Path, kind: str) -> None:
     if read_outputs_marker(folder) is None and all((folder / name).exists() for name in signature):
         earlier = [name for name in names if (folder / name).exists()]
     claim_output_folder(folder, kind, names, earlier=earlier, offers_overwrite=False)
+
+
+@contextlib.contextmanager
+def locked_run_folder(out: str | Path, kind: str):
+    """Hold ``out``'s writer lock for the block and claim it as a ``kind`` folder (``claim_run_folder``): what a
+    pretrain, finetune or study does at its first write."""
+    with folder_lock(out, f"{kind} folder"):
+        claim_run_folder(out, kind)
+        yield

@@ -41,13 +41,12 @@ from crl.finetune.selection import validation_policy_path
 from crl.finetune.rollout import Rollout
 from crl.finetune.run_log import RunLog
 from crl.learning_curves import plot_learning_curves
-from crl.locks import folder_lock
 from crl.nets import EncoderMetadata, EncoderSpec, check_spec, read_encoder_file, torch_threads
 from crl.pretrain.loss_forms import resolve_loss
 from crl.progress import StageProgress
 from crl.files import atomic_write_text
 from crl.jsonio import strict_dumps
-from crl.run_files import CONFIG_YAML, DIVERGED_JSON, LEARNING_CURVE_PNG, POLICY_PT, claim_run_folder
+from crl.run_files import CONFIG_YAML, DIVERGED_JSON, LEARNING_CURVE_PNG, POLICY_PT, locked_run_folder
 from crl.sim import MultiUAVEnv
 
 logger = logging.getLogger(__name__)
@@ -282,11 +281,7 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
     threads = torch_threads(cfg.torch_threads) if cfg.torch_threads else contextlib.nullcontext()
     kept = "the last checkpoint is kept: free some space and continue with --resume"
     with contextlib.ExitStack() as held, threads, disk_full_is_user_error(cfg.out, kept):
-        def lock_out() -> None:
-            held.enter_context(folder_lock(cfg.out, "finetune run folder"))
-            claim_run_folder(cfg.out, "finetune run")
-
-        return _finetune(cfg, show_progress, lock_out)
+        return _finetune(cfg, show_progress, lambda: held.enter_context(locked_run_folder(cfg.out, "finetune run")))
 
 
 def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneResult:

@@ -21,11 +21,11 @@ from crl.config import RESUME_MAY_CHANGE, PretrainConfig, differences, dump_yaml
 from crl.config.worlds import world_record
 from crl.data import open_dataset
 from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error
-from crl.locks import LOCK_NAME, folder_lock, is_secondary_rank
+from crl.locks import LOCK_NAME, is_secondary_rank
 from crl.pretrain.loss_forms import resolve_loss
 from crl.pretrain.objectives import get_objective
 from crl.progress import StageProgress, adopt_lightning_logging, interactive
-from crl.run_files import (CHECKPOINTS_DIR, CONFIG_YAML, DATA_FINGERPRINT_TXT, ENCODER_PT, LAST_CKPT, claim_run_folder,
+from crl.run_files import (CHECKPOINTS_DIR, CONFIG_YAML, DATA_FINGERPRINT_TXT, ENCODER_PT, LAST_CKPT, locked_run_folder,
                            run_config_for_resume)
 
 if TYPE_CHECKING:
@@ -176,8 +176,7 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
     with contextlib.ExitStack() as held, disk_full_is_user_error(cfg.out, "continue with --resume last"):
         def lock_out() -> None:
             if not is_secondary_rank():
-                held.enter_context(folder_lock(cfg.out, "pretrain run folder"))
-                claim_run_folder(cfg.out, "pretrain run")
+                held.enter_context(locked_run_folder(cfg.out, "pretrain run"))
 
         return _pretrain(cfg, lock_out, show_progress)
 

@@ -17,9 +17,8 @@ from crl.reproduce.report import write_report
 from crl.reproduce.report_designs import pilot_lines
 from crl.reproduce.report_study import study_statistics
 from crl.files import atomic_write_text
-from crl.locks import folder_lock
 from crl.progress import duration as _duration
-from crl.run_files import CONFIGS_DIR, PILOT_MD, REPRODUCE_YAML, claim_run_folder
+from crl.run_files import CONFIGS_DIR, PILOT_MD, REPRODUCE_YAML, locked_run_folder
 from crl.reproduce.plan import Stage, plan, reductions
 from crl.reproduce.running import ReproduceResult, finished, outputs_problem, run_stages, stage_span, _marker
 from crl.reproduce.time_model import confirm_long_run, design_seconds, makespan, pilot_costs
@@ -64,11 +63,8 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print, conf
     stages = plan(cfg)
     out = Path(cfg.out)
     with contextlib.ExitStack() as held:  # the study folder's writer lock, from its first write on
-        def lock_out() -> None:
-            held.enter_context(folder_lock(out, "study folder"))
-            claim_run_folder(out, "study")
-
-        return _reproduce(cfg, stages, out, show_progress, echo, confirmed, lock_out)
+        return _reproduce(cfg, stages, out, show_progress, echo, confirmed,
+                          lambda: held.enter_context(locked_run_folder(out, "study")))
 
 
 def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progress: bool, echo,
