@@ -68,12 +68,12 @@ def study(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: str, tr
     if not layouts:
         return {"error": "no layouts shared by every run in the cube, unseen and no-obstacle scenes"}
     options = dict(confidence=confidence, resamples=resamples, seed=seed)
-    if len(flown) < 2:
-        arm = arm_rates(tables[reference], reference, scenarios, layouts)
+    arms = {label: arm_rates(table, label, scenarios, layouts) for label, table in tables.items() if table}
+    if len(arms) < 2:
+        arm = arms[reference]
         return {"error": f"no trials of a {treatment or 'crl'!r} arm to compare with {reference!r}",
                 "world_check": {"layouts": len(layouts), "arms": {reference: arm_statistics(arm, options)},
                                 "anchors": anchors(trials, runs, arm, layouts, scenarios, options)}}
-    arms = {label: arm_rates(table, label, scenarios, layouts) for label, table in tables.items()}
     per_run = []
     for label, arm in arms.items():
         rows = {name: arm.per_run(sum(c * v for c, _, v in _arm_terms(arm, name)))
