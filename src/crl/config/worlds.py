@@ -37,7 +37,7 @@ obstacles into outcomes."""
 WORLDS.register("study-hard", {"obstacle_size": 2.5, "num_obstacles": 8, "max_steps": 200, "shape_sizing": "paths"})
 """The study world under the ``hard`` scene option (2.5 m obstacles): flown only as transfer."""
 WORLDS.register("study-v1", {"obstacle_size": 1.5, "num_obstacles": 8, "shape_sizing": "matched"})
-"""The first study world, where the committed pilot (docs/cpu_study) ran: 1.5 m obstacles, 150 steps, shapes
+"""The first study world, where the committed pilot (docs/cpu_study/pilot) ran: 1.5 m obstacles, 150 steps, shapes
 matched on straight lines; obstacles decide 12 pp of trained SAC+RAE's outcomes there."""
 WORLDS.register("legacy", {"obstacle_size": 1.0, "num_obstacles": 4, "shape_sizing": "equal"})
 """The first cpu study's world (docs/cpu_study in git history): the paper's layout, shapes at equal size."""
