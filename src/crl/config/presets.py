@@ -25,17 +25,17 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "finetune": {"episodes": 150, "hidden_dim": 256, "lr": 3e-4, "eval_every": 50, "eval_episodes": 6},
         "evaluate": {"episodes": 20, "seeds": 2},
         # The study (docs/cpu_study, STUDY.md), in the `study` world (docs/world.md): runs, not episodes, are what the
-        # answer needs, so 2 pretrain x 2 finetune seeds per arm (crossed: each finetune seed serves both arms) for
+        # answer needs, so 2 pretrain x 3 finetune seeds per arm (crossed: each finetune seed serves both arms) for
         # the paper's RAE (cube view only, `rae-flown`) and CRL (the authors' loss form), frozen encoders, short
         # pretraining (300 steps of three views), 80 finetune episodes with a validation every 20 on seen scenes,
-        # one test suite on 20 shared layouts, and 2 runs of the random-encoder anchor (the world's separation
-        # check). 2 x 2 is what one 3-hour session of this 2-core machine fits (finetunes in this world measured up
-        # to ~1.8x the time model's figure); the pilot's design table (docs/cpu_study/PILOT.md) says what more
-        # seeds buy. inv, decor and table 7's baselines are left out at this scale.
+        # one test suite on 20 shared layouts, and 3 runs of the random-encoder anchor (the world's separation
+        # check). 2 x 3 is what one 3-hour session of this 2-core machine fits beside the work around it (the
+        # pilot put most of the main effect's spread on finetune seeds, which cost no pretraining); the study's
+        # own design table (docs/cpu_study/PILOT.md) says what more seeds buy. inv, decor and table 7's baselines are left out at this scale.
         "reproduce": {"preset": "cpu", "objectives": ["rae-flown", "crl"], "baselines": [], "suites": ["generalisation"],
                       "study_scenes": ["paper"],
-                      "pretrain_seeds": [0, 1], "finetune_seeds": [0, 1], "encoder_mode": "frozen",
-                      "eval_episodes": 20, "eval_seeds": 1, "workers": 2, "jobs": 2, "anchor_runs": 2,
+                      "pretrain_seeds": [0, 1], "finetune_seeds": [0, 1, 2], "encoder_mode": "frozen",
+                      "eval_episodes": 20, "eval_seeds": 1, "workers": 2, "jobs": 2, "anchor_runs": 3,
                       "sensitivity_last": False,
                       "pretrain": {"max_steps": 300, "batch_size": 64},
                       "finetune": {"episodes": 80, "eval_every": 20, "eval_episodes": 8},
