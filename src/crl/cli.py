@@ -15,7 +15,7 @@ from typing import Optional
 import typer
 
 import crl
-from crl.config import ENCODER_MODES
+from crl.config import ENCODER_MODES, CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, SimConfig, build
 from crl.errors import UserError
 from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.methods import METHODS
@@ -27,8 +27,16 @@ from crl.sim.shapes import SCENE_VARIANTS, SHAPES, variant_names
 from crl.sim.weather import WEATHERS
 from crl.cli_config import ConfigOption, PresetOption, SetOption, SETTINGS_HELP, config_app
 from crl.cli_data import _one_of, data_app
+from crl.cli_options import config_flags
 
 load_plugins()  # entry-point plug-ins register before the help texts below read the registries
+
+CHOICES = {
+    "shapes": SHAPES.names() + SCENE_VARIANTS[:1], "weathers": WEATHERS.names(), "variants": variant_names(),
+    "policies": BUILT_IN_POLICIES, "objectives": OBJECTIVES.names(), "loss_forms": LOSS_FORMS.names(),
+    "encoder_modes": ENCODER_MODES, "methods": METHODS.names(), "suites": SUITES.names(), "scenes": SCENES.names(),
+}
+"""The registries' names that the config fields' help templates (``Flag("{objectives}.")``) name."""
 
 
 app = typer.Typer(
@@ -87,13 +95,11 @@ for _group in (sim_app, data_app, config_app):
 
 # ---------------------------------------------------------------- sim
 @sim_app.command("preview", epilog=SETTINGS_HELP.format(stage="sim"))
+@config_flags(SimConfig, CHOICES)
 def sim_preview(
+    flags: dict,
     out: Path = typer.Option(Path("preview.png"), "--out", help="PNG: every UAV's depth view and a top-down map."),
     video: Optional[Path] = typer.Option(None, "--video", help="Also write an MP4 of a scripted episode."),
-    shape: Optional[str] = typer.Option(
-        None, "--shape", help=f"Obstacle shape: {_one_of(SHAPES.names() + SCENE_VARIANTS[:1])}."),
-    weather: Optional[str] = typer.Option(None, "--weather", help=f"{_one_of(WEATHERS.names())}."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Scene seed."),
     preset: str = PresetOption,
     config: Optional[Path] = ConfigOption,
     sets: Optional[list[str]] = SetOption,
@@ -101,30 +107,19 @@ def sim_preview(
     verbose: bool = VerboseOption,
 ) -> None:
     """Write a picture of one scene (and optionally a video of a scripted episode)."""
-    from crl.config import SimConfig, build
     from crl.sim.preview import preview
 
     _log(quiet, verbose)
-    sim = build(SimConfig, preset, config, sets, shape=shape, weather=weather, seed=seed)
+    sim = build(SimConfig, preset, config, sets, **flags)
     for path in preview(sim, out, video):
         typer.echo(f"wrote {path}")
 
 
 # ---------------------------------------------------------------- collect + data
 @app.command("collect", epilog=SETTINGS_HELP.format(stage="collect"))
+@config_flags(CollectConfig, CHOICES)
 def collect_command(
-    out: Optional[str] = typer.Option(None, "--out", help="Dataset folder, e.g. data/NAME (resumed if it exists)."),
-    episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes to collect (more extends a dataset)."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Parallel worker processes (or Ray CPUs)."),
-    variants: Optional[str] = typer.Option(
-        None, "--variants", help=f"Comma list of {_one_of(variant_names())}; the first is flown."),
-    policy: Optional[str] = typer.Option(
-        None, "--policy", help=f"{_one_of(BUILT_IN_POLICIES)} (built in; seeker is blind to obstacles) or a policy checkpoint PATH."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Base seed; episode k is seeded from (seed, k)."),
-    compression: Optional[str] = typer.Option(None, "--compression", help="gzip, lzf, zstd or none."),
-    backend: Optional[str] = typer.Option(None, "--backend", help="process or ray."),
-    ray_address: Optional[str] = typer.Option(None, "--ray-address", help="Ray cluster address (else RAY_ADDRESS)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Delete the dataset in --out and start over."),
+    flags: dict,
     preset: str = PresetOption,
     config: Optional[Path] = ConfigOption,
     sets: Optional[list[str]] = SetOption,
@@ -133,14 +128,9 @@ def collect_command(
 ) -> None:
     """Fly a behaviour policy and record every instant once per obstacle variant (paired HDF5 shards)."""
     from crl.collect import collect
-    from crl.config import CollectConfig, build
 
     show = _log(quiet, verbose)
-    cfg = build(
-        CollectConfig, preset, config, sets, out=out, episodes=episodes, workers=workers, variants=variants,
-        policy=policy, seed=seed, compression=compression, backend=backend, ray_address=ray_address,
-        overwrite=True if overwrite else None,
-    )
+    cfg = build(CollectConfig, preset, config, sets, **flags)
     try:
         result = collect(cfg, show_progress=show)
     except KeyboardInterrupt:  # typer would turn it into an exit code that main() drops
@@ -151,19 +141,9 @@ def collect_command(
 
 # ---------------------------------------------------------------- pretrain + probe
 @app.command("pretrain", epilog=SETTINGS_HELP.format(stage="pretrain"))
+@config_flags(PretrainConfig, CHOICES)
 def pretrain_command(
-    data: Optional[str] = typer.Argument(None, help="Dataset folder or packed .h5 (default: the config's `data`)."),
-    out: Optional[str] = typer.Option(None, "--out", help="Run folder: checkpoints, logs, encoder.pt, probes."),
-    objective: Optional[str] = typer.Option(None, "--objective", help=f"{_one_of(OBJECTIVES.names())}."),
-    loss_form: Optional[str] = typer.Option(
-        None, "--loss-form", help=f"{_one_of(LOSS_FORMS.names())}: how the CRL terms are computed (docs/pretrain.md)."),
-    max_epochs: Optional[int] = typer.Option(None, "--max-epochs"),
-    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="-1: no step limit."),
-    batch_size: Optional[int] = typer.Option(None, "--batch-size", help="Pairs per batch."),
-    lr: Optional[float] = typer.Option(None, "--lr", help="Adam learning rate."),
-    variants: Optional[str] = typer.Option(None, "--variants", help="Comma-separated variants to pair (default: all)."),
-    seed: Optional[int] = typer.Option(None, "--seed"),
-    resume: Optional[str] = typer.Option(None, "--resume", help="A .ckpt to continue, or 'last' for --out's."),
+    flags: dict,
     preset: str = PresetOption,
     config: Optional[Path] = ConfigOption,
     sets: Optional[list[str]] = SetOption,
@@ -171,15 +151,10 @@ def pretrain_command(
     verbose: bool = VerboseOption,
 ) -> None:
     """Train the encoder: crl pretrain DATA --out runs/NAME (loss weights, devices, precision: --set)."""
-    from crl.config import PretrainConfig, build
     from crl.pretrain import pretrain
 
     show = _log(quiet, verbose)
-    cfg = build(
-        PretrainConfig, preset, config, sets, data=data, out=out, objective=objective, max_epochs=max_epochs,
-        max_steps=max_steps, batch_size=batch_size, lr=lr, variants=variants, seed=seed, resume=resume,
-        **{"loss.form": loss_form},
-    )
+    cfg = build(PretrainConfig, preset, config, sets, **flags)
     result = pretrain(cfg, show_progress=show)
     if not result.is_global_zero:  # the other processes of a multi-process run wrote nothing
         return
@@ -215,18 +190,9 @@ def probe_command(
 
 # ---------------------------------------------------------------- finetune
 @app.command("finetune", epilog=SETTINGS_HELP.format(stage="finetune"))
+@config_flags(FinetuneConfig, CHOICES)
 def finetune_command(
-    out: Optional[str] = typer.Option(None, "--out", help="Run folder, e.g. runs/NAME: checkpoints, logs, policy.pt."),
-    encoder: Optional[str] = typer.Option(None, "--encoder", help="encoder.pt from `crl pretrain` (frozen, slow, online-crl)."),
-    encoder_mode: Optional[str] = typer.Option(
-        None, "--encoder-mode", help=f"{_one_of(ENCODER_MODES)} (default: frozen; scratch for baselines)."),
-    method: Optional[str] = typer.Option(
-        None, "--method", help=f"{_one_of(METHODS.names())} (table 7's baselines train SAC+RAE from scratch)."),
-    episodes: Optional[int] = typer.Option(None, "--episodes", help="Training episodes (all UAVs fly each)."),
-    seed: Optional[int] = typer.Option(None, "--seed"),
-    device: Optional[str] = typer.Option(
-        None, "--device", help="cpu, cuda, cuda:N or auto (default: CUDA when present)."),
-    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint."),
+    flags: dict,
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
     yes: bool = YesOption,
     preset: str = PresetOption,
@@ -236,39 +202,20 @@ def finetune_command(
     verbose: bool = VerboseOption,
 ) -> None:
     """Train the shared SAC policy online in the simulator: crl finetune --out runs/NAME --encoder ENCODER."""
-    from crl.config import FinetuneConfig, build
     from crl.finetune import finetune
     from crl.reproduce import confirm_long_run, estimate_finetune
 
     show = _log(quiet, verbose) and progress
-    cfg = build(
-        FinetuneConfig, preset, config, sets, out=out, encoder=encoder, encoder_mode=encoder_mode, method=method,
-        episodes=episodes, seed=seed, device=device, resume=True if resume else None,
-    )
+    cfg = build(FinetuneConfig, preset, config, sets, **flags)
     confirm_long_run(f"crl finetune --out {cfg.out}", estimate_finetune(cfg), yes)
     typer.echo(finetune(cfg, show_progress=show).summary())
 
 
 # ---------------------------------------------------------------- evaluate + reproduce
 @app.command("evaluate", epilog=SETTINGS_HELP.format(stage="evaluate"))
+@config_flags(EvaluateConfig, CHOICES)
 def evaluate_command(
-    policy: Optional[list[str]] = typer.Option(
-        None, "--policy", help=f"{', '.join(BUILT_IN_POLICIES)}, a policy.pt, RUN:best or RUN:last (a finetune run "
-                               "folder's kept policy by validation), or LABEL=...; repeat for more (the first is the "
-                               "reference).",
-    ),
-    suite: Optional[str] = typer.Option(None, "--suite", help=f"{_one_of(SUITES.names())}."),
-    scene: Optional[str] = typer.Option(
-        None, "--scene", help=f"{_one_of(SCENES.names())}: the world under every scenario (hard: 2.5 m obstacles)."),
-    episodes: Optional[int] = typer.Option(None, "--episodes", help="Episodes per scenario and seed."),
-    seeds: Optional[int] = typer.Option(None, "--seeds", help="Evaluation seeds (episode sets)."),
-    seed: Optional[int] = typer.Option(None, "--seed", help="Base seed of the episode seeds."),
-    out: Optional[str] = typer.Option(None, "--out", help="Folder for trials.csv, metrics.json, table.md and plots."),
-    video: Optional[str] = typer.Option(None, "--video", help="Also write an MP4 of the first policy's first episode."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Parallel processes."),
-    learning_curves: Optional[list[str]] = typer.Option(
-        None, "--learning-curves", help="A finetune run folder (or CSV log) to plot; repeat for more.",
-    ),
+    flags: dict,
     overwrite: bool = typer.Option(
         False, "--overwrite", help="Write into a folder that holds other files (crl never replaces them)."),
     preset: str = PresetOption,
@@ -278,15 +225,10 @@ def evaluate_command(
     verbose: bool = VerboseOption,
 ) -> None:
     """Fly policies through a scenario suite on the same episodes; write trials, metrics, a table and plots."""
-    from crl.config import EvaluateConfig, build
     from crl.evaluate import evaluate
 
     show = _log(quiet, verbose)
-    cfg = build(
-        EvaluateConfig, preset, config, sets, policies=policy or None, suite=suite, scene=scene, episodes=episodes,
-        seeds=seeds,
-        seed=seed, out=out, video=video, workers=workers, learning_curves=learning_curves or None,
-    )
+    cfg = build(EvaluateConfig, preset, config, sets, **flags)
     result = evaluate(cfg, show_progress=show, overwrite=overwrite)
     if not quiet:  # warnings and errors only
         typer.echo(result.summary())

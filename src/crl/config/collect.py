@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
+from crl.config.options import Flag
 from crl.config.checks import MAX_EPISODES, MAX_SEED, MAX_WORKERS, positive, within
 from crl.config.sim import SimConfig
 from crl.errors import UserError, check_choice
@@ -20,23 +21,27 @@ class CollectConfig:
     section: ClassVar[str] = "collect"
 
     sim: SimConfig = field(default_factory=SimConfig)
-    out: str = field(default="data/paired", metadata={"role": "run"})
-    episodes: int = field(default=20, metadata={"role": "resume-safe"})
+    out: str = field(default="data/paired", metadata={
+        "role": "run", "flag": Flag("Dataset folder, e.g. data/NAME (resumed if it exists).")})
+    episodes: int = field(default=20, metadata={
+        "role": "resume-safe", "flag": Flag("Episodes to collect (more extends a dataset).")})
     episodes_per_shard: int = 10
-    workers: int = field(default=1, metadata={"role": "machine"})
-    variants: list[str] = field(default_factory=lambda: list(INTERVENTION_VARIANTS))
+    workers: int = field(default=1, metadata={"role": "machine", "flag": Flag("Parallel worker processes (or Ray CPUs).")})
+    variants: list[str] = field(default_factory=lambda: list(INTERVENTION_VARIANTS), metadata={
+        "flag": Flag("Comma list of {variants}; the first is flown.")})
     """Obstacle variants rendered at every instant; the first is the one the UAVs fly with (authors: cube, sphere, none)."""
-    policy: str = "scripted"
+    policy: str = field(default="scripted", metadata={
+        "flag": Flag("{policies} (built in; seeker is blind to obstacles) or a policy checkpoint PATH.")})
     """``scripted``, ``seeker`` (goal seeking blind to obstacles), ``random`` or a policy checkpoint from ``crl finetune``."""
-    backend: str = field(default="process", metadata={"role": "machine"})
+    backend: str = field(default="process", metadata={"role": "machine", "flag": Flag()})
     """``process`` (local worker processes) or ``ray`` (the same shard tasks on a Ray cluster)."""
-    ray_address: str | None = field(default=None, metadata={"role": "machine"})
+    ray_address: str | None = field(default=None, metadata={"role": "machine", "flag": Flag()})
     """Ray cluster address; unset means ``RAY_ADDRESS`` from the environment, else a local Ray."""
-    compression: str = "gzip"
+    compression: str = field(default="gzip", metadata={"flag": Flag()})
     """Depth compression: gzip (+shuffle), lzf, zstd (Blosc, needs hdf5plugin) or none; see docs/dataset.md."""
-    seed: int = field(default=0, metadata={"role": "arm"})
+    seed: int = field(default=0, metadata={"role": "arm", "flag": Flag()})
     """Base seed: episode k is seeded from (seed, k) alone."""
-    overwrite: bool = field(default=False, metadata={"role": "run"})
+    overwrite: bool = field(default=False, metadata={"role": "run", "flag": Flag()})
     """Delete a dataset already in ``out`` and start over (else a rerun resumes it)."""
 
     def validate(self) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
+from crl.config.options import Flag
 from crl.config.checks import MAX_OBSTACLES, MAX_SEED, MAX_UAVS, MAX_WORKERS, positive, within
 from crl.config.sim import SimConfig
 from crl.errors import UserError
@@ -18,31 +19,36 @@ class EvaluateConfig:
 
     sim: SimConfig = field(default_factory=SimConfig)
     """The base world; each scenario of the suite overrides a few fields (shape, weather, counts)."""
-    policies: list[str] = field(default_factory=list, metadata={"role": "input"})
+    policies: list[str] = field(default_factory=list, metadata={"role": "input", "flag": Flag(
+        "{policies:,}, a policy.pt, RUN:best or RUN:last (a finetune run folder's kept policy by validation), "
+        "or LABEL=...; repeat for more (the first is the reference).", name="--policy", repeat=True)})
     """``scripted``, ``seeker``, ``random`` or policy checkpoints, each optionally ``LABEL=PATH``. The first is the
     reference the tables compare against; checkpoints sharing a label are that method's training seeds."""
-    suite: str = "shapes"
+    suite: str = field(default="shapes", metadata={"flag": Flag("{suites}.")})
     """A registered suite (``crl.evaluate.suites``): shapes (table 5), weather (table 6), cuboids (tables 7-8),
     scale-uavs or scale-obstacles (figure 7)."""
-    scene: str = "paper"
+    scene: str = field(default="paper", metadata={
+        "flag": Flag("{scenes}: the world under every scenario (hard: 2.5 m obstacles).")})
     """A registered scene option (``crl.evaluate.suites.SCENES``) under every scenario: ``paper`` (the base world) or
     ``hard`` (2.5 m obstacles on the paths: the secondary analysis, where obstacles decide more trials)."""
-    episodes: int = 50
+    episodes: int = field(default=50, metadata={"flag": Flag()})
     """Episodes per scenario and evaluation seed; every method meets the same ones."""
-    seeds: int = 3
+    seeds: int = field(default=3, metadata={"flag": Flag()})
     """Evaluation seeds: each is its own set of ``episodes`` episodes (spread over seeds)."""
-    seed: int = field(default=0, metadata={"role": "arm"})
+    seed: int = field(default=0, metadata={"role": "arm", "flag": Flag()})
     """Base seed: episode k of evaluation seed j is seeded from (seed, j, k) alone."""
-    out: str = field(default="runs/eval", metadata={"role": "run"})
-    video: str | None = field(default=None, metadata={"role": "run"})
+    out: str = field(default="runs/eval", metadata={
+        "role": "run", "flag": Flag("Folder for trials.csv, metrics.json, table.md and plots.")})
+    video: str | None = field(default=None, metadata={"role": "run", "flag": Flag()})
     """Also write an MP4 of the first policy's first episode in the first scenario."""
     uav_counts: list[int] = field(default_factory=lambda: [2, 4, 6, 8, 10, 12, 14])
     obstacle_counts: list[int] = field(default_factory=lambda: [2, 4, 6, 8])
-    workers: int = field(default=1, metadata={"role": "machine"})
+    workers: int = field(default=1, metadata={"role": "machine", "flag": Flag()})
     """Processes running (scenario, seed) tasks side by side."""
     confidence: float = 0.95
     bootstrap_resamples: int = 2000
-    learning_curves: list[str] = field(default_factory=list, metadata={"role": "input"})
+    learning_curves: list[str] = field(default_factory=list, metadata={"role": "input", "flag": Flag(
+        "A finetune run folder (or CSV log) to plot; repeat for more.", repeat=True)})
     """Finetune run folders (or their CSV logs) to plot as learning curves."""
     plots: bool = field(default=True, metadata={"role": "run"})
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+from crl.config.options import Flag
 from crl.config.checks import MAX_REPLAY, MAX_SEED, Above, check_device, check_ranges
 from crl.config.collect import INTERVENTION_VARIANTS
 from crl.config.loss import LossConfig
@@ -30,15 +31,19 @@ class FinetuneConfig:
 
     sim: SimConfig = field(default_factory=SimConfig)
     """The training scene: cube obstacles and clear weather by default, as the paper trains."""
-    out: str = field(default="runs/finetune", metadata={"role": "run"})
-    encoder: str | None = field(default=None, metadata={"role": "input"})
+    out: str = field(default="runs/finetune", metadata={
+        "role": "run", "flag": Flag("Run folder, e.g. runs/NAME: checkpoints, logs, policy.pt.")})
+    encoder: str | None = field(default=None, metadata={
+        "role": "input", "flag": Flag("encoder.pt from `crl pretrain` (frozen, slow, online-crl).")})
     """``encoder.pt`` from ``crl pretrain``: needed by ``frozen`` and ``slow``, optional for ``online-crl``;
     ``random``: a randomly initialised encoder (seeded by the run's ``init`` stream), the study's lower anchor under
     ``frozen``: what SAC learns from features that know nothing of depth."""
-    encoder_mode: str | None = field(default=None, metadata={"role": "arm"})
+    encoder_mode: str | None = field(default=None, metadata={
+        "role": "arm", "flag": Flag("{encoder_modes} (default: frozen; scratch for baselines).")})
     """``frozen`` (features in the replay), ``slow``, ``scratch`` (SAC+RAE) or ``online-crl`` (algorithm 1);
     unset: ``scratch`` for the baseline methods, else ``frozen``."""
-    method: str | None = field(default=None, metadata={"role": "arm"})
+    method: str | None = field(default=None, metadata={
+        "role": "arm", "flag": Flag("{methods} (table 7's baselines train SAC+RAE from scratch).")})
     """A registered finetune method: ``crl``, or a table 7 baseline: ``rae`` (SAC+RAE), ``autoaugment``, ``drac`` or
     ``se`` (SAC+RAE plus augmented replay, the DrAC regulariser or squeeze-excitation blocks); unset: ``rae`` for
     scratch, else ``crl``."""
@@ -51,7 +56,8 @@ class FinetuneConfig:
     method's in full."""
     feature_dim: int = field(default=50, metadata={"range": (1, 4096)})
     """Feature size of a scratch encoder (a pretrained encoder brings its own)."""
-    episodes: int = field(default=150, metadata={"range": (1, 1_000_000), "role": "resume-safe"})
+    episodes: int = field(default=150, metadata={
+        "range": (1, 1_000_000), "role": "resume-safe", "flag": Flag("Training episodes (all UAVs fly each).")})
     updates_per_episode: int = field(default=400, metadata={"range": (1, 1_000_000)})
     """Table 4 "update times": SAC updates after each episode."""
     batch_size: int = field(default=128, metadata={"range": (1, 65_536)})
@@ -97,16 +103,16 @@ class FinetuneConfig:
     checkpoint_every: int = field(default=10, metadata={"range": (1, 1_000_000), "role": "resume-safe"})
     save_replay: bool = field(default=False, metadata={"role": "resume-safe"})
     """Also keep the replay buffer with each checkpoint, so that --resume continues exactly."""
-    device: str = field(default="auto", metadata={"role": "machine"})
+    device: str = field(default="auto", metadata={"role": "machine", "flag": Flag()})
     """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
     torch_threads: int = field(default=1, metadata={"range": (0, 1024), "role": "machine"})
     """CPU threads for torch (0: torch's default); one is fastest on a small CPU machine (measured: docs/finetune.md)."""
-    resume: bool = field(default=False, metadata={"role": "run"})
+    resume: bool = field(default=False, metadata={"role": "run", "flag": Flag()})
     """Continue the run in ``out`` from its last checkpoint."""
     wandb_project: str | None = None
     """Also log to this Weights & Biases project (extra ``crl[wandb]``; ``WANDB_MODE=offline`` works
     without an account). None: off."""
-    seed: int = field(default=0, metadata={"range": (0, MAX_SEED), "role": "arm"})
+    seed: int = field(default=0, metadata={"range": (0, MAX_SEED), "role": "arm", "flag": Flag()})
 
     def validate(self) -> None:
         if self.encoder_mode is not None:

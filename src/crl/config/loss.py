@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 from crl.config.checks import at_least
+from crl.config.options import Flag
 from crl.errors import UserError
 
 CRL_WEIGHT_NAMES = ("beta", "inv_weight", "decor_lambda")
@@ -19,7 +20,8 @@ class LossConfig:
     (``crl.pretrain.losses.resolve_loss``), so a later change of a form's defaults changes no run.
     """
 
-    form: str = "authors"
+    form: str = field(default="authors", metadata={"flag": Flag(
+        "{loss_forms}: how the CRL terms are computed (docs/pretrain.md).", name="--loss-form")})
     """``authors`` (their ccaloss bit for bit, the flown view's depth reconstructed in metres; its pressure grows
     with the batch, as theirs does) or ``normalised`` (biased std, C = z^T z / N, depth in [0, 1], the authors'
     batch-128 pressure at any batch). Chosen by measurement: docs/pretrain.md, "The defaults in the new band"."""

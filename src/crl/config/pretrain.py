@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
+from crl.config.options import NESTED, Flag
 from crl.config.checks import MAX_SEED, at_least, positive, within
 from crl.config.loss import LossConfig
 from crl.errors import UserError, check_choice
@@ -20,21 +21,24 @@ class PretrainConfig:
 
     section: ClassVar[str] = "pretrain"
 
-    data: str = field(default="data/paired", metadata={"role": "input"})
-    out: str = field(default="runs/pretrain", metadata={"role": "run"})
-    objective: str = field(default="crl", metadata={"role": "arm"})
+    data: str = field(default="data/paired", metadata={"role": "input", "flag": Flag(
+        "Dataset folder or packed .h5 (default: the config's `data`).", argument=True)})
+    out: str = field(default="runs/pretrain", metadata={
+        "role": "run", "flag": Flag("Run folder: checkpoints, logs, encoder.pt, probes.")})
+    objective: str = field(default="crl", metadata={"role": "arm", "flag": Flag("{objectives}.")})
     """A registered objective (``crl.pretrain.objectives``): ``crl`` (rec + inv + decor), ``rae`` (rec of every view),
     ``rae-flown`` (rec of the flown view only: the paper's SAC+RAE), ``inv`` or ``decor`` (table 8 ablations)."""
-    variants: list[str] | None = None
+    variants: list[str] | None = field(default=None, metadata={
+        "flag": Flag("Comma-separated variants to pair (default: all).")})
     """Variants to pair (default: all the dataset has); inv and crl need two or more."""
     stack: int | None = None
     """Frames per observation; None takes the dataset's ``sim.stack`` so finetune's spec matches."""
     feature_dim: int = 50
-    max_epochs: int = field(default=20, metadata={"role": "resume-safe"})
-    max_steps: int = field(default=-1, metadata={"role": "resume-safe"})
-    batch_size: int = 128
-    lr: float = 1e-3
-    loss: LossConfig = field(default_factory=LossConfig)
+    max_epochs: int = field(default=20, metadata={"role": "resume-safe", "flag": Flag()})
+    max_steps: int = field(default=-1, metadata={"role": "resume-safe", "flag": Flag("-1: no step limit.")})
+    batch_size: int = field(default=128, metadata={"flag": Flag("Pairs per batch.")})
+    lr: float = field(default=1e-3, metadata={"flag": Flag("Adam learning rate.")})
+    loss: LossConfig = field(default_factory=LossConfig, metadata={NESTED: True})
     """The loss form and its weights; online-crl finetuning from this encoder reads the same (``FinetuneConfig.loss``)."""
     decoder_weight_decay: float = 1e-7
     val_fraction: float = 0.1
@@ -46,12 +50,12 @@ class PretrainConfig:
     num_nodes: int = field(default=1, metadata={"role": "machine"})
     strategy: str = field(default="auto", metadata={"role": "machine"})
     precision: str = "32-true"
-    resume: str | None = field(default=None, metadata={"role": "run"})
+    resume: str | None = field(default=None, metadata={"role": "run", "flag": Flag()})
     """A Lightning ``.ckpt`` to continue, or ``last`` for ``out``'s newest."""
     wandb_project: str | None = None
     """Also log to this Weights & Biases project (extra ``crl[wandb]``; ``WANDB_MODE=offline`` works
     without an account). None: off."""
-    seed: int = field(default=0, metadata={"role": "arm"})
+    seed: int = field(default=0, metadata={"role": "arm", "flag": Flag()})
 
     def validate(self) -> None:
         if self.batch_size is None or self.batch_size < 2:

@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
+from crl.config.options import Flag
 from crl.config.checks import MAX_OBSTACLES, MAX_SEED, MAX_SUBSTEPS, MAX_UAVS, at_least, positive, within
 from crl.errors import UserError, check_choice
 
@@ -17,7 +18,7 @@ class SimConfig:
 
     num_uavs: int = 8
     num_obstacles: int = 4
-    shape: str = "cube"
+    shape: str = field(default="cube", metadata={"flag": Flag("Obstacle shape: {shapes}.")})
     """Obstacle shape the UAVs fly with: a registered shape, or ``mixed`` (one of ``mixed_shapes`` per obstacle)."""
     mixed_shapes: list[str] = field(default_factory=lambda: ["triangle", "cylinder", "pentahedron", "cuboid"])
     """What ``mixed`` draws from: the paper's unseen shapes. Named here, not taken from the shape registry, so
@@ -68,7 +69,7 @@ class SimConfig:
     """``perspective``: distance along each pixel's ray (AirSim DepthPerspective); ``planar``: along the axis."""
     renderer: str = "tiny"
     """``tiny`` (CPU TinyRenderer) or ``egl`` (hardware OpenGL where available, else an error)."""
-    weather: str = "clear"
+    weather: str = field(default="clear", metadata={"flag": Flag("{weathers}.")})
     weather_intensity: float = 0.5
     sensor_noise: float = 0.0
     """Std of multiplicative Gaussian depth noise; 0 means none."""
@@ -79,7 +80,7 @@ class SimConfig:
     collision_penalty: float = -10.0
     avoid_weight: float = 0.05
     safe_distance: float = 5.0
-    seed: int = field(default=0, metadata={"role": "arm"})
+    seed: int = field(default=0, metadata={"role": "arm", "flag": Flag("Scene seed.")})
 
     def validate(self) -> None:
         check_choice("dynamics", self.dynamics, ("quadrotor", "kinematic"))
