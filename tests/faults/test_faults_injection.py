@@ -230,8 +230,8 @@ TARGETS = {
                                    ("pretrain", "finetune")),
     "evaluations.csv": Target(lambda w: w / "finetune" / "evaluations.csv", lambda p: text_regions(p, CSV_ANCHORS),
                               ("finetune",)),
-    "trials.csv": Target(lambda w: w / "evaluation" / "trials.csv", lambda p: text_regions(p, CSV_ANCHORS),
-                         ("evaluation",)),
+    "trials.csv": Target(lambda w: w / "evaluation" / "trials.csv",
+                         lambda p: {**text_regions(p, CSV_ANCHORS), "sidecar digest": [-1]}, ("evaluation",)),
 }
 
 slow = pytest.mark.slow
@@ -253,9 +253,7 @@ CASES = [
     pytest.param("pretrain config.yaml", "pretrain --resume", marks=exhaustive),
     pytest.param("finetune config.yaml", "finetune --resume", marks=exhaustive),
     pytest.param("evaluations.csv", "evaluate RUN:last", marks=exhaustive),
-    pytest.param("trials.csv", "study report's read_trials", marks=pytest.mark.xfail(
-        strict=True, reason="trials.csv has no checksum: a flip that keeps the CSV well-formed (a header letter, the "
-                            "last byte, a line break) is read as other data; a non-number cell is one line")),
+    pytest.param("trials.csv", "study report's read_trials"),  # its sidecar refuses a flip that keeps the CSV whole
 ]
 
 

@@ -31,7 +31,7 @@ from crl.evaluate.flying import ordered_trials, run_tasks_on
 from crl.evaluate.planning import PolicyEntry, Task, checked_policy, parse_policies, plan_tasks, trajectory_scenario
 from crl.evaluate.summaries import summarise_suite
 from crl.evaluate.suites import SCENES, SEED_RULE, SUITES, suite_scenarios
-from crl.evaluate.trials_file import write_trials
+from crl.evaluate.trials_file import TRIALS_FILES, write_trials
 from crl.files import atomic_path, atomic_write_text, claim_output_folder
 from crl.jsonio import strict_dumps
 from crl.locks import folder_lock
@@ -63,7 +63,7 @@ class EvaluateResult:
         return "\n".join(lines)
 
 
-OUTPUT_FILES = (TRIALS_CSV, TRAJECTORIES_NPZ, METRICS_JSON, TABLE_MD)
+OUTPUT_FILES = (*TRIALS_FILES, TRAJECTORIES_NPZ, METRICS_JSON, TABLE_MD)
 
 
 def evaluate(cfg: EvaluateConfig, show_progress: bool = True, overwrite: bool = False) -> EvaluateResult:

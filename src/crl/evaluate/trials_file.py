@@ -1,5 +1,10 @@
 """``trials.csv``: one row per UAV trial, written with checkpoint paths relative to the evaluation folder and
-read back with its fields typed."""
+read back with its fields typed.
+
+It is kept with a sha256 sidecar (``crl.checksums``, as encoders and policies are) that every read verifies: a
+flipped byte that keeps the CSV well-formed (a header letter, a digit, a line break) would otherwise be read as
+other trials. A trials.csv from a crl before the sidecar is read unverified.
+"""
 
 from __future__ import annotations
 
@@ -7,11 +12,13 @@ import csv
 import os
 from pathlib import Path
 
+from crl.checksums import sidecar, verify_checksum
 from crl.errors import UserError
 from crl.files import atomic_path
 from crl.finetune.selection import csv_number
 from crl.integrations import SB3_PREFIX
 from crl.policy_source import BUILT_IN
+from crl.run_files import TRIALS_CSV
 
 TRIAL_FIELDS = ("suite", "scenario", "seen", "policy", "checkpoint", "checkpoint_index", "eval_seed", "episode",
                 "reset_seed", "agent", "outcome", "success", "crashed", "path_length", "flight_time",
@@ -19,6 +26,12 @@ TRIAL_FIELDS = ("suite", "scenario", "seen", "policy", "checkpoint", "checkpoint
 """``checkpoint`` is relative to the evaluation folder (a moved study folder keeps its report); ``world`` and
 ``world_id`` name the world flown (``crl.config.worlds``), ``transfer`` marks a policy flown outside the world it
 was trained in."""
+
+DAMAGED_HINT = "evaluate again into a new --out"
+
+
+TRIALS_FILES = (TRIALS_CSV, sidecar(TRIALS_CSV).name)
+"""What an evaluation folder holds of its trials (its output marker lists both)."""
 
 
 def write_trials(trials: list[dict], path: Path, folder: Path | None = None) -> Path:
@@ -28,7 +41,7 @@ def write_trials(trials: list[dict], path: Path, folder: Path | None = None) -> 
             return source
         return os.path.relpath(Path(source).resolve(), Path(folder).resolve())
 
-    with atomic_path(path) as temporary, temporary.open("w", newline="") as f:
+    with atomic_path(path, checksum=True) as temporary, temporary.open("w", newline="") as f:
         writer = csv.DictWriter(f, TRIAL_FIELDS)
         writer.writeheader()
         writer.writerows({**t, "checkpoint": relative(t["checkpoint"])} for t in trials)
@@ -40,6 +53,7 @@ def read_trials(path: str | Path) -> list[dict]:
     is one line naming the file (and row)."""
     floats = ("path_length", "flight_time", "start_goal_distance")
     ints = ("checkpoint_index", "eval_seed", "episode", "reset_seed", "agent", "num_uavs", "num_obstacles")
+    verify_checksum(path, "trials file", DAMAGED_HINT)
     rows = []
     try:
         with Path(path).open(newline="") as f:
@@ -56,5 +70,5 @@ def read_trials(path: str | Path) -> list[dict]:
                                     "fix or delete that row")
                 rows.append(row)
     except (UnicodeDecodeError, csv.Error) as error:
-        raise UserError(f"{str(path)} is not a readable trials.csv ({error}); evaluate again into a new --out") from None
+        raise UserError(f"{str(path)} is not a readable trials.csv ({error}); {DAMAGED_HINT}") from None
     return rows
