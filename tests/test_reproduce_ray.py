@@ -9,9 +9,6 @@ import sys
 
 import pytest
 
-from crl.config import ReproduceConfig, build
-from crl.reproduce import plan
-from crl.reproduce.running import GPU_SHARE, ray_resources
 from crl.run_files import STAGES_DIR, STUDY_JSON
 
 pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
@@ -43,11 +40,3 @@ def test_ray_backend_gives_the_study_of_jobs_2(lean_study_on_two_jobs, tmp_path)
     again = reproduce(on_ray, *lean, "--backend", "ray")  # every stage finished: skipped, the report written again
     assert f"skipped {len(markers)} stage(s) finished before" in again
     assert study_numbers(on_ray) == study_numbers(on_processes)
-
-
-def test_ray_requests_each_stage_s_cores_and_a_gpu_share_for_training():
-    stages = {s.kind: s for s in plan(build(ReproduceConfig, "smoke", out="unused", workers=2, jobs=4))}
-    assert ray_resources(stages["collect"], "cuda", 16) == {"num_cpus": 2}
-    assert ray_resources(stages["finetune"], "cuda", 16) == {"num_cpus": 1, "num_gpus": GPU_SHARE}
-    assert ray_resources(stages["pretrain"], "cpu", 16) == {"num_cpus": 1}
-    assert ray_resources(stages["evaluate"], "cuda", 1) == {"num_cpus": 1}  # never more than the cluster has

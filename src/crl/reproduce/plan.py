@@ -18,6 +18,7 @@ from crl.finetune.methods import baseline_names
 from crl.pretrain.objectives import OBJECTIVES, get_objective
 from crl.run_files import CONFIGS_DIR, ENCODER_PT, REPORT_MD
 from crl.sim.env import check_sim
+from crl.reproduce.stages import STAGE_KINDS, StageKind
 from crl.reproduce.time_model import estimate_collect, estimate_evaluate, estimate_finetune, estimate_pretrain
 
 
@@ -37,6 +38,7 @@ RANDOM_ANCHOR = "random"
 class Stage:
     id: str
     kind: str
+    """Its name in ``STAGE_KINDS``: ``protocol`` is what it does."""
     config: Any
     describe: str
     estimate_s: float
@@ -44,7 +46,12 @@ class Stage:
     needs: tuple[str, ...] = ()
     """Stages that must finish first (their outputs are this stage's inputs)."""
     cores: int = 1
-    """Cores it keeps busy (collection and evaluation run ``workers`` processes)."""
+    """Cores it keeps busy (``StageKind.cores``: collection and evaluation run ``workers`` processes)."""
+
+    @property
+    def protocol(self) -> StageKind:
+        """How a stage of this kind runs, resumes, checks its outputs and asks for resources."""
+        return STAGE_KINDS.get(self.kind)
 
 
 # ---------------------------------------------------------------- the plan
@@ -115,8 +122,12 @@ def lightning_device(device: str) -> dict[str, str]:
     return {"accelerator": "gpu", **({"devices": f"{index},"} if index else {})}
 
 
-def _config_file(cfg: ReproduceConfig, stage_id: str) -> str:
-    return str(Path(cfg.out) / CONFIGS_DIR / f"{stage_id}.yaml")
+def _stage(cfg: ReproduceConfig, stage_id: str, kind: str, config, describe: str, estimate_s: float,
+           needs: tuple[str, ...] = ()) -> Stage:
+    """A stage whose command line (its config saved under ``configs/``) and cores its kind gives."""
+    protocol = STAGE_KINDS.get(kind)
+    command = protocol.command(config, str(Path(cfg.out) / CONFIGS_DIR / f"{stage_id}.yaml"))
+    return Stage(stage_id, kind, config, describe, estimate_s, command, needs, protocol.cores(config, cfg.jobs))
 
 
 def plan(cfg: ReproduceConfig) -> list[Stage]:
@@ -134,11 +145,9 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
     stages = []
     collect = stage_config(CollectConfig, cfg, cfg.collect, out=str(out / "data"), workers=cfg.workers)
     check_sim(collect.sim, collect.variants)
-    stages.append(Stage("collect", "collect", collect,
-                        f"{collect.episodes} episodes x {collect.sim.num_uavs} UAVs, {collect.sim.image_size} px, "
-                        f"variants {','.join(collect.variants)}",
-                        estimate_collect(collect), f"crl collect --config {_config_file(cfg, 'collect')}",
-                        cores=min(cfg.workers, cfg.jobs)))
+    stages.append(_stage(cfg, "collect", "collect", collect,
+                         f"{collect.episodes} episodes x {collect.sim.num_uavs} UAVs, {collect.sim.image_size} px, "
+                         f"variants {','.join(collect.variants)}", estimate_collect(collect)))
     runs: dict[str, list[Stage]] = {}
     for arm in arms(cfg):
         for pretrain_seed in arm.pretrain_seeds:
@@ -149,11 +158,10 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                                         out=str(out / "pretrain" / name), objective=arm.method, seed=pretrain_seed,
                                         **lightning_device(cfg.device))
                 steps = "" if pretrain.max_steps < 0 else f", at most {pretrain.max_steps} steps"
-                stages.append(Stage(f"pretrain-{name}", "pretrain", pretrain,
-                                    f"{arm.method}, pretrain seed {pretrain_seed}, {pretrain.max_epochs} epochs{steps}, "
-                                    f"batch {pretrain.batch_size}", estimate_pretrain(pretrain, collect),
-                                    f"crl pretrain {collect.out} --config {_config_file(cfg, f'pretrain-{name}')}",
-                                    needs=("collect",)))
+                stages.append(_stage(cfg, f"pretrain-{name}", "pretrain", pretrain,
+                                     f"{arm.method}, pretrain seed {pretrain_seed}, {pretrain.max_epochs} epochs"
+                                     f"{steps}, batch {pretrain.batch_size}", estimate_pretrain(pretrain, collect),
+                                     needs=("collect",)))
                 encoder, needs = str(Path(pretrain.out) / ENCODER_PT), (f"pretrain-{name}",)
                 # Online, each objective keeps its own loss while SAC trains (rae: reconstruction only).
                 online = {"online_objective": arm.method} if arm.mode == "online-crl" else {}
@@ -170,11 +178,10 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                 finetune = stage_config(FinetuneConfig, cfg, {**cfg.finetune, **overrides},
                                         out=str(out / "finetune" / name), seed=finetune_seed, device=cfg.device,
                                         keep_on_divergence=True, **settings)
-                stage = Stage(f"finetune-{name}", "finetune", finetune,
-                              f"{arm.describe}; finetune seed {finetune_seed}, {finetune.episodes} episodes x "
-                              f"{finetune.updates_per_episode} updates, hidden {finetune.hidden_dim}",
-                              estimate_finetune(finetune), f"crl finetune --config {_config_file(cfg, f'finetune-{name}')}",
-                              needs=needs)
+                stage = _stage(cfg, f"finetune-{name}", "finetune", finetune,
+                               f"{arm.describe}; finetune seed {finetune_seed}, {finetune.episodes} episodes x "
+                               f"{finetune.updates_per_episode} updates, hidden {finetune.hidden_dim}",
+                               estimate_finetune(finetune), needs=needs)
                 stages.append(stage)
                 runs.setdefault(arm.label, []).append(stage)
     anchor = [label for label in runs if label.startswith(f"{RANDOM_ANCHOR}-")]
@@ -201,12 +208,9 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
             evaluate = stage_config(EvaluateConfig, cfg, cfg.evaluate, suite=suite, policies=specs,
                                     episodes=cfg.eval_episodes, seeds=cfg.eval_seeds, workers=cfg.workers,
                                     out=str(out / "eval" / name), **({"scene": scene} if scene else {}))
-            stages.append(Stage(f"evaluate-{name}", "evaluate", evaluate,
-                                described + (f", scene {scene}" if index else ""),
-                                estimate_evaluate(evaluate),
-                                f"crl evaluate --config {_config_file(cfg, f'evaluate-{name}')}",
-                                needs=tuple(run.id for label in labels for run in runs[label]),
-                                cores=min(cfg.workers, cfg.jobs)))
+            stages.append(_stage(cfg, f"evaluate-{name}", "evaluate", evaluate,
+                                 described + (f", scene {scene}" if index else ""), estimate_evaluate(evaluate),
+                                 needs=tuple(run.id for label in labels for run in runs[label])))
     return stages
 
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import multiprocessing
 import signal
@@ -13,20 +12,14 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from crl.collect import collect
 from crl.config import ReproduceConfig, differences, to_dict, without_roles
-from crl.checksums import verify_checksum
 from crl.errors import DiskFullError, UserError, disk_full_is_user_error
-from crl.evaluate import evaluate
 from crl.files import atomic_write_text
 from crl.pool import ray_session
 from crl.jsonio import strict_dumps
 from crl.orphans import exit_with_parent
-from crl.finetune import finetune
-from crl.pretrain import pretrain
 from crl.progress import duration as _duration, logging_level, setup_logging
-from crl.run_files import (CHECKPOINTS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_JSON, POLICY_PT,
-                           STAGES_DIR, TABLE_MD)
+from crl.run_files import STAGES_DIR
 from crl.reproduce.plan import Stage
 from crl.reproduce.time_model import critical_paths, startable
 
@@ -124,28 +117,8 @@ def _mark(out: Path, stage: Stage, seconds: float, summary: str) -> None:
 
 
 def outputs_problem(stage: Stage) -> str | None:
-    """Why a finished stage's outputs can't be used (missing or damaged), else None; cheap checks only."""
-    out = Path(stage.config.out)
-    try:
-        if stage.kind == "collect":
-            from crl.data import open_dataset
-
-            open_dataset(out)  # complete, every shard of its listed size, fingerprint intact
-        elif stage.kind in ("pretrain", "finetune"):
-            path = out / (ENCODER_PT if stage.kind == "pretrain" else POLICY_PT)
-            if not path.is_file():
-                return f"{path} is missing"
-            verify_checksum(path, path.name, "running the stage again")
-        else:
-            for name in (METRICS_JSON, TABLE_MD):
-                if not (out / name).is_file():
-                    return f"{out / name} is missing"
-            json.loads((out / METRICS_JSON).read_text())
-    except UserError as error:
-        return str(error)
-    except (json.JSONDecodeError, UnicodeDecodeError):
-        return f"{out / METRICS_JSON} is not valid JSON"
-    return None
+    """Why a finished stage's outputs can't be used (missing or damaged), else None; its kind's cheap checks."""
+    return stage.protocol.outputs_problem(stage.config)
 
 
 def run_stage(stage: Stage, show_progress: bool) -> tuple[str, str | None]:
@@ -155,29 +128,7 @@ def run_stage(stage: Stage, show_progress: bool) -> tuple[str, str | None]:
     """
     with disk_full_in_study(stage.config.out, f"stage {stage.id} did not finish and resumes from what it kept; "
                                               f"{STUDY_KEPT}"):
-        return _run_stage(stage, show_progress)
-
-
-def _run_stage(stage: Stage, show_progress: bool) -> tuple[str, str | None]:
-    config = stage.config
-    if stage.kind == "collect":
-        result = collect(config, show_progress=show_progress)
-        note = f"resumed: kept {result.shards_skipped} complete shard(s)" if result.shards_skipped else None
-        return result.summary(), note
-    if stage.kind == "pretrain":
-        if (Path(config.out) / CHECKPOINTS_DIR / LAST_CKPT).is_file():
-            config = dataclasses.replace(config, resume="last")
-        result = pretrain(config, show_progress=show_progress)
-        note = None
-        if result.resumed_from:
-            note = f"resumed from {Path(result.resumed_from).name} (weights, optimizer and step restored by Lightning)"
-        return f"{result.encoder_path} (step {result.global_step})", note
-    if stage.kind == "finetune":
-        if (Path(config.out) / CHECKPOINTS_DIR / LAST_PT).is_file():
-            config = dataclasses.replace(config, resume=True)
-        result = finetune(config, show_progress=show_progress)
-        return result.summary(), result.resume_note
-    return evaluate(config, show_progress=show_progress).summary(), None
+        return stage.protocol.run(stage.config, show_progress)
 
 
 class StageFailed(RuntimeError):
@@ -297,25 +248,11 @@ def _exit_on_sigterm(signum, frame):
 
 # ---------------------------------------------------------------- Ray
 
-GPU_SHARE = 1 / 16
-"""GPU a training stage asks for with ``device`` cuda: sixteen stages share one GPU, so that on a node of 16 cores
-and one GPU the cores, not the GPU, bound how many train at once (their nets are small: docs/gpu.md)."""
-
-
 def timed_stage(stage: Stage, threads: int, log_level: int | None) -> tuple[tuple[str, str | None], float]:
     """``run_stage_alone`` and its own seconds: a Ray task may wait for resources before it starts."""
     start = time.perf_counter()
     outcome = run_stage_alone(stage, threads, log_level)
     return outcome, time.perf_counter() - start
-
-
-def ray_resources(stage: Stage, device: str, cluster_cpus: float) -> dict[str, float]:
-    """A stage's Ray request: its cores (at most the cluster's CPUs, else it could never start) and, where it trains
-    on CUDA, a GPU share."""
-    request = {"num_cpus": min(stage.cores, max(1, int(cluster_cpus)))}
-    if stage.kind in ("pretrain", "finetune") and device.startswith("cuda"):
-        request["num_gpus"] = GPU_SHARE
-    return request
 
 
 def run_on_ray(cfg: ReproduceConfig, stages: list[Stage], waiting: list[Stage], finished_ids: set[str], started,
@@ -341,7 +278,7 @@ def run_on_ray(cfg: ReproduceConfig, stages: list[Stage], waiting: list[Stage], 
                 ready = [] if failures else [s for s in waiting if all(n in finished_ids for n in s.needs)]
                 for stage in sorted(ready, key=lambda s: -paths[s.id]):
                     start = started(stage)
-                    options = ray_resources(stage, cfg.device, cluster.get("CPU", 1))
+                    options = stage.protocol.resources(stage.cores, cfg.device, cluster.get("CPU", 1))
                     running[remote.options(**options).remote(stage, cfg.torch_threads, log_level)] = (stage, start)
                     waiting.remove(stage)
                 if not running:

@@ -1,0 +1,189 @@
+"""The stage protocol: per kind of study stage (collect, pretrain, finetune, evaluate) one object that runs it
+(resuming what an interrupted run left), checks the outputs a finished one must have, writes its summary line and
+says what it asks of a machine, so that the plan, both backends and the markers never test a stage's kind.
+
+A new kind is one subclass registered in ``STAGE_KINDS`` under the name a ``Stage`` carries in ``kind``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from abc import ABC, abstractmethod
+from pathlib import Path
+from typing import Any, ClassVar
+
+from crl.checksums import verify_checksum
+from crl.collect import collect
+from crl.data import open_dataset
+from crl.errors import UserError
+from crl.evaluate import evaluate
+from crl.finetune import finetune
+from crl.pretrain import pretrain
+from crl.registry import Registry
+from crl.run_files import CHECKPOINTS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_JSON, POLICY_PT, TABLE_MD
+
+GPU_SHARE = 1 / 16
+"""GPU a training stage asks for with ``device`` cuda: sixteen stages share one GPU, so that on a node of 16 cores
+and one GPU the cores, not the GPU, bound how many train at once (their nets are small: docs/gpu.md)."""
+
+
+class StageKind(ABC):
+    """One kind of stage: its stage function behind ``call``, and what the study needs to know around it."""
+
+    name: ClassVar[str]
+    """The ``crl`` command and the ``Stage.kind`` it is registered under."""
+    trains: ClassVar[bool] = False
+    """It trains a network on ``device``: on CUDA it asks for a share of a GPU."""
+    runs_workers: ClassVar[bool] = False
+    """It runs its config's ``workers`` processes, so it keeps that many cores busy."""
+
+    def cores(self, config: Any, jobs: int) -> int:
+        """Cores the stage keeps busy, at most ``jobs`` (a stage wanting more than the study runs at once could
+        never start)."""
+        return min(config.workers, jobs) if self.runs_workers else 1
+
+    def resources(self, cores: int, device: str, cluster_cpus: float) -> dict[str, float]:
+        """Its Ray request: its cores (at most the cluster's CPUs, else it could never start) and, where it trains on
+        CUDA, a GPU share."""
+        request = {"num_cpus": min(cores, max(1, int(cluster_cpus)))}
+        if self.trains and device.startswith("cuda"):
+            request["num_gpus"] = GPU_SHARE
+        return request
+
+    def command(self, config: Any, config_file: str) -> str:
+        """The command line that runs the stage by hand from its saved config."""
+        return f"crl {self.name} --config {config_file}"
+
+    def run(self, config: Any, show_progress: bool) -> tuple[str, str | None]:
+        """Run the stage (an interrupted one continues from what it kept); its summary line and, when it resumed,
+        how."""
+        result = self.call(self.resumed(config), show_progress)
+        return self.summary(result), self.resume_note(result)
+
+    def resumed(self, config: Any) -> Any:
+        """The config to run with: a stage that checkpoints resumes where its last checkpoint is."""
+        return config
+
+    @abstractmethod
+    def call(self, config: Any, show_progress: bool) -> Any:
+        """The stage function."""
+
+    def summary(self, result: Any) -> str:
+        return result.summary()
+
+    def resume_note(self, result: Any) -> str | None:
+        """How it resumed, for REPORT.md; None when it started afresh."""
+        return None
+
+    def outputs_problem(self, config: Any) -> str | None:
+        """Why a finished stage's outputs can't be used (missing or damaged), else None; cheap checks only."""
+        try:
+            return self.check_outputs(Path(config.out))
+        except UserError as error:
+            return str(error)
+
+    @abstractmethod
+    def check_outputs(self, out: Path) -> str | None:
+        """What is wrong with the outputs in ``out``, or None; a UserError says it as well."""
+
+
+STAGE_KINDS: Registry[StageKind] = Registry("stage kind")
+
+
+def register_kind(cls: type[StageKind]) -> type[StageKind]:
+    """Class decorator: register one instance of the kind under its name."""
+    STAGE_KINDS.register(cls.name, cls())
+    return cls
+
+
+@register_kind
+class CollectStage(StageKind):
+    name = "collect"
+    runs_workers = True
+
+    def call(self, config, show_progress):
+        return collect(config, show_progress=show_progress)
+
+    def resume_note(self, result):
+        return f"resumed: kept {result.shards_skipped} complete shard(s)" if result.shards_skipped else None
+
+    def check_outputs(self, out):
+        open_dataset(out)  # complete, every shard of its listed size, fingerprint intact
+        return None
+
+
+class TrainingStage(StageKind):
+    """A stage that trains: it writes one checksummed weights file and resumes from its last checkpoint."""
+
+    trains = True
+    weights: ClassVar[str]
+    """The file it writes, checked with its checksum sidecar."""
+    checkpoint: ClassVar[str]
+    """Its last checkpoint in ``checkpoints/``: where it is, the stage resumes."""
+    resume: ClassVar[Any]
+    """The config's ``resume`` value that continues from ``checkpoint``."""
+
+    def resumed(self, config):
+        if (Path(config.out) / CHECKPOINTS_DIR / self.checkpoint).is_file():
+            return dataclasses.replace(config, resume=self.resume)
+        return config
+
+    def check_outputs(self, out):
+        path = out / self.weights
+        if not path.is_file():
+            return f"{path} is missing"
+        verify_checksum(path, path.name, "running the stage again")
+        return None
+
+
+@register_kind
+class PretrainStage(TrainingStage):
+    name = "pretrain"
+    weights, checkpoint, resume = ENCODER_PT, LAST_CKPT, "last"
+
+    def command(self, config, config_file):
+        return f"crl pretrain {config.data} --config {config_file}"
+
+    def call(self, config, show_progress):
+        return pretrain(config, show_progress=show_progress)
+
+    def summary(self, result):
+        return f"{result.encoder_path} (step {result.global_step})"
+
+    def resume_note(self, result):
+        if result.resumed_from:
+            return f"resumed from {Path(result.resumed_from).name} (weights, optimizer and step restored by Lightning)"
+        return None
+
+
+@register_kind
+class FinetuneStage(TrainingStage):
+    name = "finetune"
+    weights, checkpoint, resume = POLICY_PT, LAST_PT, True
+
+    def call(self, config, show_progress):
+        return finetune(config, show_progress=show_progress)
+
+    def resume_note(self, result):
+        return result.resume_note
+
+
+@register_kind
+class EvaluateStage(StageKind):
+    name = "evaluate"
+    runs_workers = True
+    outputs: ClassVar[tuple[str, ...]] = (METRICS_JSON, TABLE_MD)
+
+    def call(self, config, show_progress):
+        return evaluate(config, show_progress=show_progress)
+
+    def check_outputs(self, out):
+        for name in self.outputs:
+            if not (out / name).is_file():
+                return f"{out / name} is missing"
+        try:
+            json.loads((out / METRICS_JSON).read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            return f"{out / METRICS_JSON} is not valid JSON"
+        return None
