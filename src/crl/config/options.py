@@ -21,7 +21,8 @@ from typing import Any
 
 @dataclass(frozen=True)
 class Flag:
-    """How a config field shows on its stage's command line."""
+    """How a config field shows on its stage's command line; on a nested config (``PretrainConfig.loss``), that its
+    own flags are the command's too."""
 
     help: str | None = None
     """Help text; ``{objectives}`` and the like are a registry's names, filled in by the CLI (``crl.cli_options``).
@@ -32,10 +33,6 @@ class Flag:
     """A positional argument (``crl pretrain DATA``) rather than an option."""
     repeat: bool = False
     """A list given as a repeated option (``--policy A --policy B``) rather than one comma list."""
-
-
-NESTED = "nested_flags"
-"""Metadata key of a nested config field whose own flags are the command's too (``PretrainConfig.loss``)."""
 
 
 @dataclass(frozen=True)
@@ -55,24 +52,29 @@ class FlagField:
 
     @property
     def option(self) -> str:
-        return self.flag.name or "--" + self.path.rpartition(".")[2].replace("_", "-")
+        return _option(self.flag, self.path.rpartition(".")[2])
 
 
 def flag_fields(cls, where: str = "") -> list[FlagField]:
-    """``cls``'s fields that declare a ``Flag``, nested configs marked ``NESTED`` included, in field order."""
+    """``cls``'s fields that declare a ``Flag``, in field order; a ``Flag`` on a nested config brings its flags."""
     hints = typing.get_type_hints(cls)
     docs = field_docs(cls)
-    names = {f.name: f.metadata["flag"].name or "--" + f.name.replace("_", "-")
-             for f in dataclasses.fields(cls) if "flag" in f.metadata}
+    names = {f.name: _option(f.metadata["flag"], f.name) for f in dataclasses.fields(cls) if "flag" in f.metadata}
     found = []
     for f in dataclasses.fields(cls):
-        if f.metadata.get(NESTED):
+        if "flag" not in f.metadata:
+            continue
+        if dataclasses.is_dataclass(hints[f.name]):  # PretrainConfig.loss: --loss-form
             found += flag_fields(hints[f.name], f"{where}{f.name}.")
-        elif "flag" in f.metadata:
+        else:
             flag = f.metadata["flag"]
             text = flag.help if flag.help is not None else _as_help(docs.get(f.name), names)
             found.append(FlagField(f"{where}{f.name}", hints[f.name], flag, text))
     return found
+
+
+def _option(flag: Flag, name: str) -> str:
+    return flag.name or "--" + name.replace("_", "-")
 
 
 @functools.cache

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.options import NESTED, Flag
+from crl.config.options import Flag
 from crl.config.checks import MAX_SEED, at_least, positive, within
 from crl.config.loss import LossConfig
 from crl.errors import UserError, check_choice
@@ -38,7 +38,7 @@ class PretrainConfig:
     max_steps: int = field(default=-1, metadata={"role": "resume-safe", "flag": Flag("-1: no step limit.")})
     batch_size: int = field(default=128, metadata={"flag": Flag("Pairs per batch.")})
     lr: float = field(default=1e-3, metadata={"flag": Flag("Adam learning rate.")})
-    loss: LossConfig = field(default_factory=LossConfig, metadata={NESTED: True})
+    loss: LossConfig = field(default_factory=LossConfig, metadata={"flag": Flag()})
     """The loss form and its weights; online-crl finetuning from this encoder reads the same (``FinetuneConfig.loss``)."""
     decoder_weight_decay: float = 1e-7
     val_fraction: float = 0.1
