@@ -151,3 +151,29 @@ def test_ppo_seed_makes_the_supersuit_fleet_repeatable():
     reset, _ = world.reset(seed=3)  # the world PPO's first reset started: seeded, not the config's default
     np.testing.assert_array_equal(first[:, 0], np.stack([reset[agent] for agent in world.possible_agents]))
     assert not np.array_equal(first[:, 0], rollout_observations(seed=4)[:, 0])
+
+
+def test_black_death_monitor_reports_each_uavs_own_episode():
+    """SB3's episode length under black death is the UAV's flight, not the world's: a UAV that ends
+    early reports its own few steps (a plain VecMonitor reported the world's length for all)."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from crl.integrations.sb3 import supersuit_vec_env
+    from crl.sim.builtin_policies import ScriptedPolicy
+
+    fleet = {"num_uavs": 8, "num_obstacles": 4, "image_size": 16, "max_steps": 60, "dynamics": "kinematic"}
+    venv = supersuit_vec_env(**fleet)
+    world = venv.venv.venv.vec_envs[0].par_env  # the one world behind the SuperSuit vector
+    policy = ScriptedPolicy(world.config)
+    venv.seed(1)  # under the scripted policy its UAVs end at steps 6 to 45
+    obs = venv.reset()
+    flown, returns, steps, dones = np.zeros(8, int), np.zeros(8), 0, np.zeros(8, bool)
+    while not dones.any():
+        flown += world.env.active  # a UAV's step counts while it flies into it
+        obs, rewards, dones, infos = venv.step(policy.act(obs))
+        returns, steps = returns + rewards, steps + 1
+    assert dones.all() and flown.min() < steps  # some UAV finished long before the world
+    assert [info["episode"]["l"] for info in infos] == flown.tolist()
+    np.testing.assert_allclose([info["episode"]["r"] for info in infos], returns, rtol=1e-5)
+    assert venv.episode_count == 8 and isinstance(venv, VecMonitor)  # SB3's own monitor checks pass
+    venv.close()

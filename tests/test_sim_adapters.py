@@ -189,15 +189,16 @@ def test_sb3_ppo_flies_all_eight_uavs_through_supersuit():
     seeded by ``PPO(seed=...)`` and without SB3's render_mode warning."""
     pytest.importorskip("stable_baselines3")
     from stable_baselines3 import PPO
-    from stable_baselines3.common.vec_env import VecMonitor
 
     from crl.integrations.sb3 import supersuit_vec_env
 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        venv = VecMonitor(supersuit_vec_env(observation="box", **FLEET))
+        venv = supersuit_vec_env(observation="box", **FLEET)  # monitored per UAV already
     model = PPO("MlpPolicy", venv, n_steps=32, batch_size=64, n_epochs=1, seed=0)
     model.learn(8 * 32 * 3)
     assert model.num_timesteps == 8 * 32 * 3
     assert len(model.ep_success_buffer) >= 8  # every UAV's episode ended with info["is_success"]
+    lengths = [episode["l"] for episode in model.ep_info_buffer]  # rollout/ep_len_mean's source
+    assert len(lengths) >= 8 and len(set(lengths)) > 1  # each UAV's own flight, not one world length
     venv.close()

@@ -25,6 +25,7 @@ from crl.nets import Encoder, EncoderSpec, load_encoder, policy_input, torch_thr
 try:
     import supersuit
     from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+    from stable_baselines3.common.vec_env import VecMonitor
     from supersuit.vector.sb3_vector_wrapper import SB3VecEnvWrapper
 except ImportError:  # pragma: no cover - the message names the extra
     raise UserError("crl.integrations.sb3 needs Stable-Baselines3 and SuperSuit: pip install 'crl[rl]'") from None
@@ -96,13 +97,43 @@ class SeedableSuperSuitVecEnv(SB3VecEnvWrapper):
         return [getattr(worlds[i], attr_name) for i in self._get_indices(indices)]
 
 
-def supersuit_vec_env(copies: int = 1, **options) -> SeedableSuperSuitVecEnv:
-    """Every UAV of ``copies`` worlds as one SB3 VecEnv by SuperSuit's standard route (black death).
-    ``options`` go to ``crl.sim.parallel_env`` (``observation="box"`` or ``"dict"``, ``SimConfig`` fields)."""
+class UAVEpisodeMonitor(VecMonitor):
+    """SB3's ``VecMonitor`` for black death: entry ``i``'s episode is UAV ``i``'s own flight.
+
+    Under black death every UAV is done when the world's episode ends, so a plain ``VecMonitor``
+    reports the world's length for a UAV that crashed on its first step. Here a UAV's length counts
+    the steps until its ``info["outcome"]`` leaves ``"flying"`` (the step it arrived, crashed or
+    timed out included); its return needs no care, black death's later rewards are zero. The
+    ``episode`` info still comes on the world's last step, where SB3 (and ``evaluate_policy``)
+    look for it, with ``t`` the time it is written.
+    """
+
+    def __init__(self, venv, filename: str | None = None, info_keywords: tuple[str, ...] = ()):
+        super().__init__(venv, filename, info_keywords)
+        self._flying = np.ones(self.num_envs, bool)
+
+    def reset(self):
+        self._flying[:] = True
+        return super().reset()
+
+    def step_wait(self):
+        self.episode_lengths -= ~self._flying  # VecMonitor adds every world step; a finished UAV's cancel
+        obs, rewards, dones, infos = super().step_wait()
+        self._flying &= np.array([info.get("outcome") == "flying" for info in infos])
+        self._flying |= dones.astype(bool)  # the world started again (SuperSuit gives uint8)
+        return obs, rewards, dones, infos
+
+
+def supersuit_vec_env(copies: int = 1, **options) -> UAVEpisodeMonitor:
+    """Every UAV of ``copies`` worlds as one SB3 VecEnv by SuperSuit's standard route (black death),
+    monitored per UAV (``UAVEpisodeMonitor``; wrapping it in another ``VecMonitor`` would report the
+    world's lengths again). ``options`` go to ``crl.sim.parallel_env`` (``observation="box"`` or
+    ``"dict"``, ``SimConfig`` fields)."""
     from crl.sim import parallel_env
 
     vector = supersuit.pettingzoo_env_to_vec_env_v1(parallel_env(black_death=True, **options))
-    return SeedableSuperSuitVecEnv(supersuit.concat_vec_envs_v1(vector, copies, num_cpus=0, base_class="gymnasium"))
+    return UAVEpisodeMonitor(SeedableSuperSuitVecEnv(
+        supersuit.concat_vec_envs_v1(vector, copies, num_cpus=0, base_class="gymnasium")))
 
 
 def load_model(path: str | Path):
