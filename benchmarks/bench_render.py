@@ -1,19 +1,26 @@
 """``render()`` of ``crl/SingleUAV-v0`` against its step, all measured in this run on this machine.
 
 (a) ``env.step``: 8 UAVs, 84 x 84 (the defaults), UAV 0 on random actions;
-(b) ``env.render()`` now: OpenCV into one canvas, the map's static part drawn once per scene;
+(b) ``env.render()`` now: the agent's depth view and the map, OpenCV into one canvas, the map's
+    static part drawn once per scene; (b') the fleet picture (every UAV's view, the fleet envs' render);
 (c) the picture as it was drawn before (a new matplotlib figure per frame; the reference below,
     kept only here);
-(d) one episode under ``gymnasium.wrappers.RecordVideo`` against the same episode without it
-    (same seed, UAV 0 on the scripted policy), when moviepy is installed.
-Prints b/a (target <= 0.5), c/a and d's ratio (target <= 1.5).
+(d) whole episodes under ``gymnasium.wrappers.RecordVideo`` against the same episodes without it
+    (same seed, UAV 0 on the scripted policy, alternated ``--episodes`` times, medians), when moviepy
+    is installed. RecordVideo's cost is ffmpeg's encoding at close, in a child process.
+Prints b/a (target <= 0.5), c/a and d's ratio (target <= 1.5), each as CPU time (this process and its
+finished children: ffmpeg) and as wall time. On a machine that other work keeps busy, a niced run's
+wall time is mostly waiting for a core (ffmpeg's threads wait longest); its CPU ratio is the one that
+holds, and on an idle machine the two agree.
 
-    python benchmarks/bench_render.py [--steps 40]
+    python benchmarks/bench_render.py [--steps 40] [--episodes 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import os
+import statistics
 import tempfile
 import time
 
@@ -62,35 +69,50 @@ def matplotlib_frame(env, obs, trails) -> np.ndarray:
     return image
 
 
-def mean_seconds(fn, repeats: int) -> float:
+def cpu_seconds() -> float:
+    """CPU time of this process and of its children that have finished (ffmpeg, once RecordVideo closes)."""
+    times = os.times()
+    return time.process_time() + times.children_user + times.children_system
+
+
+def timed(fn) -> tuple[float, float]:
+    """(CPU, wall) seconds of one call."""
+    cpu, wall = cpu_seconds(), time.perf_counter()
+    fn()
+    return cpu_seconds() - cpu, time.perf_counter() - wall
+
+
+def mean_seconds(fn, repeats: int) -> tuple[float, float]:
     fn()  # warm up
-    start = time.perf_counter()
-    for _ in range(repeats):
-        fn()
-    return (time.perf_counter() - start) / repeats
+    cpu, wall = timed(lambda: [fn() for _ in range(repeats)])
+    return cpu / repeats, wall / repeats
 
 
-def episode_seconds(env, seed: int) -> tuple[float, float, int]:
-    """Wall time of one whole episode (reset to close, which is when RecordVideo encodes), of its close
-    alone, and its steps; UAV 0 flies the scripted policy, so the episode is a whole flight, not an early crash."""
+def episode_steps(env, seed: int) -> int:
+    """One whole episode, reset to close (which is when RecordVideo encodes); UAV 0 flies the scripted
+    policy, so the episode is a whole flight, not an early crash."""
     policy = ScriptedPolicy(env.unwrapped.config)
-    start = time.perf_counter()
     obs, _ = env.reset(seed=seed)
     steps, done = 0, False
     while not done:
         action = policy.act({key: value[None] for key, value in obs.items()})[0]
         obs, _, terminated, truncated, _ = env.step(action)
         steps, done = steps + 1, terminated or truncated
-    closing = time.perf_counter()
     env.close()
-    end = time.perf_counter()
-    return end - start, end - closing, steps
+    return steps
+
+
+def ratio_line(name: str, measured: tuple[float, float], baseline: tuple[float, float], target: str = "") -> str:
+    (cpu, wall), (base_cpu, base_wall) = measured, baseline
+    return (f"{name:<24} cpu {cpu * 1e3:8.1f} ms  wall {wall * 1e3:8.1f} ms   "
+            f"ratio cpu {cpu / base_cpu:5.2f}  wall {wall / base_wall:5.2f}{target}")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--steps", type=int, default=40, help="Steps (and renders) averaged over.")
     parser.add_argument("--baseline-frames", type=int, default=5, help="Matplotlib frames averaged over (slow).")
+    parser.add_argument("--episodes", type=int, default=3, help="Episodes with and without RecordVideo (medians).")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
 
@@ -106,27 +128,38 @@ def main() -> None:
 
     step_s = mean_seconds(step, args.steps)
     render_s = mean_seconds(inner.render, args.steps)
+    fleet_s = mean_seconds(lambda: inner._picture.draw(inner._obs), args.steps)
     trails = [np.array(t) for t in inner._picture.painter.trails]
     before_s = mean_seconds(lambda: matplotlib_frame(inner.env, inner._obs, trails), args.baseline_frames)
+    (height, width, _), (fleet_height, fleet_width, _) = inner.render().shape, inner._picture.draw(inner._obs).shape
+    print(f"picture {width} x {height} px, the fleet's {fleet_width} x {fleet_height}")
     env.close()
-    print(f"(a) step                 {step_s * 1e3:8.1f} ms")
-    print(f"(b) render, OpenCV       {render_s * 1e3:8.1f} ms   b/a = {render_s / step_s:.2f} (target <= 0.5)")
-    print(f"(c) render, matplotlib   {before_s * 1e3:8.1f} ms   c/a = {before_s / step_s:.2f}   c/b = "
-          f"{before_s / render_s:.0f}x")
+    print(ratio_line("(a) step", step_s, step_s))
+    print(ratio_line("(b) render, OpenCV", render_s, step_s, "  b/a (target <= 0.5)"))
+    print(ratio_line("(b') fleet picture", fleet_s, step_s, "  b'/a"))
+    print(ratio_line("(c) render, matplotlib", before_s, step_s, "  c/a"))
 
     try:
         import moviepy  # noqa: F401  imported here, not inside the timed close
     except ImportError:
         print("(d) skipped: RecordVideo needs moviepy (pip install 'crl[rl]')")
         return
-    plain_s, _, steps = episode_seconds(gymnasium.make("crl/SingleUAV-v0", render_mode="rgb_array"), args.seed)
+    plain, recorded, steps = [], [], set()
     with tempfile.TemporaryDirectory() as folder:
-        recorded = gymnasium.wrappers.RecordVideo(gymnasium.make("crl/SingleUAV-v0", render_mode="rgb_array"),
-                                                  folder, episode_trigger=lambda episode: True)
-        recorded_s, encode_s, recorded_steps = episode_seconds(recorded, args.seed)
-    assert steps == recorded_steps, (steps, recorded_steps)
-    print(f"(d) episode of {steps} steps: {plain_s:.2f} s plain, {recorded_s:.2f} s under RecordVideo "
-          f"({encode_s:.2f} s of it moviepy's encoding at close)   ratio = {recorded_s / plain_s:.2f} (target <= 1.5)")
+        for episode in range(args.episodes + 1):  # the first pair warms the page cache for ffmpeg
+            plain_env = gymnasium.make("crl/SingleUAV-v0", render_mode="rgb_array")
+            video_env = gymnasium.wrappers.RecordVideo(gymnasium.make("crl/SingleUAV-v0", render_mode="rgb_array"),
+                                                       os.path.join(folder, str(episode)),
+                                                       episode_trigger=lambda episode: True)
+            plain_times = timed(lambda: steps.add(episode_steps(plain_env, args.seed)))
+            video_times = timed(lambda: steps.add(episode_steps(video_env, args.seed)))
+            if episode:
+                plain.append(plain_times)
+                recorded.append(video_times)
+    assert len(steps) == 1, steps
+    median = [tuple(statistics.median(values) for values in zip(*runs)) for runs in (plain, recorded)]
+    print(ratio_line(f"(d) episode, {steps.pop()} steps", median[0], median[0]))
+    print(ratio_line("(d) under RecordVideo", median[1], median[0], "  (target <= 1.5)"))
 
 
 if __name__ == "__main__":

@@ -3,8 +3,10 @@ vector env (all UAVs), registered as ``crl/SingleUAV-v0`` and ``crl/MultiUAV-v0`
 
 Options every adapter takes besides the ``SimConfig`` fields:
 
-- ``render_mode="rgb_array"``: ``render()`` draws every UAV's depth view beside a top-down map
-  (the picture ``crl sim preview`` writes), so ``gymnasium.wrappers.RecordVideo`` works.
+- ``render_mode="rgb_array"``: ``render()`` draws depth views beside a top-down map of every UAV's
+  trail (the picture ``crl sim preview`` writes), so ``gymnasium.wrappers.RecordVideo`` works: the
+  single-UAV env shows its agent's view, the fleet envs every UAV's. One view keeps the single-UAV
+  picture small, and a video's encoding time is in proportion to its pixels.
 - ``observation="box"``: one flat float32 vector per UAV (``gymnasium.spaces.flatten`` of the
   Dict: depth, goal, velocity) for libraries and wrappers that take only Box observations.
 - ``black_death=True`` (multi-UAV): a UAV that arrived or crashed stays in ``agents`` until the
@@ -113,8 +115,8 @@ class _Picture:
         if self.painter is not None:
             self.painter.advance()
 
-    def draw(self, obs: dict[str, np.ndarray]) -> np.ndarray | None:
-        return None if self.painter is None else self.painter.draw(obs)
+    def draw(self, obs: dict[str, np.ndarray], uavs: list[int] | None = None) -> np.ndarray | None:
+        return None if self.painter is None else self.painter.draw(obs, uavs)
 
 
 class _Rebuilt:
@@ -178,7 +180,7 @@ class SingleUAVGymEnv(_Rebuilt, gymnasium.Env):
         return self._agent_obs(), float(reward[i]), bool(terminated[i]), bool(truncated[i]), step_info
 
     def render(self):
-        return self._picture.draw(self._obs)
+        return self._picture.draw(self._obs, [self.agent])
 
     def close(self):
         self.env.close()

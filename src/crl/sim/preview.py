@@ -25,38 +25,53 @@ class FlightPainter:
 
     def __init__(self, env: MultiUAVEnv):
         self.env = env
-        self.trails: list[list[np.ndarray]] = []
-        self._scene, self._map = None, None
+        # Every UAV's position at each step since restart, one buffer filled in place so a frame
+        # copies no trail: rows [:_flown] hold the flight so far.
+        self._positions = np.zeros((0, env.num_uavs, 3))
+        self._flown = 0
+        self._scene, self._tile_rows, self._map = None, 0, None
+
+    @property
+    def trails(self) -> list[np.ndarray]:
+        """Per UAV, its positions since ``restart`` [steps + 1, 3] (views of the buffer)."""
+        flown = self._positions[:self._flown]
+        return [flown[:, i] for i in range(self.env.num_uavs)]
 
     def restart(self) -> None:
         """Call after ``env.reset``: trails start at the UAVs' positions."""
-        self.trails = [[p.copy()] for p in self.env.state.position]
+        self._positions = np.empty((self.env.config.max_steps + 1, self.env.num_uavs, 3))
+        self._flown = 0
+        self.advance()
 
     def advance(self) -> None:
         """Call after ``env.step``."""
-        for trail, position in zip(self.trails, self.env.state.position):
-            trail.append(position.copy())
+        if self._flown == len(self._positions):  # stepped on past the episode's end
+            self._positions = np.concatenate([self._positions, np.empty_like(self._positions)])
+        self._positions[self._flown] = self.env.state.position
+        self._flown += 1
 
-    def draw(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """uint8 RGB: the newest depth frame of each UAV (outcome and d_min on it) and the top-down map
-        with the trails since ``restart``."""
+    def draw(self, obs: dict[str, np.ndarray], uavs: list[int] | None = None) -> np.ndarray:
+        """uint8 RGB: the newest depth frame of each of ``uavs`` (all by default; outcome and d_min on
+        it) and the top-down map with every UAV's trail since ``restart``. Fewer tiles make a smaller
+        picture, which is what a video encoder's time is proportional to."""
         env, cfg = self.env, self.env.config
-        if self._scene is not env.scene:
+        uavs = list(range(env.num_uavs)) if uavs is None else list(uavs)
+        tile_rows = -(-len(uavs) // TILES_PER_ROW)
+        if self._scene is not env.scene or self._tile_rows != tile_rows:
             obstacles = env.scene.obstacles(cfg)
             self._map = TopDownMap(tuple(cfg.arena), np.array([centre for _, centre, _ in obstacles]),
                                    [shape.name for shape, _, _ in obstacles],
                                    np.array([shape.size for shape, _, _ in obstacles]), env.scene.starts,
-                                   env.scene.goals, map_side(-(-env.num_uavs // TILES_PER_ROW)))
-            self._scene = env.scene
+                                   env.scene.goals, map_side(tile_rows))
+            self._scene, self._tile_rows = env.scene, tile_rows
         tiles = []
-        for i in range(env.num_uavs):
+        for i in uavs:
             depth = obs["depth"][i, -1]
             outcome = "" if env.outcomes[i] == "flying" else env.outcomes[i]
             tiles.append(Tile(depth, f"UAV {i}", outcome, f"d_min {depth.min():.1f} m", COLOURS[i % 10]))
         rows = [tiles[start:start + TILES_PER_ROW] for start in range(0, len(tiles), TILES_PER_ROW)]
-        trails = [np.array(trail) for trail in self.trails]
         title = f"{cfg.shape}, {cfg.weather}, step {env.step_count}"
-        return flight_picture(rows, cfg.depth_max, self._map.draw(trails, list(range(env.num_uavs)), title))
+        return flight_picture(rows, cfg.depth_max, self._map.draw(self.trails, list(range(env.num_uavs)), title))
 
 
 def preview(config: SimConfig, out: Path, video: Path | None = None) -> list[Path]:
