@@ -10,8 +10,8 @@
     is installed. RecordVideo's cost is ffmpeg's encoding at close, in a child process.
 Prints b/a (target <= 0.5), c/a and d's ratio (target <= 1.5), each as CPU time (this process and its
 finished children: ffmpeg) and as wall time. On a machine that other work keeps busy, a niced run's
-wall time is mostly waiting for a core (ffmpeg's threads wait longest); its CPU ratio is the one that
-holds, and on an idle machine the two agree.
+wall time is mostly waiting for a core, so read its CPU ratios; on an idle one wall time is what a
+user waits (ffmpeg's threads then run beside the episode's end).
 
     python benchmarks/bench_render.py [--steps 40] [--episodes 3]
 """
