@@ -122,6 +122,21 @@ def test_a_flipped_bit_in_the_episode_table_is_refused_by_every_reader(dataset):
                    "fails its Fletcher-32 checksum", str(shard), code=1)
 
 
+@pytest.mark.parametrize("name, mask", [("goal", 0x01), ("depth", 0xFF)])
+def test_a_flipped_letter_of_an_arrays_name_is_damaged_metadata(dataset, name, mask):
+    """HDF5 does not checksum a group's name heap: ``goal`` read as ``foal`` was an array not there, skipped, and
+    ``data info`` printed a smaller raw size with exit 0 (the injector's dense metadata sweep)."""
+    from crl.data import PairedDepthDataset
+
+    shard = dataset / "shards" / "shard-00000.h5"
+    data = bytearray(shard.read_bytes())
+    data[data.index(b"\x00" + name.encode() + b"\x00") + 1] ^= mask  # the root group's heap holds its names
+    shard.write_bytes(bytes(data))
+    with pytest.raises(OSError, match=r"its HDF5 metadata is damaged \(.* is missing\)"):
+        PairedDepthDataset(dataset, 4)
+    assert any("is missing" in line and shard.name in line for line in info(dataset).damaged)
+
+
 def test_a_shard_whose_episode_table_has_no_checksum_still_reads(dataset):
     """Shards written before the table had Fletcher-32 open as before (the manifest's sha256 covers them)."""
     from crl.data import iterate_episodes

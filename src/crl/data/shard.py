@@ -212,11 +212,12 @@ METADATA_ERRORS = (KeyError, RuntimeError, ValueError, TypeError)
 
 def verify_metadata(handle: h5py.File, path: str | Path) -> None:
     """Check the metadata HDF5 does not checksum (superblock, object headers, group heaps, chunk indexes): every
-    array of the schema opens with its dtype, its shape agrees with its maximum shape and with its group's count
-    (the rows or episodes attribute), and its chunk index covers it once with every filter applied. A flipped
-    dimension would otherwise read as extra zero rows, a flipped chunk coordinate as zeros, a flipped filter mask as
-    undecoded bytes and a flipped byte-order bit as other numbers, all silently; a damaged heap as a KeyError or
-    RuntimeError of h5py's. A failure is an ``OSError`` (EIO) naming the file."""
+    array of the schema is there and opens with its dtype, its shape agrees with its maximum shape and with its
+    group's count (the rows or episodes attribute), and its chunk index covers it once with every filter applied. A
+    flipped dimension would otherwise read as extra zero rows, a flipped chunk coordinate as zeros, a flipped filter
+    mask as undecoded bytes, a flipped byte-order bit as other numbers and a flipped letter of a name as an array
+    that is not there, all silently; a damaged heap as a KeyError or RuntimeError of h5py's. A failure is an
+    ``OSError`` (EIO) naming the file."""
     try:
         problem = _metadata_problem(handle)
     except METADATA_ERRORS as error:
@@ -233,8 +234,8 @@ def _metadata_problem(handle: h5py.File) -> str | None:
         expected = None if counts.get(group) is None else int(counts[group])
         for field in fields:
             name = schema.label(group, field.name)
-            if name not in handle:  # a missing array: crl data check names it
-                continue
+            if name not in handle:  # a flipped letter of its name in a group's heap: it would be read as absent
+                return f"{name} is missing"
             dataset = handle[name]  # not handle.get, which calls an object that fails to open missing
             if not isinstance(dataset, h5py.Dataset):
                 return f"{name} is not an array"
