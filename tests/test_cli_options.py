@@ -26,6 +26,8 @@ FLAGS = {
     ("finetune",): ["--out", "--encoder", "--encoder-mode", "--method", "--episodes", "--device", "--resume", "--seed"],
     ("evaluate",): ["--policy", "--suite", "--scene", "--episodes", "--seeds", "--seed", "--out", "--video", "--workers",
                     "--learning-curves"],
+    ("reproduce",): ["--out", "--objectives", "--pretrain-seeds", "--finetune-seeds", "--selection", "--jobs", "--suites",
+                     "--eval-episodes", "--workers", "--dry-run", "--device", "--backend", "--ray-address"],
 }
 """The flags a user's script may spell, pinned: a field that loses its ``Flag`` fails here, not in their script."""
 
@@ -80,6 +82,8 @@ def test_flags_reach_their_settings(built, tmp_path):
     assert (cfg.shape, cfg.weather, cfg.seed) == ("sphere", "fog", 7)
     cfg = built("finetune", "--method", "rae", "--resume", "--device", "cpu", "--episodes", 4)
     assert (cfg.method, cfg.resume, cfg.device, cfg.episodes) == ("rae", True, "cpu", 4)
+    cfg = built("reproduce", "--pretrain-seeds", "0,1", "--objectives", "crl,rae", "--dry-run", "--jobs", 2)
+    assert (cfg.pretrain_seeds, cfg.objectives, cfg.dry_run, cfg.jobs) == ([0, 1], ["crl", "rae"], True, 2)
 
 
 def test_a_flag_not_given_leaves_the_setting_to_preset_config_and_set(built, tmp_path):

@@ -43,7 +43,7 @@ def test_every_config_field_declares_a_role_of_the_closed_vocabulary():
     for cls in classes:
         for f in dataclasses.fields(cls):
             assert role_of(cls, f.name) in set(ROLES) | {RESULT}, f"{cls.__name__}.{f.name}"
-            assert set(f.metadata) <= {"role", "absent_means", "sets", "range"}, f"{cls.__name__}.{f.name}: {dict(f.metadata)}"
+            assert set(f.metadata) <= {"role", "absent_means", "sets", "range", "flag"}, f"{cls.__name__}.{f.name}: {dict(f.metadata)}"
 
 
 def test_a_role_outside_the_vocabulary_is_refused():

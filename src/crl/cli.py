@@ -15,7 +15,8 @@ from typing import Optional
 import typer
 
 import crl
-from crl.config import ENCODER_MODES, CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, SimConfig, build
+from crl.config import (ENCODER_MODES, CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, ReproduceConfig,
+                        SimConfig, build)
 from crl.errors import UserError
 from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.methods import METHODS
@@ -26,7 +27,7 @@ from crl.sim.builtin_policies import BUILT_IN_POLICIES
 from crl.sim.shapes import SCENE_VARIANTS, SHAPES, variant_names
 from crl.sim.weather import WEATHERS
 from crl.cli_config import ConfigOption, PresetOption, SetOption, SETTINGS_HELP, config_app
-from crl.cli_data import _one_of, data_app
+from crl.cli_data import data_app
 from crl.cli_options import config_flags
 
 load_plugins()  # entry-point plug-ins register before the help texts below read the registries
@@ -237,27 +238,10 @@ def evaluate_command(
 
 
 @app.command("reproduce", epilog=SETTINGS_HELP.format(stage="reproduce"))
+@config_flags(ReproduceConfig, CHOICES)
 def reproduce_command(
-    out: Optional[str] = typer.Option(None, "--out", help="Run folder: data, encoders, policies, evaluations, REPORT.md."),
-    dry_run: bool = typer.Option(False, "--dry-run", help="Print the plan and its estimated time; run nothing."),
-    pretrain_seeds: Optional[str] = typer.Option(None, "--pretrain-seeds", help="Comma list: one encoder per seed and objective."),
-    finetune_seeds: Optional[str] = typer.Option(
-        None, "--finetune-seeds", help="Comma list: one policy per seed on each encoder (the same for every arm)."),
-    jobs: Optional[int] = typer.Option(None, "--jobs", help="Stages run at once, each in its own process."),
-    selection: Optional[str] = typer.Option(None, "--selection", help="Policy tested per run: best (validation) or last."),
+    flags: dict,
     yes: bool = YesOption,
-    device: Optional[str] = typer.Option(
-        None, "--device",
-        help="Where pretrain and finetune train: cpu, cuda, cuda:N or auto (default: CUDA when present)."),
-    objectives: Optional[str] = typer.Option(
-        None, "--objectives", help=f"Comma list of {_one_of(OBJECTIVES.names())}."),
-    suites: Optional[str] = typer.Option(None, "--suites", help=f"Comma list of {_one_of(SUITES.names())}."),
-    eval_episodes: Optional[int] = typer.Option(None, "--eval-episodes", help="Episodes per scenario and seed."),
-    workers: Optional[int] = typer.Option(None, "--workers", help="Collection and evaluation processes."),
-    backend: Optional[str] = typer.Option(
-        None, "--backend", help="process (this machine) or ray (each stage a Ray task)."),
-    ray_address: Optional[str] = typer.Option(
-        None, "--ray-address", help="Ray cluster address for --backend ray (else RAY_ADDRESS, else a local Ray)."),
     preset: str = PresetOption,
     config: Optional[Path] = ConfigOption,
     sets: Optional[list[str]] = SetOption,
@@ -268,16 +252,10 @@ def reproduce_command(
 
     A plan estimated above 3 hours is printed and refused unless --yes is given.
     """
-    from crl.config import ReproduceConfig, build
     from crl.reproduce import reproduce
 
     show = _log(quiet, verbose)
-    cfg = build(
-        ReproduceConfig, preset, config, sets, out=out, dry_run=True if dry_run else None, device=device,
-        pretrain_seeds=pretrain_seeds, finetune_seeds=finetune_seeds, jobs=jobs, selection=selection,
-        objectives=objectives, suites=suites, eval_episodes=eval_episodes, workers=workers, backend=backend,
-        ray_address=ray_address,
-    )
+    cfg = build(ReproduceConfig, preset, config, sets, **flags)
     from crl.reproduce.running import STUDY_KEPT, disk_full_in_study
 
     say = typer.echo if show or cfg.dry_run else lambda *_: None  # --quiet: the plan only when it is the output

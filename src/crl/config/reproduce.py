@@ -6,6 +6,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 from crl.config.checks import MAX_WORKERS, check_device, positive, within
+from crl.config.options import Flag
 from crl.config.presets import PRESETS
 from crl.config.worlds import WORLDS
 from crl.errors import UserError, check_choice
@@ -22,15 +23,19 @@ class ReproduceConfig:
     world: str = "study"
     """The registered world (``crl.config.worlds``) every stage runs in, collection to test: ``study`` is the one
     calibrated so that obstacles, and so shapes, decide enough outcomes (docs/world.md)."""
-    out: str = field(default="runs/repro", metadata={"role": "run"})
-    objectives: list[str] = field(default_factory=lambda: ["rae-flown", "crl", "inv", "decor"])
+    out: str = field(default="runs/repro", metadata={
+        "role": "run", "flag": Flag("Run folder: data, encoders, policies, evaluations, REPORT.md.")})
+    objectives: list[str] = field(default_factory=lambda: ["rae-flown", "crl", "inv", "decor"], metadata={
+        "flag": Flag("Comma list of {objectives}.")})
     """Pretrain objectives, one arm each; the first is the baseline every table compares against (the paper's
     SAC+RAE, which reconstructs the flown view only)."""
     baselines: list[str] = field(default_factory=lambda: ["autoaugment", "drac", "se"])
     """Table 7's techniques on SAC+RAE, finetuned from scratch (image replay) and flown in the cuboids suite."""
-    pretrain_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    pretrain_seeds: list[int] = field(default_factory=lambda: [0, 1, 2], metadata={
+        "flag": Flag("Comma list: one encoder per seed and objective.")})
     """One encoder per seed and objective (the ``pretrain`` seed stream)."""
-    finetune_seeds: list[int] = field(default_factory=lambda: [0, 1, 2])
+    finetune_seeds: list[int] = field(default_factory=lambda: [0, 1, 2], metadata={
+        "flag": Flag("Comma list: one policy per seed on each encoder (the same for every arm).")})
     """One policy per seed on each encoder: nested runs, pretrain seed x finetune seed. Every arm gets the
     same finetune seeds (training scenes, warm-up actions), so arms pair run by run."""
     anchors: bool = True
@@ -41,29 +46,32 @@ class ReproduceConfig:
     secondary_runs: int = 1
     """Runs of the arms outside the main comparison (inv, decor, table 7's baselines): the first pretrain seed
     x this many finetune seeds. Their rows describe a method, they do not test one."""
-    selection: str = "best"
+    selection: str = field(default="best", metadata={
+        "flag": Flag("Policy tested per run: best (validation) or last.")})
     """Which kept policy of a run is tested (fixed before anything runs, the same for every arm): ``best``
     validation success, ties to the later (``crl.finetune.selection``), or ``last``."""
     sensitivity_last: bool = True
     """Also test the main arms' last policies on the study suite, reported beside the selected ones."""
-    jobs: int = field(default=1, metadata={"role": "machine"})
+    jobs: int = field(default=1, metadata={"role": "machine", "flag": Flag()})
     """Stages run at once (each in its own process) where the stages they need have finished."""
     torch_threads: int = field(default=1, metadata={"role": "machine"})
     """torch CPU threads of each stage (the same whatever --jobs is, so results do not depend on it)."""
     encoder_mode: str = "online-crl"
     """Finetune encoder mode: the paper's online CRL (each objective's terms kept online), or ``frozen``."""
     suites: list[str] = field(default_factory=lambda: ["generalisation", "shapes", "weather", "cuboids", "scale-uavs",
-                                                       "scale-obstacles"])
+                                                       "scale-obstacles"], metadata={
+        "flag": Flag("Comma list of {suites}.")})
     """``generalisation`` answers the study's question (cube, unseen shapes and no obstacles on shared layouts)."""
     study_scenes: list[str] = field(default_factory=lambda: ["paper"])
     """Scene options (``crl.evaluate.suites.SCENES``) the study suite flies in, on the same policies and layouts:
     the first is the primary analysis the decision rule reads; each other one is a secondary analysis (``hard``,
     where obstacles decide more outcomes, so that shapes have more to decide)."""
-    eval_episodes: int = field(default=50, metadata={"sets": ("evaluate.episodes",)})
+    eval_episodes: int = field(default=50, metadata={
+        "sets": ("evaluate.episodes",), "flag": Flag("Episodes per scenario and seed.")})
     """Episodes per scenario of every evaluate stage (``sets``: the stage settings it decides, listed once as its own)."""
     eval_seeds: int = field(default=1, metadata={"sets": ("evaluate.seeds",)})
     """Evaluation seeds per trained policy (episode sets); seed-to-seed spread comes from the training seeds."""
-    workers: int = field(default=1, metadata={"role": "machine"})
+    workers: int = field(default=1, metadata={"role": "machine", "flag": Flag()})
     """Collection and evaluation processes."""
     collect: dict[str, Any] = field(default_factory=dict)
     """Overrides on the preset's CollectConfig (e.g. fewer episodes)."""
@@ -72,20 +80,21 @@ class ReproduceConfig:
     baseline_finetune: dict[str, Any] = field(default_factory=dict)
     """Overrides for the table 7 baselines' finetune, on top of ``finetune`` (they learn from images: slow on CPUs)."""
     evaluate: dict[str, Any] = field(default_factory=dict)
-    dry_run: bool = field(default=False, metadata={"role": "run"})
+    dry_run: bool = field(default=False, metadata={"role": "run", "flag": Flag()})
     """Print the plan and its estimated time; run nothing."""
     pilot: str = field(default="", metadata={"role": "input"})
     """A pilot study's ``study.json``: its variance parts state this study's detectable effects before it runs."""
     budget_h: float = 2.5
     """Hours of this machine (``jobs`` cores) the next study may take: the design the study's own spread
     recommends (``PILOT.md``, written when there are >= 2 pretrain and >= 2 finetune seeds) is the best within it."""
-    device: str = field(default="auto", metadata={"role": "machine"})
+    device: str = field(default="auto", metadata={"role": "machine", "flag": Flag()})
     """Where pretrain and finetune train: ``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
-    backend: str = field(default="process", metadata={"role": "machine"})
+    backend: str = field(default="process", metadata={
+        "role": "machine", "flag": Flag("process (this machine) or ray (each stage a Ray task).")})
     """How stages run: ``process`` (this machine, ``jobs`` cores' worth at once) or ``ray`` (each stage a Ray task
     asking for its cores, and a GPU share with ``device`` cuda; on a local Ray instance of ``jobs`` CPUs, or the
     cluster at ``ray_address``)."""
-    ray_address: str | None = field(default=None, metadata={"role": "machine"})
+    ray_address: str | None = field(default=None, metadata={"role": "machine", "flag": Flag()})
     """The Ray cluster for ``backend`` ray (``ray://HEAD:10001``; else ``RAY_ADDRESS``, else a local instance)."""
 
     def validate(self) -> None:
