@@ -5,6 +5,7 @@ catches a stats.json that disagrees with the data; the output-folder marker list
 import json
 import shutil
 
+import h5py
 import numpy as np
 import pytest
 from typer.testing import CliRunner
@@ -16,7 +17,8 @@ from crl.data import check, schema
 from crl.data.card import CARD_FILES, CARD_NAME
 from crl.data.manifest import open_dataset
 from crl.data.shard import open_h5
-from crl.data.stats import STATS_NAME, StatsAccumulator
+from crl.data.pack import pack
+from crl.data.stats import STATS_NAME, StatsAccumulator, dataset_stats, read_stats, stats_disagreement
 from crl.errors import UserError
 from crl.files import OUTPUTS_MARKER
 
@@ -105,6 +107,28 @@ def test_check_names_a_stats_value_that_disagrees_with_the_data(dataset):
     (dataset / STATS_NAME).write_text("{not json")
     (problem,) = check(dataset).problems
     assert "stats.json" in problem and "not readable JSON" in problem
+
+
+def test_a_packed_file_carries_the_statistics_and_check_verifies_them(dataset, tmp_path):
+    folder_stats = json.loads((dataset / STATS_NAME).read_text())
+    packed = pack(dataset, tmp_path / "paired.h5")
+    assert read_stats(packed) == folder_stats
+    assert stats_disagreement(folder_stats, dataset_stats(packed)) is None  # float sums in another order
+    assert check(packed).ok
+
+    # A folder without crl's stats.json packs statistics computed from its data: the same numbers.
+    (dataset / STATS_NAME).unlink()
+    again = pack(dataset, tmp_path / "again.h5")
+    assert stats_disagreement(folder_stats, read_stats(again)) is None
+
+    altered = json.loads(json.dumps(folder_stats))
+    variant = next(iter(altered["depth"]))
+    altered["depth"][variant]["mean"] += 0.25
+    with h5py.File(again, "r+") as handle:  # as a hand-edited file would carry it
+        handle.attrs[schema.ATTR_STATS] = json.dumps(altered)
+    (problem,) = check(again).problems
+    assert "stats attribute disagrees with the data" in problem and f"depth.{variant}.mean" in problem
+    assert "pack its folder again" in problem
 
 
 def test_data_card_keeps_the_licence_and_author_and_refuses_a_users_readme(dataset):

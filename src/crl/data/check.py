@@ -1,5 +1,6 @@
 """``crl data check``: validate schema, checksums, counts, ordering and pairing, naming each problem; a folder's
-``stats.json`` is recomputed from the depth blocks the pairing check reads anyway (no second pass)."""
+``stats.json`` (a packed file's ``stats`` attribute) is recomputed from the depth blocks the pairing check reads
+anyway (no second pass)."""
 
 from __future__ import annotations
 
@@ -69,18 +70,24 @@ def _check_folder(folder: Path) -> CheckReport:
         report.problems += _unlisted_files(folder / SHARDS_DIR, {e["name"] for e in listed})
     if manifest["complete"]:
         report.problems += _check_totals(manifest, sum(e["episodes"] for e in listed), sum(e["rows"] for e in listed))
-    if accumulator is not None and not report.problems:  # damaged data makes every statistic differ: said above
-        disagreement = stats_disagreement(stored_stats, accumulator.result())
-        if disagreement:
-            report.problems.append(f"{STATS_NAME} disagrees with the data ({disagreement}); "
-                                   f"rewrite it with crl data card {folder}")
+    _check_stats(report, stored_stats, accumulator, f"{STATS_NAME} disagrees with the data",
+                 f"rewrite it with crl data card {folder}")
     return report
 
 
-def _stored_stats(folder: Path, manifest: dict, report: CheckReport) -> tuple[dict | None, StatsAccumulator | None]:
-    """The folder's ``stats.json`` and an accumulator to recompute it, or Nones where there is none to verify."""
+def _check_stats(report: CheckReport, stored: dict | None, accumulator: StatsAccumulator | None, what: str,
+                 fix: str) -> None:
+    if accumulator is not None and not report.problems:  # damaged data makes every statistic differ: said above
+        disagreement = stats_disagreement(stored, accumulator.result())
+        if disagreement:
+            report.problems.append(f"{what} ({disagreement}); {fix}")
+
+
+def _stored_stats(path: Path, manifest: dict, report: CheckReport) -> tuple[dict | None, StatsAccumulator | None]:
+    """The stored statistics (a folder's ``stats.json``, a packed file's attribute) and an accumulator to recompute
+    them, or Nones where there are none to verify."""
     try:
-        stored = read_stats(folder)
+        stored = read_stats(path)
     except UserError as error:
         report.problems.append(str(error))
         return None, None
@@ -131,8 +138,11 @@ def _check_packed(path: Path) -> CheckReport:
     if report.problems:
         return report
     report.problems += [p for p in [fingerprint_problem(manifest)] if p]
+    stored_stats, accumulator = _stored_stats(path, manifest, report) if not report.problems else (None, None)
     report.problems += _check_file(path, path.name, manifest, 0, manifest["episodes"], manifest["rows"], report,
-                                   packed=True)
+                                   packed=True, accumulator=accumulator)
+    _check_stats(report, stored_stats, accumulator, f"its {schema.ATTR_STATS} attribute disagrees with the data",
+                 "pack its folder again")
     return report
 
 

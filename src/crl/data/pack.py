@@ -1,7 +1,9 @@
 """``crl data pack``: join a dataset folder's shards into one self-contained ``.h5`` for sharing.
 
 The packed file has a shard's layout (rows of every episode, one episode table) plus the folder's
-manifest as the ``manifest`` attribute, so every reader takes it in place of the folder. It is
+manifest as the ``manifest`` attribute, so every reader takes it in place of the folder, and its
+statistics (``stats.json``) as the ``stats`` attribute: the folder's own file where crl wrote it
+(no second pass over the data), else computed here. It is
 written as ``OUT.h5.tmp-*`` and renamed when whole; what a killed pack left is deleted by the next
 pack to the same name.
 """
@@ -14,8 +16,10 @@ import os
 from pathlib import Path
 
 from crl.data import schema
+from crl.data.card import dataset_folder
 from crl.data.manifest import layout_of, open_dataset
 from crl.data.shard import TEMP_MARK, ShardWriter, iter_episodes, sha256_of
+from crl.data.stats import STATS_NAME, dataset_stats, read_stats
 from crl.errors import UserError
 from crl.jsonio import strict_dumps
 
@@ -39,6 +43,7 @@ def pack(folder: str | Path, out: str | Path) -> Path:
         schema.ATTR_FINGERPRINT: manifest["fingerprint"],
         schema.ATTR_FIRST_EPISODE: 0,
         schema.ATTR_MANIFEST: strict_dumps(manifest),
+        schema.ATTR_STATS: strict_dumps(_folder_stats(Path(folder))),
     }
     # On disk, not in memory: a packed file holds the whole dataset. An older dataset packs in its own
     # version: the packed file holds exactly what the shards hold.
@@ -49,6 +54,12 @@ def pack(folder: str | Path, out: str | Path) -> Path:
             for rows, episode, final in iter_episodes(path):
                 writer.append_episode(rows, episode, final)
     return out
+
+
+def _folder_stats(folder: Path) -> dict:
+    """The folder's ``stats.json`` where crl wrote it (removed whenever the data changes), else computed now."""
+    stats = read_stats(folder) if STATS_NAME in dataset_folder(folder).owned else None
+    return stats if stats is not None else dataset_stats(folder)
 
 
 def remove_killed_packs(out: Path) -> None:

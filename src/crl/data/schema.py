@@ -150,6 +150,8 @@ ATTR_CRL_VERSION = "crl_version"
 ATTR_MANIFEST = "manifest"
 ATTR_CONTENT_SHA256 = "content_sha256"
 """Packed files: sha256 over every array's values (``shard.content_sha256``), checked by ``crl data check``."""
+ATTR_STATS = "stats"
+"""Packed files: the folder's ``stats.json`` contents (``crl.data.stats``), so the statistics travel with the file."""
 """Packed files only: the JSON manifest of the folder they were packed from."""
 
 

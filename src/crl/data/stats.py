@@ -8,8 +8,8 @@ sums, the counts come from the episode tables. Stds are population stds (``ddof=
 LeRobot's ``stats.json`` has them, for normalising an encoder's inputs.
 
 ``crl data card`` writes the file beside the manifest, ``crl collect`` when it finishes a dataset,
-and ``crl data check`` recomputes it while it reads the data and names the first value that
-disagrees (``stats_disagreement``).
+``crl data pack`` carries it into the packed file's ``stats`` attribute, and ``crl data check``
+recomputes it while it reads the data and names the first value that disagrees (``stats_disagreement``).
 """
 
 from __future__ import annotations
@@ -153,17 +153,33 @@ def dataset_stats(path: str | Path) -> dict:
     return accumulator.result()
 
 
-def read_stats(folder: Path) -> dict | None:
-    """The folder's ``stats.json``, or None where it has none; an unreadable one is a one-line UserError."""
-    path = Path(folder) / STATS_NAME
-    if not path.is_file():
-        return None
+def read_stats(path: Path) -> dict | None:
+    """A folder's ``stats.json`` or a packed file's ``stats`` attribute, or None where there is none; an
+    unreadable one is a one-line UserError."""
+    path = Path(path)
+    if path.is_file():
+        where, fix = f"{str(path)!r}'s {schema.ATTR_STATS} attribute", "pack its folder again"
+        try:
+            with open_h5(path) as handle:
+                text = handle.attrs.get(schema.ATTR_STATS)
+        except OSError as error:
+            raise UserError(f"{where} is not readable ({error}); {fix}") from None
+        if text is None:
+            return None
+    else:
+        where, fix = repr(str(path / STATS_NAME)), f"rewrite it with crl data card {path}"
+        if not (path / STATS_NAME).is_file():
+            return None
+        try:
+            text = (path / STATS_NAME).read_text()
+        except OSError as error:
+            raise UserError(f"{where} is not readable ({error}); {fix}") from None
     try:
-        stats = json.loads(path.read_text())
-    except (OSError, ValueError) as error:
-        raise UserError(f"{str(path)!r} is not readable JSON ({error}); rewrite it with crl data card {folder}") from None
+        stats = json.loads(text)
+    except ValueError as error:
+        raise UserError(f"{where} is not readable JSON ({error}); {fix}") from None
     if not isinstance(stats, dict) or stats.get("format") != STATS_FORMAT:
-        raise UserError(f"{str(path)!r} is not a crl {STATS_FORMAT} file; rewrite it with crl data card {folder}")
+        raise UserError(f"{where} is not a crl {STATS_FORMAT} file; {fix}")
     return stats
 
 
