@@ -90,15 +90,15 @@ def test_a_full_disk_during_reproduce_names_the_stage_folder_and_says_the_same_c
     """Case 15 for reproduce: a stage's own advice (--resume) becomes the study's, and its marker's write is named."""
     from crl.config import ReproduceConfig, build
     from crl.errors import DiskFullError
-    from crl.reproduce import plan, running
+    from crl.reproduce import plan, running, stages as kinds
 
     stages = {stage.kind: stage for stage in plan(build(ReproduceConfig, "smoke", out=str(tmp_path / "study")))}
 
     def pretrain_fills_the_disk(config, **kwargs):
         raise DiskFullError(config.out, "No space left on device", "continue with --resume last")
 
-    monkeypatch.setattr(running, "collect", no_space)
-    monkeypatch.setattr(running, "pretrain", pretrain_fills_the_disk)
+    monkeypatch.setattr(kinds, "collect", no_space)
+    monkeypatch.setattr(kinds, "pretrain", pretrain_fills_the_disk)
     monkeypatch.setattr(running, "atomic_write_text", no_space)
     for kind, where in [("collect", stages["collect"].config.out), ("pretrain", stages["pretrain"].config.out)]:
         with pytest.raises(DiskFullError) as error:

@@ -16,7 +16,8 @@ config; a rerun skips a stage whose marker holds the same config, resumes an int
 pretrain or finetune from its last checkpoint, and refuses a marker made with other settings.
 
 The package: ``plan`` (arms, stages and their configs, reductions against the paper), ``time_model``
-(estimates and the ``--jobs`` schedule), ``running`` (markers and stage running), ``study``
+(estimates and the ``--jobs`` schedule), ``stages`` (each kind of stage: how it runs, resumes, checks its
+outputs and asks for cores), ``running`` (markers and the schedule of stage processes), ``study``
 (``reproduce`` itself), ``report`` (REPORT.md, with ``report_study`` for the study's sections and
 ``report_designs`` for what a pilot says to run). Every name of the first four is re-exported here, where
 callers import it.

@@ -21,7 +21,8 @@ from crl.evaluate import evaluate
 from crl.finetune import finetune
 from crl.pretrain import pretrain
 from crl.registry import Registry
-from crl.run_files import CHECKPOINTS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_JSON, POLICY_PT, TABLE_MD
+from crl.run_files import (CHECKPOINTS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_JSON, POLICY_PT, TABLE_MD,
+                           TRIALS_CSV)
 
 GPU_SHARE = 1 / 16
 """GPU a training stage asks for with ``device`` cuda: sixteen stages share one GPU, so that on a node of 16 cores
@@ -186,4 +187,6 @@ class EvaluateStage(StageKind):
             json.loads((out / METRICS_JSON).read_text())
         except (json.JSONDecodeError, UnicodeDecodeError):
             return f"{out / METRICS_JSON} is not valid JSON"
+        if (out / TRIALS_CSV).is_file():  # the study report reads it: a damaged one reruns the stage
+            verify_checksum(out / TRIALS_CSV, TRIALS_CSV, "running the stage again")
         return None
