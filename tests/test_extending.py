@@ -30,6 +30,7 @@ from crl.pretrain.objectives import OBJECTIVES, Objective, register_objective
 from crl.registry import Registry
 from crl.sim import MultiUAVEnv
 from crl.sim.shapes import SHAPES, Shape, register_shape
+from crl.sim.weather import WEATHERS, _blobs, register_weather
 from crl.sim.world import sample_scene
 
 pytestmark = pytest.mark.slow
@@ -195,6 +196,40 @@ def test_entry_point_plugins_are_loaded_once(monkeypatch):
     monkeypatch.setattr(plugins, "_loaded", set())
     assert plugins.load_plugins() == ["fake-octahedron"]
     assert plugins.load_plugins() == [] and loaded == ["fake-octahedron"]
+
+
+# ---------------------------------------------------------------- a weather model (docs/extending.md)
+@pytest.fixture
+def hail():
+    @register_weather("hail")
+    def hail_model(rng, shape, intensity, noise) -> None:
+        # Hailstones: dense near blobs, and the returns they hide read as the far limit.
+        noise["particles"] = _blobs(rng, shape, density=0.05 * intensity, near=0.3, far=2.0)
+        noise["dropout_u"] = rng.random(shape, dtype=np.float32)
+        noise["dropout_scale"] = np.float32(0.3 * intensity)
+
+    yield "hail"
+    WEATHERS.unregister("hail")
+
+
+def test_a_new_weather_corrupts_every_variant_and_gains_a_weather_row(hail, tmp_path):
+    names = [s.name for s in suite_scenarios("weather")]
+    assert names[-1] == "hail" and not next(s for s in suite_scenarios("weather") if s.name == "hail").seen
+    views = {}
+    for weather in ("clear", "hail"):
+        env = MultiUAVEnv(SimConfig(num_uavs=2, num_obstacles=2, image_size=32, weather=weather,
+                                    weather_intensity=1.0))
+        try:
+            env.reset(seed=3)
+            views[weather] = env.render_variants(["cube", "none"])
+        finally:
+            env.close()
+    assert all((views["hail"][v] != views["clear"][v]).mean() > 0.01 for v in range(2))  # every variant corrupted
+    cfg = build(EvaluateConfig, "smoke", suite="weather", policies=["scripted"], episodes=1,
+                out=str(tmp_path / "eval"), plots=False)
+    result = evaluate(cfg, show_progress=False)
+    assert "hail" in [s["name"] for s in result.metrics["scenarios"]]
+    assert "| Hail |" in (tmp_path / "eval" / "table.md").read_text()
 
 
 def test_a_suite_naming_an_unregistered_weather_fails_before_any_episode(tmp_path):

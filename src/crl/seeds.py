@@ -14,6 +14,7 @@ between two streams' layouts negligible (~1e-11 for 10^4 layouts each) and fit i
 | ``warmup``     | 0x7761726d | (seed,)                       | finetune warm-up: uniform random actions          |
 | ``replay``     | 0x7265706c | (seed,)                       | finetune replay sampling                          |
 | ``init``       | 0x696e6974 | (seed,)                       | finetune: torch (weights, SAC's action noise)     |
+| ``augment``    | 0x6175676d | (seed,)                       | finetune image augmentation (autoaugment, drac)   |
 | ``validation`` | 0x76616c69 | (seed, episode)               | finetune validation episode: reset seed           |
 | ``test``       | 0x74657374 | (seed, evaluation seed, ep.)  | ``crl evaluate`` episode: (reset seed, policy)    |
 
@@ -32,6 +33,7 @@ SALTS: dict[str, int] = {
     "warmup": 0x7761726D,  # "warm"
     "replay": 0x7265706C,  # "repl"
     "init": 0x696E6974,  # "init"
+    "augment": 0x6175676D,  # "augm"
     "validation": 0x76616C69,  # "vali"
     "test": 0x74657374,  # "test"
 }
@@ -82,6 +84,7 @@ RULES = {
     "warmup": "SeedSequence([SALTS['warmup'], seed]) -> warm-up action generator",
     "replay": "SeedSequence([SALTS['replay'], seed]) -> replay sampling generator",
     "init": "SeedSequence([SALTS['init'], seed]) -> torch.manual_seed",
+    "augment": "SeedSequence([SALTS['augment'], seed]) -> augmentation generator",
     "validation": "validation episode k: SeedSequence([SALTS['validation'], seed, k]) -> reset seed",
     "test": "episode k of evaluation seed j: SeedSequence([SALTS['test'], seed, j, k]) -> (reset seed, policy seed)",
 }

@@ -27,6 +27,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from crl import seeds
 from crl.config import ENCODER_MODES, LossConfig
 from crl.errors import UserError
 from crl.finetune.augment import augment
@@ -143,7 +144,7 @@ class SACAgent(nn.Module):
         """depth [B, S, H, W] -> augmented depth (autoaugment and drac); seeded, its state is checkpointed."""
         if self.technique.augments:
             self.augment_generator = torch.Generator(device=self.device)
-            self.augment_generator.manual_seed(int(cfg.seed) + 1)
+            self.augment_generator.manual_seed(seeds.seed_of("augment", cfg.seed))
             self.augmentation = lambda depth: augment(depth, self.augment_generator, spec.depth_min, spec.depth_max)
 
     @property

@@ -50,7 +50,7 @@ from crl.run_files import CONFIG_YAML, DIVERGED_JSON, LEARNING_CURVE_PNG, POLICY
 from crl.sim import MultiUAVEnv
 
 logger = logging.getLogger(__name__)
-FINETUNE_STREAMS = ("train", "warmup", "replay", "init", "validation")
+FINETUNE_STREAMS = ("train", "warmup", "replay", "init", "augment", "validation")
 """The ``crl.seeds`` streams a finetune run draws from; its policy files record them."""
 
 
