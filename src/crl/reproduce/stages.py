@@ -89,6 +89,9 @@ class StageKind(ABC):
         """What is wrong with the outputs in ``out``, or None; a UserError says it as well."""
 
 
+REDO = "running the stage again"
+"""What a damaged output's message advises: the study's next call redoes the stage."""
+
 STAGE_KINDS: Registry[StageKind] = Registry("stage kind")
 
 
@@ -134,7 +137,7 @@ class TrainingStage(StageKind):
         path = out / self.weights
         if not path.is_file():
             return f"{path} is missing"
-        verify_checksum(path, path.name, "running the stage again")
+        verify_checksum(path, path.name, REDO)
         return None
 
 
@@ -188,5 +191,5 @@ class EvaluateStage(StageKind):
         except (json.JSONDecodeError, UnicodeDecodeError):
             return f"{out / METRICS_JSON} is not valid JSON"
         if (out / TRIALS_CSV).is_file():  # the study report reads it: a damaged one reruns the stage
-            verify_checksum(out / TRIALS_CSV, TRIALS_CSV, "running the stage again")
+            verify_checksum(out / TRIALS_CSV, TRIALS_CSV, REDO)
         return None
