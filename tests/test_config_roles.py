@@ -99,13 +99,18 @@ def test_differences_on_each_kind_of_setting():
         "sim.num_uavs", "method_settings.drac", "episodes", "lr"]  # a study's scale
 
 
-def test_differences_pass_retired_settings_and_read_missing_ones_as_none():
+def test_differences_pass_retired_settings_and_read_missing_ones_as_their_default():
     current = to_dict(PretrainConfig())
     stored = {**current, "loss_form": "authors", "wandb_project": None}  # a field since retired
     assert differences(stored, current, cls=PretrainConfig) == {}
     assert differences({**stored, "loss_form": "x"}, current) == {"loss_form": ("x", None)}  # plain dicts: every key
     assert differences({k: v for k, v in current.items() if k != "wandb_project"}, current, cls=PretrainConfig) == {}
     assert differences({**current, "lr": 0.5}, current, cls=PretrainConfig) == {"lr": (0.5, current["lr"])}
+    older = {k: v for k, v in current.items() if k != "shuffle_block_rows"}  # written before the field existed
+    assert differences(older, current, cls=PretrainConfig) == {}
+    assert differences(older, {**current, "shuffle_block_rows": 8}, cls=PretrainConfig) == {
+        "shuffle_block_rows": (1, 8)}
+    assert differences(older, current) == {"shuffle_block_rows": (None, 1)}  # a plain dict declares no default
 
 
 def test_a_collect_rerun_names_the_data_settings_that_differ_only():

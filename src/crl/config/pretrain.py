@@ -42,6 +42,9 @@ class PretrainConfig:
     """The loss form and its weights; online-crl finetuning from this encoder reads the same (``FinetuneConfig.loss``)."""
     decoder_weight_decay: float = 1e-7
     val_fraction: float = 0.1
+    shuffle_block_rows: int = 1
+    """1: a full shuffle of the training items; more: the chunk-aware shuffle of blocks of that many consecutive
+    rows (``BlockShuffle``), which decompresses each stored chunk about once per epoch (docs/dataset.md, "Scale")."""
     num_workers: int = field(default=-1, metadata={"role": "machine"})
     """DataLoader worker processes; -1: 0 when training on the CPU, 2 on a GPU (measured: docs/pretrain.md,
     "Input pipeline")."""
@@ -73,7 +76,7 @@ class PretrainConfig:
         at_least("decoder_weight_decay", self.decoder_weight_decay, 0.0)
         within("", self, {
             "batch_size": (2, 65_536), "lr": (None, 1.0), "feature_dim": (1, 4096), "max_epochs": (-1, 1_000_000),
-            "max_steps": (-1, 10**9), "num_workers": (-1, 64), "num_nodes": (1, 1024), "seed": (0, MAX_SEED),
+            "max_steps": (-1, 10**9), "num_workers": (-1, 64), "shuffle_block_rows": (1, 4096), "num_nodes": (1, 1024), "seed": (0, MAX_SEED),
             "decoder_weight_decay": (0.0, 1e6),
         })
         if self.stack is not None:

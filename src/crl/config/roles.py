@@ -49,7 +49,8 @@ def differences(old: dict[str, Any], new: dict[str, Any], ignore: tuple[str, ...
 
     Settings of the ``ignore`` roles (as ``cls`` and its nested configs declare them) are passed by. Keys
     are ``new``'s in order, then ``old``'s others that ``cls`` still declares: a stored setting this crl has
-    retired can't be given again, so it differs from nothing. A missing key reads as None.
+    retired can't be given again, so it differs from nothing. A missing key reads as the field's default (a
+    setting added since the file was written ran at its default before it existed), or None where none is declared.
     """
     known = _fields(cls) if cls is not None else None
     keys = list(new) + [key for key in old if key not in new and (known is None or key in known)]
@@ -58,12 +59,19 @@ def differences(old: dict[str, Any], new: dict[str, Any], ignore: tuple[str, ...
         if role_of(cls, key) in ignore:
             continue
         path = f"{where}{key}"
-        before, after = old.get(key), new.get(key)
+        before, after = (side[key] if key in side else _default(cls, key) for side in (old, new))
         if isinstance(before, dict) and isinstance(after, dict):
             changes.update(differences(before, after, ignore, _nested_config(cls, key), path + "."))
         elif before != after:
             changes[path] = (before, after)
     return changes
+
+
+def _default(cls, name: str) -> Any:
+    field = _fields(cls).get(name) if cls is not None else None
+    if field is None or field.default_factory is not dataclasses.MISSING:
+        return None  # a nested config or list: its stored form is compared, not a made-up one
+    return None if field.default is dataclasses.MISSING else field.default
 
 
 @functools.cache

@@ -220,7 +220,7 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
         data = PairedDataModule(
             cfg.data, cfg.stack, cfg.variants, cfg.batch_size, loader_workers(cfg.num_workers, accelerator_is_gpu),
             cfg.val_fraction, cfg.seed,  # which collected episodes are held out: a split of the data, not a stream
-            pin_memory=accelerator_is_gpu,
+            pin_memory=accelerator_is_gpu, shuffle_block_rows=cfg.shuffle_block_rows,
         )
     except (OSError, KeyError) as error:  # h5py's errors for damaged files
         raise damaged_data_error(cfg, error) from None

@@ -98,8 +98,8 @@ def finished(out: Path, stage: Stage) -> bool:
     recorded = json.loads(marker.read_text())
     before = _relative(_unmachined(recorded["config"], stage), recorded.get("out", str(out)))
     now = _relative(_unmachined(to_dict(stage.config), stage), str(out))
-    if json.dumps(before, sort_keys=True) != json.dumps(now, sort_keys=True):
-        differs = sorted(differences(before, now))
+    differs = sorted(differences(before, now, cls=type(stage.config)))
+    if differs:
         raise UserError(
             f"stage {stage.id} in {str(out)!r} finished with other settings (differs in {', '.join(differs[:5])}); "
             f"choose another --out, or delete {str(marker)!r} to run it again")
