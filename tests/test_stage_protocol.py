@@ -1,5 +1,6 @@
-"""The stage protocol (crl.reproduce.stages): each kind runs, resumes, checks its outputs and asks for resources
-itself, so running a stage, verifying it and requesting its machine never test its kind's name."""
+"""The stage protocol (crl.reproduce.stages): each kind runs, resumes, checks its outputs, asks for resources and
+hands the report what it reads itself, so running a stage, verifying it, requesting its machine, printing the plan
+and writing REPORT.md never test its kind's name."""
 
 import dataclasses
 import json
@@ -12,8 +13,12 @@ from crl.checksums import replace_with_checksum
 from crl.config import ReproduceConfig, build
 from crl.reproduce import Stage, outputs_problem, plan, run_stage
 from crl.reproduce import stages as kinds
+from crl.evaluate.between_runs import Run
+from crl.reproduce.report_study import finetune_runs, study_stages
 from crl.reproduce.stages import GPU_SHARE, STAGE_KINDS, StageKind
-from crl.run_files import CHECKPOINTS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_JSON, POLICY_PT, TABLE_MD
+from crl.reproduce.study import format_plan
+from crl.run_files import (CHECKPOINTS_DIR, DIVERGED_JSON, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_CSV, METRICS_JSON,
+                           POLICY_PT, PROBE_JSON, TABLE_MD)
 
 
 @pytest.fixture(scope="module")
@@ -113,6 +118,42 @@ def test_a_collection_without_a_dataset_is_a_one_line_problem(smoke_stages, tmp_
     assert problem and "\n" not in problem and str(tmp_path) in problem
 
 
+def test_each_kind_hands_the_report_its_own_files(smoke_stages, tmp_path):
+    """What REPORT.md reads: an evaluation's suite, a finetune run's arm, divergence and log, an encoder's probes."""
+    stages = {kind: _stage_in(stage, tmp_path / kind) for kind, stage in smoke_stages.items()}
+    for stage in stages.values():
+        Path(stage.config.out).mkdir()
+    finetune, pretrain = stages["finetune"], stages["pretrain"]
+    assert [s.protocol.divergence(s.config) for s in stages.values()] == [None] * 4
+    assert [s.protocol.probes(s.config) for s in stages.values()] == [None] * 4
+    assert not any(s.protocol.logs_episodes(s.config) for s in stages.values())
+    (Path(finetune.config.out) / DIVERGED_JSON).write_text(json.dumps({"episode": 3, "updates": 75, "error": "nan"}))
+    (Path(finetune.config.out) / METRICS_CSV).write_text("episode,return\n1,0.5\n")
+    (Path(pretrain.config.out) / PROBE_JSON).write_text(json.dumps({"invariance_ratio": 0.5}))
+    assert finetune.protocol.divergence(finetune.config) == (
+        "diverged in episode 3 (update 75); its validated best is tested")
+    assert finetune.protocol.logs_episodes(finetune.config)
+    assert pretrain.protocol.probes(pretrain.config) == {"invariance_ratio": 0.5}
+    assert [s.protocol.suite(s.config) for s in stages.values()] == [None, None, None, stages["evaluate"].config.suite]
+    assert {k: s.protocol.seed_role for k, s in stages.items()} == {
+        "collect": "collection", "pretrain": None, "finetune": None, "evaluate": "test"}
+    named = dataclasses.replace(finetune, config=dataclasses.replace(finetune.config, out=str(tmp_path / "crl-p1-f2")))
+    assert finetune_runs([named, pretrain]) == {str(tmp_path / "crl-p1-f2"): Run("crl", 1, 2)}
+
+
+def test_the_plan_says_which_stages_want_a_gpu_it_does_not_model():
+    cfg = build(ReproduceConfig, "smoke", out="/tmp/unused-study", baselines=[], encoder_mode="frozen")
+    frozen = plan(cfg)
+    first = next(i for i, s in enumerate(frozen) if s.protocol.name == "finetune")
+    on_images = [dataclasses.replace(s, config=dataclasses.replace(s.config, encoder_mode="scratch", encoder=None))
+                 if i == first else s for i, s in enumerate(frozen)]
+    assert [i for i, s in enumerate(on_images) if s.protocol.unmodelled_gpu_work(s.config)] == [first]
+    line = "(SAC on images, the online-crl and scratch stages, is modelled at CPU speed"
+    assert line not in format_plan(cfg, frozen, set())
+    assert line in format_plan(cfg, on_images, set())
+    assert line not in format_plan(cfg, on_images, {on_images[first].id})  # finished: nothing of it is estimated
+
+
 def test_a_new_kind_is_one_registered_subclass(tmp_path):
     """Running, verifying and requesting resources go through the protocol alone: a kind unknown to running.py works."""
 
@@ -133,5 +174,6 @@ def test_a_new_kind_is_one_registered_subclass(tmp_path):
         assert run_stage(stage, show_progress=False) == (f"touched {tmp_path}", None)
         assert outputs_problem(stage) is None
         assert stage.protocol.resources(stage.cores, "cuda", 4) == {"num_cpus": 1}  # trains nothing: no GPU share
+        assert study_stages([stage]) == [] and finetune_runs([stage]) == {}  # it gives the report nothing to read
     finally:
         STAGE_KINDS.unregister("touch")

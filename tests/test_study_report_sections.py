@@ -11,6 +11,7 @@ from crl.evaluate.tables import comparison_table
 from crl.reproduce.report import answer
 from crl.reproduce.report_designs import design_section, pilot_lines
 from crl.reproduce.report_study import secondary_sections, study_section
+from crl.reproduce.stages import STAGE_KINDS
 
 RAE, CRL = "rae-flown-frozen", "crl-frozen"
 ARMS = {RAE: rates(0.6, 0.62, 0.9, sphere=0.6), CRL: rates(0.66, 0.7, 0.92, sphere=0.65)}
@@ -109,7 +110,8 @@ def test_a_secondary_scene_flown_in_another_world_is_labelled_transfer_and_gets_
     def stage(name, scene=None):
         config = SimpleNamespace(suite="generalisation", scene=scene, out=str(tmp_path / name), confidence=0.95,
                                  bootstrap_resamples=200, seed=0)
-        return SimpleNamespace(kind="evaluate", config=config, id=f"evaluate-{name}")
+        return SimpleNamespace(kind="evaluate", protocol=STAGE_KINDS.get("evaluate"), config=config,
+                               id=f"evaluate-{name}")
 
     stages = [stage("generalisation"), stage("generalisation-hard", "hard")]
     trials = synthetic_trials(ARMS, run_sd=0.04, layout_sd=0.05, seed=1)

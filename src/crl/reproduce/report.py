@@ -24,7 +24,7 @@ from crl.reproduce.plan import Stage
 from crl.reproduce.report_designs import design_section
 from crl.reproduce.report_study import secondary_sections, study_section, study_statistics
 from crl.reproduce.running import ReproduceResult
-from crl.run_files import DIVERGED_JSON, FIGURES_DIR, METRICS_CSV, METRICS_JSON, PROBE_JSON, REPORT_MD, STUDY_JSON
+from crl.run_files import FIGURES_DIR, METRICS_JSON, REPORT_MD, STUDY_JSON
 from crl.sim.shapes import seen_shapes
 from crl.sim.weather import seen_weathers
 
@@ -85,21 +85,12 @@ def outcome_summary(outcomes: dict[str, float]) -> str:
     return ", ".join(f"{name.replace('_', ' ')} {100 * share:.0f}%" for name, share in parts if share >= 0.005)
 
 
-def divergence(stage: Stage) -> str | None:
-    """Where a finetune stage's training stopped at a non-finite loss (``diverged.json``), else None."""
-    path = Path(stage.config.out) / DIVERGED_JSON
-    if stage.kind != "finetune" or not path.is_file():
-        return None
-    record = json.loads(path.read_text())
-    return f"diverged in episode {record['episode']} (update {record['updates']}); its validated best is tested"
-
-
 def stage_table(stages: list[Stage], result: ReproduceResult) -> list[str]:
     rows = []
     for stage in stages:
         status = "skipped (finished before)" if stage.id in result.skipped else "ran"
-        if divergence(stage):
-            status += f": {divergence(stage)}"
+        if diverged := stage.protocol.divergence(stage.config):
+            status += f": {diverged}"
         if getattr(result, "notes", {}).get(stage.id):  # resumed, or redone because its outputs were damaged
             status += f": {result.notes[stage.id]}"
         seconds = result.seconds.get(stage.id)
@@ -109,7 +100,7 @@ def stage_table(stages: list[Stage], result: ReproduceResult) -> list[str]:
     rows.append(["**total**", "", f"{total:.0f} s ({total / 3600:.2f} h)",
                  f"{sum(s.estimate_s for s in stages):.0f} s", ""])
     lines = _table(["Stage", "What", "Took", "Estimated", "This run"], rows)
-    diverged = [stage.id.removeprefix("finetune-") for stage in stages if divergence(stage)]
+    diverged = [stage.id.removeprefix("finetune-") for stage in stages if stage.protocol.divergence(stage.config)]
     return lines + ["", f"Runs that diverged (training stopped at a non-finite loss; instability is a result): "
                         f"{', '.join(diverged) if diverged else 'none'}."]
 
@@ -117,10 +108,9 @@ def stage_table(stages: list[Stage], result: ReproduceResult) -> list[str]:
 def probe_table(stages: list[Stage]) -> list[str]:
     rows = []
     for stage in stages:
-        path = Path(stage.config.out) / PROBE_JSON if stage.kind == "pretrain" else None
-        if path is None or not path.is_file():
+        p = stage.protocol.probes(stage.config)
+        if p is None:
             continue
-        p = json.loads(path.read_text())
         optional = [p.get(k) for k in ("d_min_obstacle_r2", "surface_distance_r2", "bearing_r2")]
         rows.append([stage.id.removeprefix("pretrain-"), f"{p['invariance_ratio']:.3f}",
                      f"{p['shape_probe_accuracy']:.3f} (chance {p['shape_chance']:.3f})", f"{p['d_min_r2']:.3f}",
@@ -143,8 +133,9 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
     figures.mkdir(parents=True, exist_ok=True)
     docs = {}
     for stage in stages:
-        if stage.kind == "evaluate" and stage.config.suite not in docs:  # a suite's tables: its primary scene
-            docs[stage.config.suite] = json.loads((Path(stage.config.out) / METRICS_JSON).read_text())
+        suite = stage.protocol.suite(stage.config)
+        if suite is not None and suite not in docs:  # a suite's tables: its primary scene
+            docs[suite] = json.loads((Path(stage.config.out) / METRICS_JSON).read_text())
 
     def rel(path: Path) -> str:
         return os.path.relpath(path, out)
@@ -206,22 +197,24 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
         if path is not None and path.is_file():
             lines += [f"Figure 9 ({suite}): extra distance and average velocity of the successful trials.", "",
                       f"![distance and speed, {suite}]({rel(path)})", ""]
-    runs = [s for s in stages if s.kind == "finetune" and (Path(s.config.out) / METRICS_CSV).is_file()]
+    runs = [s for s in stages if s.protocol.logs_episodes(s.config)]
     if runs:
         path = plots.plot_learning_curves([s.config.out for s in runs], figures / plots.LEARNING_CURVES_PNG,
                                           labels=[s.id.removeprefix("finetune-") for s in runs])
         lines += ["Learning curves of the finetuned policies (training episodes; line: moving mean of "
                   f"{CURVE_WINDOW}).", "", f"![learning curves]({rel(path)})", ""]
 
-    collect = next(s.config for s in stages if s.kind == "collect")
-    evaluation = next((s.config for s in stages if s.kind == "evaluate"), None)
+    seeds = {}  # the first stage's of each role: the collection's, the first evaluation's
+    for stage in stages:
+        if stage.protocol.seed_role is not None:
+            seeds.setdefault(stage.protocol.seed_role, stage.config.seed)
     lines += ["## Running it again", "", "```", command, "```", "",
               "The same stages one by one (the configs this run wrote):", "", "```",
               *(s.command for s in stages), "```", "",
-              f"- Seeds (streams salted apart, `crl.seeds`): collection seed {collect.seed}; pretrain seeds "
+              f"- Seeds (streams salted apart, `crl.seeds`): collection seed {seeds['collection']}; pretrain seeds "
               f"{', '.join(map(str, cfg.pretrain_seeds))}; finetune seeds {', '.join(map(str, cfg.finetune_seeds))} "
               f"(training scenes, warm-up actions, validation scenes); test base seed "
-              f"{evaluation.seed if evaluation else '—'} with {cfg.eval_seeds} evaluation seed(s) "
+              f"{seeds.get('test', '—')} with {cfg.eval_seeds} evaluation seed(s) "
               "(every method meets the same layouts, none of them a training, validation or collection layout).",
               "- Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform"),
               f"- Commit: {git_commit() or 'unknown'}; machine: {machine()}.",

@@ -30,7 +30,7 @@ def interval_cell(e: dict, signed: bool = True) -> str:
 
 def study_stages(stages: list[Stage]) -> list[Stage]:
     """The study suite's evaluations, one per study scene; the first is the primary analysis."""
-    return [s for s in stages if s.kind == "evaluate" and s.config.suite == between_runs.STUDY_SUITE]
+    return [s for s in stages if s.protocol.suite(s.config) == between_runs.STUDY_SUITE]
 
 
 def study_statistics(stages: list[Stage], selection: str, stage: Stage | None = None) -> dict[str, dict]:
@@ -294,7 +294,7 @@ def finetune_runs(stages: list[Stage]) -> dict[str, between_runs.Run]:
     """Finetune run folder -> its arm and seeds, from the folder names the plan gave them."""
     runs = {}
     for stage in stages:
-        run = between_runs.parse_run_name(Path(stage.config.out).name) if stage.kind == "finetune" else None
+        run = stage.protocol.study_run(stage.config)
         if run is not None:
             runs[str(Path(stage.config.out))] = run
     return runs

@@ -1,6 +1,7 @@
 """The stage protocol: per kind of study stage (collect, pretrain, finetune, evaluate) one object that runs it
-(resuming what an interrupted run left), checks the outputs a finished one must have, writes its summary line and
-says what it asks of a machine, so that the plan, both backends and the markers never test a stage's kind.
+(resuming what an interrupted run left), checks the outputs a finished one must have, writes its summary line,
+says what it asks of a machine and hands the report what it reads of the stage, so that the plan, both backends,
+the markers and the report never test a stage's kind.
 
 A new kind is one subclass registered in ``STAGE_KINDS`` under the name a ``Stage`` carries in ``kind``.
 """
@@ -18,11 +19,12 @@ from crl.collect import collect
 from crl.data import open_dataset
 from crl.errors import UserError
 from crl.evaluate import evaluate
+from crl.evaluate.between_runs import Run, parse_run_name
 from crl.finetune import finetune
 from crl.pretrain import pretrain
 from crl.registry import Registry
-from crl.run_files import (CHECKPOINTS_DIR, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_JSON, POLICY_PT, TABLE_MD,
-                           TRIALS_CSV)
+from crl.run_files import (CHECKPOINTS_DIR, DIVERGED_JSON, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_CSV, METRICS_JSON,
+                           POLICY_PT, PROBE_JSON, TABLE_MD, TRIALS_CSV)
 
 GPU_SHARE = 1 / 16
 """GPU a training stage asks for with ``device`` cuda: sixteen stages share one GPU, so that on a node of 16 cores
@@ -38,6 +40,9 @@ class StageKind(ABC):
     """It trains a network on ``device``: on CUDA it asks for a share of a GPU."""
     runs_workers: ClassVar[bool] = False
     """It runs its config's ``workers`` processes, so it keeps that many cores busy."""
+    seed_role: ClassVar[str | None] = None
+    """What REPORT.md's seeds line calls its config's ``seed`` where the study's settings do not list that seed
+    (``collection``, ``test``); None for the kinds whose seeds are the study's own (pretrain, finetune)."""
 
     def cores(self, config: Any, jobs: int) -> int:
         """Cores the stage keeps busy, at most ``jobs`` (a stage wanting more than the study runs at once could
@@ -51,6 +56,10 @@ class StageKind(ABC):
         if self.trains and device.startswith("cuda"):
             request["num_gpus"] = GPU_SHARE
         return request
+
+    def unmodelled_gpu_work(self, config: Any) -> bool:
+        """It wants a GPU, and the time model prices it at CPU speed (its time on a GPU is not modelled)."""
+        return False
 
     def command(self, config: Any, config_file: str) -> str:
         """The command line that runs the stage by hand from its saved config."""
@@ -88,6 +97,28 @@ class StageKind(ABC):
     def check_outputs(self, out: Path) -> str | None:
         """What is wrong with the outputs in ``out``, or None; a UserError says it as well."""
 
+    # What the study report reads of a stage: nothing, where a kind has no such thing.
+
+    def suite(self, config: Any) -> str | None:
+        """The scenario suite it flies (its ``metrics.json`` holds the suite's tables)."""
+        return None
+
+    def study_run(self, config: Any) -> Run | None:
+        """The study run whose policy it trains: arm and seeds, from the folder name the plan gave it."""
+        return None
+
+    def logs_episodes(self, config: Any) -> bool:
+        """Its folder holds a log of its training episodes (``metrics.csv``) for the learning-curve figure."""
+        return False
+
+    def divergence(self, config: Any) -> str | None:
+        """Where its training stopped at a non-finite loss, for REPORT.md."""
+        return None
+
+    def probes(self, config: Any) -> dict | None:
+        """Its encoder's probe results (``probe.json``), once written."""
+        return None
+
 
 REDO = "running the stage again"
 """What a damaged output's message advises: the study's next call redoes the stage."""
@@ -105,6 +136,7 @@ def register_kind(cls: type[StageKind]) -> type[StageKind]:
 class CollectStage(StageKind):
     name = "collect"
     runs_workers = True
+    seed_role = "collection"
 
     def call(self, config, show_progress):
         return collect(config, show_progress=show_progress)
@@ -160,6 +192,10 @@ class PretrainStage(TrainingStage):
             return f"resumed from {Path(result.resumed_from).name} (weights, optimizer and step restored by Lightning)"
         return None
 
+    def probes(self, config):
+        path = Path(config.out) / PROBE_JSON
+        return json.loads(path.read_text()) if path.is_file() else None
+
 
 @register_kind
 class FinetuneStage(TrainingStage):
@@ -172,11 +208,28 @@ class FinetuneStage(TrainingStage):
     def resume_note(self, result):
         return result.resume_note
 
+    def study_run(self, config):
+        return parse_run_name(Path(config.out).name)
+
+    def logs_episodes(self, config):
+        return (Path(config.out) / METRICS_CSV).is_file()
+
+    def divergence(self, config):
+        path = Path(config.out) / DIVERGED_JSON
+        if not path.is_file():
+            return None
+        record = json.loads(path.read_text())
+        return f"diverged in episode {record['episode']} (update {record['updates']}); its validated best is tested"
+
+    def unmodelled_gpu_work(self, config):
+        return config.mode_name != "frozen"  # SAC on images: online-crl and scratch
+
 
 @register_kind
 class EvaluateStage(StageKind):
     name = "evaluate"
     runs_workers = True
+    seed_role = "test"
     outputs: ClassVar[tuple[str, ...]] = (METRICS_JSON, TABLE_MD)
 
     def call(self, config, show_progress):
@@ -193,3 +246,6 @@ class EvaluateStage(StageKind):
         if (out / TRIALS_CSV).is_file():  # the study report reads it: a damaged one reruns the stage
             verify_checksum(out / TRIALS_CSV, TRIALS_CSV, REDO)
         return None
+
+    def suite(self, config):
+        return config.suite

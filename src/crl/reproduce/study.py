@@ -39,7 +39,7 @@ def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> st
                  f"on a free 2-core machine like the one it was sized on (a model of measured CPU costs per unit of "
                  f"work, torch on {cfg.torch_threads or 'all'} thread(s) per stage, collection and evaluation in "
                  f"{cfg.workers} worker(s); not a measurement of this run)")
-    if any(s.kind == "finetune" and s.config.mode_name != "frozen" and s.id not in done for s in stages):
+    if any(s.protocol.unmodelled_gpu_work(s.config) and s.id not in done for s in stages):
         lines.append("  (SAC on images, the online-crl and scratch stages, is modelled at CPU speed: it wants a GPU, "
                      "and its time there is not modelled)")
     rows = reductions(cfg, stages)
