@@ -11,6 +11,7 @@ import typer.main
 from typer.testing import CliRunner
 
 import crl.cli
+import crl.cli_options
 from crl.cli import app
 from crl.cli_options import config_flags
 from crl.config import build
@@ -61,7 +62,7 @@ def built(monkeypatch):
         made.append(build(*args, **kwargs))
         raise UserError("stop")
 
-    monkeypatch.setattr(crl.cli, "build", capture)
+    monkeypatch.setattr(crl.cli_options, "build", capture)
 
     def run(*args):
         result = CliRunner().invoke(app, [*map(str, args)])
@@ -121,6 +122,14 @@ def test_a_docstring_is_help_and_its_braces_are_not_a_template():
     assert params["--label"].help == "a, b or c."
     result = CliRunner().invoke(app_, ["--label", "y"])
     assert result.output.strip() == "{'count': None, 'name': 'y'}"
+
+
+@pytest.mark.parametrize("path", FLAGS, ids=" ".join)
+def test_every_stage_command_ends_with_the_common_options(path):
+    """One block (crl.cli_options.COMMON) gives every stage command the same five, last, in one order."""
+    options = [p.opts[0] for p in command(path).params if p.param_type_name == "option"]
+    assert options[-5:] == ["--preset", "--config", "--set", "--quiet", "--verbose"]
+    assert "-q" in command(path).params[-2].opts and "-v" in command(path).params[-1].opts
 
 
 def test_a_command_parameter_that_is_also_a_flag_is_refused():

@@ -16,7 +16,7 @@ import typer
 
 import crl
 from crl.config import (ENCODER_MODES, CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, ReproduceConfig,
-                        SimConfig, build)
+                        SimConfig)
 from crl.errors import UserError
 from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.methods import METHODS
@@ -26,9 +26,9 @@ from crl.pretrain.objectives import OBJECTIVES
 from crl.sim.builtin_policies import BUILT_IN_POLICIES
 from crl.sim.shapes import SCENE_VARIANTS, SHAPES, variant_names
 from crl.sim.weather import WEATHERS
-from crl.cli_config import ConfigOption, PresetOption, SetOption, SETTINGS_HELP, config_app
+from crl.cli_config import SETTINGS_HELP, config_app
 from crl.cli_data import data_app
-from crl.cli_options import config_flags
+from crl.cli_options import QuietOption, VerboseOption, setup_cli_logging, stage_options
 
 load_plugins()  # entry-point plug-ins register before the help texts below read the registries
 
@@ -56,17 +56,7 @@ app.add_typer(sim_app, name="sim")
 app.add_typer(data_app, name="data")
 app.add_typer(config_app, name="config")
 
-QuietOption = typer.Option(False, "--quiet", "-q", help="Warnings and errors only; no progress.")
-VerboseOption = typer.Option(False, "--verbose", "-v", help="Debug messages, and tracebacks of OS errors.")
 YesOption = typer.Option(False, "--yes", "-y", help="Start even when the estimate is above 3 hours.")
-
-
-def _log(quiet: bool, verbose: bool) -> bool:
-    """Route crl's and Lightning's messages through stdlib logging on stderr; True when progress is wanted."""
-    from crl.progress import setup_logging
-
-    setup_logging(logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO)
-    return not quiet
 
 
 def _help_without_command(ctx: typer.Context) -> None:
@@ -96,42 +86,30 @@ for _group in (sim_app, data_app, config_app):
 
 # ---------------------------------------------------------------- sim
 @sim_app.command("preview", epilog=SETTINGS_HELP.format(stage="sim"))
-@config_flags(SimConfig, CHOICES)
+@stage_options(SimConfig, CHOICES)
 def sim_preview(
-    flags: dict,
+    cfg: SimConfig,
+    show: bool,
     out: Path = typer.Option(Path("preview.png"), "--out", help="PNG: every UAV's depth view and a top-down map."),
     video: Optional[Path] = typer.Option(None, "--video", help="Also write an MP4 of a scripted episode."),
-    preset: str = PresetOption,
-    config: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
-    quiet: bool = QuietOption,
-    verbose: bool = VerboseOption,
 ) -> None:
     """Write a picture of one scene (and optionally a video of a scripted episode)."""
     from crl.sim.preview import preview
 
-    _log(quiet, verbose)
-    sim = build(SimConfig, preset, config, sets, **flags)
-    for path in preview(sim, out, video):
+    for path in preview(cfg, out, video):
         typer.echo(f"wrote {path}")
 
 
 # ---------------------------------------------------------------- collect + data
 @app.command("collect", epilog=SETTINGS_HELP.format(stage="collect"))
-@config_flags(CollectConfig, CHOICES)
+@stage_options(CollectConfig, CHOICES)
 def collect_command(
-    flags: dict,
-    preset: str = PresetOption,
-    config: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
-    quiet: bool = QuietOption,
-    verbose: bool = VerboseOption,
+    cfg: CollectConfig,
+    show: bool,
 ) -> None:
     """Fly a behaviour policy and record every instant once per obstacle variant (paired HDF5 shards)."""
     from crl.collect import collect
 
-    show = _log(quiet, verbose)
-    cfg = build(CollectConfig, preset, config, sets, **flags)
     try:
         result = collect(cfg, show_progress=show)
     except KeyboardInterrupt:  # typer would turn it into an exit code that main() drops
@@ -142,20 +120,14 @@ def collect_command(
 
 # ---------------------------------------------------------------- pretrain + probe
 @app.command("pretrain", epilog=SETTINGS_HELP.format(stage="pretrain"))
-@config_flags(PretrainConfig, CHOICES)
+@stage_options(PretrainConfig, CHOICES)
 def pretrain_command(
-    flags: dict,
-    preset: str = PresetOption,
-    config: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
-    quiet: bool = QuietOption,
-    verbose: bool = VerboseOption,
+    cfg: PretrainConfig,
+    show: bool,
 ) -> None:
     """Train the encoder: crl pretrain DATA --out runs/NAME (loss weights, devices, precision: --set)."""
     from crl.pretrain import pretrain
 
-    show = _log(quiet, verbose)
-    cfg = build(PretrainConfig, preset, config, sets, **flags)
     result = pretrain(cfg, show_progress=show)
     if not result.is_global_zero:  # the other processes of a multi-process run wrote nothing
         return
@@ -181,7 +153,7 @@ def probe_command(
     from crl.finetune.train import resolve_device
     from crl.pretrain import probe
 
-    _log(quiet, verbose)
+    setup_cli_logging(quiet, verbose)
     result = probe(encoder, data, out, split=split, max_samples=max_samples, device=str(resolve_device(device)),
                    overwrite=overwrite)
     typer.echo(f"probes: {result.summary()}")
@@ -191,62 +163,47 @@ def probe_command(
 
 # ---------------------------------------------------------------- finetune
 @app.command("finetune", epilog=SETTINGS_HELP.format(stage="finetune"))
-@config_flags(FinetuneConfig, CHOICES)
+@stage_options(FinetuneConfig, CHOICES)
 def finetune_command(
-    flags: dict,
+    cfg: FinetuneConfig,
+    show: bool,
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
     yes: bool = YesOption,
-    preset: str = PresetOption,
-    config: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
-    quiet: bool = QuietOption,
-    verbose: bool = VerboseOption,
 ) -> None:
     """Train the shared SAC policy online in the simulator: crl finetune --out runs/NAME --encoder ENCODER."""
     from crl.finetune import finetune
     from crl.reproduce import confirm_long_run, estimate_finetune
 
-    show = _log(quiet, verbose) and progress
-    cfg = build(FinetuneConfig, preset, config, sets, **flags)
+    show = show and progress
     confirm_long_run(f"crl finetune --out {cfg.out}", estimate_finetune(cfg), yes)
     typer.echo(finetune(cfg, show_progress=show).summary())
 
 
 # ---------------------------------------------------------------- evaluate + reproduce
 @app.command("evaluate", epilog=SETTINGS_HELP.format(stage="evaluate"))
-@config_flags(EvaluateConfig, CHOICES)
+@stage_options(EvaluateConfig, CHOICES)
 def evaluate_command(
-    flags: dict,
+    cfg: EvaluateConfig,
+    show: bool,
     overwrite: bool = typer.Option(
         False, "--overwrite", help="Write into a folder that holds other files (crl never replaces them)."),
-    preset: str = PresetOption,
-    config: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
-    quiet: bool = QuietOption,
-    verbose: bool = VerboseOption,
 ) -> None:
     """Fly policies through a scenario suite on the same episodes; write trials, metrics, a table and plots."""
     from crl.evaluate import evaluate
 
-    show = _log(quiet, verbose)
-    cfg = build(EvaluateConfig, preset, config, sets, **flags)
     result = evaluate(cfg, show_progress=show, overwrite=overwrite)
-    if not quiet:  # warnings and errors only
+    if show:  # --quiet: warnings and errors only
         typer.echo(result.summary())
         for path in result.files:
             typer.echo(f"wrote {path}")
 
 
 @app.command("reproduce", epilog=SETTINGS_HELP.format(stage="reproduce"))
-@config_flags(ReproduceConfig, CHOICES)
+@stage_options(ReproduceConfig, CHOICES)
 def reproduce_command(
-    flags: dict,
+    cfg: ReproduceConfig,
+    show: bool,
     yes: bool = YesOption,
-    preset: str = PresetOption,
-    config: Optional[Path] = ConfigOption,
-    sets: Optional[list[str]] = SetOption,
-    quiet: bool = QuietOption,
-    verbose: bool = VerboseOption,
 ) -> None:
     """The whole study: collect, pretrain four objectives, finetune each, evaluate every suite, REPORT.md.
 
@@ -254,8 +211,6 @@ def reproduce_command(
     """
     from crl.reproduce import reproduce
 
-    show = _log(quiet, verbose)
-    cfg = build(ReproduceConfig, preset, config, sets, **flags)
     from crl.reproduce.running import STUDY_KEPT, disk_full_in_study
 
     say = typer.echo if show or cfg.dry_run else lambda *_: None  # --quiet: the plan only when it is the output

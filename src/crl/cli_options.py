@@ -1,22 +1,39 @@
-"""A stage command's per-setting options, made from its config's ``Flag`` fields (``crl.config.options``).
+"""A stage command's options: one per ``Flag`` field of its config (``crl.config.options``), and the ones every
+stage command takes (``--preset``, ``--config``, ``--set``, ``--quiet``, ``--verbose``).
 
 ``@config_flags(CollectConfig)`` puts one typer option (or argument) per flag field in front of the command's
 own parameters and hands the command their values as ``flags``, ready for ``build(cls, ..., **flags)``: a
-value not given is None, so the preset, ``--config`` and ``--set`` decide it as before.
+value not given is None, so the preset, ``--config`` and ``--set`` decide it as before. ``@stage_options``
+adds the common five and hands the command the built config and whether progress is wanted instead.
 """
 
 from __future__ import annotations
 
 import functools
 import inspect
+import logging
 import types
 import typing
+from pathlib import Path
 from typing import Any, Callable, Optional
 
 import typer
 
+from crl.cli_config import ConfigOption, PresetOption, SetOption
 from crl.cli_data import _one_of
+from crl.config import build
 from crl.config.options import FlagField, flag_fields
+
+QuietOption = typer.Option(False, "--quiet", "-q", help="Warnings and errors only; no progress.")
+VerboseOption = typer.Option(False, "--verbose", "-v", help="Debug messages, and tracebacks of OS errors.")
+
+
+def setup_cli_logging(quiet: bool, verbose: bool) -> bool:
+    """Route crl's and Lightning's messages through stdlib logging on stderr; True when progress is wanted."""
+    from crl.progress import setup_logging
+
+    setup_logging(logging.WARNING if quiet else logging.DEBUG if verbose else logging.INFO)
+    return not quiet
 
 
 class Choices(list):
@@ -53,6 +70,41 @@ def config_flags(cls, choices: dict[str, Any]) -> Callable:
         run.__signature__ = inspect.Signature(parameters)
         run.__annotations__ = {p.name: p.annotation for p in parameters}
         return run
+
+    return decorate
+
+
+def _keyword(name: str, default, annotation) -> inspect.Parameter:
+    return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
+
+
+COMMON = (_keyword("preset", PresetOption, str), _keyword("config", ConfigOption, Optional[Path]),
+          _keyword("sets", SetOption, Optional[list[str]]), _keyword("quiet", QuietOption, bool),
+          _keyword("verbose", VerboseOption, bool))
+"""What every stage command takes after its own options, in this order in its help."""
+
+
+def stage_options(cls, choices: dict[str, Any]) -> Callable:
+    """Decorate a stage command ``(cfg, show: bool, ...own options)``: ``cls``'s flags, the command's own options
+    and ``COMMON``; logging is set up, then ``cfg`` is built (defaults < --preset < --config < flags < --set) and
+    ``show`` is False under --quiet."""
+
+    def decorate(command: Callable) -> Callable:
+        hints = typing.get_type_hints(command)
+        own = [p.replace(annotation=hints[p.name], kind=inspect.Parameter.KEYWORD_ONLY)
+               for p in inspect.signature(command).parameters.values() if p.name not in ("cfg", "show")]
+
+        def with_config(flags: dict, preset: str, config: Optional[Path], sets: Optional[list[str]], quiet: bool,
+                        verbose: bool, **given):
+            show = setup_cli_logging(quiet, verbose)  # before build: its warnings go through logging
+            return command(cfg=build(cls, preset, config, sets, **flags), show=show, **given)
+
+        parameters = [inspect.Parameter("flags", inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation=dict),
+                      *own, *COMMON]
+        with_config.__signature__ = inspect.Signature(parameters)
+        with_config.__annotations__ = {p.name: p.annotation for p in parameters}
+        return config_flags(cls, choices)(functools.wraps(command, assigned=("__module__", "__name__",
+                                                                             "__qualname__", "__doc__"))(with_config))
 
     return decorate
 
