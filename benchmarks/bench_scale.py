@@ -37,13 +37,15 @@ ROWS_PER_EPISODE_GUESS = 300  # 8 UAVs of the cpu preset's world; the small run 
 
 # Runs the command and writes its peak RSS (kB): a child forked from this big process would count this process's
 # pages as its own until it execs, so the command is started from this small launcher instead.
+# Its CPU time (user + system, the worker processes it waited for included) is written beside it: rows per CPU
+# second do not change when something else shares the machine, rows per wall second do.
 RSS_LAUNCHER = ("import os, subprocess, sys; child = subprocess.Popen(sys.argv[2:]); _, status, usage = "
-                "os.wait4(child.pid, 0); open(sys.argv[1], 'w').write(str(usage.ru_maxrss)); "
-                "sys.exit(os.waitstatus_to_exitcode(status))")
+                "os.wait4(child.pid, 0); open(sys.argv[1], 'w').write(f'{usage.ru_maxrss} "
+                "{usage.ru_utime + usage.ru_stime}'); sys.exit(os.waitstatus_to_exitcode(status))")
 
 
-def run_measured(command: list[str]) -> tuple[float, float]:
-    """(seconds, peak RSS in MB) of ``command`` as a subprocess; its output is kept only if it fails."""
+def run_measured(command: list[str]) -> tuple[float, float, float]:
+    """(seconds, peak RSS in MB, CPU seconds) of ``command`` as a subprocess; its output is kept only if it fails."""
     with tempfile.TemporaryDirectory() as folder, tempfile.TemporaryFile() as output:
         peak = Path(folder) / "maxrss"
         start = time.perf_counter()
@@ -53,7 +55,8 @@ def run_measured(command: list[str]) -> tuple[float, float]:
         if done.returncode != 0:
             output.seek(0)
             sys.exit(f"{' '.join(command)} failed ({done.returncode}):\n{output.read().decode()[-3000:]}")
-        return seconds, int(peak.read_text()) / 1024  # kB on Linux
+        kilobytes, cpu = peak.read_text().split()
+        return seconds, int(kilobytes) / 1024, float(cpu)  # ru_maxrss is in kB on Linux
 
 
 def drop_from_cache(paths: list[Path]) -> None:
@@ -127,7 +130,7 @@ def first_batch_seconds(folder: Path, batch_size: int) -> float:
 def measure(folder: Path, episodes: int, args) -> dict[str, float]:
     crl = [sys.executable, "-m", "crl"]
     figures: dict[str, float] = {}
-    seconds, figures["collect peak RSS (MB)"] = run_measured(
+    seconds, figures["collect peak RSS (MB)"], cpu = run_measured(
         crl + ["collect", "--preset", "cpu", "--out", str(folder), "--episodes", str(episodes), "--workers",
                str(args.workers), "--variants", VARIANTS, "--seed", str(args.seed), "-q"])
     manifest = json.loads((folder / "manifest.json").read_text())
@@ -135,27 +138,28 @@ def measure(folder: Path, episodes: int, args) -> dict[str, float]:
     gigabytes = sum(path.stat().st_size for path in files) / 1e9
     figures["rows"], figures["shards"], figures["GB on disk"] = manifest["rows"], len(files), gigabytes
     figures["collect rows/s"] = manifest["rows"] / seconds
+    figures["collect rows per CPU second"] = manifest["rows"] / cpu
     disk = sequential_read_mb_per_second(files)
     figures["disk sequential read (MB/s)"] = disk
     disk_s_per_gb = 1000 / disk
 
     drop_from_cache(files)
-    seconds, figures["data check peak RSS (MB)"] = run_measured(crl + ["data", "check", str(folder)])
+    seconds, figures["data check peak RSS (MB)"], _ = run_measured(crl + ["data", "check", str(folder)])
     figures["data check s/GB"] = seconds / gigabytes
     figures["data check / sequential read"] = figures["data check s/GB"] / disk_s_per_gb
-    seconds, figures["data info peak RSS (MB)"] = run_measured(crl + ["data", "info", str(folder)])
+    seconds, figures["data info peak RSS (MB)"], _ = run_measured(crl + ["data", "info", str(folder)])
     figures["data info s"] = seconds
     packed = folder.with_suffix(".h5")
     packed.unlink(missing_ok=True)
     drop_from_cache(files)
-    seconds, figures["data pack peak RSS (MB)"] = run_measured(crl + ["data", "pack", str(folder), str(packed)])
+    seconds, figures["data pack peak RSS (MB)"], _ = run_measured(crl + ["data", "pack", str(folder), str(packed)])
     figures["data pack s/GB"] = seconds / gigabytes
     figures["data pack / sequential read"] = figures["data pack s/GB"] / disk_s_per_gb
     packed.unlink()
 
     run = folder.with_name(folder.name + "-pretrain")
     shutil.rmtree(run, ignore_errors=True)
-    seconds, figures["pretrain peak RSS (MB)"] = run_measured(
+    seconds, figures["pretrain peak RSS (MB)"], _ = run_measured(
         crl + ["pretrain", str(folder), "--preset", "cpu", "--out", str(run), "--max-steps", str(args.pretrain_steps),
                "--max-epochs", "-1", "--batch-size", str(args.batch_size), "-q"])
     figures[f"pretrain {args.pretrain_steps} steps (s)"] = seconds
@@ -197,8 +201,10 @@ def main() -> None:
     work.mkdir(parents=True, exist_ok=True)
     try:
         small = measure(work / "small", math.ceil(args.rows_small / ROWS_PER_EPISODE_GUESS), args)
+        (work / "small.json").write_text(json.dumps(small, indent=1))  # a long run that dies keeps what it measured
         rows_per_episode = small["rows"] / math.ceil(args.rows_small / ROWS_PER_EPISODE_GUESS)
         large = measure(work / "large", math.ceil(args.rows_large / rows_per_episode), args)
+        (work / "large.json").write_text(json.dumps(large, indent=1))
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
