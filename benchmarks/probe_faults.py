@@ -1,0 +1,565 @@
+"""The 17 fault cases of issue 25, rerun against a crl source tree: what each does now, in one row.
+
+Each case is run as the issue describes it, through ``python -m crl`` with ``PYTHONPATH=SRC/src`` (so one venv
+serves any tree), at the smoke preset on tiny real artifacts that the tree under test makes itself: a dataset
+(``crl collect``), an encoder run (``crl pretrain``) and a policy run (``crl finetune``), made once and copied where
+a case damages them. One row per case: its number and name, the exit code, the last line crl printed (stderr
+when it failed, else stdout; the work folder written as ``W``), the effect the issue is about (a user's file
+kept or deleted, survivors of a kill, ...) and whether the fault is gone (held) or still there (failed).
+
+Case 12 (an alias bomb) runs under a time limit so that a tree that hangs on it does not hang this script; cases
+10 and 11 (kill -9 of ``reproduce --jobs 2`` and of a two-rank DDP pretrain on CPU, gloo) scan for survivors 10 s
+and, where some are left, 30 s after the kill, then kill them: every command here runs in its own process group,
+and only those groups and the processes that name the work folder are ever killed. Case 15 mounts a 64 KiB tmpfs
+(root only; the row says so otherwise).
+
+    nice -n 10 python benchmarks/probe_faults.py --src /work/before25 --json before.json
+    nice -n 10 python benchmarks/probe_faults.py --src /work/main --json after.json
+    python benchmarks/probe_faults.py --table before.json after.json   # the Markdown table of both
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import h5py
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository's tests: the fault suite's helpers
+from tests.faults.faults_helpers import alive, descendants, wait_for  # noqa: E402
+from tests.faults.test_faults_data import flip_table_byte  # noqa: E402  (one flipped bit of episodes/reset_seed)
+
+LINE_WIDTH = 120
+BOMB_TIMEOUT_S = 20
+COMMAND_TIMEOUT_S = 600
+
+
+@dataclass
+class Outcome:
+    """One case's row: what crl said and did, and whether the fault the issue names is gone."""
+
+    number: int
+    name: str
+    exit: str
+    line: str
+    effect: str
+    held: bool
+    seconds: float = 0.0  # the case's wall time, its set-up included
+
+
+@dataclass
+class Ran:
+    code: int | str  # "timeout" when the limit killed it
+    stdout: str
+    stderr: str
+    seconds: float
+
+    def last_line(self, work: Path) -> str:
+        """The last line a user reads: stderr's when the command failed, stdout's when it succeeded."""
+        first, second = (self.stdout, self.stderr) if self.code == 0 else (self.stderr, self.stdout)
+        lines = [line.strip() for line in (first or second).splitlines() if line.strip()]
+        line = lines[-1].replace(str(work), "W") if lines else "(nothing printed)"
+        return line if len(line) <= LINE_WIDTH else line[: LINE_WIDTH - 3] + "..."
+
+    @property
+    def traceback_lines(self) -> int:
+        text = self.stderr
+        return len(text[text.index("Traceback"):].splitlines()) if "Traceback" in text else 0
+
+
+class Crl:
+    """Runs the crl of one source tree, each command in its own process group, in the work folder."""
+
+    def __init__(self, src: Path, work: Path):
+        self.work = work
+        self.env = {**os.environ, "PYTHONPATH": str(src / "src"), "COLUMNS": "200", "NO_COLOR": "1"}
+
+    def command(self, *args) -> list[str]:
+        return [sys.executable, "-m", "crl", *map(str, args)]
+
+    def start(self, *args, cwd: Path | None = None, env: dict | None = None,
+              log: Path | None = None) -> subprocess.Popen:
+        """A command under way: with ``log``, its output goes there (nothing reads a pipe while it runs)."""
+        streams = dict(stdout=subprocess.PIPE, stderr=subprocess.PIPE) if log is None else dict(
+            stdout=log.open("w"), stderr=subprocess.STDOUT)
+        return subprocess.Popen(self.command(*args), cwd=cwd or self.work, env=env or self.env, text=True,
+                                start_new_session=True, **streams)
+
+    def run(self, *args, cwd: Path | None = None, env: dict | None = None,
+            timeout: float = COMMAND_TIMEOUT_S) -> Ran:
+        start = time.monotonic()
+        process = self.start(*args, cwd=cwd, env=env)
+        try:
+            stdout, stderr = process.communicate(timeout=timeout)
+            code = process.returncode
+        except subprocess.TimeoutExpired:
+            kill_group(process)
+            stdout, stderr = process.communicate()
+            code = "timeout"
+        kill_group(process)  # whatever it left in its group
+        return Ran(code, stdout, stderr, time.monotonic() - start)
+
+    def row(self, number: int, name: str, ran: Ran, effect: str, held: bool) -> Outcome:
+        return Outcome(number, name, str(ran.code), ran.last_line(self.work), effect, held)
+
+
+def kill_group(process: subprocess.Popen) -> None:
+    """SIGKILL to the process group this script started ``process`` in (its own session), if any is left."""
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(process.pid, signal.SIGKILL)
+
+
+# --- processes ------------------------------------------------------------------------------------------------
+
+def naming(folder: Path) -> list[int]:
+    """Processes whose command line names ``folder``: a child re-parented to 1 is still found by its arguments."""
+    found = []
+    for entry in filter(str.isdigit, os.listdir("/proc")):
+        with contextlib.suppress(OSError):
+            if str(folder).encode() in Path(f"/proc/{entry}/cmdline").read_bytes():
+                found.append(int(entry))
+    return found
+
+
+def environment_value(pid: int, key: str) -> str:
+    with contextlib.suppress(OSError):
+        for entry in Path(f"/proc/{pid}/environ").read_bytes().split(b"\0"):
+            name, _, value = entry.partition(b"=")
+            if name == key.encode():
+                return value.decode()
+    return ""
+
+
+def survivors_after_kill(process: subprocess.Popen, spawned: list[int], folder: Path,
+                         what: str = "processes") -> tuple[str, bool]:
+    """kill -9 ``process``, then count which of ``spawned`` (and of the processes naming ``folder``) live on 10 s
+    later and, if any, 30 s later; kill those that do. Returns the effect and whether none survived 10 s."""
+    os.kill(process.pid, signal.SIGKILL)
+    process.wait()
+    killed_at = time.monotonic()
+    counts = []
+    for after in (10, 30):
+        time.sleep(max(0.0, killed_at + after - time.monotonic()))
+        left = alive(set(spawned) | set(naming(folder)))
+        counts.append(f"{len(left)} after {after} s" + (f" ({kinds(left)})" if left and after == 10 else ""))
+        if not left:
+            break
+    for pid in alive(set(spawned) | set(naming(folder))):
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    kill_group(process)
+    return f"of {len(spawned)} {what}: " + ", ".join(counts), counts[0].startswith("0 ")
+
+
+def kinds(pids: list[int]) -> str:
+    """What the processes are, by their command lines: '1 resource tracker, 1 spawned worker'."""
+    names = []
+    for pid in pids:
+        with contextlib.suppress(OSError):
+            command = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            names.append("resource tracker" if "resource_tracker" in command else
+                         "spawned worker" if "spawn_main" in command else
+                         "rank > 0" if environment_value(pid, "LOCAL_RANK") not in ("", "0") else "other")
+    return ", ".join(f"{names.count(name)} {name}" for name in sorted(set(names)))
+
+
+# --- artifacts ------------------------------------------------------------------------------------------------
+
+@dataclass
+class Artifacts:
+    data: Path
+    run: Path
+    policy_run: Path
+    problems: list[str]
+
+
+def make_artifacts(crl: Crl) -> Artifacts:
+    """A smoke dataset, encoder run and policy run, made once by the tree under test."""
+    base = crl.work / "artifacts"
+    artifacts = Artifacts(base / "data", base / "run", base / "policy_run", [])
+    steps = [("collect", "--preset", "smoke", "--out", artifacts.data, "-q"),
+             ("pretrain", artifacts.data, "--preset", "smoke", "--out", artifacts.run, "-q"),
+             ("finetune", "--preset", "smoke", "--encoder", artifacts.run / "encoder.pt", "--out", artifacts.policy_run,
+              "-q", "--no-progress")]
+    for step in steps:
+        ran = crl.run(*step)
+        print(f"  made {step[0]} artifact: exit {ran.code} in {ran.seconds:.0f} s", flush=True)
+        if ran.code != 0:
+            artifacts.problems.append(f"{step[0]} exit {ran.code}: {ran.last_line(crl.work)}")
+    return artifacts
+
+
+def fresh(crl: Crl, name: str) -> Path:
+    folder = crl.work / name
+    folder.mkdir()
+    return folder
+
+
+def contents(path: Path) -> bytes | None:
+    return path.read_bytes() if path.is_file() else None
+
+
+def last_logged(log: Path) -> str:
+    lines = [line.strip() for line in log.read_text(errors="replace").splitlines() if line.strip()]
+    return (lines[-1] if lines else "(nothing printed)")[:LINE_WIDTH]
+
+
+# --- the cases ------------------------------------------------------------------------------------------------
+
+def case_1(crl: Crl, artifacts: Artifacts) -> Outcome:
+    out = fresh(crl, "c1")
+    (out / "notes.txt").write_text("mine")
+    (out / "metrics.json").write_text(json.dumps({"figures": ["notes.txt"], "by": "another tool"}))
+    ran = crl.run("evaluate", "--policy", "scripted", "--suite", "shapes", "--episodes", 1, "--out", out)
+    kept = (out / "notes.txt").is_file()
+    return crl.row(1, "evaluate deletes a file a foreign metrics.json names", ran,
+                   "notes.txt kept" if kept else "notes.txt deleted", kept)
+
+
+def case_2(crl: Crl, artifacts: Artifacts) -> Outcome:
+    out = fresh(crl, "c2")
+    mine = {"table.md": "| my | table |", "trials.csv": "a,b\n1,2\n", "trajectories.png": "not crl's figure"}
+    for name, text in mine.items():
+        (out / name).write_text(text)
+    ran = crl.run("evaluate", "--policy", "scripted", "--episodes", 1, "--out", out)
+    replaced = [name for name, text in mine.items() if contents(out / name) != text.encode()]
+    effect = f"{len(replaced)} of {len(mine)} user files replaced" + (f" ({', '.join(replaced)})" if replaced else "")
+    return crl.row(2, "evaluate overwrites a user's table.md, trials.csv, trajectories.png", ran, effect, not replaced)
+
+
+def case_3(crl: Crl, artifacts: Artifacts) -> Outcome:
+    out = fresh(crl, "c3")
+    (out / "mine.png").write_bytes(b"my own picture")
+    ran = crl.run("data", "view", artifacts.data, "--out", out / "mine.png")
+    kept = contents(out / "mine.png") == b"my own picture"
+    return crl.row(3, "data view --out replaces an existing file", ran,
+                   "mine.png kept" if kept else "mine.png replaced", kept)
+
+
+def case_4(crl: Crl, artifacts: Artifacts) -> Outcome:
+    """probe while a resumed pretrain holds the run folder: it waits for the pretrain's own pid in the lock file."""
+    folder = fresh(crl, "c4")
+    run = folder / "run"
+    shutil.copytree(artifacts.run, run)
+    log = folder / "pretrain.log"
+    writer = crl.start("pretrain", artifacts.data, "--preset", "smoke", "--out", run, "--resume", "last",
+                       "--max-epochs", 100000, "--max-steps", -1, "-q", log=log)
+    try:
+        holding = wait_for(lambda: f"pid {writer.pid}" in (contents(run / ".crl-lock") or b"").decode(errors="replace"),
+                           timeout=180, process=writer)
+        if not holding:
+            return Outcome(4, "probe takes no lock during pretrain --resume", str(writer.poll()), last_logged(log),
+                           "the resumed pretrain never held its run folder, case not run", False)
+        ran = crl.run("probe", run / "encoder.pt", artifacts.data, "--out", folder / "probe")
+        still_writing = writer.poll() is None
+    finally:
+        kill_group(writer)
+        writer.wait()
+    wrote = (folder / "probe" / "probe.json").is_file()
+    effect = ("probe.json written while pretrain --resume held the run" if wrote else "refused, no probe.json") + (
+        "" if still_writing else " (the pretrain had ended)")
+    return crl.row(4, "probe takes no lock during pretrain --resume", ran, effect, not wrote and still_writing)
+
+
+def case_5(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c5")
+    data = folder / "data"
+    shutil.copytree(artifacts.data, data)
+    flip_table_byte(data / "shards" / "shard-00000.h5")
+    readers = {"info": ("data", "info", data),
+               "view": ("data", "view", data, "--out", folder / "view.png"),
+               "pretrain": ("pretrain", data, "--preset", "smoke", "--out", folder / "run", "-q")}
+    ran = {name: crl.run(*args) for name, args in readers.items()}
+    noticed = {name: r.code != 0 or "damaged" in r.stdout + r.stderr for name, r in ran.items()}
+    codes = "/".join(str(r.code) for r in ran.values())
+    line = ran["info"].last_line(crl.work)
+    passed = [name for name, seen in noticed.items() if not seen]
+    effect = f"info/view/pretrain exit {codes}: " + (f"{', '.join(passed)} read it as sound" if passed
+                                                      else "every reader refuses it")
+    return Outcome(5, "a flipped bit of episodes/reset_seed passes the readers", codes, line, effect, not passed)
+
+
+def case_6(crl: Crl, artifacts: Artifacts) -> Outcome:
+    run = fresh(crl, "c6") / "run"
+    shutil.copytree(artifacts.run, run)
+    (run / "config.yaml").unlink()
+    ran = crl.run("pretrain", artifacts.data, "--out", run, "--resume", "last", "--objective", "rae")
+    written = (run / "config.yaml").read_text() if (run / "config.yaml").is_file() else ""
+    as_rae = ran.code == 0 and "objective: rae" in written
+    effect = ("the crl run continued as rae (config.yaml now says objective: rae)" if as_rae
+              else "resume refused, run untouched" if ran.code != 0 and not written else f"exit {ran.code}")
+    return crl.row(6, "a run without config.yaml resumes as another objective", ran, effect, ran.code != 0)
+
+
+def shown(ran: Ran, key: str) -> str:
+    """The value ``config show`` prints for the top-level or ``sim.`` key ``key``."""
+    indent = "  " if key.startswith("sim.") else ""
+    name = key.removeprefix("sim.")
+    lines = ran.stdout.splitlines()
+    if indent:
+        start = next((i for i, line in enumerate(lines) if line.startswith("sim:")), len(lines))
+        lines = lines[start + 1:]
+    return next((line.split(":", 1)[1].strip() for line in lines if line.startswith(f"{indent}{name}:")), "?")
+
+
+def case_7(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c7")
+    (folder / "episodes.yaml").write_text("episodes: 2\nepisodes: 5\n")
+    (folder / "sim.yaml").write_text("sim:\n  num_uavs: 2\nsim:\n  num_uavs: 3\n")
+    keys = crl.run("config", "show", "collect", "--config", folder / "episodes.yaml")
+    sections = crl.run("config", "show", "collect", "--config", folder / "sim.yaml")
+    read = [f"{what} read as {shown(r, key)}" for what, key, r in
+            [("episodes 2 then 5", "episodes", keys), ("sim: twice", "sim.num_uavs", sections)] if r.code == 0]
+    effect = "; ".join(read) if read else "both refused, the key named"
+    outcome = crl.row(7, "duplicate YAML keys are accepted", keys, effect, not read)
+    outcome.exit = f"{keys.code}/{sections.code}"
+    return outcome
+
+
+def case_8(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c8")
+    packed = folder / "packed.h5"
+    pack = crl.run("data", "pack", artifacts.data, packed)
+    if pack.code != 0:
+        return crl.row(8, "data check passes a packed file without content_sha256", pack, "pack failed", False)
+    with h5py.File(packed, "r+") as handle:
+        had = "content_sha256" in handle.attrs
+        if had:
+            del handle.attrs["content_sha256"]
+    ran = crl.run("data", "check", packed)
+    effect = ("check passes it" if ran.code == 0 else "check fails it") + ("" if had else " (pack wrote none)")
+    return crl.row(8, "data check passes a packed file without content_sha256", ran, effect, ran.code != 0)
+
+
+def case_9(crl: Crl, artifacts: Artifacts) -> Outcome:
+    cwd = fresh(crl, "c9")
+    ran = crl.run("collect", "--out", "", cwd=cwd)
+    written = sorted(p.name for p in cwd.iterdir())
+    effect = (f"wrote {', '.join(written)} into the current folder" if written else "current folder left empty")
+    return crl.row(9, 'collect --out "" writes into the current folder', ran, effect, not written)
+
+
+def case_10(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c10")
+    log = folder / "reproduce.log"
+    parent = crl.start("reproduce", "--jobs", 2, "--out", folder / "study", "--quiet", log=log)
+    try:
+        started = wait_for(lambda: len(descendants(parent.pid)) >= 2, timeout=180, process=parent)
+        if not started:
+            return Outcome(10, "kill -9 of reproduce --jobs 2 leaves orphans", str(parent.poll()), last_logged(log),
+                           "no stage process started within 180 s, case not run", False)
+        time.sleep(2)  # under way, with whatever processes the stage starts
+        spawned = descendants(parent.pid)
+        effect, held = survivors_after_kill(parent, spawned, folder)
+    finally:
+        kill_group(parent)
+        parent.wait()
+    return Outcome(10, "kill -9 of reproduce --jobs 2 leaves orphans", "-9", "(killed)", effect, held)
+
+
+def case_11(crl: Crl, artifacts: Artifacts) -> Outcome:
+    """Rank 1 is found by its environment (LOCAL_RANK 1); rank 0 is killed 5 s after it appears, while under way.
+    The run is made long (max_epochs 100000, no step limit) so that the kill lands while it trains."""
+    folder = fresh(crl, "c11")
+    log = folder / "pretrain.log"
+    parent = crl.start("pretrain", artifacts.data, "--preset", "smoke", "--out", folder / "run", "--set", "devices=2",
+                       "--set", "strategy=ddp", "--set", "max_epochs=100000", "--set", "max_steps=-1", "-q", log=log)
+
+    def ranks() -> list[int]:
+        return [pid for pid in descendants(parent.pid) if environment_value(pid, "LOCAL_RANK") not in ("", "0")]
+
+    try:
+        if not wait_for(ranks, timeout=180, process=parent):
+            return Outcome(11, "kill -9 of a DDP pretrain leaves rank 1", str(parent.poll()), last_logged(log),
+                           "DDP did not start a rank 1 on CPU here within 180 s, case not run", False)
+        time.sleep(5)
+        effect, held = survivors_after_kill(parent, ranks(), folder, "rank > 0 processes")
+    finally:
+        kill_group(parent)
+        parent.wait()
+    return Outcome(11, "kill -9 of a DDP pretrain leaves rank 1", "-9", "(killed)", effect, held)
+
+
+def alias_bomb(levels: int = 9, fan_out: int = 10) -> str:
+    """``sim.arena`` as nested anchors that expand to ``2 * fan_out ** levels`` numbers."""
+    items = ["&x0 [1, 1]"] + [f"&x{i} [" + ", ".join([f"*x{i - 1}"] * fan_out) + "]" for i in range(1, levels + 1)]
+    return f"sim:\n  arena: [{', '.join(items)}]\n"
+
+
+def case_12(crl: Crl, artifacts: Artifacts) -> Outcome:
+    bomb = fresh(crl, "c12") / "bomb.yaml"
+    bomb.write_text(alias_bomb())
+    ran = crl.run("config", "show", "collect", "--config", bomb, timeout=BOMB_TIMEOUT_S)
+    effect = (f"timed out after {BOMB_TIMEOUT_S} s" if ran.code == "timeout"
+              else f"exit {ran.code} after {ran.seconds:.1f} s (interpreter start included)")
+    return crl.row(12, "a YAML alias bomb hangs config show", ran, effect, ran.code not in ("timeout", 0))
+
+
+def case_13(crl: Crl, artifacts: Artifacts) -> Outcome:
+    """The episode cell of the first row of a real finetune run's evaluations.csv becomes 'two'."""
+    folder = fresh(crl, "c13")
+    run = folder / "run"
+    shutil.copytree(artifacts.policy_run, run)
+    path = run / "evaluations.csv"
+    lines = path.read_text().splitlines(keepends=True)
+    header = lines[0].rstrip("\n").split(",")
+    cells = lines[1].rstrip("\n").split(",")
+    cells[header.index("episode")] = "two"
+    lines[1] = ",".join(cells) + "\n"
+    path.write_text("".join(lines))
+    ran = crl.run("evaluate", "--policy", f"a={run}:last", "--episodes", 1, "--out", folder / "eval")
+    lines_out = ran.traceback_lines
+    effect = f"a traceback of {lines_out} lines" if lines_out else f"{len(ran.stderr.strip().splitlines())} line(s)"
+    return crl.row(13, "a non-number in a run's evaluations.csv", ran, effect, ran.code != 0 and not lines_out)
+
+
+def case_14(crl: Crl, artifacts: Artifacts) -> Outcome:
+    """Two crl.plugins entry points on the path: a missing module and a module that raises on import."""
+    site = fresh(crl, "c14") / "site"
+    info = site / "broken_crl_plugins-1.0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-crl-plugins\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text("[crl.plugins]\nmissing = no_such_module\nraising = raising_plugin\n")
+    (site / "raising_plugin.py").write_text("raise RuntimeError('broken on import')\n")
+    env = {**crl.env, "PYTHONPATH": os.pathsep.join([str(site), crl.env["PYTHONPATH"]])}
+    ran = crl.run("--help", env=env)
+    warnings = [line for line in ran.stderr.splitlines() if line.startswith("warning:")]
+    effect = (f"a traceback of {ran.traceback_lines} lines, no help" if ran.traceback_lines
+              else f"{len(warnings)} warning lines, help printed" if ran.code == 0 else f"exit {ran.code}")
+    outcome = crl.row(14, "a broken plug-in breaks crl --help", ran, effect, ran.code == 0 and not ran.traceback_lines)
+    if ran.code == 0 and warnings:
+        outcome.line = warnings[-1][:LINE_WIDTH]  # what --help prints last is its box; the warning is the news
+    return outcome
+
+
+def case_15(crl: Crl, artifacts: Artifacts) -> Outcome:
+    """A real full disk: the evaluation's folder on a 64 KiB tmpfs (its trials fit, its figures do not)."""
+    mount = fresh(crl, "c15") / "disk"
+    mount.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mount)], capture_output=True,
+                             text=True)
+    if mounted.returncode != 0:
+        return Outcome(15, "a full disk during evaluate names no path", "-", mounted.stderr.strip()[:LINE_WIDTH],
+                       "could not mount a tmpfs (needs root), case not run", False)
+    try:
+        out = mount / "eval"
+        ran = crl.run("evaluate", "--policy", "scripted", "--episodes", 1, "--out", out)
+        kept = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
+    finally:
+        subprocess.run(["umount", str(mount)], check=False)
+    named = str(out) in ran.stderr
+    effect = ("the message names the folder" if named else "no path in the message") + f"; left {', '.join(kept)}"
+    return crl.row(15, "a full disk during evaluate names no path", ran, effect, ran.code == 1 and named)
+
+
+def case_16(crl: Crl, artifacts: Artifacts) -> Outcome:
+    out = fresh(crl, "c16") / "eval"
+    (out / ".crl-lock").mkdir(parents=True)
+    ran = crl.run("evaluate", "--policy", "scripted", "--episodes", 1, "--out", out)
+    effect = {1: "exit 1: an OS error", 2: "exit 2: called bad input"}.get(ran.code, f"exit {ran.code}")
+    return crl.row(16, "a .crl-lock that is a folder is called bad input", ran, effect, ran.code == 1)
+
+
+def case_17(crl: Crl, artifacts: Artifacts) -> Outcome:
+    show = crl.run("config", "show", "reproduce", "--set", "pretrain.nosuch.deep=1")
+    refused = crl.run("reproduce", "--dry-run", "--set", "pretrain.nosuch.deep=1", "--out", fresh(crl, "c17") / "s")
+    effect = (f"config show {'accepts' if show.code == 0 else 'refuses'} it, reproduce --dry-run exits "
+              f"{refused.code}")
+    return crl.row(17, "config show accepts a key reproduce refuses", show, effect, show.code != 0)
+
+
+CASES = [case_1, case_2, case_3, case_4, case_5, case_6, case_7, case_8, case_9, case_10, case_11, case_12, case_13,
+         case_14, case_15, case_16, case_17]
+NEEDS_ARTIFACTS = {3, 4, 5, 6, 8, 11, 13}
+
+
+# --- output ---------------------------------------------------------------------------------------------------
+
+def verdict(outcome: Outcome) -> str:
+    return "held" if outcome.held else "failed"
+
+
+def print_row(outcome: Outcome) -> None:
+    print(f"{outcome.number:>2}. {outcome.name}\n    exit {outcome.exit} | {outcome.line}\n"
+          f"    {outcome.effect} | {verdict(outcome)} ({outcome.seconds:.0f} s)", flush=True)
+
+
+def markdown_table(before: dict, after: dict) -> str:
+    """Both runs' rows side by side, as docs/reliability.md shows them."""
+    def cell(row: dict) -> str:
+        return f"{row['exit']} · `{row['line'].replace('|', '/').replace('`', '')}` · {row['effect']} · " \
+               f"**{'held' if row['held'] else 'failed'}**"
+
+    lines = ["| case | before: exit · last line · effect | after: exit · last line · effect |", "|---|---|---|"]
+    for old, new in zip(before["cases"], after["cases"]):
+        lines.append(f"| {old['number']}. {old['name']} | {cell(old)} | {cell(new)} |")
+    return "\n".join(lines)
+
+
+def probe(src: Path, work: Path, only: set[int]) -> dict:
+    crl = Crl(src, work)
+    commit = subprocess.run(["git", "-C", str(src), "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    print(f"crl at {src} (commit {commit or '?'}), work folder {work}", flush=True)
+    start = time.monotonic()
+    artifacts = make_artifacts(crl) if only & NEEDS_ARTIFACTS else None
+    outcomes = []
+    for case in CASES:
+        number = int(case.__name__.split("_")[1])
+        if number not in only:
+            continue
+        if number in NEEDS_ARTIFACTS and artifacts.problems:
+            outcome = Outcome(number, case.__name__, "-", artifacts.problems[0][:LINE_WIDTH],
+                              "the smoke artifacts could not be made, case not run", False)
+        else:
+            started = time.monotonic()
+            outcome = case(crl, artifacts)
+            outcome.seconds = round(time.monotonic() - started, 1)
+        outcomes.append(outcome)
+        print_row(outcome)
+    seconds = time.monotonic() - start
+    held = sum(o.held for o in outcomes)
+    print(f"{held} of {len(outcomes)} cases held, {len(outcomes) - held} failed, in {seconds:.0f} s", flush=True)
+    return {"src": str(src), "commit": commit, "seconds": round(seconds), "cases": [asdict(o) for o in outcomes]}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--src", type=Path, help="crl source tree (its src/ goes on PYTHONPATH)")
+    parser.add_argument("--cases", default="", help="comma list of case numbers (default: all 17)")
+    parser.add_argument("--json", type=Path, help="also write the rows to this JSON file")
+    parser.add_argument("--keep", action="store_true", help="keep the work folder")
+    parser.add_argument("--table", nargs=2, type=Path, metavar=("BEFORE", "AFTER"),
+                        help="print the Markdown table of two --json files and exit")
+    args = parser.parse_args()
+    if args.table:
+        before, after = (json.loads(path.read_text()) for path in args.table)
+        print(markdown_table(before, after))
+        return
+    if args.src is None:
+        parser.error("--src is required (or --table BEFORE AFTER)")
+    only = {int(n) for n in args.cases.split(",") if n.strip()} or set(range(1, len(CASES) + 1))
+    work = Path(tempfile.mkdtemp(prefix="probe_faults-"))
+    try:
+        result = probe(args.src.resolve(), work, only)
+    finally:
+        if args.keep:
+            print(f"kept {work}")
+        else:
+            shutil.rmtree(work, ignore_errors=True)
+    if args.json:
+        args.json.write_text(json.dumps(result, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
