@@ -127,9 +127,21 @@ def first_batch_seconds(folder: Path, batch_size: int) -> float:
     return time.perf_counter() - start
 
 
+class SavedFigures(dict):
+    """The figures so far, rewritten to ``path`` at each new one: a long run that dies keeps what it measured."""
+
+    def __init__(self, path: Path):
+        super().__init__()
+        self.path = path
+
+    def __setitem__(self, name: str, value: float) -> None:
+        super().__setitem__(name, value)
+        self.path.write_text(json.dumps(self, indent=1))
+
+
 def measure(folder: Path, episodes: int, args) -> dict[str, float]:
     crl = [sys.executable, "-m", "crl"]
-    figures: dict[str, float] = {}
+    figures = SavedFigures(folder.with_suffix(".json"))
     seconds, figures["collect peak RSS (MB)"], cpu = run_measured(
         crl + ["collect", "--preset", "cpu", "--out", str(folder), "--episodes", str(episodes), "--workers",
                str(args.workers), "--variants", VARIANTS, "--seed", str(args.seed), "-q"])
@@ -190,6 +202,9 @@ def main() -> None:
     parser.add_argument("--limit-rows", type=int, default=20_000, help="Rows read sequentially for the limit.")
     parser.add_argument("--block-rows", type=int, default=8, help="BlockShuffle's rows per block.")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--small-figures", type=Path, default=None,
+                        help="The small dataset's figures from an earlier run with the same settings (its small.json "
+                             "in --work) instead of measuring them again.")
     parser.add_argument("--work", type=Path, default=None, help="Folder for the datasets (default: a temporary one).")
     parser.add_argument("--keep", action="store_true", help="Keep the datasets in --work.")
     args = parser.parse_args()
@@ -200,11 +215,12 @@ def main() -> None:
     work = args.work or Path(tempfile.mkdtemp(prefix="bench_scale-"))
     work.mkdir(parents=True, exist_ok=True)
     try:
-        small = measure(work / "small", math.ceil(args.rows_small / ROWS_PER_EPISODE_GUESS), args)
-        (work / "small.json").write_text(json.dumps(small, indent=1))  # a long run that dies keeps what it measured
+        if args.small_figures is not None:
+            small = json.loads(args.small_figures.read_text())
+        else:
+            small = measure(work / "small", math.ceil(args.rows_small / ROWS_PER_EPISODE_GUESS), args)
         rows_per_episode = small["rows"] / math.ceil(args.rows_small / ROWS_PER_EPISODE_GUESS)
         large = measure(work / "large", math.ceil(args.rows_large / rows_per_episode), args)
-        (work / "large.json").write_text(json.dumps(large, indent=1))
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
