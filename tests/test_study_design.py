@@ -1,17 +1,25 @@
 """The crossed bootstrap's coverage, the variance decomposition and what designs buy, on synthetic studies."""
 
+import dataclasses
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from study_trials import rates, synthetic_trials
 
 from crl.config import ReproduceConfig, build
 from crl.evaluate.between_runs import (Components, Design, best_design, candidate_designs, cheapest_design,
-                                       crossed_samples, decompose, design_table, flat_arm, half_width, least_levels,
-                                       minimum_detectable_effect, plan_from_pilot, study, two_level_samples)
-from crl.reproduce import makespan, plan
-from crl.reproduce.time_model import design_seconds, pilot_costs
+                                       components_of, crossed_samples, decompose, design_table, flat_arm, half_width,
+                                       least_levels, minimum_detectable_effect, plan_from_pilot, study,
+                                       two_level_samples)
+from crl.reproduce import makespan, plan, reproduce
+from crl.reproduce.time_model import (FLIGHT_FRACTION, GPU_SAC_UPDATES_PER_S, PLAN_CORES_ENV, SECONDS, design_seconds,
+                                      estimate_finetune, pilot_costs)
+
+PILOT = Path(__file__).resolve().parents[1] / "docs" / "cpu_study" / "pilot" / "study.json"
 
 
 def crossed_study(rng, pretrain=0.0, finetune=0.0, run=0.0, layout=0.0, within=0.0, shape=(3, 3, 20),
@@ -190,3 +198,32 @@ def test_what_a_target_half_width_needs():
     reachable = cheapest_design(rows, "main_effect", 0.12)
     assert reachable["endpoints"]["main_effect"]["half_width"] <= 0.12
     assert all(r["seconds"] >= reachable["seconds"] for r in rows if r["endpoints"]["main_effect"]["half_width"] <= 0.12)
+
+
+def test_the_gpu_preset_meets_the_pilots_3pp_sizing_and_plans_without_a_gpu(tmp_path, monkeypatch):
+    cfg = build(ReproduceConfig, "gpu", out=str(tmp_path / "gpu"))
+    main = components_of(json.loads(PILOT.read_text())["best"])["main_effect"]
+    seeds, layouts = (len(cfg.pretrain_seeds), len(cfg.finetune_seeds)), cfg.eval_episodes * cfg.eval_seeds
+    assert half_width(main, Design(*seeds, layouts)) <= 0.03
+    # Sized, not oversized: one pretrain or finetune seed fewer misses 3 pp.
+    assert half_width(main, Design(seeds[0] - 1, seeds[1], layouts)) > 0.03
+    assert half_width(main, Design(seeds[0], seeds[1] - 1, layouts)) > 0.03
+    assert (cfg.device, cfg.jobs, cfg.workers, cfg.encoder_mode) == ("cuda", 16, 16, "frozen")
+
+    # Its dry run on a machine without CUDA, planned for a 16-core node (fewer seeds: the same stages, faster).
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setenv(PLAN_CORES_ENV, "16")
+    small = build(ReproduceConfig, "gpu", out=str(tmp_path / "gpu"), pretrain_seeds=[0], finetune_seeds=[0, 1],
+                  anchor_runs=1, dry_run=True)
+    printed = []
+    result = reproduce(small, echo=printed.append)
+    assert "finetune-crl-frozen-p0-f1" in printed[0] and "estimated time left" in printed[0]
+    assert result.estimate_s > 0 and not (tmp_path / "gpu").exists()
+    finetune = next(s for s in plan(small) if s.kind == "finetune")
+    assert (finetune.config.episodes, finetune.config.updates_per_episode) == (150, 400)  # the paper's budget
+    assert finetune.config.device == "cuda" and finetune.config.lr == 3e-4
+    flown = (150 + 8 * (1 + 150 // 30)) * finetune.config.sim.num_uavs * finetune.config.sim.max_steps
+    expected = (SECONDS["run_overhead"] + 150 * 400 / GPU_SAC_UPDATES_PER_S
+                + flown * FLIGHT_FRACTION["finetune"] * SECONDS["uav_step_trained"])
+    assert finetune.estimate_s == pytest.approx(expected)  # the assumed GPU rate, not the CPU's
+    assert estimate_finetune(dataclasses.replace(finetune.config, device="cpu")) > finetune.estimate_s

@@ -43,4 +43,18 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
                                             "warmup_episodes": 2}},
     },
     "paper": {},
+    # A powered study for one GPU node of 16 cores (docs/gpu.md): the cpu study's design at the paper's training
+    # budget (the defaults: 150 finetune episodes x 400 updates, 20 pretrain epochs), sized from the pilot
+    # (docs/cpu_study/pilot/study.json) by between_runs.plan_from_pilot: 17 pretrain x 29 finetune seeds (493 runs per
+    # arm) on 20 layouts is the quickest design, on the time model with its assumed GPU rates, whose main effect has
+    # an expected 95 % half-width <= 3 pp (2.98 pp); the pilot's parts need at least 9 pretrain and 15 finetune seeds
+    # whatever the rest. lr 3e-4 as in the pilot, a validation every 30 episodes (5 a run) for the best policy; 15
+    # random-encoder runs: that arm's runs spread by ~19 pp (the cpu study's 3), and the world check wants its
+    # mean within ~10 pp.
+    "gpu": {
+        "reproduce": {"preset": "gpu", "objectives": ["rae-flown", "crl"], "baselines": [], "suites": ["generalisation"],
+                      "pretrain_seeds": list(range(17)), "finetune_seeds": list(range(29)), "encoder_mode": "frozen",
+                      "eval_episodes": 20, "anchor_runs": 15, "device": "cuda", "jobs": 16, "workers": 16,
+                      "finetune": {"lr": 3e-4, "eval_every": 30, "eval_episodes": 8}},
+    },
 }

@@ -21,7 +21,7 @@ from crl.progress import duration as _duration
 from crl.run_files import CONFIGS_DIR, PILOT_MD, REPRODUCE_YAML, locked_run_folder
 from crl.reproduce.plan import Stage, plan, reductions
 from crl.reproduce.running import ReproduceResult, finished, outputs_problem, run_stages, stage_span, _marker
-from crl.reproduce.time_model import confirm_long_run, design_seconds, makespan, pilot_costs
+from crl.reproduce.time_model import confirm_long_run, design_seconds, makespan, pilot_costs, plan_cores
 
 
 # ---------------------------------------------------------------- the plan, printed
@@ -35,10 +35,11 @@ def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> st
         lines.append(f"  {i:2d}. {stage.id:<{width}}  {status:>9}  {stage.describe}")
     remaining = sum(s.estimate_s for s in stages if s.id not in done)
     wall = makespan(stages, cfg.jobs, done)
+    gpu_note = ", with GPU rates assumed, not measured, for the stages on CUDA" if cfg.device.startswith("cuda") else ""
     lines.append(f"estimated time left: {_duration(wall)} with --jobs {cfg.jobs} ({_duration(remaining)} of stage time) "
-                 f"on a free 2-core machine like the one it was sized on (a model of measured CPU costs per unit of "
-                 f"work, torch on {cfg.torch_threads or 'all'} thread(s) per stage, collection and evaluation in "
-                 f"{cfg.workers} worker(s); not a measurement of this run)")
+                 f"on a free machine of {plan_cores()} cores (a model of CPU costs per unit of work measured on 2 "
+                 f"cores{gpu_note}, torch on {cfg.torch_threads or 'all'} thread(s) per stage, collection and "
+                 f"evaluation in {cfg.workers} worker(s); not a measurement of this run)")
     if any(s.protocol.unmodelled_gpu_work(s.config) and s.id not in done for s in stages):
         lines.append("  (SAC on images, the online-crl and scratch stages, is modelled at CPU speed: it wants a GPU, "
                      "and its time there is not modelled)")

@@ -1,4 +1,5 @@
-"""How long the study takes: measured CPU costs per unit of work, and the schedule with ``--jobs``."""
+"""How long the study takes: measured CPU costs per unit of work, assumed GPU rates for the stages that train on
+CUDA, and the schedule with ``--jobs``."""
 
 from __future__ import annotations
 
@@ -51,6 +52,35 @@ Evaluation also flies a best policy that is the last one only once (24 of the st
 plan cannot know, so its estimate stays on the high side."""
 
 
+# GPU rates, for stages whose config trains on CUDA (finetune ``device`` cuda, pretrain ``accelerator`` gpu).
+# ASSUMPTIONS, NOT MEASUREMENTS: no CUDA machine has been lent to this project, so benchmarks/gpu_smoke.sh has never
+# run; its figures replace these once it does. Everything else keeps its measured CPU cost on the node: PyBullet
+# renders and steps on the CPU, the dataset is read and decompressed on the CPU, and each core of the node is taken to
+# fly a trained policy at this machine's rate (``SECONDS["uav_step_trained"]``: 2.8 ms, about 357 UAV-steps/s).
+GPU_SAC_UPDATES_PER_S = 50.0
+"""Assumed SAC updates/s of one finetune stage on a frozen encoder's latents (hidden 1024, batch 128: the defaults,
+not rescaled for others) while up to 16 such stages share one GPU (about 800/s for the GPU; small MLPs are bound
+by kernel launches, not arithmetic). The CPU's measured rate is 20/s per core (50 ms). SAC on images
+(``online-crl``, ``slow``, ``scratch``) keeps its CPU cost: its GPU rate is not modelled."""
+GPU_PRETRAIN_IMAGES_PER_S = 5_000.0
+"""Assumed images/s the pretraining objective encodes (forward + backward) in one pretrain stage on the GPU at 84 px
+while the study's pretrainings share it. The CPU's measured rate is 116/s per core (8.6 ms). Reading the dataset
+(``SECONDS["pretrain_read"]``, 1.7 ms per image on one core) stays on the CPU and then dominates."""
+PLAN_CORES_ENV = "CRL_PLAN_CORES"
+"""Environment variable: the cores of the machine a plan is for, where it is not the machine planning it (a dry run
+of a 16-core GPU node's study on a laptop: ``CRL_PLAN_CORES=16``); unset, this machine's CPU count."""
+
+
+def plan_cores() -> int:
+    """Cores a collection or evaluation's ``workers`` can use: ``PLAN_CORES_ENV``, else this machine's CPU count."""
+    value = os.environ.get(PLAN_CORES_ENV, "").strip()
+    if not value:
+        return os.cpu_count() or 1
+    if not value.isdigit() or int(value) < 1:
+        raise UserError(f"{PLAN_CORES_ENV}={value!r} is not valid; give the planned machine's cores, e.g. 16")
+    return int(value)
+
+
 def _pixels(sim) -> float:
     return max((sim.image_size / 84) ** 2, 0.15)
 
@@ -58,7 +88,7 @@ def _pixels(sim) -> float:
 def estimate_collect(cfg: CollectConfig) -> float:
     rows = cfg.episodes * cfg.sim.num_uavs * cfg.sim.max_steps * FLIGHT_FRACTION["collect"]
     per_row = SECONDS["collect_row"] * _pixels(cfg.sim) * (0.6 + 0.4 * len(cfg.variants) / 2)
-    return SECONDS["run_overhead"] + rows * per_row / max(1, min(cfg.workers, os.cpu_count() or 1))
+    return SECONDS["run_overhead"] + rows * per_row / max(1, min(cfg.workers, plan_cores()))
 
 
 def estimate_pretrain(cfg: PretrainConfig, collect: CollectConfig) -> float:
@@ -69,14 +99,17 @@ def estimate_pretrain(cfg: PretrainConfig, collect: CollectConfig) -> float:
         steps = min(steps, cfg.max_steps)
     variants = len(cfg.variants or collect.variants)
     encoded = 1 if get_objective(cfg.objective).views == "flown" else variants
-    per_row = variants * SECONDS["pretrain_read"] + encoded * SECONDS["pretrain_image"]
+    image = 1 / GPU_PRETRAIN_IMAGES_PER_S if cfg.accelerator in ("gpu", "cuda") else SECONDS["pretrain_image"]
+    per_row = variants * SECONDS["pretrain_read"] + encoded * image
     return SECONDS["pretrain_overhead"] + steps * cfg.batch_size * per_row * _pixels(collect.sim) * (
         1 + cfg.val_fraction / 3)
 
 
 def estimate_finetune(cfg: FinetuneConfig) -> float:
     mode = cfg.mode_name
-    if mode == "frozen":
+    if mode == "frozen" and cfg.device.startswith("cuda"):
+        update = 1 / GPU_SAC_UPDATES_PER_S
+    elif mode == "frozen":
         update = (SECONDS["sac_latent_base"]
                   + SECONDS["sac_latent_hidden"] * (cfg.hidden_dim / 1024) ** 2 * cfg.batch_size / 128)
     else:
@@ -95,7 +128,7 @@ def estimate_evaluate(cfg: EvaluateConfig) -> float:
         for policy in cfg.policies:
             built_in = policy.rpartition("=")[2] in BUILT_IN
             total += uav_steps * SECONDS["uav_step_scripted" if built_in else "uav_step_trained"] * _pixels(sim)
-    return SECONDS["run_overhead"] + total / max(1, min(cfg.workers, os.cpu_count() or 1))
+    return SECONDS["run_overhead"] + total / max(1, min(cfg.workers, plan_cores()))
 
 
 # ---------------------------------------------------------------- time with --jobs
@@ -223,7 +256,8 @@ def confirm_long_run(what: str, estimate_s: float, confirmed: bool) -> None:
     """Refuse to start work estimated above ``LONG_RUN_S`` unless ``confirmed``."""
     if estimate_s > LONG_RUN_S and not confirmed:
         raise UserError(
-            f"{what} is estimated at {_duration(estimate_s)} on this machine (the CPU time model in crl.reproduce), "
+            f"{what} is estimated at {_duration(estimate_s)} on this machine (the time model in crl.reproduce: "
+            "measured CPU costs, assumed GPU rates), "
             f"above the {LONG_RUN_S / 3600:.0f} h that start without confirmation; add --yes to start it, "
             "or choose a smaller --preset")
 
