@@ -5,12 +5,12 @@ holds, with each folder's own path written as ``<out>`` so that two run folders 
 - CSV (trials.csv, metrics.csv, evaluations.csv): header and every cell;
 - JSON (study.json, metrics.json, manifests, stage markers) and YAML (config files): key by key;
 - torch files (encoder.pt, policy.pt, checkpoints): loaded weights-only, every tensor with ``torch.equal``;
-- HDF5 (shards, packed files): every dataset array and every attribute;
+- HDF5 (shards, packed files): every dataset array and every attribute; ``.npz`` archives: every array;
 - anything else but the kinds in ``SKIPPED``: byte for byte.
-Only the timing entries in ``IGNORED_KEYS`` are left out, wherever they appear (a CSV column, a JSON, YAML or
-torch dict key, an HDF5 attribute). One line per file (identical, differs with what, only in one folder,
-skipped with why, present in both or not), then a summary; the exit status is 1 when a compared file differs
-or is in one folder only.
+Only the entries in ``IGNORED_KEYS`` (timings, and a checksum of a file that holds paths) are left out,
+wherever they appear (a CSV column, a JSON, YAML or torch dict key, an HDF5 attribute). One line per file
+(identical, differs with what, only in one folder, skipped with why, present in both or not), then a summary;
+the exit status is 1 when a compared file differs or is in one folder only.
 
     python benchmarks/compare_runs.py BEFORE AFTER [--quiet]
 """
@@ -21,6 +21,7 @@ import argparse
 import csv
 import json
 import math
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -37,8 +38,10 @@ IGNORED_KEYS = frozenset({
     "created",          # dataset manifest: when the collection started
     "uav_steps_per_s",  # metrics.csv: UAV-steps per wall second
     "updates_per_s",    # metrics.csv: SAC updates per wall second
+    "encoder_sha256",   # finetune checkpoints: the encoder file's bytes hold its run paths and torch's per-save
+                        # serialization id (the encoder itself is compared tensor by tensor)
 })
-"""Timing fields: the only entries two runs of the same settings may differ in."""
+"""Timing fields, and one checksum of paths: the only entries two runs of the same settings may differ in."""
 
 SKIPPED = {
     ".sha256": "a checksum sidecar: the file it checks is compared itself (and holds paths and times)",
@@ -53,9 +56,12 @@ EVENTS = "events.out.tfevents"
 
 
 def normalised(text: str, folder: Path) -> str:
-    """``text`` with the folder's path (as given and resolved) written as ``<out>``."""
-    for spelling in sorted({str(folder), str(folder.resolve())}, key=len, reverse=True):
-        text = text.replace(spelling, "<out>")
+    """``text`` with the folder's path (absolute, resolved, and as given where that has a ``/``) written as ``<out>``
+    where it stands as a whole path: a folder given as ``main`` leaves "the main effect", ``crl-frozen-main-f0`` and
+    ``../main`` as they are."""
+    given = [str(folder)] if "/" in str(folder) else []
+    for spelling in sorted({*given, str(folder.absolute()), str(folder.resolve())}, key=len, reverse=True):
+        text = re.sub(rf"(?<![\w./-]){re.escape(spelling)}(?![\w.-])", "<out>", text)
     return text
 
 
@@ -170,6 +176,9 @@ def contents(path: Path) -> Any:
         return torch.load(path, map_location="cpu", weights_only=True)
     if name.endswith((".h5", ".hdf5")):
         return hdf5_contents(path)
+    if name.endswith(".npz"):  # a zip archive: its members' times differ between runs, their arrays should not
+        with np.load(path, allow_pickle=False) as archive:
+            return {key: archive[key] for key in archive.files}
     return None
 
 

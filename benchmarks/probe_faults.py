@@ -170,7 +170,7 @@ def kinds(pids: list[int]) -> str:
             names.append("resource tracker" if "resource_tracker" in command else
                          "spawned worker" if "spawn_main" in command else
                          "rank > 0" if environment_value(pid, "LOCAL_RANK") not in ("", "0") else "other")
-    return ", ".join(f"{names.count(name)} {name}" for name in sorted(set(names)))
+    return ", ".join(f"{names.count(name)} {name}{'s' * (names.count(name) > 1)}" for name in sorted(set(names)))
 
 
 # --- artifacts ------------------------------------------------------------------------------------------------
