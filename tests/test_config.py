@@ -57,3 +57,15 @@ def test_registered_names_are_checked_by_their_owner():
 def test_unknown_preset():
     with pytest.raises(UserError, match="smoke"):
         build(SimConfig, "huge")
+
+
+@pytest.mark.parametrize("devices, lightning", [("auto", "auto"), ("2", 2), ("0,1", [0, 1]), ("0, 1", [0, 1]),
+                                                ("0", None), ("1,", None), ("two", None)])
+def test_pretrain_devices_are_parsed_once_for_the_check_and_for_lightning(devices, lightning):
+    from crl.config import PretrainConfig
+
+    if lightning is None:
+        with pytest.raises(UserError, match="devices"):
+            build(PretrainConfig, "smoke", devices=devices)
+    else:
+        assert build(PretrainConfig, "smoke", devices=devices).lightning_devices() == lightning

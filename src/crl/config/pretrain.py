@@ -60,6 +60,16 @@ class PretrainConfig:
     without an account). None: off."""
     seed: int = field(default=0, metadata={"role": "arm", "flag": Flag()})
 
+    def lightning_devices(self) -> str | int | list[int]:
+        """``devices`` as Lightning takes it: 'auto', a count ('2' -> 2) or device indices ('0,1' -> [0, 1])."""
+        text = str(self.devices).strip()
+        parts = [part.strip() for part in text.split(",")]
+        if text == "auto":
+            return text
+        if all(part.isdigit() for part in parts) and (len(parts) > 1 or int(text) >= 1):
+            return [int(part) for part in parts] if len(parts) > 1 else int(text)
+        raise UserError(f"devices {self.devices!r} is not valid; use auto, a count such as 2, or indices such as 0,1")
+
     def validate(self) -> None:
         if self.batch_size is None or self.batch_size < 2:
             raise UserError(f"batch size {self.batch_size} is not valid; the CRL terms need batches of >= 2 pairs")
@@ -83,7 +93,4 @@ class PretrainConfig:
             within("", self, {"stack": (1, 64)})
         check_choice("accelerator", self.accelerator, ACCELERATORS)
         check_choice("precision", self.precision, PRECISIONS)
-        text = str(self.devices).strip()
-        indices = [part.strip() for part in text.split(",")]
-        if not (text == "auto" or all(part.isdigit() for part in indices)) or (text.isdigit() and int(text) < 1):
-            raise UserError(f"devices {self.devices!r} is not valid; use auto, a count such as 2, or indices such as 0,1")
+        self.lightning_devices()  # refuses what Lightning could not take

@@ -89,19 +89,6 @@ def loader_workers(requested: int, gpu: bool) -> int:
     return 2 if gpu else 0
 
 
-def _devices(devices: str):
-    """Lightning takes 'auto', a count or a list of indices: '2' -> 2, '0,1' -> [0, 1]."""
-    text = str(devices).strip()
-    if text == "auto":
-        return text
-    try:
-        if "," in text:
-            return [int(part) for part in text.split(",") if part.strip()]
-        return int(text)
-    except ValueError:
-        raise UserError(f"devices {devices!r} is not valid; use auto, a count such as 2, or indices such as 0,1") from None
-
-
 def _check_variants(cfg: PretrainConfig, dataset: PairedDepthDataset) -> None:
     if len(dataset.variants) < get_objective(cfg.objective).min_views:
         raise UserError(
@@ -233,7 +220,7 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
         dirpath=out / CHECKPOINTS_DIR, filename="epoch{epoch:03d}-step{step:06d}", auto_insert_metric_name=False,
         save_last=True,
     )
-    devices = _devices(cfg.devices)
+    devices = cfg.lightning_devices()
     if isinstance(devices, list) and not (accelerator_is_gpu and torch.cuda.is_available()):
         raise UserError(f"devices {cfg.devices!r} names GPU indices but this run trains on the CPU (no CUDA device "
                         "or --accelerator cpu); give a count such as 1, or auto")
