@@ -10,7 +10,6 @@ import ast
 import importlib.metadata
 import json
 import re
-import shutil
 import subprocess
 import sys
 import tomllib
@@ -27,7 +26,7 @@ from crl.progress import StageProgress
 from crl.reproduce import LONG_RUN_S, confirm_long_run
 
 ROOT = Path(__file__).resolve().parents[1]
-CRL = shutil.which("crl") or pytest.fail("the crl console script is not installed (pip install -e .)")
+CRL = str(Path(sys.executable).with_name("crl"))  # the venv's script, also when the venv is not activated
 
 
 def crl(*args, cwd=None, timeout=120):

@@ -2,8 +2,8 @@
 ``--overwrite`` for an existing output; ``crl data info --json``."""
 
 import json
-import shutil
 import subprocess
+import sys
 
 import cv2
 import numpy as np
@@ -68,8 +68,7 @@ def test_an_existing_output_needs_overwrite(smoke_dataset, tmp_path):
     """Issue 25 case 3: a second view used to replace the first file silently."""
     out = tmp_path / "mine.png"
     out.write_bytes(b"keep me")
-    crl = shutil.which("crl") or pytest.fail("the crl console script is not installed (pip install -e .)")
-    result = subprocess.run([crl, "data", "view", str(smoke_dataset), "--out", str(out)], capture_output=True,
+    result = subprocess.run([sys.executable, "-m", "crl", "data", "view", str(smoke_dataset), "--out", str(out)], capture_output=True,
                             text=True, timeout=120)
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1 and "--overwrite" in lines[0], result.stderr
