@@ -186,3 +186,17 @@ def test_batched_reads_give_each_item_its_own_stack(episodes_of_varied_length, v
         for name in one:
             assert one[name].dtype == sample[name].dtype and torch.equal(one[name], sample[name]), name
     assert dataset.__getitems__([]) == []
+
+
+def test_the_pretraining_splits_read_each_shard_once(many_shards, monkeypatch):
+    """The train and validation sets of PairedDataModule share one index: each shard is opened and verified
+    once for both (they were read once per split, which doubled the first-batch latency of a large dataset)."""
+    from crl.pretrain.datamodule import PairedDataModule
+
+    count = min(SHARD_COUNTS)
+    with monkeypatch.context() as patch:
+        counts = Counts(patch)
+        data = PairedDataModule(str(many_shards[count]), 1, batch_size=2, num_workers=0, val_fraction=0.2)
+        opens = counts.h5_opens
+    assert len(data.train_set) and len(data.val_set)
+    assert opens == count, (opens, count)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import os
 from collections import OrderedDict
+from dataclasses import dataclass
 from pathlib import Path
 
 import h5py
@@ -18,7 +19,7 @@ import torch
 
 from crl.config import CollectConfig, SimConfig, from_dict
 from crl.data import schema
-from crl.data.manifest import layout_of, open_dataset
+from crl.data.manifest import DatasetFiles, layout_of, open_dataset
 from crl.data.shard import open_h5
 from crl.errors import UserError, check_choice
 
@@ -46,6 +47,33 @@ def split_episodes(episodes: np.ndarray, split: str, val_fraction: float, seed: 
     return np.sort(chosen)
 
 
+@dataclass(frozen=True)
+class DatasetIndex:
+    """What every split of a dataset shares, read once: its files and the small per-row fields of all of them."""
+
+    dataset: DatasetFiles
+    fields: dict[str, np.ndarray]
+    file_of_row: np.ndarray
+    row_in_file: np.ndarray
+
+
+def read_index(path: str | Path) -> DatasetIndex:
+    """Open the dataset and read every file's small fields (each file's metadata and episode table verified on
+    the way: ``open_h5``); the train and validation splits of one dataset share it instead of reading it twice."""
+    dataset = open_dataset(path)
+    parts: dict[str, list[np.ndarray]] = {name: [] for name in LOW_DIMENSIONAL}
+    file_of_row, row_in_file = [], []
+    for index, file in enumerate(dataset.files):
+        with open_h5(file) as handle:
+            for name in LOW_DIMENSIONAL:
+                parts[name].append(handle[name][:])
+            rows = handle["episode"].shape[0]
+        file_of_row.append(np.full(rows, index, dtype=np.int32))
+        row_in_file.append(np.arange(rows, dtype=np.int64))
+    fields = {name: np.concatenate(values) for name, values in parts.items()}
+    return DatasetIndex(dataset, fields, np.concatenate(file_of_row), np.concatenate(row_in_file))
+
+
 class PairedDepthDataset(torch.utils.data.Dataset):
     """Items are dicts: ``depth`` float32 [variants, stack, H, W] in metres, plus ``velocity``,
     ``goal``, ``action`` [3], ``reward``, ``d_min`` [variants] and ``episode``, ``agent``, ``step``.
@@ -55,8 +83,10 @@ class PairedDepthDataset(torch.utils.data.Dataset):
     """
 
     def __init__(self, path: str | Path, stack: int = 4, variants: list[str] | None = None,
-                 split: str = "train", val_fraction: float = 0.1, seed: int = 0):
-        dataset = open_dataset(path)
+                 split: str = "train", val_fraction: float = 0.1, seed: int = 0, index: DatasetIndex | None = None):
+        """``index``: the dataset's ``read_index``, where several splits of it are opened at once."""
+        index = index or read_index(path)
+        dataset = index.dataset
         self.path = Path(path)
         self.manifest = dataset.manifest
         self.files = dataset.files
@@ -73,26 +103,13 @@ class PairedDepthDataset(torch.utils.data.Dataset):
         self.config: CollectConfig = from_dict(CollectConfig, self.manifest["config"])
         self.sim_config: SimConfig = self.config.sim
 
-        fields, file_of_row, row_in_file = self._read_low_dimensional()
+        fields = index.fields
         keep = np.isin(fields["episode"], split_episodes(np.unique(fields["episode"]), split, val_fraction, seed))
         self._fields = {name: values[keep] for name, values in fields.items()}
-        self._file_of_row = file_of_row[keep]
-        self._row_in_file = row_in_file[keep]
+        self._file_of_row = index.file_of_row[keep]
+        self._row_in_file = index.row_in_file[keep]
         self._handles: OrderedDict[int, h5py.File] = OrderedDict()
         self._pid = None
-
-    def _read_low_dimensional(self):
-        parts: dict[str, list[np.ndarray]] = {name: [] for name in LOW_DIMENSIONAL}
-        file_of_row, row_in_file = [], []
-        for index, path in enumerate(self.files):
-            with open_h5(path) as handle:
-                for name in LOW_DIMENSIONAL:
-                    parts[name].append(handle[name][:])
-                rows = handle["episode"].shape[0]
-            file_of_row.append(np.full(rows, index, dtype=np.int32))
-            row_in_file.append(np.arange(rows, dtype=np.int64))
-        fields = {name: np.concatenate(values) for name, values in parts.items()}
-        return fields, np.concatenate(file_of_row), np.concatenate(row_in_file)
 
     @property
     def episodes(self) -> np.ndarray:
@@ -109,7 +126,7 @@ class PairedDepthDataset(torch.utils.data.Dataset):
             return self._handles[index]
         if len(self._handles) >= MAX_OPEN_FILES:
             self._handles.popitem(last=False)[1].close()
-        # Its episode table was verified when the index was read (_read_low_dimensional).
+        # Its episode table was verified when the index was read (read_index).
         self._handles[index] = open_h5(self.files[index], verify=False)
         return self._handles[index]
 

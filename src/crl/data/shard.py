@@ -254,13 +254,14 @@ def _array_problem(name: str, dataset: h5py.Dataset, field: schema.Field, rows: 
         return f"{name} is {dataset.dtype}, not {field.dtype}"
     if shape[0] != rows or shape[1:] != maximum[1:] or maximum[0] not in (None, shape[0]):
         return f"{name} has shape {shape} (at most {maximum}), where its group holds {rows} rows"
-    if dataset.chunks is None:
+    chunks = dataset.chunks  # a property that asks HDF5 each time: read once, not once per chunk
+    if chunks is None:
         return None
     found = []
     dataset.id.chunk_iter(lambda chunk: found.append((chunk.chunk_offset, chunk.filter_mask)))
-    expected = int(np.prod([-(-extent // size) for extent, size in zip(shape, dataset.chunks)]))
+    expected = int(np.prod([-(-extent // size) for extent, size in zip(shape, chunks)]))
     misplaced = [offset for offset, _ in found
-                 if any(o % c or o >= extent for o, c, extent in zip(offset, dataset.chunks, shape))]
+                 if any(o % c or o >= extent for o, c, extent in zip(offset, chunks, shape))]
     if len(found) != expected or len({offset for offset, _ in found}) != expected or misplaced:
         return f"the chunk index of {name} does not cover its {shape[0]} rows"
     if any(mask for _, mask in found):

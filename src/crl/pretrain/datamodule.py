@@ -8,6 +8,7 @@ import torch
 from torch.utils.data import DataLoader
 
 from crl.data import PairedDepthDataset, open_dataset
+from crl.data.reader import read_index
 from crl.errors import UserError
 
 
@@ -82,8 +83,9 @@ class PairedDataModule(pl.LightningDataModule):
             raise UserError(f"shuffle_block_rows {shuffle_block_rows} is not valid; need >= 1 (1: a full shuffle)")
         self.shuffle_block_rows = shuffle_block_rows
         # Opening is cheap (manifest + small fields); do it now so bad paths fail before training.
-        self.train_set = PairedDepthDataset(path, stack, variants, "train", val_fraction, seed)
-        self.val_set = PairedDepthDataset(path, stack, variants, "val", val_fraction, seed)
+        index = read_index(path)  # both splits share one read of the files' small fields
+        self.train_set = PairedDepthDataset(path, stack, variants, "train", val_fraction, seed, index)
+        self.val_set = PairedDepthDataset(path, stack, variants, "val", val_fraction, seed, index)
         if len(self.train_set) < batch_size:
             raise UserError(
                 f"batch size {batch_size} is larger than the {len(self.train_set)} training rows of "

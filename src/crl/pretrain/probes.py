@@ -26,6 +26,7 @@ import torch
 
 from crl.run_files import PROBE_JSON
 from crl.data import PairedDepthDataset
+from crl.data.reader import read_index
 from crl.errors import UserError
 from crl.files import OutputFolder, claim_output_folder
 from crl.jsonio import strict_dumps
@@ -120,11 +121,12 @@ def _probe(encoder_path, data_path, out: Path, split, val_fraction, seed, max_sa
     val_fraction = training.get("val_fraction", 0.1) if val_fraction is None else val_fraction
     seed = training.get("seed", 0) if seed is None else seed
     variants = training.get("variants")
-    dataset = PairedDepthDataset(data_path, loaded.spec.stack, variants, split, val_fraction, seed)
+    index = read_index(data_path)  # the probed and the fitted split share one read of the small fields
+    dataset = PairedDepthDataset(data_path, loaded.spec.stack, variants, split, val_fraction, seed, index)
     check_spec(loaded.spec, EncoderSpec.for_dataset(dataset), where=f"encoder {str(encoder_path)!r}")
     fit_dataset = None
     if split == "val":  # fit the linear probes on the episodes the encoder trained on
-        fit_dataset = PairedDepthDataset(data_path, loaded.spec.stack, variants, "train", val_fraction, seed)
+        fit_dataset = PairedDepthDataset(data_path, loaded.spec.stack, variants, "train", val_fraction, seed, index)
     if output is not None:  # everything above only read; no picture of an earlier probe survives this one
         output.clear()
     return probe_encoder(
