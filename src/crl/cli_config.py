@@ -24,7 +24,8 @@ SETTINGS_HELP = (
 )
 PresetOption = typer.Option(
     DEFAULT_PRESET, "--preset",
-    help="Scale: smoke (default; seconds, checks that it runs), cpu (hours on a laptop) or paper (the paper's scale).",
+    help="Scale: smoke (default; seconds, checks that it runs), cpu (hours on a laptop), paper (the paper's scale) or "
+         "gpu (the paper's scale; for reproduce, a powered study for one GPU node: docs/gpu.md).",
 )
 ConfigOption = typer.Option(None, "--config", help="YAML file of settings, e.g. from `crl config show`.")
 SetOption = typer.Option(
