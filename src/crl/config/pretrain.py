@@ -44,7 +44,8 @@ class PretrainConfig:
     val_fraction: float = 0.1
     shuffle_block_rows: int = 1
     """1: a full shuffle of the training items; more: the chunk-aware shuffle of blocks of that many consecutive
-    rows (``BlockShuffle``), which decompresses each stored chunk about once per epoch (docs/dataset.md, "Scale")."""
+    rows (``BlockShuffle``), which decompresses each stored chunk about once per epoch but changes what is learnt:
+    8-row blocks at batch 64 left crl's encoder less invariant (docs/dataset.md, "Scale")."""
     num_workers: int = field(default=-1, metadata={"role": "machine"})
     """DataLoader worker processes; -1: 0 when training on the CPU, 2 on a GPU (measured: docs/pretrain.md,
     "Input pipeline")."""
