@@ -59,9 +59,12 @@ def plot_trajectories(trajectories: dict[str, dict[str, np.ndarray]], path: Path
             ax.set_xlabel("xyz"[a] + " (m)")
             ax.set_ylabel("xyz"[b] + " (m)")
             ax.set_aspect("equal", adjustable="datalim")
+    # Margins set in inches, not measured: tight_layout took a quarter of the figure's time (3-D axes among them).
+    inches = fig.get_figheight()
     if title:
-        fig.suptitle(title)
-    return save_figure(fig, path)
+        fig.suptitle(title, y=1 - 0.1 / inches, va="top")
+    fig.subplots_adjust(left=0.05, right=0.98, bottom=0.6 / inches, top=1 - 0.75 / inches, wspace=0.35, hspace=0.45)
+    return save_figure(fig, path, tight=False)
 
 
 def plot_distance_speed(doc: dict, path: Path) -> Path:
