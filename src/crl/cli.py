@@ -97,7 +97,8 @@ def sim_preview(
     from crl.sim.preview import preview
 
     for path in preview(cfg, out, video):
-        typer.echo(f"wrote {path}")
+        if show:  # --quiet: warnings and errors only, on every command
+            typer.echo(f"wrote {path}")
 
 
 # ---------------------------------------------------------------- collect + data
@@ -115,7 +116,8 @@ def collect_command(
     except KeyboardInterrupt:  # typer would turn it into an exit code that main() drops
         typer.echo(f"interrupted: complete shards are kept; rerun the same command to resume {cfg.out}", err=True)
         sys.exit(130)
-    typer.echo(result.summary())
+    if show:
+        typer.echo(result.summary())
 
 
 # ---------------------------------------------------------------- pretrain + probe
@@ -129,7 +131,7 @@ def pretrain_command(
     from crl.pretrain import pretrain
 
     result = pretrain(cfg, show_progress=show)
-    if not result.is_global_zero:  # the other processes of a multi-process run wrote nothing
+    if not result.is_global_zero or not show:  # the other processes of a multi-process run wrote nothing
         return
     typer.echo(f"wrote {result.encoder_path} (step {result.global_step})")
     if result.probe is not None:
@@ -153,9 +155,11 @@ def probe_command(
     from crl.finetune.train import resolve_device
     from crl.pretrain import probe
 
-    setup_cli_logging(quiet, verbose)
+    show = setup_cli_logging(quiet, verbose)
     result = probe(encoder, data, out, split=split, max_samples=max_samples, device=str(resolve_device(device)),
                    overwrite=overwrite)
+    if not show:
+        return
     typer.echo(f"probes: {result.summary()}")
     for path in result.files:
         typer.echo(f"wrote {path}")
@@ -174,9 +178,10 @@ def finetune_command(
     from crl.finetune import finetune
     from crl.reproduce import confirm_long_run, estimate_finetune
 
-    show = show and progress
     confirm_long_run(f"crl finetune --out {cfg.out}", estimate_finetune(cfg), yes)
-    typer.echo(finetune(cfg, show_progress=show).summary())
+    result = finetune(cfg, show_progress=show and progress)
+    if show:
+        typer.echo(result.summary())
 
 
 # ---------------------------------------------------------------- evaluate + reproduce
@@ -192,7 +197,7 @@ def evaluate_command(
     from crl.evaluate import evaluate
 
     result = evaluate(cfg, show_progress=show, overwrite=overwrite)
-    if show:  # --quiet: warnings and errors only
+    if show:
         typer.echo(result.summary())
         for path in result.files:
             typer.echo(f"wrote {path}")

@@ -1,6 +1,6 @@
 """``crl data``: inspect, validate, view, pack and export paired datasets (the group ``crl.cli`` mounts).
 
-``_one_of`` lives here because both this group and ``crl.cli`` write choices with it.
+``_one_of`` and ``QuietOption`` live here because both this group and ``crl.cli`` use them.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ def _one_of(names) -> str:
 data_app = typer.Typer(help="Inspect, validate, view, pack and export paired datasets.")
 
 DatasetArgument = typer.Argument(..., help="Dataset folder or packed .h5 file.")
+QuietOption = typer.Option(False, "--quiet", "-q", help="Warnings and errors only; no progress.")
 
 
 @data_app.command("info")
@@ -63,12 +64,14 @@ def data_card(
         None, "--license", "--licence", help="Licence, an SPDX id such as cc-by-4.0 (default: what the card says)."),
     author: Optional[str] = typer.Option(None, "--author", help="Who made the dataset (default: what the card says)."),
     author_email: Optional[str] = typer.Option(None, "--author-email", help="Contact (default: what the card says)."),
+    quiet: bool = QuietOption,
 ) -> None:
     """Rewrite the dataset card: README.md (what, how, counts, depth statistics, licence, author) and stats.json."""
     from crl.data.card import CardFields, card
 
     written = card(path, CardFields(license=license, author=author, author_email=author_email))
-    typer.echo(f"wrote {', '.join(str(p) for p in written)}")
+    if not quiet:
+        typer.echo(f"wrote {', '.join(str(p) for p in written)}")
 
 
 @data_app.command("view")
@@ -82,6 +85,7 @@ def data_view(
         None, "--episode", help="Write a video of this episode: every variant's depth, the map, step, outcome, d_min."),
     uav: Optional[int] = typer.Option(None, "--uav", help="With --episode: only this UAV (default: all of them)."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it exists."),
+    quiet: bool = QuietOption,
 ) -> None:
     """Write a PNG of paired frames (the variants of each row side by side), or a video of one episode."""
     from crl.data.view import view, view_episode
@@ -93,23 +97,29 @@ def data_view(
             chosen = [int(r) for r in rows.split(",")] if rows else None
         except ValueError:
             raise UserError(f"--rows {rows!r} must be a comma list of integers, e.g. 0,10,20") from None
-        typer.echo(f"wrote {view(path, out or Path('pairs.png'), chosen, count, overwrite)}")
+        written = view(path, out or Path('pairs.png'), chosen, count, overwrite)
+        if not quiet:
+            typer.echo(f"wrote {written}")
         return
     if rows is not None:
         raise UserError("--rows and --episode are two kinds of output; give one of them")
     video = view_episode(path, episode, out or Path(f"episode-{episode}.mp4"), uav, overwrite)
-    typer.echo(f"wrote {video.path} ({video.frames} frames of {video.width} x {video.height} px, one per step)")
+    if not quiet:
+        typer.echo(f"wrote {video.path} ({video.frames} frames of {video.width} x {video.height} px, one per step)")
 
 
 @data_app.command("pack")
 def data_pack(
     path: Path = typer.Argument(..., help="Dataset folder."),
     out: Path = typer.Argument(..., help="The .h5 file to write."),
+    quiet: bool = QuietOption,
 ) -> None:
     """Join a dataset folder's shards into one self-contained .h5 for sharing."""
     from crl.data import pack
 
-    typer.echo(f"wrote {pack(path, out)}")
+    written = pack(path, out)
+    if not quiet:
+        typer.echo(f"wrote {written}")
 
 
 EXPORT_FORMATS = ("minari",)
@@ -129,6 +139,7 @@ def data_export(
     code_permalink: Optional[str] = typer.Option(
         None, "--code-permalink", help="Link to the versioned code that made the data, for the Minari metadata."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace a Minari dataset of the same id."),
+    quiet: bool = QuietOption,
 ) -> None:
     """Export one variant for offline-RL tools: a Minari dataset, one episode per UAV flight (crl[rl])."""
     check_choice("export format", format, EXPORT_FORMATS)
@@ -141,5 +152,6 @@ def data_export(
     if provenance.missing():
         typer.echo(f"note: no {', '.join(provenance.missing())} given; the Minari metadata leaves them empty",
                    err=True)
-    typer.echo(f"wrote Minari dataset {exported.spec.dataset_id} ({exported.total_episodes} episodes, "
+    if not quiet:
+        typer.echo(f"wrote Minari dataset {exported.spec.dataset_id} ({exported.total_episodes} episodes, "
                f"{exported.total_steps} steps) to {exported.spec.data_path}")

@@ -20,11 +20,10 @@ from typing import Any, Callable, Optional
 import typer
 
 from crl.cli_config import ConfigOption, PresetOption, SetOption
-from crl.cli_data import _one_of
+from crl.cli_data import QuietOption, _one_of
 from crl.config import build
 from crl.config.options import FlagField, flag_fields
 
-QuietOption = typer.Option(False, "--quiet", "-q", help="Warnings and errors only; no progress.")
 VerboseOption = typer.Option(False, "--verbose", "-v", help="Debug messages, and tracebacks of OS errors.")
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import importlib
+import logging
 import multiprocessing
 import os
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -19,6 +20,7 @@ from typing import Any, Callable, Sequence
 from crl.errors import UserError
 from crl.orphans import exit_with_parent
 from crl.plugins import load_plugins
+from crl.progress import logging_level
 
 _report = None
 _run = None
@@ -105,8 +107,9 @@ def ray_session(address: str | None, num_cpus: int):
     if started_here:
         address = address or os.environ.get("RAY_ADDRESS")
         try:
+            # Ray's own start-up lines are INFO: --quiet (WARNING) drops them as it drops crl's.
             ray.init(address=address, num_cpus=None if address else num_cpus, include_dashboard=False,
-                     log_to_driver=False)
+                     log_to_driver=False, logging_level=max(logging_level() or logging.INFO, logging.INFO))
         except ConnectionError as error:
             raise UserError(f"can't reach the Ray cluster at {address!r}: {error}".splitlines()[0]) from None
     try:

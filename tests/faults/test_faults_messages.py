@@ -110,12 +110,16 @@ def test_a_full_disk_during_reproduce_names_the_stage_folder_and_says_the_same_c
     assert error.value.where == str(running._marker(tmp_path / "study", stages["collect"]))
 
 
-def test_quiet_evaluate_and_data_check_print_nothing_on_success(tmp_path, smoke_dataset, monkeypatch, capsys):
-    """Minor: `crl evaluate --quiet` printed its summary; `crl data check` had no --quiet."""
+def test_quiet_commands_print_nothing_on_success(tmp_path, smoke_dataset, monkeypatch, capsys):
+    """Minor: `crl evaluate --quiet` printed its summary; `crl data check` had no --quiet. collect and the data
+    commands that write printed their `wrote` line under --quiet too."""
     for argv in (["evaluate", "--policy", "scripted", "--episodes", "1", "--seeds", "1", "--set", "plots=false",
-                  "--out", str(tmp_path / "eval"), "--quiet"], ["data", "check", str(smoke_dataset), "--quiet"]):
+                  "--out", str(tmp_path / "eval"), "--quiet"], ["data", "check", str(smoke_dataset), "--quiet"],
+                 ["collect", "--episodes", "1", "--out", str(tmp_path / "data"), "--quiet"],
+                 ["data", "view", str(smoke_dataset), "--out", str(tmp_path / "view.png"), "--quiet"],
+                 ["data", "pack", str(smoke_dataset), str(tmp_path / "packed.h5"), "--quiet"]):
         monkeypatch.setattr(sys, "argv", ["crl", *argv])
         with pytest.raises(SystemExit) as exit_:
             cli.main()
         assert exit_.value.code == 0 and capsys.readouterr().out == ""
-    assert (tmp_path / "eval" / "table.md").is_file()
+    assert (tmp_path / "eval" / "table.md").is_file() and (tmp_path / "packed.h5").is_file()
