@@ -1,4 +1,4 @@
-"""The exception types for problems a user can fix.
+"""The exception types for problems a user can fix, and the small checks that raise them (a choice, a CSV cell).
 
 The CLI prints the message on one line and exits with the error's ``exit_code``: 2 for bad input
 (``UserError``), 1 when the machine refused (``DiskFullError``, like any other OS error). Any
@@ -7,6 +7,7 @@ other exception is a bug and keeps its traceback.
 
 import contextlib
 import errno
+import math
 
 
 class UserError(Exception):
@@ -49,3 +50,19 @@ def disk_full_is_user_error(where, kept: str):
         if error.errno not in DISK_FULL_ERRNOS:
             raise
         raise DiskFullError(where, error.strerror or str(error), kept) from None
+
+
+def csv_number(row: dict, column: str, kind: type, source: str, row_number: int, line: int):
+    """One cell of a CSV crl reads back (evaluations.csv, trials.csv) as a finite number, else one line naming the
+    file, the row and the column."""
+    value = row.get(column)
+    try:
+        number = kind(value)
+    except (TypeError, ValueError):
+        number = None
+    if number is None or not math.isfinite(number):
+        found = "no value" if value in (None, "") else repr(value)
+        need = "an integer" if kind is int else "a finite number"
+        raise UserError(f"{source}: row {row_number} (line {line}) has {found} for {column}, not {need}; "
+                        "fix or delete that row")
+    return number

@@ -63,8 +63,20 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 class OutputFolder:
     """An output folder a command may write: ``owned`` are the names crl's marker lists there."""
 
-    def __init__(self, path: Path, kind: str, owned: Iterable[str]):
-        self.path, self.kind, self.owned = path, kind, set(owned)
+    def __init__(self, path: Path, kind: str, owned: Iterable[str], marked: bool = True):
+        self.path, self.kind, self.owned, self.marked = path, kind, set(owned), marked
+
+    @classmethod
+    def read(cls, folder: Path, kind: str, earlier: Iterable[str] = (), choose: str = "--out") -> OutputFolder:
+        """What crl's marker in ``folder`` lists (``earlier`` where it has none); a marker of another kind of
+        output is refused, the message asking for another ``choose`` (how the user named the folder)."""
+        marker = read_outputs_marker(folder)
+        if marker is None:
+            return cls(folder, kind, earlier, marked=False)
+        if marker["kind"] != kind:
+            raise UserError(f"{str(folder)!r} holds crl {marker['kind']} output, not {kind} output; "
+                            f"choose another {choose}")
+        return cls(folder, kind, (str(name) for name in marker["files"]))
 
     def claim(self, names: Iterable[str]) -> None:
         """List ``names`` in the marker before they are written, so that a kill after leaves them crl's."""
@@ -101,14 +113,11 @@ def claim_output_folder(folder: str | Path, kind: str, names: Iterable[str], ove
     """
     folder = Path(folder)
     names = list(names)
-    marker = read_outputs_marker(folder)
-    if marker is not None and marker["kind"] != kind:
-        raise UserError(f"--out {str(folder)!r} holds crl {marker['kind']} output, not {kind} output; "
-                        "choose another --out")
-    owned = {str(name) for name in marker["files"]} if marker is not None else set(earlier)
+    output = OutputFolder.read(folder, kind, earlier)
+    owned = output.owned
     present = {path.name for path in folder.iterdir() if path.name != LOCK_NAME
                and not path.name.startswith(OUTPUTS_MARKER)} if folder.is_dir() else set()
-    if marker is None and not owned and present and not overwrite:
+    if not output.marked and not owned and present and not overwrite:
         listed = ", ".join(sorted(present)[:3]) + (", ..." if len(present) > 3 else "")
         raise UserError(f"--out {str(folder)!r} holds files crl did not write ({listed}); choose a new or empty "
                         "folder" + (", or pass --overwrite to write beside them" if offers_overwrite else ""))
@@ -116,6 +125,5 @@ def claim_output_folder(folder: str | Path, kind: str, names: Iterable[str], ove
     if clashes:
         raise UserError(f"--out {str(folder)!r} holds {', '.join(clashes)}, which crl did not write and will not "
                         "replace; move it away or choose another --out")
-    output = OutputFolder(folder, kind, owned)
     output.claim(names)
     return output

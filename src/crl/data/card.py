@@ -23,7 +23,7 @@ import yaml
 from crl.data.manifest import MANIFEST_NAME, SHARDS_DIR, load_manifest, open_dataset
 from crl.data.stats import STATS_NAME, dataset_stats
 from crl.errors import UserError
-from crl.files import OutputFolder, atomic_write_text, read_outputs_marker
+from crl.files import OutputFolder, atomic_write_text
 from crl.jsonio import strict_dumps
 from crl.locks import folder_lock
 
@@ -48,13 +48,9 @@ class CardFields:
                              else getattr(earlier, f.name) for f in dataclasses.fields(self)})
 
 
-def dataset_folder(folder: Path, owned: set[str] | None = None) -> OutputFolder:
-    """The folder's output listing (kind ``dataset``); ``owned`` defaults to what its marker lists."""
-    marker = read_outputs_marker(folder)
-    if marker is not None and marker["kind"] != DATASET_KIND:
-        raise UserError(f"{str(folder)!r} holds crl {marker['kind']} output, not a dataset")
-    return OutputFolder(folder, DATASET_KIND, owned if owned is not None else
-                        {str(name) for name in marker["files"]} if marker is not None else set())
+def dataset_folder(folder: Path) -> OutputFolder:
+    """The folder's output listing (kind ``dataset``): what its marker lists."""
+    return OutputFolder.read(folder, DATASET_KIND, choose="dataset folder")
 
 
 def foreign_card_files(folder: Path) -> list[str]:

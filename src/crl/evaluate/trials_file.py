@@ -13,9 +13,8 @@ import os
 from pathlib import Path
 
 from crl.checksums import sidecar, verify_checksum
-from crl.errors import UserError
+from crl.errors import UserError, csv_number
 from crl.files import atomic_path
-from crl.finetune.selection import csv_number
 from crl.integrations import SB3_PREFIX
 from crl.policy_source import BUILT_IN
 from crl.run_files import TRIALS_CSV

@@ -12,12 +12,11 @@ from __future__ import annotations
 
 import csv
 import io
-import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
-from crl.errors import UserError
+from crl.errors import UserError, csv_number
 from crl.run_files import EVALUATIONS_CSV, POLICIES_DIR
 SELECTIONS = ("best", "last")
 SELECTION_RULE = ("best: highest mean validation success (seen scenes, validation seed stream), ties to the later "
@@ -49,22 +48,6 @@ def _scores(lines: Iterable[tuple[int, dict]], source: str) -> list[ValidationSc
         grouped.setdefault(episode, []).append(csv_number(row, "success_rate", float, source, row_number, line))
     return [ValidationScore(episode, sum(values) / len(values), len(values))
             for episode, values in sorted(grouped.items())]
-
-
-def csv_number(row: dict, column: str, kind: type, source: str, row_number: int, line: int):
-    """One cell of a CSV crl reads back (evaluations.csv, trials.csv) as a finite number, else one line naming the
-    file, the row and the column."""
-    value = row.get(column)
-    try:
-        number = kind(value)
-    except (TypeError, ValueError):
-        number = None
-    if number is None or not math.isfinite(number):
-        found = "no value" if value in (None, "") else repr(value)
-        need = "an integer" if kind is int else "a finite number"
-        raise UserError(f"{source}: row {row_number} (line {line}) has {found} for {column}, not {need}; "
-                        "fix or delete that row")
-    return number
 
 
 def select(scores: list[ValidationScore], rule: str) -> ValidationScore:

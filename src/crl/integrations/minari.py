@@ -37,7 +37,7 @@ from crl.data import schema
 from crl.data.episodes import iterate_episodes
 from crl.data.manifest import open_dataset
 from crl.errors import UserError, check_choice
-from crl.files import OUTPUTS_MARKER, OutputFolder, read_outputs_marker
+from crl.files import OUTPUTS_MARKER, OutputFolder
 from crl.locks import LOCK_NAME
 from crl.sim import SINGLE_UAV_ID
 
@@ -129,11 +129,8 @@ def remove_earlier_export(dataset_id: str, folder: Path, overwrite: bool) -> Non
         return
     if not overwrite:
         raise UserError(f"Minari dataset {dataset_id!r} exists ({str(folder)!r}); pass --overwrite to replace it")
-    marker = read_outputs_marker(folder)
-    if marker is not None and marker["kind"] != EXPORT_KIND:
-        raise UserError(f"{str(folder)!r} holds crl {marker['kind']} output, not a Minari export; "
-                        "choose another --dataset-id")
-    owned = set(map(str, marker["files"])) if marker is not None else set(MINARI_FILES) if _made_by_crl(folder) else set()
+    export = OutputFolder.read(folder, EXPORT_KIND, choose="--dataset-id")
+    owned = export.owned if export.marked else set(MINARI_FILES) if _made_by_crl(folder) else set()
     files = {str(path.relative_to(folder)) for path in folder.rglob("*") if not path.is_dir()}
     if files and not owned:
         raise UserError(f"Minari dataset {dataset_id!r} ({str(folder)!r}) was not exported by crl, which will not "
