@@ -33,6 +33,9 @@ from pathlib import Path
 
 VARIANTS = "cube,sphere,none"
 ROWS_PER_EPISODE_GUESS = 300  # 8 UAVs of the cpu preset's world; the small run measures it for the large one
+ROWS_MARGIN = 1.08
+"""Episodes for the large run are sized on the small run's rows per episode times this: episode lengths vary, and a
+run sized at 1.0 on 20,427 rows (305 per episode) reached 953,005 rows of the million asked (291 per episode)."""
 
 
 # Runs the command and writes its peak RSS (kB): a child forked from this big process would count this process's
@@ -220,7 +223,7 @@ def main() -> None:
         else:
             small = measure(work / "small", math.ceil(args.rows_small / ROWS_PER_EPISODE_GUESS), args)
         rows_per_episode = small["rows"] / math.ceil(args.rows_small / ROWS_PER_EPISODE_GUESS)
-        large = measure(work / "large", math.ceil(args.rows_large / rows_per_episode), args)
+        large = measure(work / "large", math.ceil(ROWS_MARGIN * args.rows_large / rows_per_episode), args)
     finally:
         if not args.keep:
             shutil.rmtree(work, ignore_errors=True)
