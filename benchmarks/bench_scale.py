@@ -13,8 +13,9 @@ world, ``--workers`` collection processes) it measures
     (stacks/s if every stored chunk is decompressed exactly once: a sequential read of the depth) and each
     shuffled reader's share of it: the full shuffle (``EpochShuffle``) and the chunk-aware ``BlockShuffle``.
 
-Every figure is printed for both sizes with the large/small ratio. The large dataset takes long to collect (a
-million rows: hours on 2 cores); ``--keep`` leaves the datasets in ``--work`` and a rerun with the same sizes
+Every figure is printed for both sizes with the large/small ratio. The large dataset takes long (a million rows
+on 2 free cores: ~45 min to collect, ~1.5 h for every figure, 5 GB of shards and as much again
+while the packed copy is written); ``--keep`` leaves the datasets in ``--work`` and a rerun with the same sizes
 reuses complete ones (collect resumes).
 """
 
