@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from crl.collect.interrupt import install_handler, interrupt_at_safe_points, raise_if_interrupted
+from crl.interrupt import install_handler, interrupt_at_safe_points, raise_if_interrupted
 from crl.collect.behaviour import BUILT_IN, behaviour_policy
 from crl.collect.worker import ShardInfo, ShardTask, collect_shard, episode_seeds, finished_shard, layout_for
 from crl.config import CollectConfig, to_dict, validate

@@ -13,7 +13,7 @@ from typing import Callable
 import numpy as np
 
 from crl import seeds
-from crl.collect.interrupt import raise_if_interrupted
+from crl.interrupt import raise_if_interrupted
 from crl.collect.behaviour import behaviour_policy
 from crl.config import CollectConfig, to_dict
 from crl.data import schema

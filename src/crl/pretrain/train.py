@@ -21,6 +21,7 @@ from crl.config import RESUME_MAY_CHANGE, PretrainConfig, differences, dump_yaml
 from crl.config.worlds import world_record
 from crl.data import open_dataset
 from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error
+from crl.interrupt import interrupt_at_safe_points, raise_if_interrupted
 from crl.locks import LOCK_NAME, is_secondary_rank
 from crl.pretrain.loss_forms import resolve_loss
 from crl.pretrain.objectives import get_objective
@@ -153,6 +154,21 @@ def _plain_progress_callback(show: bool):
     return PlainProgress()
 
 
+def _interrupt_at_batch_end():
+    """Ctrl-C (a flag while ``interrupt_at_safe_points`` holds) raised between batches, where Lightning's
+    graceful shutdown catches it, instead of inside a destructor, which drops it."""
+    import lightning.pytorch as pl
+
+    class InterruptAtBatchEnd(pl.Callback):
+        def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx) -> None:
+            raise_if_interrupted()
+
+        def on_validation_batch_end(self, trainer, module, outputs, batch, batch_idx, dataloader_idx=0) -> None:
+            raise_if_interrupted()
+
+    return InterruptAtBatchEnd()
+
+
 def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
     """Train, export and probe; from the first write on holding ``cfg.out``'s writer lock (not in the other
     ranks of a distributed launch, which write nothing of their own). ``show_progress``: Lightning's bar on
@@ -239,7 +255,7 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
             max_epochs=cfg.max_epochs if cfg.max_epochs > 0 else None, max_steps=cfg.max_steps,
             # One version folder per launch: a resumed run adds logs/version_1 beside version_0.
             logger=loggers,
-            callbacks=[checkpoints,
+            callbacks=[checkpoints, _interrupt_at_batch_end(),
                        TQDMProgressBar(refresh_rate=10) if bar else _plain_progress_callback(show_progress)],
             enable_progress_bar=bar,
             log_every_n_steps=min(50, max(1, steps_per_epoch // 5)),
@@ -257,7 +273,8 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
     dump_yaml(cfg, out / CONFIG_YAML)
     (out / DATA_FINGERPRINT_TXT).write_text(open_dataset(cfg.data).manifest["fingerprint"] + "\n")
     try:
-        trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
+        with interrupt_at_safe_points():
+            trainer.fit(module, datamodule=data, ckpt_path=ckpt_path)
     except SystemExit:
         if trainer.interrupted:  # Lightning exits 1 after Ctrl-C; crl commands exit 130 for it
             raise KeyboardInterrupt from None

@@ -1,10 +1,11 @@
-"""Ctrl-C during collection, made reliable.
+"""Ctrl-C during collection and pretraining, made reliable.
 
 Python raises KeyboardInterrupt wherever the main thread happens to be, and one raised inside
 a destructor (h5py and PyBullet objects have many) is printed and dropped, so a plain Ctrl-C is
-sometimes lost. Here Ctrl-C only sets a flag, and the collection loops turn it into
-KeyboardInterrupt at points where that is safe: between simulator steps and while waiting for
-workers. A second Ctrl-C interrupts at once.
+sometimes lost (a pretrain trained on for a minute after one). Here Ctrl-C only sets a flag, and
+the loops turn it into KeyboardInterrupt at points where that is safe: collection between
+simulator steps and while waiting for workers, pretraining at the end of each batch. A second
+Ctrl-C interrupts at once.
 """
 
 from __future__ import annotations
