@@ -88,5 +88,8 @@ def test_pretrain_ctrl_c_exits_130(smoke_dataset, tmp_path):
     assert wait_for(lambda: any((out / "checkpoints").glob("epoch*.ckpt")) if (out / "checkpoints").is_dir() else False,
                     timeout=120, process=process)
     process.send_signal(signal.SIGINT)
-    _, stderr = process.communicate(timeout=60)
+    try:
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        process.kill()  # one that ignored Ctrl-C would train on for the rest of the suite
     assert process.returncode == 130, stderr[-2000:]
