@@ -7,7 +7,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
-from crl.data import PairedDepthDataset, open_dataset
+from crl.data import PairedDepthDataset
 from crl.data.reader import read_index
 from crl.errors import UserError
 
@@ -72,18 +72,18 @@ class PairedDataModule(pl.LightningDataModule):
         """``shuffle_block_rows`` 1: a full shuffle of the training items (``EpochShuffle``); more: the chunk-aware
         ``BlockShuffle`` over blocks of that many consecutive rows, one batch per shuffle buffer."""
         super().__init__()
+        if shuffle_block_rows < 1:
+            raise UserError(f"shuffle_block_rows {shuffle_block_rows} is not valid; need >= 1 (1: a full shuffle)")
+        # Opening is cheap (manifest + small fields); do it now so bad paths fail before training.
+        index = read_index(path)  # both splits share one read of the files' small fields
         if stack is None:
-            stack = int(open_dataset(path).manifest["config"]["sim"]["stack"])
+            stack = int(index.dataset.manifest["config"]["sim"]["stack"])
         self.path, self.stack, self.variants = path, stack, variants
         self.batch_size, self.num_workers = batch_size, num_workers
         self.val_fraction, self.seed = val_fraction, seed
         self.pin_memory, self.prefetch_factor = pin_memory, prefetch_factor
         self.persistent_workers = persistent_workers
-        if shuffle_block_rows < 1:
-            raise UserError(f"shuffle_block_rows {shuffle_block_rows} is not valid; need >= 1 (1: a full shuffle)")
         self.shuffle_block_rows = shuffle_block_rows
-        # Opening is cheap (manifest + small fields); do it now so bad paths fail before training.
-        index = read_index(path)  # both splits share one read of the files' small fields
         self.train_set = PairedDepthDataset(path, stack, variants, "train", val_fraction, seed, index)
         self.val_set = PairedDepthDataset(path, stack, variants, "val", val_fraction, seed, index)
         if len(self.train_set) < batch_size:
