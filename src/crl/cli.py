@@ -131,7 +131,7 @@ def pretrain_command(
     from crl.pretrain import pretrain
 
     result = pretrain(cfg, show_progress=show)
-    if not result.is_global_zero or not show:  # the other processes of a multi-process run wrote nothing
+    if not result.is_global_zero or not show:  # other ranks of a multi-process run wrote nothing; --quiet
         return
     typer.echo(f"wrote {result.encoder_path} (step {result.global_step})")
     if result.probe is not None:

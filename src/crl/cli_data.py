@@ -154,4 +154,4 @@ def data_export(
                    err=True)
     if not quiet:
         typer.echo(f"wrote Minari dataset {exported.spec.dataset_id} ({exported.total_episodes} episodes, "
-               f"{exported.total_steps} steps) to {exported.spec.data_path}")
+                   f"{exported.total_steps} steps) to {exported.spec.data_path}")
