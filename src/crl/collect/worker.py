@@ -20,6 +20,7 @@ from crl.data import schema
 from crl.data.manifest import SHARDS_DIR, data_settings
 from crl.data.shard import ShardWriter, read_attrs, sha256_of, shard_name
 from crl.jsonio import strict_dumps
+from crl.sim.builtin_policies import bind_world
 
 
 @dataclass(frozen=True)
@@ -115,6 +116,7 @@ def rollout_episode(env, policy_for, variants: list[str], episode: int, seed: in
     reset_seed, policy_seed = episode_seeds(seed, episode)
     obs = env.reset(seed=reset_seed)
     policy = policy_for(policy_seed)
+    bind_world(policy, env)
     steps: list[dict[str, np.ndarray]] = []
     finals: dict[int, dict[str, np.ndarray]] = {}
     frames = env.render_variants(variants)  # [V, N, H, W] of this instant

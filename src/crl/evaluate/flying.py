@@ -12,6 +12,7 @@ from crl.config.worlds import world_id, world_name
 from crl.evaluate.planning import PolicyEntry, Task
 from crl.pool import run_tasks
 from crl.policy_source import BUILT_IN, make_policy
+from crl.sim.builtin_policies import bind_world
 from crl.sim.env import MultiUAVEnv
 
 
@@ -25,6 +26,7 @@ class TaskResult:
 def fly_episode(env: MultiUAVEnv, policy, reset_seed: int, record: bool = False):
     """Run one episode to its end; the trial records and, with ``record``, the flown positions."""
     obs = env.reset(seed=reset_seed)
+    bind_world(policy, env)
     positions, flying = [env.state.position.copy()], [env.active.copy()]
     while env.active.any():
         was_active = env.active.copy()

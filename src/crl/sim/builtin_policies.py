@@ -1,5 +1,6 @@
 """Policies that need no training: scripted goal seeking with depth avoidance, the same goal seeking
-blind to obstacles (``seeker``: its obstacle crashes say how often obstacles are in the way), and random.
+blind to obstacles (``seeker``: its obstacle crashes say how often obstacles are in the way), random, and the
+privileged ``oracle`` (``crl.sim.oracle``: it plans on the world's true state, so it is bound to the env).
 
 All act on the batched observation of ``MultiUAVEnv`` and return actions [N, 3] in [-1, 1].
 The collector and the evaluation fly them by name; trained policies are policy files
@@ -12,6 +13,7 @@ import numpy as np
 
 from crl.config import SimConfig
 from crl.errors import UserError
+from crl.sim.oracle import OraclePolicy
 
 
 def seek_goal(obs: dict[str, np.ndarray], config: SimConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -82,8 +84,14 @@ class RandomPolicy:
         return self.rng.uniform(-1, 1, size=(len(obs["goal"]), 3)).astype(np.float32)
 
 
-BUILT_IN_POLICIES = {policy.name: policy for policy in (ScriptedPolicy, GoalSeekerPolicy, RandomPolicy)}
+BUILT_IN_POLICIES = {policy.name: policy for policy in (ScriptedPolicy, GoalSeekerPolicy, RandomPolicy, OraclePolicy)}
 """Policy names that are not files."""
+
+
+def bind_world(policy, env) -> None:
+    """Hand ``env`` to a policy that plans on the world's true state (the oracle); after every reset."""
+    if getattr(policy, "needs_world", False):
+        policy.bind(env)
 
 
 def builtin_policy(name: str, config: SimConfig, seed: int = 0):

@@ -13,7 +13,7 @@ import numpy as np
 
 from crl.config import SimConfig
 from crl.data.view import COLOURS, Tile, TopDownMap, check_output, flight_picture, map_side, write_video
-from crl.sim.builtin_policies import ScriptedPolicy
+from crl.sim.builtin_policies import ScriptedPolicy, bind_world
 from crl.sim.env import MultiUAVEnv
 
 TILES_PER_ROW = 4
@@ -99,6 +99,7 @@ def record_video(env: MultiUAVEnv, policy, path: Path, seed: int) -> Path:
 
     check_output(path, (".mp4", ".gif"), overwrite=True)
     obs = env.reset(seed=seed)
+    bind_world(policy, env)
     painter = FlightPainter(env)
     painter.restart()
 
