@@ -19,6 +19,7 @@ from crl.config import (ENCODER_MODES, CollectConfig, EvaluateConfig, FinetuneCo
                         SimConfig)
 from crl.errors import UserError
 from crl.evaluate.suites import SCENES, SUITES
+from crl.finetune.algorithms import ALGORITHMS
 from crl.finetune.methods import METHODS
 from crl.plugins import load_plugins
 from crl.pretrain.loss_forms import LOSS_FORMS
@@ -35,7 +36,7 @@ load_plugins()  # entry-point plug-ins register before the help texts below read
 CHOICES = {
     "shapes": SHAPES.names() + SCENE_VARIANTS[:1], "weathers": WEATHERS.names(), "variants": variant_names(),
     "policies": BUILT_IN_POLICIES, "objectives": OBJECTIVES.names(), "loss_forms": LOSS_FORMS.names(),
-    "encoder_modes": ENCODER_MODES, "methods": METHODS.names(), "suites": SUITES.names(), "scenes": SCENES.names(),
+    "encoder_modes": ENCODER_MODES, "methods": METHODS.names(), "algorithms": ALGORITHMS.names(), "suites": SUITES.names(), "scenes": SCENES.names(),
 }
 """The registries' names that the config fields' help templates (``Flag("{objectives}.")``) name."""
 

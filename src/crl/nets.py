@@ -49,6 +49,9 @@ class EncoderSpec:
     feature_dim: int = 50
     num_layers: int = 4
     num_filters: int = 32
+    input_pooling: int = 1
+    """Depth averaged over blocks of this many pixels square before the convs (1: none): the study's positive
+    control, an encoder that sees less (``FinetuneConfig.input_pooling``)."""
 
     INPUT_FIELDS: ClassVar[tuple[str, ...]] = ("image_size", "stack", "depth_min", "depth_max", "depth_mode")
 
@@ -112,6 +115,16 @@ def normalise_depth(depth: torch.Tensor, depth_min: float, depth_max: float) -> 
     return (depth.clamp(depth_min, depth_max) - depth_min) / (depth_max - depth_min)
 
 
+def block_average(images: torch.Tensor, block: int) -> torch.Tensor:
+    """Each ``block`` x ``block`` tile of images [..., H, W] replaced by its mean (the last tiles may be partial),
+    at the same size, so the network after it is unchanged."""
+    height, width = images.shape[-2:]
+    flat = images.reshape(-1, 1, height, width)
+    means = F.avg_pool2d(flat, block, ceil_mode=True, count_include_pad=False)
+    tiled = means.repeat_interleave(block, -2).repeat_interleave(block, -1)[..., :height, :width]
+    return tiled.reshape(images.shape)
+
+
 def weight_init(module: nn.Module) -> None:
     """Orthogonal init for linear layers, delta-orthogonal for convolutions (SAC+AE)."""
     if isinstance(module, nn.Linear):
@@ -145,7 +158,8 @@ class Encoder(nn.Module):
         return self.spec.feature_dim
 
     def normalise(self, depth: torch.Tensor) -> torch.Tensor:
-        return normalise_depth(depth, self.spec.depth_min, self.spec.depth_max)
+        x = normalise_depth(depth, self.spec.depth_min, self.spec.depth_max)
+        return x if self.spec.input_pooling == 1 else block_average(x, self.spec.input_pooling)
 
     def forward_conv(self, depth: torch.Tensor) -> torch.Tensor:
         x = self.normalise(depth)

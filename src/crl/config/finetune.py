@@ -47,6 +47,17 @@ class FinetuneConfig:
     """A registered finetune method: ``crl``, or a table 7 baseline: ``rae`` (SAC+RAE), ``autoaugment``, ``drac`` or
     ``se`` (SAC+RAE plus augmented replay, the DrAC regulariser or squeeze-excitation blocks); unset: ``rae`` for
     scratch, else ``crl``."""
+    algorithm: str = field(default="sac", metadata={
+        "role": "arm", "flag": Flag("How the policy head is trained: {algorithms}.")})
+    """A registered training algorithm (``crl.finetune.algorithms``): ``sac`` (the paper's online SAC) or ``dagger``
+    (imitation of the oracle on a frozen encoder: the student flies, the oracle labels every visited state, the actor
+    regresses on the aggregate)."""
+    algorithm_settings: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """An algorithm's own settings by its name, e.g. ``{dagger: {oracle_share: 0.5}}``; each algorithm registers
+    their fields and defaults, and a run records its algorithm's in full."""
+    input_pooling: int = field(default=1, metadata={"range": (1, 64), "role": "arm"})
+    """Feed the encoder depth averaged over blocks of this many pixels square (1: the intact view): an encoder known to
+    carry less, the study's positive control. Recorded in the policy's encoder spec, so evaluation sees the same."""
     online_objective: str | None = field(default=None, metadata={"role": "arm"})
     """online-crl: the representation loss kept online, ``crl``, ``rae``, ``inv`` or ``decor``; unset: the
     pretrained encoder's own objective (``crl`` without an encoder)."""

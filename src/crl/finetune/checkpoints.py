@@ -92,7 +92,7 @@ def write_checkpoint(runner) -> Path:
     folder = runner.out / CHECKPOINTS_DIR
     folder.mkdir(parents=True, exist_ok=True)
     replay_file = None
-    if runner.cfg.save_replay:
+    if runner.cfg.save_replay or runner.algorithm.keeps_replay:
         replay_file = f"replay-{runner.state.episode:05d}.npz"
         runner.buffer.save(folder / replay_file)
     state = {

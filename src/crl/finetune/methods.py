@@ -49,22 +49,28 @@ class FinetuneMethod:
 
     def settings_of(self, cfg: FinetuneConfig):
         """Its settings in ``cfg`` (defaults < ``cfg.method_settings[name]``), checked; None for a method without."""
-        where = f"method_settings.{self.name}"
-        given = cfg.method_settings.get(self.name) or {}
-        if self.settings is None:
-            if given:
-                raise UserError(f"{where} {given!r} is not valid; method {self.name!r} has no settings")
-            return None
-        settings = merge(self.settings(), given, where)
-        check_finite(settings, where)
-        if hasattr(settings, "validate"):
-            settings.validate()
-        return settings
+        return plugin_settings(self.settings, cfg.method_settings.get(self.name), f"method_settings.{self.name}",
+                               f"method {self.name!r}")
 
     def stored_settings(self, cfg: FinetuneConfig) -> dict[str, dict[str, Any]]:
         """``method_settings`` as a run records it: its own settings in full (the defaults written in)."""
         settings = self.settings_of(cfg)
         return {} if settings is None else {self.name: to_dict(settings)}
+
+
+def plugin_settings(settings_class: type | None, given: dict | None, where: str, owner: str):
+    """A plug-in's settings dataclass filled from ``given`` over its defaults and checked (finite, its own
+    ``validate()``); None for a plug-in without settings, which refuses any."""
+    given = given or {}
+    if settings_class is None:
+        if given:
+            raise UserError(f"{where} {given!r} is not valid; {owner} has no settings")
+        return None
+    settings = merge(settings_class(), given, where)
+    check_finite(settings, where)
+    if hasattr(settings, "validate"):
+        settings.validate()
+    return settings
 
 
 METHODS: Registry[FinetuneMethod] = Registry("method")

@@ -35,6 +35,7 @@ def save_policy(path: str | Path, agent, cfg: FinetuneConfig, metadata: dict[str
         "finetune": to_dict(cfg),
         "method": cfg.method_name,
         "encoder_mode": cfg.mode_name,
+        "algorithm": cfg.algorithm,
         "hidden_dim": cfg.hidden_dim,
         "log_std_bounds": [cfg.log_std_min, cfg.log_std_max],
         "encoder": cpu_state_dict(agent.actor_encoder),

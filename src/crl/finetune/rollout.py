@@ -9,6 +9,7 @@ import torch
 
 from crl.finetune.agent import SACAgent
 from crl.sim import MultiUAVEnv
+from crl.sim.builtin_policies import bind_world
 from crl.sim.world import CRASHES
 
 @dataclass
@@ -59,11 +60,16 @@ class Rollout:
         """This instant under every other variant, [N, V, H, W]."""
         return self.env.render_variants(self.other_variants).transpose(1, 0, 2, 3)
 
-    def run(self, seed: int, random_actions: np.random.Generator | None = None, learn: bool = True) -> EpisodeStats:
+    def run(self, seed: int, random_actions: np.random.Generator | None = None, learn: bool = True,
+            teacher=None, teacher_share: float = 0.0, mixing: np.random.Generator | None = None) -> EpisodeStats:
         """One episode. ``random_actions``: act uniformly at random with it (warm-up). ``learn``: store transitions
-        and sample actions from the policy; else act with the policy's mean and store nothing (evaluation)."""
+        and sample actions from the policy; else act with the policy's mean and store nothing (evaluation).
+        ``teacher`` (imitation): a policy planning on the env (the oracle) labels every step, the stored action is
+        its label, and each UAV flies the label with probability ``teacher_share`` (drawn from ``mixing``), else
+        the policy's mean action."""
         env, buffer = self.env, self.buffer
         obs = env.reset(seed=seed)
+        bind_world(teacher, env)
         features = self._features(obs["depth"])
         n = env.num_uavs
         keep_variants = learn and bool(self.other_variants)
@@ -77,7 +83,11 @@ class Rollout:
             if random_actions is not None:
                 actions = random_actions.uniform(-1.0, 1.0, size=(n, 3)).astype(np.float32)
             else:
-                actions = self._actions(obs, features, sample=learn)
+                actions = self._actions(obs, features, sample=learn and teacher is None)
+            labels = actions
+            if teacher is not None:
+                labels = teacher.act(obs)
+                actions = np.where((mixing.random(n) < teacher_share)[:, None], labels, actions)
             next_obs, reward, terminated, truncated, info = env.step(actions)
             next_features = features.clone()
             next_features[torch.as_tensor(flying, device=self.device)] = self._features(next_obs["depth"][flying])
@@ -85,7 +95,7 @@ class Rollout:
             uav_steps += int(flying.sum())
             if learn:
                 rows = np.flatnonzero(flying)
-                common = dict(goal=obs["goal"][rows], velocity=obs["velocity"][rows], action=actions[rows],
+                common = dict(goal=obs["goal"][rows], velocity=obs["velocity"][rows], action=labels[rows],
                               reward=reward[rows], terminated=terminated[rows], next_goal=next_obs["goal"][rows],
                               next_velocity=next_obs["velocity"][rows])
                 if self.agent.uses_images:

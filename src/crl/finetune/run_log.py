@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+from crl.finetune.algorithms import ALGORITHMS
 from crl.finetune.methods import METHODS
 from crl.hparams import write_hparams
 from crl.pretrain.losses import LOSS_TERMS
@@ -59,6 +60,7 @@ def tag(column: str) -> str:
 def loss_columns() -> tuple[str, ...]:
     """Every loss an update may report, in a fixed order (registration order of terms and methods)."""
     extra = tuple(column for _, method in METHODS.items() for column in method.log_columns)
+    extra += tuple(column for _, algorithm in ALGORITHMS.items() for column in algorithm.log_columns)
     return SAC_COLUMNS + ("representation",) + LOSS_TERMS.names() + extra
 
 

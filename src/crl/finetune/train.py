@@ -33,6 +33,7 @@ from crl.config import RANDOM_ENCODER, FinetuneConfig, LossConfig, dump_yaml, fr
 from crl.config.worlds import world_id, world_name
 from crl.errors import UserError, disk_full_is_user_error
 from crl.finetune.agent import LossNotFinite, SACAgent
+from crl.finetune.algorithms import check_algorithm, get_algorithm
 from crl.finetune.checkpoints import RunState, checkpoint_path, restore_checkpoint, write_checkpoint
 from crl.finetune.methods import check_finetune, check_views, get_method
 from crl.finetune.policy_file import save_policy
@@ -122,7 +123,8 @@ def resolve(cfg: FinetuneConfig, encoder_metadata: EncoderMetadata) -> FinetuneC
         check_views(cfg, objective)
     return dataclasses.replace(cfg, encoder_mode=cfg.mode_name, method=cfg.method_name, online_objective=objective,
                                loss=resolve_loss(cfg.loss or pretraining_loss(encoder_metadata)),
-                               method_settings=get_method(cfg.method_name).stored_settings(cfg))
+                               method_settings=get_method(cfg.method_name).stored_settings(cfg),
+                               algorithm_settings=get_algorithm(cfg.algorithm).stored_settings(cfg))
 
 
 def pretraining_loss(encoder_metadata: EncoderMetadata) -> LossConfig:
@@ -140,6 +142,12 @@ class Finetuner:
         self.device = resolve_device(cfg.device)
         spec, encoder, decoder, self.encoder_metadata = load_pretrained(cfg)
         self.cfg = cfg = resolve(cfg, self.encoder_metadata)
+        if cfg.input_pooling != 1:  # the positive control: the same encoder on a coarser view
+            spec = dataclasses.replace(spec, input_pooling=cfg.input_pooling)
+        self.algorithm = get_algorithm(cfg.algorithm)
+        self.algorithm_settings = self.algorithm.settings_of(cfg)
+        self.teacher = None
+        """The algorithm's teacher policy, if it has one (built on first use)."""
         torch.manual_seed(seeds.seed_of("init", cfg.seed))
         self.agent = SACAgent(cfg, spec, encoder, decoder, self.device)
         self.other_variants = []
@@ -184,7 +192,7 @@ class Finetuner:
         warmup = self.state.episode < cfg.warmup_episodes
         started = time.perf_counter()
         reset_seed = seeds.training_episode(cfg.seed, self.state.episode)
-        stats = self.rollout.run(reset_seed, self.random_actions if warmup else None)
+        stats = self.algorithm.fly(self, reset_seed, warmup)
         rollout_seconds = time.perf_counter() - started
         losses: dict[str, list[float]] = {}
         update_started = time.perf_counter()
@@ -193,7 +201,7 @@ class Finetuner:
             for _ in range(cfg.updates_per_episode):
                 batch = self.buffer.sample(cfg.batch_size, self.device)
                 try:
-                    values = self.agent.update(batch, self.state.updates)
+                    values = self.algorithm.update(self, batch, self.state.updates)
                 except LossNotFinite as error:
                     raise self._diverged(error) from None
                 for key, value in values.items():
@@ -278,6 +286,7 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
     the caller's thread count comes back."""
     validate(cfg)
     check_finetune(cfg)
+    check_algorithm(cfg)
     threads = torch_threads(cfg.torch_threads) if cfg.torch_threads else contextlib.nullcontext()
     kept = "the last checkpoint is kept: free some space and continue with --resume"
     with contextlib.ExitStack() as held, threads, disk_full_is_user_error(cfg.out, kept):
