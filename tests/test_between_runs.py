@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from study_trials import rates, synthetic_trials
 
-from crl.evaluate.between_runs import (DECISION_MARGIN, MIN_RUNS, SEPARATION, Estimate, Run, decide, estimate,
+from crl.evaluate.between_runs import (DECISION_MARGIN, MIN_RUNS, Estimate, Run, decide, estimate,
                                        gap_reading, one_level_samples, run_folder, run_of, study, two_level_samples)
 
 
@@ -118,22 +118,41 @@ def test_a_run_is_found_from_a_relative_or_moved_checkpoint_path():
 
 # ---------------------------------------------------------------- gates, on hand-made studies
 
-RAE, CRL = "rae-flown-frozen", "crl-frozen"
+RAE, CRL, POSITIVE = "rae-flown-frozen", "crl-frozen", "control-frozen"
 GOOD = {RAE: rates(0.6, 0.6, 0.9), CRL: rates(0.65, 0.7, 0.9)}
+DETECTED = {POSITIVE: rates(0.3, 0.3, 0.9)}
+"""A positive control 30 pp below the reference on cube: the sensitivity gate holds."""
 
 
-def gated(arms=GOOD, **options) -> dict:
+def gated(arms=GOOD, control=DETECTED, **options) -> dict:
     settings = dict(run_sd=0.04, layout_sd=0.05, seed=3)
     settings.update(options)
-    return study(synthetic_trials(arms, **settings), {}, RAE, CRL, resamples=400)
+    return study(synthetic_trials({**arms, **control}, **settings), {}, RAE, CRL, resamples=400)
 
 
 def test_a_study_that_passes_every_gate_gets_a_verdict_under_the_rule():
     result = gated()
     assert result["gates"] == [] and result["verdict"]["given"]
     assert result["verdict"]["decisions"]["main_effect"] == decide(result["main_effect"])
-    assert result["anchors"]["missing"] == ["random", "seeker", "scripted"]  # none flown: said, not a gate
+    assert result["anchors"]["missing"] == ["random", "seeker", "scripted", "oracle"]  # not flown: said, no gate
+    assert result["anchors"]["sensitive"] is True
     assert result["worlds"] == ["study"] and result["transfer"] is False
+
+
+@pytest.mark.parametrize("random_cube", [0.1, 0.6, 0.9])
+def test_the_sensitivity_gate_decides_whatever_the_random_encoder_does(random_cube):
+    random_arm = {"random-frozen": rates(random_cube, random_cube, 0.9)}
+    detected = gated({**GOOD, **random_arm})
+    assert detected["verdict"]["given"] and detected["anchors"]["random_difference"] is not None
+    missed = gated({**GOOD, **random_arm}, control={POSITIVE: rates(0.55, 0.55, 0.9)})  # 5 pp: not detected
+    assert not missed["verdict"]["given"] and missed["anchors"]["sensitive"] is False
+    assert any("not shown sensitive" in reason for reason in missed["verdict"]["reasons"])
+
+
+def test_no_positive_control_gives_no_verdict():
+    result = gated(control={})
+    assert not result["verdict"]["given"] and result["anchors"]["control_loss"] is None
+    assert any("positive control" in reason and "was not flown" in reason for reason in result["verdict"]["reasons"])
 
 
 def test_one_run_per_arm_gives_no_verdict():
@@ -180,25 +199,23 @@ def test_smoke_sized_study_of_zeros_gives_no_verdict():
 # ---------------------------------------------------------------- anchors
 
 
-def test_anchors_and_the_separation_check():
-    arms = {**GOOD, "random-frozen": rates(0.5, 0.5, 0.8, sphere=0.5)}
+def test_anchors_the_oracle_and_the_random_encoder_as_a_finding():
+    arms = {**GOOD, **DETECTED, "random-frozen": rates(0.5, 0.5, 0.8, sphere=0.5)}
     arms = {label: {**r, "sphere": r.get("sphere", r["cube"])} for label, r in arms.items()}
-    built_in = {"seeker": rates(0.3, 0.35, 1.0, sphere=0.3), "scripted": rates(0.9, 0.9, 1.0, sphere=0.9)}
+    built_in = {"seeker": rates(0.3, 0.35, 1.0, sphere=0.3), "scripted": rates(0.9, 0.9, 1.0, sphere=0.9),
+                "oracle": rates(0.97, 0.97, 1.0, sphere=0.97)}
     result = study(synthetic_trials(arms, built_in=built_in, run_sd=0.02, layout_sd=0.05, seed=5), {}, RAE, CRL,
                    resamples=400)
     anchors = result["anchors"]
-    assert anchors["missing"] == [] and set(anchors["rows"]) == {"random", "seeker", "scripted"}
+    assert anchors["missing"] == [] and set(anchors["rows"]) == {"random", "control", "seeker", "scripted", "oracle"}
     assert anchors["rows"]["random"]["label"] == "random-frozen" and anchors["rows"]["seeker"]["runs"] == 1
+    assert anchors["rows"]["oracle"]["sr_cube"]["value"] > 0.9
     for row in anchors["rows"].values():
         assert {"sr_cube", "f_obs", "sphere_gap", "flip_rate"} <= set(row)
     assert "sphere_gap" in result["arms"][RAE] and "sphere" in result["scenarios"]
-    # SAC + RAE 60% against the random encoder's 50%: 10 pp, under the 15 pp a discriminating world needs.
-    assert anchors["separation"]["value"] < SEPARATION and anchors["discriminating"] is False
-    assert any("not discriminating" in r for r in result["verdict"]["reasons"])
-    wider = {**arms, "random-frozen": {**arms["random-frozen"], "cube": 0.3}}
-    result = study(synthetic_trials(wider, built_in=built_in, run_sd=0.02, layout_sd=0.05, seed=5), {}, RAE, CRL,
-                   resamples=400)
-    assert result["anchors"]["discriminating"] is True and not any("discriminating" in r for r in result["gates"])
+    # SAC + RAE 60% against the random encoder's 50%: a finding of about +10 pp, no gate.
+    assert anchors["random_difference"]["value"] == pytest.approx(0.1, abs=0.06)
+    assert result["verdict"]["given"]
 
 
 def test_a_world_check_without_a_crl_arm_gives_the_anchors_and_the_separation():
@@ -210,8 +227,8 @@ def test_a_world_check_without_a_crl_arm_gives_the_anchors_and_the_separation():
     assert "error" in result and "verdict" not in result
     check = result["world_check"]
     assert set(check["arms"]) == {RAE} and check["arms"][RAE]["runs"] == 9 and check["layouts"] > 0
-    assert check["anchors"]["missing"] == ["scripted"] and check["anchors"]["discriminating"] is False
-    assert check["anchors"]["separation"]["value"] == pytest.approx(-0.1, abs=0.06)
+    assert check["anchors"]["missing"] == ["control", "scripted", "oracle"] and check["anchors"]["sensitive"] is None
+    assert check["anchors"]["random_difference"]["value"] == pytest.approx(-0.1, abs=0.06)
 
 
 # ---------------------------------------------------------------- the decision rule and its wording
@@ -253,7 +270,7 @@ def test_a_run_that_diverged_in_one_arm_drops_its_pair_and_the_rest_stay_paired(
 
 
 def test_a_transfer_scene_gives_no_verdict():
-    trials = synthetic_trials(GOOD, run_sd=0.04, layout_sd=0.05, seed=3)
+    trials = synthetic_trials({**GOOD, **DETECTED}, run_sd=0.04, layout_sd=0.05, seed=3)
     assert study(trials, {}, RAE, CRL, resamples=200)["verdict"]["given"]
     for trial in trials:
         trial["transfer"], trial["world"] = "True", "hard"  # as trials.csv reads back

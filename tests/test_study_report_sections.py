@@ -14,7 +14,8 @@ from crl.reproduce.report_study import secondary_sections, study_section
 from crl.reproduce.stages import STAGE_KINDS
 
 RAE, CRL = "rae-flown-frozen", "crl-frozen"
-ARMS = {RAE: rates(0.6, 0.62, 0.9, sphere=0.6), CRL: rates(0.66, 0.7, 0.92, sphere=0.65)}
+ARMS = {RAE: rates(0.6, 0.62, 0.9, sphere=0.6), CRL: rates(0.66, 0.7, 0.92, sphere=0.65),
+        "control-frozen": rates(0.3, 0.3, 0.9, sphere=0.3)}  # the positive control, detected
 ANCHORS = {"seeker": rates(0.3, 0.35, 1.0, sphere=0.3), "scripted": rates(0.9, 0.9, 1.0, sphere=0.9)}
 
 
@@ -37,7 +38,8 @@ def test_endpoints_detectable_effects_and_rules_come_before_any_number_and_ancho
         assert text.index(stated) < first_number, stated
     assert text.index("### Validity anchors") < text.index("**Verdict (selected policies).**")
     assert "from this study's own spread (computed after the run" in text
-    assert "Anchors not flown in this evaluation: random (lower)." in text  # seeker and scripted were flown
+    assert ("Anchors not flown in this evaluation: random (lower), oracle (upper)."
+            in text)  # seeker and scripted were flown
     assert "| Seeker | lower: flies straight at the goal" in text
     assert "**Verdict (selected policies).** Main effect: " in text and "policies).** No verdict" not in text
     assert "Each arm's own gap" in text and "loses more" not in text
@@ -52,13 +54,15 @@ def test_a_pilot_states_the_detectable_effect_and_one_run_gives_no_verdict():
     assert unknown.count("minimum detectable effect not known") == 2
 
 
-def test_a_world_check_reports_the_anchors_and_the_separation_before_saying_no_verdict():
-    arms = {RAE: ARMS[RAE], "random-frozen": rates(0.7, 0.7, 0.95, sphere=0.7)}
+def test_a_world_check_reports_the_anchors_the_gate_and_the_finding_before_saying_no_verdict():
+    arms = {RAE: ARMS[RAE], "random-frozen": rates(0.7, 0.7, 0.95, sphere=0.7),
+            "control-frozen": rates(0.65, 0.65, 0.95, sphere=0.65)}
     trials = synthetic_trials(arms, run_sd=0.04, layout_sd=0.05, seed=0, built_in=ANCHORS)
     text = "\n".join(study_section(config(), [], {"best": study(trials, {}, RAE, None, resamples=300)}))
-    assert text.index("### Validity anchors") < text.index("Separation check: SAC + RAE - random encoder on cube")
-    assert "**the world is not discriminating**" in text and "| random-frozen | lower: SAC on a frozen" in text
-    assert text.index("Separation check") < text.index("**Verdict.** No verdict: no trials of a 'crl' arm")
+    assert text.index("### Validity anchors") < text.index("Sensitivity gate: reference - positive control on cube")
+    assert "**the endpoint is not shown sensitive**" in text and "| random-frozen | lower: a frozen" in text
+    assert "Finding (no gate): reference - random encoder on cube" in text
+    assert text.index("Sensitivity gate") < text.index("**Verdict.** No verdict: no trials of a 'crl' arm")
 
 
 def test_design_section_marks_the_chosen_design():

@@ -172,9 +172,11 @@ def _arm_table(arms: dict[str, dict], columns, runs: bool = False) -> list[str]:
                            for label, a in arms.items()])
 
 
-ANCHOR_ROLES = {between_runs.RANDOM_ARM: "lower: SAC on a frozen randomly initialised encoder, the same budget",
+ANCHOR_ROLES = {between_runs.RANDOM_ARM: "lower: a frozen randomly initialised encoder, the same training",
+                between_runs.POSITIVE_CONTROL: "positive control: the reference encoder on depth averaged over blocks",
                 between_runs.SEEKER: "lower: flies straight at the goal, blind to obstacles",
-                between_runs.SCRIPTED: "upper: the hand-written avoider"}
+                between_runs.SCRIPTED: "upper: the hand-written avoider",
+                between_runs.ORACLE: "upper: the privileged planner on the true state (the headroom)"}
 
 
 def anchor_lines(result: dict) -> list[str]:
@@ -193,16 +195,22 @@ def anchor_lines(result: dict) -> list[str]:
              "the cube, which should be near 0 where shapes block alike; flip rate: the share of (layout, UAV) trials "
              "whose success differs between cube and unseen shapes. Crossed 95% intervals (a built-in policy is one "
              "run: layouts only).", "", *_table(header, rows), ""]
-    separation = anchors.get("separation")
-    if separation is None:
-        lines.append("Separation check (SAC + RAE - random encoder on cube, at least "
-                     f"{100 * between_runs.SEPARATION:.0f} pp): not checked, the random-encoder arm was not flown.")
+    loss = anchors.get("control_loss")
+    if loss is None:
+        lines.append(f"Sensitivity gate (reference - positive control on cube, at least "
+                     f"{100 * between_runs.CONTROL_LOSS:.0f} pp, interval above 0): not checked, the positive control "
+                     "was not flown, so no verdict is given.")
     else:
-        verdict = ("the world discriminates" if anchors["discriminating"] else
-                   "**the world is not discriminating**: it cannot tell a trained representation from none, and the "
-                   "verdict is withheld")
-        lines.append(f"Separation check: SAC + RAE - random encoder on cube {interval_cell(separation)} pp against the "
-                     f"{100 * between_runs.SEPARATION:.0f} pp required: {verdict}.")
+        reading = ("the endpoint detects it" if anchors["sensitive"] else
+                   "**the endpoint is not shown sensitive**: the verdict is withheld")
+        lines.append(f"Sensitivity gate: reference - positive control on cube {interval_cell(loss)} pp against the "
+                     f"{100 * between_runs.CONTROL_LOSS:.0f} pp required: {reading}.")
+    difference = anchors.get("random_difference")
+    if difference is not None:
+        lines.append(f"Finding (no gate): reference - random encoder on cube {interval_cell(difference)} pp: "
+                     + ("pretraining helps in this world." if difference["low"] > 0 else
+                        "a random encoder does worse in this world." if difference["high"] < 0 else
+                        "this endpoint does not tell pretraining from none in this world."))
     if anchors["missing"]:
         lines.append("Anchors not flown in this evaluation: " + ", ".join(
             f"{name} ({ANCHOR_ROLES[name].partition(':')[0]})" for name in anchors["missing"]) + ".")

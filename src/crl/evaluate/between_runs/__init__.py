@@ -27,7 +27,8 @@ effects), ``bootstrap`` (the intervals), ``designs`` (what a pilot says to run),
 the gates) and ``analysis`` (``study`` itself). Every name is re-exported here, where callers import it.
 """
 
-from crl.evaluate.between_runs.analysis import (ARM_ENDPOINTS, RANDOM_ARM, SCRIPTED, SEEKER,  # noqa: F401
+from crl.evaluate.between_runs.analysis import (ARM_ENDPOINTS, ORACLE, POSITIVE_CONTROL, RANDOM_ARM,  # noqa: F401
+                                                SCRIPTED, SEEKER,
                                                 anchor_labels, anchors, arm_statistics, paired_view, study)
 from crl.evaluate.between_runs.bootstrap import (LARGE_DRAW, Estimate, crossed_samples, endpoint,  # noqa: F401
                                                  estimate, one_level_samples, two_level_samples)
@@ -35,7 +36,8 @@ from crl.evaluate.between_runs.designs import (TARGET_HALF_WIDTHS, best_design, 
                                                cheapest_design, components_of, design_table, least_levels,
                                                plan_from_pilot)
 from crl.evaluate.between_runs.rules import (DECISION_MARGIN, DECISION_RULE, ENDPOINT_CLAIMS, GATE_RULE,  # noqa: F401
-                                             MIN_RUNS, SEPARATION, SR_CUBE_RANGE, decide, gap_reading, gates,
+                                             CONTROL_LOSS, MIN_RUNS, SR_CUBE_RANGE, control_detected, decide,
+                                             gap_reading, gates,
                                              verdict)
 from crl.evaluate.between_runs.runs import (CONTROL, SEEN, SEEN_CONTROL, STUDY_SUITE, UNSEEN, Arm, Run,  # noqa: F401
                                             Term, arm_rates, flat_arm, flip_matrix, layout_key, parse_run_name,

@@ -9,15 +9,16 @@ from dataclasses import replace
 import numpy as np
 
 from crl.evaluate.between_runs.bootstrap import endpoint
-from crl.evaluate.between_runs.rules import SEPARATION, gates, verdict
+from crl.evaluate.between_runs.rules import control_detected, gates, verdict
 from crl.evaluate.between_runs.runs import (CONTROL, SEEN, SEEN_CONTROL, UNSEEN, Arm, Run, Term, _same_runs,
                                             arm_rates, shared_layouts, success_table)
 from crl.evaluate.between_runs.variance import endpoint_components
 from crl.evaluate.paper import arm_method
 
-RANDOM_ARM, SEEKER, SCRIPTED = "random", "seeker", "scripted"
+RANDOM_ARM, SEEKER, SCRIPTED, ORACLE, POSITIVE_CONTROL = "random", "seeker", "scripted", "oracle", "control"
 """The validity anchors: a policy on a frozen randomly initialised encoder and the obstacle-blind seeker (lower
-anchors), the hand-written avoider (upper anchor)."""
+anchors), the hand-written avoider and the privileged oracle (upper anchors: the headroom), and the positive
+control (the reference encoder on a coarser view, label ``control-...``: the gate on the endpoint's sensitivity)."""
 
 
 ARM_ENDPOINTS = {"sr_cube": ((1, SEEN),), "sr_unseen": ((1, UNSEEN),), "sr_no_obstacles": ((1, CONTROL),),
@@ -120,15 +121,16 @@ def paired_view(a: Arm, b: Arm) -> tuple[Arm, Arm]:
 def anchor_labels(labels: Sequence[str]) -> dict[str, str | None]:
     """Which flown label is each anchor (None: not flown): the random-encoder arm, the seeker, the scripted."""
     main = [label for label in labels if not label.endswith("-last")]
-    return {RANDOM_ARM: next((label for label in main if arm_method(label) == RANDOM_ARM), None),
-            SEEKER: SEEKER if SEEKER in main else None, SCRIPTED: SCRIPTED if SCRIPTED in main else None}
+    return {**{arm: next((label for label in main if arm_method(label) == arm), None)
+               for arm in (RANDOM_ARM, POSITIVE_CONTROL)},
+            **{name: name if name in main else None for name in (SEEKER, SCRIPTED, ORACLE)}}
 
 
 def anchors(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: Arm, layouts: Sequence[tuple],
             scenarios: Sequence[str], options: dict) -> dict:
-    """The lower anchors (random encoder, seeker) and the upper one (scripted) on the study's layouts, each with
-    SR cube, f_obs, SR(sphere) - SR(cube) and the flip rate, and the separation of SAC + RAE from the random
-    encoder on cube. Which were not flown (or not on these layouts) is listed."""
+    """The anchors (``anchor_labels``) on the study's layouts, each with SR cube, f_obs, SR(sphere) - SR(cube) and
+    the flip rate; the reference arm's SR cube minus the positive control's (the gate) and minus the random
+    encoder's (a finding). Which were not flown (or not on these layouts) is listed."""
     labels = anchor_labels(list(dict.fromkeys(trial["policy"] for trial in trials)))
     rows, missing = {}, []
     for name, label in labels.items():
@@ -138,11 +140,13 @@ def anchors(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: Arm, 
             continue
         arm = arm_rates(table, label, scenarios, layouts)
         rows[name] = {"label": label, "arm": arm, **arm_statistics(arm, options)}
-    separation = None
-    if RANDOM_ARM in rows:
-        random_arm = rows[RANDOM_ARM]["arm"]
-        separation = endpoint(_arm_terms(reference, "sr_cube") + _arm_terms(random_arm, "sr_cube", -1.0),
-                              **options).to_dict()
+    def below_reference(name: str) -> dict | None:
+        if name not in rows:
+            return None
+        terms = _arm_terms(reference, "sr_cube") + _arm_terms(rows[name]["arm"], "sr_cube", -1.0)
+        return endpoint(terms, **options).to_dict()
+
+    control_loss = below_reference(POSITIVE_CONTROL)
     return {"rows": {name: {k: v for k, v in row.items() if k != "arm"} for name, row in rows.items()},
-            "missing": missing, "separation": separation,
-            "discriminating": None if separation is None else bool(separation["value"] >= SEPARATION)}
+            "missing": missing, "random_difference": below_reference(RANDOM_ARM), "control_loss": control_loss,
+            "sensitive": None if control_loss is None else control_detected(control_loss)}

@@ -15,9 +15,10 @@ MIN_RUNS = 3
 """Fewer training runs per arm than this give no verdict: a between-run spread from two runs is a guess."""
 SR_CUBE_RANGE = (0.10, 0.95)
 """An arm's cube success outside this range leaves too little room for shapes to move it (floor or ceiling)."""
-SEPARATION = 0.15
-"""SR cube of SAC + RAE minus that of a frozen random encoder's policy: a world that separates them by less
-cannot tell a representation from none."""
+CONTROL_LOSS = 0.15
+"""SR cube of the reference arm minus that of the positive control (the same encoder fed a coarser view): an
+endpoint that cannot see this loss, with its interval wholly above 0, cannot tell a representation that carries
+more from one that carries less. Fixed before the imitation study (docs/world.md, "The protocol pilot")."""
 
 DECISION_RULE = (
     "Primary endpoint, the paper's claim (table 5: CRL beats SAC + RAE on unseen shapes): the main effect "
@@ -33,10 +34,12 @@ GATE_RULE = (
     f"No verdict at all unless every gate holds: at least {MIN_RUNS} runs per arm; neither endpoint has zero "
     f"variance; each arm's SR cube lies within {100 * SR_CUBE_RANGE[0]:.0f}-{100 * SR_CUBE_RANGE[1]:.0f}%; each "
     f"arm's f_obs = SR(no obstacles) - SR(cube) is at least the +{100 * DECISION_MARGIN:.0f} pp margin (no shape "
-    "effect larger than f_obs can exist); and, where the random-encoder anchor was flown, SAC + RAE's SR cube exceeds "
-    f"it by at least {100 * SEPARATION:.0f} pp (else the world is not discriminating); and the policies are flown "
-    "in the world they were trained in (a transfer scene is a robustness probe). A failing gate is named in place "
-    "of the verdict.")
+    "effect larger than f_obs can exist); the positive control (the reference encoder fed depth averaged over blocks, "
+    f"an encoder known to carry less) was flown and the reference arm's SR cube exceeds it by at least "
+    f"{100 * CONTROL_LOSS:.0f} pp with an interval wholly above 0 (else the endpoint is not shown sensitive); and "
+    "the policies are flown in the world they were trained in (a transfer scene is a robustness probe). A failing "
+    "gate is named in place of the verdict. The random-encoder anchor is no gate: SAC + RAE minus random is "
+    "reported as a finding (does pretraining help in this world?), whichever way it comes out.")
 
 
 def gates(arms: Mapping[str, dict], main: Estimate, did: Estimate, validity: dict | None = None,
@@ -59,10 +62,21 @@ def gates(arms: Mapping[str, dict], main: Estimate, did: Estimate, validity: dic
         if not f_obs >= DECISION_MARGIN:
             failed.append(f"{label}'s f_obs is {100 * f_obs:+.1f} pp, below the +{100 * DECISION_MARGIN:.0f} pp "
                           "margin: obstacles decide too little for a shape effect of that size to exist")
-    if validity and validity.get("discriminating") is False:
-        failed.append(f"the world is not discriminating: SAC + RAE beats the random encoder on cube by "
-                      f"{100 * validity['separation']['value']:+.1f} pp, less than {100 * SEPARATION:.0f} pp")
+    if validity is not None:
+        loss = validity.get("control_loss")
+        if loss is None:
+            failed.append("the positive control (the reference encoder on a coarser view) was not flown: the "
+                          "endpoint's sensitivity is not shown")
+        elif not validity.get("sensitive"):
+            failed.append(f"the endpoint is not shown sensitive: the positive control loses "
+                          f"{100 * loss['value']:+.1f} [{100 * loss['low']:+.1f}, {100 * loss['high']:+.1f}] pp on "
+                          f"cube, not at least {100 * CONTROL_LOSS:.0f} pp with an interval above 0")
     return failed
+
+
+def control_detected(loss: dict) -> bool:
+    """``GATE_RULE``'s sensitivity check on the reference arm's SR cube minus the positive control's."""
+    return bool(loss["value"] >= CONTROL_LOSS and loss["low"] > 0)
 
 
 def decide(e: Estimate | dict, margin: float = DECISION_MARGIN) -> str:
