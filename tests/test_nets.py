@@ -147,3 +147,22 @@ def test_actor_gaussian_is_the_pre_squash_distribution_of_forward():
     mean_action, _, _, forward_log_std = actor(features, goal, velocity, compute_pi=False, compute_log_pi=False)
     torch.testing.assert_close(mean_action, torch.tanh(mu))
     torch.testing.assert_close(forward_log_std, log_std)
+
+
+def test_loading_a_policy_computes_no_initialisation_it_would_overwrite(smoke_policy, monkeypatch):
+    from crl.finetune import load_policy
+
+    computed = []
+    real = torch.nn.init.orthogonal_
+
+    def counting(tensor, *args, **kwargs):
+        if not tensor.is_meta:
+            computed.append(tuple(tensor.shape))
+        return real(tensor, *args, **kwargs)
+
+    monkeypatch.setattr(torch.nn.init, "orthogonal_", counting)
+    policy = load_policy(smoke_policy)
+    assert computed == []
+    stored = torch.load(smoke_policy, weights_only=True)
+    assert all(torch.equal(policy.actor.state_dict()[k], v) for k, v in stored["actor"].items())
+    assert not any(t.is_meta for t in policy.encoder.state_dict().values())

@@ -346,6 +346,17 @@ class EncoderFile:
     metadata: EncoderMetadata
 
 
+def built_with(state: dict[str, torch.Tensor], build) -> nn.Module:
+    """``build()`` on the meta device with ``state`` assigned to it: a loaded network computes no initialisation
+    only to overwrite it (the orthogonal init's QR was ~9 % of an evaluation's time, issue 32)."""
+    with torch.device("meta"):
+        module = build()
+    module.load_state_dict(state, assign=True)
+    if any(t.is_meta for t in (*module.parameters(), *module.buffers())):
+        raise ValueError(f"{type(module).__name__} has tensors its stored weights do not give")
+    return module
+
+
 @contextlib.contextmanager
 def torch_threads(count: int = 1):
     """Run a block on ``count`` torch threads, then restore the caller's setting.
@@ -383,12 +394,10 @@ def read_encoder_file(path: str | Path, map_location: str | torch.device = "cpu"
     """Load everything in an encoder file; a missing or foreign file is a UserError."""
     payload = read_artifact(path, ENCODER_FILE, map_location)
     spec = EncoderSpec.from_dict(payload["spec"])
-    encoder = Encoder(spec)
-    encoder.load_state_dict(payload["encoder"])
+    encoder = built_with(payload["encoder"], lambda: Encoder(spec))
     decoder = None
     if payload.get("decoder") is not None:
-        decoder = Decoder(spec)
-        decoder.load_state_dict(payload["decoder"])
+        decoder = built_with(payload["decoder"], lambda: Decoder(spec))
     return EncoderFile(spec, encoder, decoder, EncoderMetadata.from_dict(payload.get("metadata") or {}))
 
 

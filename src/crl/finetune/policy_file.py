@@ -21,7 +21,7 @@ from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.config.worlds import world_record
 from crl.errors import UserError
 from crl.finetune.methods import get_method, stored_finetune_config
-from crl.nets import Actor, Encoder, EncoderSpec, check_spec, cpu_state_dict, torch_threads
+from crl.nets import Actor, Encoder, EncoderSpec, built_with, check_spec, cpu_state_dict, torch_threads
 
 POLICY_FILE = ArtifactFormat("crl-policy", 1, "policy file", "pass the policy.pt that `crl finetune` wrote")
 
@@ -85,15 +85,13 @@ def load_policy(path: str | Path, sim_config: SimConfig | None = None,
         check_spec(spec, EncoderSpec.from_sim(sim_config), where=f"policy {str(path)!r}")
     method = get_method(payload["method"])
     if method.build_encoder is None:
-        encoder = Encoder(spec)
+        encoder = built_with(payload["encoder"], lambda: Encoder(spec))
     else:
         settings = method.settings_of(from_dict(FinetuneConfig, stored_finetune_config(payload["finetune"])))
-        encoder = method.build_encoder(spec, settings)
-    encoder.load_state_dict(payload["encoder"])
+        encoder = built_with(payload["encoder"], lambda: method.build_encoder(spec, settings))
     log_std_min, log_std_max = payload["log_std_bounds"]
-    actor = Actor(spec.feature_dim, hidden_dim=int(payload["hidden_dim"]), log_std_min=log_std_min,
-                  log_std_max=log_std_max)
-    actor.load_state_dict(payload["actor"])
+    actor = built_with(payload["actor"], lambda: Actor(spec.feature_dim, hidden_dim=int(payload["hidden_dim"]),
+                                                       log_std_min=log_std_min, log_std_max=log_std_max))
     return TrainedPolicy(
         encoder.to(device), actor.to(device), spec, from_dict(SimConfig, payload["sim"]), payload["finetune"],
         payload["method"], payload["encoder_mode"], dict(payload.get("metadata") or {}), Path(path), device)

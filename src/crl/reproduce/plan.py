@@ -28,8 +28,9 @@ MAIN_METHODS = tuple(name for name in PAPER_METHODS if name in OBJECTIVES)
 ABLATION_SUITES = ("cuboids",)
 REFERENCE_POLICIES = ("scripted",)
 """Flown beside the trained policies in the ablation suite, to show what a hand-written controller reaches."""
-ANCHOR_POLICIES = ("seeker", "scripted")
-"""The study suite's built-in validity anchors: obstacle-blind below, a hand-written avoider above."""
+ANCHOR_POLICIES = ("seeker", "scripted", "oracle")
+"""The study suite's built-in validity anchors: obstacle-blind below; a hand-written avoider and the privileged
+planner (the headroom over every learned arm) above."""
 RANDOM_ANCHOR = "random"
 """The trained lower anchor's method name: SAC on a frozen randomly initialised encoder (arm ``random-frozen``)."""
 
