@@ -63,6 +63,16 @@ def test_dagger_writes_a_policy_that_records_its_algorithm_and_resumes_exactly(t
     assert load_policy(whole.policy_path).finetune_config["algorithm"] == "dagger"
 
 
+def test_evaluate_flies_an_imitation_policy_and_its_trials_name_the_algorithm(tmp_path, crl_in_process):
+    result = finetune(dagger_config(tmp_path, "run", 1), show_progress=False)
+    flown = crl_in_process("evaluate", "--policy", f"imitation={result.out}:best", "--policy", "oracle", "--suite",
+                           "generalisation", "--preset", "smoke", "--out", str(tmp_path / "eval"), "--quiet")
+    assert flown.returncode == 0, flown.stderr[-2000:]
+    trials = rows(tmp_path / "eval" / "trials.csv")
+    assert {t["algorithm"] for t in trials if t["policy"] == "imitation"} == {"dagger"}
+    assert {t["algorithm"] for t in trials if t["policy"] == "oracle"} == {""}
+
+
 def test_dagger_refuses_an_encoder_it_would_train(tmp_path):
     cfg = build(FinetuneConfig, "smoke", out=str(tmp_path / "run"), encoder_mode="scratch", algorithm="dagger")
     with pytest.raises(UserError, match="frozen encoder"):

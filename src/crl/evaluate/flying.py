@@ -79,6 +79,7 @@ def run_task(task: Task, on_episode: Callable[[int], None] | None = None) -> Tas
                         "start_goal_distance": r["start_goal_distance"], "num_uavs": cfg.num_uavs,
                         "num_obstacles": cfg.num_obstacles, "shape": cfg.shape, "weather": cfg.weather,
                         **world, "transfer": bool(entry.world_id) and entry.world_id != world["world_id"],
+                        "algorithm": getattr(policy, "algorithm", ""),
                     })
                 if on_episode is not None:
                     on_episode(1)

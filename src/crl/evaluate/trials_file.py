@@ -21,10 +21,12 @@ from crl.run_files import TRIALS_CSV
 
 TRIAL_FIELDS = ("suite", "scenario", "seen", "policy", "checkpoint", "checkpoint_index", "eval_seed", "episode",
                 "reset_seed", "agent", "outcome", "success", "crashed", "path_length", "flight_time",
-                "start_goal_distance", "num_uavs", "num_obstacles", "shape", "weather", "world", "world_id", "transfer")
+                "start_goal_distance", "num_uavs", "num_obstacles", "shape", "weather", "world", "world_id", "transfer",
+                "algorithm")
 """``checkpoint`` is relative to the evaluation folder (a moved study folder keeps its report); ``world`` and
 ``world_id`` name the world flown (``crl.config.worlds``), ``transfer`` marks a policy flown outside the world it
-was trained in."""
+was trained in; ``algorithm`` is the protocol that trained a crl policy (``sac``, ``dagger``; empty for built-in
+and SB3 policies, and in a trials.csv from before it)."""
 
 DAMAGED_HINT = "evaluate again into a new --out"
 

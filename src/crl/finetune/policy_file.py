@@ -56,6 +56,8 @@ class TrainedPolicy:
         self.metadata, self.path = metadata, path
         self.device = torch.device(device)
         self.name = str(path) if path is not None else f"{method}/{encoder_mode}"
+        self.algorithm = str(finetune_config.get("algorithm", "sac"))
+        """The protocol that trained it (a policy file from before algorithms were trained by SAC)."""
 
     @torch.no_grad()
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
