@@ -69,3 +69,10 @@ def test_pretrain_devices_are_parsed_once_for_the_check_and_for_lightning(device
             build(PretrainConfig, "smoke", devices=devices)
     else:
         assert build(PretrainConfig, "smoke", devices=devices).lightning_devices() == lightning
+
+
+def test_episodes_too_short_for_any_flight_are_named():
+    smoke, cpu = build(SimConfig, "smoke"), build(SimConfig, "cpu")
+    assert smoke.steps_to_nearest_goal() == 19  # (8 m - 0.5 m arrival radius) at 2 m/s, 0.2 s steps
+    assert "times out by construction" in smoke.short_episode_note()
+    assert cpu.short_episode_note() is None

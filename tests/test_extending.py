@@ -19,7 +19,9 @@ from crl.errors import UserError
 from crl.evaluate import evaluate
 from crl.evaluate.suites import SUITES, Scenario, register_suite, suite_scenarios
 from crl.finetune import finetune
+from crl.finetune.algorithms import ALGORITHMS, TrainingAlgorithm, register_algorithm
 from crl.finetune.augment import shift
+from crl.finetune.dagger import imitation_loss
 from crl.finetune.methods import METHODS, FinetuneMethod, register_method
 from crl.finetune.run_log import loss_columns
 from crl.nets import read_encoder_file
@@ -28,6 +30,7 @@ from crl.pretrain import pretrain
 from crl.pretrain.losses import LOSS_TERMS, LossInputs, register_term
 from crl.pretrain.objectives import OBJECTIVES, Objective, register_objective
 from crl.registry import Registry
+from crl.sim.oracle import OraclePolicy
 from crl.sim import MultiUAVEnv
 from crl.sim.shapes import SHAPES, Shape, register_shape
 from crl.sim.weather import WEATHERS, _blobs, register_weather
@@ -164,6 +167,44 @@ def test_a_new_finetune_method_trains_and_its_policy_flies(shift_method, tmp_pat
     assert ours.labels == ["shift"]
     assert "SAC + RAE + shift" in (tmp_path / "eval" / "table.md").read_text()  # the report reads its label
     assert json.loads((tmp_path / "eval" / "metrics.json").read_text())["labels"] == ["shift"]
+
+
+# ---------------------------------------------------------------- a training algorithm
+def oracle_flies(runner, reset_seed, warmup):
+    """Behaviour cloning: the oracle flies every step; its labels (the stored actions) fill the buffer."""
+    runner.teacher = runner.teacher or OraclePolicy(runner.cfg.sim)
+    return runner.rollout.run(reset_seed, teacher=runner.teacher, teacher_share=1.0, mixing=runner.random_actions)
+
+
+def regress_on_labels(runner, batch, step):
+    actor = runner.agent.actor
+    mean, _, _, _ = actor(batch["features"], batch["goal"], batch["velocity"], compute_pi=False, compute_log_pi=False)
+    loss = imitation_loss(mean, batch["action"])
+    optimizer = runner.agent.optimizers["actor"]
+    optimizer.zero_grad()
+    loss.backward()
+    optimizer.step()
+    return {"bc_loss": float(loss.detach())}
+
+
+@pytest.fixture
+def bc_algorithm():
+    register_algorithm(TrainingAlgorithm("bc", "behaviour cloning", fly=oracle_flies, update=regress_on_labels,
+                                         frozen_only=True, keeps_replay=True, log_columns=("bc_loss",)))
+    yield "bc"
+    ALGORITHMS.unregister("bc")
+
+
+def test_a_new_training_algorithm_trains_and_its_policy_flies(bc_algorithm, tmp_path):
+    cfg = build(FinetuneConfig, "smoke", out=str(tmp_path / "run"), encoder="random", encoder_mode="frozen",
+                algorithm=bc_algorithm, updates_per_episode=3)
+    result = finetune(cfg, show_progress=False)
+    rows = list(csv.DictReader((tmp_path / "run" / "metrics.csv").open()))
+    assert rows[-1]["bc_loss"] != "" and make_policy(str(result.policy_path), cfg.sim).algorithm == "bc"
+    ours = evaluate(build(EvaluateConfig, "smoke", suite="cuboids", policies=[f"bc={result.policy_path}"],
+                          episodes=1, out=str(tmp_path / "eval"), plots=False), show_progress=False)
+    trials = list(csv.DictReader((tmp_path / "eval" / "trials.csv").open()))
+    assert ours.labels == ["bc"] and {row["algorithm"] for row in trials} == {"bc"}
 
 
 # ---------------------------------------------------------------- the registry itself

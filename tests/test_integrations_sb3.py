@@ -107,6 +107,35 @@ def test_evaluate_refuses_an_sb3_model_for_other_observations(tmp_path):
         load_sb3_policy(f"sb3:{tmp_path / 'none.zip'}", env.unwrapped.config)
 
 
+def test_on_and_off_policy_models_both_load_with_their_algorithm(tmp_path):
+    """PPO's and A2C's policies live in stable_baselines3.common: their algorithm is read from their settings."""
+    from stable_baselines3 import A2C, PPO
+
+    env = gymnasium.make(SINGLE_UAV_ID, **SMOKE_SIM)
+    for algorithm in (PPO, A2C, SAC):
+        extra = {SAC: {"buffer_size": 10}, PPO: {"n_steps": 8, "batch_size": 8}, A2C: {"n_steps": 8}}[algorithm]
+        algorithm("MultiInputPolicy", env, policy_kwargs={"net_arch": [8]}, **extra).save(tmp_path / "model.zip")
+        policy = load_sb3_policy(f"sb3:{tmp_path / 'model.zip'}", env.unwrapped.config)
+        assert type(policy.model) is algorithm
+
+
+def test_a_model_whose_extractor_module_is_missing_names_the_module(tmp_path, monkeypatch):
+    (tmp_path / "my_extractor.py").write_text(
+        "from stable_baselines3.common.torch_layers import CombinedExtractor\n"
+        "class MyExtractor(CombinedExtractor):\n    pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    from my_extractor import MyExtractor
+
+    env = gymnasium.make(SINGLE_UAV_ID, **SMOKE_SIM)
+    SAC("MultiInputPolicy", env, buffer_size=10,
+        policy_kwargs={"net_arch": [8], "features_extractor_class": MyExtractor}).save(tmp_path / "custom.zip")
+    monkeypatch.syspath_prepend(str(tmp_path / "elsewhere"))
+    monkeypatch.delitem(sys.modules, "my_extractor")
+    (tmp_path / "my_extractor.py").unlink()
+    with pytest.raises(UserError, match="needs the module 'my_extractor'"):
+        load_sb3_policy(f"sb3:{tmp_path / 'custom.zip'}", env.unwrapped.config)
+
+
 FLEET_SIM = {**SMOKE_SIM, "image_size": 16, "dynamics": "kinematic"}
 
 

@@ -23,7 +23,7 @@ pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast 
 
 STAGES = ["collect"] + [stage for o in ("rae-flown", "crl", "inv", "decor")
                          for stage in (f"pretrain-{o}-p0", f"finetune-{o}-frozen-p0-f0")] \
-    + [f"finetune-{b}-scratch-f0" for b in ("autoaugment", "drac", "se")] + ["finetune-random-frozen-f0"] \
+    + [f"finetune-{b}-scratch-f0" for b in ("autoaugment", "drac", "se")] + ["finetune-random-frozen-f0", "finetune-control-frozen-p0-f0"] \
     + [f"evaluate-{s}" for s in ("generalisation", "shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles")]
 
 
@@ -51,18 +51,22 @@ def test_plan_holds_every_stage_in_order():
     assert all(p.endswith(":best") for p in shapes.policies)
     study = next(s for s in stages if s.id == "evaluate-generalisation")
     assert [p.split("=")[0] for p in study.config.policies] == ["rae-flown-frozen", "crl-frozen", "random-frozen",
-                                                                "rae-flown-frozen-last", "crl-frozen-last", "seeker",
-                                                                "scripted"]
+                                                                "control-frozen", "rae-flown-frozen-last",
+                                                                "crl-frozen-last", "seeker", "scripted", "oracle"]
     assert set(study.needs) == {"finetune-rae-flown-frozen-p0-f0", "finetune-crl-frozen-p0-f0",
-                                "finetune-random-frozen-f0"}
+                                "finetune-random-frozen-f0", "finetune-control-frozen-p0-f0"}
     anchor = next(s for s in stages if s.id == "finetune-random-frozen-f0").config
     assert (anchor.encoder, anchor.mode_name) == ("random", "frozen")
+    control = next(s for s in stages if s.id == "finetune-control-frozen-p0-f0")  # the gate: RAE's encoder, coarser
+    assert control.config.encoder.endswith("pretrain/rae-flown-p0/encoder.pt") and control.config.input_pooling == 8
+    assert control.needs == ("pretrain-rae-flown-p0",) and control.config.mode_name == "frozen"
 
 
 def test_nested_runs_share_finetune_seeds_across_arms():
     cfg = build(ReproduceConfig, "cpu", out="unused")
     stages = plan(cfg)
-    finetunes = [s for s in stages if s.kind == "finetune" and s.config.encoder != "random"]
+    finetunes = [s for s in stages if s.kind == "finetune" and s.config.encoder != "random"
+                 and s.config.input_pooling == 1]
     by_arm = {}
     for stage in finetunes:
         arm = stage.id.removeprefix("finetune-").rsplit("-p", 1)[0]

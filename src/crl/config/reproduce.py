@@ -39,10 +39,12 @@ class ReproduceConfig:
     """One policy per seed on each encoder: nested runs, pretrain seed x finetune seed. Every arm gets the
     same finetune seeds (training scenes, warm-up actions), so arms pair run by run."""
     anchors: bool = True
-    """Fly the study suite's validity anchors beside the arms: ``seeker`` (obstacle-blind) and SAC on a frozen
-    random encoder (``random-frozen``, the arms' SAC budget) below, ``scripted`` above."""
+    """Fly the study suite's validity anchors beside the arms: ``seeker`` (obstacle-blind) and a frozen random
+    encoder (``random-frozen``, the arms' training budget) below; the positive control (``control-frozen``: the
+    SAC + RAE encoder on block-averaged depth, the gate on the endpoint's sensitivity); ``scripted`` and the
+    ``oracle`` (the ceiling) above."""
     anchor_runs: int = 1
-    """Finetune seeds of the random-encoder anchor (the first of ``finetune_seeds``)."""
+    """Finetune seeds of the random-encoder anchor and of the positive control (the first of ``finetune_seeds``)."""
     secondary_runs: int = 1
     """Runs of the arms outside the main comparison (inv, decor, table 7's baselines): the first pretrain seed
     x this many finetune seeds. Their rows describe a method, they do not test one."""

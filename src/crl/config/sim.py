@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
@@ -81,6 +82,21 @@ class SimConfig:
     avoid_weight: float = 0.05
     safe_distance: float = 5.0
     seed: int = field(default=0, metadata={"role": "arm", "flag": Flag("Scene seed.")})
+
+    def steps_to_nearest_goal(self) -> int:
+        """Control steps a straight flight at full forward speed takes to the nearest goal this world places."""
+        reach = max(0.0, min(self.start_goal_distance) - self.arrival_radius)
+        return math.ceil(reach / (self.max_forward_speed * self.control_period))
+
+    def short_episode_note(self) -> str | None:
+        """Why every trial times out, when episodes are shorter than any flight to a goal (the smoke preset's)."""
+        needed = self.steps_to_nearest_goal()
+        if self.max_steps >= needed:
+            return None
+        return (f"episodes of {self.max_steps} steps are shorter than the {needed} steps a straight flight at full "
+                f"speed takes to the nearest goal ({min(self.start_goal_distance):g} m at {self.max_forward_speed:g} "
+                f"m/s), so every trial times out by construction and success rates here are 0 whatever flies; "
+                f"give --set sim.max_steps={4 * needed} (or --preset cpu) for rates that measure something")
 
     def validate(self) -> None:
         check_choice("dynamics", self.dynamics, ("quadrotor", "kinematic"))

@@ -15,6 +15,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
+import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,6 +42,8 @@ from crl.provenance import versions
 from crl.run_files import METRICS_JSON, TABLE_MD, TRAJECTORIES_NPZ, TRIALS_CSV
 from crl.sim.env import MultiUAVEnv, check_sim
 from crl.sim.preview import record_video
+
+logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -75,6 +78,9 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True, overwrite: bool = 
     SUITES.check(cfg.suite)
     SCENES.check(cfg.scene)
     check_sim(cfg.sim)
+    short = cfg.sim.short_episode_note()
+    if short:  # the smoke preset's 12-step episodes: a check that evaluate runs, not a measurement
+        logger.warning(short)
     with contextlib.ExitStack() as held:  # the folder's writer lock, from the first write on
         def lock_out() -> None:
             held.enter_context(folder_lock(cfg.out, "evaluation folder"))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+from crl.config import SimConfig, from_dict
 from crl.evaluate.paper import PAPER, TABLE7_BASELINES, arm_method, paper_row, paper_success_at, split_arm
 from crl.evaluate.suites import SUITES
 from crl.finetune.methods import METHODS
@@ -216,7 +217,8 @@ def suite_sections(doc: dict, level: int = 2, with_notes: bool = True) -> list[s
 
 
 def suite_markdown(doc: dict) -> str:
-    lines = [f"# crl evaluate: {doc['suite']}", "",
+    short = from_dict(SimConfig, doc["config"]["sim"]).short_episode_note() if "sim" in doc["config"] else None
+    lines = [f"# crl evaluate: {doc['suite']}", "", *([f"**Every trial times out**: {short}.", ""] if short else []),
              "Policies: " + ", ".join(f"{e['label']} = `{e['source']}`" for e in doc["policies"]), "",
              *suite_sections(doc)]
     lines += [f"![{name}]({name})" for name in doc.get("figures", [])]

@@ -47,10 +47,9 @@ def oracle_share(settings: DaggerSettings, episode: int, warmup_episodes: int) -
 
 
 def _fly(runner, reset_seed: int, warmup: bool):
-    teacher = runner.teacher if getattr(runner, "teacher", None) is not None else OraclePolicy(runner.cfg.sim)
-    runner.teacher = teacher
+    runner.teacher = runner.teacher or OraclePolicy(runner.cfg.sim)
     share = oracle_share(runner.algorithm_settings, runner.state.episode, runner.cfg.warmup_episodes)
-    return runner.rollout.run(reset_seed, teacher=teacher, teacher_share=share, mixing=runner.random_actions)
+    return runner.rollout.run(reset_seed, teacher=runner.teacher, teacher_share=share, mixing=runner.random_actions)
 
 
 def _update(runner, batch: dict, step: int) -> dict[str, float]:

@@ -136,8 +136,20 @@ def supersuit_vec_env(copies: int = 1, **options) -> UAVEpisodeMonitor:
         supersuit.concat_vec_envs_v1(vector, copies, num_cpus=0, base_class="gymnasium")))
 
 
+ON_POLICY_SIGNATURES = (("clip_range", "PPO"), ("gae_lambda", "A2C"))
+"""Saved settings only each on-policy algorithm has: their policies live in ``stable_baselines3.common``."""
+
+
+def sb3_algorithm(data: dict) -> str:
+    """The SB3 algorithm class name of a model's saved data; "" when it cannot be told."""
+    module = getattr(data.get("policy_class"), "__module__", "")  # stable_baselines3.sac.policies
+    if module.startswith("stable_baselines3.") and not module.startswith("stable_baselines3.common."):
+        return module.split(".")[1].upper()
+    return next((name for key, name in ON_POLICY_SIGNATURES if key in data), "")
+
+
 def load_model(path: str | Path):
-    """An SB3 model zip, its algorithm read from the saved policy class (SAC, PPO, TD3, ...)."""
+    """An SB3 model zip, its algorithm read from the saved policy class or settings (SAC, TD3, PPO, A2C, ...)."""
     import stable_baselines3
     from stable_baselines3.common.save_util import load_from_zip_file
 
@@ -147,12 +159,14 @@ def load_model(path: str | Path):
         raise UserError(f"SB3 model {str(path)!r} does not exist; {hint}")
     try:
         data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
+    except ModuleNotFoundError as error:  # a custom policy or features extractor defined in the user's code
+        raise UserError(f"SB3 model {str(path)!r} needs the module {error.name!r}, which is not importable here; "
+                        "install it or put its folder on PYTHONPATH") from None
     except Exception as error:  # zip, JSON or pickle errors all mean "not an SB3 model"
         raise UserError(f"{str(path)!r} is not an SB3 model ({type(error).__name__}); {hint}") from None
-    module = getattr(data.get("policy_class"), "__module__", "")  # stable_baselines3.sac.policies
-    name = module.split(".")[1].upper() if module.startswith("stable_baselines3.") else ""
-    algorithm = getattr(stable_baselines3, name, None)
+    algorithm = getattr(stable_baselines3, sb3_algorithm(data), None) if sb3_algorithm(data) else None
     if algorithm is None:
+        module = getattr(data.get("policy_class"), "__module__", "")
         raise UserError(f"can't tell the SB3 algorithm of {str(path)!r} (policy from {module or 'unknown'}); {hint}")
     return algorithm.load(path, device="cpu")
 

@@ -14,6 +14,7 @@ from crl.errors import check_choice
 from crl.evaluate.between_runs import STUDY_SUITE, run_name
 from crl.evaluate.paper import MAIN_METHODS as PAPER_METHODS
 from crl.evaluate.suites import SCENES, SUITES
+from crl.finetune.algorithms import get_algorithm
 from crl.finetune.methods import baseline_names
 from crl.pretrain.objectives import OBJECTIVES, get_objective
 from crl.run_files import CONFIGS_DIR, ENCODER_PT, REPORT_MD
@@ -33,6 +34,12 @@ ANCHOR_POLICIES = ("seeker", "scripted", "oracle")
 planner (the headroom over every learned arm) above."""
 RANDOM_ANCHOR = "random"
 """The trained lower anchor's method name: SAC on a frozen randomly initialised encoder (arm ``random-frozen``)."""
+CONTROL_ANCHOR = "control"
+"""The positive control's method name (arm ``control-frozen``): the SAC + RAE objective's encoder of the first
+pretrain seed, frozen, fed depth averaged over ``CONTROL_POOLING`` pixel blocks; the gate on the endpoint's
+sensitivity (``crl.evaluate.between_runs.GATE_RULE``)."""
+CONTROL_POOLING = 8
+"""Chosen by the probes (docs/protocols.md): 8 x 8 blocks leave clearly less d_min and bearing R^2."""
 
 
 @dataclass
@@ -101,16 +108,27 @@ def arms(cfg: ReproduceConfig) -> list[Arm]:
     for objective in cfg.objectives:
         main = objective in MAIN_METHODS
         out.append(Arm(f"{objective}-{cfg.encoder_mode}", objective, cfg.encoder_mode,
-                       f"{objective} encoder ({' + '.join(get_objective(objective).terms)}), {cfg.encoder_mode} in SAC",
+                       f"{objective} encoder ({' + '.join(get_objective(objective).terms)}), {cfg.encoder_mode}",
                        tuple(int(s) for s in (cfg.pretrain_seeds if main else cfg.pretrain_seeds[:1])),
                        finetune_seeds if main else few))
     for baseline in cfg.baselines:
         out.append(Arm(f"{baseline}-scratch", baseline, "scratch", f"{baseline}: SAC+RAE from scratch on images",
                        (None,), few))
     if cfg.anchors:
-        out.append(Arm(f"{RANDOM_ANCHOR}-frozen", RANDOM_ANCHOR, "frozen", "random encoder, frozen in SAC (anchor)",
+        out.append(Arm(f"{RANDOM_ANCHOR}-frozen", RANDOM_ANCHOR, "frozen", "random encoder, frozen (anchor)",
                        (None,), finetune_seeds[:cfg.anchor_runs]))
+        reference = control_objective(cfg)
+        if reference is not None:
+            out.append(Arm(f"{CONTROL_ANCHOR}-frozen", CONTROL_ANCHOR, "frozen",
+                           f"positive control: the {reference} encoder on {CONTROL_POOLING} x {CONTROL_POOLING} "
+                           "block-averaged depth, frozen (the gate)", (int(cfg.pretrain_seeds[0]),),
+                           finetune_seeds[:cfg.anchor_runs]))
     return out
+
+
+def control_objective(cfg: ReproduceConfig) -> str | None:
+    """The objective whose encoder the positive control coarsens: the study's reference (SAC + RAE) arm's."""
+    return next((o for o in cfg.objectives if o in MAIN_METHODS and PAPER_METHODS[o] == "sac_rae"), None)
 
 
 def lightning_device(device: str) -> dict[str, str]:
@@ -150,26 +168,33 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                          f"{collect.episodes} episodes x {collect.sim.num_uavs} UAVs, {collect.sim.image_size} px, "
                          f"variants {','.join(collect.variants)}", estimate_collect(collect)))
     runs: dict[str, list[Stage]] = {}
+    pretrained: dict[str, str] = {}
+    """Each pretrain stage's encoder file by stage id (the positive control reuses the reference's)."""
     for arm in arms(cfg):
         for pretrain_seed in arm.pretrain_seeds:
             encoder, needs, online = None, (), {}
             if pretrain_seed is not None:
-                name = f"{arm.method}-p{pretrain_seed}"
-                pretrain = stage_config(PretrainConfig, cfg, cfg.pretrain, data=collect.out,
-                                        out=str(out / "pretrain" / name), objective=arm.method, seed=pretrain_seed,
-                                        **lightning_device(cfg.device))
-                steps = "" if pretrain.max_steps < 0 else f", at most {pretrain.max_steps} steps"
-                stages.append(_stage(cfg, f"pretrain-{name}", "pretrain", pretrain,
-                                     f"{arm.method}, pretrain seed {pretrain_seed}, {pretrain.max_epochs} epochs"
-                                     f"{steps}, batch {pretrain.batch_size}", estimate_pretrain(pretrain, collect),
-                                     needs=("collect",)))
-                encoder, needs = str(Path(pretrain.out) / ENCODER_PT), (f"pretrain-{name}",)
+                objective = control_objective(cfg) if arm.method == CONTROL_ANCHOR else arm.method
+                name = f"{objective}-p{pretrain_seed}"
+                if f"pretrain-{name}" not in pretrained:
+                    pretrain = stage_config(PretrainConfig, cfg, cfg.pretrain, data=collect.out,
+                                            out=str(out / "pretrain" / name), objective=objective,
+                                            seed=pretrain_seed, **lightning_device(cfg.device))
+                    steps = "" if pretrain.max_steps < 0 else f", at most {pretrain.max_steps} steps"
+                    stages.append(_stage(cfg, f"pretrain-{name}", "pretrain", pretrain,
+                                         f"{objective}, pretrain seed {pretrain_seed}, {pretrain.max_epochs} epochs"
+                                         f"{steps}, batch {pretrain.batch_size}",
+                                         estimate_pretrain(pretrain, collect), needs=("collect",)))
+                    pretrained[f"pretrain-{name}"] = str(Path(pretrain.out) / ENCODER_PT)
+                encoder, needs = pretrained[f"pretrain-{name}"], (f"pretrain-{name}",)
                 # Online, each objective keeps its own loss while SAC trains (rae: reconstruction only).
                 online = {"online_objective": arm.method} if arm.mode == "online-crl" else {}
             for finetune_seed in arm.finetune_seeds:
                 name = arm.run_name(pretrain_seed, finetune_seed)
                 if arm.method == RANDOM_ANCHOR:  # the arms' SAC budget on features that know nothing of depth
                     settings = dict(encoder=RANDOM_ENCODER, encoder_mode="frozen", method="crl")
+                elif arm.method == CONTROL_ANCHOR:  # the same budget on the reference encoder's coarser view
+                    settings = dict(encoder=encoder, encoder_mode="frozen", method="crl", input_pooling=CONTROL_POOLING)
                 elif encoder is None:
                     settings = dict(overrides=cfg.baseline_finetune, method=arm.method, encoder_mode="scratch")
                 else:  # the finetune method is "crl" for every pretrained encoder; its objective is the arm
@@ -180,12 +205,13 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                                         out=str(out / "finetune" / name), seed=finetune_seed, device=cfg.device,
                                         keep_on_divergence=True, **settings)
                 stage = _stage(cfg, f"finetune-{name}", "finetune", finetune,
-                               f"{arm.describe}; finetune seed {finetune_seed}, {finetune.episodes} episodes x "
-                               f"{finetune.updates_per_episode} updates, hidden {finetune.hidden_dim}",
+                               f"{arm.describe}; {get_algorithm(finetune.algorithm).label}, finetune seed {finetune_seed}, "
+                               f"{finetune.episodes} episodes x {finetune.updates_per_episode} updates, "
+                               f"hidden {finetune.hidden_dim}",
                                estimate_finetune(finetune), needs=needs)
                 stages.append(stage)
                 runs.setdefault(arm.label, []).append(stage)
-    anchor = [label for label in runs if label.startswith(f"{RANDOM_ANCHOR}-")]
+    anchor = [label for label in runs if label.startswith((f"{RANDOM_ANCHOR}-", f"{CONTROL_ANCHOR}-"))]
     main = [a.label for a in arms(cfg) if a.main and a.label in runs] or [label for label in runs if label not in anchor]
     for suite in cfg.suites:
         labels = [label for label in runs if label not in anchor] if suite in ABLATION_SUITES else main
