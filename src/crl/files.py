@@ -12,9 +12,11 @@ marker lists, ``--overwrite`` or not.
 from __future__ import annotations
 
 import contextlib
+import glob
 import json
 import os
-from pathlib import Path
+import re
+from pathlib import Path, PurePosixPath
 from typing import Callable, Iterable, Iterator
 
 from crl.checksums import replace_with_checksum
@@ -29,6 +31,31 @@ def temporary_path(path: str | Path, suffix: str = "") -> Path:
     """``path`` with ``.tmp-<pid>`` added; ``suffix`` keeps an extension some writers insist on (``.npz``)."""
     path = Path(path)
     return path.with_name(f"{path.name}.tmp-{os.getpid()}{suffix}")
+
+
+TEMPORARY_SUFFIX = r"\.tmp-(?:\d+|[0-9a-f]{12})(?:\.[A-Za-z0-9]+)?"
+"""What crl's writers add to a name while writing it: a pid (``temporary_path``) or a shard's 12 hex digits, then
+at most an extension. A user's ``name.tmp-draft`` does not match, so crl never deletes it."""
+
+
+def is_temporary(candidate: str) -> bool:
+    return re.fullmatch(r".+" + TEMPORARY_SUFFIX, candidate) is not None
+
+
+def is_temporary_of(candidate: str, name: str) -> bool:
+    return re.fullmatch(re.escape(name) + TEMPORARY_SUFFIX, candidate) is not None
+
+
+def temporaries_of(path: Path) -> list[Path]:
+    """What killed writes of ``path`` left beside it."""
+    return [p for p in path.parent.glob(f"{glob.escape(path.name)}.tmp-*") if is_temporary_of(p.name, path.name)]
+
+
+def is_inside_name(name: str) -> bool:
+    """A relative path that stays inside its folder (no absolute path, no ``..``): what a marker may list."""
+    parts = PurePosixPath(name).parts
+    return bool(parts) and not PurePosixPath(name).is_absolute() and "\\" not in name \
+        and all(part not in ("..", ".") for part in parts)
 
 
 @contextlib.contextmanager
@@ -76,7 +103,12 @@ class OutputFolder:
         if marker["kind"] != kind:
             raise UserError(f"{str(folder)!r} holds crl {marker['kind']} output, not {kind} output; "
                             f"choose another {choose}")
-        return cls(folder, kind, (str(name) for name in marker["files"]))
+        escaping = [name for name in marker["files"] if not isinstance(name, str) or not is_inside_name(name)]
+        if escaping:  # damage, never an instruction: crl deletes nothing by such a listing
+            raise UserError(f"{str(folder / OUTPUTS_MARKER)!r} lists {escaping[0]!r}, which is not a file inside "
+                            f"{str(folder)!r}; the marker is damaged or not crl's, so nothing was deleted; remove "
+                            f"the marker (and the outputs it should list) to write there again")
+        return cls(folder, kind, marker["files"])
 
     def claim(self, names: Iterable[str]) -> None:
         """List ``names`` in the marker before they are written, so that a kill after leaves them crl's."""
@@ -87,7 +119,7 @@ class OutputFolder:
         """Delete every file the marker lists, and what a killed write of one of them left."""
         for name in self.owned:
             (self.path / name).unlink(missing_ok=True)
-            for leftover in self.path.glob(f"{name}.tmp-*"):
+            for leftover in temporaries_of(self.path / name):
                 leftover.unlink(missing_ok=True)
 
 

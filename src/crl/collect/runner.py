@@ -25,8 +25,9 @@ from crl.data.card import card_exists, remove_card, write_card
 from crl.data.manifest import (MANIFEST_NAME, SHARDS_DIR, fingerprint, load_manifest, new_manifest, save_manifest,
                                setting_differences)
 from crl.data.schema import COMPRESSIONS
-from crl.data.shard import TEMP_MARK, sha256_of
+from crl.data.shard import sha256_of
 from crl.errors import UserError, check_choice, disk_full_is_user_error
+from crl.files import is_temporary, is_temporary_of, temporaries_of
 from crl.locks import LOCK_NAME, folder_lock
 from crl.pool import ray_session, run_tasks
 from crl.seeds import RULES
@@ -171,12 +172,14 @@ def prepare_folder(folder: Path, manifest: dict, overwrite: bool, writable: bool
         raise UserError(f"--out {str(folder)!r} holds files but no {MANIFEST_NAME}; choose a new or empty folder")
     if writable and (overwrite or not has_manifest):
         shutil.rmtree(folder / SHARDS_DIR, ignore_errors=True)  # nothing but leftovers when there is no manifest
-        for stale in [folder / MANIFEST_NAME, *folder.glob(f"{MANIFEST_NAME}{TEMP_MARK}*")]:
+        for stale in [folder / MANIFEST_NAME, *temporaries_of(folder / MANIFEST_NAME)]:
             stale.unlink(missing_ok=True)
         remove_card(folder)
         return manifest, None
     if writable:  # partial shards and manifests of an interrupted run
-        for leftover in [*(folder / SHARDS_DIR).glob(f"*{TEMP_MARK}*"), *folder.glob(f"{MANIFEST_NAME}{TEMP_MARK}*")]:
+        shards = folder / SHARDS_DIR
+        for leftover in [*(p for p in (shards.iterdir() if shards.is_dir() else ()) if is_temporary(p.name)),
+                         *temporaries_of(folder / MANIFEST_NAME)]:
             leftover.unlink()
     if not has_manifest:
         return manifest, None
@@ -204,9 +207,9 @@ def only_collect_leftovers(folder: Path) -> bool:
     if not folder.is_dir():
         return True
     for path in folder.iterdir():
-        if path.name == LOCK_NAME or path.name.startswith(f"{MANIFEST_NAME}{TEMP_MARK}"):
+        if path.name == LOCK_NAME or is_temporary_of(path.name, MANIFEST_NAME):
             continue
-        if path.name == SHARDS_DIR and path.is_dir() and all(TEMP_MARK in p.name for p in path.iterdir()):
+        if path.name == SHARDS_DIR and path.is_dir() and all(is_temporary(p.name) for p in path.iterdir()):
             continue
         return False
     return True

@@ -23,7 +23,7 @@ import yaml
 from crl.data.manifest import MANIFEST_NAME, SHARDS_DIR, load_manifest, open_dataset
 from crl.data.stats import STATS_NAME, dataset_stats
 from crl.errors import UserError
-from crl.files import OutputFolder, atomic_write_text
+from crl.files import OutputFolder, atomic_write_text, temporaries_of
 from crl.jsonio import strict_dumps
 from crl.locks import folder_lock
 
@@ -100,7 +100,7 @@ def write_card(folder: str | Path, fields: CardFields | None = None) -> list[Pat
     stats = dataset_stats(folder)
     output = dataset_folder(folder)
     for name in sorted(set(CARD_FILES) & output.owned):  # what a write killed earlier left
-        for leftover in folder.glob(f"{name}.tmp-*"):
+        for leftover in temporaries_of(folder / name):
             leftover.unlink(missing_ok=True)
     output.claim(CARD_FILES)  # listed before they are written: a kill leaves them crl's
     atomic_write_text(folder / STATS_NAME, strict_dumps(stats, indent=2) + "\n")

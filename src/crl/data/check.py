@@ -13,9 +13,10 @@ import numpy as np
 from crl.data import schema
 from crl.data.manifest import (SHARDS_DIR, fingerprint, fingerprint_problem, layout_of, load_manifest, manifest_problems,
                                packed_manifest)
-from crl.data.shard import TEMP_MARK, content_sha256, open_h5, sha256_of
+from crl.data.shard import content_sha256, open_h5, sha256_of
 from crl.data.stats import STATS_NAME, StatsAccumulator, read_stats, stats_disagreement
 from crl.errors import UserError
+from crl.files import is_temporary
 from crl.locks import lock_holder
 
 BLOCK_ROWS = 1024
@@ -115,7 +116,7 @@ def _check_listed_shard(path: Path, entry: dict, manifest: dict, report: CheckRe
 def _unlisted_files(shards: Path, listed: set[str]) -> list[str]:
     problems = []
     for path in sorted(shards.glob("*")) if shards.is_dir() else []:
-        if TEMP_MARK in path.name:
+        if is_temporary(path.name):
             problems.append(f"{path.name} is a partial shard left by an interrupted collection")
         elif path.name not in listed:
             problems.append(f"{path.name} is in shards/ but not in the manifest")

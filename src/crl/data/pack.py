@@ -18,9 +18,10 @@ from pathlib import Path
 from crl.data import schema
 from crl.data.card import dataset_folder
 from crl.data.manifest import layout_of, open_dataset
-from crl.data.shard import TEMP_MARK, ShardWriter, iter_episodes, sha256_of
+from crl.data.shard import ShardWriter, iter_episodes, sha256_of
 from crl.data.stats import STATS_NAME, dataset_stats, read_stats
 from crl.errors import UserError
+from crl.files import temporaries_of
 from crl.jsonio import strict_dumps
 
 
@@ -68,7 +69,7 @@ def remove_killed_packs(out: Path) -> None:
     With HDF5's locking turned off nothing tells a live pack's file from a dead one's, so nothing is deleted."""
     if os.environ.get("HDF5_USE_FILE_LOCKING", "").upper() == "FALSE":
         return
-    for temporary in out.parent.glob(f"{out.name}{TEMP_MARK}*"):
+    for temporary in temporaries_of(out):
         try:
             handle = os.open(temporary, os.O_RDONLY)
         except FileNotFoundError:  # its pack just finished or gave up

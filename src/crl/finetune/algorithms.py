@@ -5,7 +5,8 @@ else (the actor network, the encoder modes, replay, validation, checkpoint selec
 scenes) is shared, so ``crl evaluate`` and ``crl reproduce`` fly any algorithm's policy alike. Its settings
 are a config dataclass it registers, set as ``FinetuneConfig.algorithm_settings[name]``
 (``--set algorithm_settings.dagger.share_decay=0.7``). A new one is one ``register_algorithm`` call in a file
-of its own (``crl.finetune.dagger`` is the example; docs/extending.md).
+of its own (docs/extending.md); a built-in keeps its code in its own file (``crl.finetune.dagger``) and is
+registered here beside ``sac``.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from typing import Any, Callable
 
 from crl.config import FinetuneConfig, to_dict
 from crl.errors import UserError
+from crl.finetune import dagger
 from crl.finetune.methods import plugin_settings
 from crl.registry import Registry
 
@@ -79,5 +81,6 @@ def _update_sac(runner, batch: dict, step: int) -> dict[str, float]:
 
 
 register_algorithm(TrainingAlgorithm("sac", "SAC", fly=_fly_sac, update=_update_sac))
-
-from crl.finetune import dagger  # noqa: E402, F401  (registers itself; it imports this module's names above)
+register_algorithm(TrainingAlgorithm("dagger", "DAgger from the oracle", fly=dagger.fly, update=dagger.update,
+                                     settings=dagger.DaggerSettings, frozen_only=True, keeps_replay=True,
+                                     log_columns=("imitation_loss",)))

@@ -17,7 +17,6 @@ from torch.nn import functional as F
 
 from crl.config.checks import within
 from crl.finetune.agent import check_finite
-from crl.finetune.algorithms import TrainingAlgorithm, register_algorithm
 from crl.sim.oracle import OraclePolicy
 
 
@@ -46,13 +45,13 @@ def oracle_share(settings: DaggerSettings, episode: int, warmup_episodes: int) -
     return settings.oracle_share * settings.share_decay ** (episode - warmup_episodes)
 
 
-def _fly(runner, reset_seed: int, warmup: bool):
+def fly(runner, reset_seed: int, warmup: bool):
     runner.teacher = runner.teacher or OraclePolicy(runner.cfg.sim)
     share = oracle_share(runner.algorithm_settings, runner.state.episode, runner.cfg.warmup_episodes)
     return runner.rollout.run(reset_seed, teacher=runner.teacher, teacher_share=share, mixing=runner.random_actions)
 
 
-def _update(runner, batch: dict, step: int) -> dict[str, float]:
+def update(runner, batch: dict, step: int) -> dict[str, float]:
     agent = runner.agent
     mean_action, _, _, _ = agent.actor(batch["features"], batch["goal"], batch["velocity"], compute_pi=False,
                                        compute_log_pi=False)
@@ -64,7 +63,3 @@ def _update(runner, batch: dict, step: int) -> dict[str, float]:
     optimizer.step()
     return {"imitation_loss": float(loss.detach())}
 
-
-register_algorithm(TrainingAlgorithm("dagger", "DAgger from the oracle", fly=_fly, update=_update,
-                                     settings=DaggerSettings, frozen_only=True, keeps_replay=True,
-                                     log_columns=("imitation_loss",)))
