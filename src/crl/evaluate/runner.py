@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-import logging
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,7 +23,7 @@ from typing import Callable
 import numpy as np
 
 from crl import seeds
-from crl.config import EvaluateConfig, to_dict, validate
+from crl.config import EvaluateConfig, SimConfig, from_dict, to_dict, validate
 from crl.errors import disk_full_is_user_error
 from crl import learning_curves
 from crl.evaluate import plots, tables
@@ -42,8 +41,6 @@ from crl.provenance import versions
 from crl.run_files import METRICS_JSON, TABLE_MD, TRAJECTORIES_NPZ, TRIALS_CSV
 from crl.sim.env import MultiUAVEnv, check_sim
 from crl.sim.preview import record_video
-
-logger = logging.getLogger(__name__)
 
 
 @dataclass
@@ -63,6 +60,9 @@ class EvaluateResult:
             cells = [f"{label} {100 * scenario['results'][label]['success_rate']['mean']:.1f}%"
                      for label in self.labels]
             lines.append(f"  {scenario['name']}: success " + ", ".join(cells))
+        short = from_dict(SimConfig, self.metrics["config"]["sim"]).short_episode_note()
+        if short:  # the smoke preset's 12-step episodes: a check that evaluate runs, not a measurement
+            lines.append(f"note: {short}")
         return "\n".join(lines)
 
 
@@ -78,9 +78,6 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True, overwrite: bool = 
     SUITES.check(cfg.suite)
     SCENES.check(cfg.scene)
     check_sim(cfg.sim)
-    short = cfg.sim.short_episode_note()
-    if short:  # the smoke preset's 12-step episodes: a check that evaluate runs, not a measurement
-        logger.warning(short)
     with contextlib.ExitStack() as held:  # the folder's writer lock, from the first write on
         def lock_out() -> None:
             held.enter_context(folder_lock(cfg.out, "evaluation folder"))

@@ -1,0 +1,58 @@
+"""Markers and temp names decide what crl deletes: a marker listing a name outside its folder is damage (refused,
+nothing deleted), and a user's file that merely looks like one of crl's temp files is never one."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from crl.config import EvaluateConfig, build
+from crl.errors import UserError
+from crl.evaluate import evaluate
+from crl.files import OUTPUTS_MARKER, OutputFolder, is_temporary, is_temporary_of, temporary_path
+
+from .faults_helpers import one_error_line, run_crl
+
+
+def smoke_evaluation(out) -> EvaluateConfig:
+    return build(EvaluateConfig, "smoke", policies=["scripted"], out=str(out), episodes=1, seeds=1, plots=False)
+
+
+@pytest.mark.parametrize("escaping", ["../victim.txt", "ABSOLUTE", "sub/../../victim.txt"])
+def test_a_marker_listing_a_name_outside_its_folder_deletes_nothing(tmp_path, escaping):
+    """The probe's case: a rerun deleted ../victim.txt (and an absolute path), then ended in a traceback."""
+    victim = tmp_path / "victim.txt"
+    victim.write_text("mine")
+    out = tmp_path / "eval"
+    evaluate(smoke_evaluation(out), show_progress=False)
+    listed = str(victim) if escaping == "ABSOLUTE" else escaping
+    marker = json.loads((out / OUTPUTS_MARKER).read_text())
+    (out / OUTPUTS_MARKER).write_text(json.dumps({**marker, "files": [*marker["files"], listed]}))
+    result = run_crl("evaluate", "--policy", "scripted", "--episodes", "1", "--seeds", "1", "--out", out)
+    one_error_line(result, "is not a file inside", "nothing was deleted")
+    assert victim.read_text() == "mine" and (out / "trials.csv").exists()
+
+
+def test_a_users_look_alike_temp_files_survive_a_rerun(tmp_path):
+    out = tmp_path / "eval"
+    evaluate(smoke_evaluation(out), show_progress=False)
+    mine = [out / "trials.csv.tmp-annotated", out / "table.md.tmp-draft", out / "metrics.json.tmp-2024backup"]
+    for path in mine:
+        path.write_text("mine")
+    killed = temporary_path(out / "trials.csv")  # what a killed write of crl's own left
+    killed.write_text("half")
+    evaluate(smoke_evaluation(out), show_progress=False)
+    assert all(path.read_text() == "mine" for path in mine) and not killed.exists()
+
+
+def test_temp_names_are_crls_own_only():
+    assert is_temporary_of("trials.csv.tmp-123", "trials.csv") and is_temporary_of("a.npz.tmp-9.npz", "a.npz")
+    assert is_temporary("shard-00001.h5.tmp-0123456789ab")
+    assert not is_temporary_of("trials.csv.tmp-annotated", "trials.csv") and not is_temporary("packed.h5.tmp-mine")
+
+
+def test_the_marker_check_is_where_every_output_folder_reads_it(tmp_path):
+    (tmp_path / OUTPUTS_MARKER).write_text(json.dumps({"kind": "probe", "files": ["/etc/passwd"]}))
+    with pytest.raises(UserError, match="is not a file inside"):
+        OutputFolder.read(tmp_path, "probe")
