@@ -10,7 +10,8 @@ from crl.cli import app
 from crl.config import FinetuneConfig, SimConfig, build
 from crl.errors import UserError
 from crl.finetune import finetune, load_policy
-from crl.finetune.agent import SACAgent, gaussian_kl
+from crl.finetune.agent import SACAgent
+from crl.finetune.drac import gaussian_kl
 from crl.finetune.augment import OPERATIONS, augment, cutout, noise, rotate, shift, zoom
 from crl.finetune.se import SEEncoder
 from crl.nets import EncoderSpec

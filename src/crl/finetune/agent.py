@@ -14,8 +14,8 @@ which it never updates (``detach_conv``); the critic's target holds its own enco
 The table 7 baselines are SAC+RAE (``scratch``) plus one technique, chosen by ``method`` (the
 registry in ``crl.finetune.methods``): ``autoaugment`` trains on augmented replay samples
 (observation and next observation), ``drac`` adds Raileanu et al.'s regularisers (Q and the policy
-on an augmented observation pulled towards their values on the original), ``se`` puts
-squeeze-excitation blocks in the encoder.
+on an augmented observation pulled towards their values on the original; the method's own hooks,
+``crl.finetune.drac``), ``se`` puts squeeze-excitation blocks in the encoder.
 """
 
 from __future__ import annotations
@@ -56,22 +56,6 @@ def critic_loss(q1: torch.Tensor, q2: torch.Tensor, target_q: torch.Tensor) -> t
 def actor_loss(alpha: torch.Tensor, log_pi: torch.Tensor, q1: torch.Tensor, q2: torch.Tensor) -> torch.Tensor:
     """KL(pi || exp(Q / alpha)) up to a constant: E[alpha * log pi - min Q]."""
     return (alpha * log_pi - torch.min(q1, q2)).mean()
-
-
-def drac_critic_term(q1_augmented, q2_augmented, q1, q2) -> torch.Tensor:
-    """DrAC's value regulariser for twin Q: Q on the augmented observation against the stopped Q on the original."""
-    return F.mse_loss(q1_augmented, q1.detach()) + F.mse_loss(q2_augmented, q2.detach())
-
-
-def gaussian_kl(mu_p, log_std_p, mu_q, log_std_q) -> torch.Tensor:
-    """KL(p || q) of diagonal Gaussians, summed over dimensions and averaged over the batch.
-
-    For the tanh-squashed policy this is also the KL of the squashed distributions: KL is
-    unchanged by the same invertible map applied to both.
-    """
-    variance_p, variance_q = (2 * log_std_p).exp(), (2 * log_std_q).exp()
-    kl = log_std_q - log_std_p + (variance_p + (mu_p - mu_q).pow(2)) / (2 * variance_q) - 0.5
-    return kl.sum(-1).mean()
 
 
 def temperature_loss(log_alpha: torch.Tensor, log_pi: torch.Tensor, target_entropy: float) -> torch.Tensor:
@@ -219,12 +203,9 @@ class SACAgent(nn.Module):
         q1, q2 = self.critic(features, batch["goal"], batch["velocity"], batch["action"])
         loss = critic_loss(q1, q2, target_q)
         logged = {}
-        if "augmented" in batch:  # DrAC
-            augmented = self.encoder(batch["augmented"])
-            q1_augmented, q2_augmented = self.critic(augmented, batch["goal"], batch["velocity"], batch["action"])
-            regulariser = drac_critic_term(q1_augmented, q2_augmented, q1, q2)
-            logged["drac_critic"] = regulariser.item()
-            loss = loss + self.method_settings.coef * regulariser
+        if self.technique.critic_regulariser is not None:  # the method's own term (DrAC's)
+            term, logged = self.technique.critic_regulariser(self, batch, q1, q2)
+            loss = loss + term
         check_finite("critic", loss)
         self._step("critic", loss)
         return {"critic": loss.item(), "q": q1.mean().item(), **logged}
@@ -236,11 +217,9 @@ class SACAgent(nn.Module):
         q1, q2 = self.critic(critic_features, batch["goal"], batch["velocity"], pi)
         loss = actor_loss(self.alpha.detach(), log_pi, q1, q2)
         logged = {}
-        if "augmented" in batch:  # DrAC: the policy on the augmented view pulled towards the original's
-            regulariser = self.policy_shift(features.detach(), self.actor_encoder(batch["augmented"], detach_conv=True),
-                                            batch["goal"], batch["velocity"])
-            logged["drac_actor"] = regulariser.item()
-            loss = loss + self.method_settings.coef * regulariser
+        if self.technique.actor_regulariser is not None:
+            term, logged = self.technique.actor_regulariser(self, batch, features)
+            loss = loss + term
         check_finite("actor", loss)
         alpha_loss = temperature_loss(self.log_alpha, log_pi, self.target_entropy)
         check_finite("temperature", alpha_loss)
@@ -249,13 +228,6 @@ class SACAgent(nn.Module):
         entropy = -log_pi.mean().item()
         return {"actor": loss.item(), "alpha_loss": alpha_loss.item(), "alpha": self.alpha.item(), "entropy": entropy,
                 **logged}
-
-    def policy_shift(self, features, augmented_features, goal, velocity) -> torch.Tensor:
-        """KL(pi(.|original), stopped || pi(.|augmented)) of the pre-squash Gaussians."""
-        with torch.no_grad():
-            mu, log_std = self.actor.gaussian(features, goal, velocity)
-        mu_augmented, log_std_augmented = self.actor.gaussian(augmented_features, goal, velocity)
-        return gaussian_kl(mu, log_std, mu_augmented, log_std_augmented)
 
     def update_representation(self, batch: dict) -> dict[str, float]:
         """The RAE term (scratch) or RAE + CRL terms on the paired views (online-crl)."""

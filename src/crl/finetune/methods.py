@@ -1,9 +1,9 @@
 """Finetune methods, registered by name: ``crl`` on a pretrained encoder, SAC+RAE and table 7's techniques.
 
-A method is data, its own settings and two optional hooks the agent calls: ``build_encoder``
-(another encoder architecture, e.g. squeeze-excitation blocks) and ``prepare_batch`` (change each
-sampled batch, e.g. augment it; a batch holding ``augmented`` depth also gets DrAC's regularisers,
-weighted by the method's ``coef`` setting). Its settings are a config dataclass it registers (as
+A method is data, its own settings and optional hooks the agent calls: ``build_encoder``
+(another encoder architecture, e.g. squeeze-excitation blocks), ``prepare_batch`` (change each
+sampled batch, e.g. augment it) and ``critic_regulariser`` / ``actor_regulariser`` (a term each loss
+adds: DrAC's, in ``crl.finetune.drac``). Its settings are a config dataclass it registers (as
 robomimic's algorithms register theirs), set as ``FinetuneConfig.method_settings[name]``
 (``--set method_settings.drac.coef=0.3``). Every method but ``crl`` trains its encoder from scratch
 (SAC+RAE plus the technique). A new one is one ``register_method`` call (see docs/extending.md).
@@ -34,6 +34,10 @@ class FinetuneMethod:
     prepare_batch: BatchHook | None = None
     build_encoder: Callable[[Any, Any], Any] | None = None
     """``(spec, settings) -> Encoder`` (``settings``: its ``settings_of(cfg)``); None: the plain SAC+AE encoder."""
+    critic_regulariser: Callable[[Any, dict, Any, Any], tuple[Any, dict]] | None = None
+    """``(agent, batch, q1, q2) -> (term, logged)``: a term the critic's loss adds (DrAC's value regulariser)."""
+    actor_regulariser: Callable[[Any, dict, Any], tuple[Any, dict]] | None = None
+    """``(agent, batch, actor features) -> (term, logged)``: a term the actor's loss adds."""
     log_columns: tuple[str, ...] = ()
     """Extra per-episode loss columns its updates report (they join ``metrics.csv``)."""
     settings: type | None = None
@@ -159,6 +163,18 @@ class SqueezeExcitationSettings:
         within("method_settings.se", self, {"reduction": (1, 32)})
 
 
+def _drac_critic(agent, batch: dict, q1, q2):
+    from crl.finetune.drac import critic_regulariser
+
+    return critic_regulariser(agent, batch, q1, q2)
+
+
+def _drac_actor(agent, batch: dict, features):
+    from crl.finetune.drac import actor_regulariser
+
+    return actor_regulariser(agent, batch, features)
+
+
 def _squeeze_excitation_encoder(spec, settings: SqueezeExcitationSettings):
     from crl.finetune.se import SEEncoder
 
@@ -170,7 +186,7 @@ register_method(FinetuneMethod("rae", "SAC + RAE"))
 register_method(FinetuneMethod("autoaugment", "SAC + RAE + AutoAugment", augments=True,
                                prepare_batch=_augment_observations))
 register_method(FinetuneMethod("drac", "SAC + RAE + DrAC", augments=True, prepare_batch=_add_augmented_view,
-                               log_columns=("drac_critic", "drac_actor"), settings=DracSettings,
+                               critic_regulariser=_drac_critic, actor_regulariser=_drac_actor, log_columns=("drac_critic", "drac_actor"), settings=DracSettings,
                                former_fields=(("drac_coef", "coef"),)))
 register_method(FinetuneMethod("se", "SAC + RAE + SE", build_encoder=_squeeze_excitation_encoder,
                                settings=SqueezeExcitationSettings, former_fields=(("se_reduction", "reduction"),)))
