@@ -50,7 +50,7 @@ def test_every_settings_flag_is_on_its_command_with_help_from_its_field(path):
     if path == ("collect",):
         assert params["--seed"].help == "Base seed: episode k is seeded from (seed, k) alone."  # the docstring
         assert "Delete a dataset already in --out" in params["--overwrite"].help  # ``out`` reads as its flag
-        assert "scripted, seeker or random (built in" in params["--policy"].help  # a registry's names
+        assert "scripted, seeker, random or oracle (built in" in params["--policy"].help  # a registry's names
 
 
 @pytest.fixture

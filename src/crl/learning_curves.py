@@ -88,12 +88,39 @@ CURVE_Y = ("success_rate", "return", "critic", "actor")  # columns of finetune's
 CURVE_WINDOW = 10  # episodes in the moving mean drawn over each noisy per-episode curve
 
 
+def moving_mean(y: np.ndarray, window: int = CURVE_WINDOW) -> np.ndarray:
+    """The mean of each value and the ``window - 1`` before it (fewer at the start)."""
+    totals = np.concatenate([[0.0], np.cumsum(y)])
+    ends = np.arange(1, len(y) + 1)
+    starts = np.maximum(0, ends - window)
+    return (totals[ends] - totals[starts]) / (ends - starts)
+
+
+def _curve(log: dict[str, np.ndarray], quantity: str) -> tuple[str | None, np.ndarray, np.ndarray]:
+    x_name = next((x for x in CURVE_X if x in log), None)
+    y = log[quantity]
+    x = log[x_name] if x_name else np.arange(len(y), dtype=float)
+    keep = np.isfinite(y) & np.isfinite(x)
+    return x_name, x[keep], y[keep]
+
+
+def _thousands(ax) -> None:
+    """x ticks as 20k rather than 20000, so that they never run into each other."""
+    from matplotlib.ticker import FuncFormatter, MaxNLocator
+
+    ax.xaxis.set_major_locator(MaxNLocator(5))
+    ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if abs(v) >= 1000 else f"{v:g}"))
+
+
 def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str] | None = None,
-                         name: Callable[[str], str] = str) -> Path:
-    """One panel per logged quantity (success, return, losses) over environment steps, one line per run:
-    each episode as a dot and the moving mean of ``CURVE_WINDOW`` episodes as the line. A finetune
-    run folder's greedy evaluations (``evaluations.csv``) are drawn on its success panel as circles.
-    ``name`` turns a run's label into the legend's text."""
+                         name: Callable[[str], str] = str, groups: list[str] | None = None) -> Path:
+    """One panel per logged quantity (success, return, losses) over environment steps.
+
+    Without ``groups``, one line per run: each episode as a dot, the moving mean of ``CURVE_WINDOW`` episodes as
+    the line, and a finetune run's greedy evaluations (``evaluations.csv``) as circles on its success panel. With
+    ``groups`` (one per source: the run's arm), one colour per group: each run's moving mean thin, the group's mean
+    over its runs bold (on the steps all its runs reached), and one legend entry per group. ``name`` turns a label
+    or a group into the legend's text."""
     logs = read_logs(sources)
     plt = pyplot()
     labels = labels or [Path(s).name for s in sources]
@@ -102,26 +129,43 @@ def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str
     present = [y for y in CURVE_Y if any(y in log for log in logs)]
     if not present:  # some other log: plot whatever it holds
         present = sorted({k for log in logs for k in log if k not in CURVE_X})[:4]
-    fig, axes = plt.subplots(1, max(1, len(present)), figsize=(4.5 * max(1, len(present)), 3.5), dpi=90,
+    fig, axes = plt.subplots(1, max(1, len(present)), figsize=(4.5 * max(1, len(present)), 3.8), dpi=90,
                              squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    order = list(dict.fromkeys(groups)) if groups else []
     for ax, quantity in zip(axes[0], present):
-        for log, label in zip(logs, labels):
-            if quantity not in log:
-                continue
-            x_name = next((x for x in CURVE_X if x in log), None)
-            y = log[quantity]
-            x = log[x_name] if x_name else np.arange(len(y))
-            keep = np.isfinite(y) & np.isfinite(x)
-            x, y = x[keep], y[keep]
-            smooth = np.array([y[max(0, i - CURVE_WINDOW + 1): i + 1].mean() for i in range(len(y))])
-            line, = ax.plot(x, smooth, label=name(label), lw=1.4)
-            ax.plot(x, y, ".", color=line.get_color(), alpha=0.25, ms=3)
-            ax.set_xlabel(x_name or "row")
-            greedy = evaluations.get(label, {})
-            if quantity in greedy and x_name in greedy:
-                ax.plot(greedy[x_name], greedy[quantity], "o", color=line.get_color(), mfc="none",
-                        label=f"{name(label)}: greedy evaluation")
+        x_name = None
+        if groups:
+            for index, group in enumerate(order):
+                colour = colours[index % len(colours)]
+                curves = [_curve(log, quantity) for log, g in zip(logs, groups) if g == group and quantity in log]
+                for x_name, x, y in curves:
+                    ax.plot(x, moving_mean(y), color=colour, lw=0.7, alpha=0.35)
+                if curves:
+                    end = min(x[-1] for _, x, _ in curves if len(x))
+                    grid = np.linspace(max(x[0] for _, x, _ in curves if len(x)), end, 200)
+                    mean = np.mean([np.interp(grid, x, moving_mean(y)) for _, x, y in curves], axis=0)
+                    ax.plot(grid, mean, color=colour, lw=2.2, label=f"{name(group)} ({len(curves)} runs)")
+        else:
+            for log, label in zip(logs, labels):
+                if quantity not in log:
+                    continue
+                x_name, x, y = _curve(log, quantity)
+                line, = ax.plot(x, moving_mean(y), label=name(label), lw=1.4)
+                ax.plot(x, y, ".", color=line.get_color(), alpha=0.25, ms=3)
+                greedy = evaluations.get(label, {})
+                if quantity in greedy and x_name in greedy:
+                    ax.plot(greedy[x_name], greedy[quantity], "o", color=line.get_color(), mfc="none",
+                            label=f"{name(label)}: greedy evaluation")
+        ax.set_xlabel(x_name or "row")
         ax.set_title(quantity.replace("_", " "), fontsize=9)
         ax.grid(alpha=0.3)
+        _thousands(ax)
+    handles, legend_labels = axes[0][0].get_legend_handles_labels()
+    if groups:  # one legend for the figure: the groups are the same in every panel
+        fig.legend(handles, legend_labels, loc="lower center", ncol=min(4, len(order)), fontsize=8, frameon=False)
+        fig.tight_layout(rect=(0, 0.12, 1, 1))
+        return save_figure(fig, path, tight=False)
+    for ax in axes[0]:
         ax.legend(fontsize=8)
     return save_figure(fig, path)

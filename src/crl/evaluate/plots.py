@@ -113,9 +113,10 @@ def plot_scalability(docs: list[dict], path: Path) -> Path:
     return save_figure(fig, path)
 
 
-def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str] | None = None) -> Path:
+def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str] | None = None,
+                         groups: list[str] | None = None) -> Path:
     """Learning curves (``crl.learning_curves``) with the methods named as the tables name them."""
-    return learning_curves.plot_learning_curves(sources, path, labels, name=method_name)
+    return learning_curves.plot_learning_curves(sources, path, labels, name=method_name, groups=groups)
 
 
 def suite_plots(doc: dict, trajectories: dict, out: Path) -> list[Path]:

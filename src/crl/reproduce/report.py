@@ -13,6 +13,7 @@ from typing import Any
 
 from crl.config import ReproduceConfig
 from crl.evaluate import plots
+from crl.evaluate.between_runs import parse_run_name
 from crl.evaluate.paper import PAPER, arm_method, is_rae_arm
 from crl.evaluate.tables import _finite, _table, notes, suite_sections
 from crl.evaluate.suites import SUITES
@@ -199,10 +200,13 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
                       f"![distance and speed, {suite}]({rel(path)})", ""]
     runs = [s for s in stages if s.protocol.logs_episodes(s.config)]
     if runs:
+        labels = [s.id.removeprefix("finetune-") for s in runs]
+        arms = [run.arm if (run := parse_run_name(label)) else label for label in labels]
         path = plots.plot_learning_curves([s.config.out for s in runs], figures / plots.LEARNING_CURVES_PNG,
-                                          labels=[s.id.removeprefix("finetune-") for s in runs])
-        lines += ["Learning curves of the finetuned policies (training episodes; line: moving mean of "
-                  f"{CURVE_WINDOW}).", "", f"![learning curves]({rel(path)})", ""]
+                                          labels=labels, groups=arms)
+        lines += ["Learning curves of the finetuned policies, one colour per arm (training episodes; thin: each "
+                  f"run's moving mean of {CURVE_WINDOW} episodes; bold: the arm's mean over its runs).", "",
+                  f"![learning curves]({rel(path)})", ""]
 
     seeds = {}  # the first stage's of each role: the collection's, the first evaluation's
     for stage in stages:
