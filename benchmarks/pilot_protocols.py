@@ -109,6 +109,8 @@ def main() -> None:
     parser.add_argument("--eval-every", type=int, default=10)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     parser.add_argument("--pooling", type=int, default=8)
+    parser.add_argument("--encoders", nargs="+", default=["intact", "control", "random"],
+                        choices=("intact", "control", "random"), help="intact and at least one other")
     parser.add_argument("--layouts", type=int, default=20)
     parser.add_argument("--budgets", type=int, nargs="*", default=[],
                         help="also select among the validations of the first N episodes (the budget curve)")
@@ -116,7 +118,8 @@ def main() -> None:
     parser.add_argument("--extra", nargs="*", default=[], help="more crl finetune flags, e.g. --set=lr=1e-3")
     args = parser.parse_args()
     folder = args.work / f"{args.algorithm}-e{args.episodes}"
-    encoders = {"intact": (args.encoder, 1), "control": (args.encoder, args.pooling), "random": ("random", 1)}
+    encoders = {name: source for name, source in {"intact": (args.encoder, 1), "control": (args.encoder, args.pooling),
+                                                  "random": ("random", 1)}.items() if name in args.encoders}
     runs = {(name, seed): folder / f"{name}-f{seed}" for name in encoders for seed in args.seeds}
     with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:  # each run is its own crl process
         seconds = dict(zip(runs, pool.map(lambda key: train(runs[key], *encoders[key[0]], key[1], args), runs)))
@@ -148,8 +151,9 @@ def main() -> None:
                 "sr_cube_per_run": per_run.tolist(), "sr_cube": float(per_run.mean()),
                 "run_sd": float(per_run.std(ddof=1)),
                 "best_is_last": float(np.mean([choice[(name, s), budget][1] for s in args.seeds]))}
-        row["control_loss"] = interval(matrix["intact"], matrix["control"], 1)
-        row["random_difference"] = interval(matrix["intact"], matrix["random"], 2)
+        for key, other, seed in (("control_loss", "control", 1), ("random_difference", "random", 2)):
+            if other in matrix:
+                row[key] = interval(matrix["intact"], matrix[other], seed)
         result["budgets"][str(budget)] = row
         print(f"\nselected among the validations of the first {budget} episodes")
         print(f"{'encoder':<10}{'SR cube per run (%)':<28}{'mean':>7}{'run sd':>8}{'best=last':>11}")
@@ -158,6 +162,8 @@ def main() -> None:
             print(f"{name:<10}{runs_text:<28}{100 * e['sr_cube']:>7.1f}{100 * e['run_sd']:>8.1f}"
                   f"{e['best_is_last']:>11.2f}")
         for key, text in (("control_loss", "intact - positive control"), ("random_difference", "intact - random")):
+            if key not in row:
+                continue
             e = row[key]
             print(f"{text}: {100 * e['value']:+.1f} pp [{100 * e['low']:+.1f}, {100 * e['high']:+.1f}]")
     (folder / "pilot.json").write_text(json.dumps(result, indent=1))

@@ -227,3 +227,12 @@ def test_the_gpu_preset_meets_the_pilots_3pp_sizing_and_plans_without_a_gpu(tmp_
                 + flown * FLIGHT_FRACTION["finetune"] * SECONDS["uav_step_trained"])
     assert finetune.estimate_s == pytest.approx(expected)  # the assumed GPU rate, not the CPU's
     assert estimate_finetune(dataclasses.replace(finetune.config, device="cpu")) > finetune.estimate_s
+
+
+def test_an_imitation_run_is_estimated_with_its_teachers_planning():
+    from crl.config import FinetuneConfig, build
+
+    sac = build(FinetuneConfig, "cpu", encoder="random", encoder_mode="frozen", device="cpu")
+    dagger = dataclasses.replace(sac, algorithm="dagger")
+    teaching = sac.episodes * sac.sim.num_uavs * sac.sim.max_steps * FLIGHT_FRACTION["finetune"] * SECONDS["oracle_plan"]
+    assert estimate_finetune(dagger) - estimate_finetune(sac) == pytest.approx(teaching)

@@ -37,6 +37,8 @@ class TrainingAlgorithm:
     keeps_replay: bool = False
     """Its buffer is its training set (an aggregate, not a window): checkpoints always keep it, so resume is exact."""
     log_columns: tuple[str, ...] = ()
+    teacher: str | None = None
+    """The built-in policy that labels its training states (the time model adds its planning cost)."""
 
     def settings_of(self, cfg: FinetuneConfig):
         """Its settings in ``cfg`` (defaults < ``cfg.algorithm_settings[name]``), checked; None for one without."""
@@ -83,4 +85,4 @@ def _update_sac(runner, batch: dict, step: int) -> dict[str, float]:
 register_algorithm(TrainingAlgorithm("sac", "SAC", fly=_fly_sac, update=_update_sac))
 register_algorithm(TrainingAlgorithm("dagger", "DAgger from the oracle", fly=dagger.fly, update=dagger.update,
                                      settings=dagger.DaggerSettings, frozen_only=True, keeps_replay=True,
-                                     log_columns=("imitation_loss",)))
+                                     log_columns=("imitation_loss",), teacher="oracle"))

@@ -15,6 +15,7 @@ from crl.evaluate.between_runs import RANDOM_ARM, parse_run_name
 from crl.evaluate.paper import arm_method
 from crl.policy_source import BUILT_IN
 from crl.evaluate.suites import suite_scenarios
+from crl.finetune.algorithms import get_algorithm
 from crl.pretrain.objectives import get_objective
 from crl.progress import duration as _duration
 
@@ -43,6 +44,7 @@ SECONDS = {
     "sac_image": {"online-crl": 3.4, "scratch": 2.4, "slow": 1.5},  # per update of 128 stacks
     "uav_step_trained": 2.8e-3,  # env + policy (+ replay while training), per flown UAV-step
     "uav_step_scripted": 0.8e-3,
+    "oracle_plan": 3.4e-3,  # the oracle's planning per UAV-step (benchmarks/bench_oracle.py: 3.42 ms, rendering 4.08)
     "run_overhead": 3.0,
 }
 FLIGHT_FRACTION = {"collect": 0.25, "finetune": 0.6, "evaluate": 0.3}
@@ -116,8 +118,11 @@ def estimate_finetune(cfg: FinetuneConfig) -> float:
         update = SECONDS["sac_image"][mode] * cfg.batch_size / 128 * _pixels(cfg.sim)
     episodes = cfg.episodes + cfg.eval_episodes * (1 + (cfg.episodes // cfg.eval_every if cfg.eval_every else 0))
     flying = episodes * cfg.sim.num_uavs * cfg.sim.max_steps * FLIGHT_FRACTION["finetune"]
+    # an imitation algorithm's teacher plans every training step the student flies
+    teaching = cfg.episodes * cfg.sim.num_uavs * cfg.sim.max_steps * FLIGHT_FRACTION["finetune"] * (
+        SECONDS["oracle_plan"] if get_algorithm(cfg.algorithm).teacher == "oracle" else 0.0)
     return SECONDS["run_overhead"] + cfg.episodes * cfg.updates_per_episode * update + flying * SECONDS[
-        "uav_step_trained"] * _pixels(cfg.sim)
+        "uav_step_trained"] * _pixels(cfg.sim) + teaching
 
 
 def estimate_evaluate(cfg: EvaluateConfig) -> float:
@@ -126,8 +131,9 @@ def estimate_evaluate(cfg: EvaluateConfig) -> float:
         sim = scenario.config(cfg.sim)
         uav_steps = cfg.episodes * cfg.seeds * sim.num_uavs * sim.max_steps * FLIGHT_FRACTION["evaluate"]
         for policy in cfg.policies:
-            built_in = policy.rpartition("=")[2] in BUILT_IN
-            total += uav_steps * SECONDS["uav_step_scripted" if built_in else "uav_step_trained"] * _pixels(sim)
+            source = policy.rpartition("=")[2]
+            per_step = SECONDS["uav_step_scripted" if source in BUILT_IN else "uav_step_trained"] * _pixels(sim)
+            total += uav_steps * (per_step + (SECONDS["oracle_plan"] if source == "oracle" else 0.0))
     return SECONDS["run_overhead"] + total / max(1, min(cfg.workers, plan_cores()))
 
 
