@@ -19,16 +19,14 @@ def smoke_evaluation(out) -> EvaluateConfig:
     return build(EvaluateConfig, "smoke", policies=["scripted"], out=str(out), episodes=1, seeds=1, plots=False)
 
 
-@pytest.mark.parametrize("escaping", ["../victim.txt", "ABSOLUTE", "sub/../../victim.txt"])
-def test_a_marker_listing_a_name_outside_its_folder_deletes_nothing(tmp_path, escaping):
+def test_a_marker_listing_a_name_outside_its_folder_deletes_nothing(tmp_path):
     """The probe's case: a rerun deleted ../victim.txt (and an absolute path), then ended in a traceback."""
     victim = tmp_path / "victim.txt"
     victim.write_text("mine")
     out = tmp_path / "eval"
     evaluate(smoke_evaluation(out), show_progress=False)
-    listed = str(victim) if escaping == "ABSOLUTE" else escaping
     marker = json.loads((out / OUTPUTS_MARKER).read_text())
-    (out / OUTPUTS_MARKER).write_text(json.dumps({**marker, "files": [*marker["files"], listed]}))
+    (out / OUTPUTS_MARKER).write_text(json.dumps({**marker, "files": [*marker["files"], "../victim.txt"]}))
     result = run_crl("evaluate", "--policy", "scripted", "--episodes", "1", "--seeds", "1", "--out", out)
     one_error_line(result, "is not a file inside", "nothing was deleted")
     assert victim.read_text() == "mine" and (out / "trials.csv").exists()
@@ -52,7 +50,8 @@ def test_temp_names_are_crls_own_only():
     assert not is_temporary_of("trials.csv.tmp-annotated", "trials.csv") and not is_temporary("packed.h5.tmp-mine")
 
 
-def test_the_marker_check_is_where_every_output_folder_reads_it(tmp_path):
-    (tmp_path / OUTPUTS_MARKER).write_text(json.dumps({"kind": "probe", "files": ["/etc/passwd"]}))
+@pytest.mark.parametrize("escaping", ["/etc/passwd", "sub/../../victim.txt", "..", "", 3])
+def test_the_marker_check_is_where_every_output_folder_reads_it(tmp_path, escaping):
+    (tmp_path / OUTPUTS_MARKER).write_text(json.dumps({"kind": "probe", "files": ["probe.json", escaping]}))
     with pytest.raises(UserError, match="is not a file inside"):
         OutputFolder.read(tmp_path, "probe")
