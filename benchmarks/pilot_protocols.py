@@ -9,7 +9,7 @@ per run, the mean and the run-to-run sd, minutes per run and the share of runs w
 last; and the positive control's loss and the random encoder's difference against the intact encoder with crossed
 bootstrap intervals (runs and layouts resampled: ``crl.evaluate.between_runs``); with ``--budgets``, the same for
 the policy each run would have selected had it stopped after fewer episodes (the budget curve). Everything lands in
-``--work/<algorithm>-e<episodes>/pilot.json``; finished runs are reused on a rerun.
+``--work/<algorithm>-e<episodes>/pilot-pool<pooling>.json``; finished runs are reused on a rerun.
 
     python benchmarks/pilot_protocols.py --work W --encoder W/pretrain/rae-flown-p0/encoder.pt --algorithm dagger
 """
@@ -120,7 +120,8 @@ def main() -> None:
     folder = args.work / f"{args.algorithm}-e{args.episodes}"
     encoders = {name: source for name, source in {"intact": (args.encoder, 1), "control": (args.encoder, args.pooling),
                                                   "random": ("random", 1)}.items() if name in args.encoders}
-    runs = {(name, seed): folder / f"{name}-f{seed}" for name in encoders for seed in args.seeds}
+    runs = {(name, seed): folder / f"{name}{args.pooling if name == 'control' else ''}-f{seed}"
+            for name in encoders for seed in args.seeds}
     with concurrent.futures.ThreadPoolExecutor(args.jobs) as pool:  # each run is its own crl process
         seconds = dict(zip(runs, pool.map(lambda key: train(runs[key], *encoders[key[0]], key[1], args), runs)))
     budgets = sorted({b for b in args.budgets if 0 < b < args.episodes} | {args.episodes})
@@ -166,7 +167,7 @@ def main() -> None:
                 continue
             e = row[key]
             print(f"{text}: {100 * e['value']:+.1f} pp [{100 * e['low']:+.1f}, {100 * e['high']:+.1f}]")
-    (folder / "pilot.json").write_text(json.dumps(result, indent=1))
+    (folder / f"pilot-pool{args.pooling}.json").write_text(json.dumps(result, indent=1))
 
 
 if __name__ == "__main__":

@@ -53,11 +53,12 @@ def point(data: Path, run: Path, objective: str, steps: int, args) -> dict:
     return result
 
 
-def controls(data: Path, encoder_file: Path, poolings: list[int], out: Path, seed: int) -> dict[str, dict]:
+def controls(data: Path, encoder_file: Path, poolings: list[int], out: Path, seed: int,
+             with_random: bool = True) -> dict[str, dict]:
     """Probe scores of ``encoder_file`` fed block-averaged depth, and of a random encoder of its spec."""
     loaded = read_encoder_file(encoder_file)
     torch.manual_seed(seed)
-    variants = {"random": Encoder(loaded.spec)}
+    variants = {"random": Encoder(loaded.spec)} if with_random else {}
     for block in poolings:
         pooled = Encoder(dataclasses.replace(loaded.spec, input_pooling=block))
         pooled.load_state_dict(loaded.encoder.state_dict())

@@ -86,3 +86,9 @@ def test_the_positive_control_flies_the_coarser_view_it_was_trained_on(tmp_path)
     depth = torch.rand(2, policy.spec.stack, policy.spec.image_size, policy.spec.image_size) * 10
     coarse = policy.encoder.normalise(depth)
     assert torch.equal(coarse[..., :8, :8], coarse[..., :1, :1].expand_as(coarse[..., :8, :8]))
+
+
+def test_the_coarsest_view_is_each_frames_mean_and_no_coarser():
+    assert build(FinetuneConfig, "smoke", encoder="random", encoder_mode="frozen", input_pooling=32).input_pooling == 32
+    with pytest.raises(UserError, match="larger than the 32 px image"):
+        build(FinetuneConfig, "smoke", encoder="random", encoder_mode="frozen", input_pooling=33)

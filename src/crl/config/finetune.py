@@ -55,9 +55,10 @@ class FinetuneConfig:
     algorithm_settings: dict[str, dict[str, Any]] = field(default_factory=dict)
     """An algorithm's own settings by its name, e.g. ``{dagger: {oracle_share: 0.5}}``; each algorithm registers
     their fields and defaults, and a run records its algorithm's in full."""
-    input_pooling: int = field(default=1, metadata={"range": (1, 64), "role": "arm"})
-    """Feed the encoder depth averaged over blocks of this many pixels square (1: the intact view): an encoder known to
-    carry less, the study's positive control. Recorded in the policy's encoder spec, so evaluation sees the same."""
+    input_pooling: int = field(default=1, metadata={"range": (1, 512), "role": "arm"})
+    """Feed the encoder depth averaged over blocks of this many pixels square (1: the intact view; the image size:
+    each frame's mean depth alone): an encoder known to carry less, the study's positive control. Recorded in the
+    policy's encoder spec, so evaluation sees the same."""
     online_objective: str | None = field(default=None, metadata={"role": "arm"})
     """online-crl: the representation loss kept online, ``crl``, ``rae``, ``inv`` or ``decor``; unset: the
     pretrained encoder's own objective (``crl`` without an encoder)."""
@@ -126,6 +127,9 @@ class FinetuneConfig:
     seed: int = field(default=0, metadata={"range": (0, MAX_SEED), "role": "arm", "flag": Flag()})
 
     def validate(self) -> None:
+        if self.input_pooling > self.sim.image_size:
+            raise UserError(f"input_pooling {self.input_pooling} is larger than the {self.sim.image_size} px image; "
+                            f"give 1..{self.sim.image_size} (the image size: each frame's mean depth)")
         if self.encoder_mode is not None:
             check_choice("encoder mode", self.encoder_mode, ENCODER_MODES)
         mode, method = self.mode_name, self.method_name
