@@ -182,10 +182,10 @@ def test_pack_deletes_what_a_killed_pack_left_and_refuses_one_under_way(dataset,
     killed = tmp_path / "packed.h5.tmp-0123456789ab"  # what a killed pack leaves: a file nobody has open
     killed.write_bytes(b"\x89HDF half a file")
     (tmp_path / "other.h5.tmp-0123456789ab").write_bytes(b"another output's")
-    with h5py.File(tmp_path / "packed.h5.tmp-live", "w"):  # HDF5 holds a flock on a file it writes
+    with h5py.File(tmp_path / "packed.h5.tmp-fedcba987654", "w"):  # HDF5 holds a flock on a file it writes
         with pytest.raises(UserError, match="is being packed by another process"):
             pack(dataset, out)
-    (tmp_path / "packed.h5.tmp-live").unlink()
+    (tmp_path / "packed.h5.tmp-fedcba987654").unlink()
     assert check(pack(dataset, out)).ok
     assert sorted(p.name for p in tmp_path.glob("*.tmp-*")) == ["other.h5.tmp-0123456789ab"]
 
