@@ -58,7 +58,7 @@ def test_plan_holds_every_stage_in_order():
     anchor = next(s for s in stages if s.id == "finetune-random-frozen-f0").config
     assert (anchor.encoder, anchor.mode_name) == ("random", "frozen")
     control = next(s for s in stages if s.id == "finetune-control-frozen-p0-f0")  # the gate: RAE's encoder, coarser
-    assert control.config.encoder.endswith("pretrain/rae-flown-p0/encoder.pt") and control.config.input_pooling == 8
+    assert control.config.encoder.endswith("pretrain/rae-flown-p0/encoder.pt") and control.config.input_pooling == 32
     assert control.needs == ("pretrain-rae-flown-p0",) and control.config.mode_name == "frozen"
 
 

@@ -36,10 +36,11 @@ RANDOM_ANCHOR = "random"
 """The trained lower anchor's method name: SAC on a frozen randomly initialised encoder (arm ``random-frozen``)."""
 CONTROL_ANCHOR = "control"
 """The positive control's method name (arm ``control-frozen``): the SAC + RAE objective's encoder of the first
-pretrain seed, frozen, fed depth averaged over ``CONTROL_POOLING`` pixel blocks; the gate on the endpoint's
-sensitivity (``crl.evaluate.between_runs.GATE_RULE``)."""
-CONTROL_POOLING = 8
-"""Chosen by the probes (docs/protocols.md): 8 x 8 blocks leave clearly less d_min and bearing R^2."""
+pretrain seed, frozen, fed each frame's mean depth alone (``input_pooling`` = the image size); the gate on the
+endpoint's sensitivity (``crl.evaluate.between_runs.GATE_RULE``). Chosen by the probes (docs/protocols.md): blocks
+down to 2 x 2 per frame keep this encoder's d_min and bearing R^2 (8 x 8: 0.678 and 0.339 against 0.675 and 0.340
+intact; imitation students on it flew as well as intact ones); the whole frame leaves bearing R^2 -0.04 and
+obstacle-row d_min R^2 0.30 against 0.46 (imitation: 30.4 % on cube against 64.2 %)."""
 
 
 @dataclass
@@ -120,8 +121,7 @@ def arms(cfg: ReproduceConfig) -> list[Arm]:
         reference = control_objective(cfg)
         if reference is not None:
             out.append(Arm(f"{CONTROL_ANCHOR}-frozen", CONTROL_ANCHOR, "frozen",
-                           f"positive control: the {reference} encoder on {CONTROL_POOLING} x {CONTROL_POOLING} "
-                           "block-averaged depth, frozen (the gate)", (int(cfg.pretrain_seeds[0]),),
+                           f"positive control: the {reference} encoder on each frame's mean depth, frozen (the gate)", (int(cfg.pretrain_seeds[0]),),
                            finetune_seeds[:cfg.anchor_runs]))
     return out
 
@@ -194,7 +194,8 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:
                 if arm.method == RANDOM_ANCHOR:  # the arms' SAC budget on features that know nothing of depth
                     settings = dict(encoder=RANDOM_ENCODER, encoder_mode="frozen", method="crl")
                 elif arm.method == CONTROL_ANCHOR:  # the same budget on the reference encoder's coarser view
-                    settings = dict(encoder=encoder, encoder_mode="frozen", method="crl", input_pooling=CONTROL_POOLING)
+                    settings = dict(encoder=encoder, encoder_mode="frozen", method="crl",
+                                    input_pooling=collect.sim.image_size)
                 elif encoder is None:
                     settings = dict(overrides=cfg.baseline_finetune, method=arm.method, encoder_mode="scratch")
                 else:  # the finetune method is "crl" for every pretrained encoder; its objective is the arm
