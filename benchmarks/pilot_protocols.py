@@ -108,7 +108,7 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=400, help="updates per episode")
     parser.add_argument("--eval-every", type=int, default=10)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--pooling", type=int, default=8)
+    parser.add_argument("--pooling", type=int, default=84, help="the control's block size (84: each frame's mean depth)")
     parser.add_argument("--encoders", nargs="+", default=["intact", "control", "random"],
                         choices=("intact", "control", "random"), help="intact and at least one other")
     parser.add_argument("--layouts", type=int, default=20)
