@@ -56,13 +56,13 @@ def test_missing_shard_is_named(dataset):
 
 def test_every_problem_is_listed_and_cli_exits_1(dataset, crl_in_process):
     shard(dataset, 1).unlink()
-    (dataset / "shards" / "shard-00001.h5.tmp-abc").write_bytes(b"partial")
+    (dataset / "shards" / "shard-00001.h5.tmp-0123456789ab").write_bytes(b"partial")
     flip_byte(shard(dataset, 0), 4000)
     report = check(dataset)
     assert report.problems == [
         "shard-00000.h5 is altered (its sha256 differs from the manifest)",
         "shard-00001.h5 is missing",
-        "shard-00001.h5.tmp-abc is a partial shard left by an interrupted collection",
+        "shard-00001.h5.tmp-0123456789ab is a partial shard left by an interrupted collection",
     ]
     result = crl_in_process("data", "check", dataset)
     assert result.returncode == 1

@@ -90,5 +90,5 @@ def test_the_positive_control_flies_the_coarser_view_it_was_trained_on(tmp_path)
 
 def test_the_coarsest_view_is_each_frames_mean_and_no_coarser():
     assert build(FinetuneConfig, "smoke", encoder="random", encoder_mode="frozen", input_pooling=32).input_pooling == 32
-    with pytest.raises(UserError, match="larger than the 32 px image"):
+    with pytest.raises(UserError, match="does not fit the 32 px image"):
         build(FinetuneConfig, "smoke", encoder="random", encoder_mode="frozen", input_pooling=33)

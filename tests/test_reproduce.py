@@ -130,7 +130,7 @@ def test_cpu_preset_is_sized_under_two_and_a_half_hours():
     assert cfg.jobs == 2 and makespan(stages, cfg.jobs) < 2.5 * 3600
     finetunes = [s.config for s in stages if s.kind == "finetune"]
     runs = len(cfg.objectives) * len(cfg.pretrain_seeds) * len(cfg.finetune_seeds)
-    assert len(finetunes) == runs + cfg.anchor_runs and all(config.mode_name == "frozen" for config in finetunes)
+    assert len(finetunes) == runs + 2 * cfg.anchor_runs and all(config.mode_name == "frozen" for config in finetunes)
     assert all(config.eval_every > 0 and config.eval_episodes > 0 for config in finetunes)
 
 

@@ -55,7 +55,7 @@ class FinetuneConfig:
     algorithm_settings: dict[str, dict[str, Any]] = field(default_factory=dict)
     """An algorithm's own settings by its name, e.g. ``{dagger: {oracle_share: 0.5}}``; each algorithm registers
     their fields and defaults, and a run records its algorithm's in full."""
-    input_pooling: int = field(default=1, metadata={"range": (1, 512), "role": "arm"})
+    input_pooling: int = field(default=1, metadata={"role": "arm"})
     """Feed the encoder depth averaged over blocks of this many pixels square (1: the intact view; the image size:
     each frame's mean depth alone): an encoder known to carry less, the study's positive control. Recorded in the
     policy's encoder spec, so evaluation sees the same."""
@@ -127,8 +127,8 @@ class FinetuneConfig:
     seed: int = field(default=0, metadata={"range": (0, MAX_SEED), "role": "arm", "flag": Flag()})
 
     def validate(self) -> None:
-        if self.input_pooling > self.sim.image_size:
-            raise UserError(f"input_pooling {self.input_pooling} is larger than the {self.sim.image_size} px image; "
+        if not 1 <= self.input_pooling <= self.sim.image_size:  # its range is the image's, not a constant
+            raise UserError(f"input_pooling {self.input_pooling} does not fit the {self.sim.image_size} px image; "
                             f"give 1..{self.sim.image_size} (the image size: each frame's mean depth)")
         if self.encoder_mode is not None:
             check_choice("encoder mode", self.encoder_mode, ENCODER_MODES)

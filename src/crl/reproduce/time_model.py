@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 
 from crl.config import CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig
 from crl.errors import UserError
-from crl.evaluate.between_runs import RANDOM_ARM, parse_run_name
+from crl.evaluate.between_runs import POSITIVE_CONTROL, RANDOM_ARM, parse_run_name
 from crl.evaluate.paper import arm_method
 from crl.policy_source import BUILT_IN
 from crl.evaluate.suites import suite_scenarios
@@ -225,8 +225,8 @@ def design_seconds(pretrain_seeds: int, finetune_seeds: int, layouts: int, pretr
 def pilot_costs(stages: list[Stage], seconds: Mapping[str, float], suite: str) -> dict:
     """``design_seconds``' per-stage estimates from a finished pilot (keyword arguments, bar the design):
     ``seconds`` (stage id -> wall seconds, as ``crl reproduce`` measures them; a stage without one counts its
-    estimate); per arm the mean pretraining and finetune, the random-encoder anchor's runs apart (their number does
-    not grow with the design); the evaluation of ``suite`` per (run, layout) on one core (its wall time x its cores,
+    estimate); per arm the mean pretraining and finetune, the random-encoder anchor's and the positive control's runs
+    apart (their number does not grow with the design); the evaluation of ``suite`` per (run, layout) on one core (its wall time x its cores,
     built-in anchors and every scene included)."""
     def took(stage: Stage) -> float:
         return float(seconds.get(stage.id, stage.estimate_s))
@@ -239,7 +239,7 @@ def pilot_costs(stages: list[Stage], seconds: Mapping[str, float], suite: str) -
         if stage.kind != "finetune":
             continue
         arm = parse_run_name(Path(stage.config.out).name).arm
-        if arm_method(arm) == RANDOM_ARM:
+        if arm_method(arm) in (RANDOM_ARM, POSITIVE_CONTROL):  # anchors: their runs do not grow with a design
             anchors.append(took(stage))
             continue
         finetune.setdefault(arm, []).append(took(stage))
