@@ -23,7 +23,7 @@ from typing import Callable
 import numpy as np
 
 from crl import seeds
-from crl.config import EvaluateConfig, SimConfig, from_dict, to_dict, validate
+from crl.config import EvaluateConfig, to_dict, validate
 from crl.errors import disk_full_is_user_error
 from crl import learning_curves
 from crl.evaluate import plots, tables
@@ -60,7 +60,7 @@ class EvaluateResult:
             cells = [f"{label} {100 * scenario['results'][label]['success_rate']['mean']:.1f}%"
                      for label in self.labels]
             lines.append(f"  {scenario['name']}: success " + ", ".join(cells))
-        short = from_dict(SimConfig, self.metrics["config"]["sim"]).short_episode_note()
+        short = tables.short_episode_note(self.metrics)
         if short:  # the smoke preset's 12-step episodes: a check that evaluate runs, not a measurement
             lines.append(f"note: {short}")
         return "\n".join(lines)

@@ -216,8 +216,13 @@ def suite_sections(doc: dict, level: int = 2, with_notes: bool = True) -> list[s
     return lines
 
 
+def short_episode_note(doc: dict) -> str | None:
+    """The evaluated world's ``SimConfig.short_episode_note`` (None for a document without its sim settings)."""
+    return from_dict(SimConfig, doc["config"]["sim"]).short_episode_note() if "sim" in doc["config"] else None
+
+
 def suite_markdown(doc: dict) -> str:
-    short = from_dict(SimConfig, doc["config"]["sim"]).short_episode_note() if "sim" in doc["config"] else None
+    short = short_episode_note(doc)
     lines = [f"# crl evaluate: {doc['suite']}", "", *([f"**Every trial times out**: {short}.", ""] if short else []),
              "Policies: " + ", ".join(f"{e['label']} = `{e['source']}`" for e in doc["policies"]), "",
              *suite_sections(doc)]

@@ -164,7 +164,8 @@ def load_model(path: str | Path):
                         "install it or put its folder on PYTHONPATH") from None
     except Exception as error:  # zip, JSON or pickle errors all mean "not an SB3 model"
         raise UserError(f"{str(path)!r} is not an SB3 model ({type(error).__name__}); {hint}") from None
-    algorithm = getattr(stable_baselines3, sb3_algorithm(data), None) if sb3_algorithm(data) else None
+    name = sb3_algorithm(data)
+    algorithm = getattr(stable_baselines3, name, None) if name else None
     if algorithm is None:
         module = getattr(data.get("policy_class"), "__module__", "")
         raise UserError(f"can't tell the SB3 algorithm of {str(path)!r} (policy from {module or 'unknown'}); {hint}")
