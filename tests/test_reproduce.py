@@ -139,7 +139,7 @@ def test_smoke_reproduce_writes_every_table_and_figure(smoke_run):
     report = (out / "REPORT.md").read_text()
     for title in (SUITES.get(name).title for name in SUITES):
         assert title in report
-    for heading in ("The study: does CRL generalise better", "Decision rule, fixed before the run", "Per run",
+    for heading in ("The study (SAC): does CRL generalise better", "Decision rule, fixed before the run", "Per run",
                     "**Main effect** (primary)", "Sensitivity: the last policy", "Verdict (selected policies)",
                     "Does CRL beat RAE on unseen shapes?", "**Verdict.**", "**How those trials ended**",
                     "Reduced against the paper's scale",
@@ -147,8 +147,8 @@ def test_smoke_reproduce_writes_every_table_and_figure(smoke_run):
                     "SAC + RAE + DrAC", "Encoders after pretraining"):
         assert heading in report, heading
     assert "| 74.4 | 62.5 |" in report  # the paper's cube CRL row, beside ours
-    for figure in ("figures/scalability.png", "figures/learning_curves.png", "eval/shapes/trajectories.png",
-                   "eval/shapes/distance_speed.png"):
+    for figure in ("figures/answer.png", "figures/scalability.png", "figures/learning_curves.png",
+                   "eval/shapes/trajectories.png", "eval/shapes/distance_speed.png"):
         assert (out / figure).is_file() and f"]({figure})" in report
     for stage in STAGES:
         marker = json.loads((out / "stages" / f"{stage}.json").read_text())

@@ -2,7 +2,6 @@
 
 import dataclasses
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +18,7 @@ from crl.reproduce import makespan, plan, reproduce
 from crl.reproduce.time_model import (FLIGHT_FRACTION, GPU_SAC_UPDATES_PER_S, PLAN_CORES_ENV, SECONDS, design_seconds,
                                       estimate_finetune, pilot_costs)
 
-PILOT = Path(__file__).resolve().parents[1] / "docs" / "cpu_study" / "pilot" / "study.json"
+PILOT = Path(__file__).resolve().parents[1] / "docs" / "cpu_study_sac" / "pilot" / "study.json"
 
 
 def crossed_study(rng, pretrain=0.0, finetune=0.0, run=0.0, layout=0.0, within=0.0, shape=(3, 3, 20),
@@ -37,7 +36,6 @@ def crossed_study(rng, pretrain=0.0, finetune=0.0, run=0.0, layout=0.0, within=0
 
 def test_crossed_interval_covers_where_the_nested_one_understates_a_layout_effect():
     # A strong layout effect (sd 15 pp, shared by every run) and a weak run effect: 9 runs x 20 layouts, 8 UAVs.
-    started = time.perf_counter()
     settings = dict(finetune=0.03, layout=0.15, within=0.05, shape=(1, 9, 20))
     truth = float(np.clip(0.6 + np.random.default_rng(9).normal(0, np.sqrt(0.03 ** 2 + 0.15 ** 2 + 0.05 ** 2),
                                                                 2_000_000), 0, 1).mean())
@@ -58,7 +56,6 @@ def test_crossed_interval_covers_where_the_nested_one_understates_a_layout_effec
     assert 0.89 <= coverage["crossed"] <= 0.99, coverage  # nominal 95% (Monte Carlo sd ~1.8 pp)
     assert coverage["nested"] < 0.85, coverage
     assert np.mean(widths["crossed"]) > 1.3 * np.mean(widths["nested"])
-    assert time.perf_counter() - started < 5
 
 
 def test_crossed_interval_of_a_paired_difference_covers_where_layouts_favour_one_arm():

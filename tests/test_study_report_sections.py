@@ -2,6 +2,8 @@
 verdict, no verdict where a gate fails, and every "excludes 0" either crossed or labelled within-run only."""
 
 import csv
+
+import pytest
 from types import SimpleNamespace
 
 from study_trials import rates, synthetic_trials
@@ -139,3 +141,29 @@ def test_pilot_lines_report_the_components_and_the_chosen_design():
     assert "- A 6.0 pp half-width on the main effect: " in text and "- A 4.0 pp half-width on the DiD: " in text
     one_run = statistics(pretrain=(0,), finetune=(0,))["best"]
     assert "cannot size the study" in "\n".join(pilot_lines(one_run, {"designs": []}))
+
+
+def test_a_study_beside_another_protocol_reports_two_sections_with_their_own_gates(tmp_path):
+    from crl.config import ReproduceConfig, build, dump_yaml
+    from crl.errors import UserError
+    from crl.reproduce.study import read_beside
+
+    sac = tmp_path / "sac"  # the paper's protocol, flown without the positive control
+    sac.mkdir()
+    dump_yaml(build(ReproduceConfig, "smoke", out=str(sac)), sac / "reproduce.yaml")
+    sac_arms = {RAE: ARMS[RAE], CRL: ARMS[CRL]}
+    write_trials(sac / "eval" / "generalisation" / "trials.csv",
+                 [{**t, "algorithm": ""} for t in synthetic_trials(sac_arms, run_sd=0.04, layout_sd=0.05, seed=3)])
+    beside_cfg, beside_stages, beside = read_beside(str(sac))
+    assert beside["best"]["protocol"] == "SAC"  # a trials.csv from before the column: SAC, the only one then
+    imitation = [{**t, "algorithm": "" if t["checkpoint"] == t["policy"] else "dagger"}
+                 for t in synthetic_trials(ARMS, run_sd=0.04, layout_sd=0.05, seed=0, built_in=ANCHORS)]
+    main = {"best": {**study(imitation, {}, RAE, CRL, resamples=300), "protocol": "DAgger from the oracle"}}
+    text = "\n".join(study_section(config(), [], main))
+    other = "\n".join(study_section(beside_cfg, beside_stages, beside, title="## Beside it: SAC"))
+    assert text.startswith("## The study (DAgger from the oracle): does CRL") and other.startswith("## Beside it: SAC")
+    assert "**Verdict (selected policies).** Main effect: " in text
+    assert "**Verdict (selected policies).** No verdict: the positive control" in other  # its own gate, failing
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(UserError, match="is not a folder that crl reproduce wrote"):
+        read_beside(str(tmp_path / "empty"))

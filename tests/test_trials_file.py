@@ -15,7 +15,7 @@ from crl.errors import UserError
 from crl.evaluate.trials_file import read_trials, write_trials
 from crl.files import OUTPUTS_MARKER
 
-PILOT_TRIALS = Path(__file__).parents[1] / "docs" / "cpu_study" / "pilot" / "eval" / "generalisation" / "trials.csv"
+PILOT_TRIALS = Path(__file__).parents[1] / "docs" / "cpu_study_sac" / "pilot" / "eval" / "generalisation" / "trials.csv"
 
 
 def rows(count: int = 3) -> list[dict]:

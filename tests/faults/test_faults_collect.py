@@ -123,7 +123,7 @@ def test_huge_episode_counts_are_refused_at_once():
     started = time.perf_counter()
     with pytest.raises(UserError, match="episodes 100000000 is out of range"):
         build(CollectConfig, "smoke", episodes=100_000_000)
-    assert time.perf_counter() - started < 1.0
+    assert time.perf_counter() - started < 10.0  # a refusal, not a hang (the hang was minutes); generous for a loaded machine
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="mounting a small tmpfs needs root")

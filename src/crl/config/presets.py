@@ -24,28 +24,28 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         # lr 3e-4, not table 4's 1e-3: frozen-CRL runs diverged at 1e-3 (docs/finetune.md, "Learning rate").
         "finetune": {"episodes": 150, "hidden_dim": 256, "lr": 3e-4, "eval_every": 50, "eval_episodes": 6},
         "evaluate": {"episodes": 20, "seeds": 2},
-        # The study (docs/cpu_study, STUDY.md), in the `study` world (docs/world.md): runs, not episodes, are what the
-        # answer needs, so 2 pretrain x 3 finetune seeds per arm (crossed: each finetune seed serves both arms) for
-        # the paper's RAE (cube view only, `rae-flown`) and CRL (the authors' loss form), frozen encoders, short
-        # pretraining (300 steps of three views), 80 finetune episodes with a validation every 20 on seen scenes,
-        # one test suite on 20 shared layouts, and 3 runs of the random-encoder anchor (the world's separation
-        # check). 2 x 3 is what one 3-hour session of this 2-core machine fits beside the work around it (the
-        # pilot put most of the main effect's spread on finetune seeds, which cost no pretraining); the study's
-        # own design table (docs/cpu_study/PILOT.md) says what more seeds buy. inv, decor and table 7's baselines are left out at this scale.
+        # The study (docs/cpu_study, STUDY.md), in the `study` world (docs/world.md), on the protocol the pilot chose
+        # (docs/protocols.md): the policy head imitates the oracle (DAgger) on frozen encoders, because SAC at this
+        # budget stops mid-climb and its runs spread by 14.6 pp against imitation's 5.8. 3 pretrain x 3 finetune
+        # seeds per arm (crossed: each finetune seed serves both arms) for the paper's RAE (cube view only,
+        # `rae-flown`) and CRL (the authors' loss form), short pretraining (300 steps of three views), 20 imitation
+        # episodes (the pilot's validations were flat after 20) with a validation every 10 on seen scenes, one test
+        # suite on 10 shared layouts (runs, not episodes, are what the answer needs), the positive control (the
+        # gate) and the random-encoder anchor 3 runs each. inv, decor and table 7's baselines are left out here.
         "reproduce": {"preset": "cpu", "objectives": ["rae-flown", "crl"], "baselines": [], "suites": ["generalisation"],
                       "study_scenes": ["paper"],
-                      "pretrain_seeds": [0, 1], "finetune_seeds": [0, 1, 2], "encoder_mode": "frozen",
-                      "eval_episodes": 20, "eval_seeds": 1, "workers": 2, "jobs": 2, "anchor_runs": 3,
+                      "pretrain_seeds": [0, 1, 2], "finetune_seeds": [0, 1, 2], "encoder_mode": "frozen",
+                      "eval_episodes": 10, "eval_seeds": 1, "workers": 2, "jobs": 2, "anchor_runs": 3,
                       "sensitivity_last": False,
                       "pretrain": {"max_steps": 300, "batch_size": 64},
-                      "finetune": {"episodes": 80, "eval_every": 20, "eval_episodes": 8},
+                      "finetune": {"algorithm": "dagger", "episodes": 20, "eval_every": 10, "eval_episodes": 4},
                       "baseline_finetune": {"episodes": 20, "updates_per_episode": 25, "batch_size": 32,
                                             "warmup_episodes": 2}},
     },
     "paper": {},
     # A powered study for one GPU node of 16 cores (docs/gpu.md): the cpu study's design at the paper's training
     # budget (the defaults: 150 finetune episodes x 400 updates, 20 pretrain epochs), sized from the pilot
-    # (docs/cpu_study/pilot/study.json) by between_runs.plan_from_pilot: 17 pretrain x 29 finetune seeds (493 runs per
+    # (docs/cpu_study_sac/pilot/study.json) by between_runs.plan_from_pilot: 17 pretrain x 29 finetune seeds (493 runs per
     # arm) on 20 layouts is the quickest design, on the time model with its assumed GPU rates, whose main effect has
     # an expected 95 % half-width <= 3 pp (2.98 pp); the pilot's parts need at least 9 pretrain and 15 finetune seeds
     # whatever the rest. lr 3e-4 as in the pilot, a validation every 30 episodes (5 a run) for the best policy; 15

@@ -86,6 +86,9 @@ class ReproduceConfig:
     """Print the plan and its estimated time; run nothing."""
     pilot: str = field(default="", metadata={"role": "input"})
     """A pilot study's ``study.json``: its variance parts state this study's detectable effects before it runs."""
+    beside: str = field(default="", metadata={"role": "input"})
+    """A finished ``crl reproduce`` folder trained under another protocol (e.g. the paper's SAC beside imitation):
+    its study is recomputed from its own trials.csv under this run's rules and gates, a second section of REPORT.md."""
     budget_h: float = 2.5
     """Hours of this machine (``jobs`` cores) the next study may take: the design the study's own spread
     recommends (``PILOT.md``, written when there are >= 2 pretrain and >= 2 finetune seeds) is the best within it."""

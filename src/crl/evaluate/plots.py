@@ -4,6 +4,7 @@ learning curves from finetune's CSV logs."""
 
 from __future__ import annotations
 
+import textwrap
 from pathlib import Path
 
 import numpy as np
@@ -111,6 +112,52 @@ def plot_scalability(docs: list[dict], path: Path) -> Path:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     return save_figure(fig, path)
+
+
+ANSWER_PNG = "answer.png"
+ANSWER_SCENES = (("sr_cube", "cube (seen)"), ("sr_sphere", "sphere (seen)"), ("sr_unseen", "unseen shapes"))
+ANCHOR_STYLES = {"oracle": ("tab:green", "-"), "scripted": ("tab:olive", "--"), "random": ("tab:gray", "-."),
+                 "control": ("tab:red", ":"), "seeker": ("black", ":")}
+"""Reference lines of the answer figure, upper anchors first."""
+
+
+def plot_study_answer(result: dict, path: Path, title: str = "") -> Path:
+    """The study's answer at a glance: per scene, each run's success rate as a dot per arm, the arm's mean with its
+    crossed 95 % interval (runs and layouts resampled), and the anchors' means as reference lines (``result``:
+    one ``between_runs.study`` result)."""
+    plt = pyplot()
+    arms = list(result["arms"])
+    scenes = [(key, name) for key, name in ANSWER_SCENES if all(key in a for a in result["arms"].values())]
+    anchors = {role: row for role, row in result.get("anchors", {}).get("rows", {}).items() if role in ANCHOR_STYLES}
+    fig, axes = plt.subplots(1, len(scenes), figsize=(3.2 * len(scenes) + 1.2, 4.2), dpi=90, sharey=True,
+                             squeeze=False)
+    colours = plt.cm.tab10(np.arange(len(arms)) % 10)
+    for ax, (key, name) in zip(axes[0], scenes):
+        for x, (arm, colour) in enumerate(zip(arms, colours)):
+            runs = [100 * r[key] for r in result["per_run"] if r["arm"] == arm and key in r]
+            offsets = np.linspace(-0.15, 0.15, len(runs)) if len(runs) > 1 else np.zeros(len(runs))
+            ax.scatter(x + offsets, runs, s=14, color=colour, alpha=0.55, zorder=2)
+            e = result["arms"][arm][key]
+            ax.errorbar([x + 0.32], [100 * e["value"]], yerr=[[100 * (e["value"] - e["low"])],
+                                                            [100 * (e["high"] - e["value"])]],
+                        fmt="o", color=colour, ms=7, capsize=4, lw=2, zorder=3)
+        for role in ANCHOR_STYLES:
+            if role in anchors and key in anchors[role]:
+                colour, style = ANCHOR_STYLES[role]
+                ax.axhline(100 * anchors[role][key]["value"], color=colour, ls=style, lw=1.3, zorder=1,
+                           label=f"{role} ({anchors[role]['runs']} run{'s' if anchors[role]['runs'] > 1 else ''})")
+        ax.set_xticks(np.arange(len(arms)) + 0.1, [textwrap.fill(method_name(a), 16) for a in arms], fontsize=8)
+        ax.set_xlim(-0.6, len(arms) - 0.3)
+        ax.set_title(name, fontsize=10)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0][0].set_ylabel("Success rate (%)")
+    axes[0][0].set_ylim(-2, 102)
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    if handles:  # one legend for the reference lines, beside the panels, so it covers no data
+        fig.legend(handles, labels, loc="center right", fontsize=8, title="anchors", title_fontsize=8)
+    fig.suptitle(title or "Success rate per run (dots) and per arm (mean, crossed 95% interval)", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1 - 1.3 / fig.get_figwidth(), 1))
+    return save_figure(fig, path, tight=False)
 
 
 def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str] | None = None,

@@ -80,6 +80,17 @@ def answer(docs: dict[str, dict]) -> list[str]:
     return lines + ["", f"**Verdict.** {reading}"]
 
 
+def answer_figure(result: dict | None, path: Path, rel) -> list[str]:
+    """The study's answer as a picture (``plots.plot_study_answer``), with its caption; nothing without a study."""
+    if not result or "error" in result:
+        return []
+    protocol = f" ({result['protocol']})" if result.get("protocol") else ""
+    plots.plot_study_answer(result, path, title=f"Success rate per run and per arm{protocol}")
+    return [f"The answer at a glance{protocol}: each run's success rate (dots) per arm and scene, the arm's mean with "
+            "its crossed 95% interval (runs and layouts resampled), and the anchors' means as reference lines.", "",
+            f"![the study's answer]({rel(path)})", ""]
+
+
 def outcome_summary(outcomes: dict[str, float]) -> str:
     """'arrived 83%, obstacle 2%, ...', largest first, leaving out outcomes under 0.5 %."""
     parts = sorted(outcomes.items(), key=lambda item: -item[1])
@@ -125,10 +136,12 @@ def probe_table(stages: list[Stage]) -> list[str]:
 
 def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceResult,
                  reductions: list[tuple[str, Any, Any]], command: str, pilot: dict | None = None,
-                 designs: list[dict] | None = None, budget_s: float | None = None) -> Path:
+                 designs: list[dict] | None = None, budget_s: float | None = None,
+                 beside: tuple[ReproduceConfig, list[Stage], dict[str, dict]] | None = None) -> Path:
     """Write ``REPORT.md`` (and the combined figures) into the run folder. ``pilot``: endpoint ->
     ``between_runs.Components`` measured before this run (the detectable effects are stated from them);
-    ``designs``: a ``between_runs.design_table`` to print, with the one chosen within ``budget_s``."""
+    ``designs``: a ``between_runs.design_table`` to print, with the one chosen within ``budget_s``; ``beside``:
+    ``study.read_beside`` of a study under another protocol, its own section with its own gates."""
     out = Path(cfg.out)
     figures = out / FIGURES_DIR
     figures.mkdir(parents=True, exist_ok=True)
@@ -147,6 +160,8 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
         planning = {"pilot": {k: (c.to_dict() if c else None) for k, c in pilot.items()}} if pilot else {}
         if designs:
             planning.update(designs=designs, budget_s=budget_s)
+        if beside:
+            planning["beside"] = {"path": cfg.beside, **beside[2]}
         atomic_write_text(out / STUDY_JSON, strict_dumps({**statistics, "secondary_scenes": secondary_statistics,
                                                           **planning}, indent=1))
     lines = [f"# crl reproduce: preset `{cfg.preset}`", "",
@@ -155,7 +170,15 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
              "Every number in the tables below is ours unless its column is headed **Paper**; the paper's numbers "
              "are printed beside ours for reference only (other simulator, other scenes).", "",
              f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}.", "", *study_section(cfg, stages, statistics, pilot),
+             *answer_figure(statistics.get(cfg.selection), figures / plots.ANSWER_PNG, rel),
              *design_section(designs or [], budget_s), *secondary]
+    if beside:
+        other_cfg, other_stages, other = beside
+        protocol = other[other_cfg.selection].get("protocol") or "another protocol"
+        lines += [*study_section(other_cfg, other_stages, other, title=(
+                      f"## The same question under {protocol}, beside it (the study in `{cfg.beside}`, recomputed "
+                      "from its trials.csv under the rules and gates above)")),
+                  *answer_figure(other.get(other_cfg.selection), figures / f"beside-{plots.ANSWER_PNG}", rel)]
     if "shapes" in docs:
         lines += ["## Does CRL beat RAE on unseen shapes? (table 5's suite, episodes resampled)", "", *answer(docs), ""]
     lines += ["## What ran", "", *stage_table(stages, result), "",

@@ -13,6 +13,7 @@ from crl.evaluate.paper import PAPER, arm_method, is_rae_arm
 from crl.evaluate.suites import SCENES
 from crl.evaluate.tables import _finite, _table, method_name
 from crl.evaluate.trials_file import read_trials
+from crl.finetune.algorithms import ALGORITHMS, get_algorithm
 from crl.finetune.selection import SELECTION_RULE, read_scores, select
 from crl.reproduce.plan import Stage
 
@@ -52,7 +53,15 @@ def study_statistics(stages: list[Stage], selection: str, stage: Stage | None = 
     out = {selection: between_runs.study(trials, runs, reference, treatment, **options)}
     if f"{reference}-last" in labels and f"{treatment}-last" in labels:
         out["last"] = between_runs.study(trials, runs, f"{reference}-last", f"{treatment}-last", **options)
-    return out
+    protocol = protocol_label(t.get("algorithm", "") for t in trials if t["policy"] in (reference, treatment))
+    return {key: {**result, "protocol": protocol} for key, result in out.items()}
+
+
+def protocol_label(algorithms) -> str:
+    """How the report names the protocol that trained the arms, from their trials' ``algorithm`` (empty in a
+    trials.csv from before the column, when SAC was the only one)."""
+    names = sorted({name or "sac" for name in algorithms})
+    return " + ".join(get_algorithm(name).label if name in ALGORITHMS else name for name in names)
 
 
 def paper_endpoints() -> dict[str, float]:
@@ -97,7 +106,7 @@ def detectable_lines(design: between_runs.Design, components: dict, source: str,
 
 
 def study_section(cfg: ReproduceConfig, stages: list[Stage], statistics: dict[str, dict],
-                  pilot: dict | None = None) -> list[str]:
+                  pilot: dict | None = None, title: str = "") -> list[str]:
     """The study's endpoints, their detectable effects, decision rules and gates (all before any number), the
     validity anchors, then the endpoints and the verdict, the variance decomposition, per run and per arm.
     ``pilot``: endpoint -> ``between_runs.Components`` measured before the run (``between_runs.components_of`` of
@@ -110,7 +119,9 @@ def study_section(cfg: ReproduceConfig, stages: list[Stage], statistics: dict[st
     else:
         components = between_runs.components_of(primary) if ran else {}
         source = "from this study's own spread (computed after the run; a pilot states it before)"
-    lines = ["## The study: does CRL generalise better to unseen shapes than RAE?", "",
+    protocol = (primary or {}).get("protocol")
+    lines = [title or ("## The study" + (f" ({protocol})" if protocol else "")
+                       + ": does CRL generalise better to unseen shapes than RAE?"), "",
              "### Endpoints, decision rules and gates, fixed before the run", "",
              f"Design: {design.pretrain_seeds} pretrain seed(s) x {design.finetune_seeds} finetune seed(s) = "
              f"{design.runs_per_arm} run(s) per arm, each flying the same {design.layouts} layouts.", "",

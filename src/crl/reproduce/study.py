@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 from crl.config import ReproduceConfig, dump_yaml
+from crl.config.engine import build, load_yaml
 from crl.config.worlds import describe_world, world_id
 from crl.errors import UserError
 from crl.evaluate import between_runs
@@ -71,6 +72,7 @@ def reproduce(cfg: ReproduceConfig, show_progress: bool = True, echo=print, conf
 def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progress: bool, echo,
                confirmed: bool, lock_out) -> ReproduceResult:
     pilot = read_pilot(cfg.pilot)  # a bad pilot file fails now, not after the study
+    beside = read_beside(cfg.beside)
     done = {s.id for s in stages if finished(out, s)}
     notes = {}
     for stage in stages:  # a marker says a stage finished; its outputs must say so too
@@ -104,7 +106,7 @@ def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progre
     plan = size_next_study(cfg, stages, out)
     result.report = write_report(cfg, stages, result, reductions(cfg, stages), command_lines(cfg),
                                  pilot=pilot, designs=plan and plan["designs"],
-                                 budget_s=plan and plan["budget_s"])
+                                 budget_s=plan and plan["budget_s"], beside=beside)
     return result
 
 
@@ -117,6 +119,26 @@ def read_pilot(path: str) -> dict | None:
         return between_runs.components_of(document.get("best") or document[next(iter(document))])
     except (OSError, ValueError, KeyError, StopIteration, TypeError, AttributeError) as error:
         raise UserError(f"pilot {path!r} is not a study.json that crl reproduce wrote ({error})") from None
+
+
+def read_beside(path: str) -> tuple[ReproduceConfig, list[Stage], dict[str, dict]] | None:
+    """A finished study trained under another protocol: its config, its stages (re-planned from its own
+    reproduce.yaml into its folder) and its study recomputed from its trials.csv; None without one."""
+    if not path:
+        return None
+    folder = Path(path)
+    try:
+        saved = load_yaml(folder / REPRODUCE_YAML)
+        cfg = build(ReproduceConfig, str(saved.get("preset", "paper")), folder / REPRODUCE_YAML, out=str(folder),
+                    check=False)
+        stages = plan(cfg)
+    except UserError as error:
+        raise UserError(f"beside {path!r} is not a folder that crl reproduce wrote ({error})") from None
+    statistics = study_statistics(stages, cfg.selection)
+    if not statistics:
+        raise UserError(f"beside {path!r} holds no study evaluation (the {between_runs.STUDY_SUITE} suite's trials "
+                        "of a rae arm); point it at a finished crl reproduce folder")
+    return cfg, stages, statistics
 
 
 def size_next_study(cfg: ReproduceConfig, stages: list[Stage], out: Path) -> dict | None:
