@@ -93,11 +93,12 @@ def sim_preview(
     show: bool,
     out: Path = typer.Option(Path("preview.png"), "--out", help="PNG: every UAV's depth view and a top-down map."),
     video: Optional[Path] = typer.Option(None, "--video", help="Also write an MP4 of a scripted episode."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out and --video if they exist."),
 ) -> None:
     """Write a picture of one scene (and optionally a video of a scripted episode)."""
     from crl.sim.preview import preview
 
-    for path in preview(cfg, out, video):
+    for path in preview(cfg, out, video, overwrite):
         if show:  # --quiet: warnings and errors only, on every command
             typer.echo(f"wrote {path}")
 

@@ -17,6 +17,7 @@ import contextlib
 import errno
 import fcntl
 import os
+import stat
 import sys
 from pathlib import Path
 
@@ -35,14 +36,29 @@ def is_secondary_rank() -> bool:
     return any(os.environ.get(name, "0") not in ("", "0") for name in ("RANK", "LOCAL_RANK", "NODE_RANK"))
 
 
+def check_lock_file(folder: str | Path) -> None:
+    """A lock file crl did not make (a symbolic link to a user's file, a FIFO, a folder) is refused, never
+    followed: crl would otherwise truncate the link's target, or hang opening a FIFO."""
+    path = lock_path(folder)
+    try:
+        mode = os.lstat(path).st_mode
+    except OSError:  # none yet (or unreadable: the open that follows says so)
+        return
+    if not stat.S_ISREG(mode):
+        kind = "a symbolic link" if stat.S_ISLNK(mode) else "not a regular file"
+        raise UserError(f"{str(path)!r} is {kind}: crl keeps its own lock file there and follows no link; "
+                        "remove it and run again")
+
+
 def lock_holder(folder: str | Path) -> str | None:
     """Who writes ``folder`` now (``pid N: crl collect``), or None; for readers, which take no lock.
 
     It asks for a shared lock and lets go at once: a writer starting in that instant is refused as
     if the folder were busy.
     """
+    check_lock_file(folder)
     try:
-        handle = os.open(lock_path(folder), os.O_RDONLY)
+        handle = os.open(lock_path(folder), os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except OSError:  # no lock file: nobody has written there since locks exist
         return None
     try:
@@ -66,9 +82,10 @@ def folder_lock(folder: str | Path, what: str, allow_read_only: bool = False):
     folder = Path(folder)
     if folder.exists() and not folder.is_dir():
         raise UserError(f"{what} {str(folder)!r} is a file; give a folder")
+    check_lock_file(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        handle = os.open(lock_path(folder), os.O_RDWR | os.O_CREAT, 0o644)
+        handle = os.open(lock_path(folder), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)
     except OSError as error:
         if error.errno in READ_ONLY_ERRORS and allow_read_only and folder.is_dir():
             yield False

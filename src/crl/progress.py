@@ -1,7 +1,7 @@
 """Progress and log output that reads well in a terminal and in a log file alike.
 
 On a terminal a stage shows a rich progress bar on stderr; when output goes to a file or a pipe
-(nohup, CI, ``| tee``) it logs a plain line every ``PLAIN_INTERVAL_S`` seconds instead, so a log
+(nohup, CI, ``| tee``) it logs a plain line every ``$CRL_PROGRESS_INTERVAL`` seconds (30) instead, so a log
 holds no carriage-return redraws. Messages go through stdlib ``logging`` (``crl`` and Lightning's
 loggers), which ``--quiet`` and ``--verbose`` set; Lightning's tips are dropped and each of its
 messages is shown once per process, not once per stage.
@@ -14,8 +14,22 @@ import os
 import sys
 import time
 
-PLAIN_INTERVAL_S = float(os.environ.get("CRL_PROGRESS_INTERVAL", "30"))
-"""Seconds between plain progress lines when output is not a terminal."""
+from crl.errors import UserError
+
+PLAIN_INTERVAL_ENV = "CRL_PROGRESS_INTERVAL"
+
+
+def plain_interval_s() -> float:
+    """Seconds between plain progress lines when output is not a terminal: ``$CRL_PROGRESS_INTERVAL``, else 30.
+    Read when a stage starts, so a bad value is one line from the command, not a traceback at import."""
+    text = os.environ.get(PLAIN_INTERVAL_ENV, "30")
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = float("nan")
+    if not 0 <= seconds < float("inf"):
+        raise UserError(f"{PLAIN_INTERVAL_ENV}={text!r} is not a number of seconds >= 0; unset it or give e.g. 30")
+    return seconds
 
 log = logging.getLogger("crl")
 
@@ -113,11 +127,11 @@ class StageProgress:
     """
 
     def __init__(self, name: str, total: int, completed: int = 0, show: bool = True, unit: str = "episodes",
-                 plain: bool | None = None, interval_s: float = PLAIN_INTERVAL_S):
+                 plain: bool | None = None, interval_s: float | None = None):
         self.name, self.total, self.completed, self.unit = name, total, completed, unit
         self.show = show
         self.plain = (not interactive()) if plain is None else plain
-        self.interval_s = interval_s
+        self.interval_s = plain_interval_s() if interval_s is None else interval_s
         self.status = ""
         self._start = time.perf_counter()
         self._first = completed

@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
+from crl.files import atomic_path
 from crl.finetune.algorithms import ALGORITHMS
 from crl.finetune.methods import METHODS
 from crl.hparams import write_hparams
@@ -91,7 +92,9 @@ class RunLog:
             kept = []
             if resume_episode is not None and path.exists():
                 kept = [row for row in read_csv(path) if int(row["episode"]) <= resume_episode]
-            with path.open("w", newline="") as handle:
+            with atomic_path(path) as temporary, temporary.open("w", newline="") as handle:
+                # A new file put in place, never one opened through a link: a symlink there is replaced, and
+                # the file it pointed at (crl did not write it) is left as it was.
                 writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
                 writer.writeheader()
                 writer.writerows(kept)

@@ -54,6 +54,18 @@ MINARI_FILES = ("data/main_data.hdf5", "data/metadata.json")
 """What ``minari.create_dataset_from_buffers`` writes into a dataset's folder."""
 
 
+DATASET_ID = re.compile(r"([A-Za-z0-9][A-Za-z0-9_.-]*/)*[A-Za-z0-9][A-Za-z0-9_.-]*-v[0-9]+")
+"""Minari's ``namespace/name-vN`` (namespaces may nest); each part starts with a letter or digit, so no id is
+absolute or climbs out with ``..``: checked before anything is created."""
+
+
+def check_dataset_id(dataset_id: str) -> str:
+    if not DATASET_ID.fullmatch(dataset_id) or "/../" in f"/{dataset_id}/":
+        raise UserError(f"dataset id {dataset_id!r} is not a Minari id (namespace/name-vN, e.g. crl/paired-cube-v0: "
+                        "letters, digits, '_', '.', '-', no absolute path or '..')")
+    return dataset_id
+
+
 def default_dataset_id(path: Path, variant: str) -> str:
     name = re.sub(r"[^a-z0-9]+", "-", path.stem.lower()).strip("-") or "paired"
     return f"crl/{name}-{variant}-v0"
@@ -99,7 +111,7 @@ def export_minari(path: str | Path, variant: str | None = None, dataset_id: str 
     variant = variant or variants[0]
     check_choice("variant of this dataset", variant, variants)
     sim = from_dict(SimConfig, manifest["config"]["sim"])
-    dataset_id = dataset_id or default_dataset_id(path, variant)
+    dataset_id = check_dataset_id(dataset_id or default_dataset_id(path, variant))
     folder = minari.storage.get_dataset_path(dataset_id)
     remove_earlier_export(dataset_id, folder, overwrite)
     provenance = provenance or Provenance()

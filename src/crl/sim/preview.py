@@ -12,7 +12,9 @@ import cv2
 import numpy as np
 
 from crl.config import SimConfig
-from crl.data.view import COLOURS, Tile, TopDownMap, check_output, flight_picture, map_side, write_video
+from crl.data.view import (COLOURS, VIDEO_SUFFIXES, Tile, TopDownMap, check_output, flight_picture, map_side,
+                           write_video)
+from crl.files import atomic_path
 from crl.sim.builtin_policies import ScriptedPolicy, bind_world
 from crl.sim.env import MultiUAVEnv
 
@@ -74,22 +76,27 @@ class FlightPainter:
         return flight_picture(rows, cfg.depth_max, self._map.draw(self.trails, list(range(env.num_uavs)), title))
 
 
-def preview(config: SimConfig, out: Path, video: Path | None = None) -> list[Path]:
-    """Write ``out`` (PNG of the first instant) and optionally ``video`` (MP4 of a scripted episode)."""
+def preview(config: SimConfig, out: Path, video: Path | None = None, overwrite: bool = False) -> list[Path]:
+    """Write ``out`` (PNG of the first instant) and optionally ``video`` (MP4 of a scripted episode); a file that
+    exists is refused before anything is flown unless ``overwrite`` (the rule of every crl output file)."""
+    out = Path(out)
+    if out.suffix.lower() not in STILL_SUFFIXES:
+        out = out.with_name(out.name + ".png")
+    check_output(out, STILL_SUFFIXES, overwrite)
+    if video is not None:
+        video = check_output(Path(video), VIDEO_SUFFIXES, overwrite)
     written = []
     with MultiUAVEnv(config) as env:
         obs = env.reset(seed=config.seed)
-        out = Path(out)
-        if out.suffix.lower() not in STILL_SUFFIXES:
-            out = out.with_name(out.name + ".png")
         out.parent.mkdir(parents=True, exist_ok=True)
         painter = FlightPainter(env)
         painter.restart()
-        if not cv2.imwrite(str(out), cv2.cvtColor(painter.draw(obs), cv2.COLOR_RGB2BGR)):
-            raise OSError(f"OpenCV could not write {str(out)!r}")
+        with atomic_path(out, suffix=out.suffix) as temporary:
+            if not cv2.imwrite(str(temporary), cv2.cvtColor(painter.draw(obs), cv2.COLOR_RGB2BGR)):
+                raise OSError(f"OpenCV could not write {str(out)!r}")
         written.append(out)
         if video is not None:
-            written.append(record_video(env, ScriptedPolicy(config), Path(video), seed=config.seed))
+            written.append(record_video(env, ScriptedPolicy(config), video, seed=config.seed))
     return written
 
 
