@@ -118,6 +118,8 @@ def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path, crl_in_process):
     assert "estimated time left" in result.stdout and "reduced against the paper's scale" in result.stdout
     assert "reproduce.baselines: paper ['autoaugment', 'drac', 'se'] -> []" in result.stdout
     assert "with --jobs 2" in result.stdout
+    assert "design: 2 pretrain x 5 finetune seeds = 10 runs per arm (rae-flown, crl), trained by DAgger from the oracle" \
+        in result.stdout
     for stage in ("collect", "pretrain-crl-p1", "finetune-rae-flown-frozen-p1-f2", "evaluate-generalisation"):
         assert stage in result.stdout
     assert not (tmp_path / "never").exists()

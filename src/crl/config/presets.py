@@ -26,16 +26,17 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         "evaluate": {"episodes": 20, "seeds": 2},
         # The study (docs/cpu_study, STUDY.md), in the `study` world (docs/world.md), on the protocol the pilot chose
         # (docs/protocols.md): the policy head imitates the oracle (DAgger) on frozen encoders, because SAC at this
-        # budget stops mid-climb and its runs spread by 14.6 pp against imitation's 5.8. 2 pretrain x 3 finetune
-        # seeds per arm (crossed: each finetune seed serves both arms) for the paper's RAE (cube view only,
+        # budget stops mid-climb and its runs spread by 14.6 pp against imitation's 5.8. 2 pretrain x 5 finetune
+        # seeds per arm, 10 runs (crossed: each finetune seed serves both arms; the SAC study put most of the spread
+        # on finetune seeds, which cost no pretraining) for the paper's RAE (cube view only,
         # `rae-flown`) and CRL (the authors' loss form), short pretraining (300 steps of three views), 20 imitation
-        # episodes with one validation at the end (the pilot's validations were flat from episode 10 on), one test
+        # episodes with one validation at the end (the pilot's validations rose to episode 20, then were flat), one test
         # suite on 10 shared layouts, the positive control (the gate) and the random-encoder anchor 3 runs each:
         # what one 3-hour session of this 2-core machine fits beside the work around it (a stage here takes 1.5-2.5x
         # the time model's estimate; docs/cpu_study/REPORT.md). inv, decor and table 7's baselines are left out.
         "reproduce": {"preset": "cpu", "objectives": ["rae-flown", "crl"], "baselines": [], "suites": ["generalisation"],
                       "study_scenes": ["paper"],
-                      "pretrain_seeds": [0, 1], "finetune_seeds": [0, 1, 2], "encoder_mode": "frozen",
+                      "pretrain_seeds": [0, 1], "finetune_seeds": [0, 1, 2, 3, 4], "encoder_mode": "frozen",
                       "eval_episodes": 10, "eval_seeds": 1, "workers": 2, "jobs": 2, "anchor_runs": 3,
                       "sensitivity_last": False,
                       "pretrain": {"max_steps": 300, "batch_size": 64},

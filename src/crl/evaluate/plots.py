@@ -160,6 +160,30 @@ def plot_study_answer(result: dict, path: Path, title: str = "") -> Path:
     return save_figure(fig, path, tight=False)
 
 
+PROFILES_PNG = "performance_profiles.png"
+
+
+def plot_performance_profiles(summary: dict, path: Path) -> Path:
+    """rliable's performance profiles (``between_runs.rliable_summary``): per arm, the share of runs x scenes whose
+    success rate exceeds each threshold, with its stratified bootstrap band."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6.0, 4.0), dpi=90)
+    taus = 100 * np.asarray(summary["taus"])
+    for arm, entry in summary["arms"].items():
+        profile = entry["profile"]
+        line, = ax.plot(taus, profile["value"], lw=2, label=f"{method_name(arm)} ({entry['runs']} runs)")
+        ax.fill_between(taus, profile["low"], profile["high"], color=line.get_color(), alpha=0.2)
+    ax.set_xlabel("Success rate threshold tau (%)")
+    ax.set_ylabel("Fraction of runs x scenes with SR > tau")
+    ax.set_xlim(0, 100)
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower left")
+    ax.set_title(f"Performance profiles over {', '.join(summary['tasks'])} "
+                 f"({100 * summary['confidence']:.0f}% bands)", fontsize=9)
+    return save_figure(fig, path)
+
+
 def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str] | None = None,
                          groups: list[str] | None = None) -> Path:
     """Learning curves (``crl.learning_curves``) with the methods named as the tables name them."""

@@ -12,10 +12,10 @@ from pathlib import Path
 from typing import Any
 
 from crl.config import ReproduceConfig
-from crl.evaluate import plots
+from crl.evaluate import between_runs, plots
 from crl.evaluate.between_runs import parse_run_name
 from crl.evaluate.paper import PAPER, arm_method, is_rae_arm
-from crl.evaluate.tables import _finite, _table, notes, suite_sections
+from crl.evaluate.tables import _finite, _table, method_name, notes, suite_sections
 from crl.evaluate.suites import SUITES
 from crl.files import atomic_write_text
 from crl.jsonio import strict_dumps
@@ -91,6 +91,37 @@ def answer_figure(result: dict | None, path: Path, rel) -> list[str]:
             f"![the study's answer]({rel(path)})", ""]
 
 
+def add_rliable(statistics: dict[str, dict], selection: str) -> dict[str, dict]:
+    """The selected policies' study result with rliable's outputs added (kept in study.json), where each arm has
+    at least two runs."""
+    result = statistics.get(selection)
+    if result and "error" not in result and len(result["per_run"]) >= 2 * len(result["arms"]):
+        result["rliable"] = between_runs.rliable_summary(result)
+    return statistics
+
+
+def aggregate_section(result: dict | None, path: Path, rel) -> list[str]:
+    """rliable's outputs on the study's runs (``between_runs.rliable_summary``): IQM per arm, the probability of
+    improvement and performance profiles, each with a stratified bootstrap interval over runs."""
+    summary = (result or {}).get("rliable")
+    if summary is None:
+        return []
+    rows = [[method_name(arm), entry["runs"], f"{100 * entry['iqm']['value']:.1f} [{100 * entry['iqm']['low']:.1f}, "
+             f"{100 * entry['iqm']['high']:.1f}]"] for arm, entry in summary["arms"].items()]
+    lines = ["### rliable's outputs (Agarwal et al. 2021): runs resampled within each scene", "",
+             f"Scores: each run's success rate on {', '.join(summary['tasks'])} (rliable's tasks); "
+             f"{100 * summary['confidence']:.0f}% stratified bootstrap intervals ({summary['resamples']} resamples) "
+             "over runs, the test layouts held fixed, so they are narrower than the crossed intervals above, "
+             "which the verdict reads.", "", *_table(["Arm", "Runs", "IQM success rate (%)"], rows), ""]
+    if "improvement" in summary:
+        p = summary["improvement"]
+        lines += [f"Probability of improvement P({method_name(p['of'])} > {method_name(p['over'])}) = "
+                  f"{p['value']:.3f} [{p['low']:.3f}, {p['high']:.3f}] (0.5: neither is better).", ""]
+    plots.plot_performance_profiles(summary, path)
+    return lines + ["Performance profiles: the share of runs x scenes above each success rate.", "",
+                    f"![performance profiles]({rel(path)})", ""]
+
+
 def outcome_summary(outcomes: dict[str, float]) -> str:
     """'arrived 83%, obstacle 2%, ...', largest first, leaving out outcomes under 0.5 %."""
     parts = sorted(outcomes.items(), key=lambda item: -item[1])
@@ -154,7 +185,9 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
     def rel(path: Path) -> str:
         return os.path.relpath(path, out)
 
-    statistics = study_statistics(stages, cfg.selection)
+    statistics = add_rliable(study_statistics(stages, cfg.selection), cfg.selection)
+    if beside:
+        add_rliable(beside[2], beside[0].selection)
     secondary, secondary_statistics = secondary_sections(stages, cfg.selection)
     if statistics:
         planning = {"pilot": {k: (c.to_dict() if c else None) for k, c in pilot.items()}} if pilot else {}
@@ -171,6 +204,7 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
              "are printed beside ours for reference only (other simulator, other scenes).", "",
              f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}.", "", *study_section(cfg, stages, statistics, pilot),
              *answer_figure(statistics.get(cfg.selection), figures / plots.ANSWER_PNG, rel),
+             *aggregate_section(statistics.get(cfg.selection), figures / plots.PROFILES_PNG, rel),
              *design_section(designs or [], budget_s), *secondary]
     if beside:
         other_cfg, other_stages, other = beside
@@ -178,7 +212,8 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
         lines += [*study_section(other_cfg, other_stages, other, title=(
                       f"## The same question under {protocol}, beside it (the study in `{cfg.beside}`, recomputed "
                       "from its trials.csv under the rules and gates above)")),
-                  *answer_figure(other.get(other_cfg.selection), figures / f"beside-{plots.ANSWER_PNG}", rel)]
+                  *answer_figure(other.get(other_cfg.selection), figures / f"beside-{plots.ANSWER_PNG}", rel),
+                  *aggregate_section(other.get(other_cfg.selection), figures / f"beside-{plots.PROFILES_PNG}", rel)]
     if "shapes" in docs:
         lines += ["## Does CRL beat RAE on unseen shapes? (table 5's suite, episodes resampled)", "", *answer(docs), ""]
     lines += ["## What ran", "", *stage_table(stages, result), "",

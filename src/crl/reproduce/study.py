@@ -14,6 +14,7 @@ from crl.config.engine import build, load_yaml
 from crl.config.worlds import describe_world, world_id
 from crl.errors import UserError
 from crl.evaluate import between_runs
+from crl.finetune.algorithms import get_algorithm
 from crl.reproduce.report import write_report
 from crl.reproduce.report_designs import pilot_lines
 from crl.reproduce.report_study import study_statistics
@@ -29,7 +30,8 @@ from crl.reproduce.time_model import confirm_long_run, design_seconds, makespan,
 
 
 def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> str:
-    lines = [f"crl reproduce --preset {cfg.preset} --out {cfg.out}: {len(stages)} stages", world_line(stages)]
+    lines = [f"crl reproduce --preset {cfg.preset} --out {cfg.out}: {len(stages)} stages", world_line(stages),
+             design_line(cfg, stages)]
     width = max(len(s.id) for s in stages)
     for i, stage in enumerate(stages, 1):
         status = "done" if stage.id in done else f"~{_duration(stage.estimate_s)}"
@@ -51,6 +53,17 @@ def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> st
     else:
         lines.append("the paper's scale: nothing reduced")
     return "\n".join(lines)
+
+
+def design_line(cfg: ReproduceConfig, stages: list[Stage]) -> str:
+    """The study's design as the report will state it: runs per arm, the protocol, the anchors' runs, layouts."""
+    finetunes = [s.config for s in stages if s.kind == "finetune"]
+    protocols = sorted({get_algorithm(c.algorithm).label for c in finetunes})
+    return (f"design: {len(cfg.pretrain_seeds)} pretrain x {len(cfg.finetune_seeds)} finetune seeds = "
+            f"{len(cfg.pretrain_seeds) * len(cfg.finetune_seeds)} runs per arm ({', '.join(cfg.objectives)}), "
+            f"trained by {' / '.join(protocols) or 'nothing'}; "
+            + (f"the positive control and the random encoder {cfg.anchor_runs} run(s) each; " if cfg.anchors else "")
+            + f"{cfg.eval_episodes * cfg.eval_seeds} shared test layouts per scene")
 
 
 def world_line(stages: list[Stage]) -> str:

@@ -24,9 +24,12 @@ Everything here is a pure function of trial records (``crl evaluate``'s ``trials
 
 The package: ``runs`` (trial records as runs and arms), ``variance`` (components, half-widths, detectable
 effects), ``bootstrap`` (the intervals), ``designs`` (what a pilot says to run), ``rules`` (the decision rule and
-the gates) and ``analysis`` (``study`` itself). Every name is re-exported here, where callers import it.
+the gates), ``analysis`` (``study`` itself) and ``aggregate`` (rliable's IQM, probability of improvement and
+performance profiles over runs). Every name is re-exported here, where callers import it.
 """
 
+from crl.evaluate.between_runs.aggregate import (TASKS, arm_scores, iqm, probability_of_improvement,  # noqa: F401
+                                                 rliable_summary, score_distribution, stratified_bootstrap)
 from crl.evaluate.between_runs.analysis import (ARM_ENDPOINTS, ORACLE, POSITIVE_CONTROL, RANDOM_ARM,  # noqa: F401
                                                 SCRIPTED, SEEKER,
                                                 anchor_labels, anchors, arm_statistics, paired_view, study)
