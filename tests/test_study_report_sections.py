@@ -167,3 +167,21 @@ def test_a_study_beside_another_protocol_reports_two_sections_with_their_own_gat
     (tmp_path / "empty").mkdir()
     with pytest.raises(UserError, match="is not a folder that crl reproduce wrote"):
         read_beside(str(tmp_path / "empty"))
+
+
+@pytest.mark.parametrize("folder", ["cpu_study", "cpu_study_sac"])
+def test_a_committed_study_recomputes_from_its_own_trials(folder):
+    """docs/cpu_study (imitation) and docs/cpu_study_sac (SAC, the paper's protocol): each run's numbers
+    recomputed from the committed trials.csv are the ones its study.json reports."""
+    import json
+    from pathlib import Path
+
+    from crl.reproduce.study import read_beside
+
+    path = Path(__file__).resolve().parents[1] / "docs" / folder
+    cfg, _, statistics = read_beside(str(path))
+    committed = json.loads((path / "study.json").read_text())[cfg.selection]["per_run"]
+    recomputed = statistics[cfg.selection]["per_run"]
+    assert len(recomputed) == len(committed) >= 12
+    for ours, theirs in zip(recomputed, committed):
+        assert ours == pytest.approx(theirs), (ours["arm"], ours["pretrain_seed"], ours["finetune_seed"])

@@ -112,6 +112,15 @@ def _thousands(ax) -> None:
     ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k" if abs(v) >= 1000 else f"{v:g}"))
 
 
+def mean_band(runs: np.ndarray, resamples: int = 1000, confidence: float = 0.95, seed: int = 0):
+    """Percentile bootstrap interval, runs resampled, of the mean curve of ``runs`` ``[runs, points]``: the
+    interval across runs that rliable draws around an aggregate learning curve."""
+    rng = np.random.default_rng(seed)
+    means = runs[rng.integers(0, len(runs), size=(resamples, len(runs)))].mean(axis=1)
+    tail = 100 * (1 - confidence) / 2
+    return np.percentile(means, tail, axis=0), np.percentile(means, 100 - tail, axis=0)
+
+
 def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str] | None = None,
                          name: Callable[[str], str] = str, groups: list[str] | None = None) -> Path:
     """One panel per logged quantity (success, return, losses) over environment steps.
@@ -119,7 +128,8 @@ def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str
     Without ``groups``, one line per run: each episode as a dot, the moving mean of ``CURVE_WINDOW`` episodes as
     the line, and a finetune run's greedy evaluations (``evaluations.csv``) as circles on its success panel. With
     ``groups`` (one per source: the run's arm), one colour per group: each run's moving mean thin, the group's mean
-    over its runs bold (on the steps all its runs reached), and one legend entry per group. ``name`` turns a label
+    over its runs bold (on the steps all its runs reached) in its 95 % bootstrap band across runs, and one legend
+    entry per group. ``name`` turns a label
     or a group into the legend's text."""
     logs = read_logs(sources)
     plt = pyplot()
@@ -144,8 +154,10 @@ def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str
                 if curves:
                     end = min(x[-1] for _, x, _ in curves if len(x))
                     grid = np.linspace(max(x[0] for _, x, _ in curves if len(x)), end, 200)
-                    mean = np.mean([np.interp(grid, x, moving_mean(y)) for _, x, y in curves], axis=0)
-                    ax.plot(grid, mean, color=colour, lw=2.2, label=f"{name(group)} ({len(curves)} runs)")
+                    runs = np.array([np.interp(grid, x, moving_mean(y)) for _, x, y in curves])
+                    ax.plot(grid, runs.mean(axis=0), color=colour, lw=2.2, label=f"{name(group)} ({len(curves)} runs)")
+                    if len(curves) >= 2:
+                        ax.fill_between(grid, *mean_band(runs), color=colour, alpha=0.15, lw=0)
         else:
             for log, label in zip(logs, labels):
                 if quantity not in log:
