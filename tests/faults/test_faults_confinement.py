@@ -55,3 +55,22 @@ def test_the_marker_check_is_where_every_output_folder_reads_it(tmp_path, escapi
     (tmp_path / OUTPUTS_MARKER).write_text(json.dumps({"kind": "probe", "files": ["probe.json", escaping]}))
     with pytest.raises(UserError, match="is not a file inside"):
         OutputFolder.read(tmp_path, "probe")
+
+
+def test_a_resumed_finetune_removes_what_a_killed_checkpoint_write_left_and_nothing_else(smoke_encoder, tmp_path):
+    """The probe's case: SIGTERM of finetune left checkpoints/last.pt.tmp-PID, which resume never removed."""
+    from crl.config import FinetuneConfig
+    from crl.finetune import finetune
+
+    def run(episodes, resume):
+        return finetune(build(FinetuneConfig, "smoke", out=str(tmp_path / "run"), episodes=episodes, resume=resume,
+                              encoder_mode="frozen", encoder=str(smoke_encoder), torch_threads=1), show_progress=False)
+
+    run(2, False)
+    checkpoints = tmp_path / "run" / "checkpoints"
+    killed, sidecar_left, mine = (checkpoints / "last.pt.tmp-4242", checkpoints / "last.pt.sha256.tmp-4242",
+                                  checkpoints / "last.pt.tmp-mine")
+    for path in (killed, sidecar_left, mine):
+        path.write_bytes(b"partial")
+    run(3, True)
+    assert not killed.exists() and not sidecar_left.exists() and mine.read_bytes() == b"partial"

@@ -19,6 +19,7 @@ from crl.artifacts import ArtifactFormat, read_artifact, write_artifact
 from crl.checksums import sha256_of, sidecar
 from crl.config import RESUME_MAY_CHANGE, FinetuneConfig, differences, to_dict
 from crl.errors import UserError
+from crl.files import temporaries_of
 from crl.finetune.methods import stored_finetune_config
 from crl.run_files import CHECKPOINTS_DIR, LAST_PT, run_config_for_resume
 
@@ -122,6 +123,10 @@ def restore_checkpoint(runner) -> str:
                         "run without --resume to start")
     state = read_checkpoint(path)
     check_resumable(runner.cfg, state)
+    written = [path, *([path.parent / state["replay_file"]] if state["replay_file"] else [])]
+    for file in [*written, *map(sidecar, written)]:
+        for leftover in temporaries_of(file):  # a write the signal cut short (last.pt.tmp-PID): never read
+            leftover.unlink(missing_ok=True)
     runner.agent.load_training_state(state["agent"])
     runner.state = RunState.from_dict(state)
     torch.set_rng_state(state["rng"]["torch"])
