@@ -37,14 +37,14 @@ def is_secondary_rank() -> bool:
 
 
 def check_lock_file(folder: str | Path) -> None:
-    """A lock file crl did not make (a symbolic link to a user's file, a FIFO, a folder) is refused, never
-    followed: crl would otherwise truncate the link's target, or hang opening a FIFO."""
+    """A lock file crl did not make (a symbolic link to a user's file, a FIFO) is refused, never followed: crl
+    would otherwise truncate the link's target, or hang opening a FIFO. A folder there stays an OS error (exit 1)."""
     path = lock_path(folder)
     try:
         mode = os.lstat(path).st_mode
     except OSError:  # none yet (or unreadable: the open that follows says so)
         return
-    if not stat.S_ISREG(mode):
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):  # a folder: the open that follows fails, an OS error
         kind = "a symbolic link" if stat.S_ISLNK(mode) else "not a regular file"
         raise UserError(f"{str(path)!r} is {kind}: crl keeps its own lock file there and follows no link; "
                         "remove it and run again")
