@@ -122,6 +122,16 @@ def aggregate_section(result: dict | None, path: Path, rel) -> list[str]:
                     f"![performance profiles]({rel(path)})", ""]
 
 
+def study_with_figures(cfg: ReproduceConfig, stages: list[Stage], statistics: dict[str, dict], figures: Path,
+                       prefix: str, rel, pilot: dict | None = None, title: str = "") -> list[str]:
+    """One study's section of REPORT.md: its statistics, the answer figure and rliable's outputs (figures named
+    with ``prefix``), the same for this run's study and for one beside it."""
+    result = statistics.get(cfg.selection)
+    return [*study_section(cfg, stages, statistics, pilot, title=title),
+            *answer_figure(result, figures / f"{prefix}{plots.ANSWER_PNG}", rel),
+            *aggregate_section(result, figures / f"{prefix}{plots.PROFILES_PNG}", rel)]
+
+
 def outcome_summary(outcomes: dict[str, float]) -> str:
     """'arrived 83%, obstacle 2%, ...', largest first, leaving out outcomes under 0.5 %."""
     parts = sorted(outcomes.items(), key=lambda item: -item[1])
@@ -202,18 +212,15 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
              "UAVs via Causal Representation Learning* (Sensors 2025) in a PyBullet simulator instead of AirSim. "
              "Every number in the tables below is ours unless its column is headed **Paper**; the paper's numbers "
              "are printed beside ours for reference only (other simulator, other scenes).", "",
-             f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}.", "", *study_section(cfg, stages, statistics, pilot),
-             *answer_figure(statistics.get(cfg.selection), figures / plots.ANSWER_PNG, rel),
-             *aggregate_section(statistics.get(cfg.selection), figures / plots.PROFILES_PNG, rel),
+             f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}.", "",
+             *study_with_figures(cfg, stages, statistics, figures, "", rel, pilot=pilot),
              *design_section(designs or [], budget_s), *secondary]
     if beside:
         other_cfg, other_stages, other = beside
         protocol = other[other_cfg.selection].get("protocol") or "another protocol"
-        lines += [*study_section(other_cfg, other_stages, other, title=(
-                      f"## The same question under {protocol}, beside it (the study in `{cfg.beside}`, recomputed "
-                      "from its trials.csv under the rules and gates above)")),
-                  *answer_figure(other.get(other_cfg.selection), figures / f"beside-{plots.ANSWER_PNG}", rel),
-                  *aggregate_section(other.get(other_cfg.selection), figures / f"beside-{plots.PROFILES_PNG}", rel)]
+        lines += study_with_figures(other_cfg, other_stages, other, figures, "beside-", rel, title=(
+            f"## The same question under {protocol}, beside it (the study in `{cfg.beside}`, recomputed "
+            "from its trials.csv under the rules and gates above)"))
     if "shapes" in docs:
         lines += ["## Does CRL beat RAE on unseen shapes? (table 5's suite, episodes resampled)", "", *answer(docs), ""]
     lines += ["## What ran", "", *stage_table(stages, result), "",
