@@ -11,6 +11,21 @@ import torch
 # Keep the suite inside its budget on 2 cores.
 torch.set_num_threads(1)
 
+STUDIES = "studies"
+"""The xdist group of the test files that share the session's smoke studies (``lean_study_on_two_jobs``):
+pytest-xdist's ``--dist loadgroup`` (pyproject's addopts) runs a group on one worker, so each study is built once. A
+file with module-scoped fixtures is its own group for the same reason; every other test goes to whichever worker is
+free."""
+
+
+def pytest_collection_modifyitems(items):
+    """The studies first: they are the longest group, so one worker starts them while the other takes the rest."""
+    def in_studies(item) -> bool:
+        mark = item.get_closest_marker("xdist_group")
+        return mark is not None and mark.args == (STUDIES,)
+
+    items.sort(key=lambda item: not in_studies(item))  # a stable sort: the file order is kept otherwise
+
 
 @pytest.fixture
 def require_gpu():

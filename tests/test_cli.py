@@ -327,13 +327,14 @@ def test_lightning_tips_are_dropped_and_library_messages_shown_once(capsys):
         setup_logging(logging.INFO)
         adopt_lightning_logging()  # as pretrain does once Lightning is imported
         lightning = logging.getLogger("lightning.pytorch.utilities.rank_zero")
+        shown = f"GPU available: False, used: False (test {id(capsys)})"  # a message no earlier test showed
         for _ in range(2):  # two pretrain stages in one reproduce
-            lightning.info("GPU available: False, used: False")
+            lightning.info(shown)
             lightning.info("💡 Tip: For seamless cloud logging, try installing litlogger")
         logging.getLogger("crl.progress").info("pretrain: 1/4 steps")
         logging.getLogger("crl.progress").info("pretrain: 1/4 steps")  # crl's own lines are never deduplicated
         lines = capsys.readouterr().err.splitlines()
-        assert lines == ["GPU available: False, used: False", "pretrain: 1/4 steps", "pretrain: 1/4 steps"]
+        assert lines == [shown, "pretrain: 1/4 steps", "pretrain: 1/4 steps"]
         setup_logging(logging.WARNING)  # --quiet
         lightning.info("TPU available: False")
         assert capsys.readouterr().err == ""

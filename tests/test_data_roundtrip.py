@@ -18,6 +18,8 @@ from crl.data.manifest import new_manifest, save_manifest
 from crl.data.shard import ShardWriter, sha256_of, shard_name
 from crl.errors import UserError
 
+pytestmark = pytest.mark.xdist_group("test_data_roundtrip")  # its module fixtures are built once, on one worker
+
 VARIANTS = ("cube", "sphere", "none")
 LAYOUT = schema.Layout(VARIANTS, image_size=16, num_uavs=2, num_obstacles=1)
 # Steps flown per (episode, agent); shard 0 holds episodes 0-1, shard 1 episode 2.

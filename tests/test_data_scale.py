@@ -12,6 +12,8 @@ from crl.data import PairedDepthDataset, open_dataset
 from crl.data.reader import MAX_OPEN_FILES
 from test_data_roundtrip import write_synthetic
 
+pytestmark = pytest.mark.xdist_group("test_data_scale")  # its module fixtures are built once, on one worker
+
 SHARD_COUNTS = (40, 80, 160)
 """Each train split (90 % of the shards) holds more files than the reader keeps open (``MAX_OPEN_FILES``)."""
 

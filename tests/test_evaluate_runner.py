@@ -12,6 +12,8 @@ from crl.evaluate.planning import PolicyEntry, Task, parse_policies
 from crl.evaluate.suites import SUITES, episode_seeds, suite_scenarios
 from crl.evaluate.trials_file import read_trials
 
+pytestmark = pytest.mark.xdist_group("test_evaluate_runner")  # its module fixtures are built once, on one worker
+
 
 def test_suites_hold_the_papers_scenarios():
     names = {suite: [s.name for s in suite_scenarios(suite)] for suite in SUITES}

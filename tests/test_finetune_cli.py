@@ -17,6 +17,8 @@ from crl.finetune import agent as agent_module
 from crl.nets import Encoder, EncoderSpec, read_encoder_file, save_encoder
 from crl.sim import MultiUAVEnv
 
+pytestmark = pytest.mark.xdist_group("test_finetune_cli")  # its module fixtures are built once, on one worker
+
 
 def rows(path):
     with open(path, newline="") as handle:

@@ -19,7 +19,7 @@ from crl.evaluate.suites import SUITES
 from crl.reproduce import makespan, plan, reproduce
 from crl.reproduce.report import outcome_summary
 
-pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("studies")]  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
 
 STAGES = ["collect"] + [stage for o in ("rae-flown", "crl", "inv", "decor")
                          for stage in (f"pretrain-{o}-p0", f"finetune-{o}-frozen-p0-f0")] \

@@ -20,6 +20,8 @@ from crl.reproduce.study import format_plan
 from crl.run_files import (CHECKPOINTS_DIR, DIVERGED_JSON, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_CSV, METRICS_JSON,
                            POLICY_PT, PROBE_JSON, TABLE_MD)
 
+pytestmark = pytest.mark.xdist_group("test_stage_protocol")  # its module fixtures are built once, on one worker
+
 
 @pytest.fixture(scope="module")
 def smoke_stages():

@@ -15,6 +15,8 @@ from crl.errors import UserError
 from crl.evaluate.trials_file import read_trials, write_trials
 from crl.files import OUTPUTS_MARKER
 
+pytestmark = pytest.mark.xdist_group("test_trials_file")  # its module fixtures are built once, on one worker
+
 PILOT_TRIALS = Path(__file__).parents[1] / "docs" / "cpu_study_sac" / "pilot" / "eval" / "generalisation" / "trials.csv"
 
 

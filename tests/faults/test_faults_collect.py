@@ -20,6 +20,8 @@ from crl.locks import LOCK_NAME, folder_lock
 
 from .faults_helpers import alive, descendants, kill9, one_error_line, run_crl, shard_digests, start_crl, wait_for
 
+pytestmark = pytest.mark.xdist_group("test_faults_collect")  # its module fixtures are built once, on one worker
+
 EPISODES = 6
 
 
@@ -174,7 +176,7 @@ def test_kill_9_at_random_moments_then_rerun_equals_the_uninterrupted_run(tmp_pa
 @pytest.mark.slow
 def test_two_concurrent_collects_one_is_refused_the_other_finishes(tmp_path):
     out = tmp_path / "shared"
-    first = start_crl("collect", "--preset", "smoke", "--episodes", 60, "--set", "episodes_per_shard=1", "--out", out)
+    first = start_crl("collect", "--preset", "smoke", "--episodes", 100, "--set", "episodes_per_shard=1", "--out", out)
     assert wait_for(lambda: list((out / "shards").glob("*.tmp-*")), process=first)
     for extra in ([], ["--overwrite"], ["--seed", "5"]):  # the same run, a restart, other settings
         second = run_crl(*collect_args(out, *extra))

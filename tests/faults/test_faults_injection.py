@@ -29,6 +29,8 @@ from crl.errors import UserError
 
 from .faults_helpers import invoke
 
+pytestmark = pytest.mark.xdist_group("test_faults_injection")  # its module fixtures are built once, on one worker
+
 FLIPS = (0x01, 0xFF)
 """One flipped bit (how case 5 was found) and one smashed byte."""
 
