@@ -8,7 +8,7 @@ import pytest
 from crl.config import EvaluateConfig, SimConfig, build
 from crl.evaluate import evaluate
 from crl.evaluate.flying import run_task
-from crl.evaluate.planning import PolicyEntry, Task, parse_policies
+from crl.evaluate.planning import PolicyEntry, Task, parse_policies, plan_tasks
 from crl.evaluate.suites import SUITES, episode_seeds, suite_scenarios
 from crl.evaluate.trials_file import read_trials
 
@@ -156,3 +156,21 @@ def test_arm_labels_name_their_method_even_with_hyphens():
     assert method_name("rae-flown-frozen") == "SAC + RAE (flown view), frozen"
     assert method_name("crl-frozen-last") == "CRL (ours), frozen, last"
     assert is_rae_arm("rae-flown-frozen") and is_rae_arm("rae-frozen") and not is_rae_arm("crl-frozen")
+
+
+def test_a_trained_policy_acting_on_the_flying_uavs_only_flies_the_same_trials(smoke_policy, monkeypatch):
+    """``fly_episode`` hands a crl policy the UAVs still flying (the convolutions skip the others): the trials are
+    those of a pass over every UAV at each step, bit for bit."""
+    from crl.finetune.policy_file import TrainedPolicy
+
+    cfg = build(EvaluateConfig, "smoke", policies=[f"trained={smoke_policy}"], episodes=4, seeds=1, out="unused",
+                sim={"num_uavs": 4, "max_steps": 30})
+    task = plan_tasks(cfg, parse_policies(cfg.policies))[0]
+    act, masks = TrainedPolicy.act, []
+    monkeypatch.setattr(TrainedPolicy, "act", lambda self, obs, flying=None: masks.append(flying) or act(self, obs, flying))
+    flown = {}
+    for flag in (True, False):
+        monkeypatch.setattr(TrainedPolicy, "acts_on_flying", flag)
+        flown[flag] = run_task(task).trials
+    assert flown[True] == flown[False] and len(flown[True]) == 4 * 4
+    assert any(mask is not None and 0 < mask.sum() < len(mask) for mask in masks), "no step had UAVs landed or crashed"

@@ -166,3 +166,18 @@ def test_loading_a_policy_computes_no_initialisation_it_would_overwrite(smoke_po
     stored = torch.load(smoke_policy, weights_only=True)
     assert all(torch.equal(policy.actor.state_dict()[k], v) for k, v in stored["actor"].items())
     assert not any(t.is_meta for t in policy.encoder.state_dict().values())
+
+
+@pytest.mark.parametrize("size", [32, 84])
+def test_features_of_some_rows_are_bit_identical_to_a_pass_over_all(size):
+    """Evaluation runs the convolutions on the UAVs still flying only: their features must not change by a bit."""
+    from crl.finetune.se import SEEncoder
+
+    generator = torch.Generator().manual_seed(size)
+    for encoder in (Encoder(EncoderSpec(image_size=size)).eval(), SEEncoder(EncoderSpec(image_size=size)).eval()):
+        with torch.no_grad():
+            for n in (1, 3, 8):
+                depth = torch.rand((n, 4, size, size), generator=generator) * 10
+                for rows in (torch.rand(n, generator=generator) < 0.5, torch.ones(n, dtype=torch.bool)):
+                    if rows.any():
+                        assert torch.equal(encoder(depth, rows=rows)[rows], encoder(depth)[rows])

@@ -142,6 +142,10 @@ def weight_init(module: nn.Module) -> None:
 class Encoder(nn.Module):
     """Stacked depth frames in metres [B, stack, H, W] -> features in (-1, 1) [B, feature_dim]."""
 
+    rows_alone_exact = True
+    """Whether ``forward_conv`` on some rows gives those rows bit for bit as on the whole batch (convolutions do;
+    a subclass with linear layers in its conv part, whose kernels depend on the batch size, says False)."""
+
     def __init__(self, spec: EncoderSpec = EncoderSpec()):
         super().__init__()
         self.spec = spec
@@ -167,9 +171,17 @@ class Encoder(nn.Module):
             x = torch.relu(conv(x))
         return x.flatten(1)
 
-    def forward(self, depth: torch.Tensor, detach_conv: bool = False) -> torch.Tensor:
-        """``detach_conv`` stops gradients at the conv output (the SAC actor's update)."""
-        h = self.forward_conv(depth)
+    def forward(self, depth: torch.Tensor, detach_conv: bool = False, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """``detach_conv`` stops gradients at the conv output (the SAC actor's update). ``rows`` (a boolean mask):
+        only those rows need features, the others come back as those of a blank conv output. The convs, the costly
+        part, run on those rows alone; the linear layer still sees the whole batch, because its kernel depends on the
+        batch size, so each wanted row is bit-identical to a pass over all of them."""
+        if rows is None or not self.rows_alone_exact:
+            h = self.forward_conv(depth)
+        else:
+            index = rows.nonzero().squeeze(1)  # index_select / index_copy_: several times faster than a mask's
+            wanted = self.forward_conv(depth.index_select(0, index))
+            h = wanted.new_zeros((depth.shape[0], wanted.shape[1])).index_copy_(0, index, wanted)
         if detach_conv:
             h = h.detach()
         return torch.tanh(self.ln(self.fc(h)))

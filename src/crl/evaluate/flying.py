@@ -30,7 +30,8 @@ def fly_episode(env: MultiUAVEnv, policy, reset_seed: int, record: bool = False)
     positions, flying = [env.state.position.copy()], [env.active.copy()]
     while env.active.any():
         was_active = env.active.copy()
-        obs, *_ = env.step(policy.act(obs))
+        actions = policy.act(obs, flying=was_active) if getattr(policy, "acts_on_flying", False) else policy.act(obs)
+        obs, *_ = env.step(actions)
         if record:
             positions.append(env.state.position.copy())
             flying.append(was_active)  # the step that ended a flight still belongs to it

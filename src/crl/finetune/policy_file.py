@@ -59,9 +59,14 @@ class TrainedPolicy:
         self.algorithm = str(finetune_config.get("algorithm", "sac"))
         """The protocol that trained it (a policy file from before algorithms were trained by SAC)."""
 
+    acts_on_flying = True
+    """``act`` takes ``flying``: the evaluation's loop hands it the UAVs still in the air."""
+
     @torch.no_grad()
-    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """Deterministic (mean) actions [N, 3] in [-1, 1] for a batched observation."""
+    def act(self, obs: dict[str, np.ndarray], flying: np.ndarray | None = None) -> np.ndarray:
+        """Deterministic (mean) actions [N, 3] in [-1, 1] for a batched observation. With ``flying`` (a boolean
+        mask), the encoder's convolutions see only those UAVs' views, each of their actions bit-identical to a
+        pass over all; the others' actions are zero (the simulator ignores them)."""
         depth = torch.as_tensor(np.asarray(obs["depth"]), dtype=torch.float32, device=self.device)
         if depth.shape[1:] != (self.spec.stack, self.spec.image_size, self.spec.image_size):
             raise UserError(
@@ -70,8 +75,13 @@ class TrainedPolicy:
         goal = torch.as_tensor(np.asarray(obs["goal"]), dtype=torch.float32, device=self.device)
         velocity = torch.as_tensor(np.asarray(obs["velocity"]), dtype=torch.float32, device=self.device)
         with torch_threads(1) if self.device.type == "cpu" else contextlib.nullcontext():
-            mu, _, _, _ = self.actor(self.encoder(depth), goal, velocity, compute_pi=False, compute_log_pi=False)
-        return mu.cpu().numpy().astype(np.float32)
+            rows = None if flying is None else torch.as_tensor(np.asarray(flying, dtype=bool), device=self.device)
+            features = self.encoder(depth, rows=rows)
+            mu, _, _, _ = self.actor(features, goal, velocity, compute_pi=False, compute_log_pi=False)
+        actions = mu.cpu().numpy().astype(np.float32)
+        if flying is not None:
+            actions[~np.asarray(flying, dtype=bool)] = 0.0
+        return actions
 
 
 def read_policy_file(path: str | Path) -> dict[str, Any]:

@@ -29,6 +29,8 @@ class SqueezeExcitation(nn.Module):
 class SEEncoder(Encoder):
     """``crl.nets.Encoder`` with a squeeze-excitation block after every conv + ReLU."""
 
+    rows_alone_exact = False  # the excitations' linear layers
+
     def __init__(self, spec: EncoderSpec = EncoderSpec(), reduction: int = 8):
         super().__init__(spec)
         self.reduction = reduction
