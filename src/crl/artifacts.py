@@ -12,6 +12,7 @@ beyond the format and version is its owner's (``crl.nets``, ``crl.finetune.polic
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -66,3 +67,19 @@ def read_artifact(path: str | Path, file_format: ArtifactFormat,
         raise UserError(f"{file_format.noun} {str(path)!r} has format version {payload.get('version')}; "
                         f"this crl reads version {file_format.version}")
     return payload
+
+
+@contextlib.contextmanager
+def holding(path: str | Path, file_format: ArtifactFormat):
+    """Around building networks from a payload that passed its checksum: what can still be wrong inside it (an entry
+    missing, weights of another shape, NaN weights, a value of another type) is one line naming the file."""
+    try:
+        yield
+    except UserError:
+        raise
+    except (KeyError, TypeError, ValueError, RuntimeError, AttributeError, IndexError) as error:
+        detail = " ".join(line.strip() for line in str(error).splitlines() if line.strip())[:300]
+        if isinstance(error, KeyError):
+            detail = f"no entry {detail}"
+        raise UserError(f"{file_format.noun} {str(path)!r} does not hold a usable {file_format.noun} ({detail}); "
+                        f"{file_format.damaged_hint or file_format.hint}") from None

@@ -23,7 +23,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from crl.artifacts import ArtifactFormat, read_artifact, write_artifact
+from crl.artifacts import ArtifactFormat, holding, read_artifact, write_artifact
 from crl.errors import UserError
 
 ENCODER_FILE = ArtifactFormat("crl-encoder", 1, "encoder file", "pass the encoder.pt that `crl pretrain` wrote",
@@ -363,9 +363,14 @@ def built_with(state: dict[str, torch.Tensor], build) -> nn.Module:
     only to overwrite it (the orthogonal init's QR was ~9 % of an evaluation's time, issue 32)."""
     with torch.device("meta"):
         module = build()
+    if not isinstance(state, dict):
+        raise TypeError(f"{type(module).__name__}'s weights are a {type(state).__name__}, not a state dict")
     module.load_state_dict(state, assign=True)
     if any(t.is_meta for t in (*module.parameters(), *module.buffers())):
         raise ValueError(f"{type(module).__name__} has tensors its stored weights do not give")
+    broken = [name for name, t in module.state_dict().items() if t.is_floating_point() and not torch.isfinite(t).all()]
+    if broken:  # a network that would fly as all timeouts, exit 0, with nothing said
+        raise ValueError(f"{type(module).__name__}'s weights hold NaN or infinite values ({', '.join(broken[:3])})")
     return module
 
 
@@ -405,12 +410,13 @@ def save_encoder(
 def read_encoder_file(path: str | Path, map_location: str | torch.device = "cpu") -> EncoderFile:
     """Load everything in an encoder file; a missing or foreign file is a UserError."""
     payload = read_artifact(path, ENCODER_FILE, map_location)
-    spec = EncoderSpec.from_dict(payload["spec"])
-    encoder = built_with(payload["encoder"], lambda: Encoder(spec))
-    decoder = None
-    if payload.get("decoder") is not None:
-        decoder = built_with(payload["decoder"], lambda: Decoder(spec))
-    return EncoderFile(spec, encoder, decoder, EncoderMetadata.from_dict(payload.get("metadata") or {}))
+    with holding(path, ENCODER_FILE):
+        spec = EncoderSpec.from_dict(payload["spec"])
+        encoder = built_with(payload["encoder"], lambda: Encoder(spec))
+        decoder = None
+        if payload.get("decoder") is not None:
+            decoder = built_with(payload["decoder"], lambda: Decoder(spec))
+        return EncoderFile(spec, encoder, decoder, EncoderMetadata.from_dict(payload.get("metadata") or {}))
 
 
 def check_spec(found: EncoderSpec, expected: EncoderSpec, where: str = "encoder") -> None:

@@ -215,3 +215,42 @@ def test_finetune_resume_takes_its_encoder_however_spelt_and_refuses_another(smo
     assert run("encoder.pt", 6).resumed_from_episode == 5
     with pytest.raises(UserError, match=r"was made with other settings \(encoder\)"):
         run(str(tmp_path / "other.pt"), 7)
+
+
+def _rewritten(path, change) -> None:
+    """``change`` applied to the payload, saved again with a sidecar that matches: damage the checksum cannot see."""
+    from crl.checksums import replace_with_checksum
+
+    payload = torch.load(path, weights_only=True)
+    change(payload)
+    temporary = path.with_name(path.name + ".tmp-test")
+    torch.save(payload, temporary)
+    replace_with_checksum(temporary, path)
+
+
+def _first(weights: dict) -> str:
+    return next(iter(weights))
+
+
+DAMAGE = {
+    "NaN weights": (lambda p: p["actor"].__setitem__(_first(p["actor"]), p["actor"][_first(p["actor"])] * float("nan")),
+                    "NaN or infinite"),
+    "a missing tensor": (lambda p: p["actor"].pop(_first(p["actor"])), "Missing key"),
+    "a tensor of another shape": (lambda p: p["encoder"].__setitem__(_first(p["encoder"]), torch.zeros(3, 3)),
+                                  "size mismatch"),
+    "a missing entry": (lambda p: p.pop("actor"), "no entry 'actor'"),
+    "a value of another type": (lambda p: p.__setitem__("hidden_dim", "x"), "invalid literal"),
+}
+
+
+@pytest.mark.parametrize("damage", list(DAMAGE))
+def test_a_checksummed_policy_that_cannot_fly_is_one_line_exit_2(policy_run, crl_in_process, damage):
+    """The sidecar matches (the file was written so), yet the payload is not a policy: one line, never a traceback,
+    and a policy with NaN weights is not flown as all timeouts with exit 0."""
+    change, said = DAMAGE[damage]
+    policy = policy_run / "policy.pt"
+    _rewritten(policy, change)
+    result = crl_in_process("evaluate", "--preset", "smoke", "--policy", f"x={policy}", "--episodes", "1", "--seeds", "1",
+                     "--out", str(policy_run.parent / "eval"))
+    assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert said in result.stderr and str(policy) in result.stderr

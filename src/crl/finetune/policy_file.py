@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from crl.artifacts import ArtifactFormat, read_artifact, write_artifact
+from crl.artifacts import ArtifactFormat, holding, read_artifact, write_artifact
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.config.worlds import world_record
 from crl.errors import UserError
@@ -92,19 +92,20 @@ def load_policy(path: str | Path, sim_config: SimConfig | None = None,
                 device: str | torch.device = "cpu") -> TrainedPolicy:
     """The policy in ``path``; with ``sim_config``, its observations must match the policy's encoder spec."""
     payload = read_policy_file(path)
-    spec = EncoderSpec.from_dict(payload["spec"])
-    if sim_config is not None:
-        check_spec(spec, EncoderSpec.from_sim(sim_config), where=f"policy {str(path)!r}")
-    method = get_method(payload["method"])
-    if method.build_encoder is None:
-        encoder = built_with(payload["encoder"], lambda: Encoder(spec))
-    else:
-        settings = method.settings_of(from_dict(FinetuneConfig, stored_finetune_config(payload["finetune"])))
-        encoder = built_with(payload["encoder"], lambda: method.build_encoder(spec, settings))
-    log_std_min, log_std_max = payload["log_std_bounds"]
-    actor = built_with(payload["actor"], lambda: Actor(spec.feature_dim, hidden_dim=int(payload["hidden_dim"]),
-                                                       log_std_min=log_std_min, log_std_max=log_std_max))
-    return TrainedPolicy(
-        encoder.to(device), actor.to(device), spec, from_dict(SimConfig, payload["sim"]), payload["finetune"],
-        payload["method"], payload["encoder_mode"], dict(payload.get("metadata") or {}), Path(path), device)
+    with holding(path, POLICY_FILE):  # what a checksummed file can still get wrong: one line
+        spec = EncoderSpec.from_dict(payload["spec"])
+        if sim_config is not None:
+            check_spec(spec, EncoderSpec.from_sim(sim_config), where=f"policy {str(path)!r}")
+        method = get_method(payload["method"])
+        if method.build_encoder is None:
+            encoder = built_with(payload["encoder"], lambda: Encoder(spec))
+        else:
+            settings = method.settings_of(from_dict(FinetuneConfig, stored_finetune_config(payload["finetune"])))
+            encoder = built_with(payload["encoder"], lambda: method.build_encoder(spec, settings))
+        log_std_min, log_std_max = payload["log_std_bounds"]
+        actor = built_with(payload["actor"], lambda: Actor(spec.feature_dim, hidden_dim=int(payload["hidden_dim"]),
+                                                           log_std_min=log_std_min, log_std_max=log_std_max))
+        return TrainedPolicy(
+            encoder.to(device), actor.to(device), spec, from_dict(SimConfig, payload["sim"]), payload["finetune"],
+            payload["method"], payload["encoder_mode"], dict(payload.get("metadata") or {}), Path(path), device)
 
