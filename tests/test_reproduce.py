@@ -211,7 +211,8 @@ def test_an_interrupted_stage_resumes_from_its_checkpoint(smoke_run):
 
 def test_a_finished_stage_with_damaged_outputs_is_redone_and_reported(smoke_run):
     out, _ = smoke_run  # damaged in place: the redone stages leave the study whole for the tests after this one
-    shutil.rmtree(out / "eval" / "shapes")
+    metrics = out / "eval" / "shapes" / "metrics.json"  # one edited number, still valid JSON: its checksum tells
+    metrics.write_text(re.sub(r'"mean": [0-9.]+', '"mean": 1.0', metrics.read_text(), count=1))
     (out / "pretrain" / "rae-flown-p0" / "encoder.pt").write_bytes(b"damaged")
     result = reproduce(build(ReproduceConfig, "smoke", out=str(out)), show_progress=False, echo=lambda line: None)
     assert result.ran == ["pretrain-rae-flown-p0", "evaluate-shapes"]
@@ -312,3 +313,18 @@ def test_outcome_summary_lists_the_largest_outcomes_first():
     summary = outcome_summary({"arrived": 0.29, "obstacle": 0.015, "uav": 0.0, "floor": 0.45, "out_of_volume": 0.004,
                                "timeout": 0.245})
     assert summary == "floor 45%, arrived 29%, timeout 24%, obstacle 2%"
+
+
+@pytest.mark.parametrize("record", ["stages/collect.json", "pretrain/crl-p0/probe.json"])
+@pytest.mark.parametrize("damage", ["truncated", "an object without its fields"])
+def test_a_damaged_record_of_a_finished_study_is_one_line(smoke_run, tmp_path, crl_in_process, record, damage):
+    """A stage marker the rerun reads to skip a stage, a probe.json the report reads: one line naming the file."""
+    out, _ = smoke_run
+    copy = tmp_path / "study"
+    shutil.copytree(out, copy)
+    path = copy / record
+    path.write_text(path.read_text()[:40] if damage == "truncated" else "{}")
+    result = crl_in_process("reproduce", "--preset", "smoke", "--out", str(copy))
+    assert result.returncode == 2, result.stderr[-2000:]
+    (line,) = result.stderr.strip().splitlines()[-1:]
+    assert str(path) in line and "is damaged" in line and "Traceback" not in result.stderr

@@ -83,8 +83,8 @@ def atomic_write(path: str | Path, write: Callable[[Path], object], suffix: str 
     return Path(path)
 
 
-def atomic_write_text(path: str | Path, text: str) -> Path:
-    return atomic_write(path, lambda temporary: temporary.write_text(text))
+def atomic_write_text(path: str | Path, text: str, checksum: bool = False) -> Path:
+    return atomic_write(path, lambda temporary: temporary.write_text(text), checksum=checksum)
 
 
 class OutputFolder:

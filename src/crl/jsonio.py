@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 from typing import Any
+
+from crl.errors import UserError
 
 
 def finite_or_none(value: Any) -> Any:
@@ -26,3 +29,16 @@ def finite_or_none(value: Any) -> Any:
 def strict_dumps(value: Any, **options) -> str:
     """``json.dumps`` of ``value`` with non-finite floats as null; refuses anything else non-standard."""
     return json.dumps(finite_or_none(value), allow_nan=False, **options)
+
+
+def read_record(path, what: str, hint: str, keys: tuple[str, ...] = ()) -> dict[str, Any]:
+    """A JSON object crl wrote (a stage marker, probe.json, diverged.json) holding ``keys``; a truncated, edited or
+    foreign file is one UserError line naming it and ``hint`` (what to do), never a traceback."""
+    try:
+        record = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as error:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise UserError(f"{what} {str(path)!r} is damaged ({type(error).__name__}); {hint}") from None
+    missing = [key for key in keys if not isinstance(record, dict) or key not in record]
+    if not isinstance(record, dict) or missing:
+        raise UserError(f"{what} {str(path)!r} is damaged (no {', '.join(missing) or 'object'}); {hint}")
+    return record

@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 
 from crl import seeds
+from crl.checksums import sidecar
 from crl.config import EvaluateConfig, to_dict, validate
 from crl.errors import disk_full_is_user_error
 from crl import learning_curves
@@ -66,7 +67,8 @@ class EvaluateResult:
         return "\n".join(lines)
 
 
-OUTPUT_FILES = (*TRIALS_FILES, TRAJECTORIES_NPZ, METRICS_JSON, TABLE_MD)
+OUTPUT_FILES = (*TRIALS_FILES, TRAJECTORIES_NPZ, *(name for file in (METRICS_JSON, TABLE_MD)
+                                                    for name in (file, sidecar(file).name)))
 
 
 def evaluate(cfg: EvaluateConfig, show_progress: bool = True, overwrite: bool = False) -> EvaluateResult:
@@ -144,8 +146,9 @@ def _evaluate(cfg: EvaluateConfig, show_progress: bool, lock_out) -> EvaluateRes
         if cfg.learning_curves:
             figures.append(plots.plot_learning_curves(cfg.learning_curves, out / plots.LEARNING_CURVES_PNG))
     document["figures"] = [f.name for f in figures]
-    atomic_write_text(out / METRICS_JSON, strict_dumps(_plain(document), indent=1))
-    atomic_write_text(out / TABLE_MD, tables.suite_markdown(document))
+    # checksummed: a study's report and its rerun trust these as they trust trials.csv
+    atomic_write_text(out / METRICS_JSON, strict_dumps(_plain(document), indent=1), checksum=True)
+    atomic_write_text(out / TABLE_MD, tables.suite_markdown(document), checksum=True)
     files += figures + [out / METRICS_JSON, out / TABLE_MD]
     if cfg.video:
         files.append(write_video(cfg, entries[0], tasks[0]))

@@ -16,7 +16,7 @@ from crl.config import ReproduceConfig, differences, to_dict, without_roles
 from crl.errors import DiskFullError, UserError, disk_full_is_user_error
 from crl.files import atomic_write_text
 from crl.pool import ray_session
-from crl.jsonio import strict_dumps
+from crl.jsonio import read_record, strict_dumps
 from crl.orphans import exit_with_parent
 from crl.progress import duration as _duration, logging_level, setup_logging
 from crl.run_files import STAGES_DIR
@@ -67,15 +67,21 @@ def _marker(out: Path, stage: Stage) -> Path:
     return out / STAGES_DIR / f"{stage.id}.json"
 
 
+def read_marker(out: Path, stage: Stage) -> dict:
+    """A finished stage's marker; a damaged one is one line that says how to run the stage again."""
+    path = _marker(out, stage)
+    return read_record(path, f"stage {stage.id}'s marker", "delete it to run the stage again",
+                       keys=("seconds", "finished_at", "config"))
+
+
 def stage_span(out: Path, stages: list[Stage]) -> float:
     """First start to last finish over the finished stages' markers: the study's wall clock, whichever calls ran
     them (the gaps between calls included)."""
     spans = []
     for stage in stages:
-        path = _marker(out, stage)
-        if path.is_file():
-            marker = json.loads(path.read_text())
-            end = time.mktime(time.strptime(marker["finished_at"], "%Y-%m-%d %H:%M:%S"))
+        if _marker(out, stage).is_file():
+            marker = read_marker(out, stage)
+            end = time.mktime(time.strptime(str(marker["finished_at"]), "%Y-%m-%d %H:%M:%S"))
             spans.append((end - marker["seconds"], end))
     return max(end for _, end in spans) - min(start for start, _ in spans) if spans else 0.0
 
@@ -95,7 +101,7 @@ def finished(out: Path, stage: Stage) -> bool:
     marker = _marker(out, stage)
     if not marker.is_file():
         return False
-    recorded = json.loads(marker.read_text())
+    recorded = read_marker(out, stage)
     before = _relative(_unmachined(recorded["config"], stage), recorded.get("out", str(out)))
     now = _relative(_unmachined(to_dict(stage.config), stage), str(out))
     differs = sorted(differences(before, now, cls=type(stage.config)))

@@ -23,6 +23,7 @@ from crl.evaluate.between_runs import Run, parse_run_name
 from crl.finetune import finetune
 from crl.pretrain import pretrain
 from crl.registry import Registry
+from crl.jsonio import read_record
 from crl.run_files import (CHECKPOINTS_DIR, DIVERGED_JSON, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_CSV, METRICS_JSON,
                            POLICY_PT, PROBE_JSON, TABLE_MD, TRIALS_CSV)
 
@@ -122,6 +123,10 @@ class StageKind(ABC):
 
 REDO = "running the stage again"
 """What a damaged output's message advises: the study's next call redoes the stage."""
+PROBE_KEYS = ("invariance_ratio", "shape_probe_accuracy", "shape_chance", "d_min_r2", "mean_abs_correlation")
+"""What the study report reads of every probe.json."""
+RECORD_DAMAGED = "delete the stage's marker in stages/ and run crl reproduce again"
+"""What a damaged record the report reads (probe.json, diverged.json) advises."""
 
 STAGE_KINDS: Registry[StageKind] = Registry("stage kind")
 
@@ -194,7 +199,7 @@ class PretrainStage(TrainingStage):
 
     def probes(self, config):
         path = Path(config.out) / PROBE_JSON
-        return json.loads(path.read_text()) if path.is_file() else None
+        return read_record(path, PROBE_JSON, RECORD_DAMAGED, keys=PROBE_KEYS) if path.is_file() else None
 
 
 @register_kind
@@ -218,7 +223,7 @@ class FinetuneStage(TrainingStage):
         path = Path(config.out) / DIVERGED_JSON
         if not path.is_file():
             return None
-        record = json.loads(path.read_text())
+        record = read_record(path, DIVERGED_JSON, RECORD_DAMAGED, keys=("episode", "updates"))
         return f"diverged in episode {record['episode']} (update {record['updates']}); its validated best is tested"
 
     def unmodelled_gpu_work(self, config):
@@ -239,6 +244,7 @@ class EvaluateStage(StageKind):
         for name in self.outputs:
             if not (out / name).is_file():
                 return f"{out / name} is missing"
+            verify_checksum(out / name, name, REDO)  # an edited number in metrics.json must not reach the report
         try:
             json.loads((out / METRICS_JSON).read_text())
         except (json.JSONDecodeError, UnicodeDecodeError):

@@ -22,7 +22,7 @@ from crl.files import atomic_write_text
 from crl.progress import duration as _duration
 from crl.run_files import CONFIGS_DIR, PILOT_MD, REPRODUCE_YAML, locked_run_folder
 from crl.reproduce.plan import Stage, plan, reductions
-from crl.reproduce.running import ReproduceResult, finished, outputs_problem, run_stages, stage_span, _marker
+from crl.reproduce.running import ReproduceResult, finished, outputs_problem, read_marker, run_stages, stage_span
 from crl.reproduce.time_model import confirm_long_run, design_seconds, makespan, pilot_costs, plan_cores
 
 
@@ -109,7 +109,7 @@ def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progre
     for stage in stages:
         if stage.id in done:
             result.skipped.append(stage.id)
-            result.seconds[stage.id] = json.loads(_marker(out, stage).read_text())["seconds"]
+            result.seconds[stage.id] = read_marker(out, stage)["seconds"]
     if result.skipped:
         echo(f"skipped {len(result.skipped)} stage(s) finished before: {', '.join(result.skipped)}")
     wall = time.perf_counter()
