@@ -122,3 +122,28 @@ def test_a_torn_or_non_finite_row_of_evaluations_csv_is_reported_not_read(tmp_pa
     with pytest.raises(UserError) as error:
         read_scores(tmp_path)
     assert message in str(error.value) and "\n" not in str(error.value)
+
+
+OUTCOMES_HEADER = "uav_steps,episode,validation_episode,success_rate,collision_rate,timeout_rate,return\n"
+TWO_VALIDATIONS = ("10,5,0,0.5,0.5,0.0,1\n10,5,1,0.0,1.0,0.0,1\n"
+                   "20,20,0,1.0,0.0,0.0,1\n20,20,1,0.5,0.25,0.25,1\n")
+
+
+def test_two_whole_validations_read(tmp_path):
+    (tmp_path / "evaluations.csv").write_text(OUTCOMES_HEADER + TWO_VALIDATIONS)
+    assert [(s.episode, s.success_rate, s.episodes) for s in read_scores(tmp_path)] == [(5, 0.25, 2), (20, 0.75, 2)]
+
+
+@pytest.mark.parametrize("old, new, message", [
+    ("20,20,1,", "20,5,1,", "the validation after episode 5 holds validation episodes [0, 1, 1]"),  # a flipped bit
+    ("20,20,0,", "20,21,0,", "the validation after episode 20 holds validation episodes [1]"),
+    ("1.0,0.0,0.0", "1.0,0.0,1.0", "has outcome shares 1, 0, 1 that are not shares of one set of UAVs"),
+    ("0.5,0.5,0.0", "1.5,-0.5,0.0", "has outcome shares 1.5, -0.5, 0"),
+], ids=["episode moved into another validation", "episode moved out", "shares summing to 2", "shares outside [0, 1]"])
+def test_an_edited_row_that_would_change_the_selected_policy_is_refused(tmp_path, old, new, message):
+    """Case: one flipped bit in evaluations.csv made `RUN:best` fly episode-00005.pt instead of episode-00020.pt, and
+    success 1.0 with timeout 1.0 in one row was read."""
+    (tmp_path / "evaluations.csv").write_text(OUTCOMES_HEADER + TWO_VALIDATIONS.replace(old, new, 1))
+    with pytest.raises(UserError) as error:
+        read_scores(tmp_path)
+    assert message in str(error.value) and "\n" not in str(error.value)

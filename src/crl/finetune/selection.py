@@ -40,12 +40,32 @@ def validation_scores(rows: list[dict]) -> list[ValidationScore]:
     return _scores(((number + 1, row) for number, row in enumerate(rows, start=1)), EVALUATIONS_CSV)
 
 
+RATES = ("success_rate", "collision_rate", "timeout_rate")
+"""Each row's shares of its UAVs' outcomes: in [0, 1], summing to 1 (older logs have only the first)."""
+
+
 def _scores(lines: Iterable[tuple[int, dict]], source: str) -> list[ValidationScore]:
-    """``lines``: (line number, row); a cell that is not a finite number is one line naming ``source`` and the row."""
+    """``lines``: (line number, row); a cell that is not a finite number, a row whose outcome shares cannot be, or a
+    validation whose episodes are not numbered 0, 1, ... once each (an edited episode number moves a row to another
+    validation, which would select another policy) is one line naming ``source`` and the row."""
     grouped: dict[int, list[float]] = {}
+    numbered: dict[int, list[int]] = {}
     for row_number, (line, row) in enumerate(lines, start=1):
         episode = csv_number(row, "episode", int, source, row_number, line)
-        grouped.setdefault(episode, []).append(csv_number(row, "success_rate", float, source, row_number, line))
+        rates = [csv_number(row, rate, float, source, row_number, line) for rate in RATES if row.get(rate) is not None]
+        if any(not 0.0 <= rate <= 1.0 for rate in rates) or (len(rates) == len(RATES) and abs(sum(rates) - 1) > 1e-6):
+            raise UserError(f"{source}: row {row_number} (line {line}) has outcome shares "
+                            f"{', '.join(f'{r:g}' for r in rates)} that are not shares of one set of UAVs; "
+                            "the file was edited or damaged: restore it, or delete that validation's rows")
+        grouped.setdefault(episode, []).append(rates[0])
+        if row.get("validation_episode") is not None:
+            numbered.setdefault(episode, []).append(
+                csv_number(row, "validation_episode", int, source, row_number, line))
+    broken = [episode for episode, indices in numbered.items() if sorted(indices) != list(range(len(indices)))]
+    if broken:
+        raise UserError(f"{source}: the validation after episode {min(broken)} holds validation episodes "
+                        f"{sorted(numbered[min(broken)])}, not 0, 1, ... once each; the file was edited or damaged: "
+                        "restore it, or delete that validation's rows")
     return [ValidationScore(episode, sum(values) / len(values), len(values))
             for episode, values in sorted(grouped.items())]
 
