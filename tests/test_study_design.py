@@ -15,7 +15,7 @@ from crl.evaluate.between_runs import (Components, Design, best_design, candidat
                                        least_levels, minimum_detectable_effect, plan_from_pilot, study,
                                        two_level_samples)
 from crl.reproduce import makespan, plan, reproduce
-from crl.reproduce.time_model import (FLIGHT_FRACTION, GPU_SAC_UPDATES_PER_S, PLAN_CORES_ENV, SECONDS, design_seconds,
+from crl.reproduce.time_model import (flight_fraction, GPU_SAC_UPDATES_PER_S, PLAN_CORES_ENV, SECONDS, design_seconds,
                                       estimate_finetune, pilot_costs)
 
 PILOT = Path(__file__).resolve().parents[1] / "docs" / "cpu_study_sac" / "pilot" / "study.json"
@@ -221,7 +221,7 @@ def test_the_gpu_preset_meets_the_pilots_3pp_sizing_and_plans_without_a_gpu(tmp_
     assert finetune.config.device == "cuda" and finetune.config.lr == 3e-4
     flown = (150 + 8 * (1 + 150 // 30)) * finetune.config.sim.num_uavs * finetune.config.sim.max_steps
     expected = (SECONDS["run_overhead"] + 150 * 400 / GPU_SAC_UPDATES_PER_S
-                + flown * FLIGHT_FRACTION["finetune"] * SECONDS["uav_step_trained"])
+                + flown * flight_fraction(finetune.config.sim, "finetune") * SECONDS["uav_step_trained"])
     assert finetune.estimate_s == pytest.approx(expected)  # the assumed GPU rate, not the CPU's
     assert estimate_finetune(dataclasses.replace(finetune.config, device="cpu")) > finetune.estimate_s
 
@@ -231,5 +231,6 @@ def test_an_imitation_run_is_estimated_with_its_teachers_planning():
 
     sac = build(FinetuneConfig, "cpu", encoder="random", encoder_mode="frozen", device="cpu")
     dagger = dataclasses.replace(sac, algorithm="dagger")
-    teaching = sac.episodes * sac.sim.num_uavs * sac.sim.max_steps * FLIGHT_FRACTION["finetune"] * SECONDS["oracle_plan"]
+    teaching = (sac.episodes * sac.sim.num_uavs * sac.sim.max_steps * flight_fraction(sac.sim, "finetune")
+                * SECONDS["oracle_plan"])
     assert estimate_finetune(dagger) - estimate_finetune(sac) == pytest.approx(teaching)

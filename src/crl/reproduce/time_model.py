@@ -10,6 +10,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from crl.config import CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig
+from crl.config.worlds import world_name
 from crl.errors import UserError
 from crl.evaluate.between_runs import POSITIVE_CONTROL, RANDOM_ARM, parse_run_name
 from crl.evaluate.paper import arm_method
@@ -44,14 +45,31 @@ SECONDS = {
     "sac_image": {"online-crl": 3.4, "scratch": 2.4, "slow": 1.5},  # per update of 128 stacks
     "uav_step_trained": 2.8e-3,  # env + policy (+ replay while training), per flown UAV-step
     "uav_step_scripted": 0.8e-3,
-    "oracle_plan": 3.4e-3,  # the oracle's planning per UAV-step (benchmarks/bench_oracle.py: 3.42 ms, rendering 4.08)
+    "oracle_plan": 1.2e-3,  # the oracle's planning per UAV-step, timed in flight (benchmarks/bench_flight.py: 1.13 ms)
     "run_overhead": 3.0,
+    "evaluate_start": 12.0,  # worker processes starting, each task building its world (a study-world residual)
 }
 FLIGHT_FRACTION = {"collect": 0.25, "finetune": 0.6, "evaluate": 0.3}
-"""Mean share of the step limit a UAV flies (measured: scripted collection 33 of 150 steps, an early
-finetune 0.54; evaluated policies 0.52 when young, 0.26 when trained, as in the cpu study's 91-94 % success).
+"""Mean share of the step limit a UAV flies in the default world (measured: scripted collection 33 of 150 steps, an
+early finetune 0.54; evaluated policies 0.52 when young, 0.26 when trained, as in the cpu study's 91-94 % success).
 Evaluation also flies a best policy that is the last one only once (24 of the study's 36 listed), which the
 plan cannot know, so its estimate stays on the high side."""
+WORLD_FLIGHT_FRACTION = {
+    "study": {"collect": 0.33, "finetune": 0.20, "evaluate": 0.16, "seeker": 0.10, "scripted": 0.27},
+}
+"""The same shares where a world's step limit is far above its flights (the ``study`` world's 200 steps): measured
+on a cpu-preset study of one run (collection 31,770 rows of 96,000; a 20-episode DAgger run's training flights
+6,281 UAV-steps of 32,000; its evaluation 0.16 of the limit, the oracle's 0.16, the seeker's 0.10, the scripted
+avoider's 0.27). A built-in policy's own entry, where it has one, is its evaluation share."""
+WORLD_COLLECT_ROW = {"study": 5.3e-3}
+"""``SECONDS["collect_row"]`` in a world whose obstacles cover more of each view (the ``study`` world's eight 2 m
+obstacles: 31,770 rows of 3 variants in 100 s on 2 workers, 6.3 ms per row and worker)."""
+
+
+def flight_fraction(sim, kind: str, policy: str = "") -> float:
+    """The share of ``sim``'s step limit a UAV flies in a stage of ``kind``; ``policy``: an evaluated built-in's."""
+    measured = WORLD_FLIGHT_FRACTION.get(world_name(sim), {})
+    return measured.get(policy, measured.get(kind, FLIGHT_FRACTION[kind]))
 
 
 # GPU rates, for stages whose config trains on CUDA (finetune ``device`` cuda, pretrain ``accelerator`` gpu).
@@ -88,13 +106,14 @@ def _pixels(sim) -> float:
 
 
 def estimate_collect(cfg: CollectConfig) -> float:
-    rows = cfg.episodes * cfg.sim.num_uavs * cfg.sim.max_steps * FLIGHT_FRACTION["collect"]
-    per_row = SECONDS["collect_row"] * _pixels(cfg.sim) * (0.6 + 0.4 * len(cfg.variants) / 2)
+    rows = cfg.episodes * cfg.sim.num_uavs * cfg.sim.max_steps * flight_fraction(cfg.sim, "collect")
+    row = WORLD_COLLECT_ROW.get(world_name(cfg.sim), SECONDS["collect_row"])
+    per_row = row * _pixels(cfg.sim) * (0.6 + 0.4 * len(cfg.variants) / 2)
     return SECONDS["run_overhead"] + rows * per_row / max(1, min(cfg.workers, plan_cores()))
 
 
 def estimate_pretrain(cfg: PretrainConfig, collect: CollectConfig) -> float:
-    rows = collect.episodes * collect.sim.num_uavs * collect.sim.max_steps * FLIGHT_FRACTION["collect"]
+    rows = collect.episodes * collect.sim.num_uavs * collect.sim.max_steps * flight_fraction(collect.sim, "collect")
     steps_per_epoch = max(1, int(rows * (1 - cfg.val_fraction)) // cfg.batch_size)
     steps = steps_per_epoch * cfg.max_epochs
     if cfg.max_steps > 0:
@@ -117,9 +136,9 @@ def estimate_finetune(cfg: FinetuneConfig) -> float:
     else:
         update = SECONDS["sac_image"][mode] * cfg.batch_size / 128 * _pixels(cfg.sim)
     episodes = cfg.episodes + cfg.eval_episodes * (1 + (cfg.episodes // cfg.eval_every if cfg.eval_every else 0))
-    flying = episodes * cfg.sim.num_uavs * cfg.sim.max_steps * FLIGHT_FRACTION["finetune"]
+    flying = episodes * cfg.sim.num_uavs * cfg.sim.max_steps * flight_fraction(cfg.sim, "finetune")
     # an imitation algorithm's teacher plans every training step the student flies
-    teaching = cfg.episodes * cfg.sim.num_uavs * cfg.sim.max_steps * FLIGHT_FRACTION["finetune"] * (
+    teaching = cfg.episodes * cfg.sim.num_uavs * cfg.sim.max_steps * flight_fraction(cfg.sim, "finetune") * (
         SECONDS["oracle_plan"] if get_algorithm(cfg.algorithm).teacher == "oracle" else 0.0)
     return SECONDS["run_overhead"] + cfg.episodes * cfg.updates_per_episode * update + flying * SECONDS[
         "uav_step_trained"] * _pixels(cfg.sim) + teaching
@@ -129,12 +148,13 @@ def estimate_evaluate(cfg: EvaluateConfig) -> float:
     total = 0.0
     for scenario in suite_scenarios(cfg.suite, cfg.uav_counts, cfg.obstacle_counts, cfg.scene):
         sim = scenario.config(cfg.sim)
-        uav_steps = cfg.episodes * cfg.seeds * sim.num_uavs * sim.max_steps * FLIGHT_FRACTION["evaluate"]
+        limit = cfg.episodes * cfg.seeds * sim.num_uavs * sim.max_steps
         for policy in cfg.policies:
             source = policy.rpartition("=")[2]
+            uav_steps = limit * flight_fraction(sim, "evaluate", source if source in BUILT_IN else "")
             per_step = SECONDS["uav_step_scripted" if source in BUILT_IN else "uav_step_trained"] * _pixels(sim)
             total += uav_steps * (per_step + (SECONDS["oracle_plan"] if source == "oracle" else 0.0))
-    return SECONDS["run_overhead"] + total / max(1, min(cfg.workers, plan_cores()))
+    return SECONDS["run_overhead"] + SECONDS["evaluate_start"] + total / max(1, min(cfg.workers, plan_cores()))
 
 
 # ---------------------------------------------------------------- time with --jobs
