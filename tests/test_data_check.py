@@ -156,3 +156,20 @@ def test_data_commands_on_a_good_dataset(smoke_dataset, tmp_path):
     assert result.exit_code == 0 and check(tmp_path / "paired.h5").ok
     result = runner.invoke(app, ["data", "info", str(tmp_path / "paired.h5")])
     assert result.exit_code == 0 and "(packed)" in result.output
+
+
+@pytest.mark.parametrize("damage", ["none", "a flipped byte", "a shard missing", "statistics edited"])
+def test_the_report_is_the_same_whatever_the_number_of_workers(dataset, damage):
+    """Shards are checked in worker processes, their statistics merged in shard order: the same problems, in the same
+    order, and stats.json verified as by one pass."""
+    if damage == "a flipped byte":
+        flip_byte(shard(dataset, 1), shard(dataset, 1).stat().st_size // 2)
+    elif damage == "a shard missing":
+        shard(dataset, 0).unlink()
+    elif damage == "statistics edited":
+        stats = json.loads((dataset / "stats.json").read_text())
+        stats["rows"] += 1
+        (dataset / "stats.json").write_text(json.dumps(stats))
+    one, two = check(dataset, workers=1), check(dataset, workers=2)
+    assert (one.problems, one.files_checked, one.rows_checked) == (two.problems, two.files_checked, two.rows_checked)
+    assert one.ok == (damage == "none") and one.files_checked == 2 - (damage != "none" and damage != "statistics edited")

@@ -5,6 +5,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 from typing import Optional
@@ -41,13 +42,30 @@ def data_info(
     typer.echo(json.dumps(found.to_dict(), indent=2) if as_json else found.describe())
 
 
+AUTO_WORKERS_BYTES = 128 * 2**20
+"""Above this size ``crl data check`` checks shards in parallel by default (measured on 2 cores: 2 workers took 5.6 s
+against 7.6 s at 225 MiB, and 2.7 s against 1.2 s at 1 MiB, where starting them is most of the time)."""
+
+
 @data_app.command("check")
 def data_check(path: Path = DatasetArgument, quiet: bool = typer.Option(
-        False, "--quiet", "-q", help="Problems only; nothing on stdout for a dataset that is ok.")) -> None:
+        False, "--quiet", "-q", help="Problems only; nothing on stdout for a dataset that is ok."),
+        workers: int = typer.Option(0, "--workers", help="Processes checking shards at once (default 0: one per "
+                                    "core for a dataset over 128 MiB, else 1; the report is the same whatever the "
+                                    "number).")) -> None:
     """Validate schema, checksums, counts, ordering and pairing; exit 1 naming each problem."""
     from crl.data import check
+    from crl.data.check import dataset_bytes
 
-    report = check(path)
+    if workers < 0:
+        raise UserError(f"--workers must be 0 (automatic) or more, got {workers}")
+    if workers == 0:  # a worker's start (a new interpreter, crl's imports) costs seconds: worth it on big data only
+        workers = (os.cpu_count() or 1) if dataset_bytes(path) > AUTO_WORKERS_BYTES else 1
+    try:
+        report = check(path, workers, show_progress=not quiet)
+    except KeyboardInterrupt:  # typer would turn it into an exit code that main() drops
+        typer.echo(f"interrupted: {path} was only read, nothing changed", err=True)
+        sys.exit(130)
     for problem in report.problems:
         typer.echo(f"problem: {problem}", err=True)
     if not report.ok:

@@ -14,6 +14,7 @@ import importlib
 import logging
 import multiprocessing
 import os
+import signal
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any, Callable, Sequence
 
@@ -26,13 +27,15 @@ _report = None
 _run = None
 
 
-def _start_worker(queue, run: str, setup: str | None) -> None:
+def _start_worker(queue, run: str, setup: str | None, parent_ignores_ctrl_c: bool = False) -> None:
     global _report, _run
     exit_with_parent()  # a parent killed with kill -9 leaves no worker (nor resource tracker) behind
+    signal.signal(signal.SIGINT, signal.SIG_IGN if parent_ignores_ctrl_c else signal.default_int_handler)
     _report, _run = queue.put, _function(run)
     load_plugins()  # a spawned worker starts from the built-ins: registered plug-ins must be importable
     if setup is not None:
-        _function(setup)()
+        _function(setup)()  # its own Ctrl-C handler (collection stops at a safe point), before a held one arrives
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})  # held since its start (``_ctrl_c_held``)
 
 
 def _name(function: Callable) -> str:
@@ -72,15 +75,17 @@ def run_tasks(run: Callable[[Any, Callable[[int], None]], Any], tasks: Sequence,
         return [results[i] for i in range(len(tasks))]
     context = multiprocessing.get_context("spawn")
     queue = context.Queue()
+    ignored = signal.getsignal(signal.SIGINT) in (signal.SIG_IGN, None)
     pool = ProcessPoolExecutor(min(workers, len(tasks)), mp_context=context, initializer=_start_worker,
-                               initargs=(queue, _name(run), worker_setup and _name(worker_setup)))
+                               initargs=(queue, _name(run), worker_setup and _name(worker_setup), ignored))
 
     def drain() -> None:
         while not queue.empty():
             on_progress(queue.get())
 
     try:
-        running = {pool.submit(_run_in_worker, task): index for index, task in enumerate(tasks)}
+        with _ctrl_c_held():  # the workers start here, holding a Ctrl-C until their initializer has run
+            running = {pool.submit(_run_in_worker, task): index for index, task in enumerate(tasks)}
         pending = set(running)
         while pending:
             finished, pending = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
@@ -93,6 +98,18 @@ def run_tasks(run: Callable[[Any, Callable[[int], None]], Any], tasks: Sequence,
     finally:
         pool.shutdown(wait=True, cancel_futures=True)
     return [results[i] for i in range(len(tasks))]
+
+
+@contextlib.contextmanager
+def _ctrl_c_held():
+    """SIGINT blocked (held, not lost) for the block. A spawned worker inherits the signal mask through its exec, so
+    a Ctrl-C while it imports (seconds: crl, torch) waits until its initializer has set its handler, instead of
+    printing a KeyboardInterrupt traceback from inside an import; this process gets its own when the block ends."""
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 @contextlib.contextmanager

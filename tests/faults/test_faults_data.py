@@ -200,3 +200,26 @@ def test_check_during_a_collect_says_it_is_in_progress(dataset):
         problems = check(dataset).problems
     assert len(problems) == 1 and problems[0].startswith("collection in progress (pid ")
     assert problems[0].endswith("1 of 2 shards complete")
+
+
+@pytest.mark.slow
+def test_ctrl_c_while_data_check_workers_start_is_one_line_exit_130(smoke_dataset):
+    """Ctrl-C reaches the whole process group; workers still importing (seconds) must not each print a
+    KeyboardInterrupt traceback from inside an import, and the parent stops with one line."""
+    import os
+    import signal
+    import subprocess
+
+    from .faults_helpers import CRL, descendants, wait_for
+
+    process = subprocess.Popen([*CRL, "data", "check", str(smoke_dataset), "--workers", "2"], stdout=subprocess.PIPE,
+                               stderr=subprocess.PIPE, text=True, start_new_session=True,
+                               preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        assert wait_for(lambda: len(descendants(process.pid)) >= 2, process=process)  # the workers, starting
+        os.killpg(process.pid, signal.SIGINT)  # as a terminal's Ctrl-C does
+        _, stderr = process.communicate(timeout=60)
+    finally:
+        process.kill()
+    assert process.returncode == 130 and stderr.strip().splitlines() == [
+        f"interrupted: {smoke_dataset} was only read, nothing changed"], stderr[-2000:]

@@ -5,6 +5,7 @@ anyway (no second pass)."""
 from __future__ import annotations
 
 import json
+import signal
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,7 +18,10 @@ from crl.data.shard import content_sha256, open_h5, sha256_of
 from crl.data.stats import STATS_NAME, StatsAccumulator, read_stats, stats_disagreement
 from crl.errors import UserError
 from crl.files import is_temporary
+from crl.interrupt import interrupt_at_safe_points, raise_if_interrupted
 from crl.locks import lock_holder
+from crl.pool import run_tasks
+from crl.progress import StageProgress
 
 BLOCK_ROWS = 1024
 
@@ -34,15 +38,49 @@ class CheckReport:
         return not self.problems
 
 
-def check(path: str | Path) -> CheckReport:
-    """Check a dataset folder or packed file. Unreadable inputs raise UserError; damage is reported."""
+def check(path: str | Path, workers: int = 1, show_progress: bool = False) -> CheckReport:
+    """Check a dataset folder or packed file. Unreadable inputs raise UserError; damage is reported. A folder's
+    shards are checked by ``workers`` processes (the same report whatever their number)."""
     path = Path(path)
     if path.is_dir() or not path.exists():
-        return _check_folder(path)
+        return _check_folder(path, workers, show_progress)
     return _check_packed(path)
 
 
-def _check_folder(folder: Path) -> CheckReport:
+def dataset_bytes(path: str | Path) -> int:
+    """Bytes on disk of a folder's shards or of a packed file (0 where there is nothing)."""
+    path = Path(path)
+    if path.is_file():
+        return path.stat().st_size
+    shards = path / SHARDS_DIR
+    return sum(f.stat().st_size for f in shards.iterdir() if f.is_file()) if shards.is_dir() else 0
+
+
+@dataclass
+class _ShardCheck:
+    """One listed shard's check, as a worker process returns it."""
+
+    problems: list[str]
+    files_checked: int
+    rows_checked: int
+    accumulator: StatsAccumulator | None
+
+
+def _leave_ctrl_c_to_parent() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _check_shard_task(task: tuple[Path, dict, dict, bool], report_progress) -> _ShardCheck:
+    """A pool task (``crl.pool.run_tasks``): the listed shard at ``path``, its statistics where ``with_stats``."""
+    path, entry, manifest, with_stats = task
+    accumulator = StatsAccumulator(manifest) if with_stats else None
+    scratch = CheckReport(path)
+    problems = _check_listed_shard(path, entry, manifest, scratch, accumulator)
+    report_progress(1)
+    return _ShardCheck(problems, scratch.files_checked, scratch.rows_checked, accumulator)
+
+
+def _check_folder(folder: Path, workers: int = 1, show_progress: bool = False) -> CheckReport:
     manifest = load_manifest(folder)
     report = CheckReport(folder)
     report.problems += manifest_problems(manifest)
@@ -58,15 +96,24 @@ def _check_folder(folder: Path) -> CheckReport:
         )
     # A manifest that does not match its own fingerprint may lack what the statistics read: said above, not checked.
     stored_stats, accumulator = _stored_stats(folder, manifest, report) if not report.problems else (None, None)
+    entries = sorted(listed, key=lambda e: e["name"])
+    tasks = [(folder / SHARDS_DIR / entry["name"], entry, manifest, accumulator is not None) for entry in entries]
+    with StageProgress("data check", len(tasks), show=show_progress, unit="shards") as progress, \
+            interrupt_at_safe_points():  # Ctrl-C: the workers finish their shard, nothing else starts
+        checks = run_tasks(_check_shard_task, tasks, workers, progress.advance, worker_setup=_leave_ctrl_c_to_parent,
+                           poll=raise_if_interrupted)
     next_episode = 0
-    for entry in sorted(listed, key=lambda e: e["name"]):
+    for entry, checked in zip(entries, checks):  # in shard order: the report and the statistics' sums alike
         if entry["first_episode"] != next_episode:
             report.problems.append(
                 f"{entry['name']} starts at episode {entry['first_episode']}, expected {next_episode}"
             )
         next_episode = entry["first_episode"] + entry["episodes"]
-        report.problems += _check_listed_shard(folder / SHARDS_DIR / entry["name"], entry, manifest, report,
-                                               accumulator)
+        report.problems += checked.problems
+        report.files_checked += checked.files_checked
+        report.rows_checked += checked.rows_checked
+        if accumulator is not None and checked.accumulator is not None:
+            accumulator.merge(checked.accumulator)
     if writer is None:
         report.problems += _unlisted_files(folder / SHARDS_DIR, {e["name"] for e in listed})
     if manifest["complete"]:

@@ -82,6 +82,21 @@ class StatsAccumulator:
             for index, variant in enumerate(self.layout.variants):
                 self.obstacles[variant].update(_names(shapes[:, index]))
 
+    def merge(self, other: "StatsAccumulator") -> None:
+        """Add another accumulator's sums (one shard's, from a worker process): in shard order, the same
+        statistics as one pass, to the last bits of the float sums."""
+        self.histograms += other.histograms
+        for name, theirs in other.sums.items():
+            mine = self.sums.setdefault(name, {"sum": 0.0, "square": 0.0, "min": np.inf, "max": -np.inf})
+            mine["sum"], mine["square"] = mine["sum"] + theirs["sum"], mine["square"] + theirs["square"]
+            mine["min"], mine["max"] = np.minimum(mine["min"], theirs["min"]), np.maximum(mine["max"], theirs["max"])
+        self.rows += other.rows
+        self.episodes += other.episodes
+        self.outcomes.update(other.outcomes)
+        self.steps.update(other.steps)
+        for variant, counts in other.obstacles.items():
+            self.obstacles[variant].update(counts)
+
     def add_file(self, handle) -> None:
         self.add_rows(handle)
         depth = handle["depth"]

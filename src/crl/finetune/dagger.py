@@ -12,12 +12,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import torch
-from torch.nn import functional as F
+from typing import TYPE_CHECKING
 
 from crl.config.checks import within
-from crl.finetune.agent import check_finite
 from crl.sim.oracle import OraclePolicy
+
+if TYPE_CHECKING:  # torch is imported where a run trains: the registry, and every CLI command, load without it
+    import torch
 
 
 @dataclass
@@ -35,7 +36,9 @@ class DaggerSettings:
 
 def imitation_loss(mean_action: torch.Tensor, label: torch.Tensor) -> torch.Tensor:
     """Mean squared error between the student's deterministic (tanh-squashed mean) action and the oracle's."""
-    return F.mse_loss(mean_action, label)
+    from torch.nn import functional
+
+    return functional.mse_loss(mean_action, label)
 
 
 def oracle_share(settings: DaggerSettings, episode: int, warmup_episodes: int) -> float:
@@ -52,6 +55,8 @@ def fly(runner, reset_seed: int, warmup: bool):
 
 
 def update(runner, batch: dict, step: int) -> dict[str, float]:
+    from crl.finetune.agent import check_finite
+
     agent = runner.agent
     mean_action, _, _, _ = agent.actor(batch["features"], batch["goal"], batch["velocity"], compute_pi=False,
                                        compute_log_pi=False)
