@@ -15,7 +15,7 @@ from crl.reproduce import Stage, outputs_problem, plan, run_stage
 from crl.reproduce import stages as kinds
 from crl.evaluate.between_runs import Run
 from crl.reproduce.report_study import finetune_runs, study_stages
-from crl.reproduce.stages import GPU_SHARE, STAGE_KINDS, StageKind
+from crl.reproduce.stages import GPU_SHARE, PROBE_KEYS, STAGE_KINDS, StageKind
 from crl.reproduce.study import format_plan
 from crl.run_files import (CHECKPOINTS_DIR, DIVERGED_JSON, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_CSV, METRICS_JSON,
                            POLICY_PT, PROBE_JSON, TABLE_MD)
@@ -131,11 +131,12 @@ def test_each_kind_hands_the_report_its_own_files(smoke_stages, tmp_path):
     assert not any(s.protocol.logs_episodes(s.config) for s in stages.values())
     (Path(finetune.config.out) / DIVERGED_JSON).write_text(json.dumps({"episode": 3, "updates": 75, "error": "nan"}))
     (Path(finetune.config.out) / METRICS_CSV).write_text("episode,return\n1,0.5\n")
-    (Path(pretrain.config.out) / PROBE_JSON).write_text(json.dumps({"invariance_ratio": 0.5}))
+    probe = {key: 0.5 for key in PROBE_KEYS}
+    (Path(pretrain.config.out) / PROBE_JSON).write_text(json.dumps(probe))
     assert finetune.protocol.divergence(finetune.config) == (
         "diverged in episode 3 (update 75); its validated best is tested")
     assert finetune.protocol.logs_episodes(finetune.config)
-    assert pretrain.protocol.probes(pretrain.config) == {"invariance_ratio": 0.5}
+    assert pretrain.protocol.probes(pretrain.config) == probe
     assert [s.protocol.suite(s.config) for s in stages.values()] == [None, None, None, stages["evaluate"].config.suite]
     assert {k: s.protocol.seed_role for k, s in stages.items()} == {
         "collect": "collection", "pretrain": None, "finetune": None, "evaluate": "test"}
