@@ -19,9 +19,12 @@ import torch
 
 from crl.config import CollectConfig, SimConfig, from_dict
 from crl.data import schema
+from crl.data.card import dataset_folder
 from crl.data.manifest import DatasetFiles, layout_of, open_dataset
+from crl.data.row_index import load_row_index, save_row_index
 from crl.data.shard import open_h5
 from crl.errors import UserError, check_choice
+from crl.files import OutputFolder
 
 LOW_DIMENSIONAL = ("velocity", "goal", "action", "reward", "d_min", "episode", "agent", "step")
 SPLITS = ("train", "val", "all")
@@ -59,8 +62,33 @@ class DatasetIndex:
 
 def read_index(path: str | Path) -> DatasetIndex:
     """Open the dataset and read every file's small fields (each file's metadata and episode table verified on
-    the way: ``open_h5``); the train and validation splits of one dataset share it instead of reading it twice."""
+    the way: ``open_h5``); the train and validation splits of one dataset share it instead of reading it twice.
+    A folder's verified row index (``crl.data.row_index``) stands in for the read while no shard has changed."""
     dataset = open_dataset(path)
+    folder = None if dataset.packed else _crl_dataset_folder(Path(path))
+    if folder is not None:
+        stored = load_row_index(folder.path, dataset.manifest, dataset.files, folder.owned)
+        if stored is not None:
+            return DatasetIndex(dataset, {name: stored[name] for name in LOW_DIMENSIONAL}, stored["file_of_row"],
+                                stored["row_in_file"])
+    index = _read_rows(dataset)
+    if folder is not None:
+        save_row_index(folder.path, dataset.manifest, dataset.files,
+                       {**index.fields, "file_of_row": index.file_of_row, "row_in_file": index.row_in_file},
+                       folder.claim)
+    return index
+
+
+def _crl_dataset_folder(folder: Path) -> OutputFolder | None:
+    """The folder's listing where crl's dataset marker is there (the only folders the row index is kept in)."""
+    try:
+        listing = dataset_folder(folder)
+    except UserError:  # a marker of another kind of output
+        return None
+    return listing if listing.marked else None
+
+
+def _read_rows(dataset: DatasetFiles) -> DatasetIndex:
     parts: dict[str, list[np.ndarray]] = {name: [] for name in LOW_DIMENSIONAL}
     file_of_row, row_in_file = [], []
     for index, file in enumerate(dataset.files):
