@@ -132,8 +132,10 @@ def test_a_model_whose_extractor_module_is_missing_names_the_module(tmp_path, mo
     monkeypatch.syspath_prepend(str(tmp_path / "elsewhere"))
     monkeypatch.delitem(sys.modules, "my_extractor")
     (tmp_path / "my_extractor.py").unlink()
+    with pytest.raises(UserError, match="holds my_extractor.MyExtractor in its 'policy_kwargs' entry"):
+        load_sb3_policy(f"sb3:{tmp_path / 'custom.zip'}", env.unwrapped.config)  # a class of the user's: code
     with pytest.raises(UserError, match="needs the module 'my_extractor'"):
-        load_sb3_policy(f"sb3:{tmp_path / 'custom.zip'}", env.unwrapped.config)
+        load_sb3_policy(f"sb3-trusted:{tmp_path / 'custom.zip'}", env.unwrapped.config)
 
 
 FLEET_SIM = {**SMOKE_SIM, "image_size": 16, "dynamics": "kinematic"}
@@ -206,3 +208,49 @@ def test_black_death_monitor_reports_each_uavs_own_episode():
     np.testing.assert_allclose([info["episode"]["r"] for info in infos], returns, rtol=1e-5)
     assert venv.episode_count == 8 and isinstance(venv, VecMonitor)  # SB3's own monitor checks pass
     venv.close()
+
+
+def _with_entry(source, target, key, payload) -> None:
+    """``source``'s zip with the ``key`` entry of its data replaced by the cloudpickle of ``payload``."""
+    import base64
+    import zipfile
+
+    import cloudpickle
+
+    with zipfile.ZipFile(source) as archive:
+        files = {name: archive.read(name) for name in archive.namelist()}
+    data = json.loads(files["data"])
+    data[key] = {":type:": "<class 'function'>", ":serialized:": base64.b64encode(cloudpickle.dumps(payload)).decode()}
+    files["data"] = json.dumps(data).encode()
+    with zipfile.ZipFile(target, "w") as archive:
+        for name, content in files.items():
+            archive.writestr(name, content)
+
+
+class _Evil:
+    """Unpickles by calling os.system (how SB3's loader ran a shell command from a zip)."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        import os
+
+        return os.system, (f"touch {self.marker}",)
+
+
+@pytest.mark.parametrize("key", ["lr_schedule", "policy_class", "observation_space"])
+def test_a_zip_with_pickled_code_runs_none_of_it(tmp_path, key):
+    """Case: `crl evaluate --policy sb3:evil.zip` ran a pickled os.system. An entry only training reads is replaced,
+    one a policy needs is refused in one line naming it; the code runs in neither."""
+    env = gymnasium.make(SINGLE_UAV_ID, **SMOKE_SIM)
+    SAC("MultiInputPolicy", env, buffer_size=10, policy_kwargs={"net_arch": [8]}).save(tmp_path / "model.zip")
+    marker = tmp_path / "ran"
+    _with_entry(tmp_path / "model.zip", tmp_path / "evil.zip", key, _Evil(marker))
+    if key == "lr_schedule":
+        policy = load_sb3_policy(f"sb3:{tmp_path / 'evil.zip'}", env.unwrapped.config)
+        assert type(policy.model) is SAC
+    else:
+        with pytest.raises(UserError, match=f"holds posix.system in its '{key}' entry"):
+            load_sb3_policy(f"sb3:{tmp_path / 'evil.zip'}", env.unwrapped.config)
+    assert not marker.exists()

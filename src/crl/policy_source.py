@@ -9,7 +9,7 @@ neither depends on the other; torch and SB3 are imported only when such a policy
 from __future__ import annotations
 
 from crl.config import SimConfig
-from crl.integrations import SB3_PREFIX
+from crl.integrations import sb3_source
 from crl.sim.builtin_policies import BUILT_IN_POLICIES, builtin_policy
 
 BUILT_IN = tuple(BUILT_IN_POLICIES)
@@ -21,15 +21,16 @@ def is_file_source(name: str) -> bool:
 
 
 def source_path(name: str) -> str:
-    """The file behind a policy source (``sb3:PATH`` -> ``PATH``)."""
-    return name.removeprefix(SB3_PREFIX)
+    """The file behind a policy source (``sb3:PATH`` or ``sb3-trusted:PATH`` -> ``PATH``)."""
+    sb3 = sb3_source(name)
+    return name if sb3 is None else str(sb3[0])
 
 
 def make_policy(name: str, config: SimConfig, seed: int = 0):
     """The policy ``name`` for observations of ``config``; built-in ones are seeded with ``seed``."""
     if name in BUILT_IN_POLICIES:
         return builtin_policy(name, config, seed)
-    if name.startswith(SB3_PREFIX):
+    if sb3_source(name):
         from crl.integrations.sb3 import load_sb3_policy  # the optional crl[rl] extra
 
         return load_sb3_policy(name, config)

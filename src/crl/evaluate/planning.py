@@ -13,9 +13,9 @@ from crl.errors import UserError
 from crl.evaluate.suites import Scenario, episode_seeds, suite_scenarios
 from crl.finetune.policy_file import read_policy_file
 from crl.finetune.selection import SELECTIONS, resolve_policy_source
-from crl.integrations import SB3_PREFIX
+from crl.integrations import sb3_source
 from crl.nets import EncoderSpec
-from crl.policy_source import BUILT_IN, make_policy
+from crl.policy_source import BUILT_IN, make_policy, source_path
 
 
 @dataclass(frozen=True)
@@ -38,11 +38,11 @@ def parse_policies(specs: list[str]) -> list[PolicyEntry]:
         label, _, source = spec.rpartition("=") if "=" in spec else ("", "", spec)
         source = source.strip()
         if not label:
-            label = source if source in BUILT_IN else _label_for_path(Path(source.removeprefix(SB3_PREFIX)))
+            label = source if source in BUILT_IN else _label_for_path(Path(source_path(source)))
         label = label.strip()
         source = resolve_policy_source(source)
         if not label or not source:
-            raise UserError(f"policy {spec!r} is not valid; give {', '.join(BUILT_IN)}, PATH, sb3:PATH or LABEL=PATH")
+            raise UserError(f"policy {spec!r} is not valid; give {', '.join(BUILT_IN)}, PATH, sb3:PATH (sb3-trusted:PATH) or LABEL=PATH")
         entries.append(PolicyEntry(label, source, counts.get(label, 0)))
         counts[label] = counts.get(label, 0) + 1
     return entries
@@ -61,7 +61,7 @@ def checked_policy(entry: PolicyEntry, sim: SimConfig) -> PolicyEntry:
     failing before any episode if the checkpoint is missing or was trained for other observations."""
     if entry.source in BUILT_IN:
         return entry
-    if entry.source.startswith(SB3_PREFIX):
+    if sb3_source(entry.source):
         make_policy(entry.source, sim, 0)  # loads the model and checks its observation space
         return entry
     if not Path(entry.source).is_file():

@@ -15,7 +15,7 @@ from pathlib import Path
 from crl.checksums import sidecar, verify_checksum
 from crl.errors import UserError, csv_number
 from crl.files import atomic_path
-from crl.integrations import SB3_PREFIX
+from crl.integrations import sb3_source
 from crl.policy_source import BUILT_IN
 from crl.run_files import TRIALS_CSV
 
@@ -38,7 +38,7 @@ TRIALS_FILES = (TRIALS_CSV, sidecar(TRIALS_CSV).name)
 def write_trials(trials: list[dict], path: Path, folder: Path | None = None) -> Path:
     """``trials`` as CSV; with ``folder``, checkpoint paths relative to it (built-in policy names stay as they are)."""
     def relative(source: str) -> str:
-        if folder is None or source in BUILT_IN or source.startswith(SB3_PREFIX):
+        if folder is None or source in BUILT_IN or sb3_source(source):
             return source
         return os.path.relpath(Path(source).resolve(), Path(folder).resolve())
 

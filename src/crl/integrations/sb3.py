@@ -12,6 +12,7 @@ Needs ``pip install 'crl[rl]'``.
 from __future__ import annotations
 
 import contextlib
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -19,7 +20,7 @@ import torch
 from gymnasium import spaces
 
 from crl.errors import UserError
-from crl.integrations import SB3_PREFIX
+from crl.integrations import SB3_PREFIX, sb3_source
 from crl.nets import Encoder, EncoderSpec, load_encoder, policy_input, torch_threads
 
 try:
@@ -148,28 +149,43 @@ def sb3_algorithm(data: dict) -> str:
     return next((name for key, name in ON_POLICY_SIGNATURES if key in data), "")
 
 
-def load_model(path: str | Path):
-    """An SB3 model zip, its algorithm read from the saved policy class or settings (SAC, TD3, PPO, A2C, ...)."""
+def load_model(path: str | Path, trusted: bool = False):
+    """An SB3 model zip, its algorithm read from the saved policy class or settings (SAC, TD3, PPO, A2C, ...).
+    Its pickled entries are built without running code (``crl.integrations.sb3_files``) unless ``trusted``."""
     import stable_baselines3
-    from stable_baselines3.common.save_util import load_from_zip_file
+
+    from crl.integrations.sb3_files import model_data, safe_objects
 
     path = Path(path)
     hint = "pass sb3:PATH of a model saved with model.save(PATH)"
     if not path.is_file():
         raise UserError(f"SB3 model {str(path)!r} does not exist; {hint}")
     try:
-        data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
-    except ModuleNotFoundError as error:  # a custom policy or features extractor defined in the user's code
-        raise UserError(f"SB3 model {str(path)!r} needs the module {error.name!r}, which is not importable here; "
-                        "install it or put its folder on PYTHONPATH") from None
-    except Exception as error:  # zip, JSON or pickle errors all mean "not an SB3 model"
+        data = model_data(path)
+    except (zipfile.BadZipFile, KeyError, ValueError, OSError) as error:  # not a zip, no data entry, not JSON
         raise UserError(f"{str(path)!r} is not an SB3 model ({type(error).__name__}); {hint}") from None
+    if not isinstance(data, dict):
+        raise UserError(f"{str(path)!r} is not an SB3 model (its data is not a mapping); {hint}")
+    custom = {}
+    if trusted:
+        try:
+            from stable_baselines3.common.save_util import load_from_zip_file
+
+            data, _, _ = load_from_zip_file(path, device="cpu", load_data=True)
+        except ModuleNotFoundError as error:  # a custom policy or features extractor defined in the user's code
+            raise UserError(f"SB3 model {str(path)!r} needs the module {error.name!r}, which is not importable "
+                            "here; install it or put its folder on PYTHONPATH") from None
+        except Exception as error:  # zip, JSON or pickle errors all mean "not an SB3 model"
+            raise UserError(f"{str(path)!r} is not an SB3 model ({type(error).__name__}); {hint}") from None
+    else:
+        custom = safe_objects(data, path)
+        data = {**data, **custom}
     name = sb3_algorithm(data)
     algorithm = getattr(stable_baselines3, name, None) if name else None
     if algorithm is None:
         module = getattr(data.get("policy_class"), "__module__", "")
         raise UserError(f"can't tell the SB3 algorithm of {str(path)!r} (policy from {module or 'unknown'}); {hint}")
-    return algorithm.load(path, device="cpu")
+    return algorithm.load(path, device="cpu", custom_objects=custom or None)
 
 
 class SB3Policy:
@@ -200,10 +216,10 @@ class SB3Policy:
 
 
 def load_sb3_policy(source: str, sim_config) -> SB3Policy:
-    """``sb3:PATH`` -> a policy for ``MultiUAVEnv`` observations at ``sim_config``."""
+    """``sb3:PATH`` (or ``sb3-trusted:PATH``) -> a policy for ``MultiUAVEnv`` observations at ``sim_config``."""
     from crl.sim.adapters import observation_space
 
-    path = Path(source.removeprefix(SB3_PREFIX))
-    policy = SB3Policy(load_model(path), path)
+    path, trusted = sb3_source(source)
+    policy = SB3Policy(load_model(path, trusted), path)
     policy.check_observations(observation_space(sim_config))
     return policy
