@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -285,3 +286,42 @@ def test_a_suite_naming_an_unregistered_weather_fails_before_any_episode(tmp_pat
         assert not (tmp_path / "eval").exists()
     finally:
         SUITES.unregister("hail")
+
+
+OWN_ENCODER = f"{Path(__file__).parents[1] / 'examples' / 'own_encoder.py'}:small_cnn"
+"""docs/extending.md's worked example: a researcher's conv net in a file outside the package."""
+
+
+def test_an_encoder_of_your_own_is_probed_finetuned_and_evaluated(smoke_dataset, tmp_path, crl_in_process):
+    probed = crl_in_process("probe", OWN_ENCODER, str(smoke_dataset), "--out", str(tmp_path / "probe"))
+    assert probed.returncode == 0, probed.stderr
+    probe = json.loads((tmp_path / "probe" / "probe.json").read_text())
+    assert probe["encoder"] == OWN_ENCODER and 0 <= probe["shape_probe_accuracy"] <= 1
+    trained = crl_in_process("finetune", "--preset", "smoke", "--encoder", OWN_ENCODER, "--encoder-mode", "frozen",
+                             "--out", str(tmp_path / "own"), "--quiet")
+    assert trained.returncode == 0, trained.stderr
+    payload = torch.load(tmp_path / "own" / "policy.pt", weights_only=True)
+    assert payload["encoder_factory"] == OWN_ENCODER and payload["spec"]["feature_dim"] == 32  # its own width
+    flown = crl_in_process("evaluate", "--preset", "smoke", "--policy", f"own={tmp_path / 'own' / 'policy.pt'}",
+                           "--episodes", "2", "--seeds", "1", "--out", str(tmp_path / "eval"), "--quiet")
+    assert flown.returncode == 0, flown.stderr
+    with open(tmp_path / "eval" / "trials.csv", newline="") as handle:
+        assert {row["policy"] for row in csv.DictReader(handle)} == {"own"}
+
+
+@pytest.mark.parametrize("factory, said", [
+    ("fixed84", "does not take depth of shape [2, 4, 32, 32]"),
+    ("not_a_module", "returned a int, not a torch.nn.Module"),
+    ("absent", "has no function 'absent'"),
+])
+def test_an_encoder_of_your_own_that_does_not_fit_is_one_line_exit_2(smoke_dataset, tmp_path, crl_in_process,
+                                                                        factory, said):
+    (tmp_path / "mine.py").write_text("from torch import nn\n\n"
+                                      "def fixed84():\n    return nn.Sequential(nn.Flatten(), nn.Linear(4 * 84 * 84, 8))\n\n"
+                                      "def not_a_module():\n    return 3\n")
+    source = f"{tmp_path / 'mine.py'}:{factory}"
+    for args in (("probe", source, str(smoke_dataset), "--out", str(tmp_path / "probe")),
+                 ("finetune", "--preset", "smoke", "--encoder", source, "--out", str(tmp_path / "own"))):
+        result = crl_in_process(*args)
+        assert result.returncode == 2 and said in result.stderr and len(result.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "own").exists() and not (tmp_path / "probe" / "probe.json").exists()

@@ -141,9 +141,11 @@ def test_the_bottom_layer_imports_only_itself(module):
     assert not bad
 
 
-NAMED_BY_CALLER = {"crl.pool"}
+NAMED_BY_CALLER = {"crl.pool", "crl.external_encoders", "crl.integrations.sb3_files"}
 """Modules that import only what a caller names (pool workers resolve their task function after
-``exit_with_parent``): the edge is the caller's own static import, which the checks above see."""
+``exit_with_parent``): the edge is the caller's own static import, which the checks above see; or what a user names
+outside crl (an encoder factory's module or file, an SB3 zip's classes, which may only be SB3's, gymnasium's, torch's
+or crl's ``EncoderFeaturesExtractor``)."""
 
 
 def test_no_module_is_imported_by_a_string():

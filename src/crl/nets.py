@@ -368,10 +368,15 @@ def built_with(state: dict[str, torch.Tensor], build) -> nn.Module:
     module.load_state_dict(state, assign=True)
     if any(t.is_meta for t in (*module.parameters(), *module.buffers())):
         raise ValueError(f"{type(module).__name__} has tensors its stored weights do not give")
-    broken = [name for name, t in module.state_dict().items() if t.is_floating_point() and not torch.isfinite(t).all()]
-    if broken:  # a network that would fly as all timeouts, exit 0, with nothing said
-        raise ValueError(f"{type(module).__name__}'s weights hold NaN or infinite values ({', '.join(broken[:3])})")
+    check_finite_weights(module)
     return module
+
+
+def check_finite_weights(module: nn.Module) -> None:
+    """A network with NaN weights would fly as all timeouts, exit 0, with nothing said: a ValueError instead."""
+    broken = [name for name, t in module.state_dict().items() if t.is_floating_point() and not torch.isfinite(t).all()]
+    if broken:
+        raise ValueError(f"{type(module).__name__}'s weights hold NaN or infinite values ({', '.join(broken[:3])})")
 
 
 @contextlib.contextmanager

@@ -91,9 +91,15 @@ class SACAgent(nn.Module):
         """The method's own settings (``crl.finetune.methods``), or None."""
         self.online_objective = cfg.online_objective or "crl"
 
-        self.encoder = self.make_encoder()
-        if encoder is not None:
-            self.encoder.load_state_dict(encoder.state_dict())
+        if encoder is not None and not isinstance(encoder, Encoder):  # a researcher's own (crl.external_encoders)
+            if self.mode != "frozen":
+                raise UserError(f"an encoder of your own trains only the policy head on its features: give "
+                                f"--encoder-mode frozen (not {self.mode})")
+            self.encoder = encoder
+        else:
+            self.encoder = self.make_encoder()
+            if encoder is not None:
+                self.encoder.load_state_dict(encoder.state_dict())
         if self.mode == "frozen":
             self.encoder.requires_grad_(False)
             self.encoder.eval()

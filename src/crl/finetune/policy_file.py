@@ -20,8 +20,10 @@ from crl.artifacts import ArtifactFormat, holding, read_artifact, write_artifact
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.config.worlds import world_record
 from crl.errors import UserError
+from crl.external_encoders import build, canonical, is_factory
 from crl.finetune.methods import get_method, stored_finetune_config
-from crl.nets import Actor, Encoder, EncoderSpec, built_with, check_spec, cpu_state_dict, torch_threads
+from crl.nets import (Actor, Encoder, EncoderSpec, built_with, check_finite_weights, check_spec, cpu_state_dict,
+                      torch_threads)
 
 POLICY_FILE = ArtifactFormat("crl-policy", 1, "policy file", "pass the policy.pt that `crl finetune` wrote")
 
@@ -39,6 +41,8 @@ def save_policy(path: str | Path, agent, cfg: FinetuneConfig, metadata: dict[str
         "hidden_dim": cfg.hidden_dim,
         "log_std_bounds": [cfg.log_std_min, cfg.log_std_max],
         "encoder": cpu_state_dict(agent.actor_encoder),
+        # a researcher's own encoder: its factory rebuilds the module the weights go into
+        "encoder_factory": canonical(cfg.encoder) if is_factory(cfg.encoder) else None,
         "actor": cpu_state_dict(agent.actor),
         "metadata": metadata or {},
     })
@@ -76,7 +80,7 @@ class TrainedPolicy:
         velocity = torch.as_tensor(np.asarray(obs["velocity"]), dtype=torch.float32, device=self.device)
         with torch_threads(1) if self.device.type == "cpu" else contextlib.nullcontext():
             rows = None if flying is None else torch.as_tensor(np.asarray(flying, dtype=bool), device=self.device)
-            features = self.encoder(depth, rows=rows)
+            features = self.encoder(depth, rows=rows) if isinstance(self.encoder, Encoder) else self.encoder(depth)
             mu, _, _, _ = self.actor(features, goal, velocity, compute_pi=False, compute_log_pi=False)
         actions = mu.cpu().numpy().astype(np.float32)
         if flying is not None:
@@ -97,7 +101,11 @@ def load_policy(path: str | Path, sim_config: SimConfig | None = None,
         if sim_config is not None:
             check_spec(spec, EncoderSpec.from_sim(sim_config), where=f"policy {str(path)!r}")
         method = get_method(payload["method"])
-        if method.build_encoder is None:
+        if payload.get("encoder_factory"):
+            encoder = build(payload["encoder_factory"], spec.stack, spec.image_size).module
+            encoder.load_state_dict(payload["encoder"])
+            check_finite_weights(encoder)
+        elif method.build_encoder is None:
             encoder = built_with(payload["encoder"], lambda: Encoder(spec))
         else:
             settings = method.settings_of(from_dict(FinetuneConfig, stored_finetune_config(payload["finetune"])))

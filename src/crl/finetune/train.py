@@ -42,6 +42,7 @@ from crl.finetune.selection import validation_policy_path
 from crl.finetune.rollout import Rollout
 from crl.finetune.run_log import RunLog
 from crl.learning_curves import plot_learning_curves
+from crl.external_encoders import build, is_factory
 from crl.nets import EncoderMetadata, EncoderSpec, check_spec, read_encoder_file, torch_threads
 from crl.pretrain.loss_forms import resolve_loss
 from crl.progress import StageProgress
@@ -100,6 +101,9 @@ def load_pretrained(cfg: FinetuneConfig):
         return expected, None, None, EncoderMetadata()
     if cfg.encoder == RANDOM_ENCODER:  # the agent's seeded initial weights, kept as they are under frozen
         return expected, None, None, EncoderMetadata(objective=RANDOM_ENCODER)
+    if is_factory(cfg.encoder):  # a researcher's own module, checked by one pass on the world's depth
+        built = build(cfg.encoder, cfg.sim.stack, cfg.sim.image_size)
+        return dataclasses.replace(expected, feature_dim=built.feature_dim), built.module, None, EncoderMetadata()
     loaded = read_encoder_file(cfg.encoder)
     check_spec(loaded.spec, expected, where=f"encoder {cfg.encoder!r}")
     warn_other_world(loaded.metadata, cfg)

@@ -18,6 +18,8 @@ encoder never saw); probing any other split fits on half of its episodes and sco
 from __future__ import annotations
 
 import contextlib
+import functools
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -31,6 +33,7 @@ from crl.errors import UserError
 from crl.files import OutputFolder, claim_output_folder
 from crl.jsonio import strict_dumps
 from crl.locks import folder_lock
+from crl.external_encoders import build, is_factory
 from crl.nets import Decoder, Encoder, EncoderSpec, check_spec, read_encoder_file
 from crl.pretrain.probe_fits import (OBSTACLE_MARGIN, Embeddings, add_scene_targets,  # noqa: F401
                                      correlation_matrix, embed, fit_test_split, invariance_ratio,
@@ -100,39 +103,46 @@ def probe(
     """
     if not 1 <= max_samples <= 10_000_000:
         raise UserError(f"max_samples {max_samples} is not valid; need 1..10000000 instants to embed")
-    run = Path(encoder_path).parent
+    run = None if is_factory(str(encoder_path)) else Path(encoder_path).parent  # a factory has no run folder
     out = Path(out) if out is not None else run
+    if out is None:
+        raise UserError(f"probing the encoder factory {str(encoder_path)!r} needs --out")
     with contextlib.ExitStack() as held:
         # The encoder's run folder is locked while it is read and probed, so `pretrain --resume` cannot
         # replace it under the probe (a probe.json of the old encoder beside the new one); read-only: nobody can.
-        held.enter_context(folder_lock(run, "pretrain run folder", allow_read_only=True))
-        output = None  # the run folder's probe files are its pretrain's own
-        if out.resolve() != run.resolve():
+        if run is not None:
+            held.enter_context(folder_lock(run, "pretrain run folder", allow_read_only=True))
+        claim = None  # the run folder's probe files are its pretrain's own
+        if run is None or out.resolve() != run.resolve():
             held.enter_context(folder_lock(out, "probe folder"))
-            output = claim_output_folder(out, "probe", PROBE_OUTPUTS, overwrite)
+            claim = functools.partial(claim_output_folder, out, "probe", PROBE_OUTPUTS, overwrite)
         return _probe(encoder_path, data_path, out, split, val_fraction, seed, max_samples, batch_size, device,
-                      output)
+                      claim)
 
 
 def _probe(encoder_path, data_path, out: Path, split, val_fraction, seed, max_samples, batch_size, device,
-           output: OutputFolder | None):
-    loaded = read_encoder_file(encoder_path)
-    training = loaded.metadata.config
+           claim: Callable[[], OutputFolder] | None):
+    """``claim``: marks (and checks) the output folder, once every input has been read and found usable."""
+    external = is_factory(str(encoder_path))
+    training = {} if external else (loaded := read_encoder_file(encoder_path)).metadata.config
     val_fraction = training.get("val_fraction", 0.1) if val_fraction is None else val_fraction
     seed = training.get("seed", 0) if seed is None else seed
     variants = training.get("variants")
     index = read_index(data_path)  # the probed and the fitted split share one read of the small fields
-    dataset = PairedDepthDataset(data_path, loaded.spec.stack, variants, split, val_fraction, seed, index)
-    check_spec(loaded.spec, EncoderSpec.for_dataset(dataset), where=f"encoder {str(encoder_path)!r}")
+    stack = int(index.dataset.manifest["config"]["sim"]["stack"]) if external else loaded.spec.stack
+    dataset = PairedDepthDataset(data_path, stack, variants, split, val_fraction, seed, index)
+    if external:  # a researcher's own module: checked by one pass on the dataset's shape
+        encoder, decoder, objective = build(str(encoder_path), stack, dataset.image_size, device).module, None, None
+    else:
+        check_spec(loaded.spec, EncoderSpec.for_dataset(dataset), where=f"encoder {str(encoder_path)!r}")
+        encoder, decoder, objective = loaded.encoder, loaded.decoder, loaded.metadata.objective
     fit_dataset = None
     if split == "val":  # fit the linear probes on the episodes the encoder trained on
-        fit_dataset = PairedDepthDataset(data_path, loaded.spec.stack, variants, "train", val_fraction, seed, index)
-    if output is not None:  # everything above only read; no picture of an earlier probe survives this one
-        output.clear()
-    return probe_encoder(
-        loaded.encoder, loaded.decoder, dataset, out, str(encoder_path), split, max_samples, batch_size,
-        device, loaded.metadata.objective, seed, fit_dataset,
-    )
+        fit_dataset = PairedDepthDataset(data_path, stack, variants, "train", val_fraction, seed, index)
+    if claim is not None:  # everything above only read; no picture of an earlier probe survives this one
+        claim().clear()
+    return probe_encoder(encoder, decoder, dataset, out, str(encoder_path), split, max_samples, batch_size, device,
+                         objective, seed, fit_dataset)
 
 
 def probe_encoder(
