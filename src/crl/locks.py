@@ -19,6 +19,7 @@ import fcntl
 import os
 import stat
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 from crl.errors import UserError
@@ -107,3 +108,20 @@ def folder_lock(folder: str | Path, what: str, allow_read_only: bool = False):
         yield True
     finally:
         os.close(handle)  # releases the lock
+
+
+@contextlib.contextmanager
+def held_from_first_write(lock: Callable[[], contextlib.AbstractContextManager]):
+    """For a stage's whole call: yields ``lock_out()``, which enters ``lock()`` (its folder's writer lock and what
+    comes with it) the first time it is called and holds it to the end of the block. A stage reads and checks
+    everything first and calls ``lock_out()`` just before its first write, so a bad input never waits on, or
+    takes, another process's folder."""
+    with contextlib.ExitStack() as held:
+        entered = []
+
+        def lock_out() -> None:
+            if not entered:
+                held.enter_context(lock())
+                entered.append(True)
+
+        yield lock_out

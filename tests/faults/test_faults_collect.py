@@ -195,3 +195,26 @@ def test_workers_and_resource_tracker_end_with_a_killed_parent(tmp_path):
     spawned = descendants(parent.pid)
     kill9(parent)
     assert wait_for(lambda: not alive(spawned), timeout=10), "workers outlived their parent"
+
+
+def test_a_stage_holds_its_folder_from_its_first_write_to_its_end(tmp_path):
+    """``held_from_first_write``, the one home of the pretrain, finetune and evaluate locks: nothing is locked
+    while a stage only reads, the lock is taken once however often the stage says it writes, and released at its
+    end, whatever ends it."""
+    from crl.locks import held_from_first_write, lock_holder
+
+    folder = tmp_path / "run"
+    entered = []
+
+    def lock():
+        entered.append(1)
+        return folder_lock(folder, "test folder")
+
+    with pytest.raises(RuntimeError):
+        with held_from_first_write(lock) as lock_out:
+            assert not entered and lock_holder(folder) is None  # reading: nobody waits on, or takes, the folder
+            lock_out()
+            lock_out()
+            assert len(entered) == 1 and lock_holder(folder) is not None
+            raise RuntimeError("the stage failed")
+    assert lock_holder(folder) is None

@@ -35,7 +35,7 @@ from crl.evaluate.suites import SCENES, SEED_RULE, SUITES, suite_scenarios
 from crl.evaluate.trials_file import TRIALS_FILES, write_trials
 from crl.files import atomic_path, atomic_write_text, claim_output_folder
 from crl.jsonio import strict_dumps
-from crl.locks import folder_lock
+from crl.locks import folder_lock, held_from_first_write
 from crl.policy_source import make_policy
 from crl.progress import StageProgress
 from crl.provenance import versions
@@ -80,15 +80,18 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True, overwrite: bool = 
     SUITES.check(cfg.suite)
     SCENES.check(cfg.scene)
     check_sim(cfg.sim)
-    with contextlib.ExitStack() as held:  # the folder's writer lock, from the first write on
-        def lock_out() -> None:
-            held.enter_context(folder_lock(cfg.out, "evaluation folder"))
-            held.enter_context(disk_full_is_user_error(cfg.out, "an evaluation writes its files at its end, so none "
-                                                                "is complete: free some space and run it again"))
-            claim_output_folder(cfg.out, "evaluation", OUTPUT_FILES + FIGURES, overwrite,
-                                earlier_evaluation(Path(cfg.out))).clear()
-
+    with held_from_first_write(lambda: _claimed_evaluation_folder(cfg, overwrite)) as lock_out:
         return _evaluate(cfg, show_progress, lock_out)
+
+
+@contextlib.contextmanager
+def _claimed_evaluation_folder(cfg: EvaluateConfig, overwrite: bool):
+    """The folder's writer lock, a full disk as one line, and a previous evaluation's files there gone."""
+    with folder_lock(cfg.out, "evaluation folder"), disk_full_is_user_error(
+            cfg.out, "an evaluation writes its files at its end, so none is complete: free some space and run it again"):
+        claim_output_folder(cfg.out, "evaluation", OUTPUT_FILES + FIGURES, overwrite,
+                            earlier_evaluation(Path(cfg.out))).clear()
+        yield
 
 
 FIGURES = (plots.TRAJECTORIES_PNG, plots.DISTANCE_SPEED_PNG, plots.SCALABILITY_PNG, plots.LEARNING_CURVES_PNG)

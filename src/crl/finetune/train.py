@@ -45,6 +45,7 @@ from crl.learning_curves import plot_learning_curves
 from crl.external_encoders import build, is_factory
 from crl.nets import EncoderMetadata, EncoderSpec, check_spec, read_encoder_file, torch_threads
 from crl.pretrain.loss_forms import resolve_loss
+from crl.locks import held_from_first_write
 from crl.progress import StageProgress
 from crl.files import atomic_write_text
 from crl.jsonio import strict_dumps
@@ -293,8 +294,9 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
     check_algorithm(cfg)
     threads = torch_threads(cfg.torch_threads) if cfg.torch_threads else contextlib.nullcontext()
     kept = "the last checkpoint is kept: free some space and continue with --resume"
-    with contextlib.ExitStack() as held, threads, disk_full_is_user_error(cfg.out, kept):
-        return _finetune(cfg, show_progress, lambda: held.enter_context(locked_run_folder(cfg.out, "finetune run")))
+    with held_from_first_write(lambda: locked_run_folder(cfg.out, "finetune run")) as lock_out, threads, \
+            disk_full_is_user_error(cfg.out, kept):
+        return _finetune(cfg, show_progress, lock_out)
 
 
 def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneResult:

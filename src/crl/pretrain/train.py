@@ -22,7 +22,7 @@ from crl.config.worlds import world_record
 from crl.data import open_dataset
 from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error
 from crl.interrupt import interrupt_at_safe_points, raise_if_interrupted
-from crl.locks import LOCK_NAME, is_secondary_rank
+from crl.locks import LOCK_NAME, held_from_first_write, is_secondary_rank
 from crl.pretrain.loss_forms import resolve_loss
 from crl.pretrain.objectives import get_objective
 from crl.progress import StageProgress, adopt_lightning_logging, interactive
@@ -176,11 +176,10 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
     validate(cfg)
     get_objective(cfg.objective)
     open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported or a file written
-    with contextlib.ExitStack() as held, disk_full_is_user_error(cfg.out, "continue with --resume last"):
-        def lock_out() -> None:
-            if not is_secondary_rank():
-                held.enter_context(locked_run_folder(cfg.out, "pretrain run"))
+    def lock() -> contextlib.AbstractContextManager:
+        return contextlib.nullcontext() if is_secondary_rank() else locked_run_folder(cfg.out, "pretrain run")
 
+    with held_from_first_write(lock) as lock_out, disk_full_is_user_error(cfg.out, "continue with --resume last"):
         return _pretrain(cfg, lock_out, show_progress)
 
 
