@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import errno
 import sys
+from pathlib import Path
 
 import pytest
 import typer
@@ -123,3 +124,17 @@ def test_quiet_commands_print_nothing_on_success(tmp_path, smoke_dataset, monkey
             cli.main()
         assert exit_.value.code == 0 and capsys.readouterr().out == ""
     assert (tmp_path / "eval" / "table.md").is_file() and (tmp_path / "packed.h5").is_file()
+
+
+@pytest.mark.parametrize("kind", ["a FIFO", "a folder", "a device"])
+def test_a_config_that_is_not_a_regular_file_says_what_it_is(tmp_path, crl_in_process, kind):
+    """Case: `--config` given a FIFO, a folder or /dev/null said the file "does not exist" (a FIFO could block)."""
+    import os
+
+    path = {"a FIFO": tmp_path / "fifo", "a folder": tmp_path, "a device": Path(os.devnull)}[kind]
+    if kind == "a FIFO":
+        os.mkfifo(path)
+    result = crl_in_process("collect", "--config", str(path), "--out", str(tmp_path / "out"))
+    (line,) = result.stderr.strip().splitlines()
+    assert result.returncode == 2 and str(path) in line and "does not exist" not in line
+    assert ("is a folder" if kind == "a folder" else "is not a regular file") in line

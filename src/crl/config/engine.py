@@ -253,8 +253,11 @@ def preset_overrides(cls, preset: str) -> dict[str, Any]:
 
 def load_yaml(path: str | Path) -> dict[str, Any]:
     path = Path(path)
-    if not path.is_file():
+    if not path.exists():
         raise UserError(f"config file {str(path)!r} does not exist")
+    if not path.is_file():  # a folder, a FIFO (which would block the read), a device such as /dev/null
+        kind = "a folder" if path.is_dir() else "not a regular file"
+        raise UserError(f"config file {str(path)!r} is {kind}; give a YAML file (`crl config show STAGE > FILE`)")
     if path.stat().st_size > MAX_YAML_BYTES:
         raise UserError(f"config file {str(path)!r} is {path.stat().st_size / 1e6:.0f} MB; a config file is at most "
                         f"{MAX_YAML_BYTES / 1e6:.0f} MB (`crl config show` writes a few KB)")
