@@ -93,6 +93,24 @@ def test_pretrain_resume_with_other_settings_is_refused_before_writing(encoder_r
     assert {p.name: p.stat().st_mtime_ns for p in encoder_run.iterdir()} == before
 
 
+def test_pretrain_resume_on_a_dataset_collected_again_at_its_path_is_refused(tmp_path):
+    """Case: the dataset at the same path recollected with another seed; the resume trained on the other data and
+    rewrote data_fingerprint.txt (the encoder differed in 22 of 22 tensors)."""
+    from crl.collect import collect
+    from crl.config import CollectConfig
+    from crl.pretrain import pretrain
+
+    data, run = tmp_path / "paired", tmp_path / "run"
+    collect(build(CollectConfig, "smoke", out=str(data)), show_progress=False)
+    pretrain(build(PretrainConfig, "smoke", data=str(data), out=str(run), max_steps=1))
+    collect(build(CollectConfig, "smoke", out=str(data), seed=5, overwrite=True), show_progress=False)
+    before = {p.name: p.stat().st_mtime_ns for p in run.iterdir()}
+    with pytest.raises(UserError, match="is not the one the run in .* trained on") as error:
+        pretrain(build(PretrainConfig, "smoke", data=str(data), out=str(run), max_steps=2, resume="last"))
+    assert "\n" not in str(error.value)
+    assert {p.name: p.stat().st_mtime_ns for p in run.iterdir()} == before
+
+
 def test_pretrain_on_damaged_data_points_to_data_check(smoke_dataset, tmp_path):
     from crl.pretrain import pretrain
 

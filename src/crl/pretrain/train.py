@@ -116,7 +116,13 @@ def check_resumable(cfg: PretrainConfig, checkpoint: str) -> None:
     except (yaml.YAMLError, UnicodeDecodeError):
         raise UserError(f"--resume: {str(stored_path)!r} is not readable YAML; start a new run in another --out") from None
     current = to_dict(cfg)
-    same_data = stored_data_fingerprint(stored_path.parent) == open_dataset(cfg.data).manifest["fingerprint"]
+    trained_on = stored_data_fingerprint(stored_path.parent)
+    same_data = trained_on == open_dataset(cfg.data).manifest["fingerprint"]
+    if trained_on is not None and not same_data and str(stored.get("data")) == str(cfg.data):
+        raise UserError(
+            f"--resume: the dataset at {str(cfg.data)!r} is not the one the run in {str(stored_path.parent)!r} "
+            f"trained on (its fingerprint differs from {DATA_FINGERPRINT_TXT}: collected again with other settings?); "
+            "resume on that dataset, or start a new run in another --out")
     changes = differences(stored, current, RESUME_MAY_CHANGE, PretrainConfig)
     if same_data:  # a moved dataset is the same dataset
         changes.pop("data", None)
