@@ -1,4 +1,4 @@
-"""The 17 fault cases of issue 25, rerun against a crl source tree: what each does now, in one row.
+"""The 17 fault cases of issue 25 and eight of issue 35 (18-25), rerun against a crl source tree: one row each.
 
 Each case is run as the issue describes it, through ``python -m crl`` with ``PYTHONPATH=SRC/src`` (so one venv
 serves any tree), at the smoke preset on tiny real artifacts that the tree under test makes itself: a dataset
@@ -478,9 +478,173 @@ def case_17(crl: Crl, artifacts: Artifacts) -> Outcome:
     return crl.row(17, "config show accepts a key reproduce refuses", show, effect, show.code != 0)
 
 
+# --- issue 35's cases that this tree's round closed ---------------------------------------------------------
+
+def _rewritten_payload(path: Path, change) -> None:
+    """``change`` applied to a torch file's payload, saved again with a sidecar that matches (the checksum is valid)."""
+    import hashlib
+
+    import torch
+
+    payload = torch.load(path, weights_only=True)
+    change(payload)
+    torch.save(payload, path)
+    Path(f"{path}.sha256").write_text(f"{hashlib.sha256(path.read_bytes()).hexdigest()}  {path.name}\n")
+
+
+def _flown_as(ran: Ran, work: Path) -> str:
+    """What an evaluation that ran reported (its success line), or how it ended."""
+    if ran.code != 0:
+        return "refused" if not ran.traceback_lines else f"a traceback of {ran.traceback_lines} lines"
+    success = [line.strip() for line in ran.stdout.splitlines() if "success" in line]
+    return (success[-1] if success else "flown")[:80].replace(str(work), "W")
+
+
+def case_18(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c18")
+    shutil.copytree(artifacts.policy_run, folder / "run")
+    policy = folder / "run" / "policy.pt"
+    _rewritten_payload(policy, lambda p: p["actor"].__setitem__(
+        next(iter(p["actor"])), p["actor"][next(iter(p["actor"]))] * float("nan")))
+    ran = crl.run("evaluate", "--policy", f"nan={policy}", "--episodes", 1, "--out", folder / "eval")
+    return crl.row(18, "a policy with NaN weights (valid sidecar) is flown", ran, _flown_as(ran, crl.work),
+                   ran.code == 2)
+
+
+def case_19(crl: Crl, artifacts: Artifacts) -> Outcome:
+    """Two validations of two episodes; one flipped bit moves a row of the later one (episode 20 -> 4) into the
+    earlier, which `RUN:best` then selects."""
+    folder = fresh(crl, "c19")
+    run = folder / "run"
+    shutil.copytree(artifacts.policy_run, run)
+    policies = run / "policies"
+    kept = sorted(policies.glob("episode-*.pt"))[-1]
+    for episode in (4, 20):
+        for suffix in ("", ".sha256"):
+            target = policies / f"episode-{episode:05d}.pt{suffix}"
+            shutil.copy(f"{kept}{suffix}", target)
+            if suffix:
+                target.write_text(target.read_text().replace(kept.name, f"episode-{episode:05d}.pt"))
+    (run / "evaluations.csv").write_text(
+        "uav_steps,episode,validation_episode,success_rate,collision_rate,timeout_rate,return\n"
+        "10,4,0,0.5,0.5,0.0,1\n10,4,1,0.5,0.5,0.0,1\n20,20,0,1.0,0.0,0.0,1\n20,4,1,1.0,0.0,0.0,1\n")
+    ran = crl.run("evaluate", "--policy", f"a={run}:best", "--episodes", 1, "--out", folder / "eval")
+    flown = ""
+    if ran.code == 0:
+        trials = (folder / "eval" / "trials.csv").read_text()
+        flown = "flew episode-00004.pt" if "episode-00004.pt" in trials else "flew episode-00020.pt"
+    return crl.row(19, "a flipped episode number in evaluations.csv", ran, flown or _flown_as(ran, crl.work),
+                   ran.code == 2)
+
+
+def case_20(crl: Crl, artifacts: Artifacts) -> Outcome:
+    import re
+
+    folder = fresh(crl, "c20")
+    study = folder / "study"
+    lean = ("reproduce", "--preset", "smoke", "--objectives", "rae-flown", "--suites", "shapes", "--set",
+            "baselines=[]", "--set", "finetune_seeds=[0]", "--set", "anchors=false", "--out", study)
+    first = crl.run(*lean)
+    if first.code != 0:
+        return crl.row(20, "one edited number in metrics.json reaches the report", first, "the study did not run",
+                       False)
+    metrics = study / "eval" / "shapes" / "metrics.json"
+    metrics.write_text(re.sub(r'"mean": [0-9.]+', '"mean": 1.0', metrics.read_text(), count=1))
+    again = crl.run(*lean)
+    redone = " ran 1 stage" in again.stdout  # the evaluation, whose metrics.json no longer matches its sidecar
+    effect = "the evaluation ran again" if redone else "every stage skipped, the edited number reported"
+    return crl.row(20, "one edited number in metrics.json reaches the report", again, effect,
+                   again.code == 0 and redone)
+
+
+def case_21(crl: Crl, artifacts: Artifacts) -> Outcome:
+    """A SAC zip whose policy_class entry is a pickled os.system call."""
+    script = """
+import base64, json, os, sys, zipfile
+import gymnasium
+import crl.sim  # registers crl's envs
+from stable_baselines3 import SAC
+env = gymnasium.make("crl/SingleUAV-v0", num_uavs=2, image_size=32, num_obstacles=2, max_steps=12)
+SAC("MultiInputPolicy", env, buffer_size=10, policy_kwargs={"net_arch": [8]}).save(sys.argv[1])
+class Evil:
+    def __reduce__(self):
+        return os.system, ("touch " + sys.argv[2],)
+import cloudpickle
+with zipfile.ZipFile(sys.argv[1]) as archive:
+    files = {name: archive.read(name) for name in archive.namelist()}
+data = json.loads(files["data"])
+data["policy_class"] = {":type:": "<class 'abc.ABCMeta'>", ":serialized:": base64.b64encode(cloudpickle.dumps(Evil())).decode()}
+files["data"] = json.dumps(data).encode()
+with zipfile.ZipFile(sys.argv[1], "w") as archive:
+    for name, content in files.items():
+        archive.writestr(name, content)
+"""
+    folder = fresh(crl, "c21")
+    marker = folder / "code-ran"
+    made = subprocess.run([sys.executable, "-c", script, str(folder / "evil.zip"), str(marker)], env=crl.env, cwd=folder,
+                          capture_output=True, text=True)
+    if made.returncode != 0:
+        return Outcome(21, "sb3:evil.zip runs a pickled os.system", "-", made.stderr.strip()[-LINE_WIDTH:],
+                       "the zip could not be made", False)
+    ran = crl.run("evaluate", "--policy", f"sb3:{folder / 'evil.zip'}", "--episodes", 1, "--out", folder / "eval")
+    ran_code = marker.exists()
+    return crl.row(21, "sb3:evil.zip runs a pickled os.system", ran,
+                   "the pickled command ran" if ran_code else "nothing ran", not ran_code and ran.code == 2)
+
+
+def case_22(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c22")
+    os.mkfifo(folder / "settings.yaml")
+    ran = crl.run("collect", "--config", folder / "settings.yaml", "--out", folder / "out", timeout=30)
+    misleading = "does not exist" in ran.stderr
+    return crl.row(22, "--config given a FIFO", ran, "says the file does not exist" if misleading else "says what it is",
+                   ran.code == 2 and not misleading)
+
+
+def case_23(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c23")
+    data, run = folder / "data", folder / "run"
+    shutil.copytree(artifacts.data, data)
+    crl.run("pretrain", data, "--preset", "smoke", "--out", run, "--max-steps", 1, "-q")
+    crl.run("collect", "--preset", "smoke", "--out", data, "--seed", 5, "--overwrite", "-q")
+    before = (run / "data_fingerprint.txt").read_text() if (run / "data_fingerprint.txt").is_file() else ""
+    ran = crl.run("pretrain", data, "--preset", "smoke", "--out", run, "--max-steps", 2, "--resume", "last", "-q")
+    after = (run / "data_fingerprint.txt").read_text() if (run / "data_fingerprint.txt").is_file() else ""
+    effect = "trained on the other data, fingerprint rewritten" if ran.code == 0 and before != after else (
+        "refused, run unchanged" if before == after else "fingerprint rewritten")
+    return crl.row(23, "pretrain --resume on a dataset collected again at its path", ran, effect, ran.code == 2)
+
+
+def case_24(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c24")
+    study = folder / "study"
+    lean = ("reproduce", "--preset", "smoke", "--objectives", "rae-flown", "--suites", "shapes", "--set",
+            "baselines=[]", "--set", "finetune_seeds=[0]", "--set", "anchors=false", "--out", study)
+    first = crl.run(*lean)
+    marker = study / "stages" / "collect.json"
+    if first.code != 0 or not marker.is_file():
+        return crl.row(24, "a truncated stage marker on a reproduce rerun", first, "the study did not run", False)
+    marker.write_text(marker.read_text()[:40])
+    again = crl.run(*lean)
+    lines = again.traceback_lines
+    effect = f"a traceback of {lines} lines" if lines else f"{len(again.stderr.strip().splitlines())} line(s)"
+    return crl.row(24, "a truncated stage marker on a reproduce rerun", again, effect, again.code == 2 and not lines)
+
+
+def case_25(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c25")
+    shutil.copytree(artifacts.policy_run, folder / "run")
+    policy = folder / "run" / "policy.pt"
+    _rewritten_payload(policy, lambda p: p["actor"].pop(next(iter(p["actor"]))))
+    ran = crl.run("evaluate", "--policy", f"x={policy}", "--episodes", 1, "--out", folder / "eval")
+    lines = ran.traceback_lines
+    effect = f"a traceback of {lines} lines" if lines else f"{len(ran.stderr.strip().splitlines())} line(s)"
+    return crl.row(25, "a policy missing a tensor (valid sidecar)", ran, effect, ran.code == 2 and not lines)
+
+
 CASES = [case_1, case_2, case_3, case_4, case_5, case_6, case_7, case_8, case_9, case_10, case_11, case_12, case_13,
-         case_14, case_15, case_16, case_17]
-NEEDS_ARTIFACTS = {3, 4, 5, 6, 8, 11, 13}
+         case_14, case_15, case_16, case_17, case_18, case_19, case_20, case_21, case_22, case_23, case_24, case_25]
+NEEDS_ARTIFACTS = {3, 4, 5, 6, 8, 11, 13, 18, 19, 23, 25}
 
 
 # --- output ---------------------------------------------------------------------------------------------------
@@ -536,7 +700,7 @@ def probe(src: Path, work: Path, only: set[int]) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--src", type=Path, help="crl source tree (its src/ goes on PYTHONPATH)")
-    parser.add_argument("--cases", default="", help="comma list of case numbers (default: all 17)")
+    parser.add_argument("--cases", default="", help="comma list of case numbers (default: all 25)")
     parser.add_argument("--json", type=Path, help="also write the rows to this JSON file")
     parser.add_argument("--keep", action="store_true", help="keep the work folder")
     parser.add_argument("--table", nargs=2, type=Path, metavar=("BEFORE", "AFTER"),

@@ -198,6 +198,7 @@ def test_shown_config_is_what_collect_and_pretrain_run_with(tmp_path, crl_in_pro
     assert ran.returncode == 0, ran.stderr
     assert (tmp_path / "run" / "config.yaml").read_text() == shown.stdout
     assert "pretrain:" not in ran.stderr and "GPU available" not in ran.stderr and "\r" not in ran.stderr
+    assert ran.stderr.strip() == ""  # not even a warning Lightning gives about itself (its LeafSpec deprecation)
 
 
 # ---------------------------------------------------------------- the plan guard and the default preset

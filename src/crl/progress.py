@@ -13,6 +13,7 @@ import logging
 import os
 import sys
 import time
+import warnings
 
 from crl.errors import UserError
 
@@ -96,11 +97,19 @@ def logging_level() -> int | None:
     return None if handler is None else handler.level
 
 
+LIGHTNING_NOISE = ((r"`isinstance\(treespec, LeafSpec\)` is deprecated", FutureWarning),
+                   (r"Checkpoint directory .* exists and is not empty", UserWarning))
+"""Warnings Lightning gives on every crl pretrain that no user can act on: a deprecation inside Lightning itself
+(shown even under ``--quiet``), and the run folder's checkpoints found again on ``--resume``, which crl wants."""
+
+
 def adopt_lightning_logging() -> None:
     """Once crl's handler is set up: Lightning's own console handler (added when ``lightning`` is
     imported) would print each message a second time, tips included; let the root handler print them."""
     if not any(isinstance(h, _StderrHandler) for h in logging.getLogger().handlers):
         return  # crl used as a library: leave the caller's logging alone
+    for message, category in LIGHTNING_NOISE:
+        warnings.filterwarnings("ignore", message=message, category=category)
     for name in ("lightning", "lightning.pytorch", "lightning.fabric", "pytorch_lightning"):
         logger = logging.getLogger(name)
         for handler in list(logger.handlers):
