@@ -500,6 +500,13 @@ def _flown_as(ran: Ran, work: Path) -> str:
     return (success[-1] if success else "flown")[:80].replace(str(work), "W")
 
 
+def _lean_study(crl: Crl, study: Path) -> tuple[tuple, Ran]:
+    """A smoke study of one arm, one run and one suite (about 40 s): its command, to run again, and its first run."""
+    lean = ("reproduce", "--preset", "smoke", "--objectives", "rae-flown", "--suites", "shapes", "--set",
+            "baselines=[]", "--set", "finetune_seeds=[0]", "--set", "anchors=false", "--out", study)
+    return lean, crl.run(*lean)
+
+
 def case_18(crl: Crl, artifacts: Artifacts) -> Outcome:
     folder = fresh(crl, "c18")
     shutil.copytree(artifacts.policy_run, folder / "run")
@@ -540,11 +547,8 @@ def case_19(crl: Crl, artifacts: Artifacts) -> Outcome:
 def case_20(crl: Crl, artifacts: Artifacts) -> Outcome:
     import re
 
-    folder = fresh(crl, "c20")
-    study = folder / "study"
-    lean = ("reproduce", "--preset", "smoke", "--objectives", "rae-flown", "--suites", "shapes", "--set",
-            "baselines=[]", "--set", "finetune_seeds=[0]", "--set", "anchors=false", "--out", study)
-    first = crl.run(*lean)
+    study = fresh(crl, "c20") / "study"
+    lean, first = _lean_study(crl, study)
     if first.code != 0:
         return crl.row(20, "one edited number in metrics.json reaches the report", first, "the study did not run",
                        False)
@@ -616,11 +620,8 @@ def case_23(crl: Crl, artifacts: Artifacts) -> Outcome:
 
 
 def case_24(crl: Crl, artifacts: Artifacts) -> Outcome:
-    folder = fresh(crl, "c24")
-    study = folder / "study"
-    lean = ("reproduce", "--preset", "smoke", "--objectives", "rae-flown", "--suites", "shapes", "--set",
-            "baselines=[]", "--set", "finetune_seeds=[0]", "--set", "anchors=false", "--out", study)
-    first = crl.run(*lean)
+    study = fresh(crl, "c24") / "study"
+    lean, first = _lean_study(crl, study)
     marker = study / "stages" / "collect.json"
     if first.code != 0 or not marker.is_file():
         return crl.row(24, "a truncated stage marker on a reproduce rerun", first, "the study did not run", False)
