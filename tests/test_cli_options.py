@@ -137,3 +137,26 @@ def test_a_command_parameter_that_is_also_a_flag_is_refused():
         @config_flags(crl.config.SimConfig, {"shapes": ["cube"], "weathers": ["clear"]})
         def preview(flags: dict, seed: int = 0) -> None:
             """Two --seed options."""
+
+
+TYPER_COMPLETION = ("--install-completion", "--show-completion")
+
+
+def test_no_option_that_takes_no_value_is_shown_as_taking_one():
+    """Case: help showed `--overwrite <bool>`, and `--overwrite true` was then refused as an extra argument."""
+    import typer.main
+
+    from crl.cli import app
+
+    def walk(command):
+        yield command
+        for sub in getattr(command, "commands", {}).values():
+            yield from walk(sub)
+
+    shown = []
+    for command in walk(typer.main.get_command(app)):
+        for parameter in command.params:
+            # typer's own option class, not click's; its shell-completion options are typer's to render
+            if getattr(parameter, "is_flag", False) and parameter.opts[0] not in TYPER_COMPLETION:
+                shown.append((command.name, parameter.opts[0], parameter.metavar))
+    assert shown and all(metavar == "" for _, _, metavar in shown), [s for s in shown if s[2] != ""]

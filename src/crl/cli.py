@@ -28,7 +28,7 @@ from crl.sim.builtin_policies import BUILT_IN_POLICIES
 from crl.sim.shapes import SCENE_VARIANTS, SHAPES, variant_names
 from crl.sim.weather import WEATHERS
 from crl.cli_config import SETTINGS_HELP, config_app
-from crl.cli_data import data_app
+from crl.cli_data import data_app, switch
 from crl.cli_options import QuietOption, VerboseOption, setup_cli_logging, stage_options
 
 load_plugins()  # entry-point plug-ins register before the help texts below read the registries
@@ -57,7 +57,7 @@ app.add_typer(sim_app, name="sim")
 app.add_typer(data_app, name="data")
 app.add_typer(config_app, name="config")
 
-YesOption = typer.Option(False, "--yes", "-y", help="Start even when the estimate is above 3 hours.")
+YesOption = switch(False, "--yes", "-y", help="Start even when the estimate is above 3 hours.")
 
 
 def _help_without_command(ctx: typer.Context) -> None:
@@ -75,7 +75,7 @@ def _version(value: bool) -> None:
 @app.callback(invoke_without_command=True)
 def _main(
     ctx: typer.Context,
-    version: bool = typer.Option(False, "--version", callback=_version, is_eager=True, help="Print the version."),
+    version: bool = switch(False, "--version", callback=_version, is_eager=True, help="Print the version."),
 ) -> None:
     """crl: collect paired depth data, pretrain the CRL encoder, finetune SAC, evaluate."""
     _help_without_command(ctx)
@@ -93,7 +93,7 @@ def sim_preview(
     show: bool,
     out: Path = typer.Option(Path("preview.png"), "--out", help="PNG: every UAV's depth view and a top-down map."),
     video: Optional[Path] = typer.Option(None, "--video", help="Also write an MP4 of a scripted episode."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out and --video if they exist."),
+    overwrite: bool = switch(False, "--overwrite", help="Replace --out and --video if they exist."),
 ) -> None:
     """Write a picture of one scene (and optionally a video of a scripted episode)."""
     from crl.sim.preview import preview
@@ -148,7 +148,7 @@ def probe_command(
     split: str = typer.Option("val", "--split", help="train, val or all (the split the encoder was trained with)."),
     max_samples: int = typer.Option(4096, "--max-samples", help="Instants to embed at most."),
     device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N or auto (CUDA when present)."),
-    overwrite: bool = typer.Option(
+    overwrite: bool = switch(
         False, "--overwrite", help="Write into a folder that holds other files (crl never replaces them)."),
     quiet: bool = QuietOption,
     verbose: bool = VerboseOption,
@@ -173,7 +173,7 @@ def probe_command(
 def finetune_command(
     cfg: FinetuneConfig,
     show: bool,
-    progress: bool = typer.Option(True, "--progress/--no-progress", help="Show the progress bar."),
+    progress: bool = switch(True, "--progress/--no-progress", help="Show the progress bar."),
     yes: bool = YesOption,
 ) -> None:
     """Train the shared SAC policy online in the simulator: crl finetune --out runs/NAME --encoder ENCODER."""
@@ -192,7 +192,7 @@ def finetune_command(
 def evaluate_command(
     cfg: EvaluateConfig,
     show: bool,
-    overwrite: bool = typer.Option(
+    overwrite: bool = switch(
         False, "--overwrite", help="Write into a folder that holds other files (crl never replaces them)."),
 ) -> None:
     """Fly policies through a scenario suite on the same episodes; write trials, metrics, a table and plots."""

@@ -25,13 +25,21 @@ def _one_of(names) -> str:
 data_app = typer.Typer(help="Inspect, validate, view, pack and export paired datasets.")
 
 DatasetArgument = typer.Argument(..., help="Dataset folder or packed .h5 file.")
-QuietOption = typer.Option(False, "--quiet", "-q", help="Warnings and errors only; no progress.")
+
+
+def switch(default: bool, *names: str, **options):
+    """An option that takes no value: typer's help would print it as ``--overwrite <bool>``, which reads as if it
+    took ``--overwrite true`` (refused as an extra argument)."""
+    return typer.Option(default, *names, metavar="", **options)
+
+
+QuietOption = switch(False, "--quiet", "-q", help="Warnings and errors only; no progress.")
 
 
 @data_app.command("info")
 def data_info(
     path: Path = DatasetArgument,
-    as_json: bool = typer.Option(False, "--json", help="Print one JSON object (sizes in bytes) for scripts."),
+    as_json: bool = switch(False, "--json", help="Print one JSON object (sizes in bytes) for scripts."),
 ) -> None:
     """Rows, episodes, variants, image size, size on disk, compression ratio and config."""
     import json
@@ -48,7 +56,7 @@ against 7.6 s at 225 MiB, and 2.7 s against 1.2 s at 1 MiB, where starting them 
 
 
 @data_app.command("check")
-def data_check(path: Path = DatasetArgument, quiet: bool = typer.Option(
+def data_check(path: Path = DatasetArgument, quiet: bool = switch(
         False, "--quiet", "-q", help="Problems only; nothing on stdout for a dataset that is ok."),
         workers: int = typer.Option(0, "--workers", help="Processes checking shards at once (default 0: one per "
                                     "core for a dataset over 128 MiB, else 1; the report is the same whatever the "
@@ -102,7 +110,7 @@ def data_view(
     episode: Optional[int] = typer.Option(
         None, "--episode", help="Write a video of this episode: every variant's depth, the map, step, outcome, d_min."),
     uav: Optional[int] = typer.Option(None, "--uav", help="With --episode: only this UAV (default: all of them)."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace --out if it exists."),
+    overwrite: bool = switch(False, "--overwrite", help="Replace --out if it exists."),
     quiet: bool = QuietOption,
 ) -> None:
     """Write a PNG of paired frames (the variants of each row side by side), or a video of one episode."""
@@ -156,7 +164,7 @@ def data_export(
         None, "--author-email", help="Contact in the Minari metadata (default: the dataset card's)."),
     code_permalink: Optional[str] = typer.Option(
         None, "--code-permalink", help="Link to the versioned code that made the data, for the Minari metadata."),
-    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a Minari dataset of the same id."),
+    overwrite: bool = switch(False, "--overwrite", help="Replace a Minari dataset of the same id."),
     quiet: bool = QuietOption,
 ) -> None:
     """Export one variant for offline-RL tools: a Minari dataset, one episode per UAV flight (crl[rl])."""

@@ -20,11 +20,11 @@ from typing import Any, Callable, Optional
 import typer
 
 from crl.cli_config import ConfigOption, PresetOption, SetOption
-from crl.cli_data import QuietOption, _one_of
+from crl.cli_data import QuietOption, _one_of, switch
 from crl.config import build
 from crl.config.options import FlagField, flag_fields
 
-VerboseOption = typer.Option(False, "--verbose", "-v", help="Debug messages, and tracebacks of OS errors.")
+VerboseOption = switch(False, "--verbose", "-v", help="Debug messages, and tracebacks of OS errors.")
 
 
 def setup_cli_logging(quiet: bool, verbose: bool) -> bool:
@@ -112,7 +112,9 @@ def _typer_parameter(f: FlagField, choices: dict[str, Choices]):
     text = f.help.format(**choices) if f.help is not None else None
     if f.flag.argument:
         return typer.Argument(None, help=text)
-    return typer.Option(False if _base(f.annotation) is bool else None, f.option, help=text)
+    if _base(f.annotation) is bool:
+        return switch(False, f.option, help=text)
+    return typer.Option(None, f.option, help=text)
 
 
 def _cli_type(f: FlagField):
