@@ -150,6 +150,17 @@ def test_data_card_keeps_the_licence_and_author_and_refuses_a_users_readme(datas
     assert (dataset / CARD_NAME).read_text() == "my own notes\n"
 
 
+def test_a_cards_licence_and_author_survive_collect_extending_the_dataset(dataset):
+    """Case: extending a dataset with `crl collect` silently dropped the licence and author given to `data card`."""
+    given = runner.invoke(app, ["data", "card", str(dataset), "--licence", "cc-by-4.0", "--author", "Ada"])
+    assert given.exit_code == 0, given.output
+    episodes = open_dataset(dataset).manifest["episodes"]
+    collect(build(CollectConfig, "smoke", out=str(dataset), episodes=episodes + 2), show_progress=False)
+    card = (dataset / CARD_NAME).read_text()
+    assert open_dataset(dataset).manifest["episodes"] == episodes + 2
+    assert "license: cc-by-4.0" in card and "author: Ada" in card
+
+
 def test_collect_rerun_and_overwrite_rewrite_the_same_card(dataset):
     config = build(CollectConfig, "smoke", out=str(dataset))
     card, stats = (dataset / CARD_NAME).read_bytes(), (dataset / STATS_NAME).read_bytes()

@@ -21,7 +21,7 @@ from crl.interrupt import install_handler, interrupt_at_safe_points, raise_if_in
 from crl.collect.behaviour import BUILT_IN, behaviour_policy
 from crl.collect.worker import ShardInfo, ShardTask, collect_shard, episode_seeds, finished_shard, layout_for
 from crl.config import CollectConfig, to_dict, validate
-from crl.data.card import card_exists, remove_card, write_card
+from crl.data.card import CardFields, card_exists, read_card_fields, remove_card, write_card
 from crl.data.manifest import (MANIFEST_NAME, SHARDS_DIR, fingerprint, load_manifest, new_manifest, save_manifest,
                                setting_differences)
 from crl.data.schema import COMPRESSIONS
@@ -102,7 +102,12 @@ def _collect_locked(config: CollectConfig, folder: Path, writable: bool, show_pr
             on_disk = json.loads(json.dumps(manifest))
 
     record()  # the manifest exists before the first new shard (and shards/ itself) does
+    kept = CardFields()
     if pending and writable:
+        try:
+            kept = read_card_fields(folder)  # the licence and author given to `crl data card` describe the data still
+        except UserError as error:  # front matter that is not YAML: the new card starts without them, said once
+            logger.warning("the dataset card's licence and author were not kept: %s", error)
         remove_card(folder)  # the data is about to change; a card never describes other data
 
     start = time.perf_counter()
@@ -118,15 +123,15 @@ def _collect_locked(config: CollectConfig, folder: Path, writable: bool, show_pr
             run_on_processes(pending, config.workers, progress.advance_episode, record)
     seconds = time.perf_counter() - start
     if writable and manifest["complete"] and (pending or not card_exists(folder)):
-        write_dataset_card(folder)
+        write_dataset_card(folder, kept)
     return CollectResult(folder, config.episodes, manifest["rows"], len(pending), skipped, progress.rows_written,
                          seconds, sum(info.bytes for info in done.values()))
 
 
-def write_dataset_card(folder: Path) -> None:
+def write_dataset_card(folder: Path, fields: CardFields | None = None) -> None:
     """The card of a finished dataset; a README or stats.json that a user put there is left as it is, said once."""
     try:
-        write_card(folder)
+        write_card(folder, fields)
     except UserError as error:
         logger.warning("no dataset card written: %s", error)
 
