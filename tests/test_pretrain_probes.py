@@ -147,3 +147,16 @@ def test_linear_probes_on_obstacle_rows_and_surface_distance():
     assert result["d_min_obstacle_r2"] == pytest.approx(1.0, abs=1e-3)  # below the floor, d_min is the surface
     assert result["d_min_r2"] < 0.95  # all rows: the floor's cap makes it non-linear
     assert result["obstacle_row_share"] == pytest.approx(np.mean(embeddings(1).d_min < 0.99 * 5.0))
+
+
+def test_crl_probe_of_an_encoder_gives_its_pretrains_own_probe(smoke_encoder, smoke_dataset, tmp_path):
+    """Case: `crl probe` gave another invariance ratio (0.627) than pretrain's probe of the same encoder and split
+    (0.566): its random pairs were drawn from another seed."""
+    import json
+
+    from crl.pretrain import probe
+
+    ours = probe(smoke_encoder, smoke_dataset, tmp_path / "probe")
+    pretrains = json.loads((smoke_encoder.parent / "probe.json").read_text())
+    for key in ("invariance_ratio", "random_distance", "shape_probe_accuracy", "d_min_r2"):
+        assert getattr(ours, key) == pretrains[key], key

@@ -29,6 +29,7 @@ import torch
 from crl.run_files import PROBE_JSON
 from crl.data import PairedDepthDataset
 from crl.data.reader import read_index
+from crl import seeds
 from crl.errors import UserError
 from crl.files import OutputFolder, claim_output_folder
 from crl.jsonio import strict_dumps
@@ -141,8 +142,10 @@ def _probe(encoder_path, data_path, out: Path, split, val_fraction, seed, max_sa
         fit_dataset = PairedDepthDataset(data_path, stack, variants, "train", val_fraction, seed, index)
     if claim is not None:  # everything above only read; no picture of an earlier probe survives this one
         claim().clear()
+    # The random pairs of the invariance ratio drawn from the stream pretrain's own probe draws them from: the same
+    # encoder and split give the same probe.json as the pretrain that wrote it (it gave 0.627 against 0.566).
     return probe_encoder(encoder, decoder, dataset, out, str(encoder_path), split, max_samples, batch_size, device,
-                         objective, seed, fit_dataset)
+                         objective, seeds.seed_of("pretrain", seed), fit_dataset)
 
 
 def probe_encoder(
