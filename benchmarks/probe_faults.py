@@ -519,8 +519,8 @@ def case_18(crl: Crl, artifacts: Artifacts) -> Outcome:
 
 
 def case_19(crl: Crl, artifacts: Artifacts) -> Outcome:
-    """Two validations of two episodes; one flipped bit moves a row of the later one (episode 20 -> 4) into the
-    earlier, which `RUN:best` then selects."""
+    """Two validations of two episodes (after episode 4: 0.5, 0.5; after 20: 1.0, 0.5, the best); one flipped bit
+    moves the later one's first row (episode 20 -> 4) into the earlier, which `RUN:best` then selects (0.67 > 0.5)."""
     folder = fresh(crl, "c19")
     run = folder / "run"
     shutil.copytree(artifacts.policy_run, run)
@@ -534,7 +534,7 @@ def case_19(crl: Crl, artifacts: Artifacts) -> Outcome:
                 target.write_text(target.read_text().replace(kept.name, f"episode-{episode:05d}.pt"))
     (run / "evaluations.csv").write_text(
         "uav_steps,episode,validation_episode,success_rate,collision_rate,timeout_rate,return\n"
-        "10,4,0,0.5,0.5,0.0,1\n10,4,1,0.5,0.5,0.0,1\n20,20,0,1.0,0.0,0.0,1\n20,4,1,1.0,0.0,0.0,1\n")
+        "10,4,0,0.5,0.5,0.0,1\n10,4,1,0.5,0.5,0.0,1\n20,4,0,1.0,0.0,0.0,1\n20,20,1,0.5,0.5,0.0,1\n")
     ran = crl.run("evaluate", "--policy", f"a={run}:best", "--episodes", 1, "--out", folder / "eval")
     flown = ""
     if ran.code == 0:
