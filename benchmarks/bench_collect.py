@@ -32,8 +32,8 @@ from crl.collect.worker import episode_seeds
 from crl.config import CollectConfig, SimConfig, build
 from crl.data import info, schema
 from crl.data.shard import open_h5
-from crl.sim import MultiUAVEnv
 from crl.policy_source import make_policy
+from crl.sim import MultiUAVEnv
 
 
 def render_only_rows_per_second(sim: SimConfig, variants: list[str], episodes: int, seed: int) -> tuple[float, float]:

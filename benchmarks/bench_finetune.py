@@ -30,9 +30,9 @@ import numpy as np
 import torch
 
 from crl.config import ENCODER_MODES, FinetuneConfig, build
-from crl.seeds import training_episode as episode_seed
 from crl.finetune.train import Finetuner
 from crl.nets import Encoder, EncoderSpec, save_encoder
+from crl.seeds import training_episode as episode_seed
 from crl.sim import MultiUAVEnv
 
 

@@ -151,8 +151,8 @@ def main() -> None:
             video_env = gymnasium.wrappers.RecordVideo(gymnasium.make("crl/SingleUAV-v0", render_mode="rgb_array"),
                                                        os.path.join(folder, str(episode)),
                                                        episode_trigger=lambda episode: True)
-            plain_times = timed(lambda: steps.add(episode_steps(plain_env, args.seed)))
-            video_times = timed(lambda: steps.add(episode_steps(video_env, args.seed)))
+            plain_times = timed(lambda env=plain_env: steps.add(episode_steps(env, args.seed)))
+            video_times = timed(lambda env=video_env: steps.add(episode_steps(env, args.seed)))
             if episode:
                 plain.append(plain_times)
                 recorded.append(video_times)

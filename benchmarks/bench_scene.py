@@ -26,8 +26,8 @@ import numpy as np
 
 from crl.config import SimConfig
 from crl.evaluate.suites import SCENES
-from crl.sim import MultiUAVEnv
 from crl.policy_source import make_policy
+from crl.sim import MultiUAVEnv
 from crl.sim.world import OUTCOMES
 
 SCENE_OVERRIDES = {"old": {"flight_band": (1.0, 3.0), "start_goal_distance": (2.0, 12.0)}, **dict(SCENES.items())}

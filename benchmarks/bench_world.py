@@ -22,6 +22,7 @@ import json
 import time
 
 from bench_scene import fly, shares
+
 from crl.config import SimConfig
 from crl.config.worlds import WORLDS, world_config
 from crl.sim.shapes import SHAPES

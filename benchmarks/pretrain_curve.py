@@ -14,11 +14,11 @@ positive control's candidates) and beside a random encoder of the same spec: wha
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import shutil
 import subprocess
 import sys
-import dataclasses
 import time
 from pathlib import Path
 

@@ -4,8 +4,20 @@ import numpy as np
 import pytest
 from study_trials import rates, synthetic_trials
 
-from crl.evaluate.between_runs import (DECISION_MARGIN, MIN_RUNS, Estimate, Run, decide, estimate,
-                                       gap_reading, one_level_samples, run_folder, run_of, study, two_level_samples)
+from crl.evaluate.between_runs import (
+    DECISION_MARGIN,
+    MIN_RUNS,
+    Estimate,
+    Run,
+    decide,
+    estimate,
+    gap_reading,
+    one_level_samples,
+    run_folder,
+    run_of,
+    study,
+    two_level_samples,
+)
 
 
 def synthetic_runs(between_sd: float, runs: int = 9, layouts: int = 25, seed: int = 0) -> np.ndarray:

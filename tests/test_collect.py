@@ -13,8 +13,8 @@ from crl.collect.worker import episode_seeds
 from crl.config import CollectConfig, build
 from crl.data import PairedDepthDataset, check
 from crl.errors import UserError
-from crl.sim import MultiUAVEnv
 from crl.policy_source import make_policy
+from crl.sim import MultiUAVEnv
 
 
 def smoke_config(out, **overrides) -> CollectConfig:

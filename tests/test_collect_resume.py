@@ -1,7 +1,6 @@
 """Crash safety: a real ``crl collect`` killed with SIGKILL, then SIGINT, then rerun, equals an
 uninterrupted run; shard tasks are idempotent (what makes Ray retries safe)."""
 
-import pytest
 import json
 import os
 import signal
@@ -9,13 +8,14 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from crl.collect import collect
 from crl.collect.runner import plan_shards
 from crl.collect.worker import collect_shard
-from crl.config import CollectConfig, build
+from crl.config import CollectConfig, build, to_dict
 from crl.data import check
 from crl.data.manifest import fingerprint
-from crl.config import to_dict
 
 pytestmark = pytest.mark.slow  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
 

@@ -10,8 +10,20 @@ import pkgutil
 import pytest
 
 import crl.config
-from crl.config import (RESULT, RESUME_MAY_CHANGE, ROLES, CollectConfig, FinetuneConfig, PretrainConfig,
-                        ReproduceConfig, build, differences, role_of, to_dict, without_roles)
+from crl.config import (
+    RESULT,
+    RESUME_MAY_CHANGE,
+    ROLES,
+    CollectConfig,
+    FinetuneConfig,
+    PretrainConfig,
+    ReproduceConfig,
+    build,
+    differences,
+    role_of,
+    to_dict,
+    without_roles,
+)
 from crl.config.checks import Above
 from crl.config.roles import REPRODUCE_NEVER_LISTS, settings_set_by
 from crl.data.manifest import data_settings, fingerprint, setting_differences

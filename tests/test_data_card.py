@@ -16,8 +16,8 @@ from crl.config import CollectConfig, build
 from crl.data import check, schema
 from crl.data.card import CARD_FILES, CARD_NAME
 from crl.data.manifest import open_dataset
-from crl.data.shard import open_h5
 from crl.data.pack import pack
+from crl.data.shard import open_h5
 from crl.data.stats import STATS_NAME, StatsAccumulator, dataset_stats, read_stats, stats_disagreement
 from crl.errors import UserError
 from crl.files import OUTPUTS_MARKER

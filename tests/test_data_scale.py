@@ -7,10 +7,10 @@ import h5py
 import numpy as np
 import pytest
 import torch
+from test_data_roundtrip import write_synthetic
 
 from crl.data import PairedDepthDataset, open_dataset
 from crl.data.reader import MAX_OPEN_FILES
-from test_data_roundtrip import write_synthetic
 
 pytestmark = pytest.mark.xdist_group("test_data_scale")  # its module fixtures are built once, on one worker
 

@@ -31,8 +31,8 @@ from crl.pretrain import pretrain
 from crl.pretrain.losses import LOSS_TERMS, LossInputs, register_term
 from crl.pretrain.objectives import OBJECTIVES, Objective, register_objective
 from crl.registry import Registry
-from crl.sim.oracle import OraclePolicy
 from crl.sim import MultiUAVEnv
+from crl.sim.oracle import OraclePolicy
 from crl.sim.shapes import SHAPES, Shape, register_shape
 from crl.sim.weather import WEATHERS, _blobs, register_weather
 from crl.sim.world import sample_scene

@@ -12,8 +12,8 @@ from typer.testing import CliRunner
 from crl.cli import app
 from crl.config import FinetuneConfig, SimConfig, build
 from crl.errors import UserError
-from crl.finetune import finetune, load_policy
 from crl.finetune import agent as agent_module
+from crl.finetune import finetune, load_policy
 from crl.nets import Encoder, EncoderSpec, read_encoder_file, save_encoder
 from crl.sim import MultiUAVEnv
 

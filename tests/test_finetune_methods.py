@@ -11,8 +11,8 @@ from crl.config import FinetuneConfig, SimConfig, build
 from crl.errors import UserError
 from crl.finetune import finetune, load_policy
 from crl.finetune.agent import SACAgent
-from crl.finetune.drac import gaussian_kl
 from crl.finetune.augment import OPERATIONS, augment, cutout, noise, rotate, shift, zoom
+from crl.finetune.drac import gaussian_kl
 from crl.finetune.se import SEEncoder
 from crl.nets import EncoderSpec
 

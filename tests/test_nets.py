@@ -7,8 +7,18 @@ import torch
 
 from crl.errors import UserError
 from crl.nets import (
-    Actor, Critic, Decoder, Encoder, EncoderMetadata, EncoderSpec, conv_output_size, load_encoder, normalise_depth,
-    read_encoder_file, save_encoder, torch_threads,
+    Actor,
+    Critic,
+    Decoder,
+    Encoder,
+    EncoderMetadata,
+    EncoderSpec,
+    conv_output_size,
+    load_encoder,
+    normalise_depth,
+    read_encoder_file,
+    save_encoder,
+    torch_threads,
 )
 
 

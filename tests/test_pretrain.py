@@ -10,8 +10,8 @@ import torch
 from typer.testing import CliRunner
 
 from crl.cli import app
-from crl.data import PairedDepthDataset
 from crl.config import PRESETS, PretrainConfig, SimConfig, build, merge
+from crl.data import PairedDepthDataset
 from crl.errors import UserError
 from crl.nets import EncoderSpec, load_encoder, read_encoder_file
 from crl.pretrain.loss_forms import LOSS_FORMS

@@ -7,9 +7,18 @@ import torch
 
 from crl.pretrain.loss_forms import AUTHORS_WEIGHTS, LOSS_FORMS, LossForm, LossWeights, normalised_weights_from_authors
 from crl.pretrain.losses import (
-    authors_cca_loss, authors_cca_terms, causal_terms, decorrelation_loss, feature_correlation,
-    invariance_loss, latent_penalty, objective_loss, reconstructs_flown_view_only, representation_loss,
-    standardise_over_batch, standardise_per_instance,
+    authors_cca_loss,
+    authors_cca_terms,
+    causal_terms,
+    decorrelation_loss,
+    feature_correlation,
+    invariance_loss,
+    latent_penalty,
+    objective_loss,
+    reconstructs_flown_view_only,
+    representation_loss,
+    standardise_over_batch,
+    standardise_per_instance,
 )
 
 NORMALISED, AUTHORS = LOSS_FORMS.get("normalised"), LOSS_FORMS.get("authors")

@@ -7,8 +7,13 @@ import pytest
 
 from crl.config import SimConfig
 from crl.pretrain.probes import (
-    correlation_matrix, fit_test_split, invariance_ratio, linear_classifier_accuracy, linear_r2,
-    mean_abs_off_diagonal, nearest_visible_bearing,
+    correlation_matrix,
+    fit_test_split,
+    invariance_ratio,
+    linear_classifier_accuracy,
+    linear_r2,
+    mean_abs_off_diagonal,
+    nearest_visible_bearing,
 )
 
 

@@ -166,7 +166,7 @@ def test_every_json_artifact_parses_strictly(smoke_run):
     paths = list(out.rglob("*.json"))
     assert out / "study.json" in paths and out / "eval" / "shapes" / "metrics.json" in paths
     for path in paths:
-        json.loads(path.read_text(), parse_constant=lambda name: pytest.fail(f"{path}: bare {name}"))
+        json.loads(path.read_text(), parse_constant=lambda name, path=path: pytest.fail(f"{path}: bare {name}"))
 
 
 def test_training_validation_and_test_rows_carry_their_reset_seeds(smoke_run):

@@ -5,8 +5,14 @@ import numpy as np
 import pytest
 from study_trials import rates, synthetic_trials
 
-from crl.evaluate.between_runs import (iqm, probability_of_improvement, rliable_summary, score_distribution, study,
-                                       stratified_bootstrap)
+from crl.evaluate.between_runs import (
+    iqm,
+    probability_of_improvement,
+    rliable_summary,
+    score_distribution,
+    stratified_bootstrap,
+    study,
+)
 
 # A fixed [runs, tasks] pair (5 runs x 3 scenes), and what rliable 1.2.0 gives on it (metrics.aggregate_iqm,
 # metrics.probability_of_improvement, library.create_performance_profile at these taus), computed once with

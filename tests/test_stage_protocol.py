@@ -9,16 +9,15 @@ from types import SimpleNamespace
 
 import pytest
 
+from crl import run_files
 from crl.checksums import replace_with_checksum
 from crl.config import ReproduceConfig, build
+from crl.evaluate.between_runs import Run
 from crl.reproduce import Stage, outputs_problem, plan, run_stage
 from crl.reproduce import stages as kinds
-from crl.evaluate.between_runs import Run
 from crl.reproduce.report_study import finetune_runs, study_stages
 from crl.reproduce.stages import GPU_SHARE, PROBE_KEYS, STAGE_KINDS, StageKind
 from crl.reproduce.study import format_plan
-from crl.run_files import (CHECKPOINTS_DIR, DIVERGED_JSON, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_CSV, METRICS_JSON,
-                           POLICY_PT, PROBE_JSON, TABLE_MD)
 
 pytestmark = pytest.mark.xdist_group("test_stage_protocol")  # its module fixtures are built once, on one worker
 
@@ -56,13 +55,14 @@ def test_a_stage_keeps_at_most_jobs_cores_busy(smoke_stages):
     assert collect.protocol.cores(dataclasses.replace(collect.config, workers=3), 8) == 3
 
 
-@pytest.mark.parametrize("kind, checkpoint, resume", [("pretrain", LAST_CKPT, "last"), ("finetune", LAST_PT, True)])
+@pytest.mark.parametrize("kind, checkpoint, resume", [("pretrain", run_files.LAST_CKPT, "last"),
+                                                       ("finetune", run_files.LAST_PT, True)])
 def test_a_training_stage_resumes_only_where_its_last_checkpoint_is(smoke_stages, tmp_path, kind, checkpoint, resume):
     config = dataclasses.replace(smoke_stages[kind].config, out=str(tmp_path))
     protocol = STAGE_KINDS.get(kind)
     assert protocol.resumed(config) == config
-    (tmp_path / CHECKPOINTS_DIR).mkdir()
-    (tmp_path / CHECKPOINTS_DIR / checkpoint).write_bytes(b"kept")
+    (tmp_path / run_files.CHECKPOINTS_DIR).mkdir()
+    (tmp_path / run_files.CHECKPOINTS_DIR / checkpoint).write_bytes(b"kept")
     assert protocol.resumed(config) == dataclasses.replace(config, resume=resume)
 
 
@@ -93,7 +93,7 @@ def _stage_in(stage: Stage, out: Path) -> Stage:
     return dataclasses.replace(stage, config=dataclasses.replace(stage.config, out=str(out)))
 
 
-@pytest.mark.parametrize("kind, weights", [("pretrain", ENCODER_PT), ("finetune", POLICY_PT)])
+@pytest.mark.parametrize("kind, weights", [("pretrain", run_files.ENCODER_PT), ("finetune", run_files.POLICY_PT)])
 def test_a_training_stage_s_weights_must_be_there_and_match_their_checksum(smoke_stages, tmp_path, kind, weights):
     stage = _stage_in(smoke_stages[kind], tmp_path)
     assert outputs_problem(stage) == f"{tmp_path / weights} is missing"
@@ -106,12 +106,12 @@ def test_a_training_stage_s_weights_must_be_there_and_match_their_checksum(smoke
 
 def test_an_evaluation_needs_its_table_and_a_readable_metrics_file(smoke_stages, tmp_path):
     stage = _stage_in(smoke_stages["evaluate"], tmp_path)
-    assert outputs_problem(stage) == f"{tmp_path / METRICS_JSON} is missing"
-    (tmp_path / METRICS_JSON).write_text("{")
-    assert outputs_problem(stage) == f"{tmp_path / TABLE_MD} is missing"
-    (tmp_path / TABLE_MD).write_text("| table |")
-    assert outputs_problem(stage) == f"{tmp_path / METRICS_JSON} is not valid JSON"
-    (tmp_path / METRICS_JSON).write_text(json.dumps({"success": 1.0}))
+    assert outputs_problem(stage) == f"{tmp_path / run_files.METRICS_JSON} is missing"
+    (tmp_path / run_files.METRICS_JSON).write_text("{")
+    assert outputs_problem(stage) == f"{tmp_path / run_files.TABLE_MD} is missing"
+    (tmp_path / run_files.TABLE_MD).write_text("| table |")
+    assert outputs_problem(stage) == f"{tmp_path / run_files.METRICS_JSON} is not valid JSON"
+    (tmp_path / run_files.METRICS_JSON).write_text(json.dumps({"success": 1.0}))
     assert outputs_problem(stage) is None
 
 
@@ -129,10 +129,11 @@ def test_each_kind_hands_the_report_its_own_files(smoke_stages, tmp_path):
     assert [s.protocol.divergence(s.config) for s in stages.values()] == [None] * 4
     assert [s.protocol.probes(s.config) for s in stages.values()] == [None] * 4
     assert not any(s.protocol.logs_episodes(s.config) for s in stages.values())
-    (Path(finetune.config.out) / DIVERGED_JSON).write_text(json.dumps({"episode": 3, "updates": 75, "error": "nan"}))
-    (Path(finetune.config.out) / METRICS_CSV).write_text("episode,return\n1,0.5\n")
+    diverged = {"episode": 3, "updates": 75, "error": "nan"}
+    (Path(finetune.config.out) / run_files.DIVERGED_JSON).write_text(json.dumps(diverged))
+    (Path(finetune.config.out) / run_files.METRICS_CSV).write_text("episode,return\n1,0.5\n")
     probe = {key: 0.5 for key in PROBE_KEYS}
-    (Path(pretrain.config.out) / PROBE_JSON).write_text(json.dumps(probe))
+    (Path(pretrain.config.out) / run_files.PROBE_JSON).write_text(json.dumps(probe))
     assert finetune.protocol.divergence(finetune.config) == (
         "diverged in episode 3 (update 75); its validated best is tested")
     assert finetune.protocol.logs_episodes(finetune.config)

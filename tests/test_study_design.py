@@ -10,13 +10,34 @@ import torch
 from study_trials import rates, synthetic_trials
 
 from crl.config import ReproduceConfig, build
-from crl.evaluate.between_runs import (Components, Design, best_design, candidate_designs, cheapest_design,
-                                       components_of, crossed_samples, decompose, design_table, flat_arm, half_width,
-                                       least_levels, minimum_detectable_effect, plan_from_pilot, study,
-                                       two_level_samples)
+from crl.evaluate.between_runs import (
+    Components,
+    Design,
+    best_design,
+    candidate_designs,
+    cheapest_design,
+    components_of,
+    crossed_samples,
+    decompose,
+    design_table,
+    flat_arm,
+    half_width,
+    least_levels,
+    minimum_detectable_effect,
+    plan_from_pilot,
+    study,
+    two_level_samples,
+)
 from crl.reproduce import makespan, plan, reproduce
-from crl.reproduce.time_model import (flight_fraction, GPU_SAC_UPDATES_PER_S, PLAN_CORES_ENV, SECONDS, design_seconds,
-                                      estimate_finetune, pilot_costs)
+from crl.reproduce.time_model import (
+    GPU_SAC_UPDATES_PER_S,
+    PLAN_CORES_ENV,
+    SECONDS,
+    design_seconds,
+    estimate_finetune,
+    flight_fraction,
+    pilot_costs,
+)
 
 PILOT = Path(__file__).resolve().parents[1] / "docs" / "cpu_study_sac" / "pilot" / "study.json"
 

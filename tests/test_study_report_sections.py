@@ -2,10 +2,9 @@
 verdict, no verdict where a gate fails, and every "excludes 0" either crossed or labelled within-run only."""
 
 import csv
-
-import pytest
 from types import SimpleNamespace
 
+import pytest
 from study_trials import rates, synthetic_trials
 
 from crl.evaluate.between_runs import Design, components_of, design_table, plan_from_pilot, study

@@ -15,8 +15,18 @@ from typing import Optional
 import typer
 
 import crl
-from crl.config import (ENCODER_MODES, CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig, ReproduceConfig,
-                        SimConfig)
+from crl.cli_config import SETTINGS_HELP, config_app
+from crl.cli_data import data_app, switch
+from crl.cli_options import QuietOption, VerboseOption, setup_cli_logging, stage_options
+from crl.config import (
+    ENCODER_MODES,
+    CollectConfig,
+    EvaluateConfig,
+    FinetuneConfig,
+    PretrainConfig,
+    ReproduceConfig,
+    SimConfig,
+)
 from crl.errors import UserError
 from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.algorithms import ALGORITHMS
@@ -27,9 +37,6 @@ from crl.pretrain.objectives import OBJECTIVES
 from crl.sim.builtin_policies import BUILT_IN_POLICIES
 from crl.sim.shapes import SCENE_VARIANTS, SHAPES, variant_names
 from crl.sim.weather import WEATHERS
-from crl.cli_config import SETTINGS_HELP, config_app
-from crl.cli_data import data_app, switch
-from crl.cli_options import QuietOption, VerboseOption, setup_cli_logging, stage_options
 
 load_plugins()  # entry-point plug-ins register before the help texts below read the registries
 
@@ -217,7 +224,6 @@ def reproduce_command(
     A plan estimated above 3 hours is printed and refused unless --yes is given.
     """
     from crl.reproduce import reproduce
-
     from crl.reproduce.running import STUDY_KEPT, disk_full_in_study
 
     say = typer.echo if show or cfg.dry_run else lambda *_: None  # --quiet: the plan only when it is the output

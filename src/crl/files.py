@@ -16,8 +16,8 @@ import glob
 import json
 import os
 import re
+from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path, PurePosixPath
-from typing import Callable, Iterable, Iterator
 
 from crl.checksums import replace_with_checksum
 from crl.errors import UserError

@@ -8,7 +8,7 @@ run's curves, so a run keeps one event file and every point once (finetune and p
 
 from __future__ import annotations
 
-from typing import Iterable
+from collections.abc import Iterable
 
 
 def flat_settings(config: dict, prefix: str = "") -> dict[str, int | float | str | bool]:

@@ -7,8 +7,8 @@ the reproduce report draw several runs together (``crl.evaluate.plots`` names th
 from __future__ import annotations
 
 import csv
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -149,7 +149,7 @@ def plot_learning_curves(sources: list[str | Path], path: Path, labels: list[str
             for index, group in enumerate(order):
                 colour = colours[index % len(colours)]
                 curves = [_curve(log, quantity) for log, g in zip(logs, groups) if g == group and quantity in log]
-                for x_name, x, y in curves:
+                for _, x, y in curves:
                     ax.plot(x, moving_mean(y), color=colour, lw=0.7, alpha=0.35)
                 if curves:
                     end = min(x[-1] for _, x, _ in curves if len(x))

@@ -56,7 +56,7 @@ class EncoderSpec:
     INPUT_FIELDS: ClassVar[tuple[str, ...]] = ("image_size", "stack", "depth_min", "depth_max", "depth_mode")
 
     @classmethod
-    def from_sim(cls, sim, **architecture) -> "EncoderSpec":
+    def from_sim(cls, sim, **architecture) -> EncoderSpec:
         """The spec for observations from a ``crl.config.SimConfig``."""
         return cls(
             image_size=int(sim.image_size), stack=int(sim.stack), depth_min=float(sim.depth_min),
@@ -64,20 +64,20 @@ class EncoderSpec:
         )
 
     @classmethod
-    def for_dataset(cls, dataset, **architecture) -> "EncoderSpec":
+    def for_dataset(cls, dataset, **architecture) -> EncoderSpec:
         """The spec for a ``PairedDepthDataset``'s stacks (its sim config's depth range and mode)."""
         spec = cls.from_sim(dataset.sim_config, **architecture)
         return dataclasses.replace(spec, image_size=int(dataset.image_size), stack=int(dataset.stack))
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "EncoderSpec":
+    def from_dict(cls, data: dict[str, Any]) -> EncoderSpec:
         known = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known})
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
-    def input_mismatches(self, other: "EncoderSpec") -> list[str]:
+    def input_mismatches(self, other: EncoderSpec) -> list[str]:
         """Names of the input fields that differ between the two specs."""
         return [name for name in self.INPUT_FIELDS if _differs(getattr(self, name), getattr(other, name))]
 
@@ -186,7 +186,7 @@ class Encoder(nn.Module):
             h = h.detach()
         return torch.tanh(self.ln(self.fc(h)))
 
-    def copy_conv_weights_from(self, source: "Encoder") -> None:
+    def copy_conv_weights_from(self, source: Encoder) -> None:
         """Tie the conv layers to ``source``'s (SAC+AE shares them between actor and critic)."""
         for mine, theirs in zip(self.convs, source.convs):
             mine.weight = theirs.weight
@@ -336,7 +336,7 @@ class EncoderMetadata:
     world_id: str | None = None
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> "EncoderMetadata":
+    def from_dict(cls, data: dict[str, Any]) -> EncoderMetadata:
         known = {f.name for f in dataclasses.fields(cls)}
         return cls(**{k: v for k, v in data.items() if k in known and v is not None})
 

@@ -9,7 +9,8 @@ registries, never listed again by hand. Names keep their registration order.
 
 from __future__ import annotations
 
-from typing import Callable, Generic, Iterator, TypeVar
+from collections.abc import Callable, Iterator
+from typing import Generic, TypeVar
 
 from crl.errors import UserError
 

@@ -91,7 +91,8 @@ def test_a_full_disk_during_reproduce_names_the_stage_folder_and_says_the_same_c
     """Case 15 for reproduce: a stage's own advice (--resume) becomes the study's, and its marker's write is named."""
     from crl.config import ReproduceConfig, build
     from crl.errors import DiskFullError
-    from crl.reproduce import plan, running, stages as kinds
+    from crl.reproduce import plan, running
+    from crl.reproduce import stages as kinds
 
     stages = {stage.kind: stage for stage in plan(build(ReproduceConfig, "smoke", out=str(tmp_path / "study")))}
 

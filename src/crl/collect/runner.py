@@ -13,25 +13,32 @@ import json
 import logging
 import shutil
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
-from crl.interrupt import install_handler, interrupt_at_safe_points, raise_if_interrupted
 from crl.collect.behaviour import BUILT_IN, behaviour_policy
 from crl.collect.worker import ShardInfo, ShardTask, collect_shard, episode_seeds, finished_shard, layout_for
 from crl.config import CollectConfig, to_dict, validate
 from crl.data.card import CardFields, card_exists, read_card_fields, remove_card, write_card
-from crl.data.manifest import (MANIFEST_NAME, SHARDS_DIR, fingerprint, load_manifest, new_manifest, save_manifest,
-                               setting_differences)
+from crl.data.manifest import (
+    MANIFEST_NAME,
+    SHARDS_DIR,
+    fingerprint,
+    load_manifest,
+    new_manifest,
+    save_manifest,
+    setting_differences,
+)
 from crl.data.schema import COMPRESSIONS
 from crl.data.shard import sha256_of
 from crl.errors import UserError, check_choice, disk_full_is_user_error
 from crl.files import is_temporary, is_temporary_of, temporaries_of
+from crl.interrupt import install_handler, interrupt_at_safe_points, raise_if_interrupted
 from crl.locks import LOCK_NAME, folder_lock
 from crl.pool import ray_session, run_tasks
-from crl.seeds import RULES
 from crl.progress import StageProgress
+from crl.seeds import RULES
 from crl.sim.env import check_sim
 
 SEED_RULE = RULES["collect"]

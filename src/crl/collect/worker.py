@@ -6,19 +6,19 @@ rerunning a collection, or Ray retrying a task, never duplicates or changes data
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
 from crl import seeds
-from crl.interrupt import raise_if_interrupted
 from crl.collect.behaviour import behaviour_policy
 from crl.config import CollectConfig, to_dict
 from crl.data import schema
 from crl.data.manifest import SHARDS_DIR, data_settings
 from crl.data.shard import ShardWriter, read_attrs, sha256_of, shard_name
+from crl.interrupt import raise_if_interrupted
 from crl.jsonio import strict_dumps
 from crl.sim.builtin_policies import bind_world
 

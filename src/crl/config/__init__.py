@@ -8,10 +8,27 @@ works for all of them.
 """
 
 from crl.config.collect import INTERVENTION_VARIANTS, CollectConfig
-from crl.config.engine import (build, config_yaml, dump_yaml, from_dict, load_yaml, merge, parse_sets, preset_overrides,
-                               setting_names, to_dict, validate)
+from crl.config.engine import (
+                               build,
+                               config_yaml,
+                               dump_yaml,
+                               from_dict,
+                               load_yaml,
+                               merge,
+                               parse_sets,
+                               preset_overrides,
+                               setting_names,
+                               to_dict,
+                               validate,
+)
 from crl.config.evaluate import EvaluateConfig
-from crl.config.finetune import ENCODER_MODES, PRETRAINED_ENCODER_MODES, PRETRAINED_METHOD, RANDOM_ENCODER, FinetuneConfig
+from crl.config.finetune import (
+                               ENCODER_MODES,
+                               PRETRAINED_ENCODER_MODES,
+                               PRETRAINED_METHOD,
+                               RANDOM_ENCODER,
+                               FinetuneConfig,
+)
 from crl.config.loss import LossConfig
 from crl.config.presets import PRESETS
 from crl.config.pretrain import PretrainConfig

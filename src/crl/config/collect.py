@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.options import Flag
 from crl.config.checks import MAX_EPISODES, MAX_SEED, MAX_WORKERS, positive, within
+from crl.config.options import Flag
 from crl.config.sim import SimConfig
 from crl.errors import UserError, check_choice
 

@@ -23,7 +23,6 @@ from crl.config.presets import PRESETS
 from crl.errors import UserError, check_choice
 from crl.files import atomic_write_text
 
-
 MAX_YAML_VALUES = 100_000
 """Values a YAML document may expand to through its aliases; a config has a few hundred (an alias bomb, 10^9)."""
 MAX_YAML_BYTES = 1_000_000
@@ -98,7 +97,7 @@ def _type_name(annotation: Any) -> str:
     return names.get(annotation, getattr(annotation, "__name__", str(annotation)))
 
 
-def _coerce(value: Any, annotation: Any, where: str) -> Any:
+def _coerce(value: Any, annotation: Any, where: str) -> Any:  # noqa: C901 (25: one branch per type; to split)
     """Check a YAML or --set value against the field's declared type and convert it; else a UserError.
 
     Conversions are the lossless ones: text that spells a number or a boolean (PyYAML reads ``1e-3``

@@ -5,8 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.options import Flag
 from crl.config.checks import MAX_OBSTACLES, MAX_SEED, MAX_UAVS, MAX_WORKERS, positive, within
+from crl.config.options import Flag
 from crl.config.sim import SimConfig
 from crl.errors import UserError
 

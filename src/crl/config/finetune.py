@@ -5,13 +5,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from crl.config.options import Flag
 from crl.config.checks import MAX_REPLAY, MAX_SEED, Above, check_device, check_ranges
 from crl.config.collect import INTERVENTION_VARIANTS
 from crl.config.loss import LossConfig
+from crl.config.options import Flag
 from crl.config.sim import SimConfig
 from crl.errors import UserError, check_choice
-
 
 ENCODER_MODES = ("frozen", "slow", "scratch", "online-crl")
 PRETRAINED_ENCODER_MODES = ("frozen", "slow")

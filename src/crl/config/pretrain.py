@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.options import Flag
 from crl.config.checks import MAX_SEED, at_least, positive, within
 from crl.config.loss import LossConfig
+from crl.config.options import Flag
 from crl.errors import UserError, check_choice
 
 ACCELERATORS = ("auto", "cpu", "gpu", "cuda", "mps")

@@ -6,8 +6,8 @@ import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.options import Flag
 from crl.config.checks import MAX_OBSTACLES, MAX_SEED, MAX_SUBSTEPS, MAX_UAVS, at_least, positive, within
+from crl.config.options import Flag
 from crl.errors import UserError, check_choice
 
 

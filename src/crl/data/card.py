@@ -42,7 +42,7 @@ class CardFields:
     author: str | None = None
     author_email: str | None = None
 
-    def over(self, earlier: "CardFields") -> "CardFields":
+    def over(self, earlier: CardFields) -> CardFields:
         """These fields where given, else ``earlier``'s."""
         return CardFields(**{f.name: getattr(self, f.name) if getattr(self, f.name) is not None
                              else getattr(earlier, f.name) for f in dataclasses.fields(self)})

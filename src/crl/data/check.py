@@ -12,8 +12,15 @@ from pathlib import Path
 import numpy as np
 
 from crl.data import schema
-from crl.data.manifest import (SHARDS_DIR, fingerprint, fingerprint_problem, layout_of, load_manifest, manifest_problems,
-                               packed_manifest)
+from crl.data.manifest import (
+    SHARDS_DIR,
+    fingerprint,
+    fingerprint_problem,
+    layout_of,
+    load_manifest,
+    manifest_problems,
+    packed_manifest,
+)
 from crl.data.shard import content_sha256, open_h5, sha256_of
 from crl.data.stats import STATS_NAME, StatsAccumulator, read_stats, stats_disagreement
 from crl.errors import UserError

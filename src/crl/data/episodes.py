@@ -8,9 +8,9 @@ observation; their episodes have ``T`` observations and ``has_final`` False.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 

@@ -11,7 +11,6 @@ from crl.data import schema
 from crl.data.manifest import open_dataset
 from crl.data.shard import open_h5
 
-
 SUMMARY_KEYS = ("format", "version", "crl_version", "created", "rows", "episodes", "num_uavs", "num_obstacles",
                 "variants", "image_size", "compression")
 """Manifest entries ``to_dict`` repeats at its top level."""

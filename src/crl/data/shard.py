@@ -141,7 +141,7 @@ class ShardWriter:
                 pass
         self.temp_path.unlink(missing_ok=True)
 
-    def __enter__(self) -> "ShardWriter":
+    def __enter__(self) -> ShardWriter:
         return self
 
     def __exit__(self, exc_type, exc, traceback) -> None:

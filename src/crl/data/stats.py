@@ -82,7 +82,7 @@ class StatsAccumulator:
             for index, variant in enumerate(self.layout.variants):
                 self.obstacles[variant].update(_names(shapes[:, index]))
 
-    def merge(self, other: "StatsAccumulator") -> None:
+    def merge(self, other: StatsAccumulator) -> None:
         """Add another accumulator's sums (one shard's, from a worker process): in shard order, the same
         statistics as one pass, to the last bits of the float sums."""
         self.histograms += other.histograms

@@ -9,9 +9,9 @@ from a live env; they live here because ``crl.data`` may not import ``crl.sim``.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Iterator
 
 import cv2
 import numpy as np

@@ -3,15 +3,15 @@ order however the policies were split into tasks."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from crl.config.worlds import world_id, world_name
 from crl.evaluate.planning import PolicyEntry, Task
-from crl.pool import run_tasks
 from crl.policy_source import BUILT_IN, make_policy
+from crl.pool import run_tasks
 from crl.sim.builtin_policies import bind_world
 from crl.sim.env import MultiUAVEnv
 

@@ -16,22 +16,21 @@ import contextlib
 import dataclasses
 import json
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
-from crl import seeds
+from crl import learning_curves, seeds
 from crl.checksums import sidecar
 from crl.config import EvaluateConfig, to_dict, validate
 from crl.errors import disk_full_is_user_error
-from crl import learning_curves
 from crl.evaluate import plots, tables
 from crl.evaluate.flying import ordered_trials, run_tasks_on
 from crl.evaluate.planning import PolicyEntry, Task, checked_policy, parse_policies, plan_tasks, trajectory_scenario
-from crl.evaluate.summaries import summarise_suite
 from crl.evaluate.suites import SCENES, SEED_RULE, SUITES, suite_scenarios
+from crl.evaluate.summaries import summarise_suite
 from crl.evaluate.trials_file import TRIALS_FILES, write_trials
 from crl.files import atomic_path, atomic_write_text, claim_output_folder
 from crl.jsonio import strict_dumps

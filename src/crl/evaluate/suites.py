@@ -13,10 +13,9 @@ returns its scenarios (see docs/extending.md).
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
-
-from typing import Callable
 
 from crl.config import SimConfig
 from crl.registry import Registry

@@ -11,8 +11,9 @@ registered here beside ``sac``.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from crl.config import FinetuneConfig, to_dict
 from crl.errors import UserError

@@ -45,7 +45,7 @@ class RunState:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, stored: dict) -> "RunState":
+    def from_dict(cls, stored: dict) -> RunState:
         """The state in a checkpoint's entries (each field's own; the rest of the checkpoint is left)."""
         types = typing.get_type_hints(cls)
         return cls(**{f.name: (typing.get_origin(types[f.name]) or types[f.name])(stored[f.name])

@@ -11,7 +11,6 @@ Frozen features make it cheap: an update touches only the actor's MLP, and a run
 from __future__ import annotations
 
 from dataclasses import dataclass
-
 from typing import TYPE_CHECKING
 
 from crl.config.checks import within

@@ -11,8 +11,9 @@ robomimic's algorithms register theirs), set as ``FinetuneConfig.method_settings
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from crl.config import PRETRAINED_METHOD, FinetuneConfig, merge, to_dict
 from crl.config.checks import check_finite, within

@@ -22,8 +22,16 @@ from crl.config.worlds import world_record
 from crl.errors import UserError
 from crl.external_encoders import build, canonical, is_factory
 from crl.finetune.methods import get_method, stored_finetune_config
-from crl.nets import (Actor, Encoder, EncoderSpec, built_with, check_finite_weights, check_spec, cpu_state_dict,
-                      torch_threads)
+from crl.nets import (
+    Actor,
+    Encoder,
+    EncoderSpec,
+    built_with,
+    check_finite_weights,
+    check_spec,
+    cpu_state_dict,
+    torch_threads,
+)
 
 POLICY_FILE = ArtifactFormat("crl-policy", 1, "policy file", "pass the policy.pt that `crl finetune` wrote")
 

@@ -12,6 +12,7 @@ from crl.sim import MultiUAVEnv
 from crl.sim.builtin_policies import bind_world
 from crl.sim.world import CRASHES
 
+
 @dataclass
 class EpisodeStats:
     returns: np.ndarray

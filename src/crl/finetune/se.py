@@ -43,7 +43,7 @@ class SEEncoder(Encoder):
             x = excitation(torch.relu(conv(x)))
         return x.flatten(1)
 
-    def copy_conv_weights_from(self, source: "SEEncoder") -> None:
+    def copy_conv_weights_from(self, source: SEEncoder) -> None:
         super().copy_conv_weights_from(source)
         for mine, theirs in zip(self.excitations, source.excitations):
             for name in ("squeeze", "excite"):

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import csv
 import io
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
 
 from crl.errors import UserError, csv_number
 from crl.run_files import EVALUATIONS_CSV, POLICIES_DIR
+
 SELECTIONS = ("best", "last")
 SELECTION_RULE = ("best: highest mean validation success (seen scenes, validation seed stream), ties to the later "
                   "validation; last: the final policy")

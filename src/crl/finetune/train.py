@@ -32,23 +32,23 @@ from crl import seeds
 from crl.config import RANDOM_ENCODER, FinetuneConfig, LossConfig, dump_yaml, from_dict, to_dict, validate
 from crl.config.worlds import world_id, world_name
 from crl.errors import UserError, disk_full_is_user_error
+from crl.external_encoders import build, is_factory
+from crl.files import atomic_write_text
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.algorithms import check_algorithm, get_algorithm
 from crl.finetune.checkpoints import RunState, checkpoint_path, restore_checkpoint, write_checkpoint
 from crl.finetune.methods import check_finetune, check_views, get_method
 from crl.finetune.policy_file import save_policy
 from crl.finetune.replay import ImageReplayBuffer, LatentReplayBuffer
-from crl.finetune.selection import validation_policy_path
 from crl.finetune.rollout import Rollout
 from crl.finetune.run_log import RunLog
+from crl.finetune.selection import validation_policy_path
+from crl.jsonio import strict_dumps
 from crl.learning_curves import plot_learning_curves
-from crl.external_encoders import build, is_factory
+from crl.locks import held_from_first_write
 from crl.nets import EncoderMetadata, EncoderSpec, check_spec, read_encoder_file, torch_threads
 from crl.pretrain.loss_forms import resolve_loss
-from crl.locks import held_from_first_write
 from crl.progress import StageProgress
-from crl.files import atomic_write_text
-from crl.jsonio import strict_dumps
 from crl.run_files import CONFIG_YAML, DIVERGED_JSON, LEARNING_CURVE_PNG, POLICY_PT, locked_run_folder
 from crl.sim import MultiUAVEnv
 

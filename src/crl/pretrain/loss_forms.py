@@ -15,8 +15,9 @@ built in:
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Callable
+from typing import Any
 
 from crl.config import LossConfig
 from crl.registry import Registry
@@ -102,6 +103,6 @@ class LossWeights:
     decor_lambda: float = LOSS_FORMS.get("normalised").weights["decor_lambda"]
 
     @classmethod
-    def from_config(cls, loss: LossConfig) -> "LossWeights":
+    def from_config(cls, loss: LossConfig) -> LossWeights:
         resolved = resolve_loss(loss)
         return cls(resolved.rec_weight, resolved.latent_weight, resolved.beta, resolved.inv_weight, resolved.decor_lambda)

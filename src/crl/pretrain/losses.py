@@ -20,9 +20,10 @@ looked up (``LOSS_FORMS.get(loss.form)``, ``LossWeights.from_config(loss)``).
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 from itertools import combinations
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING
 
 import torch
 from torch.nn import functional as F
@@ -147,7 +148,7 @@ def reconstructs_flown_view_only(objective: str, form: LossForm) -> bool:
 @dataclass(frozen=True)
 class LossTerm:
     name: str
-    compute: Callable[["LossInputs"], torch.Tensor]
+    compute: Callable[[LossInputs], torch.Tensor]
     weight: str | float
     """A ``LossWeights`` field naming its weight, or a fixed weight."""
     causal: bool = False

@@ -67,5 +67,5 @@ class PretrainModule(pl.LightningModule):
         ], lr=self.lr)
 
     @classmethod
-    def from_config(cls, cfg, spec: EncoderSpec) -> "PretrainModule":
+    def from_config(cls, cfg, spec: EncoderSpec) -> PretrainModule:
         return cls(spec.to_dict(), cfg.objective, to_dict(cfg.loss), cfg.lr, cfg.decoder_weight_decay)

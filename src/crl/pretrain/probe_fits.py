@@ -140,7 +140,7 @@ class Embeddings:
     surface_distance: np.ndarray | None = None
     """[N, V] m from the UAV to the nearest obstacle surface of each variant (NaN: the variant has none)."""
 
-    def subset(self, rows: np.ndarray) -> "Embeddings":
+    def subset(self, rows: np.ndarray) -> Embeddings:
         def pick(values):
             return None if values is None else values[rows]
 

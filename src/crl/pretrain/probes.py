@@ -26,21 +26,33 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from crl.run_files import PROBE_JSON
+from crl import seeds
 from crl.data import PairedDepthDataset
 from crl.data.reader import read_index
-from crl import seeds
 from crl.errors import UserError
+from crl.external_encoders import build, is_factory
 from crl.files import OutputFolder, claim_output_folder
 from crl.jsonio import strict_dumps
 from crl.locks import folder_lock
-from crl.external_encoders import build, is_factory
 from crl.nets import Decoder, Encoder, EncoderSpec, check_spec, read_encoder_file
-from crl.pretrain.probe_fits import (OBSTACLE_MARGIN, Embeddings, add_scene_targets,  # noqa: F401
-                                     correlation_matrix, embed, fit_test_split, invariance_ratio,
-                                     linear_classifier_accuracy, linear_probes, linear_r2, masked_r2,
-                                     mean_abs_off_diagonal, nearest_visible_bearing, sample_indices,
-                                     surface_distances)
+from crl.pretrain.probe_fits import (  # noqa: F401
+    OBSTACLE_MARGIN,
+    Embeddings,
+    add_scene_targets,
+    correlation_matrix,
+    embed,
+    fit_test_split,
+    invariance_ratio,
+    linear_classifier_accuracy,
+    linear_probes,
+    linear_r2,
+    masked_r2,
+    mean_abs_off_diagonal,
+    nearest_visible_bearing,
+    sample_indices,
+    surface_distances,
+)
+from crl.run_files import PROBE_JSON
 
 PROBE_FILE = PROBE_JSON
 CORRELATION_PNG = "probe_correlation.png"

@@ -26,8 +26,15 @@ from crl.locks import LOCK_NAME, held_from_first_write, is_secondary_rank
 from crl.pretrain.loss_forms import resolve_loss
 from crl.pretrain.objectives import get_objective
 from crl.progress import StageProgress, adopt_lightning_logging, interactive
-from crl.run_files import (CHECKPOINTS_DIR, CONFIG_YAML, DATA_FINGERPRINT_TXT, ENCODER_PT, LAST_CKPT, locked_run_folder,
-                           run_config_for_resume)
+from crl.run_files import (
+    CHECKPOINTS_DIR,
+    CONFIG_YAML,
+    DATA_FINGERPRINT_TXT,
+    ENCODER_PT,
+    LAST_CKPT,
+    locked_run_folder,
+    run_config_for_resume,
+)
 
 if TYPE_CHECKING:
     from crl.data import PairedDepthDataset

@@ -24,11 +24,41 @@ callers import it.
 """
 
 from crl.provenance import git_commit, machine  # noqa: F401 (re-exported: tests and notebooks read them here)
-from crl.reproduce.plan import (ABLATION_SUITES, MAIN_METHODS, REFERENCE_POLICIES, REPORT,  # noqa: F401
-                                REPRODUCE_SCALE, Arm, Stage, arms, lightning_device, plan, reductions, stage_config)
-from crl.reproduce.running import (ReproduceResult, StageFailed, finished, outputs_problem, run_stage,  # noqa: F401
-                                   run_stage_alone, run_stages, torch_threads)
+from crl.reproduce.plan import (  # noqa: F401
+                                ABLATION_SUITES,
+                                MAIN_METHODS,
+                                REFERENCE_POLICIES,
+                                REPORT,
+                                REPRODUCE_SCALE,
+                                Arm,
+                                Stage,
+                                arms,
+                                lightning_device,
+                                plan,
+                                reductions,
+                                stage_config,
+)
+from crl.reproduce.running import (  # noqa: F401
+                                ReproduceResult,
+                                StageFailed,
+                                finished,
+                                outputs_problem,
+                                run_stage,
+                                run_stage_alone,
+                                run_stages,
+                                torch_threads,
+)
 from crl.reproduce.study import command_lines, format_plan, reproduce  # noqa: F401
-from crl.reproduce.time_model import (FLIGHT_FRACTION, LONG_RUN_S, SECONDS, confirm_long_run,  # noqa: F401
-                                      critical_paths, estimate_collect, estimate_evaluate, estimate_finetune,
-                                      estimate_pretrain, makespan, startable)
+from crl.reproduce.time_model import (  # noqa: F401
+                                FLIGHT_FRACTION,
+                                LONG_RUN_S,
+                                SECONDS,
+                                confirm_long_run,
+                                critical_paths,
+                                estimate_collect,
+                                estimate_evaluate,
+                                estimate_finetune,
+                                estimate_pretrain,
+                                makespan,
+                                startable,
+)

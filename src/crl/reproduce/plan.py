@@ -6,8 +6,19 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from crl.config import (RANDOM_ENCODER, CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig,
-                        ReproduceConfig, build, merge, preset_overrides, to_dict, validate)
+from crl.config import (
+    RANDOM_ENCODER,
+    CollectConfig,
+    EvaluateConfig,
+    FinetuneConfig,
+    PretrainConfig,
+    ReproduceConfig,
+    build,
+    merge,
+    preset_overrides,
+    to_dict,
+    validate,
+)
 from crl.config.roles import REPRODUCE_NEVER_LISTS, differences, settings_set_by
 from crl.config.worlds import WORLDS
 from crl.errors import check_choice
@@ -17,11 +28,10 @@ from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.algorithms import get_algorithm
 from crl.finetune.methods import baseline_names
 from crl.pretrain.objectives import OBJECTIVES, get_objective
-from crl.run_files import CONFIGS_DIR, ENCODER_PT, REPORT_MD
-from crl.sim.env import check_sim
 from crl.reproduce.stages import STAGE_KINDS, StageKind
 from crl.reproduce.time_model import estimate_collect, estimate_evaluate, estimate_finetune, estimate_pretrain
-
+from crl.run_files import CONFIGS_DIR, ENCODER_PT, REPORT_MD
+from crl.sim.env import check_sim
 
 REPORT = REPORT_MD
 MAIN_METHODS = tuple(name for name in PAPER_METHODS if name in OBJECTIVES)
@@ -149,7 +159,7 @@ def _stage(cfg: ReproduceConfig, stage_id: str, kind: str, config, describe: str
     return Stage(stage_id, kind, config, describe, estimate_s, command, needs, protocol.cores(config, cfg.jobs))
 
 
-def plan(cfg: ReproduceConfig) -> list[Stage]:
+def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and their runs; to split)
     """Every stage of the study, in an order that respects what each needs, with its config and estimated time."""
     validate(cfg)
     for name in cfg.objectives:

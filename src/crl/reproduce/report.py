@@ -15,8 +15,8 @@ from crl.config import ReproduceConfig
 from crl.evaluate import between_runs, plots
 from crl.evaluate.between_runs import parse_run_name
 from crl.evaluate.paper import PAPER, arm_method, is_rae_arm
-from crl.evaluate.tables import _finite, _table, method_name, notes, suite_sections
 from crl.evaluate.suites import SUITES
+from crl.evaluate.tables import _finite, _table, method_name, notes, suite_sections
 from crl.files import atomic_write_text
 from crl.jsonio import strict_dumps
 from crl.learning_curves import CURVE_WINDOW
@@ -186,11 +186,7 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
     out = Path(cfg.out)
     figures = out / FIGURES_DIR
     figures.mkdir(parents=True, exist_ok=True)
-    docs = {}
-    for stage in stages:
-        suite = stage.protocol.suite(stage.config)
-        if suite is not None and suite not in docs:  # a suite's tables: its primary scene
-            docs[suite] = json.loads((Path(stage.config.out) / METRICS_JSON).read_text())
+    docs = _suite_documents(stages)
 
     def rel(path: Path) -> str:
         return os.path.relpath(path, out)
@@ -247,7 +243,23 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
         if suite in docs:
             lines += suite_sections(docs[suite], level=3, with_notes=False)
 
-    lines += ["## Figures", ""]
+    lines += _figures_section(docs, stages, figures, rel)
+    lines += _running_again(cfg, stages, command)
+    return atomic_write_text(out / REPORT_MD, "\n".join(lines).rstrip() + "\n")
+
+def _suite_documents(stages: list[Stage]) -> dict[str, dict]:
+    """Each evaluated suite's metrics.json (its primary scene's: the first stage of the suite)."""
+    docs = {}
+    for stage in stages:
+        suite = stage.protocol.suite(stage.config)
+        if suite is not None and suite not in docs:
+            docs[suite] = json.loads((Path(stage.config.out) / METRICS_JSON).read_text())
+    return docs
+
+
+def _figures_section(docs: dict[str, dict], stages: list[Stage], figures: Path, rel) -> list[str]:
+    """Figures 7-9 from the suites that ran and the finetuned runs' learning curves, drawn into ``figures``."""
+    lines = ["## Figures", ""]
     scale_docs = [docs[s] for s in ("scale-uavs", "scale-obstacles") if s in docs]
     if scale_docs:
         path = plots.plot_scalability(scale_docs, figures / plots.SCALABILITY_PNG)
@@ -272,20 +284,24 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
         lines += ["Learning curves of the finetuned policies, one colour per arm (training episodes; thin: each "
                   f"run's moving mean of {CURVE_WINDOW} episodes; bold: the arm's mean over its runs).", "",
                   f"![learning curves]({rel(path)})", ""]
+    return lines
 
+
+def _running_again(cfg: ReproduceConfig, stages: list[Stage], command: str) -> list[str]:
+    """The command, each stage's own, and what a rerun must keep: seeds, versions, commit, the seen conditions."""
     seeds = {}  # the first stage's of each role: the collection's, the first evaluation's
     for stage in stages:
         if stage.protocol.seed_role is not None:
             seeds.setdefault(stage.protocol.seed_role, stage.config.seed)
-    lines += ["## Running it again", "", "```", command, "```", "",
-              "The same stages one by one (the configs this run wrote):", "", "```",
-              *(s.command for s in stages), "```", "",
-              f"- Seeds (streams salted apart, `crl.seeds`): collection seed {seeds['collection']}; pretrain seeds "
-              f"{', '.join(map(str, cfg.pretrain_seeds))}; finetune seeds {', '.join(map(str, cfg.finetune_seeds))} "
-              f"(training scenes, warm-up actions, validation scenes); test base seed "
-              f"{seeds.get('test', '—')} with {cfg.eval_seeds} evaluation seed(s) "
-              "(every method meets the same layouts, none of them a training, validation or collection layout).",
-              "- Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform"),
-              f"- Commit: {git_commit() or 'unknown'}; machine: {machine()}.",
-              f"- Shapes seen in training: {', '.join(seen_shapes())}; weather seen: {', '.join(seen_weathers())}.", ""]
-    return atomic_write_text(out / REPORT_MD, "\n".join(lines).rstrip() + "\n")
+    return ["## Running it again", "", "```", command, "```", "",
+            "The same stages one by one (the configs this run wrote):", "", "```",
+            *(s.command for s in stages), "```", "",
+            f"- Seeds (streams salted apart, `crl.seeds`): collection seed {seeds['collection']}; pretrain seeds "
+            f"{', '.join(map(str, cfg.pretrain_seeds))}; finetune seeds {', '.join(map(str, cfg.finetune_seeds))} "
+            f"(training scenes, warm-up actions, validation scenes); test base seed "
+            f"{seeds.get('test', '—')} with {cfg.eval_seeds} evaluation seed(s) "
+            "(every method meets the same layouts, none of them a training, validation or collection layout).",
+            "- Versions: " + ", ".join(f"{k} {v}" for k, v in versions().items() if k != "platform"),
+            f"- Commit: {git_commit() or 'unknown'}; machine: {machine()}.",
+            f"- Shapes seen in training: {', '.join(seen_shapes())}; weather seen: {', '.join(seen_weathers())}.", ""]
+

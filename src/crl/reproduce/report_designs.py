@@ -7,7 +7,6 @@ from crl.evaluate import between_runs
 from crl.evaluate.tables import _table, method_name
 from crl.reproduce.report_study import component_table, endpoint_lines, pp
 
-
 ENDPOINT_NAMES = {"main_effect": "main effect", "did": "DiD"}
 
 

@@ -15,13 +15,14 @@ from pathlib import Path
 from crl.config import ReproduceConfig, differences, to_dict, without_roles
 from crl.errors import DiskFullError, UserError, disk_full_is_user_error
 from crl.files import atomic_write_text
-from crl.pool import ray_session
 from crl.jsonio import read_record, strict_dumps
 from crl.orphans import exit_with_parent
-from crl.progress import duration as _duration, logging_level, setup_logging
-from crl.run_files import STAGES_DIR
+from crl.pool import ray_session
+from crl.progress import duration as _duration
+from crl.progress import logging_level, setup_logging
 from crl.reproduce.plan import Stage
 from crl.reproduce.time_model import critical_paths, startable
+from crl.run_files import STAGES_DIR
 
 
 @dataclass
@@ -169,7 +170,7 @@ def run_stage_alone(stage: Stage, threads: int, log_level: int | None) -> tuple[
         return run_stage(stage, show_progress=False)
 
 
-def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result: ReproduceResult,
+def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result: ReproduceResult,  # noqa: C901
                show_progress: bool, echo) -> None:
     """Run the stages not done: one after another in this process (``jobs`` 1), or up to ``jobs`` cores' worth at
     once, each in a fresh process, as soon as what it needs has finished (``backend`` ray: each a Ray task,

@@ -21,11 +21,22 @@ from crl.errors import UserError
 from crl.evaluate import evaluate
 from crl.evaluate.between_runs import Run, parse_run_name
 from crl.finetune import finetune
+from crl.jsonio import read_record
 from crl.pretrain import pretrain
 from crl.registry import Registry
-from crl.jsonio import read_record
-from crl.run_files import (CHECKPOINTS_DIR, DIVERGED_JSON, ENCODER_PT, LAST_CKPT, LAST_PT, METRICS_CSV, METRICS_JSON,
-                           POLICY_PT, PROBE_JSON, TABLE_MD, TRIALS_CSV)
+from crl.run_files import (
+    CHECKPOINTS_DIR,
+    DIVERGED_JSON,
+    ENCODER_PT,
+    LAST_CKPT,
+    LAST_PT,
+    METRICS_CSV,
+    METRICS_JSON,
+    POLICY_PT,
+    PROBE_JSON,
+    TABLE_MD,
+    TRIALS_CSV,
+)
 
 GPU_SHARE = 1 / 16
 """GPU a training stage asks for with ``device`` cuda: sixteen stages share one GPU, so that on a node of 16 cores

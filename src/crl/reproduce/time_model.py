@@ -14,9 +14,9 @@ from crl.config.worlds import world_name
 from crl.errors import UserError
 from crl.evaluate.between_runs import POSITIVE_CONTROL, RANDOM_ARM, parse_run_name
 from crl.evaluate.paper import arm_method
-from crl.policy_source import BUILT_IN
 from crl.evaluate.suites import suite_scenarios
 from crl.finetune.algorithms import get_algorithm
+from crl.policy_source import BUILT_IN
 from crl.pretrain.objectives import get_objective
 from crl.progress import duration as _duration
 

@@ -27,8 +27,8 @@ from pettingzoo import ParallelEnv
 
 from crl.config import SimConfig, merge
 from crl.errors import UserError, check_choice
-from crl.sim.env import MultiUAVEnv
 from crl.sim.builtin_policies import ScriptedPolicy
+from crl.sim.env import MultiUAVEnv
 from crl.sim.preview import FlightPainter
 
 OBSERVATIONS = ("dict", "box")

@@ -37,7 +37,7 @@ class UAVState:
         if self.velocity_integral is None:
             self.velocity_integral = np.zeros((n, 3))
 
-    def copy(self) -> "UAVState":
+    def copy(self) -> UAVState:
         return UAVState(*(a.copy() for a in (self.position, self.velocity, self.euler, self.body_rates,
                                               self.velocity_integral)))
 

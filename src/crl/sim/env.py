@@ -17,7 +17,6 @@ from crl.sim.dynamics import UAVState, make_dynamics, scale_actions
 from crl.sim.shapes import SHAPES, scene_shapes, variant_names
 from crl.sim.world import CRASHES, Scene, detect_crashes, sample_scene, step_reward
 
-
 MIXED_DRAW_STREAM = 6
 """Seed stream of a variant's shape draw (only ``mixed`` draws): a constant, so that registering a shape
 shifts nothing (it was the position of ``mixed`` among the six paper shapes, kept so old datasets regenerate)."""

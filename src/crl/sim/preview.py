@@ -12,8 +12,7 @@ import cv2
 import numpy as np
 
 from crl.config import SimConfig
-from crl.data.view import (COLOURS, VIDEO_SUFFIXES, Tile, TopDownMap, check_output, flight_picture, map_side,
-                           write_video)
+from crl.data.view import COLOURS, VIDEO_SUFFIXES, Tile, TopDownMap, check_output, flight_picture, map_side, write_video
 from crl.files import atomic_path
 from crl.sim.builtin_policies import ScriptedPolicy, bind_world
 from crl.sim.env import MultiUAVEnv

@@ -125,7 +125,7 @@ def make_shape(name: str, size: float, sizing: str = "equal") -> Shape:
     return cls(size * scale)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def matched_scale(name: str, size: float, clearance: float, reference: str = "cube", iterations: int = 6) -> float:
     """The size multiplier at which shape ``name`` blocks as many straight lines as the ``reference`` at ``size``.
 

@@ -11,8 +11,8 @@ fields (``gain``, ``dropout_u``/``dropout_scale``, ``visibility``, ``particles``
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 

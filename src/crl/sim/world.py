@@ -151,7 +151,7 @@ def solve_path_scale(name: str, layouts: int = 4000, reference: str = "cube", it
     return round((low + high) / 2, 4)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def path_scale(name: str) -> float:
     """``name``'s ``paths`` multiplier: the class's precomputed value, or solved once per process (a plug-in)."""
     scale = SHAPES.get(name).path_scale

@@ -28,24 +28,89 @@ the gates), ``analysis`` (``study`` itself) and ``aggregate`` (rliable's IQM, pr
 performance profiles over runs). Every name is re-exported here, where callers import it.
 """
 
-from crl.evaluate.between_runs.aggregate import (TASKS, arm_scores, iqm, probability_of_improvement,  # noqa: F401
-                                                 rliable_summary, score_distribution, stratified_bootstrap)
-from crl.evaluate.between_runs.analysis import (ARM_ENDPOINTS, ORACLE, POSITIVE_CONTROL, RANDOM_ARM,  # noqa: F401
-                                                SCRIPTED, SEEKER,
-                                                anchor_labels, anchors, arm_statistics, paired_view, study)
-from crl.evaluate.between_runs.bootstrap import (LARGE_DRAW, Estimate, crossed_samples, endpoint,  # noqa: F401
-                                                 estimate, one_level_samples, two_level_samples)
-from crl.evaluate.between_runs.designs import (TARGET_HALF_WIDTHS, best_design, candidate_designs,  # noqa: F401
-                                               cheapest_design, components_of, design_table, least_levels,
-                                               plan_from_pilot)
-from crl.evaluate.between_runs.rules import (DECISION_MARGIN, DECISION_RULE, ENDPOINT_CLAIMS, GATE_RULE,  # noqa: F401
-                                             CONTROL_LOSS, MIN_RUNS, SR_CUBE_RANGE, control_detected, decide,
-                                             gap_reading, gates,
-                                             verdict)
-from crl.evaluate.between_runs.runs import (CONTROL, SEEN, SEEN_CONTROL, STUDY_SUITE, UNSEEN, Arm, Run,  # noqa: F401
-                                            Term, arm_rates, flat_arm, flip_matrix, layout_key, parse_run_name,
-                                            rate_matrix, run_folder, run_name, run_of, shared_layouts,
-                                            success_table)
-from crl.evaluate.between_runs.variance import (POWER, Components, Design, decompose,  # noqa: F401
-                                                endpoint_components, half_width, minimum_detectable_effect,
-                                                z_value)
+from crl.evaluate.between_runs.aggregate import (  # noqa: F401
+                                                 TASKS,
+                                                 arm_scores,
+                                                 iqm,
+                                                 probability_of_improvement,
+                                                 rliable_summary,
+                                                 score_distribution,
+                                                 stratified_bootstrap,
+)
+from crl.evaluate.between_runs.analysis import (  # noqa: F401
+                                                 ARM_ENDPOINTS,
+                                                 ORACLE,
+                                                 POSITIVE_CONTROL,
+                                                 RANDOM_ARM,
+                                                 SCRIPTED,
+                                                 SEEKER,
+                                                 anchor_labels,
+                                                 anchors,
+                                                 arm_statistics,
+                                                 paired_view,
+                                                 study,
+)
+from crl.evaluate.between_runs.bootstrap import (  # noqa: F401
+                                                 LARGE_DRAW,
+                                                 Estimate,
+                                                 crossed_samples,
+                                                 endpoint,
+                                                 estimate,
+                                                 one_level_samples,
+                                                 two_level_samples,
+)
+from crl.evaluate.between_runs.designs import (  # noqa: F401
+                                                 TARGET_HALF_WIDTHS,
+                                                 best_design,
+                                                 candidate_designs,
+                                                 cheapest_design,
+                                                 components_of,
+                                                 design_table,
+                                                 least_levels,
+                                                 plan_from_pilot,
+)
+from crl.evaluate.between_runs.rules import (  # noqa: F401
+                                                 CONTROL_LOSS,
+                                                 DECISION_MARGIN,
+                                                 DECISION_RULE,
+                                                 ENDPOINT_CLAIMS,
+                                                 GATE_RULE,
+                                                 MIN_RUNS,
+                                                 SR_CUBE_RANGE,
+                                                 control_detected,
+                                                 decide,
+                                                 gap_reading,
+                                                 gates,
+                                                 verdict,
+)
+from crl.evaluate.between_runs.runs import (  # noqa: F401
+                                                 CONTROL,
+                                                 SEEN,
+                                                 SEEN_CONTROL,
+                                                 STUDY_SUITE,
+                                                 UNSEEN,
+                                                 Arm,
+                                                 Run,
+                                                 Term,
+                                                 arm_rates,
+                                                 flat_arm,
+                                                 flip_matrix,
+                                                 layout_key,
+                                                 parse_run_name,
+                                                 rate_matrix,
+                                                 run_folder,
+                                                 run_name,
+                                                 run_of,
+                                                 shared_layouts,
+                                                 success_table,
+)
+from crl.evaluate.between_runs.variance import (  # noqa: F401
+                                                 POWER,
+                                                 Components,
+                                                 Design,
+                                                 decompose,
+                                                 endpoint_components,
+                                                 half_width,
+                                                 minimum_detectable_effect,
+                                                 z_value,
+)

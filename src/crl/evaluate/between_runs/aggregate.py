@@ -9,7 +9,7 @@ interval (``bootstrap``) is the one its decision reads."""
 
 from __future__ import annotations
 
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 

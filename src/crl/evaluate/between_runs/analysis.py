@@ -10,8 +10,19 @@ import numpy as np
 
 from crl.evaluate.between_runs.bootstrap import endpoint
 from crl.evaluate.between_runs.rules import control_detected, gates, verdict
-from crl.evaluate.between_runs.runs import (CONTROL, SEEN, SEEN_CONTROL, UNSEEN, Arm, Run, Term, _same_runs,
-                                            arm_rates, shared_layouts, success_table)
+from crl.evaluate.between_runs.runs import (
+    CONTROL,
+    SEEN,
+    SEEN_CONTROL,
+    UNSEEN,
+    Arm,
+    Run,
+    Term,
+    _same_runs,
+    arm_rates,
+    shared_layouts,
+    success_table,
+)
 from crl.evaluate.between_runs.variance import endpoint_components
 from crl.evaluate.paper import arm_method
 
