@@ -223,3 +223,29 @@ def test_a_run_folder_an_older_crl_made_is_still_crls(tmp_path):
     assert "--overwrite" not in str(refused.value)  # run commands have none
     with pytest.raises(UserError, match="holds crl finetune run output, not study output"):
         claim_run_folder(old, "study")
+
+
+def test_collect_overwrite_deletes_only_what_crl_recorded(smoke_dataset, tmp_path):
+    """Case: `collect --overwrite` deleted a manifest.json and shards/part1.bin of a folder crl never wrote, and a
+    user's shards/NOTES.txt beside crl's shards."""
+    import shutil
+
+    from crl.collect import collect
+    from crl.config import CollectConfig
+
+    foreign = tmp_path / "foreign"
+    (foreign / "shards").mkdir(parents=True)
+    (foreign / "manifest.json").write_text('{"mine": 1}')
+    (foreign / "shards" / "part1.bin").write_text("data")
+    with pytest.raises(UserError, match="holds a manifest.json that crl did not write"):
+        collect(build(CollectConfig, "smoke", out=str(foreign), overwrite=True), show_progress=False)
+    assert (foreign / "manifest.json").read_text() == '{"mine": 1}' and (foreign / "shards" / "part1.bin").is_file()
+
+    ours = tmp_path / "ours"
+    shutil.copytree(smoke_dataset, ours)
+    (ours / "shards" / "NOTES.txt").write_text("mine")
+    (ours / "shards" / "shard-00000.h5.tmp-draft").write_text("mine too")  # not a name crl writes
+    collect(build(CollectConfig, "smoke", out=str(ours), seed=3, overwrite=True), show_progress=False)
+    assert (ours / "shards" / "NOTES.txt").read_text() == "mine"
+    assert (ours / "shards" / "shard-00000.h5.tmp-draft").read_text() == "mine too"
+    assert json.loads((ours / "manifest.json").read_text())["config"]["seed"] == 3

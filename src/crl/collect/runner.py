@@ -8,10 +8,11 @@ always be resumed by running the same command again.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
-import shutil
+import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -20,6 +21,7 @@ from pathlib import Path
 from crl.collect.behaviour import BUILT_IN, behaviour_policy
 from crl.collect.worker import ShardInfo, ShardTask, collect_shard, episode_seeds, finished_shard, layout_for
 from crl.config import CollectConfig, to_dict, validate
+from crl.data import schema
 from crl.data.card import CardFields, card_exists, read_card_fields, remove_card, write_card
 from crl.data.manifest import (
     MANIFEST_NAME,
@@ -183,10 +185,7 @@ def prepare_folder(folder: Path, manifest: dict, overwrite: bool, writable: bool
     if not has_manifest and not only_collect_leftovers(folder):
         raise UserError(f"--out {str(folder)!r} holds files but no {MANIFEST_NAME}; choose a new or empty folder")
     if writable and (overwrite or not has_manifest):
-        shutil.rmtree(folder / SHARDS_DIR, ignore_errors=True)  # nothing but leftovers when there is no manifest
-        for stale in [folder / MANIFEST_NAME, *temporaries_of(folder / MANIFEST_NAME)]:
-            stale.unlink(missing_ok=True)
-        remove_card(folder)
+        start_over(folder, has_manifest)
         return manifest, None
     if writable:  # partial shards and manifests of an interrupted run
         shards = folder / SHARDS_DIR
@@ -211,6 +210,36 @@ def prepare_folder(folder: Path, manifest: dict, overwrite: bool, writable: bool
     shards = existing.get("shards", [])
     return {**manifest, "created": existing.get("created", manifest["created"]),
             "shards": shards if isinstance(shards, list) else []}, existing
+
+
+SHARD_FILE = re.compile(r"shard-\d{5,}\.h5")
+"""The names crl gives shards (``crl.data.shard.shard_name``)."""
+
+
+def start_over(folder: Path, has_manifest: bool) -> None:
+    """Delete what crl wrote in ``folder``, by its records: the shards its manifest lists, what a collection writes
+    before listing them (its shard names and partial files), the manifest and the card. A ``manifest.json`` that is
+    not crl's is refused, and nothing else in the folder or in ``shards/`` (a user's notes) is touched."""
+    listed: set[str] = set()
+    if has_manifest:
+        try:
+            existing = json.loads((folder / MANIFEST_NAME).read_text())
+        except (OSError, ValueError):
+            existing = None
+        if not isinstance(existing, dict) or existing.get("format") != schema.FORMAT_NAME:
+            raise UserError(f"--out {str(folder)!r} holds a {MANIFEST_NAME} that crl did not write, so crl deletes "
+                            "nothing there, --overwrite or not; choose a new or empty folder")
+        shards = existing.get("shards")
+        listed = {entry.get("name") for entry in shards if isinstance(entry, dict)} if isinstance(shards, list) else set()
+    shards_dir = folder / SHARDS_DIR
+    for path in sorted(shards_dir.iterdir()) if shards_dir.is_dir() else ():
+        if path.is_file() and (path.name in listed or SHARD_FILE.fullmatch(path.name) or is_temporary(path.name)):
+            path.unlink()
+    with contextlib.suppress(OSError):
+        shards_dir.rmdir()  # kept where a user's file is still in it
+    for stale in [folder / MANIFEST_NAME, *temporaries_of(folder / MANIFEST_NAME)]:
+        stale.unlink(missing_ok=True)
+    remove_card(folder)
 
 
 def only_collect_leftovers(folder: Path) -> bool:
