@@ -143,7 +143,11 @@ def data_pack(
     """Join a dataset folder's shards into one self-contained .h5 for sharing."""
     from crl.data import pack
 
-    written = pack(path, out)
+    try:
+        written = pack(path, out)
+    except KeyboardInterrupt:  # typer would turn it into an exit code that main() drops
+        typer.echo(f"interrupted: nothing was written to {out}", err=True)
+        sys.exit(130)
     if not quiet:
         typer.echo(f"wrote {written}")
 

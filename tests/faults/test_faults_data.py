@@ -223,3 +223,28 @@ def test_ctrl_c_while_data_check_workers_start_is_one_line_exit_130(smoke_datase
         process.kill()
     assert process.returncode == 130 and stderr.strip().splitlines() == [
         f"interrupted: {smoke_dataset} was only read, nothing changed"], stderr[-2000:]
+
+
+def test_ctrl_c_during_pack_stops_it_and_leaves_no_file(smoke_dataset, tmp_path, monkeypatch):
+    """Case: Ctrl-C during `crl data pack` was dropped in a weakref destructor and the pack ran to its end, exit 0.
+    Ctrl-C (the flag its handler sets) stops it between episodes, and nothing is left under the output's name."""
+    import sys
+
+    from crl import interrupt
+
+    pack_module = sys.modules["crl.data.pack"]  # the module (``crl.data.pack`` the name is its function)
+    episodes = pack_module.iter_episodes
+
+    read = []
+
+    def interrupted_after_one(path):
+        for episode in episodes(path):
+            read.append(episode)
+            if len(read) == 2:  # the second episode (the smoke dataset's second shard)
+                interrupt._requested.set()  # what Ctrl-C does while the pack runs
+            yield episode
+
+    monkeypatch.setattr(pack_module, "iter_episodes", interrupted_after_one)
+    with pytest.raises(KeyboardInterrupt):
+        pack(smoke_dataset, tmp_path / "packed.h5")
+    assert list(tmp_path.iterdir()) == [] and not interrupt._requested.is_set()

@@ -22,6 +22,7 @@ from crl.data.shard import ShardWriter, iter_episodes, sha256_of
 from crl.data.stats import STATS_NAME, dataset_stats, read_stats
 from crl.errors import UserError
 from crl.files import temporaries_of
+from crl.interrupt import interrupt_at_safe_points, raise_if_interrupted
 from crl.jsonio import strict_dumps
 
 
@@ -49,10 +50,14 @@ def pack(folder: str | Path, out: str | Path) -> Path:
     # On disk, not in memory: a packed file holds the whole dataset. An older dataset packs in its own
     # version: the packed file holds exactly what the shards hold.
     # Its own checksum (the packed file's bytes differ from every shard's), written before the rename.
-    with ShardWriter(out, layout_of(manifest), manifest["compression"], attrs, in_memory=False,
-                     version=manifest["version"], content_digest=True) as writer:
+    # Ctrl-C only sets a flag here, taken between episodes (one raised inside h5py's destructors was dropped and the
+    # pack ran to its end, exit 0); the writer's temporary file goes with it, nothing is left under ``out``.
+    with interrupt_at_safe_points(), ShardWriter(out, layout_of(manifest), manifest["compression"], attrs,
+                                                 in_memory=False, version=manifest["version"],
+                                                 content_digest=True) as writer:
         for path in dataset.files:
             for rows, episode, final in iter_episodes(path):
+                raise_if_interrupted()
                 writer.append_episode(rows, episode, final)
     return out
 
