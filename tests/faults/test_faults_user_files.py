@@ -245,7 +245,12 @@ def test_collect_overwrite_deletes_only_what_crl_recorded(smoke_dataset, tmp_pat
     shutil.copytree(smoke_dataset, ours)
     (ours / "shards" / "NOTES.txt").write_text("mine")
     (ours / "shards" / "shard-00000.h5.tmp-draft").write_text("mine too")  # not a name crl writes
+    from crl.data.reader import read_index
+
+    read_index(ours)  # writes the row index, which the new data would only make stale
+    assert (ours / "index.npz").is_file()
     collect(build(CollectConfig, "smoke", out=str(ours), seed=3, overwrite=True), show_progress=False)
+    assert not (ours / "index.npz").exists()
     assert (ours / "shards" / "NOTES.txt").read_text() == "mine"
     assert (ours / "shards" / "shard-00000.h5.tmp-draft").read_text() == "mine too"
     assert json.loads((ours / "manifest.json").read_text())["config"]["seed"] == 3

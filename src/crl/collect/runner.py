@@ -32,6 +32,7 @@ from crl.data.manifest import (
     save_manifest,
     setting_differences,
 )
+from crl.data.row_index import remove_row_index
 from crl.data.schema import COMPRESSIONS
 from crl.data.shard import sha256_of
 from crl.errors import UserError, check_choice, disk_full_is_user_error
@@ -240,6 +241,7 @@ def start_over(folder: Path, has_manifest: bool) -> None:
     for stale in [folder / MANIFEST_NAME, *temporaries_of(folder / MANIFEST_NAME)]:
         stale.unlink(missing_ok=True)
     remove_card(folder)
+    remove_row_index(folder)
 
 
 def only_collect_leftovers(folder: Path) -> bool:

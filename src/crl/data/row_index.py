@@ -17,11 +17,20 @@ from pathlib import Path
 import numpy as np
 
 from crl.checksums import sidecar, verify_checksum
+from crl.data.card import DATASET_KIND, dataset_folder
 from crl.errors import UserError
-from crl.files import atomic_write
+from crl.files import OutputFolder, atomic_write
 
 INDEX_NAME = "index.npz"
 INDEX_VERSION = 1
+
+
+INDEX_FILES = (INDEX_NAME, sidecar(INDEX_NAME).name)
+
+
+def remove_row_index(folder: Path) -> None:
+    """Delete the index crl wrote in ``folder`` (the dataset starts over: it would only be rebuilt)."""
+    OutputFolder(folder, DATASET_KIND, dataset_folder(folder).owned & set(INDEX_FILES)).clear()
 
 
 def shard_keys(manifest: dict, files: list[Path]) -> str:
@@ -53,7 +62,7 @@ def save_row_index(folder: Path, manifest: dict, files: list[Path], arrays: dict
     buffer = io.BytesIO()
     np.savez(buffer, key=np.array(shard_keys(manifest, files)), **arrays)
     try:
-        claim([INDEX_NAME, sidecar(INDEX_NAME).name])
+        claim(list(INDEX_FILES))
         atomic_write(folder / INDEX_NAME, lambda temporary: temporary.write_bytes(buffer.getvalue()), checksum=True)
     except OSError:  # a read-only or full folder: the next reader reads the shards again
         return False
