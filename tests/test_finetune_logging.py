@@ -1,11 +1,12 @@
 """Finetune's curves are indexed by environment steps (UAV transitions), as SB3's and CleanRL's are."""
 
 import csv
+import math
 import sys
 
 import pytest
 
-from crl.finetune.run_log import STEP
+from crl.finetune.run_log import SB3_EPISODES, STEP
 
 
 def scalars(run_folder):
@@ -25,7 +26,11 @@ def test_tensorboard_and_csv_are_indexed_by_environment_steps(smoke_policy):
     assert steps == sorted(steps) and steps[0] > 0 and len(set(steps)) == len(steps)
     logged = scalars(run)
     assert [step for step, _ in logged["rollout/ep_rew_mean"]] == steps
-    assert [value for _, value in logged["rollout/ep_rew_mean"]] == pytest.approx([float(r["return"]) for r in rows])
+    # SB3's meaning: the mean over the last 100 UAV episodes, here the last ceil(100 / num_uavs) world episodes
+    returns, window = [float(r["return"]) for r in rows], math.ceil(SB3_EPISODES / 2)  # the smoke preset's 2 UAVs
+    rolling = [sum(returns[max(0, i + 1 - window):i + 1]) / len(returns[max(0, i + 1 - window):i + 1])
+               for i in range(len(returns))]
+    assert [value for _, value in logged["rollout/ep_rew_mean"]] == pytest.approx(rolling)
     assert [value for _, value in logged["time/episode"]] == [float(r["episode"]) for r in rows]
     assert [step for step, _ in logged["train/critic_loss"]] == [int(r[STEP]) for r in rows if r["critic"]]
     with (run / "evaluations.csv").open() as handle:
@@ -93,3 +98,25 @@ def test_wandb_offline_run_gets_the_finetune_curves(tmp_path):
                  b"encoder_mode"):
         assert name in recorded, name
     assert (out / "wandb_run_id").is_file()
+
+
+def test_ep_rew_mean_is_a_mean_over_the_last_episodes_and_resumes_where_it_was(tmp_path, monkeypatch):
+    """Case: TensorBoard's rollout/ep_rew_mean was one episode's return, SB3's a 100-episode mean: overlaid curves
+    meant different things. A resumed run's window starts from its kept rows, as an uninterrupted one's would."""
+    from crl.finetune.run_log import LOGGED_EPISODE_COLUMNS, RunLog
+
+    def row(episode: int, value: float) -> dict:
+        return {**dict.fromkeys(LOGGED_EPISODE_COLUMNS, 0.0), STEP: 10 * episode, "episode": episode,
+                "return": value, "reset_seed": 0, "seconds": 0.0, "random_actions": 0}
+
+    logged = []
+    monkeypatch.setattr(RunLog, "_scalars", lambda self, scalars, step: logged.append(scalars["rollout/ep_rew_mean"]))
+    log = RunLog(tmp_path, None, num_uavs=40)  # a window of ceil(100 / 40) = 3 world episodes
+    for episode, value in enumerate([3.0, 6.0, 9.0, 12.0], start=1):
+        log.episode(row(episode, value))
+    log.close()
+    assert logged == pytest.approx([3.0, 4.5, 6.0, 9.0])
+    resumed = RunLog(tmp_path, 3, resume_step=30, num_uavs=40)  # kept: episodes 1-3
+    resumed.episode(row(4, 12.0))
+    resumed.close()
+    assert logged[-1] == pytest.approx(9.0)  # (6 + 9 + 12) / 3, as without the resume

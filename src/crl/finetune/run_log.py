@@ -17,6 +17,8 @@ method is never silently missing from ``metrics.csv``.
 from __future__ import annotations
 
 import csv
+import math
+from collections import deque
 from pathlib import Path
 
 from crl.files import atomic_path
@@ -34,6 +36,9 @@ EPISODE_COLUMNS = (STEP, "episode", "reset_seed", "updates", "seconds", "return"
 EVALUATION_COLUMNS = (STEP, "episode", "validation_episode", "reset_seed", "shape", "weather", "success_rate",
                       "collision_rate", "timeout_rate", "return")
 """One row per validation episode; ``episode`` is the number of training episodes before that validation."""
+SB3_EPISODES = 100
+"""SB3's ``rollout/ep_rew_mean`` is the mean return of the last 100 (UAV) episodes; crl logs the mean over the last
+``ceil(100 / num_uavs)`` world episodes (104 UAV episodes at 8 UAVs), exact across a resume, not one episode's."""
 SB3_TAGS = {"return": "rollout/ep_rew_mean", "success_rate": "rollout/success_rate", "updates": "train/n_updates",
             "critic": "train/critic_loss", "actor": "train/actor_loss", "alpha": "train/ent_coef",
             "alpha_loss": "train/ent_coef_loss"}
@@ -80,7 +85,7 @@ class RunLog:
     """metrics.csv, evaluations.csv and TensorBoard; a resumed run drops rows after its checkpoint."""
 
     def __init__(self, out: Path, resume_episode: int | None, resume_step: int = 0, wandb_run=None,
-                 settings: dict | None = None):
+                 settings: dict | None = None, num_uavs: int = 1):
         """``resume_step``: the checkpoint's ``uav_steps``; TensorBoard drops what was logged after it.
         ``wandb_run``: a started W&B run that gets every row too (``crl.integrations.wandb``).
         ``settings``: the run's config for the hparams tab, written once when the run starts."""
@@ -88,10 +93,13 @@ class RunLog:
 
         self.metric_columns, self.loss_columns = metric_columns(), loss_columns()
         self.metrics_path, self.evaluations_path = out / METRICS_CSV, out / EVALUATIONS_CSV
+        self.recent_returns: deque[float] = deque(maxlen=math.ceil(SB3_EPISODES / max(1, num_uavs)))
         for path, columns in ((self.metrics_path, self.metric_columns), (self.evaluations_path, EVALUATION_COLUMNS)):
             kept = []
             if resume_episode is not None and path.exists():
                 kept = [row for row in read_csv(path) if int(row["episode"]) <= resume_episode]
+            if path == self.metrics_path:  # the window SB3's ep_rew_mean averages over goes on where it was
+                self.recent_returns.extend(float(row["return"]) for row in kept)
             with atomic_path(path) as temporary, temporary.open("w", newline="") as handle:
                 # A new file put in place, never one opened through a link: a symlink there is replaced, and
                 # the file it pointed at (crl did not write it) is left as it was.
@@ -110,7 +118,9 @@ class RunLog:
 
     def episode(self, row: dict) -> None:
         self._append(self.metrics_path, self.metric_columns, row)
+        self.recent_returns.append(float(row["return"]))
         scalars = {tag(key): row[key] for key in LOGGED_EPISODE_COLUMNS}
+        scalars[tag("return")] = sum(self.recent_returns) / len(self.recent_returns)  # SB3's meaning (SB3_EPISODES)
         scalars.update({tag(key): row[key] for key in self.loss_columns if row.get(key, "") != ""})
         self._scalars(scalars, int(row[STEP]))
 

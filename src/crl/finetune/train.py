@@ -322,7 +322,8 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneRes
             from crl.integrations.wandb import start_run
 
             wandb_run = start_run(cfg.wandb_project, out, to_dict(cfg), resume=cfg.resume)
-        log = RunLog(out, resumed_from, resume_step=runner.state.uav_steps, wandb_run=wandb_run, settings=to_dict(cfg))
+        log = RunLog(out, resumed_from, resume_step=runner.state.uav_steps, wandb_run=wandb_run, settings=to_dict(cfg),
+                     num_uavs=cfg.sim.num_uavs)
         diverged = None
         try:
             with StageProgress("finetune", cfg.episodes, runner.state.episode, show_progress) as progress:
