@@ -64,15 +64,14 @@ def _module(name: str, source: str):
 
 @dataclass
 class ExternalEncoder:
-    """What ``build`` gives: the module, how many features it gives, and the factory that made it."""
+    """What ``build`` gives: the module and how many features it gives."""
 
     module: object
     feature_dim: int
-    source: str
 
 
 def build(source: str, stack: int, image_size: int, device: str = "cpu") -> ExternalEncoder:
-    """The factory's module, checked on one zero batch of depth ``[2, stack, image_size, image_size]``."""
+    """The factory's module, checked on one batch of depth ``[2, stack, image_size, image_size]``, all 5 m."""
     import torch
 
     match = FACTORY.match(source)
@@ -100,4 +99,4 @@ def build(source: str, stack: int, image_size: int, device: str = "cpu") -> Exte
         found = list(features.shape) if isinstance(features, torch.Tensor) else type(features).__name__
         raise UserError(f"encoder {source!r} gave {found} for depth of shape {list(shape)}; it must give features "
                         "[batch, d]")
-    return ExternalEncoder(module, int(features.shape[1]), canonical(source))
+    return ExternalEncoder(module, int(features.shape[1]))

@@ -12,7 +12,6 @@ import contextlib
 import dataclasses
 import json
 import logging
-import re
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -34,7 +33,7 @@ from crl.data.manifest import (
 )
 from crl.data.row_index import remove_row_index
 from crl.data.schema import COMPRESSIONS
-from crl.data.shard import sha256_of
+from crl.data.shard import is_shard_name, sha256_of
 from crl.errors import UserError, check_choice, disk_full_is_user_error
 from crl.files import is_temporary, is_temporary_of, temporaries_of
 from crl.interrupt import install_handler, interrupt_at_safe_points, raise_if_interrupted
@@ -213,10 +212,6 @@ def prepare_folder(folder: Path, manifest: dict, overwrite: bool, writable: bool
             "shards": shards if isinstance(shards, list) else []}, existing
 
 
-SHARD_FILE = re.compile(r"shard-\d{5,}\.h5")
-"""The names crl gives shards (``crl.data.shard.shard_name``)."""
-
-
 def start_over(folder: Path, has_manifest: bool) -> None:
     """Delete what crl wrote in ``folder``, by its records: the shards its manifest lists, what a collection writes
     before listing them (its shard names and partial files), the manifest and the card. A ``manifest.json`` that is
@@ -234,7 +229,7 @@ def start_over(folder: Path, has_manifest: bool) -> None:
         listed = {entry.get("name") for entry in shards if isinstance(entry, dict)} if isinstance(shards, list) else set()
     shards_dir = folder / SHARDS_DIR
     for path in sorted(shards_dir.iterdir()) if shards_dir.is_dir() else ():
-        if path.is_file() and (path.name in listed or SHARD_FILE.fullmatch(path.name) or is_temporary(path.name)):
+        if path.is_file() and (path.name in listed or is_shard_name(path.name) or is_temporary(path.name)):
             path.unlink()
     with contextlib.suppress(OSError):
         shards_dir.rmdir()  # kept where a user's file is still in it

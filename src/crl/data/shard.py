@@ -16,6 +16,7 @@ import hashlib
 import io
 import json
 import os
+import re
 import uuid
 from pathlib import Path
 
@@ -285,6 +286,11 @@ def verify_episode_table(handle: h5py.File, path: str | Path) -> None:
 
 def shard_name(index: int) -> str:
     return f"shard-{index:05d}.h5"
+
+
+def is_shard_name(name: str) -> bool:
+    """Whether ``name`` is one ``shard_name`` gives."""
+    return re.fullmatch(r"shard-\d{5,}\.h5", name) is not None
 
 
 def read_attrs(path: str | Path) -> dict:

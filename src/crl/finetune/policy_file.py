@@ -86,13 +86,14 @@ class TrainedPolicy:
                 f"{self.spec.image_size}, got {tuple(depth.shape[1:])}")
         goal = torch.as_tensor(np.asarray(obs["goal"]), dtype=torch.float32, device=self.device)
         velocity = torch.as_tensor(np.asarray(obs["velocity"]), dtype=torch.float32, device=self.device)
+        flying = None if flying is None else np.asarray(flying, dtype=bool)
         with torch_threads(1) if self.device.type == "cpu" else contextlib.nullcontext():
-            rows = None if flying is None else torch.as_tensor(np.asarray(flying, dtype=bool), device=self.device)
+            rows = None if flying is None else torch.as_tensor(flying, device=self.device)
             features = self.encoder(depth, rows=rows) if isinstance(self.encoder, Encoder) else self.encoder(depth)
             mu, _, _, _ = self.actor(features, goal, velocity, compute_pi=False, compute_log_pi=False)
         actions = mu.cpu().numpy().astype(np.float32)
         if flying is not None:
-            actions[~np.asarray(flying, dtype=bool)] = 0.0
+            actions[~flying] = 0.0
         return actions
 
 

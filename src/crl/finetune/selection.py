@@ -53,12 +53,14 @@ def _scores(lines: Iterable[tuple[int, dict]], source: str) -> list[ValidationSc
     numbered: dict[int, list[int]] = {}
     for row_number, (line, row) in enumerate(lines, start=1):
         episode = csv_number(row, "episode", int, source, row_number, line)
-        rates = [csv_number(row, rate, float, source, row_number, line) for rate in RATES if row.get(rate) is not None]
+        success = csv_number(row, "success_rate", float, source, row_number, line)
+        rates = [success] + [csv_number(row, rate, float, source, row_number, line) for rate in RATES[1:]
+                             if row.get(rate) is not None]
         if any(not 0.0 <= rate <= 1.0 for rate in rates) or (len(rates) == len(RATES) and abs(sum(rates) - 1) > 1e-6):
             raise UserError(f"{source}: row {row_number} (line {line}) has outcome shares "
                             f"{', '.join(f'{r:g}' for r in rates)} that are not shares of one set of UAVs; "
                             "the file was edited or damaged: restore it, or delete that validation's rows")
-        grouped.setdefault(episode, []).append(rates[0])
+        grouped.setdefault(episode, []).append(success)
         if row.get("validation_episode") is not None:
             numbered.setdefault(episode, []).append(
                 csv_number(row, "validation_episode", int, source, row_number, line))

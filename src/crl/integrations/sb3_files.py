@@ -21,6 +21,8 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
+from crl.errors import UserError
+
 SERIALIZED = ":serialized:"
 
 _PLAIN = {
@@ -101,8 +103,6 @@ def model_data(path: Path) -> dict[str, Any]:
 def safe_objects(data: dict[str, Any], path: Path) -> dict[str, Any]:
     """Every serialized entry of ``data``, built by the restricted unpickler or replaced (``TRAINING_ONLY``); a
     ``UserError`` naming the entry and what it holds where neither is possible."""
-    from crl.errors import UserError
-
     objects = {}
     for key, entry in data.items():
         if not (isinstance(entry, dict) and SERIALIZED in entry):
