@@ -11,7 +11,7 @@ BASELINE = Path(__file__).with_name("mypy-baseline")
 result = subprocess.run([sys.executable, "-m", "mypy"], capture_output=True, text=True)
 summary = (result.stdout.strip().splitlines() or [""])[-1]
 found = re.match(r"Found (\d+) errors? in", summary)
-if found is None and not summary.startswith("Success"):
+if (found is None and not summary.startswith("Success")) or "prevented further checking" in summary:
     sys.exit(f"mypy did not finish: {result.stdout[-2000:]}{result.stderr[-2000:]}")
 errors, allowed = int(found.group(1)) if found else 0, int(BASELINE.read_text().split()[0])
 print(f"mypy: {errors} errors in src/ (baseline {allowed})")

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from crl.evaluate.between_runs import CONTROL, SEEN, SEEN_CONTROL, UNSEEN, run_name
+from crl.evaluate.between_runs import CONTROL, SEEN, SEEN_CONTROL, UNSEEN
+from crl.run_identity import Run
 
 SCENES = (SEEN, SEEN_CONTROL, UNSEEN, CONTROL)
 
@@ -25,7 +26,8 @@ def synthetic_trials(arms: dict[str, dict[str, float]], pretrain_seeds=(0, 1, 2)
     trials = []
     for label, rates, p, f in flown:
         run_effect = rng.normal(0, run_sd) if run_sd else 0.0
-        checkpoint = label if f is None else f"{folder}/{run_name(label, p, f)}/policies/episode-00080.pt"
+        run = Run(label, None, 0) if f is None else Run(label, p, f)
+        checkpoint = label if f is None else f"{folder}/{run.name}/policies/episode-00080.pt"
         for scenario, base in rates.items():
             for layout in range(layouts):
                 probability = float(np.clip(base + run_effect + layout_effect[layout], 0, 1))
@@ -34,7 +36,7 @@ def synthetic_trials(arms: dict[str, dict[str, float]], pretrain_seeds=(0, 1, 2)
                 for agent in range(uavs):
                     trials.append({"policy": label, "checkpoint": checkpoint, "scenario": scenario, "eval_seed": 0,
                                    "episode": layout, "agent": agent, "success": bool(arrived[agent]),
-                                   "world": "study", "transfer": False})
+                                   "world": "study", "transfer": False, **run.columns()})
     return trials
 
 

@@ -13,9 +13,8 @@ from crl.evaluate.between_runs import (
     estimate,
     gap_reading,
     one_level_samples,
-    run_folder,
-    run_of,
     study,
+    success_table,
     two_level_samples,
 )
 
@@ -57,7 +56,7 @@ def test_estimate_of_constant_runs_is_exact():
     assert result.value == result.low == result.high == 0.5 and result.runs == 4 and result.layouts == 6
 
 
-def hand_made_trials() -> tuple[list[dict], dict]:
+def hand_made_trials() -> list[dict]:
     """Two arms x two run pairs x two layouts x two UAVs, in cube, mixed and no-obstacle scenes.
 
     Per (run, layout) SR: rae cube 1.0, mixed 0.5, none 1.0 (gap -0.5); crl cube 0.5, mixed 0.5, none 1.0 (gap 0):
@@ -68,23 +67,22 @@ def hand_made_trials() -> tuple[list[dict], dict]:
         "rae": {"cube": (1, 1), "mixed": (1, 0), "no-obstacles": (1, 1)},
         "crl": {"cube": (0, 1), "mixed": (1, 0), "no-obstacles": (1, 1)},
     }
-    trials, runs = [], {}
+    trials = []
     for arm, scenes in success.items():
         for pretrain, finetune in ((0, 0), (0, 1)):
-            folder = f"runs/finetune/{arm}-frozen-p{pretrain}-f{finetune}"
-            runs[folder] = Run(f"{arm}-frozen", pretrain, finetune)
+            run = Run(f"{arm}-frozen", pretrain, finetune, arm, "frozen", "sac")
+            folder = f"runs/finetune/{run.name}"
             for scenario, outcomes in scenes.items():
                 for episode in (0, 1):
                     for agent, arrived in enumerate(outcomes):
                         trials.append({"policy": f"{arm}-frozen", "checkpoint": f"{folder}/policies/episode-00020.pt",
                                        "scenario": scenario, "eval_seed": 0, "episode": episode, "agent": agent,
-                                       "success": bool(arrived)})
-    return trials, runs
+                                       "success": bool(arrived), **run.columns()})
+    return trials
 
 
 def test_did_main_effect_f_obs_and_flip_rate_on_hand_made_trials():
-    trials, runs = hand_made_trials()
-    result = study(trials, runs, "rae-frozen", "crl-frozen", resamples=300)
+    result = study(hand_made_trials(), "rae-frozen", "crl-frozen", resamples=300)
     assert result["paired"] and result["layouts"] == 2
     assert result["did"]["value"] == pytest.approx(0.5)
     assert result["main_effect"]["value"] == pytest.approx(0.0)
@@ -109,23 +107,15 @@ def test_did_main_effect_f_obs_and_flip_rate_on_hand_made_trials():
     assert "crl-frozen's f_obs" not in reasons and "crl-frozen's SR cube" not in reasons  # 50%, +50 pp: fine
 
 
-def test_run_folder_of_either_policy_file():
-    assert run_folder("runs/a/policies/episode-00020.pt") == run_folder("runs/a/policy.pt") == "runs/a"
-
-
-def test_a_run_is_found_from_a_relative_or_moved_checkpoint_path():
-    run = Run("crl-frozen", 0, 2)
-    runs = {"/old/place/study/finetune/crl-frozen-p0-f2": run}
-    for checkpoint in ("/old/place/study/finetune/crl-frozen-p0-f2/policy.pt",  # as written
-                       "../../finetune/crl-frozen-p0-f2/policies/episode-00040.pt",  # relative to the eval folder
-                       "/new/place/study/finetune/crl-frozen-p0-f2/policy.pt"):  # the study folder moved
-        assert run_of({"checkpoint": checkpoint, "policy": "crl-frozen"}, runs) == run
-    # Without a run map the folder name is read; a built-in policy is one run of its own.
-    assert run_of({"checkpoint": "x/random-frozen-f1/policy.pt", "policy": "random-frozen"}, {}) == Run(
-        "random-frozen", None, 1)
-    assert run_of({"checkpoint": "seeker", "policy": "seeker"}, {}) == Run("seeker", None, 0)
-    with pytest.raises(ValueError, match="no known run folder"):
-        run_of({"checkpoint": "x/not-a-run/policy.pt", "policy": "crl-frozen"}, {})
+def test_a_run_is_read_from_its_trials_columns_and_two_files_cannot_claim_one():
+    trials = hand_made_trials()
+    table = success_table(trials, "crl-frozen")
+    assert set(table) == {Run("crl-frozen", 0, 0), Run("crl-frozen", 0, 1)}
+    assert next(iter(table)).objective == "crl" and next(iter(table)).algorithm == "sac"  # it describes the run
+    clash = [dict(t, checkpoint="elsewhere/policy.pt") if t["finetune_seed"] == 1 else t for t in trials]
+    clash = [dict(t, finetune_seed=0) for t in clash]
+    with pytest.raises(ValueError, match="name the same run"):
+        success_table(clash, "crl-frozen")
 
 
 # ---------------------------------------------------------------- gates, on hand-made studies
@@ -139,7 +129,7 @@ DETECTED = {POSITIVE: rates(0.3, 0.3, 0.9)}
 def gated(arms=GOOD, control=DETECTED, **options) -> dict:
     settings = dict(run_sd=0.04, layout_sd=0.05, seed=3)
     settings.update(options)
-    return study(synthetic_trials({**arms, **control}, **settings), {}, RAE, CRL, resamples=400)
+    return study(synthetic_trials({**arms, **control}, **settings), RAE, CRL, resamples=400)
 
 
 def test_a_study_that_passes_every_gate_gets_a_verdict_under_the_rule():
@@ -216,7 +206,7 @@ def test_anchors_the_oracle_and_the_random_encoder_as_a_finding():
     arms = {label: {**r, "sphere": r.get("sphere", r["cube"])} for label, r in arms.items()}
     built_in = {"seeker": rates(0.3, 0.35, 1.0, sphere=0.3), "scripted": rates(0.9, 0.9, 1.0, sphere=0.9),
                 "oracle": rates(0.97, 0.97, 1.0, sphere=0.97)}
-    result = study(synthetic_trials(arms, built_in=built_in, run_sd=0.02, layout_sd=0.05, seed=5), {}, RAE, CRL,
+    result = study(synthetic_trials(arms, built_in=built_in, run_sd=0.02, layout_sd=0.05, seed=5), RAE, CRL,
                    resamples=400)
     anchors = result["anchors"]
     assert anchors["missing"] == [] and set(anchors["rows"]) == {"random", "control", "seeker", "scripted", "oracle"}
@@ -234,7 +224,7 @@ def test_a_world_check_without_a_crl_arm_gives_the_anchors_and_the_separation():
     # Calibrating a world: SAC + RAE and the anchors flown, no CRL arm (`--set objectives=[rae-flown]`).
     arms = {RAE: rates(0.7, 0.7, 0.9), "random-frozen": rates(0.8, 0.8, 0.95)}
     built_in = {"seeker": rates(0.2, 0.2, 1.0)}
-    result = study(synthetic_trials(arms, built_in=built_in, run_sd=0.02, layout_sd=0.05, seed=5), {}, RAE, None,
+    result = study(synthetic_trials(arms, built_in=built_in, run_sd=0.02, layout_sd=0.05, seed=5), RAE, None,
                    resamples=400)
     assert "error" in result and "verdict" not in result
     check = result["world_check"]
@@ -270,7 +260,7 @@ def test_a_run_that_diverged_in_one_arm_drops_its_pair_and_the_rest_stay_paired(
     trials = synthetic_trials(GOOD, run_sd=0.04, layout_sd=0.05, seed=3)
     gone = "crl-frozen-p1-f2"
     trials = [t for t in trials if gone not in t["checkpoint"]]
-    result = study(trials, {}, RAE, CRL, resamples=300)
+    result = study(trials, RAE, CRL, resamples=300)
     assert result["arms"][CRL]["runs"] == 8 and result["arms"][RAE]["runs"] == 9  # each arm's own estimates: all
     assert result["paired"] and result["main_effect"]["runs"] == 8  # the endpoints: the 8 pairs both arms have
     assert result["components"]["main_effect"] is not None
@@ -283,9 +273,9 @@ def test_a_run_that_diverged_in_one_arm_drops_its_pair_and_the_rest_stay_paired(
 
 def test_a_transfer_scene_gives_no_verdict():
     trials = synthetic_trials({**GOOD, **DETECTED}, run_sd=0.04, layout_sd=0.05, seed=3)
-    assert study(trials, {}, RAE, CRL, resamples=200)["verdict"]["given"]
+    assert study(trials, RAE, CRL, resamples=200)["verdict"]["given"]
     for trial in trials:
         trial["transfer"], trial["world"] = "True", "hard"  # as trials.csv reads back
-    result = study(trials, {}, RAE, CRL, resamples=200)
+    result = study(trials, RAE, CRL, resamples=200)
     assert result["transfer"] and result["worlds"] == ["hard"] and not result["verdict"]["given"]
     assert result["verdict"]["reasons"][0].startswith("the policies were flown in another world")

@@ -70,3 +70,28 @@ def test_no_policy_exits_2(tmp_path, crl_in_process):
 def test_bad_counts_exit_2(flag, value, expected, tmp_path, crl_in_process):
     one_error_line(crl_in_process("evaluate", "--policy", "scripted", flag, value, "--preset", "smoke", "--out", str(tmp_path)),
                    expected)
+
+
+def test_a_policy_entry_given_as_data_carries_its_run_into_every_trial(smoke_policy, tmp_path):
+    """What ``crl reproduce`` writes: the run travels with the entry; a plain path's run is its file's record."""
+    import yaml
+
+    from crl.evaluate.trials_file import read_trials
+    from crl.run_identity import Run
+
+    run = {"arm": "crl-frozen", "pretrain_seed": 3, "finetune_seed": 0, "objective": "crl", "encoder_mode": "frozen",
+           "algorithm": "sac"}
+    config = tmp_path / "evaluate.yaml"
+    config.write_text(yaml.safe_dump({"policies": [{"source": str(smoke_policy), "label": "crl-frozen", "run": run},
+                                                   f"plain={smoke_policy}", "scripted"]}))
+    args = ("--preset", "smoke", "--suite", "shapes", "--episodes", "1", "--seeds", "1")
+    result = crl("evaluate", "--config", str(config), *args, "--out", str(tmp_path / "eval"))
+    assert result.returncode == 0, result.stderr[-3000:]
+    runs = {t["policy"]: Run.of(t) for t in read_trials(tmp_path / "eval" / "trials.csv")}
+    assert runs["crl-frozen"] == Run("crl-frozen", 3, 0) and runs["crl-frozen"].objective == "crl"
+    assert runs["plain"] == Run("plain", 0, 0)  # the policy file's finetune seed and its encoder's pretrain seed
+    assert (runs["plain"].encoder_mode, runs["plain"].algorithm) == ("frozen", "sac")
+    assert runs["scripted"] == Run("scripted", None, 0) and runs["scripted"].algorithm == ""
+    config.write_text(yaml.safe_dump({"policies": [{"source": str(smoke_policy), "run": {**run, "finetune_seed": 5}}]}))
+    one_error_line(crl("evaluate", "--config", str(config), *args, "--out", str(tmp_path / "other")),
+                   "was trained with finetune seed 0", "crl-frozen-p3-f5")

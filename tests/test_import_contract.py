@@ -17,7 +17,7 @@ import pytest
 SOURCE = Path(__file__).resolve().parents[1] / "src"
 STAGES = ("crl.collect", "crl.pretrain", "crl.finetune", "crl.evaluate", "crl.reproduce", "crl.cli")
 BOTTOM = ("crl.errors", "crl.registry", "crl.files", "crl.seeds", "crl.run_files", "crl.jsonio", "crl.checksums",
-          "crl.locks", "crl.orphans")
+          "crl.locks", "crl.orphans", "crl.run_identity")
 
 
 def module_name(path: Path) -> str:

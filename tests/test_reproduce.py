@@ -39,18 +39,24 @@ def smoke_run(tmp_path_factory):
     return out, result.stdout
 
 
+def label(entry) -> str:
+    """A planned policy entry's label: a trained run's ``PolicySpec`` or a built-in's name."""
+    return entry if isinstance(entry, str) else entry.label
+
+
 def test_plan_holds_every_stage_in_order():
     stages = plan(build(ReproduceConfig, "smoke", out="unused"))
     assert [s.id for s in stages] == STAGES
     cuboids = next(s for s in stages if s.id == "evaluate-cuboids").config
-    assert [p.split("=")[0] for p in cuboids.policies] == ["rae-flown-frozen", "crl-frozen", "inv-frozen", "decor-frozen",
+    assert [label(p) for p in cuboids.policies] == ["rae-flown-frozen", "crl-frozen", "inv-frozen", "decor-frozen",
                                                            "autoaugment-scratch", "drac-scratch", "se-scratch",
                                                            "scripted"]
     shapes = next(s for s in stages if s.id == "evaluate-shapes").config
-    assert [p.split("=")[0] for p in shapes.policies] == ["rae-flown-frozen", "crl-frozen"]  # arrows compare to the first
-    assert all(p.endswith(":best") for p in shapes.policies)
+    assert [label(p) for p in shapes.policies] == ["rae-flown-frozen", "crl-frozen"]  # arrows compare to the first
+    assert all(p.source.endswith(":best") for p in shapes.policies)
+    assert [p.run.name for p in shapes.policies] == ["rae-flown-frozen-p0-f0", "crl-frozen-p0-f0"]  # the run as data
     study = next(s for s in stages if s.id == "evaluate-generalisation")
-    assert [p.split("=")[0] for p in study.config.policies] == ["rae-flown-frozen", "crl-frozen", "random-frozen",
+    assert [label(p) for p in study.config.policies] == ["rae-flown-frozen", "crl-frozen", "random-frozen",
                                                                 "control-frozen", "rae-flown-frozen-last",
                                                                 "crl-frozen-last", "seeker", "scripted", "oracle"]
     assert set(study.needs) == {"finetune-rae-flown-frozen-p0-f0", "finetune-crl-frozen-p0-f0",

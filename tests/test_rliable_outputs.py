@@ -61,7 +61,7 @@ def test_stratified_bootstrap_resamples_runs_within_each_task_and_covers_the_est
 def test_a_study_result_gives_iqm_per_arm_and_the_probability_of_improvement():
     arms = {"rae-flown-frozen": rates(0.6, 0.62, 0.9, sphere=0.6), "crl-frozen": rates(0.75, 0.78, 0.92, sphere=0.74)}
     trials = synthetic_trials(arms, run_sd=0.03, layout_sd=0.05, seed=4)
-    result = study(trials, {}, "rae-flown-frozen", "crl-frozen", resamples=200)
+    result = study(trials, "rae-flown-frozen", "crl-frozen", resamples=200)
     summary = rliable_summary(result, resamples=300)
     assert summary["tasks"] == ["cube", "sphere", "unseen shapes"]
     assert summary["arms"]["crl-frozen"]["iqm"]["value"] > summary["arms"]["rae-flown-frozen"]["iqm"]["value"]

@@ -12,7 +12,6 @@ import pytest
 from crl import run_files
 from crl.checksums import replace_with_checksum
 from crl.config import ReproduceConfig, build
-from crl.evaluate.between_runs import Run
 from crl.reproduce import Stage, outputs_problem, plan, run_stage
 from crl.reproduce import stages as kinds
 from crl.reproduce.report_study import finetune_runs, study_stages
@@ -141,8 +140,9 @@ def test_each_kind_hands_the_report_its_own_files(smoke_stages, tmp_path):
     assert [s.protocol.suite(s.config) for s in stages.values()] == [None, None, None, stages["evaluate"].config.suite]
     assert {k: s.protocol.seed_role for k, s in stages.items()} == {
         "collect": "collection", "pretrain": None, "finetune": None, "evaluate": "test"}
-    named = dataclasses.replace(finetune, config=dataclasses.replace(finetune.config, out=str(tmp_path / "crl-p1-f2")))
-    assert finetune_runs([named, pretrain]) == {str(tmp_path / "crl-p1-f2"): Run("crl", 1, 2)}
+    # The plan's run, though this folder's name ("finetune") is no run name: nothing is read back from names.
+    assert finetune_runs([finetune, pretrain]) == {finetune.config.out: finetune.run}
+    assert (finetune.run.encoder_mode, finetune.run.algorithm) == (finetune.config.mode_name, finetune.config.algorithm)
 
 
 def test_the_plan_says_which_stages_want_a_gpu_it_does_not_model():

@@ -27,7 +27,7 @@ def config(pretrain=(0, 1, 2), finetune=(0, 1, 2)):
 
 def statistics(pretrain=(0, 1, 2), finetune=(0, 1, 2), arms=ARMS, built_in=ANCHORS, seed=0) -> dict:
     trials = synthetic_trials(arms, pretrain, finetune, run_sd=0.04, layout_sd=0.05, seed=seed, built_in=built_in)
-    return {"best": study(trials, {}, RAE, CRL, resamples=300)}
+    return {"best": study(trials, RAE, CRL, resamples=300)}
 
 
 def test_endpoints_detectable_effects_and_rules_come_before_any_number_and_anchors_before_the_verdict():
@@ -59,7 +59,7 @@ def test_a_world_check_reports_the_anchors_the_gate_and_the_finding_before_sayin
     arms = {RAE: ARMS[RAE], "random-frozen": rates(0.7, 0.7, 0.95, sphere=0.7),
             "control-frozen": rates(0.65, 0.65, 0.95, sphere=0.65)}
     trials = synthetic_trials(arms, run_sd=0.04, layout_sd=0.05, seed=0, built_in=ANCHORS)
-    text = "\n".join(study_section(config(), [], {"best": study(trials, {}, RAE, None, resamples=300)}))
+    text = "\n".join(study_section(config(), [], {"best": study(trials, RAE, None, resamples=300)}))
     assert text.index("### Validity anchors") < text.index("Sensitivity gate: reference - positive control on cube")
     assert "**the endpoint is not shown sensitive**" in text and "| random-frozen | lower: a frozen" in text
     assert "Finding (no gate): reference - random encoder on cube" in text
@@ -157,7 +157,7 @@ def test_a_study_beside_another_protocol_reports_two_sections_with_their_own_gat
     assert beside["best"]["protocol"] == "SAC"  # a trials.csv from before the column: SAC, the only one then
     imitation = [{**t, "algorithm": "" if t["checkpoint"] == t["policy"] else "dagger"}
                  for t in synthetic_trials(ARMS, run_sd=0.04, layout_sd=0.05, seed=0, built_in=ANCHORS)]
-    main = {"best": {**study(imitation, {}, RAE, CRL, resamples=300), "protocol": "DAgger from the oracle"}}
+    main = {"best": {**study(imitation, RAE, CRL, resamples=300), "protocol": "DAgger from the oracle"}}
     text = "\n".join(study_section(config(), [], main))
     other = "\n".join(study_section(beside_cfg, beside_stages, beside, title="## Beside it: SAC"))
     assert text.startswith("## The study (DAgger from the oracle): does CRL") and other.startswith("## Beside it: SAC")

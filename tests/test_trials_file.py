@@ -14,6 +14,7 @@ from crl.checksums import listed_digests, sha256_of, sidecar
 from crl.errors import UserError
 from crl.evaluate.trials_file import read_trials, write_trials
 from crl.files import OUTPUTS_MARKER
+from crl.run_identity import RUN_COLUMNS, Run
 
 pytestmark = pytest.mark.xdist_group("test_trials_file")  # its module fixtures are built once, on one worker
 
@@ -54,6 +55,23 @@ def test_a_trials_file_from_before_the_sidecar_still_reads():
     with PILOT_TRIALS.open(newline="") as f:
         assert len(trials) == sum(1 for _ in csv.DictReader(f)) > 0
     assert all(isinstance(t["reset_seed"], int) for t in trials)
+
+    # Its runs are derived once, here, from what it has: the run folders' names (the file predates the columns).
+    runs = {(t["policy"], Run.of(t)) for t in trials}
+    assert ("crl-frozen", Run("crl-frozen", 1, 1)) in runs and ("random-frozen", Run("random-frozen", None, 0)) in runs
+    assert {t["algorithm"] for t in trials if t["checkpoint"] not in ("seeker", "scripted")} == {"sac"}
+
+
+def test_a_trial_carries_its_run_as_columns(tmp_path):
+    run = Run("crl-frozen", 1, 2, "crl", "frozen", "dagger")
+    path = write_trials([{**row, "policy": "crl-frozen", "checkpoint": "../../finetune/elsewhere/policy.pt",
+                          **run.columns()} for row in rows()], tmp_path / "trials.csv")
+    with path.open(newline="") as f:
+        header = next(csv.reader(f))
+    assert header[-len(RUN_COLUMNS):] == list(RUN_COLUMNS)
+    (trial, *_) = read_trials(path)
+    assert Run.of(trial) == run and (trial["objective"], trial["encoder_mode"], trial["algorithm"]) == (
+        "crl", "frozen", "dagger")  # not "elsewhere": the columns say it, not the folder
 
 
 KILLED_EVALUATION = """

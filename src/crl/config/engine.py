@@ -105,6 +105,8 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:  # noqa: C901 (25: 
     """
     origin = typing.get_origin(annotation)
     if dataclasses.is_dataclass(annotation):
+        if isinstance(annotation, type) and isinstance(value, annotation):  # typed already (the plan's entries)
+            return value
         if not isinstance(value, dict):
             raise UserError(f"{where} must be a mapping of settings, got {value!r}")
         return merge(annotation(), value, where)
@@ -112,7 +114,12 @@ def _coerce(value: Any, annotation: Any, where: str) -> Any:  # noqa: C901 (25: 
         if value is None:
             return None
         options = [a for a in typing.get_args(annotation) if a is not type(None)]
-        return _coerce(value, options[0], where)
+        for option in options[:-1]:  # the first that takes it: text, else a mapping of settings (PolicySpec)
+            try:
+                return _coerce(value, option, where)
+            except UserError:
+                continue
+        return _coerce(value, options[-1], where)
     if annotation is Any:
         return value
     if value is None:

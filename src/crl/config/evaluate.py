@@ -9,6 +9,19 @@ from crl.config.checks import MAX_OBSTACLES, MAX_SEED, MAX_UAVS, MAX_WORKERS, po
 from crl.config.options import Flag
 from crl.config.sim import SimConfig
 from crl.errors import UserError
+from crl.run_identity import Run
+
+
+@dataclass
+class PolicySpec:
+    """A policy entry as data, as ``crl reproduce`` writes it: the run it comes from travels with it into every
+    trial, so nothing downstream reads a run back from a folder name."""
+
+    source: str = ""
+    """What a text entry gives after ``LABEL=``: a built-in policy, a policy.pt, RUN:best or RUN:last."""
+    label: str = ""
+    """The method it belongs to; empty: as for a text entry (the run folder, or the built-in's name)."""
+    run: Run | None = None
 
 
 @dataclass
@@ -19,11 +32,12 @@ class EvaluateConfig:
 
     sim: SimConfig = field(default_factory=SimConfig)
     """The base world; each scenario of the suite overrides a few fields (shape, weather, counts)."""
-    policies: list[str] = field(default_factory=list, metadata={"role": "input", "flag": Flag(
+    policies: list[str | PolicySpec] = field(default_factory=list, metadata={"role": "input", "flag": Flag(
         "{policies:,}, a policy.pt, RUN:best or RUN:last (a finetune run folder's kept policy by validation), "
         "or LABEL=...; repeat for more (the first is the reference).", name="--policy", repeat=True)})
     """``scripted``, ``seeker``, ``random`` or policy checkpoints, each optionally ``LABEL=PATH``. The first is the
-    reference the tables compare against; checkpoints sharing a label are that method's training seeds."""
+    reference the tables compare against; checkpoints sharing a label are that method's training seeds. A config
+file may give an entry as a mapping (``PolicySpec``: source, label, run)."""
     suite: str = field(default="shapes", metadata={"flag": Flag("{suites}.")})
     """A registered suite (``crl.evaluate.suites``): shapes (table 5), weather (table 6), cuboids (tables 7-8),
     scale-uavs or scale-obstacles (figure 7)."""

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from crl.config import EvaluateConfig, SimConfig, from_dict
+from crl.config.evaluate import PolicySpec
 from crl.config.worlds import world_id
 from crl.errors import UserError
 from crl.evaluate.suites import Scenario, episode_seeds, suite_scenarios
@@ -16,6 +17,7 @@ from crl.finetune.selection import SELECTIONS, resolve_policy_source
 from crl.integrations import sb3_source
 from crl.nets import EncoderSpec
 from crl.policy_source import BUILT_IN, make_policy, source_path
+from crl.run_identity import Run
 
 
 @dataclass(frozen=True)
@@ -27,23 +29,30 @@ class PolicyEntry:
     index: int = 0
     world_id: str = ""
     """The world the policy was trained in; empty for built-in and SB3 policies, which fly any world as it is."""
+    run: Run | None = None
+    """The run it comes from, written into its trials: a structured entry's, else (``checked_policy``) the policy
+    file's own record of its seeds and training."""
 
 
-def parse_policies(specs: list[str]) -> list[PolicyEntry]:
+def parse_policies(specs: list[str | PolicySpec]) -> list[PolicyEntry]:
     """``scripted``, ``random``, ``PATH``, ``sb3:PATH`` or ``LABEL=`` one of those; a PATH alone is labelled
     by its run folder. PATH may be a finetune run folder with ``:best`` or ``:last`` (``crl.finetune.selection``):
-    the kept policy that rule selects, labelled ``RUN:best`` unless a label is given."""
+    the kept policy that rule selects, labelled ``RUN:best`` unless a label is given. A ``PolicySpec`` (from a
+    config file) is the same with its run attached."""
     entries, counts = [], {}
     for spec in specs:
-        label, _, source = spec.rpartition("=") if "=" in spec else ("", "", spec)
-        source = source.strip()
+        if isinstance(spec, PolicySpec):
+            label, source, run = spec.label, spec.source.strip(), spec.run
+        else:
+            label, _, source = spec.rpartition("=") if "=" in spec else ("", "", spec)
+            source, run = source.strip(), None
         if not label:
             label = source if source in BUILT_IN else _label_for_path(Path(source_path(source)))
         label = label.strip()
         source = resolve_policy_source(source)
         if not label or not source:
             raise UserError(f"policy {spec!r} is not valid; give {', '.join(BUILT_IN)}, PATH, sb3:PATH (sb3-trusted:PATH) or LABEL=PATH")
-        entries.append(PolicyEntry(label, source, counts.get(label, 0)))
+        entries.append(PolicyEntry(label, source, counts.get(label, 0), run=run))
         counts[label] = counts.get(label, 0) + 1
     return entries
 
@@ -60,10 +69,10 @@ def checked_policy(entry: PolicyEntry, sim: SimConfig) -> PolicyEntry:
     """``entry`` with the world its checkpoint was trained in (a file from before worlds: its stored sim's), after
     failing before any episode if the checkpoint is missing or was trained for other observations."""
     if entry.source in BUILT_IN:
-        return entry
+        return dataclasses.replace(entry, run=entry.run or Run(entry.label, None, entry.index))
     if sb3_source(entry.source):
         make_policy(entry.source, sim, 0)  # loads the model and checks its observation space
-        return entry
+        return dataclasses.replace(entry, run=entry.run or Run(entry.label, None, entry.index))
     if not Path(entry.source).is_file():
         raise UserError(
             f"policy checkpoint {entry.source!r} does not exist; pass {', '.join(BUILT_IN)} or the policy file "
@@ -78,7 +87,23 @@ def checked_policy(entry: PolicyEntry, sim: SimConfig) -> PolicyEntry:
             f"{rendered.describe()} (differs in {', '.join(differs)}); evaluate at the preset it was trained with "
             + (f"or pass --set sim.image_size={trained.image_size}" if "image_size" in differs else "or with its sim settings"))
     make_policy(entry.source, sim, 0)  # the whole file loads
-    return dataclasses.replace(entry, world_id=world_id(from_dict(SimConfig, payload["sim"])))
+    return dataclasses.replace(entry, world_id=world_id(from_dict(SimConfig, payload["sim"])),
+                               run=checked_run(entry, payload))
+
+
+def checked_run(entry: PolicyEntry, payload: dict) -> Run:
+    """The entry's run, which must agree with the seed its policy file was trained with; without one, the run the
+    file records (a file from before ``encoder_pretrain_seed``: no pretrain seed)."""
+    metadata, trained = payload.get("metadata") or {}, payload.get("finetune") or {}
+    seed = trained.get("seed")
+    if entry.run is not None:
+        if seed is not None and int(seed) != entry.run.finetune_seed:
+            raise UserError(f"policy {entry.source!r} was trained with finetune seed {seed}, but its entry names run "
+                            f"{entry.run.name!r} (finetune seed {entry.run.finetune_seed}); fix the entry's run")
+        return entry.run
+    return Run(entry.label, metadata.get("encoder_pretrain_seed"), int(seed or 0),
+               objective=str(metadata.get("encoder_objective") or ""), encoder_mode=str(payload.get("encoder_mode", "")),
+               algorithm=str(payload.get("algorithm", "")))
 
 
 @dataclass(frozen=True)

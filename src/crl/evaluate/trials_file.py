@@ -18,15 +18,16 @@ from crl.files import atomic_path
 from crl.integrations import sb3_source
 from crl.policy_source import BUILT_IN
 from crl.run_files import TRIALS_CSV
+from crl.run_identity import RUN_COLUMNS, Run
 
 TRIAL_FIELDS = ("suite", "scenario", "seen", "policy", "checkpoint", "checkpoint_index", "eval_seed", "episode",
                 "reset_seed", "agent", "outcome", "success", "crashed", "path_length", "flight_time",
                 "start_goal_distance", "num_uavs", "num_obstacles", "shape", "weather", "world", "world_id", "transfer",
-                "algorithm")
+                *RUN_COLUMNS)
 """``checkpoint`` is relative to the evaluation folder (a moved study folder keeps its report); ``world`` and
 ``world_id`` name the world flown (``crl.config.worlds``), ``transfer`` marks a policy flown outside the world it
-was trained in; ``algorithm`` is the protocol that trained a crl policy (``sac``, ``dagger``; empty for built-in
-and SB3 policies, and in a trials.csv from before it)."""
+was trained in; the last columns are the run that flew it (``crl.run_identity``): ``algorithm`` is the protocol
+that trained a crl policy (``sac``, ``dagger``; empty for built-in and SB3 policies)."""
 
 DAMAGED_HINT = "evaluate again into a new --out"
 
@@ -69,7 +70,30 @@ def read_trials(path: str | Path) -> list[dict]:
                 if not isinstance(row.get("policy"), str) or not isinstance(row.get("scenario"), str):
                     raise UserError(f"{str(path)}: row {number} (line {reader.line_num}) has no policy or scenario; "
                                     "fix or delete that row")
-                rows.append(row)
+                rows.append({**row, **_run_of_row(row, str(path), number).columns()})
     except (UnicodeDecodeError, csv.Error) as error:
         raise UserError(f"{str(path)} is not a readable trials.csv ({error}); {DAMAGED_HINT}") from None
     return rows
+
+
+def _run_of_row(row: dict, path: str, number: int) -> Run:
+    """The row's run from its identity columns; in a trials.csv from before them, derived here, once, from what
+    it has: a built-in or SB3 policy is a run of its own, a crl policy's run folder was named ``Run.name``."""
+    if row.get("arm"):
+        try:
+            return Run.of(row)
+        except ValueError:
+            raise UserError(f"{path}: row {number} has pretrain_seed {row.get('pretrain_seed')!r} and finetune_seed "
+                            f"{row.get('finetune_seed')!r}, not seeds; {DAMAGED_HINT}") from None
+    checkpoint = str(row.get("checkpoint", ""))
+    if checkpoint in BUILT_IN or sb3_source(checkpoint):
+        return Run(row["policy"], None, 0, algorithm=row.get("algorithm") or "")
+    folder = Path(checkpoint).parent
+    name = (folder.parent if folder.name == "policies" else folder).name
+    head, _, finetune = name.rpartition("-f")
+    if not head or not finetune.isdigit():
+        return Run(row["policy"], None, int(row.get("checkpoint_index") or 0), algorithm=row.get("algorithm") or "")
+    arm, _, pretrain = head.rpartition("-p")
+    if not (arm and pretrain.isdigit()):
+        arm, pretrain = head, ""
+    return Run(arm, int(pretrain) if pretrain else None, int(finetune), algorithm=row.get("algorithm") or "sac")

@@ -183,7 +183,8 @@ class Finetuner:
     def save_policy(self, path: Path | None = None) -> Path:
         return save_policy(path or self.out / POLICY_PT, self.agent, self.cfg, {
             "episode": self.state.episode, "updates": self.state.updates, "encoder": self.cfg.encoder,
-            "encoder_objective": self.encoder_metadata.objective, "crl_version": crl.__version__,
+            "encoder_objective": self.encoder_metadata.objective,
+            "encoder_pretrain_seed": self.encoder_metadata.config.get("seed"), "crl_version": crl.__version__,
             "seed_streams": seeds.record(FINETUNE_STREAMS, self.cfg.seed),
         })
 

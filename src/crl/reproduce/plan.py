@@ -19,10 +19,11 @@ from crl.config import (
     to_dict,
     validate,
 )
+from crl.config.evaluate import PolicySpec
 from crl.config.roles import REPRODUCE_NEVER_LISTS, differences, settings_set_by
 from crl.config.worlds import WORLDS
 from crl.errors import check_choice
-from crl.evaluate.between_runs import STUDY_SUITE, run_name
+from crl.evaluate.between_runs import STUDY_SUITE
 from crl.evaluate.paper import MAIN_METHODS as PAPER_METHODS
 from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.algorithms import get_algorithm
@@ -31,6 +32,7 @@ from crl.pretrain.objectives import OBJECTIVES, get_objective
 from crl.reproduce.stages import STAGE_KINDS, StageKind
 from crl.reproduce.time_model import estimate_collect, estimate_evaluate, estimate_finetune, estimate_pretrain
 from crl.run_files import CONFIGS_DIR, ENCODER_PT, REPORT_MD
+from crl.run_identity import Run
 from crl.sim.env import check_sim
 
 REPORT = REPORT_MD
@@ -66,6 +68,8 @@ class Stage:
     """Stages that must finish first (their outputs are this stage's inputs)."""
     cores: int = 1
     """Cores it keeps busy (``StageKind.cores``: collection and evaluation run ``workers`` processes)."""
+    run: Run | None = None
+    """A finetune stage's run: what evaluate writes into its trials and the report pairs runs by."""
 
     @property
     def protocol(self) -> StageKind:
@@ -106,8 +110,8 @@ class Arm:
     def main(self) -> bool:
         return self.method in MAIN_METHODS
 
-    def run_name(self, pretrain_seed: int | None, finetune_seed: int) -> str:
-        return run_name(self.label, pretrain_seed, finetune_seed)
+    def run(self, pretrain_seed: int | None, finetune_seed: int, objective: str, algorithm: str) -> Run:
+        return Run(self.label, pretrain_seed, finetune_seed, objective, self.mode, algorithm)
 
 
 def arms(cfg: ReproduceConfig) -> list[Arm]:
@@ -152,11 +156,11 @@ def lightning_device(device: str) -> dict[str, str]:
 
 
 def _stage(cfg: ReproduceConfig, stage_id: str, kind: str, config, describe: str, estimate_s: float,
-           needs: tuple[str, ...] = ()) -> Stage:
+           needs: tuple[str, ...] = (), run: Run | None = None) -> Stage:
     """A stage whose command line (its config saved under ``configs/``) and cores its kind gives."""
     protocol = STAGE_KINDS.get(kind)
     command = protocol.command(config, str(Path(cfg.out) / CONFIGS_DIR / f"{stage_id}.yaml"))
-    return Stage(stage_id, kind, config, describe, estimate_s, command, needs, protocol.cores(config, cfg.jobs))
+    return Stage(stage_id, kind, config, describe, estimate_s, command, needs, protocol.cores(config, cfg.jobs), run)
 
 
 def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and their runs; to split)
@@ -182,7 +186,7 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and t
     """Each pretrain stage's encoder file by stage id (the positive control reuses the reference's)."""
     for arm in arms(cfg):
         for pretrain_seed in arm.pretrain_seeds:
-            encoder, needs, online = None, (), {}
+            encoder, needs, online, objective = None, (), {}, arm.method
             if pretrain_seed is not None:
                 objective = control_objective(cfg) if arm.method == CONTROL_ANCHOR else arm.method
                 name = f"{objective}-p{pretrain_seed}"
@@ -200,7 +204,7 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and t
                 # Online, each objective keeps its own loss while SAC trains (rae: reconstruction only).
                 online = {"online_objective": arm.method} if arm.mode == "online-crl" else {}
             for finetune_seed in arm.finetune_seeds:
-                name = arm.run_name(pretrain_seed, finetune_seed)
+                name = Run(arm.label, pretrain_seed, finetune_seed).name
                 if arm.method == RANDOM_ANCHOR:  # the arms' SAC budget on features that know nothing of depth
                     settings = dict(encoder=RANDOM_ENCODER, encoder_mode="frozen", method="crl")
                 elif arm.method == CONTROL_ANCHOR:  # the same budget on the reference encoder's coarser view
@@ -219,7 +223,8 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and t
                                f"{arm.describe}; {get_algorithm(finetune.algorithm).label}, finetune seed {finetune_seed}, "
                                f"{finetune.episodes} episodes x {finetune.updates_per_episode} updates, "
                                f"hidden {finetune.hidden_dim}",
-                               estimate_finetune(finetune), needs=needs)
+                               estimate_finetune(finetune), needs=needs,
+                               run=arm.run(pretrain_seed, finetune_seed, objective, finetune.algorithm))
                 stages.append(stage)
                 runs.setdefault(arm.label, []).append(stage)
     anchor = [label for label in runs if label.startswith((f"{RANDOM_ANCHOR}-", f"{CONTROL_ANCHOR}-"))]
@@ -228,17 +233,19 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and t
         labels = [label for label in runs if label not in anchor] if suite in ABLATION_SUITES else main
         if suite == STUDY_SUITE:
             labels = labels + anchor
-        specs = [f"{label}={run.config.out}:{cfg.selection}" for label in labels for run in runs[label]]
+        specs: list[str | PolicySpec] = [PolicySpec(f"{run.config.out}:{cfg.selection}", label, run.run)
+                                          for label in labels for run in runs[label]]
         if suite == STUDY_SUITE and cfg.sensitivity_last and cfg.selection != "last":
-            specs += [f"{label}-last={run.config.out}:last" for label in main for run in runs[label]]
+            specs += [PolicySpec(f"{run.config.out}:last", f"{label}-last", run.run) for label in main for run in runs[label]]
         if suite in ABLATION_SUITES:
             specs += list(REFERENCE_POLICIES)
         if suite == STUDY_SUITE and cfg.anchors:
             specs += list(ANCHOR_POLICIES)
         # The study suite flies once per study scene; the first keeps the suite's own name (and folder).
-        shown = list(dict.fromkeys(spec.partition("=")[0] for spec in specs))
+        shown = list(dict.fromkeys(spec.label if isinstance(spec, PolicySpec) else spec for spec in specs))
+        lasts = any(isinstance(s, PolicySpec) and s.source.endswith(":last") for s in specs)
         described = (f"{', '.join(shown)} ({cfg.selection} of each run"
-                     f"{', and the last' if any(s.endswith(':last') for s in specs) and cfg.selection != 'last' else ''}"
+                     f"{', and the last' if lasts and cfg.selection != 'last' else ''}"
                      f"); {cfg.eval_episodes} episodes x {cfg.eval_seeds} seed(s) per scenario")
         scenes = cfg.study_scenes if suite == STUDY_SUITE else [None]
         for index, scene in enumerate(scenes):

@@ -13,7 +13,6 @@ from typing import Any
 
 from crl.config import ReproduceConfig
 from crl.evaluate import between_runs, plots
-from crl.evaluate.between_runs import parse_run_name
 from crl.evaluate.paper import PAPER, arm_method, is_rae_arm
 from crl.evaluate.suites import SUITES
 from crl.evaluate.tables import _finite, _table, method_name, notes, suite_sections
@@ -278,7 +277,7 @@ def _figures_section(docs: dict[str, dict], stages: list[Stage], figures: Path, 
     runs = [s for s in stages if s.protocol.logs_episodes(s.config)]
     if runs:
         labels = [s.id.removeprefix("finetune-") for s in runs]
-        arms = [run.arm if (run := parse_run_name(label)) else label for label in labels]
+        arms = [s.run.arm if s.run is not None else label for s, label in zip(runs, labels)]
         path = plots.plot_learning_curves([s.config.out for s in runs], figures / plots.LEARNING_CURVES_PNG,
                                           labels=labels, groups=arms)
         lines += ["Learning curves of the finetuned policies, one colour per arm (training episodes; thin: each "

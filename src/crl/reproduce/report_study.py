@@ -16,6 +16,7 @@ from crl.evaluate.trials_file import read_trials
 from crl.finetune.algorithms import ALGORITHMS, get_algorithm
 from crl.finetune.selection import SELECTION_RULE, read_scores, select
 from crl.reproduce.plan import Stage
+from crl.run_identity import Run
 
 
 def pp(value: float | None, signed: bool = True) -> str:
@@ -41,7 +42,6 @@ def study_statistics(stages: list[Stage], selection: str, stage: Stage | None = 
     if stage is None or not (Path(stage.config.out) / "trials.csv").is_file():
         return {}
     trials = read_trials(Path(stage.config.out) / "trials.csv")
-    runs = finetune_runs(stages)
     labels = list(dict.fromkeys(t["policy"] for t in trials))
     main = [label for label in labels if not label.endswith("-last")]
     reference = next((label for label in main if is_rae_arm(label)), None)
@@ -50,9 +50,9 @@ def study_statistics(stages: list[Stage], selection: str, stage: Stage | None = 
         return {}
     options = dict(confidence=stage.config.confidence, resamples=stage.config.bootstrap_resamples,
                    seed=stage.config.seed)
-    out = {selection: between_runs.study(trials, runs, reference, treatment, **options)}
+    out = {selection: between_runs.study(trials, reference, treatment, **options)}
     if f"{reference}-last" in labels and f"{treatment}-last" in labels:
-        out["last"] = between_runs.study(trials, runs, f"{reference}-last", f"{treatment}-last", **options)
+        out["last"] = between_runs.study(trials, f"{reference}-last", f"{treatment}-last", **options)
     protocol = protocol_label(t.get("algorithm", "") for t in trials if t["policy"] in (reference, treatment))
     return {key: {**result, "protocol": protocol} for key, result in out.items()}
 
@@ -309,14 +309,9 @@ def endpoint_lines(result: dict, which: str) -> list[str]:
                                      method_name(treatment)), ""]
 
 
-def finetune_runs(stages: list[Stage]) -> dict[str, between_runs.Run]:
-    """Finetune run folder -> its arm and seeds, from the folder names the plan gave them."""
-    runs = {}
-    for stage in stages:
-        run = stage.protocol.study_run(stage.config)
-        if run is not None:
-            runs[str(Path(stage.config.out))] = run
-    return runs
+def finetune_runs(stages: list[Stage]) -> dict[str, Run]:
+    """Finetune run folder -> the run the plan made it for."""
+    return {str(Path(stage.config.out)): stage.run for stage in stages if stage.run is not None}
 
 
 def _selected_cell(stages: list[Stage], row: dict, selection: str) -> str:

@@ -103,8 +103,9 @@ def finished(out: Path, stage: Stage) -> bool:
     if not marker.is_file():
         return False
     recorded = read_marker(out, stage)
-    before = _relative(_unmachined(recorded["config"], stage), recorded.get("out", str(out)))
     now = _relative(_unmachined(to_dict(stage.config), stage), str(out))
+    before = _relative(_unmachined(recorded["config"], stage), recorded.get("out", str(out)))
+    before = stage.protocol.recorded_settings(before, now)
     differs = sorted(differences(before, now, cls=type(stage.config)))
     if differs:
         raise UserError(

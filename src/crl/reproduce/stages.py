@@ -19,7 +19,6 @@ from crl.collect import collect
 from crl.data import open_dataset
 from crl.errors import UserError
 from crl.evaluate import evaluate
-from crl.evaluate.between_runs import Run, parse_run_name
 from crl.finetune import finetune
 from crl.jsonio import read_record
 from crl.pretrain import pretrain
@@ -109,14 +108,14 @@ class StageKind(ABC):
     def check_outputs(self, out: Path) -> str | None:
         """What is wrong with the outputs in ``out``, or None; a UserError says it as well."""
 
+    def recorded_settings(self, recorded: dict[str, Any], planned: dict[str, Any]) -> dict[str, Any]:
+        """A finished stage's stored settings in today's form, to compare with ``planned`` (both plain data)."""
+        return recorded
+
     # What the study report reads of a stage: nothing, where a kind has no such thing.
 
     def suite(self, config: Any) -> str | None:
         """The scenario suite it flies (its ``metrics.json`` holds the suite's tables)."""
-        return None
-
-    def study_run(self, config: Any) -> Run | None:
-        """The study run whose policy it trains: arm and seeds, from the folder name the plan gave it."""
         return None
 
     def logs_episodes(self, config: Any) -> bool:
@@ -224,9 +223,6 @@ class FinetuneStage(TrainingStage):
     def resume_note(self, result):
         return result.resume_note
 
-    def study_run(self, config):
-        return parse_run_name(Path(config.out).name)
-
     def logs_episodes(self, config):
         return (Path(config.out) / METRICS_CSV).is_file()
 
@@ -266,3 +262,16 @@ class EvaluateStage(StageKind):
 
     def suite(self, config):
         return config.suite
+
+    def recorded_settings(self, recorded, planned):
+        """A study from before policy entries carried their run wrote ``LABEL=SOURCE``: the same label and source
+        as a planned entry is that entry (its run is what the plan says; trials.csv's reader derives the rest)."""
+        def upgraded(old, new):
+            if isinstance(old, str) and isinstance(new, dict) and old == f"{new.get('label')}={new.get('source')}":
+                return new
+            return old
+
+        entries, now = recorded.get("policies"), planned.get("policies")
+        if not isinstance(entries, list) or not isinstance(now, list) or len(entries) != len(now):
+            return recorded
+        return {**recorded, "policies": [upgraded(old, new) for old, new in zip(entries, now)]}

@@ -6,13 +6,13 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 from crl.config import CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig
+from crl.config.evaluate import PolicySpec
 from crl.config.worlds import world_name
 from crl.errors import UserError
-from crl.evaluate.between_runs import POSITIVE_CONTROL, RANDOM_ARM, parse_run_name
+from crl.evaluate.between_runs import POSITIVE_CONTROL, RANDOM_ARM
 from crl.evaluate.paper import arm_method
 from crl.evaluate.suites import suite_scenarios
 from crl.finetune.algorithms import get_algorithm
@@ -150,7 +150,7 @@ def estimate_evaluate(cfg: EvaluateConfig) -> float:
         sim = scenario.config(cfg.sim)
         limit = cfg.episodes * cfg.seeds * sim.num_uavs * sim.max_steps
         for policy in cfg.policies:
-            source = policy.rpartition("=")[2]
+            source = policy.source if isinstance(policy, PolicySpec) else policy.rpartition("=")[2]
             uav_steps = limit * flight_fraction(sim, "evaluate", source if source in BUILT_IN else "")
             per_step = SECONDS["uav_step_scripted" if source in BUILT_IN else "uav_step_trained"] * _pixels(sim)
             total += uav_steps * (per_step + (SECONDS["oracle_plan"] if source == "oracle" else 0.0))
@@ -258,7 +258,9 @@ def pilot_costs(stages: list[Stage], seconds: Mapping[str, float], suite: str) -
     for stage in stages:
         if stage.kind != "finetune":
             continue
-        arm = parse_run_name(Path(stage.config.out).name).arm
+        if stage.run is None:
+            continue
+        arm = stage.run.arm
         if arm_method(arm) in (RANDOM_ARM, POSITIVE_CONTROL):  # anchors: their runs do not grow with a design
             anchors.append(took(stage))
             continue

@@ -96,11 +96,7 @@ from crl.evaluate.between_runs.runs import (  # noqa: F401
                                                  flat_arm,
                                                  flip_matrix,
                                                  layout_key,
-                                                 parse_run_name,
                                                  rate_matrix,
-                                                 run_folder,
-                                                 run_name,
-                                                 run_of,
                                                  shared_layouts,
                                                  success_table,
 )

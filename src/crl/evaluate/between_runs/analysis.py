@@ -16,7 +16,6 @@ from crl.evaluate.between_runs.runs import (
     SEEN_CONTROL,
     UNSEEN,
     Arm,
-    Run,
     Term,
     _same_runs,
     arm_rates,
@@ -60,7 +59,7 @@ def _truthy(value) -> bool:
     return value is True or str(value) == "True"
 
 
-def study(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: str, treatment: str | None,
+def study(trials: Sequence[Mapping], reference: str, treatment: str | None,
           confidence: float = 0.95, resamples: int = 2000, seed: int = 0) -> dict:
     """Per-run table, per-arm estimates, the main effect and the DiD of ``treatment`` against ``reference``
     (policy labels), their variance components, the validity anchors, the gates and the verdict, all on the
@@ -69,7 +68,7 @@ def study(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: str, tr
     Without ``treatment`` trials (a world being calibrated: SAC + RAE and the anchors alone) there is nothing to
     compare, and the result is that error with a ``world_check``: the reference arm's estimates and the anchors."""
     trials = list(trials)
-    tables = {label: success_table(trials, label, runs) for label in (reference, treatment) if label}
+    tables = {label: success_table(trials, label) for label in (reference, treatment) if label}
     flown = [table for table in tables.values() if table]
     if not tables.get(reference):
         return {"error": f"no trials of {reference!r} and {treatment!r} to compare"}
@@ -85,7 +84,7 @@ def study(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: str, tr
         arm = arms[reference]
         return {"error": f"no trials of a {treatment or 'crl'!r} arm to compare with {reference!r}",
                 "world_check": {"layouts": len(layouts), "arms": {reference: arm_statistics(arm, options)},
-                                "anchors": anchors(trials, runs, arm, layouts, scenarios, options)}}
+                                "anchors": anchors(trials, arm, layouts, scenarios, options)}}
     per_run = []
     for label, arm in arms.items():
         rows = {name: arm.per_run(sum(c * v for c, _, v in _arm_terms(arm, name)))
@@ -106,7 +105,7 @@ def study(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: str, tr
     arm_stats = {label: arm_statistics(arm, options) for label, arm in arms.items()}
     flown = [trial for trial in trials if trial["policy"] in (reference, treatment)]
     transfer = any(_truthy(trial.get("transfer")) for trial in flown)
-    validity = anchors(trials, runs, r, layouts, scenarios, options)
+    validity = anchors(trials, r, layouts, scenarios, options)
     failed = gates(arm_stats, estimates["main_effect"], estimates["did"], validity, transfer)
     return {"reference": reference, "treatment": treatment, "layouts": len(layouts), "scenarios": scenarios,
             "paired": _same_runs(t, r), "confidence": confidence, "arms": arm_stats, "per_run": per_run,
@@ -137,7 +136,7 @@ def anchor_labels(labels: Sequence[str]) -> dict[str, str | None]:
             **{name: name if name in main else None for name in (SEEKER, SCRIPTED, ORACLE)}}
 
 
-def anchors(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: Arm, layouts: Sequence[tuple],
+def anchors(trials: Sequence[Mapping], reference: Arm, layouts: Sequence[tuple],
             scenarios: Sequence[str], options: dict) -> dict:
     """The anchors (``anchor_labels``) on the study's layouts, each with SR cube, f_obs, SR(sphere) - SR(cube) and
     the flip rate; the reference arm's SR cube minus the positive control's (the gate) and minus the random
@@ -145,7 +144,7 @@ def anchors(trials: Sequence[Mapping], runs: Mapping[str, Run], reference: Arm, 
     labels = anchor_labels(list(dict.fromkeys(trial["policy"] for trial in trials)))
     rows, missing = {}, []
     for name, label in labels.items():
-        table = success_table(trials, label, runs) if label else {}
+        table = success_table(trials, label) if label else {}
         if not table or set(layouts) - set(shared_layouts(table, scenarios)):
             missing.append(name)
             continue

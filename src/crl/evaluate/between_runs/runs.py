@@ -1,54 +1,18 @@
-"""Trial records as training runs: a run's name and folder, its success per scenario and layout, and an arm's
-runs laid out by pretrain and finetune seeds (``Arm``), what every between-run statistic reads."""
+"""Trial records as training runs: each run's success per scenario and layout, and an arm's runs laid out by
+pretrain and finetune seeds (``Arm``), what every between-run statistic reads."""
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from crl.sim.builtin_policies import BUILT_IN_POLICIES
+from crl.run_identity import Run
 
 STUDY_SUITE = "generalisation"
 """The suite the study's question is answered on (``crl.evaluate.suites``)."""
 SEEN, UNSEEN, CONTROL, SEEN_CONTROL = "cube", "mixed", "no-obstacles", "sphere"
-
-
-@dataclass(frozen=True)
-class Run:
-    """One trained network: its arm and the seeds that made it (the pairing key across arms)."""
-
-    arm: str
-    pretrain_seed: int | None
-    finetune_seed: int
-
-    @property
-    def key(self) -> tuple:
-        return (self.pretrain_seed, self.finetune_seed)
-
-
-def run_name(arm: str, pretrain_seed: int | None, finetune_seed: int) -> str:
-    """A run's folder name: ``crl-frozen-p0-f2`` (no ``-p`` for an arm without pretraining)."""
-    return arm + ("" if pretrain_seed is None else f"-p{pretrain_seed}") + f"-f{finetune_seed}"
-
-
-def parse_run_name(name: str) -> Run | None:
-    """``run_name`` backwards; None for a folder not named that way."""
-    head, _, finetune = name.rpartition("-f")
-    if not head or not finetune.isdigit():
-        return None
-    arm, _, pretrain = head.rpartition("-p")
-    if arm and pretrain.isdigit():
-        return Run(arm, int(pretrain), int(finetune))
-    return Run(head, None, int(finetune))
-
-
-def run_folder(checkpoint: str) -> str:
-    """A finetune run folder from one of its policy files (``policy.pt`` or ``policies/episode-N.pt``)."""
-    path = Path(checkpoint)
-    return str(path.parent.parent if path.parent.name == "policies" else path.parent)
 
 
 def layout_key(trial: Mapping) -> tuple:
@@ -60,35 +24,18 @@ def _success(trial: Mapping) -> float:
     return float(value if not isinstance(value, str) else value == "True")
 
 
-def run_of(trial: Mapping, runs: Mapping[str, Run]) -> Run:
-    """The run that flew ``trial``: a built-in policy is one run of its own; a checkpoint's run folder is looked up
-    in ``runs`` (folder -> run) as written, then by its folder name (``trials.csv`` may store the path relative to
-    the evaluation folder, or the study folder may have moved), then read from the name itself."""
-    checkpoint = str(trial["checkpoint"])
-    if checkpoint in BUILT_IN_POLICIES:
-        return Run(str(trial["policy"]), None, 0)
-    folder = run_folder(checkpoint)
-    if folder in runs:
-        return runs[folder]
-    name = Path(folder).name
-    by_name = [run for path, run in runs.items() if Path(path).name == name]
-    run = by_name[0] if len(by_name) == 1 else parse_run_name(name)
-    if run is None:
-        raise ValueError(f"trial checkpoint {checkpoint!r} is in no known run folder and {name!r} is not a run name")
-    return run
-
-
-def success_table(trials: Sequence[Mapping], policy: str, runs: Mapping[str, Run]) -> dict:
-    """{run: {scenario: {layout: [success per UAV, in agent order]}}} for one policy label."""
+def success_table(trials: Sequence[Mapping], policy: str) -> dict:
+    """{run: {scenario: {layout: [success per UAV, in agent order]}}} for one policy label, each trial's run read
+    from its identity columns (``crl.run_identity``)."""
     table: dict = {}
-    found: dict[str, Run] = {}  # run_of per checkpoint, not per trial
+    files: dict[Run, str] = {}
     for trial in trials:
         if trial["policy"] != policy:
             continue
-        checkpoint = str(trial["checkpoint"])
-        if checkpoint not in found:
-            found[checkpoint] = run_of(trial, runs)
-        run = found[checkpoint]
+        run = Run.of(trial)
+        if files.setdefault(run, str(trial["checkpoint"])) != str(trial["checkpoint"]):
+            raise ValueError(f"policies {files[run]!r} and {trial['checkpoint']!r} of {policy!r} name the same run "
+                             f"{run.name!r}; give each its own seeds")
         per_layout = table.setdefault(run, {}).setdefault(trial["scenario"], {})
         per_layout.setdefault(layout_key(trial), {})[int(trial["agent"])] = _success(trial)
     return {run: {scenario: {layout: [agents[a] for a in sorted(agents)] for layout, agents in layouts.items()}
