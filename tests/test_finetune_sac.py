@@ -211,3 +211,34 @@ def test_run_state_is_what_a_checkpoint_keeps_entry_by_entry():
     loaded = RunState.from_dict({**stored, "episode": np.int64(3), "seconds": 2, "recent_success": (1.0,)})
     assert type(loaded.episode) is int and type(loaded.seconds) is float and loaded.recent_success == [1.0]
     assert RunState() == RunState(0, 0, 0, 0.0, [], [])
+
+
+def test_a_checkpoint_round_trips_through_the_loop_s_state_dict(tmp_path):
+    """The loop owns its state: a second loop given the first's ``state_dict`` (as ``last.pt`` holds it) has the
+    same one, networks, optimizers, counters, RNGs and replay counters alike, and trains the same next episode."""
+    from crl.finetune.checkpoints import read_checkpoint, write_checkpoint
+    from crl.finetune.train import Finetuner
+
+    cfg = dataclasses.replace(smoke_config("scratch", episodes=2, warmup_episodes=1), out=str(tmp_path / "run"))
+    first, second = Finetuner(cfg), Finetuner(cfg)
+    try:
+        first.train_episode()
+        write_checkpoint(first.out, first.state_dict(), first.buffer)
+        stored = read_checkpoint(first.out / "checkpoints" / "last.pt")
+        second.load_state_dict(stored)
+        second.buffer.load(first.out / "checkpoints" / stored["replay_file"])
+        a, b = first.state_dict(), second.state_dict()
+        assert a["episode"] == b["episode"] == 1 and a["rng"]["random_actions"] == b["rng"]["random_actions"]
+        assert a["buffer"] == b["buffer"]
+        for name, tensor in a["agent"]["networks"].items():
+            assert torch.equal(tensor, b["agent"]["networks"][name]), name
+        returns = []
+        for loop in (first, second):  # torch's RNG is one per process: each loop starts from the stored one
+            torch.set_rng_state(stored["rng"]["torch"])
+            returns.append(loop.train_episode()["return"])
+        assert returns[0] == returns[1]
+        for name, tensor in first.agent.state_dict().items():
+            assert torch.equal(tensor, second.agent.state_dict()[name]), name
+    finally:
+        first.close()
+        second.close()

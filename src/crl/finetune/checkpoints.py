@@ -1,8 +1,9 @@
 """A finetune run's checkpoint (``checkpoints/last.pt``): everything a resumed run needs to continue exactly.
 
-It holds the agent and its optimizers, the run's ``RunState`` (counters, recent success, validations),
-every RNG state and the replay buffer's counters; with ``save_replay`` the buffer's contents go beside
-it (``replay-NNNNN.npz``).
+It holds the loop's ``state_dict`` (``crl.finetune.train.Finetuner``): the agent and its optimizers, the run's
+``RunState`` (counters, recent success, validations), every RNG state and the replay buffer's counters; with
+``save_replay`` the buffer's contents go beside it (``replay-NNNNN.npz``). This module only reads and writes
+those files and checks a resume's settings; the loop owns what is in them.
 """
 
 from __future__ import annotations
@@ -11,8 +12,6 @@ import dataclasses
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-
-import torch
 
 import crl
 from crl.artifacts import ArtifactFormat, read_artifact, write_artifact
@@ -88,25 +87,18 @@ def check_resumable(cfg: FinetuneConfig, state: dict) -> None:
         )
 
 
-def write_checkpoint(runner) -> Path:
-    """Write ``runner``'s (a ``Finetuner``) state; only the replay file that ``last.pt`` names is kept."""
-    folder = runner.out / CHECKPOINTS_DIR
+def write_checkpoint(out: Path, state: dict, replay=None) -> Path:
+    """Write a run's ``state`` (``Finetuner.state_dict``) as ``last.pt``; with ``replay`` (its buffer), the buffer's
+    contents beside it. Only the replay file that ``last.pt`` names is kept."""
+    folder = Path(out) / CHECKPOINTS_DIR
     folder.mkdir(parents=True, exist_ok=True)
     replay_file = None
-    if runner.cfg.save_replay or runner.algorithm.keeps_replay:
-        replay_file = f"replay-{runner.state.episode:05d}.npz"
-        runner.buffer.save(folder / replay_file)
-    state = {
-        "crl_version": crl.__version__,
-        "config": to_dict(runner.cfg), "spec": runner.agent.spec.to_dict(),
-        "agent": runner.agent.training_state(),
-        **runner.state.to_dict(),
-        "rng": {"torch": torch.get_rng_state(), "random_actions": runner.random_actions.bit_generator.state,
-                "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []},
-        "buffer": runner.buffer.state(), "replay_file": replay_file,
-        "encoder_sha256": encoder_digest(runner.cfg.encoder),
-    }
-    path = write_artifact(checkpoint_path(runner.out), CHECKPOINT_FILE, state)
+    if replay is not None:
+        replay_file = f"replay-{state['episode']:05d}.npz"
+        replay.save(folder / replay_file)
+    path = write_artifact(checkpoint_path(out), CHECKPOINT_FILE, {
+        "crl_version": crl.__version__, **state, "replay_file": replay_file,
+        "encoder_sha256": encoder_digest(state["config"].get("encoder"))})
     for old in folder.glob("replay-*.npz"):
         if old.name != replay_file:
             old.unlink()
@@ -114,29 +106,18 @@ def write_checkpoint(runner) -> Path:
     return path
 
 
-def restore_checkpoint(runner) -> str:
-    """Load ``runner``'s last checkpoint after checking that it was made with the same settings; returns how it
-    resumed (with or without its replay buffer)."""
-    path = checkpoint_path(runner.out)
+def read_checkpoint_to_resume(cfg: FinetuneConfig) -> tuple[dict, Path | None]:
+    """The state in ``cfg.out``'s last checkpoint, after checking that it was made with the same settings, and its
+    replay file (None where the run kept none); what a signal cut short beside them is removed, never read."""
+    path = checkpoint_path(Path(cfg.out))
     if not path.is_file():
-        raise UserError(f"--resume: {str(runner.out)!r} holds no checkpoint ({str(path)!r} is missing); "
+        raise UserError(f"--resume: {str(cfg.out)!r} holds no checkpoint ({str(path)!r} is missing); "
                         "run without --resume to start")
     state = read_checkpoint(path)
-    check_resumable(runner.cfg, state)
-    written = [path, *([path.parent / state["replay_file"]] if state["replay_file"] else [])]
+    check_resumable(cfg, state)
+    replay = path.parent / state["replay_file"] if state["replay_file"] else None
+    written = [path, *([replay] if replay else [])]
     for file in [*written, *map(sidecar, written)]:
         for leftover in temporaries_of(file):  # a write the signal cut short (last.pt.tmp-PID): never read
             leftover.unlink(missing_ok=True)
-    runner.agent.load_training_state(state["agent"])
-    runner.state = RunState.from_dict(state)
-    torch.set_rng_state(state["rng"]["torch"])
-    if state["rng"]["cuda"] and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["rng"]["cuda"])
-    runner.random_actions.bit_generator.state = state["rng"]["random_actions"]
-    runner.buffer.load_state(state["buffer"])
-    if state["replay_file"]:
-        runner.buffer.load(path.parent / state["replay_file"])
-        return f"resumed from episode {runner.state.episode} with its replay buffer (continues exactly)"
-    runner.buffer.position = runner.buffer.size = 0  # no replay kept: refill from scratch, sampling still seeded
-    return (f"resumed from episode {runner.state.episode} without its replay buffer (save_replay was off): "
-            "the buffer refills from new episodes, so the run differs from an uninterrupted one")
+    return state, replay

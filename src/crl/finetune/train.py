@@ -36,7 +36,7 @@ from crl.external_encoders import build, is_factory
 from crl.files import atomic_write_text
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.algorithms import check_algorithm, get_algorithm
-from crl.finetune.checkpoints import RunState, checkpoint_path, restore_checkpoint, write_checkpoint
+from crl.finetune.checkpoints import RunState, checkpoint_path, read_checkpoint_to_resume, write_checkpoint
 from crl.finetune.methods import check_finetune, check_views, get_method
 from crl.finetune.policy_file import save_policy
 from crl.finetune.replay import ImageReplayBuffer, LatentReplayBuffer
@@ -174,8 +174,28 @@ class Finetuner:
         self.resume_note: str | None = None
 
     # ------------------------------------------------------------ state
+    def state_dict(self) -> dict:
+        """Everything a resumed run needs to continue exactly, bar the replay buffer's contents (its counters are
+        here; ``save_checkpoint`` writes the contents beside it)."""
+        return {"config": to_dict(self.cfg), "spec": self.agent.spec.to_dict(), "agent": self.agent.training_state(),
+                **self.state.to_dict(),
+                "rng": {"torch": torch.get_rng_state(), "random_actions": self.random_actions.bit_generator.state,
+                        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []},
+                "buffer": self.buffer.state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        """``state_dict``'s inverse (the replay buffer's contents are ``load_checkpoint``'s)."""
+        self.agent.load_training_state(state["agent"])
+        self.state = RunState.from_dict(state)
+        torch.set_rng_state(state["rng"]["torch"])
+        if state["rng"]["cuda"] and torch.cuda.is_available():
+            torch.cuda.set_rng_state_all(state["rng"]["cuda"])
+        self.random_actions.bit_generator.state = state["rng"]["random_actions"]
+        self.buffer.load_state(state["buffer"])
+
     def save_checkpoint(self) -> Path:
-        path = write_checkpoint(self)
+        keeps_replay = self.cfg.save_replay or self.algorithm.keeps_replay
+        path = write_checkpoint(self.out, self.state_dict(), self.buffer if keeps_replay else None)
         self.save_policy()
         self.checkpoint_episode = self.state.episode
         return path
@@ -189,8 +209,17 @@ class Finetuner:
         })
 
     def load_checkpoint(self) -> None:
-        self.resume_note = restore_checkpoint(self)
+        """Continue from ``last.pt``; ``resume_note`` says whether exactly (with its replay buffer)."""
+        state, replay = read_checkpoint_to_resume(self.cfg)
+        self.load_state_dict(state)
         self.checkpoint_episode = self.state.episode
+        if replay is not None:
+            self.buffer.load(replay)
+            self.resume_note = f"resumed from episode {self.state.episode} with its replay buffer (continues exactly)"
+            return
+        self.buffer.position = self.buffer.size = 0  # no replay kept: refill from scratch, sampling still seeded
+        self.resume_note = (f"resumed from episode {self.state.episode} without its replay buffer (save_replay was "
+                            "off): the buffer refills from new episodes, so the run differs from an uninterrupted one")
 
     # ------------------------------------------------------------ steps
     def train_episode(self) -> dict:
