@@ -31,19 +31,17 @@ def positive(name: str, value, accepted: str) -> None:
         raise UserError(f"{name} {value} is not valid; need {accepted}")
 
 
-def at_least(name: str, value, minimum) -> None:
-    if value is None or not value >= minimum:
-        raise UserError(f"{name} {value} is not valid; need >= {minimum}")
-
-
 class Above(float):
     """A lower bound the value must exceed, not reach: ``(Above(0.0), 1.0)`` is a learning rate's range."""
 
 
 def within(section: str, config, ranges: dict[str, tuple]) -> None:
-    """Each named field within its inclusive (low, high) bounds (an ``Above`` low excluded); None leaves a side open."""
+    """Each named field within its inclusive (low, high) bounds (an ``Above`` low excluded); None leaves a side open,
+    and a field set to None (an optional setting left to its source, such as the data's stack) is not checked."""
     for name, (low, high) in ranges.items():
         value = getattr(config, name)
+        if value is None:
+            continue
         above = isinstance(low, Above)
         if (low is not None and not (value > low if above else value >= low)) or (high is not None and not value <= high):
             key = f"{section}.{name}" if section else name

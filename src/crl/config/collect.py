@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.checks import MAX_EPISODES, MAX_SEED, MAX_WORKERS, positive, within
+from crl.config.checks import MAX_EPISODES, MAX_SEED, MAX_WORKERS, check_ranges, positive
 from crl.config.options import Flag
 from crl.config.sim import SimConfig
 from crl.errors import UserError, check_choice
@@ -23,10 +23,10 @@ class CollectConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     out: str = field(default="data/paired", metadata={
         "role": "run", "flag": Flag("Dataset folder, e.g. data/NAME (resumed if it exists).")})
-    episodes: int = field(default=20, metadata={
+    episodes: int = field(default=20, metadata={"range": (1, MAX_EPISODES),
         "role": "resume-safe", "flag": Flag("Episodes to collect (more extends a dataset).")})
-    episodes_per_shard: int = 10
-    workers: int = field(default=1, metadata={"role": "machine", "flag": Flag("Parallel worker processes (or Ray CPUs).")})
+    episodes_per_shard: int = field(default=10, metadata={"range": (1, 10_000)})
+    workers: int = field(default=1, metadata={"range": (1, MAX_WORKERS), "role": "machine", "flag": Flag("Parallel worker processes (or Ray CPUs).")})
     variants: list[str] = field(default_factory=lambda: list(INTERVENTION_VARIANTS), metadata={
         "flag": Flag("Comma list of {variants}; the first is flown.")})
     """Obstacle variants rendered at every instant; the first is the one the UAVs fly with (authors: cube, sphere, none)."""
@@ -39,7 +39,7 @@ class CollectConfig:
     """Ray cluster address; unset means ``RAY_ADDRESS`` from the environment, else a local Ray."""
     compression: str = field(default="gzip", metadata={"flag": Flag()})
     """Depth compression: gzip (+shuffle), lzf, zstd (Blosc, needs hdf5plugin) or none; see docs/dataset.md."""
-    seed: int = field(default=0, metadata={"role": "arm", "flag": Flag()})
+    seed: int = field(default=0, metadata={"range": (0, MAX_SEED), "role": "arm", "flag": Flag()})
     """Base seed: episode k is seeded from (seed, k) alone."""
     overwrite: bool = field(default=False, metadata={"role": "run", "flag": Flag()})
     """Delete a dataset already in ``out`` and start over (else a rerun resumes it)."""
@@ -59,5 +59,4 @@ class CollectConfig:
         if self.seed < 0:
             raise UserError(f"seed {self.seed} is not valid; need an integer >= 0")
         # The manifest lists every episode's seeds, and the run plans every shard up front.
-        within("", self, {"episodes": (1, MAX_EPISODES), "episodes_per_shard": (1, 10_000), "workers": (1, MAX_WORKERS),
-                          "seed": (0, MAX_SEED)})
+        check_ranges("", self)  # each field's own range (its metadata)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.checks import MAX_OBSTACLES, MAX_SEED, MAX_UAVS, MAX_WORKERS, positive, within
+from crl.config.checks import MAX_OBSTACLES, MAX_SEED, MAX_UAVS, MAX_WORKERS, check_ranges, positive
 from crl.config.options import Flag
 from crl.config.sim import SimConfig
 from crl.errors import UserError
@@ -45,11 +45,11 @@ file may give an entry as a mapping (``PolicySpec``: source, label, run)."""
         "flag": Flag("{scenes}: the world under every scenario (hard: 2.5 m obstacles).")})
     """A registered scene option (``crl.evaluate.suites.SCENES``) under every scenario: ``paper`` (the base world) or
     ``hard`` (2.5 m obstacles on the paths: the secondary analysis, where obstacles decide more trials)."""
-    episodes: int = field(default=50, metadata={"flag": Flag()})
+    episodes: int = field(default=50, metadata={"range": (1, 1_000_000), "flag": Flag()})
     """Episodes per scenario and evaluation seed; every method meets the same ones."""
-    seeds: int = field(default=3, metadata={"flag": Flag()})
+    seeds: int = field(default=3, metadata={"range": (1, 1000), "flag": Flag()})
     """Evaluation seeds: each is its own set of ``episodes`` episodes (spread over seeds)."""
-    seed: int = field(default=0, metadata={"role": "arm", "flag": Flag()})
+    seed: int = field(default=0, metadata={"range": (0, MAX_SEED), "role": "arm", "flag": Flag()})
     """Base seed: episode k of evaluation seed j is seeded from (seed, j, k) alone."""
     out: str = field(default="runs/eval", metadata={
         "role": "run", "flag": Flag("Folder for trials.csv, metrics.json, table.md and plots.")})
@@ -57,10 +57,10 @@ file may give an entry as a mapping (``PolicySpec``: source, label, run)."""
     """Also write an MP4 of the first policy's first episode in the first scenario."""
     uav_counts: list[int] = field(default_factory=lambda: [2, 4, 6, 8, 10, 12, 14])
     obstacle_counts: list[int] = field(default_factory=lambda: [2, 4, 6, 8])
-    workers: int = field(default=1, metadata={"role": "machine", "flag": Flag()})
+    workers: int = field(default=1, metadata={"range": (1, MAX_WORKERS), "role": "machine", "flag": Flag()})
     """Processes running (scenario, seed) tasks side by side."""
     confidence: float = 0.95
-    bootstrap_resamples: int = 2000
+    bootstrap_resamples: int = field(default=2000, metadata={"range": (1, 10_000_000)})
     learning_curves: list[str] = field(default_factory=list, metadata={"role": "input", "flag": Flag(
         "A finetune run folder (or CSV log) to plot; repeat for more.", repeat=True)})
     """Finetune run folders (or their CSV logs) to plot as learning curves."""
@@ -85,5 +85,4 @@ file may give an entry as a mapping (``PolicySpec``: source, label, run)."""
             most = MAX_UAVS if name == "uav_counts" else MAX_OBSTACLES
             if max(int(c) for c in counts) > most:
                 raise UserError(f"{name} {counts} is not valid; the simulator takes at most {most}")
-        within("", self, {"episodes": (1, 1_000_000), "seeds": (1, 1000), "workers": (1, MAX_WORKERS),
-                          "bootstrap_resamples": (1, 10_000_000), "seed": (0, MAX_SEED)})
+        check_ranges("", self)  # each field's own range (its metadata)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from crl.config.checks import at_least
+from crl.config.checks import check_ranges
 from crl.config.options import Flag
 from crl.errors import UserError
 
@@ -25,23 +25,20 @@ class LossConfig:
     """``authors`` (their ccaloss bit for bit, the flown view's depth reconstructed in metres; its pressure grows
     with the batch, as theirs does) or ``normalised`` (biased std, C = z^T z / N, depth in [0, 1], the authors'
     batch-128 pressure at any batch). Chosen by measurement: docs/pretrain.md, "The defaults in the new band"."""
-    beta: float | None = None
+    beta: float | None = field(default=None, metadata={"range": (0.0, None)})
     """Weight of the CRL term; unset: the form's."""
-    inv_weight: float | None = None
+    inv_weight: float | None = field(default=None, metadata={"range": (0.0, None)})
     """Weight of L_inv inside the CRL term; unset: the form's."""
-    decor_lambda: float | None = None
+    decor_lambda: float | None = field(default=None, metadata={"range": (0.0, None)})
     """Weight of L_decor inside the CRL term; unset: the form's."""
-    rec_weight: float = 1.0
-    latent_weight: float = 1e-6
+    rec_weight: float = field(default=1.0, metadata={"range": (0.0, None)})
+    latent_weight: float = field(default=1e-6, metadata={"range": (0.0, None)})
     """Weight of 0.5 ||h||^2 (SAC+AE's, and the authors')."""
     instance_norm: bool = False
     """normalised form only: the paper's per-instance normalisation (eq. 9) instead of batch standardising."""
 
     def validate(self) -> None:
-        for name in CRL_WEIGHT_NAMES + ("rec_weight", "latent_weight"):
-            value = getattr(self, name)
-            if value is not None:
-                at_least(name, value, 0.0)
+        check_ranges("", self)  # each weight's own range (its metadata): unset weights are the form's
         if self.instance_norm and self.form == "authors":
             raise UserError("instance_norm belongs to the normalised loss form; the authors' form standardises over "
                             "the batch (drop --instance-norm, or use --loss-form normalised)")

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.checks import MAX_SEED, at_least, positive, within
+from crl.config.checks import MAX_SEED, check_ranges, positive
 from crl.config.loss import LossConfig
 from crl.config.options import Flag
 from crl.errors import UserError, check_choice
@@ -31,27 +31,27 @@ class PretrainConfig:
     variants: list[str] | None = field(default=None, metadata={
         "flag": Flag("Comma-separated variants to pair (default: all).")})
     """Variants to pair (default: all the dataset has); inv and crl need two or more."""
-    stack: int | None = None
+    stack: int | None = field(default=None, metadata={"range": (1, 64)})
     """Frames per observation; None takes the dataset's ``sim.stack`` so finetune's spec matches."""
-    feature_dim: int = 50
-    max_epochs: int = field(default=20, metadata={"role": "resume-safe", "flag": Flag()})
-    max_steps: int = field(default=-1, metadata={"role": "resume-safe", "flag": Flag("-1: no step limit.")})
-    batch_size: int = field(default=128, metadata={"flag": Flag("Pairs per batch.")})
-    lr: float = field(default=1e-3, metadata={"flag": Flag("Adam learning rate.")})
+    feature_dim: int = field(default=50, metadata={"range": (1, 4096)})
+    max_epochs: int = field(default=20, metadata={"range": (-1, 1_000_000), "role": "resume-safe", "flag": Flag()})
+    max_steps: int = field(default=-1, metadata={"range": (-1, 10**9), "role": "resume-safe", "flag": Flag("-1: no step limit.")})
+    batch_size: int = field(default=128, metadata={"range": (2, 65_536), "flag": Flag("Pairs per batch.")})
+    lr: float = field(default=1e-3, metadata={"range": (None, 1.0), "flag": Flag("Adam learning rate.")})
     loss: LossConfig = field(default_factory=LossConfig, metadata={"flag": Flag()})
     """The loss form and its weights; online-crl finetuning from this encoder reads the same (``FinetuneConfig.loss``)."""
-    decoder_weight_decay: float = 1e-7
+    decoder_weight_decay: float = field(default=1e-7, metadata={"range": (0.0, 1e6)})
     val_fraction: float = 0.1
-    shuffle_block_rows: int = 1
+    shuffle_block_rows: int = field(default=1, metadata={"range": (1, 4096)})
     """1: a full shuffle of the training items; more: the chunk-aware shuffle of blocks of that many consecutive
     rows (``BlockShuffle``), which decompresses each stored chunk about once per epoch but changes what is learnt:
     8-row blocks at batch 64 left crl's encoder less invariant (docs/dataset.md, "Scale")."""
-    num_workers: int = field(default=-1, metadata={"role": "machine"})
+    num_workers: int = field(default=-1, metadata={"range": (-1, 64), "role": "machine"})
     """DataLoader worker processes; -1: 0 when training on the CPU, 2 on a GPU (measured: docs/pretrain.md,
     "Input pipeline")."""
     accelerator: str = field(default="auto", metadata={"role": "machine"})
     devices: str = field(default="auto", metadata={"role": "machine"})
-    num_nodes: int = field(default=1, metadata={"role": "machine"})
+    num_nodes: int = field(default=1, metadata={"range": (1, 1024), "role": "machine"})
     strategy: str = field(default="auto", metadata={"role": "machine"})
     precision: str = "32-true"
     resume: str | None = field(default=None, metadata={"role": "run", "flag": Flag()})
@@ -59,7 +59,7 @@ class PretrainConfig:
     wandb_project: str | None = None
     """Also log to this Weights & Biases project (extra ``crl[wandb]``; ``WANDB_MODE=offline`` works
     without an account). None: off."""
-    seed: int = field(default=0, metadata={"role": "arm", "flag": Flag()})
+    seed: int = field(default=0, metadata={"range": (0, MAX_SEED), "role": "arm", "flag": Flag()})
 
     def lightning_devices(self) -> str | int | list[int]:
         """``devices`` as Lightning takes it: 'auto', a count ('2' -> 2) or device indices ('0,1' -> [0, 1])."""
@@ -80,18 +80,10 @@ class PretrainConfig:
             positive("stack", self.stack, "a frame count >= 1 (or leave it unset for the dataset's)")
         if self.max_epochs < 1 and self.max_steps < 1:
             raise UserError(f"max_epochs {self.max_epochs} and max_steps {self.max_steps}: give one >= 1")
-        at_least("num_workers", self.num_workers, -1)
         positive("num_nodes", self.num_nodes, "a node count >= 1")
         if not 0.0 <= self.val_fraction < 1.0:
             raise UserError(f"val_fraction {self.val_fraction} is outside [0, 1)")
-        at_least("decoder_weight_decay", self.decoder_weight_decay, 0.0)
-        within("", self, {
-            "batch_size": (2, 65_536), "lr": (None, 1.0), "feature_dim": (1, 4096), "max_epochs": (-1, 1_000_000),
-            "max_steps": (-1, 10**9), "num_workers": (-1, 64), "shuffle_block_rows": (1, 4096), "num_nodes": (1, 1024), "seed": (0, MAX_SEED),
-            "decoder_weight_decay": (0.0, 1e6),
-        })
-        if self.stack is not None:
-            within("", self, {"stack": (1, 64)})
+        check_ranges("", self)  # each field's own range (its metadata)
         check_choice("accelerator", self.accelerator, ACCELERATORS)
         check_choice("precision", self.precision, PRECISIONS)
         self.lightning_devices()  # refuses what Lightning could not take

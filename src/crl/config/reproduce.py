@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from crl.config.checks import MAX_WORKERS, check_device, positive, within
+from crl.config.checks import MAX_WORKERS, check_device, check_ranges, positive
 from crl.config.options import Flag
 from crl.config.presets import PRESETS
 from crl.config.worlds import WORLDS
@@ -29,12 +29,12 @@ class ReproduceConfig:
         "flag": Flag("Comma list of {objectives}.")})
     """Pretrain objectives, one arm each; the first is the baseline every table compares against (the paper's
     SAC+RAE, which reconstructs the flown view only)."""
-    baselines: list[str] = field(default_factory=lambda: ["autoaugment", "drac", "se"])
+    baselines: list[str] = field(default_factory=lambda: ["autoaugment", "drac", "se"], metadata={"role": "scale"})
     """Table 7's techniques on SAC+RAE, finetuned from scratch (image replay) and flown in the cuboids suite."""
-    pretrain_seeds: list[int] = field(default_factory=lambda: [0, 1, 2], metadata={
+    pretrain_seeds: list[int] = field(default_factory=lambda: [0, 1, 2], metadata={"role": "scale",
         "flag": Flag("Comma list: one encoder per seed and objective.")})
     """One encoder per seed and objective (the ``pretrain`` seed stream)."""
-    finetune_seeds: list[int] = field(default_factory=lambda: [0, 1, 2], metadata={
+    finetune_seeds: list[int] = field(default_factory=lambda: [0, 1, 2], metadata={"role": "scale",
         "flag": Flag("Comma list: one policy per seed on each encoder (the same for every arm).")})
     """One policy per seed on each encoder: nested runs, pretrain seed x finetune seed. Every arm gets the
     same finetune seeds (training scenes, warm-up actions), so arms pair run by run."""
@@ -45,7 +45,7 @@ class ReproduceConfig:
     ``oracle`` (the ceiling) above."""
     anchor_runs: int = 1
     """Finetune seeds of the random-encoder anchor and of the positive control (the first of ``finetune_seeds``)."""
-    secondary_runs: int = 1
+    secondary_runs: int = field(default=1, metadata={"role": "scale"})
     """Runs of the arms outside the main comparison (inv, decor, table 7's baselines): the first pretrain seed
     x this many finetune seeds. Their rows describe a method, they do not test one."""
     selection: str = field(default="best", metadata={
@@ -58,7 +58,7 @@ class ReproduceConfig:
     """Stages run at once (each in its own process) where the stages they need have finished."""
     torch_threads: int = field(default=1, metadata={"role": "machine"})
     """torch CPU threads of each stage (the same whatever --jobs is, so results do not depend on it)."""
-    encoder_mode: str = "online-crl"
+    encoder_mode: str = field(default="online-crl", metadata={"role": "scale"})
     """Finetune encoder mode: the paper's online CRL (each objective's terms kept online), or ``frozen``."""
     suites: list[str] = field(default_factory=lambda: ["generalisation", "shapes", "weather", "cuboids", "scale-uavs",
                                                        "scale-obstacles"], metadata={
@@ -68,18 +68,18 @@ class ReproduceConfig:
     """Scene options (``crl.evaluate.suites.SCENES``) the study suite flies in, on the same policies and layouts:
     the first is the primary analysis the decision rule reads; each other one is a secondary analysis (``hard``,
     where obstacles decide more outcomes, so that shapes have more to decide)."""
-    eval_episodes: int = field(default=50, metadata={
+    eval_episodes: int = field(default=50, metadata={"range": (1, 1_000_000), "role": "scale",
         "sets": ("evaluate.episodes",), "flag": Flag("Episodes per scenario and seed.")})
     """Episodes per scenario of every evaluate stage (``sets``: the stage settings it decides, listed once as its own)."""
-    eval_seeds: int = field(default=1, metadata={"sets": ("evaluate.seeds",)})
+    eval_seeds: int = field(default=1, metadata={"range": (1, 1000), "role": "scale", "sets": ("evaluate.seeds",)})
     """Evaluation seeds per trained policy (episode sets); seed-to-seed spread comes from the training seeds."""
-    workers: int = field(default=1, metadata={"role": "machine", "flag": Flag()})
+    workers: int = field(default=1, metadata={"range": (1, MAX_WORKERS), "role": "machine", "flag": Flag()})
     """Collection and evaluation processes."""
     collect: dict[str, Any] = field(default_factory=dict)
     """Overrides on the preset's CollectConfig (e.g. fewer episodes)."""
     pretrain: dict[str, Any] = field(default_factory=dict)
     finetune: dict[str, Any] = field(default_factory=dict)
-    baseline_finetune: dict[str, Any] = field(default_factory=dict)
+    baseline_finetune: dict[str, Any] = field(default_factory=dict, metadata={"role": "scale"})
     """Overrides for the table 7 baselines' finetune, on top of ``finetune`` (they learn from images: slow on CPUs)."""
     evaluate: dict[str, Any] = field(default_factory=dict)
     dry_run: bool = field(default=False, metadata={"role": "run", "flag": Flag()})
@@ -125,8 +125,7 @@ class ReproduceConfig:
         positive("eval_episodes", self.eval_episodes, "at least 1 episode")
         positive("eval_seeds", self.eval_seeds, "at least 1 evaluation seed")
         positive("workers", self.workers, "at least 1 worker")
-        within("", self, {"eval_episodes": (1, 1_000_000), "eval_seeds": (1, 1000),
-                          "workers": (1, MAX_WORKERS)})
+        check_ranges("", self)  # each field's own range (its metadata)
         check_device(self.device)
         check_choice("backend", self.backend, ("process", "ray"))
         if self.ray_address and self.backend != "ray":

@@ -21,6 +21,7 @@ ROLES = {
     "resume-safe": "how long or how often (episodes, checkpoint_every): a resumed run may change it",
     "input": "a path to what it reads (data, encoder, policies): the file decides the result, not its name",
     "arm": "what a study varies between its runs (seed, objective, method): decides the result, sets no scale",
+    "scale": "how large a study is against the paper's (seeds, runs, evaluation episodes): its reductions list it",
 }
 """The closed vocabulary besides ``RESULT``; a role outside it is a bug in the config module that declares it."""
 RESUME_MAY_CHANGE = ("machine", "run", "resume-safe")
@@ -36,6 +37,11 @@ def role_of(cls, name: str) -> str:
     if role != RESULT and role not in ROLES:
         raise ValueError(f"{cls.__name__}.{name} declares role {role!r}; roles are {', '.join(ROLES)} or none")
     return role
+
+
+def fields_of_role(cls, role: str) -> tuple[str, ...]:
+    """``cls``'s fields that declare ``role``, in field order."""
+    return tuple(name for name in _fields(cls) if role_of(cls, name) == role)
 
 
 def without_roles(settings: dict[str, Any], cls, ignore: tuple[str, ...]) -> dict[str, Any]:

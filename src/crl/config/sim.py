@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass, field
 from typing import ClassVar
 
-from crl.config.checks import MAX_OBSTACLES, MAX_SEED, MAX_SUBSTEPS, MAX_UAVS, at_least, positive, within
+from crl.config.checks import MAX_OBSTACLES, MAX_SEED, MAX_SUBSTEPS, MAX_UAVS, check_ranges, positive
 from crl.config.options import Flag
 from crl.errors import UserError, check_choice
 
@@ -17,14 +17,14 @@ class SimConfig:
 
     section: ClassVar[str] = "sim"
 
-    num_uavs: int = 8
-    num_obstacles: int = 4
+    num_uavs: int = field(default=8, metadata={"range": (1, MAX_UAVS)})
+    num_obstacles: int = field(default=4, metadata={"range": (0, MAX_OBSTACLES)})
     shape: str = field(default="cube", metadata={"flag": Flag("Obstacle shape: {shapes}.")})
     """Obstacle shape the UAVs fly with: a registered shape, or ``mixed`` (one of ``mixed_shapes`` per obstacle)."""
     mixed_shapes: list[str] = field(default_factory=lambda: ["triangle", "cylinder", "pentahedron", "cuboid"])
     """What ``mixed`` draws from: the paper's unseen shapes. Named here, not taken from the shape registry, so
     registering a new shape changes no ``mixed`` scene, dataset or seed."""
-    obstacle_size: float = 1.0
+    obstacle_size: float = field(default=1.0, metadata={"range": (None, 20.0)})
     """Side (cube), diameter (sphere) or comparable extent in metres; the paper's 0.1 m is 2 px at 2 m."""
     shape_sizing: str = field(default="paths", metadata={"absent_means": "equal"})
     """``paths``: each shape scaled to block as many of the UAVs' paths as the cube, placed as the world places
@@ -38,50 +38,50 @@ class SimConfig:
     that starts near the floor lets the floor set d_min in most frames (docs/dataset.md); the floor stays a crash."""
     start_goal_distance: tuple[float, float] = (8.0, 10.0)
     """Horizontal start-goal distance range in metres (authors' ``generate_points`` at their maxdist 12)."""
-    volume_margin: float = 2.0
+    volume_margin: float = field(default=2.0, metadata={"range": (0.0, 1000.0)})
     """Leaving the arena, or rising above the band, by more than this is a crash."""
-    min_separation: float = 2.0
+    min_separation: float = field(default=2.0, metadata={"range": (0.0, 100.0)})
     """Minimum distance between any two starts, goals and obstacle centres (authors' code)."""
     obstacles_on_paths: bool = True
     """Place obstacles near the start-goal lines so that they are in the way (else uniform)."""
     dynamics: str = "quadrotor"
     """``quadrotor`` (rigid body, rotor thrusts, cascaded PID at 240 Hz) or ``kinematic`` (tests)."""
-    physics_hz: int = 240
-    control_period: float = 0.2
-    max_forward_speed: float = 2.0
-    max_vertical_speed: float = 0.5
-    max_yaw_rate: float = 0.5
-    velocity_kp: float = 0.2
+    physics_hz: int = field(default=240, metadata={"range": (1, 10_000)})
+    control_period: float = field(default=0.2, metadata={"range": (None, 10.0)})
+    max_forward_speed: float = field(default=2.0, metadata={"range": (1e-3, 100.0)})
+    max_vertical_speed: float = field(default=0.5, metadata={"range": (1e-3, 100.0)})
+    max_yaw_rate: float = field(default=0.5, metadata={"range": (1e-3, 10.0)})
+    velocity_kp: float = field(default=0.2, metadata={"range": (0.0, 1e3)})
     """Table 2: outer velocity loop gains (acceleration command per m/s of error)."""
-    velocity_ki: float = 2.0
-    velocity_kd: float = 0.0
-    angular_kp: float = 0.25
-    mass: float = 0.8
+    velocity_ki: float = field(default=2.0, metadata={"range": (0.0, 1e3)})
+    velocity_kd: float = field(default=0.0, metadata={"range": (0.0, 1e3)})
+    angular_kp: float = field(default=0.25, metadata={"range": (0.0, 1e3)})
+    mass: float = field(default=0.8, metadata={"range": (1e-3, 100.0)})
     body_size: tuple[float, float, float] = (0.2413, 0.1143, 0.0762)
-    max_angular_velocity: float = 2.5
-    collision_radius: float = 0.15
+    max_angular_velocity: float = field(default=2.5, metadata={"range": (1e-3, 100.0)})
+    collision_radius: float = field(default=0.15, metadata={"range": (1e-3, 10.0)})
     """Sphere around the UAV used for crash checks against obstacles, UAVs and the floor."""
     image_size: int = 84
-    stack: int = 4
+    stack: int = field(default=4, metadata={"range": (1, 64)})
     fov_deg: float = 90.0
     depth_min: float = 0.2
-    depth_max: float = 20.0
+    depth_max: float = field(default=20.0, metadata={"range": (None, 1000.0)})
     depth_mode: str = "perspective"
     """``perspective``: distance along each pixel's ray (AirSim DepthPerspective); ``planar``: along the axis."""
     renderer: str = "tiny"
     """``tiny`` (CPU TinyRenderer) or ``egl`` (hardware OpenGL where available, else an error)."""
     weather: str = field(default="clear", metadata={"flag": Flag("{weathers}.")})
     weather_intensity: float = 0.5
-    sensor_noise: float = 0.0
+    sensor_noise: float = field(default=0.0, metadata={"range": (0.0, 1.0)})
     """Std of multiplicative Gaussian depth noise; 0 means none."""
-    max_steps: int = 150
-    arrival_radius: float = 0.5
+    max_steps: int = field(default=150, metadata={"range": (1, 100_000)})
+    arrival_radius: float = field(default=0.5, metadata={"range": (1e-3, 100.0)})
     arrival_reward: float = 50.0
     goal_weight: float = 3.0
     collision_penalty: float = -10.0
     avoid_weight: float = 0.05
-    safe_distance: float = 5.0
-    seed: int = field(default=0, metadata={"role": "arm", "flag": Flag("Scene seed.")})
+    safe_distance: float = field(default=5.0, metadata={"range": (1e-3, 1000.0)})
+    seed: int = field(default=0, metadata={"range": (0, MAX_SEED), "role": "arm", "flag": Flag("Scene seed.")})
 
     def steps_to_nearest_goal(self) -> int:
         """Control steps a straight flight at full forward speed takes to the nearest goal this world places."""
@@ -104,7 +104,6 @@ class SimConfig:
         check_choice("renderer", self.renderer, ("tiny", "egl"))
         check_choice("shape sizing", self.shape_sizing, ("paths", "matched", "equal"))
         positive("num_uavs", self.num_uavs, "at least 1 UAV")
-        at_least("num_obstacles", self.num_obstacles, 0)
         positive("obstacle_size", self.obstacle_size, "a size in metres > 0")
         positive("stack", self.stack, "a frame count >= 1")
         positive("max_steps", self.max_steps, "a step count >= 1")
@@ -139,16 +138,7 @@ class SimConfig:
                 "0 <= shortest <= longest, such as 8,10")
         if len(self.body_size) != 3:
             raise UserError(f"sim.body_size {list(self.body_size)} is not valid; need 3 numbers: x, y and z")
-        within("sim", self, {
-            "num_uavs": (1, MAX_UAVS), "num_obstacles": (0, MAX_OBSTACLES), "obstacle_size": (None, 20.0),
-            "volume_margin": (0.0, 1000.0), "min_separation": (0.0, 100.0), "physics_hz": (1, 10_000),
-            "control_period": (None, 10.0), "max_forward_speed": (1e-3, 100.0), "max_vertical_speed": (1e-3, 100.0),
-            "max_yaw_rate": (1e-3, 10.0), "velocity_kp": (0.0, 1e3), "velocity_ki": (0.0, 1e3),
-            "velocity_kd": (0.0, 1e3), "angular_kp": (0.0, 1e3), "mass": (1e-3, 100.0),
-            "max_angular_velocity": (1e-3, 100.0), "collision_radius": (1e-3, 10.0), "stack": (1, 64),
-            "depth_max": (None, 1000.0), "sensor_noise": (0.0, 1.0), "max_steps": (1, 100_000),
-            "arrival_radius": (1e-3, 100.0), "safe_distance": (1e-3, 1000.0), "seed": (0, MAX_SEED),
-        })
+        check_ranges("sim", self)  # each field's own range (its metadata)
         if max(self.arena) > 1000.0 or max(self.flight_band) > 1000.0 or min(self.body_size) <= 0 \
                 or max(self.body_size) > 10.0:
             raise UserError(f"sim.arena {list(self.arena)}, sim.flight_band {list(self.flight_band)} (up to 1000 m) or "

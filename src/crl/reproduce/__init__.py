@@ -29,7 +29,6 @@ from crl.reproduce.plan import (  # noqa: F401
                                 MAIN_METHODS,
                                 REFERENCE_POLICIES,
                                 REPORT,
-                                REPRODUCE_SCALE,
                                 Arm,
                                 Stage,
                                 arms,

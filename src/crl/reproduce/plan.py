@@ -20,7 +20,7 @@ from crl.config import (
     validate,
 )
 from crl.config.evaluate import PolicySpec
-from crl.config.roles import REPRODUCE_NEVER_LISTS, differences, settings_set_by
+from crl.config.roles import REPRODUCE_NEVER_LISTS, differences, fields_of_role, settings_set_by
 from crl.config.worlds import WORLDS
 from crl.errors import check_choice
 from crl.evaluate.between_runs import STUDY_SUITE
@@ -29,7 +29,7 @@ from crl.evaluate.suites import SCENES, SUITES
 from crl.finetune.algorithms import get_algorithm
 from crl.finetune.methods import baseline_names
 from crl.pretrain.objectives import OBJECTIVES, get_objective
-from crl.reproduce.stages import STAGE_KINDS, StageKind
+from crl.reproduce.stages import STAGE_KINDS, Stage
 from crl.reproduce.time_model import estimate_collect, estimate_evaluate, estimate_finetune, estimate_pretrain
 from crl.run_files import CONFIGS_DIR, ENCODER_PT, REPORT_MD
 from crl.run_identity import Run
@@ -53,28 +53,6 @@ endpoint's sensitivity (``crl.evaluate.between_runs.GATE_RULE``). Chosen by the 
 down to 2 x 2 per frame keep this encoder's d_min and bearing R^2 (8 x 8: 0.678 and 0.339 against 0.675 and 0.340
 intact; imitation students on it flew as well as intact ones); the whole frame leaves bearing R^2 -0.04 and
 obstacle-row d_min R^2 0.30 against 0.46 (imitation: 30.4 % on cube against 64.2 %)."""
-
-
-@dataclass
-class Stage:
-    id: str
-    kind: str
-    """Its name in ``STAGE_KINDS``: ``protocol`` is what it does."""
-    config: Any
-    describe: str
-    estimate_s: float
-    command: str
-    needs: tuple[str, ...] = ()
-    """Stages that must finish first (their outputs are this stage's inputs)."""
-    cores: int = 1
-    """Cores it keeps busy (``StageKind.cores``: collection and evaluation run ``workers`` processes)."""
-    run: Run | None = None
-    """A finetune stage's run: what evaluate writes into its trials and the report pairs runs by."""
-
-    @property
-    def protocol(self) -> StageKind:
-        """How a stage of this kind runs, resumes, checks its outputs and asks for resources."""
-        return STAGE_KINDS.get(self.kind)
 
 
 # ---------------------------------------------------------------- the plan
@@ -259,16 +237,12 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and t
     return stages
 
 
-REPRODUCE_SCALE = ("pretrain_seeds", "finetune_seeds", "secondary_runs", "encoder_mode", "baselines",
-                   "baseline_finetune", "eval_episodes", "eval_seeds")
-
-
 def reductions(cfg: ReproduceConfig, stages: list[Stage]) -> list[tuple[str, Any, Any]]:
     """(setting, the paper's scale, this run) for every setting this run changes against ``--preset paper``."""
     paper = build(ReproduceConfig, "paper", out=cfg.out, objectives=cfg.objectives, suites=cfg.suites,
                   workers=cfg.workers)
     rows = [(f"reproduce.{name}", getattr(paper, name), getattr(cfg, name))
-            for name in REPRODUCE_SCALE if getattr(paper, name) != getattr(cfg, name)]
+            for name in fields_of_role(ReproduceConfig, "scale") if getattr(paper, name) != getattr(cfg, name)]
     paper_stages = {}
     for stage in plan(paper):  # the first stage of each kind (the main arms' come first)
         paper_stages.setdefault(stage.kind, stage)

@@ -20,10 +20,10 @@ from crl.files import atomic_write_text
 from crl.jsonio import strict_dumps
 from crl.learning_curves import CURVE_WINDOW
 from crl.provenance import git_commit, machine, versions
-from crl.reproduce.plan import Stage
 from crl.reproduce.report_designs import design_section
 from crl.reproduce.report_study import secondary_sections, study_section, study_statistics
 from crl.reproduce.running import ReproduceResult
+from crl.reproduce.stages import Stage
 from crl.run_files import FIGURES_DIR, METRICS_JSON, REPORT_MD, STUDY_JSON
 from crl.sim.shapes import seen_shapes
 from crl.sim.weather import seen_weathers

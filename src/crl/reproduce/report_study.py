@@ -15,7 +15,7 @@ from crl.evaluate.tables import _finite, _table, method_name
 from crl.evaluate.trials_file import read_trials
 from crl.finetune.algorithms import ALGORITHMS, get_algorithm
 from crl.finetune.selection import SELECTION_RULE, read_scores, select
-from crl.reproduce.plan import Stage
+from crl.reproduce.stages import Stage
 from crl.run_identity import Run
 
 

@@ -20,7 +20,7 @@ from crl.orphans import exit_with_parent
 from crl.pool import ray_session
 from crl.progress import duration as _duration
 from crl.progress import logging_level, setup_logging
-from crl.reproduce.plan import Stage
+from crl.reproduce.stages import Stage
 from crl.reproduce.time_model import critical_paths, startable
 from crl.run_files import STAGES_DIR
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -36,6 +37,7 @@ from crl.run_files import (
     TABLE_MD,
     TRIALS_CSV,
 )
+from crl.run_identity import Run
 
 GPU_SHARE = 1 / 16
 """GPU a training stage asks for with ``device`` cuda: sixteen stages share one GPU, so that on a node of 16 cores
@@ -275,3 +277,25 @@ class EvaluateStage(StageKind):
         if not isinstance(entries, list) or not isinstance(now, list) or len(entries) != len(now):
             return recorded
         return {**recorded, "policies": [upgraded(old, new) for old, new in zip(entries, now)]}
+
+
+@dataclass
+class Stage:
+    id: str
+    kind: str
+    """Its name in ``STAGE_KINDS``: ``protocol`` is what it does."""
+    config: Any
+    describe: str
+    estimate_s: float
+    command: str
+    needs: tuple[str, ...] = ()
+    """Stages that must finish first (their outputs are this stage's inputs)."""
+    cores: int = 1
+    """Cores it keeps busy (``StageKind.cores``: collection and evaluation run ``workers`` processes)."""
+    run: Run | None = None
+    """A finetune stage's run: what evaluate writes into its trials and the report pairs runs by."""
+
+    @property
+    def protocol(self) -> StageKind:
+        """How a stage of this kind runs, resumes, checks its outputs and asks for resources."""
+        return STAGE_KINDS.get(self.kind)

@@ -17,11 +17,12 @@ from crl.evaluate import between_runs
 from crl.files import atomic_write_text
 from crl.finetune.algorithms import get_algorithm
 from crl.progress import duration as _duration
-from crl.reproduce.plan import Stage, plan, reductions
+from crl.reproduce.plan import plan, reductions
 from crl.reproduce.report import write_report
 from crl.reproduce.report_designs import pilot_lines
 from crl.reproduce.report_study import study_statistics
 from crl.reproduce.running import ReproduceResult, finished, outputs_problem, read_marker, run_stages, stage_span
+from crl.reproduce.stages import Stage
 from crl.reproduce.time_model import confirm_long_run, design_seconds, makespan, pilot_costs, plan_cores
 from crl.run_files import CONFIGS_DIR, PILOT_MD, REPRODUCE_YAML, locked_run_folder
 

@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from crl.config import CollectConfig, EvaluateConfig, FinetuneConfig, PretrainConfig
 from crl.config.evaluate import PolicySpec
@@ -19,10 +18,7 @@ from crl.finetune.algorithms import get_algorithm
 from crl.policy_source import BUILT_IN
 from crl.pretrain.objectives import get_objective
 from crl.progress import duration as _duration
-
-if TYPE_CHECKING:
-    from crl.reproduce.plan import Stage
-
+from crl.reproduce.stages import Stage
 
 # ---------------------------------------------------------------- time model
 # CPU seconds per unit of work on one core of the 2-core machine this was sized on, at 84 x 84 px
