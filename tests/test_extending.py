@@ -325,3 +325,26 @@ def test_an_encoder_of_your_own_that_does_not_fit_is_one_line_exit_2(smoke_datas
         result = crl_in_process(*args)
         assert result.returncode == 2 and said in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "own").exists() and not (tmp_path / "probe" / "probe.json").exists()
+
+
+def test_a_suite_s_registry_attributes_decide_its_report_sections_and_plan():
+    """The report and the plan read what a suite is for from its registration, not from a list of names."""
+    from crl.config import ReproduceConfig, build
+    from crl.evaluate.suites import SUITES, register_suite
+    from crl.reproduce import plan
+
+    assert [s for s in SUITES.names() if SUITES.get(s).ablation] == ["cuboids"]
+    assert [s for s in SUITES.names() if SUITES.get(s).unseen_question] == ["shapes"]
+    assert {s for s in SUITES.names() if "scalability" in SUITES.get(s).figures} == {"scale-uavs", "scale-obstacles"}
+
+    @register_suite("more-cuboids", "More cuboids (an ablation of one's own)", "Scene", ablation=True)
+    def more_cuboids(**counts):
+        return SUITES.get("cuboids").scenarios(**counts)
+
+    try:
+        stages = plan(build(ReproduceConfig, "smoke", out="/tmp/unused", suites=["cuboids", "more-cuboids"]))
+        flown = {s.config.suite: [p if isinstance(p, str) else p.label for p in s.config.policies]
+                 for s in stages if s.kind == "evaluate"}
+        assert flown["more-cuboids"] == flown["cuboids"] and "scripted" in flown["more-cuboids"]
+    finally:
+        SUITES.unregister("more-cuboids")

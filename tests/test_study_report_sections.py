@@ -93,7 +93,7 @@ def test_episode_level_excludes_0_is_labelled_within_run_only_and_gives_no_verdi
     docs = {"shapes": {"labels": [RAE, CRL], "pooled": {"unseen": {
         "scenarios": ["triangle"], "results": {RAE: result, CRL: result},
         "comparisons": {CRL: {"success_rate": comparison(-0.058, -0.004), "spl": comparison(-0.05, -0.01)}}}}}}
-    text = "\n".join(answer(docs))
+    text = "\n".join(answer(docs["shapes"]))
     assert "**Verdict.** None from this section" in text and "within-run only" in text
     assert "does worse" not in text and "beats" not in text
 

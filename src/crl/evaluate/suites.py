@@ -66,16 +66,25 @@ class Suite:
     """The heading of its tables."""
     first_column: str
     """What its rows vary, heading the tables' first column."""
+    figures: tuple[str, ...] = ()
+    """The study report's figures it feeds: ``scalability`` (figure 7), ``trajectories`` (figure 8),
+    ``distance_speed`` (figure 9)."""
+    ablation: bool = False
+    """``crl reproduce`` flies every arm in it (the main comparison's and the others), beside the scripted avoider."""
+    unseen_question: bool = False
+    """Its pooled unseen rows answer the paper's question with episodes resampled (the report's table 5 section)."""
 
 
 SUITES: Registry[Suite] = Registry("suite")
 
 
-def register_suite(name: str, title: str, first_column: str):
-    """Decorator: ``scenarios(uav_counts, obstacle_counts)`` becomes suite ``name``."""
+def register_suite(name: str, title: str, first_column: str, figures: tuple[str, ...] = (), ablation: bool = False,
+                   unseen_question: bool = False):
+    """Decorator: ``scenarios(uav_counts, obstacle_counts)`` becomes suite ``name``; the rest is what the study
+    report and plan do with it (``Suite``'s fields)."""
 
     def add(scenarios):
-        SUITES.register(name, Suite(name, scenarios, title, first_column))
+        SUITES.register(name, Suite(name, scenarios, title, first_column, tuple(figures), ablation, unseen_question))
         return scenarios
 
     return add
@@ -108,14 +117,15 @@ def generalisation(**counts) -> list[Scenario]:
                      {"shape": "cube", "weather": "clear", "num_obstacles": 0})]
 
 
-@register_suite("shapes", "Obstacle shapes, clear weather (paper table 5)", "Obstacle shape")
+@register_suite("shapes", "Obstacle shapes, clear weather (paper table 5)", "Obstacle shape",
+                figures=("trajectories", "distance_speed"), unseen_question=True)
 def shapes(**counts) -> list[Scenario]:
     return [Scenario("shapes", shape, shape.capitalize(), shape in SHAPES and SHAPES.get(shape).seen,
                      {"shape": shape, "weather": "clear"})
             for shape in shape_rows()]
 
 
-@register_suite("weather", "Weather, cube obstacles (paper table 6)", "Weather")
+@register_suite("weather", "Weather, cube obstacles (paper table 6)", "Weather", figures=("distance_speed",))
 def weather(**counts) -> list[Scenario]:
     """Table 6's rows: every registered weather but clear (the base world's)."""
     return [Scenario("weather", name, name.capitalize(), model.seen, {"shape": "cube", "weather": name})
@@ -125,19 +135,21 @@ def weather(**counts) -> list[Scenario]:
 CUBOIDS = {"shape": "cuboid", "weather": "clear"}
 
 
-@register_suite("cuboids", "Four unseen cuboids: methods and loss ablation (paper tables 7 and 8)", "Scene")
+@register_suite("cuboids", "Four unseen cuboids: methods and loss ablation (paper tables 7 and 8)", "Scene",
+                ablation=True)
 def cuboids(**counts) -> list[Scenario]:
     return [Scenario("cuboids", "cuboids", "Four cuboids", False, {**CUBOIDS, "num_obstacles": PLAYGROUND_OBSTACLES})]
 
 
-@register_suite("scale-uavs", "Number of UAVs, four cuboids (paper figure 7, left)", "UAVs")
+@register_suite("scale-uavs", "Number of UAVs, four cuboids (paper figure 7, left)", "UAVs", figures=("scalability",))
 def scale_uavs(uav_counts=UAV_COUNTS, **counts) -> list[Scenario]:
     return [Scenario("scale-uavs", f"uavs-{n}", f"{n} UAVs", False,
                      {**CUBOIDS, "num_uavs": int(n), "num_obstacles": PLAYGROUND_OBSTACLES}, int(n))
             for n in uav_counts]
 
 
-@register_suite("scale-obstacles", "Number of obstacles, cuboids (paper figure 7, right)", "Obstacles")
+@register_suite("scale-obstacles", "Number of obstacles, cuboids (paper figure 7, right)", "Obstacles",
+                figures=("scalability",))
 def scale_obstacles(obstacle_counts=OBSTACLE_COUNTS, **counts) -> list[Scenario]:
     return [Scenario("scale-obstacles", f"obstacles-{n}", f"{n} obstacles", False,
                      {**CUBOIDS, "num_obstacles": int(n)}, int(n))

@@ -25,7 +25,6 @@ callers import it.
 
 from crl.provenance import git_commit, machine  # noqa: F401 (re-exported: tests and notebooks read them here)
 from crl.reproduce.plan import (  # noqa: F401
-                                ABLATION_SUITES,
                                 MAIN_METHODS,
                                 REFERENCE_POLICIES,
                                 REPORT,

@@ -38,7 +38,6 @@ from crl.sim.env import check_sim
 REPORT = REPORT_MD
 MAIN_METHODS = tuple(name for name in PAPER_METHODS if name in OBJECTIVES)
 """The paper's comparison (tables 5, 6, figure 7): the other objectives fly only the ablation suite."""
-ABLATION_SUITES = ("cuboids",)
 REFERENCE_POLICIES = ("scripted",)
 """Flown beside the trained policies in the ablation suite, to show what a hand-written controller reaches."""
 ANCHOR_POLICIES = ("seeker", "scripted", "oracle")
@@ -208,14 +207,15 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and t
     anchor = [label for label in runs if label.startswith((f"{RANDOM_ANCHOR}-", f"{CONTROL_ANCHOR}-"))]
     main = [a.label for a in arms(cfg) if a.main and a.label in runs] or [label for label in runs if label not in anchor]
     for suite in cfg.suites:
-        labels = [label for label in runs if label not in anchor] if suite in ABLATION_SUITES else main
+        ablation = SUITES.get(suite).ablation
+        labels = [label for label in runs if label not in anchor] if ablation else main
         if suite == STUDY_SUITE:
             labels = labels + anchor
         specs: list[str | PolicySpec] = [PolicySpec(f"{run.config.out}:{cfg.selection}", label, run.run)
                                           for label in labels for run in runs[label]]
         if suite == STUDY_SUITE and cfg.sensitivity_last and cfg.selection != "last":
             specs += [PolicySpec(f"{run.config.out}:last", f"{label}-last", run.run) for label in main for run in runs[label]]
-        if suite in ABLATION_SUITES:
+        if ablation:
             specs += list(REFERENCE_POLICIES)
         if suite == STUDY_SUITE and cfg.anchors:
             specs += list(ANCHOR_POLICIES)

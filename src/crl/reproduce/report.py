@@ -36,9 +36,9 @@ def paper_unseen_difference() -> dict[str, float]:
             "spl": sum(r["crl"][1] - r["sac_rae"][1] for r in rows) / len(rows)}
 
 
-def answer(docs: dict[str, dict]) -> list[str]:
-    """Table 5's suite: CRL against RAE on unseen shapes with episodes resampled (within-run only: no verdict)."""
-    doc = docs.get("shapes")
+def answer(doc: dict | None) -> list[str]:
+    """Table 5's suite (``Suite.unseen_question``): CRL against RAE on unseen shapes with episodes resampled
+    (within-run only: no verdict)."""
     methods = [arm_method(label) for label in doc["labels"]] if doc else []
     if doc is None or not is_rae_arm(doc["labels"][0]) or "crl" not in methods or "unseen" not in doc["pooled"]:
         return ["The shapes suite with both rae and crl policies did not run, so this run cannot answer it."]
@@ -216,8 +216,10 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
         lines += study_with_figures(other_cfg, other_stages, other, figures, "beside-", rel, title=(
             f"## The same question under {protocol}, beside it (the study in `{cfg.beside}`, recomputed "
             "from its trials.csv under the rules and gates above)"))
-    if "shapes" in docs:
-        lines += ["## Does CRL beat RAE on unseen shapes? (table 5's suite, episodes resampled)", "", *answer(docs), ""]
+    asked = [suite for suite in docs if SUITES.get(suite).unseen_question]
+    if asked:
+        lines += ["## Does CRL beat RAE on unseen shapes? (table 5's suite, episodes resampled)", "",
+                  *answer(docs[asked[0]]), ""]
     lines += ["## What ran", "", *stage_table(stages, result), "",
               f"Wall clock of this call: {result.wall_s:.0f} s ({result.wall_s / 3600:.2f} h) with --jobs {cfg.jobs}, "
               f"torch on {cfg.torch_threads or 'all'} thread(s) per stage; of every stage, first start to last "
@@ -259,19 +261,22 @@ def _suite_documents(stages: list[Stage]) -> dict[str, dict]:
 def _figures_section(docs: dict[str, dict], stages: list[Stage], figures: Path, rel) -> list[str]:
     """Figures 7-9 from the suites that ran and the finetuned runs' learning curves, drawn into ``figures``."""
     lines = ["## Figures", ""]
-    scale_docs = [docs[s] for s in ("scale-uavs", "scale-obstacles") if s in docs]
+    def feeding(figure: str) -> list[str]:
+        return [suite for suite in docs if figure in SUITES.get(suite).figures]
+
+    scale_docs = [docs[s] for s in feeding("scalability")]
     if scale_docs:
         path = plots.plot_scalability(scale_docs, figures / plots.SCALABILITY_PNG)
         lines += ["Figure 7: success rate against the number of UAVs and of obstacles (bands: 95% bootstrap "
                   "intervals).", "", f"![scalability]({rel(path)})", ""]
-    for suite, caption in (("shapes", "Figure 8: one episode's trajectories in perspective and three views, one "
-                                      "colour per UAV (the first unseen shape, episode 0)."),):
-        path = Path(docs[suite]["config"]["out"]) / plots.TRAJECTORIES_PNG if suite in docs else None
-        if path is not None and path.is_file():
-            lines += [caption, "", f"![trajectories]({rel(path)})", ""]
-    for suite in ("shapes", "weather"):
-        path = Path(docs[suite]["config"]["out"]) / plots.DISTANCE_SPEED_PNG if suite in docs else None
-        if path is not None and path.is_file():
+    for suite in feeding("trajectories")[:1]:
+        path = Path(docs[suite]["config"]["out"]) / plots.TRAJECTORIES_PNG
+        if path.is_file():
+            lines += ["Figure 8: one episode's trajectories in perspective and three views, one colour per UAV (the "
+                      "first unseen shape, episode 0).", "", f"![trajectories]({rel(path)})", ""]
+    for suite in feeding("distance_speed"):
+        path = Path(docs[suite]["config"]["out"]) / plots.DISTANCE_SPEED_PNG
+        if path.is_file():
             lines += [f"Figure 9 ({suite}): extra distance and average velocity of the successful trials.", "",
                       f"![distance and speed, {suite}]({rel(path)})", ""]
     runs = [s for s in stages if s.protocol.logs_episodes(s.config)]
