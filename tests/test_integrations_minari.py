@@ -73,3 +73,34 @@ def test_an_existing_export_needs_overwrite(exported, smoke_dataset):
         export_minari(smoke_dataset, dataset_id="crl/smoke-cube-v0")
     again = export_minari(smoke_dataset, dataset_id="crl/smoke-cube-v0", overwrite=True)
     assert again.total_episodes == dataset.total_episodes and again.total_steps == dataset.total_steps
+
+
+def test_an_interrupted_export_leaves_nothing_minari_loads_and_the_earlier_one_whole(exported, smoke_dataset,
+                                                                                     monkeypatch):
+    """Ctrl-C after the first episode: no new dataset, no staging folder, the export it was replacing intact."""
+    import crl.integrations.minari as module
+
+    dataset, _ = exported
+    root = minari.storage.get_dataset_path()
+    before = sorted(p.relative_to(root) for p in root.rglob("*"))
+    real = module.iterate_episodes
+
+    def interrupted(path):
+        for k, episode in enumerate(real(path)):
+            if k == 1:
+                raise KeyboardInterrupt
+            yield episode
+
+    monkeypatch.setattr(module, "iterate_episodes", interrupted)
+    for dataset_id in ("crl/smoke-cube-v0", "crl/other-v0"):  # replacing one, and a new id
+        with pytest.raises(KeyboardInterrupt):
+            export_minari(smoke_dataset, dataset_id=dataset_id, overwrite=True)
+    assert sorted(p.relative_to(root) for p in root.rglob("*")) == before
+    assert list(minari.list_local_datasets()) == ["crl/smoke-cube-v0"]
+    assert minari.load_dataset("crl/smoke-cube-v0").total_episodes == dataset.total_episodes
+    # A staging folder a killed export left (its process gone) is removed by the next export.
+    killed = root / f"{module.STAGING_PREFIX}999999999-dead"
+    (killed / "crl").mkdir(parents=True)
+    monkeypatch.setattr(module, "iterate_episodes", real)
+    export_minari(smoke_dataset, dataset_id="crl/other-v0")
+    assert not killed.exists() and sorted(minari.list_local_datasets()) == ["crl/other-v0", "crl/smoke-cube-v0"]

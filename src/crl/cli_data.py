@@ -178,7 +178,12 @@ def data_export(
 
     card = read_card_fields(path) if path.is_dir() else CardFields()  # the dataset card's, where not given
     provenance = Provenance(author or card.author, author_email or card.author_email, code_permalink)
-    exported = export_minari(path, variant=variant, dataset_id=dataset_id, overwrite=overwrite, provenance=provenance)
+    try:
+        exported = export_minari(path, variant=variant, dataset_id=dataset_id, overwrite=overwrite,
+                                 provenance=provenance)
+    except KeyboardInterrupt:  # typer would turn it into an exit code that main() drops
+        typer.echo(f"interrupted: nothing was exported ({dataset_id or 'the Minari dataset'} is as it was)", err=True)
+        sys.exit(130)
     if provenance.missing():
         typer.echo(f"note: no {', '.join(provenance.missing())} given; the Minari metadata leaves them empty",
                    err=True)

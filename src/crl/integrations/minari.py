@@ -23,9 +23,13 @@ Minari dataset of another tool, or a file a user put beside crl's, is never dele
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import os
 import re
+import secrets
+import shutil
 import warnings
 from pathlib import Path
 
@@ -38,6 +42,7 @@ from crl.data.episodes import iterate_episodes
 from crl.data.manifest import open_dataset
 from crl.errors import UserError, check_choice
 from crl.files import OUTPUTS_MARKER, OutputFolder
+from crl.interrupt import interrupt_at_safe_points, raise_if_interrupted
 from crl.locks import LOCK_NAME
 from crl.sim import SINGLE_UAV_ID
 
@@ -101,7 +106,12 @@ def episode_infos(uav_episode) -> dict[str, np.ndarray]:
 
 def export_minari(path: str | Path, variant: str | None = None, dataset_id: str | None = None,
                   provenance: Provenance | None = None, overwrite: bool = False):
-    """Write the Minari dataset; returns the ``minari.MinariDataset``."""
+    """Write the Minari dataset; returns the ``minari.MinariDataset``.
+
+    Whole or absent: the dataset is written into a hidden staging folder of Minari's root (Minari lists and
+    loads no hidden folder) and moved to its id's folder only when complete, after an earlier export it replaces
+    is removed; Ctrl-C (at an episode's end) or an error removes the staging folder and leaves any earlier export
+    as it was. A staging folder that a killed export left is removed by the next export."""
     path = Path(path)
     manifest = open_dataset(path).manifest
     if not schema.has_final(manifest["version"]):
@@ -113,32 +123,81 @@ def export_minari(path: str | Path, variant: str | None = None, dataset_id: str 
     sim = from_dict(SimConfig, manifest["config"]["sim"])
     dataset_id = check_dataset_id(dataset_id or default_dataset_id(path, variant))
     folder = minari.storage.get_dataset_path(dataset_id)
-    remove_earlier_export(dataset_id, folder, overwrite)
+    earlier = earlier_export(dataset_id, folder, overwrite)  # refused now, not after the export
+    root = minari.storage.get_dataset_path()
+    remove_dead_staging(root)
+    staging = root / f"{STAGING_PREFIX}{os.getpid()}-{secrets.token_hex(4)}"
     provenance = provenance or Provenance()
     spec = env_spec(sim, variant)
     description = (f"crl paired depth dataset {path.name}, variant {variant}: one episode per UAV flight, "
                    f"{manifest['config']['policy']} behaviour policy, {sim.num_uavs} UAVs per world.")
-    exported, pending = None, []
-    for index, uav_episode in enumerate(iterate_episodes(path)):
-        pending.append(EpisodeBuffer(
-            id=index, seed=uav_episode.reset_seed, options={"agent": uav_episode.agent},
-            observations=uav_episode.observations(sim.stack, variant), actions=uav_episode.actions,
-            rewards=uav_episode.rewards, terminations=uav_episode.terminations, truncations=uav_episode.truncations,
-            infos=episode_infos(uav_episode)))
-        if len(pending) == EPISODES_PER_WRITE:
-            exported = _write(exported, pending, dataset_id, spec, description, manifest, provenance)
-            pending = []
-    if pending or exported is None:
-        exported = _write(exported, pending, dataset_id, spec, description, manifest, provenance)
+    try:
+        with interrupt_at_safe_points(), _datasets_root(staging):
+            exported, pending = None, []
+            for index, uav_episode in enumerate(iterate_episodes(path)):
+                raise_if_interrupted()
+                pending.append(EpisodeBuffer(
+                    id=index, seed=uav_episode.reset_seed, options={"agent": uav_episode.agent},
+                    observations=uav_episode.observations(sim.stack, variant), actions=uav_episode.actions,
+                    rewards=uav_episode.rewards, terminations=uav_episode.terminations,
+                    truncations=uav_episode.truncations, infos=episode_infos(uav_episode)))
+                if len(pending) == EPISODES_PER_WRITE:
+                    exported = _write(exported, pending, dataset_id, spec, description, manifest, provenance)
+                    pending = []
+            if pending or exported is None:
+                _write(exported, pending, dataset_id, spec, description, manifest, provenance)
+            raise_if_interrupted()
+        if earlier is not None:
+            remove_export(folder, earlier)
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        os.replace(staging / dataset_id, folder)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)  # crl's own, uniquely named folder
     OutputFolder(folder, EXPORT_KIND, ()).claim(MINARI_FILES)  # Minari made the folder; an older export is known
-    return exported
+    return minari.load_dataset(dataset_id)
 
 
-def remove_earlier_export(dataset_id: str, folder: Path, overwrite: bool) -> None:
-    """Make way for an export into ``folder`` (Minari's folder of ``dataset_id``): with ``overwrite`` delete an
-    export crl made there, unless the folder holds anything else."""
+STAGING_PREFIX = ".crl-export-"
+"""A staging folder's name in Minari's root: this prefix, the exporting process's id and a random token."""
+
+
+@contextlib.contextmanager
+def _datasets_root(root: Path):
+    """Minari reads ``MINARI_DATASETS_PATH`` on every call: for the block, its root is ``root``."""
+    before = os.environ.get("MINARI_DATASETS_PATH")
+    os.environ["MINARI_DATASETS_PATH"] = str(root)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("MINARI_DATASETS_PATH", None)
+        else:
+            os.environ["MINARI_DATASETS_PATH"] = before
+
+
+def remove_dead_staging(root: Path) -> None:
+    """Staging folders in ``root`` whose export process is gone (killed): crl made them, nothing reads them."""
+    for staging in root.glob(f"{STAGING_PREFIX}*"):
+        pid = staging.name.removeprefix(STAGING_PREFIX).partition("-")[0]
+        if staging.is_dir() and not staging.is_symlink() and pid.isdigit() and not _alive(int(pid)):
+            shutil.rmtree(staging, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def earlier_export(dataset_id: str, folder: Path, overwrite: bool) -> set[str] | None:
+    """What an export into ``folder`` (Minari's folder of ``dataset_id``) must remove first: with ``overwrite``,
+    the files of an export crl made there (None: no folder), refused unless the folder holds nothing else."""
     if not folder.exists():
-        return
+        return None
     if not overwrite:
         raise UserError(f"Minari dataset {dataset_id!r} exists ({str(folder)!r}); pass --overwrite to replace it")
     export = OutputFolder.read(folder, EXPORT_KIND, choose="--dataset-id")
@@ -152,7 +211,12 @@ def remove_earlier_export(dataset_id: str, folder: Path, overwrite: bool) -> Non
         listed = ", ".join(foreign[:3]) + (", ..." if len(foreign) > 3 else "")
         raise UserError(f"{str(folder)!r} holds {listed}, which crl did not write and will not delete (Minari "
                         "writes only a new folder); move them away or choose another --dataset-id")
-    for name in sorted(files & (owned | {OUTPUTS_MARKER, LOCK_NAME})):
+    return files & (owned | {OUTPUTS_MARKER, LOCK_NAME})
+
+
+def remove_export(folder: Path, files: set[str]) -> None:
+    """``earlier_export``'s files, then the folders they leave empty and ``folder`` itself."""
+    for name in sorted(files):
         (folder / name).unlink()
     for directory in sorted((p for p in folder.rglob("*") if p.is_dir()), key=lambda p: len(p.parts), reverse=True):
         directory.rmdir()
