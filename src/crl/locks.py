@@ -71,6 +71,54 @@ def lock_holder(folder: str | Path) -> str | None:
     return None
 
 
+_STUDIES: list[Path] = []
+"""The study folders whose stages this process is running (``writing_for``)."""
+
+
+@contextlib.contextmanager
+def writing_for(study: str | Path):
+    """For a study's stage: the study's own lock, held by ``crl reproduce`` above the stage's folder, lets it write."""
+    _STUDIES.append(Path(study).resolve())
+    try:
+        yield
+    finally:
+        _STUDIES.pop()
+
+
+def enclosing_writer(folder: str | Path) -> tuple[Path, str] | None:
+    """The nearest folder above ``folder`` whose writer lock another process holds (a running study: its stages
+    write inside it, and nothing else may), with who holds it; None where there is none, or it is the study
+    whose stage this is (``writing_for``)."""
+    for parent in Path(folder).resolve().parents:
+        if parent in _STUDIES:
+            return None
+        holder = _held_by_another(parent)
+        if holder is not None:
+            return parent, holder
+    return None
+
+
+def _held_by_another(folder: Path) -> str | None:
+    """Who holds ``folder``'s lock, unless it is this process or the lock file is not crl's kind (never followed)."""
+    path = lock_path(folder)
+    try:
+        if not stat.S_ISREG(os.lstat(path).st_mode):
+            return None
+        handle = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+    except OSError:
+        return None
+    try:
+        fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(handle, 200, 0).decode(errors="replace").strip() or "unknown"
+        return None if holder.startswith(f"pid {os.getpid()}:") else holder
+    except OSError:
+        return None
+    finally:
+        os.close(handle)
+    return None
+
+
 @contextlib.contextmanager
 def folder_lock(folder: str | Path, what: str, allow_read_only: bool = False):
     """Hold ``folder``'s writer lock for the block (creating the folder); yields whether it is writable.
@@ -84,6 +132,10 @@ def folder_lock(folder: str | Path, what: str, allow_read_only: bool = False):
     if folder.exists() and not folder.is_dir():
         raise UserError(f"{what} {str(folder)!r} is a file; give a folder")
     check_lock_file(folder)
+    enclosing = enclosing_writer(folder)
+    if enclosing is not None:
+        raise UserError(f"{what} {str(folder)!r} is inside {str(enclosing[0])!r}, which another crl process is writing "
+                        f"({enclosing[1]}); wait for it to finish, or choose a folder outside it")
     try:
         folder.mkdir(parents=True, exist_ok=True)
         handle = os.open(lock_path(folder), os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_NONBLOCK, 0o644)

@@ -74,3 +74,36 @@ def test_a_resumed_finetune_removes_what_a_killed_checkpoint_write_left_and_noth
         path.write_bytes(b"partial")
     run(3, True)
     assert not killed.exists() and not sidecar_left.exists() and mine.read_bytes() == b"partial"
+
+
+HOLD_A_STUDY = """
+import sys, time
+from crl.locks import folder_lock
+with folder_lock(sys.argv[1], "study"):
+    print("held", flush=True)
+    time.sleep(120)
+"""
+
+
+def test_a_running_study_holds_its_folder_against_other_commands_but_not_its_stages(tmp_path):
+    """The probe's case: while crl reproduce ran, another command could write (and --overwrite) inside its folder."""
+    import subprocess
+    import sys
+
+    from crl.locks import writing_for
+
+    study = tmp_path / "study"
+    holder = subprocess.Popen([sys.executable, "-c", HOLD_A_STUDY, str(study)], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        result = run_crl("evaluate", "--policy", "scripted", "--episodes", "1", "--seeds", "1", "--set", "plots=false",
+                         "--out", study / "eval" / "mine")
+        one_error_line(result, "is inside", str(study), "another crl process is writing")
+        assert not (study / "eval").exists()  # refused before it made anything
+        with writing_for(study):  # one of the study's own stages (crl.reproduce.running.run_stage)
+            evaluate(smoke_evaluation(study / "eval" / "stage"), show_progress=False)
+        assert (study / "eval" / "stage" / "trials.csv").is_file()
+    finally:
+        holder.kill()
+        holder.wait()
+    evaluate(smoke_evaluation(study / "eval" / "mine"), show_progress=False)  # the study ended: free again

@@ -137,7 +137,8 @@ def _stage(cfg: ReproduceConfig, stage_id: str, kind: str, config, describe: str
     """A stage whose command line (its config saved under ``configs/``) and cores its kind gives."""
     protocol = STAGE_KINDS.get(kind)
     command = protocol.command(config, str(Path(cfg.out) / CONFIGS_DIR / f"{stage_id}.yaml"))
-    return Stage(stage_id, kind, config, describe, estimate_s, command, needs, protocol.cores(config, cfg.jobs), run)
+    return Stage(stage_id, kind, config, describe, estimate_s, command, needs, protocol.cores(config, cfg.jobs), run,
+                 str(cfg.out))
 
 
 def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and their runs; to split)

@@ -16,6 +16,7 @@ from crl.config import ReproduceConfig, differences, to_dict, without_roles
 from crl.errors import DiskFullError, UserError, disk_full_is_user_error
 from crl.files import atomic_write_text
 from crl.jsonio import read_record, strict_dumps
+from crl.locks import writing_for
 from crl.orphans import exit_with_parent
 from crl.pool import ray_session
 from crl.progress import duration as _duration
@@ -135,7 +136,8 @@ def run_stage(stage: Stage, show_progress: bool) -> tuple[str, str | None]:
     Returns the stage's summary and, when it resumed, how.
     """
     with disk_full_in_study(stage.config.out, f"stage {stage.id} did not finish and resumes from what it kept; "
-                                              f"{STUDY_KEPT}"):
+                                              f"{STUDY_KEPT}"), \
+            writing_for(stage.study) if stage.study else contextlib.nullcontext():
         return stage.protocol.run(stage.config, show_progress)
 
 

@@ -294,6 +294,8 @@ class Stage:
     """Cores it keeps busy (``StageKind.cores``: collection and evaluation run ``workers`` processes)."""
     run: Run | None = None
     """A finetune stage's run: what evaluate writes into its trials and the report pairs runs by."""
+    study: str = ""
+    """The study folder it writes inside, whose lock ``crl reproduce`` holds while it runs (``locks.writing_for``)."""
 
     @property
     def protocol(self) -> StageKind:
