@@ -138,7 +138,7 @@ def _stage(cfg: ReproduceConfig, stage_id: str, kind: str, config, describe: str
     protocol = STAGE_KINDS.get(kind)
     command = protocol.command(config, str(Path(cfg.out) / CONFIGS_DIR / f"{stage_id}.yaml"))
     return Stage(stage_id, kind, config, describe, estimate_s, command, needs, protocol.cores(config, cfg.jobs), run,
-                 str(cfg.out))
+                 str(Path(cfg.out).resolve()))
 
 
 def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and their runs; to split)
