@@ -3,6 +3,7 @@
     crl probe examples/own_encoder.py:small_cnn data/paired --out runs/probe-own
     crl finetune --encoder examples/own_encoder.py:small_cnn --encoder-mode frozen --out runs/own
     crl evaluate --policy own=runs/own/policy.pt --suite generalisation
+    crl reproduce --preset cpu --encoder own=examples/own_encoder.py:small_cnn --out runs/study-own
 
 The factory takes no arguments and returns the module; load weights inside it where it has some.
 """

@@ -348,3 +348,25 @@ def test_a_suite_s_registry_attributes_decide_its_report_sections_and_plan():
         assert flown["more-cuboids"] == flown["cuboids"] and "scripted" in flown["more-cuboids"]
     finally:
         SUITES.unregister("more-cuboids")
+
+
+@pytest.mark.slow
+def test_an_encoder_of_your_own_is_an_arm_of_a_study(tmp_path, crl_in_process):
+    """The worked example's last step: the same encoder beside SAC + RAE in a smoke study, compared in REPORT.md."""
+    out = tmp_path / "study"
+    args = ("reproduce", "--preset", "smoke", "--objectives", "rae-flown", "--suites", "generalisation",
+            "--set", "baselines=[]", "--set", "anchors=false", "--encoder", f"own={OWN_ENCODER}", "--out", str(out))
+    result = crl_in_process(*args)
+    assert result.returncode == 0, result.stderr
+    payload = torch.load(out / "finetune" / "own-frozen-f0" / "policy.pt", weights_only=True)
+    assert payload["encoder_factory"] == OWN_ENCODER and payload["encoder_mode"] == "frozen"
+    with open(out / "eval" / "generalisation" / "trials.csv", newline="") as handle:
+        own = [row for row in csv.DictReader(handle) if row["policy"] == "own-frozen"]
+    assert own and {(r["arm"], r["objective"], r["pretrain_seed"], r["finetune_seed"]) for r in own} == {
+        ("own-frozen", "own", "", "0")}
+    report = (out / "REPORT.md").read_text()
+    assert "## Encoders of your own against SAC + RAE" in report and "| `own-frozen` | 1 |" in report
+    for bad, said in ((f"random={OWN_ENCODER}", "is an objective, a baseline or an anchor"),
+                      ("own=not-a-factory", "is not valid; give NAME=module:function")):
+        refused = crl_in_process(*args[:-2], "--encoder", bad, "--out", str(tmp_path / "other"), "--dry-run")
+        assert refused.returncode == 2 and said in refused.stderr and len(refused.stderr.strip().splitlines()) == 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -29,6 +30,11 @@ class ReproduceConfig:
         "flag": Flag("Comma list of {objectives}.")})
     """Pretrain objectives, one arm each; the first is the baseline every table compares against (the paper's
     SAC+RAE, which reconstructs the flown view only)."""
+    encoders: list[str] = field(default_factory=list, metadata={"role": "arm", "flag": Flag(
+        "NAME=module:function or NAME=file.py:function: an encoder of your own, flown frozen as an arm of the "
+        "study beside the objectives'; repeat for more.", name="--encoder", repeat=True)})
+    """Encoders of a researcher's own (``crl.external_encoders``): each is an arm ``NAME-frozen`` with every finetune
+    seed and no pretraining, flown in the study suite with the anchors, and compared with SAC + RAE in the report."""
     baselines: list[str] = field(default_factory=lambda: ["autoaugment", "drac", "se"], metadata={"role": "scale"})
     """Table 7's techniques on SAC+RAE, finetuned from scratch (image replay) and flown in the cuboids suite."""
     pretrain_seeds: list[int] = field(default_factory=lambda: [0, 1, 2], metadata={"role": "scale",
@@ -112,6 +118,17 @@ class ReproduceConfig:
         if len(set(self.objectives)) != len(self.objectives):
             raise UserError(f"objectives {','.join(self.objectives)} repeat a name; give each once")
         check_choice("encoder mode", self.encoder_mode, ("frozen", "slow", "online-crl"))
+        names = [entry.partition("=")[0].strip() for entry in self.encoders]
+        for entry, name in zip(self.encoders, names):
+            source = entry.partition("=")[2].strip()
+            if not re.fullmatch(r"[a-z][a-z0-9_]*", name) or ":" not in source:  # the factory: crl.reproduce.plan
+                raise UserError(f"encoder {entry!r} is not valid; give NAME=module:function or NAME=file.py:function "
+                                "(NAME: lower-case letters, digits, _)")
+            if name in self.objectives or name in self.baselines or name in ("random", "control"):
+                raise UserError(f"encoder name {name!r} is an objective, a baseline or an anchor of the study; "
+                                "give your encoder another name")
+        if len(set(names)) != len(names):
+            raise UserError(f"encoders {','.join(names)} repeat a name; give each once")
         for name in ("pretrain_seeds", "finetune_seeds"):
             values = getattr(self, name)
             if not values or len(set(values)) != len(values) or any(int(v) < 0 for v in values):

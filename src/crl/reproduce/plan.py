@@ -22,10 +22,11 @@ from crl.config import (
 from crl.config.evaluate import PolicySpec
 from crl.config.roles import REPRODUCE_NEVER_LISTS, differences, fields_of_role, settings_set_by
 from crl.config.worlds import WORLDS
-from crl.errors import check_choice
+from crl.errors import UserError, check_choice
 from crl.evaluate.between_runs import STUDY_SUITE
 from crl.evaluate.paper import MAIN_METHODS as PAPER_METHODS
 from crl.evaluate.suites import SCENES, SUITES
+from crl.external_encoders import canonical, is_factory
 from crl.finetune.algorithms import get_algorithm
 from crl.finetune.methods import baseline_names
 from crl.pretrain.objectives import OBJECTIVES, get_objective
@@ -45,6 +46,8 @@ ANCHOR_POLICIES = ("seeker", "scripted", "oracle")
 planner (the headroom over every learned arm) above."""
 RANDOM_ANCHOR = "random"
 """The trained lower anchor's method name: SAC on a frozen randomly initialised encoder (arm ``random-frozen``)."""
+OWN_ENCODER = "own"
+"""The objective an arm of ``ReproduceConfig.encoders`` records for its runs: an encoder crl did not pretrain."""
 CONTROL_ANCHOR = "control"
 """The positive control's method name (arm ``control-frozen``): the SAC + RAE objective's encoder of the first
 pretrain seed, frozen, fed each frame's mean depth alone (``input_pooling`` = the image size); the gate on the
@@ -82,6 +85,8 @@ class Arm:
     pretrain_seeds: tuple[int | None, ...]
     """``None``: no pretraining (table 7's baselines learn their encoder from scratch)."""
     finetune_seeds: tuple[int, ...]
+    factory: str | None = None
+    """An encoder of the researcher's own (``module:function``), for an arm of ``ReproduceConfig.encoders``."""
 
     @property
     def main(self) -> bool:
@@ -103,6 +108,12 @@ def arms(cfg: ReproduceConfig) -> list[Arm]:
                        f"{objective} encoder ({' + '.join(get_objective(objective).terms)}), {cfg.encoder_mode}",
                        tuple(int(s) for s in (cfg.pretrain_seeds if main else cfg.pretrain_seeds[:1])),
                        finetune_seeds if main else few))
+    for entry in cfg.encoders:
+        name, _, source = (part.strip() for part in entry.partition("="))
+        if not is_factory(source):
+            raise UserError(f"encoder {entry!r}: {source!r} is not module:function or file.py:function")
+        out.append(Arm(f"{name}-frozen", name, "frozen", f"{name}: your encoder ({source}), frozen", (None,),
+                       finetune_seeds, factory=canonical(source)))
     for baseline in cfg.baselines:
         out.append(Arm(f"{baseline}-scratch", baseline, "scratch", f"{baseline}: SAC+RAE from scratch on images",
                        (None,), few))
@@ -183,7 +194,9 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and t
                 online = {"online_objective": arm.method} if arm.mode == "online-crl" else {}
             for finetune_seed in arm.finetune_seeds:
                 name = Run(arm.label, pretrain_seed, finetune_seed).name
-                if arm.method == RANDOM_ANCHOR:  # the arms' SAC budget on features that know nothing of depth
+                if arm.factory is not None:  # the same budget on a researcher's own encoder
+                    settings, objective = dict(encoder=arm.factory, encoder_mode="frozen", method="crl"), OWN_ENCODER
+                elif arm.method == RANDOM_ANCHOR:  # the arms' SAC budget on features that know nothing of depth
                     settings = dict(encoder=RANDOM_ENCODER, encoder_mode="frozen", method="crl")
                 elif arm.method == CONTROL_ANCHOR:  # the same budget on the reference encoder's coarser view
                     settings = dict(encoder=encoder, encoder_mode="frozen", method="crl",
@@ -206,12 +219,14 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and t
                 stages.append(stage)
                 runs.setdefault(arm.label, []).append(stage)
     anchor = [label for label in runs if label.startswith((f"{RANDOM_ANCHOR}-", f"{CONTROL_ANCHOR}-"))]
-    main = [a.label for a in arms(cfg) if a.main and a.label in runs] or [label for label in runs if label not in anchor]
+    own = [a.label for a in arms(cfg) if a.factory is not None]
+    main = [a.label for a in arms(cfg) if a.main and a.label in runs] or [
+        label for label in runs if label not in anchor + own]
     for suite in cfg.suites:
         ablation = SUITES.get(suite).ablation
         labels = [label for label in runs if label not in anchor] if ablation else main
         if suite == STUDY_SUITE:
-            labels = labels + anchor
+            labels = labels + [label for label in own if label not in labels] + anchor
         specs: list[str | PolicySpec] = [PolicySpec(f"{run.config.out}:{cfg.selection}", label, run.run)
                                           for label in labels for run in runs[label]]
         if suite == STUDY_SUITE and cfg.sensitivity_last and cfg.selection != "last":

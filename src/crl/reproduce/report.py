@@ -21,7 +21,7 @@ from crl.jsonio import strict_dumps
 from crl.learning_curves import CURVE_WINDOW
 from crl.provenance import git_commit, machine, versions
 from crl.reproduce.report_designs import design_section
-from crl.reproduce.report_study import secondary_sections, study_section, study_statistics
+from crl.reproduce.report_study import own_encoder_section, secondary_sections, study_section, study_statistics
 from crl.reproduce.running import ReproduceResult
 from crl.reproduce.stages import Stage
 from crl.run_files import FIGURES_DIR, METRICS_JSON, REPORT_MD, STUDY_JSON
@@ -209,7 +209,7 @@ def write_report(cfg: ReproduceConfig, stages: list[Stage], result: ReproduceRes
              "are printed beside ours for reference only (other simulator, other scenes).", "",
              f"Written {time.strftime('%Y-%m-%d %H:%M:%S')}.", "",
              *study_with_figures(cfg, stages, statistics, figures, "", rel, pilot=pilot),
-             *design_section(designs or [], budget_s), *secondary]
+             *own_encoder_section(stages), *design_section(designs or [], budget_s), *secondary]
     if beside:
         other_cfg, other_stages, other = beside
         protocol = other[other_cfg.selection].get("protocol") or "another protocol"

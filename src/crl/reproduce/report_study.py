@@ -15,6 +15,7 @@ from crl.evaluate.tables import _finite, _table, method_name
 from crl.evaluate.trials_file import read_trials
 from crl.finetune.algorithms import ALGORITHMS, get_algorithm
 from crl.finetune.selection import SELECTION_RULE, read_scores, select
+from crl.reproduce.plan import OWN_ENCODER
 from crl.reproduce.stages import Stage
 from crl.run_identity import Run
 
@@ -35,21 +36,29 @@ def study_stages(stages: list[Stage]) -> list[Stage]:
     return [s for s in stages if s.protocol.suite(s.config) == between_runs.STUDY_SUITE]
 
 
+def _study_trials(stages: list[Stage], stage: Stage | None) -> tuple[list[dict], list[str], str, dict] | None:
+    """One study evaluation's (the primary by default) trials, labels, reference arm (SAC + RAE) and bootstrap
+    options; None where it did not run or flew no reference."""
+    stage = stage or next(iter(study_stages(stages)), None)
+    if stage is None or not (Path(stage.config.out) / "trials.csv").is_file():
+        return None
+    trials = read_trials(Path(stage.config.out) / "trials.csv")
+    labels = list(dict.fromkeys(t["policy"] for t in trials))
+    reference = next((label for label in labels if not label.endswith("-last") and is_rae_arm(label)), None)
+    options = dict(confidence=stage.config.confidence, resamples=stage.config.bootstrap_resamples,
+                   seed=stage.config.seed)
+    return None if reference is None else (trials, labels, reference, options)
+
+
 def study_statistics(stages: list[Stage], selection: str, stage: Stage | None = None) -> dict[str, dict]:
     """The between-run statistics of one study evaluation (the primary by default), for the selected policies
     and (if flown) the last ones."""
-    stage = stage or next(iter(study_stages(stages)), None)
-    if stage is None or not (Path(stage.config.out) / "trials.csv").is_file():
+    found = _study_trials(stages, stage)
+    if found is None:
         return {}
-    trials = read_trials(Path(stage.config.out) / "trials.csv")
-    labels = list(dict.fromkeys(t["policy"] for t in trials))
+    trials, labels, reference, options = found
     main = [label for label in labels if not label.endswith("-last")]
-    reference = next((label for label in main if is_rae_arm(label)), None)
     treatment = next((label for label in main if arm_method(label) == "crl"), None)
-    if reference is None:
-        return {}
-    options = dict(confidence=stage.config.confidence, resamples=stage.config.bootstrap_resamples,
-                   seed=stage.config.seed)
     out = {selection: between_runs.study(trials, reference, treatment, **options)}
     if f"{reference}-last" in labels and f"{treatment}-last" in labels:
         out["last"] = between_runs.study(trials, f"{reference}-last", f"{treatment}-last", **options)
@@ -324,3 +333,39 @@ def _selected_cell(stages: list[Stage], row: dict, selection: str) -> str:
                 return "—"
             return f"{score.episode}: {100 * score.success_rate:.0f}%"
     return "—"
+
+
+def own_encoder_section(stages: list[Stage]) -> list[str]:
+    """Each encoder of the researcher's own (``ReproduceConfig.encoders``) against SAC + RAE on the study's layouts,
+    with the same crossed intervals; the decision rule and its gates stay CRL's."""
+    found = _study_trials(stages, None)
+    if found is None:
+        return []
+    trials, labels, reference, options = found
+    own = [label for label in labels if any(t["policy"] == label and t.get("objective") == OWN_ENCODER
+                                            for t in trials)]
+    rows = []
+    for label in own:
+        result = between_runs.study(trials, reference, label, **options)
+        if "error" in result:
+            rows.append([f"`{label}`", "—", "—", "—", "—", "—", result["error"]])
+            continue
+        arm = result["arms"][label]
+        rows.append([f"`{label}`", str(arm["runs"]), _pct(arm["sr_cube"]), _pct(arm["sr_unseen"]),
+                     _pp(result["seen_effect"]), _pp(result["main_effect"]), _pp(result["did"])])
+    if not rows:
+        return []
+    return ["## Encoders of your own against SAC + RAE", "",
+            "Each flew the study suite with the arms, on the same layouts; intervals are crossed (runs and layouts "
+            f"resampled, {100 * options['confidence']:.0f} %). The gates and the decision rule above are the study's "
+            "(CRL against SAC + RAE); these rows describe your encoders, they decide nothing.", "",
+            *_table(["Arm", "Runs", "SR cube (%)", "SR unseen (%)", "Cube - SAC + RAE (pp)",
+                     "Unseen - SAC + RAE (pp)", "DiD against SAC + RAE (pp)"], rows), ""]
+
+
+def _pct(e: dict) -> str:
+    return f"{100 * e['value']:.1f} [{100 * e['low']:.1f}, {100 * e['high']:.1f}]"
+
+
+def _pp(e: dict) -> str:
+    return f"{100 * e['value']:+.1f} [{100 * e['low']:+.1f}, {100 * e['high']:+.1f}]"
