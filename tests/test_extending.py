@@ -370,3 +370,57 @@ def test_an_encoder_of_your_own_is_an_arm_of_a_study(tmp_path, crl_in_process):
                       ("own=not-a-factory", "is not valid; give NAME=module:function")):
         refused = crl_in_process(*args[:-2], "--encoder", bad, "--out", str(tmp_path / "other"), "--dry-run")
         assert refused.returncode == 2 and said in refused.stderr and len(refused.stderr.strip().splitlines()) == 1
+
+
+WIDE_ENCODER = """
+import torch
+from torch import nn
+
+
+def wide(features=8, scale=20.0):
+    torch.manual_seed(1)
+    return nn.Sequential(nn.Conv2d(4, 4, 3, stride=4), nn.AdaptiveAvgPool2d(2), nn.Flatten(), nn.Linear(16, features),
+                         nn.Tanh())
+"""
+
+
+def test_an_encoder_of_your_own_takes_keyword_arguments_weights_and_an_entry_point(smoke_dataset, tmp_path,
+                                                                                      crl_in_process, monkeypatch):
+    """``file.py:function(features=16, weights='w.pt')``: the factory's arguments, then crl loads the weights; the
+    policy file keeps the weights it trained on, so evaluate needs neither the file nor the weights' path again."""
+    import importlib.metadata
+
+    from crl.external_encoders import ENTRY_POINTS, build, canonical
+
+    (tmp_path / "mine.py").write_text(WIDE_ENCODER)
+    trained = build(f"{tmp_path / 'mine.py'}:wide(features=16)", 4, 32).module
+    with torch.no_grad():
+        for parameter in trained.parameters():
+            parameter.add_(1.0)  # weights the factory alone does not give
+    torch.save(trained.state_dict(), tmp_path / "w.pt")
+    monkeypatch.chdir(tmp_path)
+    source = "mine.py:wide(features=16, weights='w.pt')"
+    built = build(source, 4, 32)
+    assert built.feature_dim == 16 and all(torch.equal(a, b) for a, b in zip(
+        built.module.state_dict().values(), trained.state_dict().values()))
+    assert canonical(source) == f"{tmp_path / 'mine.py'}:wide(features=16, weights={str(tmp_path / 'w.pt')!r})"
+    result = crl_in_process("finetune", "--preset", "smoke", "--encoder", source, "--encoder-mode", "frozen",
+                            "--out", str(tmp_path / "own"), "--quiet")
+    assert result.returncode == 0, result.stderr
+    (tmp_path / "w.pt").unlink()  # the policy file has the weights: evaluate does not read them again
+    flown = crl_in_process("evaluate", "--preset", "smoke", "--policy", f"own={tmp_path / 'own' / 'policy.pt'}",
+                           "--episodes", "1", "--seeds", "1", "--set", "plots=false", "--out", str(tmp_path / "eval"),
+                           "--quiet")
+    assert flown.returncode == 0, flown.stderr
+    for bad, said in (("mine.py:wide(16)", "must be keywords with literal values"),
+                      ("mine.py:wide(features=16, weights='absent.pt')", "do not load into the module"),
+                      ("entry:nobody", f"no installed package declares 'nobody' in the entry-point group {ENTRY_POINTS!r}")):
+        refused = crl_in_process("probe", bad, str(smoke_dataset), "--out", str(tmp_path / "probe"))
+        assert refused.returncode == 2 and said in refused.stderr and len(refused.stderr.strip().splitlines()) == 1
+    point = importlib.metadata.EntryPoint("theirs", "mine_package:wide", ENTRY_POINTS)
+    monkeypatch.setattr(importlib.metadata, "entry_points", lambda group=None: [point] if group == ENTRY_POINTS else [])
+    monkeypatch.syspath_prepend(str(tmp_path / "pkg"))
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "mine_package.py").write_text(WIDE_ENCODER)
+    assert canonical("entry:theirs(features=4)") == "mine_package:wide(features=4)"
+    assert build("entry:theirs(features=4)", 4, 32).feature_dim == 4

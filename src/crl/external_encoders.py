@@ -1,17 +1,23 @@
-"""A researcher's own encoder, named by its factory: ``module:function`` or ``path/to/file.py:function``.
+"""A researcher's own encoder, named by its factory: ``module:function``, ``path/to/file.py:function`` or
+``entry:NAME`` (an installed package's entry point in ``crl.encoders``), with optional keyword arguments:
+``mine.py:cnn(features=64, weights="w.pt")``.
 
-The factory takes no arguments (weights and settings are its own business: load them inside it) and returns a
-``torch.nn.Module`` that maps depth stacks in metres ``[B, stack, H, W]`` to features ``[B, d]``. ``crl probe``
-probes it, ``crl finetune --encoder-mode frozen`` trains the policy head on its features, and the policy file records
+The factory is called with the keyword arguments (literals) and returns a ``torch.nn.Module``; ``weights``, crl's own
+keyword, is a state-dict file loaded into it afterwards. The module maps depth stacks in metres ``[B, stack, H, W]``
+to features ``[B, d]``. ``crl probe`` probes it, ``crl finetune --encoder-mode frozen`` trains the policy head on its
+features, and the policy file records
 the factory and the module's weights, so ``crl evaluate`` flies it like any other policy. Its input is checked by
 one pass on the dataset's or world's shape before any work: a module that cannot take it is one line, exit 2.
 """
 
 from __future__ import annotations
 
+import ast
 import hashlib
 import importlib
+import importlib.metadata
 import importlib.util
+import pickle
 import re
 import sys
 from dataclasses import dataclass
@@ -19,7 +25,13 @@ from pathlib import Path
 
 from crl.errors import UserError
 
-FACTORY = re.compile(r"^(?P<module>[A-Za-z_][\w.]*|.+\.py):(?P<function>[A-Za-z_]\w*)$")
+FACTORY = re.compile(r"^(?P<module>[A-Za-z_][\w.]*|.+?\.py):(?P<function>[A-Za-z_]\w*)(?:\((?P<kwargs>.*)\))?$",
+                     re.DOTALL)
+"""``module:function``, ``path/to/file.py:function`` or ``entry:NAME``, each with optional keyword arguments."""
+ENTRY_POINTS = "crl.encoders"
+"""The entry-point group ``entry:NAME`` looks in: a package declares ``NAME = "its.module:function"`` there."""
+WEIGHTS = "weights"
+"""The keyword crl keeps for itself: a state-dict file loaded into the module after the factory built it."""
 
 
 def is_factory(source: str | None) -> bool:
@@ -27,13 +39,65 @@ def is_factory(source: str | None) -> bool:
     return bool(source) and FACTORY.match(str(source)) is not None and not Path(str(source)).is_file()
 
 
-def canonical(source: str) -> str:
-    """The factory as a policy file records it: a file's path made absolute, so workers and later runs find it."""
+@dataclass(frozen=True)
+class Factory:
+    """A parsed factory: where the function is, its keyword arguments and the weights file crl loads (or None)."""
+
+    module: str
+    function: str
+    kwargs: dict
+    weights: str | None
+
+
+def parse(source: str) -> Factory:
+    """``source`` as a ``Factory``: keyword arguments must be literals (``features=64, weights="w.pt"``); an entry
+    point is looked up in ``ENTRY_POINTS``."""
     match = FACTORY.match(source)
-    module = match["module"]
+    if match is None:
+        raise UserError(f"encoder factory {source!r} is not module:function, path/to/file.py:function or entry:NAME "
+                        "(each with optional keyword arguments, e.g. mine.py:cnn(features=64, weights='w.pt'))")
+    kwargs = {}
+    if match["kwargs"] is not None and match["kwargs"].strip():
+        try:
+            call = ast.parse(f"f({match['kwargs']})", mode="eval").body
+            if call.args:
+                raise ValueError("positional arguments")
+            kwargs = {k.arg: ast.literal_eval(k.value) for k in call.keywords}
+            if None in kwargs:
+                raise ValueError("**")
+        except (SyntaxError, ValueError) as error:
+            raise UserError(f"encoder factory {source!r}: its arguments must be keywords with literal values, such as "
+                            f"(features=64, weights='w.pt') ({error})".splitlines()[0]) from None
+    weights = kwargs.pop(WEIGHTS, None)
+    if weights is not None and not isinstance(weights, str):
+        raise UserError(f"encoder factory {source!r}: weights must be a file path, got {weights!r}")
+    module, function = match["module"], match["function"]
+    if module == "entry":
+        module, function = _entry_point(function, source)
+    return Factory(module, function, kwargs, weights)
+
+
+def _entry_point(name: str, source: str) -> tuple[str, str]:
+    found = [e for e in importlib.metadata.entry_points(group=ENTRY_POINTS) if e.name == name]
+    if not found:
+        raise UserError(f"encoder factory {source!r}: no installed package declares {name!r} in the entry-point "
+                        f"group {ENTRY_POINTS!r}; install it, or name module:function")
+    module, _, function = found[0].value.partition(":")
+    return module.strip(), function.strip()
+
+
+def canonical(source: str) -> str:
+    """The factory as a policy file records it: an entry point resolved, a file's path and the weights' made
+    absolute, so workers and later runs find them."""
+    factory = parse(source)
+    module = factory.module
     if module.endswith(".py"):
         module = str(Path(module).expanduser().resolve())
-    return f"{module}:{match['function']}"
+    kwargs = dict(factory.kwargs)
+    if factory.weights is not None:
+        kwargs[WEIGHTS] = str(Path(factory.weights).expanduser().resolve())
+    arguments = ", ".join(f"{key}={value!r}" for key, value in kwargs.items())
+    return f"{module}:{factory.function}" + (f"({arguments})" if arguments else "")
 
 
 def _module(name: str, source: str):
@@ -70,23 +134,30 @@ class ExternalEncoder:
     feature_dim: int
 
 
-def build(source: str, stack: int, image_size: int, device: str = "cpu") -> ExternalEncoder:
-    """The factory's module, checked on one batch of depth ``[2, stack, image_size, image_size]``, all 5 m."""
+def build(source: str, stack: int, image_size: int, device: str = "cpu", load_weights: bool = True) -> ExternalEncoder:
+    """The factory's module (called with its keyword arguments, then its ``weights`` file loaded unless
+    ``load_weights`` is off: a policy file brings its own), checked on one batch of depth
+    ``[2, stack, image_size, image_size]``, all 5 m."""
     import torch
 
-    match = FACTORY.match(source)
-    if match is None:
-        raise UserError(f"encoder factory {source!r} is not module:function or path/to/file.py:function")
-    factory = getattr(_module(match["module"], source), match["function"], None)
+    parsed = parse(source)
+    factory = getattr(_module(parsed.module, source), parsed.function, None)
     if not callable(factory):
-        raise UserError(f"encoder factory {source!r}: {match['module']!r} has no function {match['function']!r}")
+        raise UserError(f"encoder factory {source!r}: {parsed.module!r} has no function {parsed.function!r}")
     try:
-        module = factory()
+        module = factory(**parsed.kwargs)
     except Exception as error:
         raise UserError(f"encoder factory {source!r} failed ({type(error).__name__}: {error})".splitlines()[0]
                         ) from None
     if not isinstance(module, torch.nn.Module):
         raise UserError(f"encoder factory {source!r} returned a {type(module).__name__}, not a torch.nn.Module")
+    if parsed.weights is not None and load_weights:
+        try:
+            state = torch.load(Path(parsed.weights).expanduser(), map_location="cpu", weights_only=True)
+            module.load_state_dict(state)
+        except (OSError, RuntimeError, TypeError, AttributeError, pickle.UnpicklingError) as error:
+            raise UserError(f"encoder factory {source!r}: its weights {parsed.weights!r} do not load into the module "
+                            f"({type(error).__name__}: {error})".splitlines()[0]) from None
     module = module.to(device).eval()
     shape = (2, stack, image_size, image_size)
     try:

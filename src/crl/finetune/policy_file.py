@@ -111,7 +111,7 @@ def load_policy(path: str | Path, sim_config: SimConfig | None = None,
             check_spec(spec, EncoderSpec.from_sim(sim_config), where=f"policy {str(path)!r}")
         method = get_method(payload["method"])
         if payload.get("encoder_factory"):
-            encoder = build(payload["encoder_factory"], spec.stack, spec.image_size).module
+            encoder = build(payload["encoder_factory"], spec.stack, spec.image_size, load_weights=False).module
             encoder.load_state_dict(payload["encoder"])
             check_finite_weights(encoder)
         elif method.build_encoder is None:
