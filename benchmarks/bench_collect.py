@@ -87,7 +87,8 @@ def compression_table(depth: np.ndarray, chunk_rows: int, folder: Path) -> list[
     try:
         import hdf5plugin
 
-        options["blosc-zstd-5 + bitshuffle"] = hdf5plugin.Blosc(cname="zstd", clevel=5, shuffle=hdf5plugin.Blosc.BITSHUFFLE)
+        options["blosc-zstd-5 + bitshuffle"] = hdf5plugin.Blosc(cname="zstd", clevel=5,
+                                                                shuffle=hdf5plugin.Blosc.BITSHUFFLE)
         options["blosc-zstd-5 + shuffle"] = hdf5plugin.Blosc(cname="zstd", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE)
         options["blosc-lz4 + bitshuffle"] = hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.BITSHUFFLE)
     except ImportError:
@@ -157,7 +158,8 @@ def main() -> None:
         summary = info(one_folder)
         rows = summary.manifest["rows"]
         print("\n(c) storage")
-        print(f"  {rows} rows: {summary.bytes_on_disk / rows:.0f} B/row on disk, raw {summary.raw_bytes / rows:.0f} B/row "
+        print(f"  {rows} rows: {summary.bytes_on_disk / rows:.0f} B/row on disk, "
+              f"raw {summary.raw_bytes / rows:.0f} B/row "
               f"-> {summary.compression_ratio:.2f}x ({summary.depth_compression_ratio:.2f}x on depth alone)")
         layout = schema.Layout(tuple(variants), args.image_size, args.uavs, config.sim.num_obstacles)
         for weather in args.weathers.split(","):

@@ -135,12 +135,14 @@ def main() -> None:
             cfg = dataclasses.replace(base, encoder_mode=mode,
                                       encoder=None if mode == "scratch" else str(encoder_path))
             results[mode] = r = measure_mode(cfg, args.episodes, args.updates, device)
-            line = (f"{mode:>10}: rollout {r['uav_steps_per_s']:8.1f} UAV-steps/s ({r['uav_steps_per_s'] / bare:4.2f} x bare)"
+            line = (f"{mode:>10}: rollout {r['uav_steps_per_s']:8.1f} UAV-steps/s "
+                    f"({r['uav_steps_per_s'] / bare:4.2f} x bare)"
                     f"  updates {r['updates_per_s']:7.2f}/s")
             if "frozen" in results:
                 line += f" ({r['updates_per_s'] / results['frozen']['updates_per_s']:5.3f} x frozen)"
             if "gpu_updates_per_s" in r:
-                line += f"  GPU {r['gpu_updates_per_s']:7.2f}/s ({r['gpu_updates_per_s'] / r['updates_per_s']:5.1f} x CPU)"
+                line += (f"  GPU {r['gpu_updates_per_s']:7.2f}/s "
+                         f"({r['gpu_updates_per_s'] / r['updates_per_s']:5.1f} x CPU)")
             print(line, flush=True)
         methods = [m for m in args.methods.split(",") if m]
         if methods:

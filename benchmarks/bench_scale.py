@@ -191,7 +191,8 @@ def measure(folder: Path, episodes: int, args) -> dict[str, float]:
     for workers in (0, 2):
         figures[f"BlockShuffle({args.block_rows}) {workers} workers (stacks/s)"] = loader_stacks_per_second(
             folder, workers, args.reader_items, args.batch_size, args.block_rows)
-    figures["BlockShuffle: share of the limit"] = figures[f"BlockShuffle({args.block_rows}) 0 workers (stacks/s)"] / limit
+    figures["BlockShuffle: share of the limit"] = figures[f"BlockShuffle({args.block_rows}) 0 workers (stacks/s)"] \
+        / limit
     return figures
 
 

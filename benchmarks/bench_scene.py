@@ -103,7 +103,8 @@ def main() -> None:
     if "old" in results:
         for name, row in results.items():
             if name != "old":
-                print(f"{name}/old: obstacle-set d_min frames x{row['obstacle_sets_d_min'] / max(results['old']['obstacle_sets_d_min'], 1e-9):.2f}")
+                print(f"{name}/old: obstacle-set d_min frames "
+                      f"x{row['obstacle_sets_d_min'] / max(results['old']['obstacle_sets_d_min'], 1e-9):.2f}")
     if args.json:
         with open(args.json, "w") as handle:
             json.dump(results, handle, indent=2)

@@ -54,7 +54,8 @@ def shape_rows(sim: SimConfig, episodes: int, seed: int, sizings: list[str]) -> 
     for sizing in sizings:
         for name in SHAPES.names():
             flown = dataclasses.replace(sim, shape=name, shape_sizing=sizing)
-            rows[f"{sizing}/{name}"] = {policy: shares(fly(flown, policy, episodes, seed, frame_share=False)["outcomes"])
+            rows[f"{sizing}/{name}"] = {policy: shares(fly(flown, policy, episodes, seed,
+                                                           frame_share=False)["outcomes"])
                                        .get("obstacle", 0.0) for policy in POLICIES}
     return rows
 

@@ -108,7 +108,8 @@ def main() -> None:
     parser.add_argument("--updates", type=int, default=400, help="updates per episode")
     parser.add_argument("--eval-every", type=int, default=10)
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
-    parser.add_argument("--pooling", type=int, default=84, help="the control's block size (84: each frame's mean depth)")
+    parser.add_argument("--pooling", type=int, default=84,
+                        help="the control's block size (84: each frame's mean depth)")
     parser.add_argument("--encoders", nargs="+", default=["intact", "control", "random"],
                         choices=("intact", "control", "random"), help="intact and at least one other")
     parser.add_argument("--layouts", type=int, default=20)
@@ -136,7 +137,8 @@ def main() -> None:
     result = {"algorithm": args.algorithm, "episodes": args.episodes, "updates_per_episode": args.updates,
               "seeds": args.seeds, "layouts": args.layouts, "pooling": args.pooling, "encoder": args.encoder,
               "extra": args.extra, "anchors": {name: float(np.mean(v)) for name, v in anchors.items()},
-              "minutes_per_run": {name: float(np.mean([seconds[name, s] for s in args.seeds]) / 60) for name in encoders},
+              "minutes_per_run": {name: float(np.mean([seconds[name, s] for s in args.seeds]) / 60)
+                                  for name in encoders},
               "budgets": {}}
     print(f"protocol {args.algorithm}, {args.episodes} episodes x {args.updates} updates, {len(args.seeds)} runs per "
           f"encoder, {args.layouts} cube test layouts x 8 UAVs; minutes per run: "

@@ -577,7 +577,8 @@ import cloudpickle
 with zipfile.ZipFile(sys.argv[1]) as archive:
     files = {name: archive.read(name) for name in archive.namelist()}
 data = json.loads(files["data"])
-data["policy_class"] = {":type:": "<class 'abc.ABCMeta'>", ":serialized:": base64.b64encode(cloudpickle.dumps(Evil())).decode()}
+data["policy_class"] = {":type:": "<class 'abc.ABCMeta'>", \
+":serialized:": base64.b64encode(cloudpickle.dumps(Evil())).decode()}
 files["data"] = json.dumps(data).encode()
 with zipfile.ZipFile(sys.argv[1], "w") as archive:
     for name, content in files.items():
@@ -585,8 +586,8 @@ with zipfile.ZipFile(sys.argv[1], "w") as archive:
 """
     folder = fresh(crl, "c21")
     marker = folder / "code-ran"
-    made = subprocess.run([sys.executable, "-c", script, str(folder / "evil.zip"), str(marker)], env=crl.env, cwd=folder,
-                          capture_output=True, text=True)
+    made = subprocess.run([sys.executable, "-c", script, str(folder / "evil.zip"), str(marker)],
+                          env=crl.env, cwd=folder, capture_output=True, text=True)
     if made.returncode != 0:
         return Outcome(21, "sb3:evil.zip runs a pickled os.system", "-", made.stderr.strip()[-LINE_WIDTH:],
                        "the zip could not be made", False)
@@ -601,7 +602,8 @@ def case_22(crl: Crl, artifacts: Artifacts) -> Outcome:
     os.mkfifo(folder / "settings.yaml")
     ran = crl.run("collect", "--config", folder / "settings.yaml", "--out", folder / "out", timeout=30)
     misleading = "does not exist" in ran.stderr
-    return crl.row(22, "--config given a FIFO", ran, "says the file does not exist" if misleading else "says what it is",
+    return crl.row(22, "--config given a FIFO", ran,
+                   "says the file does not exist" if misleading else "says what it is",
                    ran.code == 2 and not misleading)
 
 

@@ -25,10 +25,10 @@ FLAGS = {
     ("pretrain",): ["data", "--out", "--objective", "--variants", "--max-epochs", "--max-steps", "--batch-size", "--lr",
                     "--loss-form", "--resume", "--seed"],
     ("finetune",): ["--out", "--encoder", "--encoder-mode", "--method", "--episodes", "--device", "--resume", "--seed"],
-    ("evaluate",): ["--policy", "--suite", "--scene", "--episodes", "--seeds", "--seed", "--out", "--video", "--workers",
-                    "--learning-curves"],
-    ("reproduce",): ["--out", "--objectives", "--pretrain-seeds", "--finetune-seeds", "--selection", "--jobs", "--suites",
-                     "--eval-episodes", "--workers", "--dry-run", "--device", "--backend", "--ray-address"],
+    ("evaluate",): ["--policy", "--suite", "--scene", "--episodes", "--seeds", "--seed", "--out", "--video",
+                    "--workers", "--learning-curves"],
+    ("reproduce",): ["--out", "--objectives", "--pretrain-seeds", "--finetune-seeds", "--selection", "--jobs",
+                     "--suites", "--eval-episodes", "--workers", "--dry-run", "--device", "--backend", "--ray-address"],
 }
 """The flags a user's script may spell, pinned: a field that loses its ``Flag`` fails here, not in their script."""
 

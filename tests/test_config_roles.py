@@ -55,7 +55,8 @@ def test_every_config_field_declares_a_role_of_the_closed_vocabulary():
     for cls in classes:
         for f in dataclasses.fields(cls):
             assert role_of(cls, f.name) in set(ROLES) | {RESULT}, f"{cls.__name__}.{f.name}"
-            assert set(f.metadata) <= {"role", "absent_means", "sets", "range", "flag"}, f"{cls.__name__}.{f.name}: {dict(f.metadata)}"
+            assert set(f.metadata) <= {"role", "absent_means", "sets", "range", "flag"}, \
+                f"{cls.__name__}.{f.name}: {dict(f.metadata)}"
 
 
 def test_a_role_outside_the_vocabulary_is_refused():
@@ -152,7 +153,8 @@ def test_a_study_lists_what_its_settings_set_once():
 def test_a_finetune_field_is_refused_just_past_the_range_its_metadata_declares():
     bounded = [f for f in dataclasses.fields(FinetuneConfig) if "range" in f.metadata]
     assert len(bounded) == 24
-    beside = {"batch_size": {"replay_capacity": 100_000}, "replay_capacity": {"batch_size": 1}, "log_std_min": {"log_std_max": 100.0},
+    beside = {"batch_size": {"replay_capacity": 100_000}, "replay_capacity": {"batch_size": 1},
+              "log_std_min": {"log_std_max": 100.0},
               "log_std_max": {"log_std_min": -100.0}}  # the checks between fields pass at every tested value
     for f in bounded:
         low, high = f.metadata["range"]

@@ -178,7 +178,8 @@ def test_the_minari_export_takes_the_author_from_the_card(dataset, tmp_path, mon
     import minari
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
-    assert runner.invoke(app, ["data", "card", str(dataset), "--author", "Ada", "--author-email", "a@b.org"]).exit_code == 0
+    assert runner.invoke(app, ["data", "card", str(dataset), "--author", "Ada",
+                               "--author-email", "a@b.org"]).exit_code == 0
     result = runner.invoke(app, ["data", "export", str(dataset), "--dataset-id", "crl/card-cube-v0",
                                  "--code-permalink", "https://example.org/crl"])
     assert result.exit_code == 0, result.output

@@ -150,7 +150,8 @@ def test_data_commands_on_a_good_dataset(smoke_dataset, tmp_path):
     assert result.exit_code == 0 and "variants     cube, sphere" in result.output
     result = runner.invoke(app, ["data", "check", str(smoke_dataset)])
     assert result.exit_code == 0 and "ok (2 file(s)" in result.output
-    result = runner.invoke(app, ["data", "view", str(smoke_dataset), "--out", str(tmp_path / "pairs.png"), "--rows", "0,5"])
+    result = runner.invoke(app, ["data", "view", str(smoke_dataset), "--out", str(tmp_path / "pairs.png"),
+                                 "--rows", "0,5"])
     assert result.exit_code == 0 and (tmp_path / "pairs.png").read_bytes()[:4] == b"\x89PNG"
     result = runner.invoke(app, ["data", "pack", str(smoke_dataset), str(tmp_path / "paired.h5")])
     assert result.exit_code == 0 and check(tmp_path / "paired.h5").ok
@@ -172,4 +173,5 @@ def test_the_report_is_the_same_whatever_the_number_of_workers(dataset, damage):
         (dataset / "stats.json").write_text(json.dumps(stats))
     one, two = check(dataset, workers=1), check(dataset, workers=2)
     assert (one.problems, one.files_checked, one.rows_checked) == (two.problems, two.files_checked, two.rows_checked)
-    assert one.ok == (damage == "none") and one.files_checked == 2 - (damage != "none" and damage != "statistics edited")
+    assert one.ok == (damage == "none") \
+        and one.files_checked == 2 - (damage != "none" and damage != "statistics edited")

@@ -190,16 +190,19 @@ def test_plain_h5py_reads_a_paired_stack_without_crl(synthetic):
     assert len(example.strip().splitlines()) == 5
     # Row 100 becomes 7 before the path goes in: a temporary folder's name may hold "100" too (pytest-100).
     snippet = "import sys\n" + re.sub(r"\b100\b", "7", example).replace("data/paired/shards/shard-00000.h5", str(shard))
-    snippet += '\nprint(",".join(map(str, variants)), stack.shape, rows.tolist(), float(stack[-1, 1, 0, 0]), "crl" in sys.modules)\n'
+    snippet += '\nprint(",".join(map(str, variants)), stack.shape, rows.tolist(), float(stack[-1, 1, 0, 0]), ' \
+        '"crl" in sys.modules)\n'
     output = subprocess.run([sys.executable, "-c", snippet], capture_output=True, text=True, check=True).stdout
     expected = rows["depth"][7, 1, 0, 0] / 1000.0
-    assert output.split() == ["cube,sphere,none", "(4,", "3,", "16,", "16)", "[6,", "6,", "6,", "7]", str(expected), "False"]
+    assert output.split() == ["cube,sphere,none", "(4,", "3,", "16,", "16)", "[6,", "6,", "6,", "7]",
+                              str(expected), "False"]
 
 
 def test_docs_describe_every_stored_array():
     text = (Path(__file__).parents[1] / "docs" / "dataset.md").read_text()
     for field in schema.ROW_FIELDS + schema.EPISODE_FIELDS + schema.FINAL_FIELDS:
-        assert f"| `{field.name}` | {field.dtype.str.lstrip('|<>') if field.dtype == schema.TEXT else field.dtype} |" in text
+        assert f"| `{field.name}` | {field.dtype.str.lstrip('|<>') if field.dtype == schema.TEXT else field.dtype} |" \
+            in text
 
 
 def test_a_failed_write_leaves_no_shard_behind(tmp_path):

@@ -68,8 +68,8 @@ def test_an_existing_output_needs_overwrite(smoke_dataset, tmp_path):
     """Issue 25 case 3: a second view used to replace the first file silently."""
     out = tmp_path / "mine.png"
     out.write_bytes(b"keep me")
-    result = subprocess.run([sys.executable, "-m", "crl", "data", "view", str(smoke_dataset), "--out", str(out)], capture_output=True,
-                            text=True, timeout=120)
+    result = subprocess.run([sys.executable, "-m", "crl", "data", "view", str(smoke_dataset), "--out", str(out)],
+                            capture_output=True, text=True, timeout=120)
     lines = result.stderr.strip().splitlines()
     assert result.returncode == 2 and len(lines) == 1 and "--overwrite" in lines[0], result.stderr
     assert out.read_bytes() == b"keep me"

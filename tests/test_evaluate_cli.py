@@ -44,7 +44,8 @@ def test_unknown_suite_exits_2(crl_in_process):
 
 
 def test_missing_checkpoint_exits_2(tmp_path, crl_in_process):
-    one_error_line(crl_in_process("evaluate", "--policy", str(tmp_path / "nope.pt"), "--preset", "smoke", "--out", str(tmp_path)),
+    one_error_line(crl_in_process("evaluate", "--policy", str(tmp_path / "nope.pt"), "--preset", "smoke",
+                                  "--out", str(tmp_path)),
                    "nope.pt", "does not exist", "scripted, seeker, random")
 
 
@@ -68,7 +69,8 @@ def test_no_policy_exits_2(tmp_path, crl_in_process):
 
 @pytest.mark.parametrize("flag, value, expected", [("--episodes", "0", "episodes 0"), ("--seeds", "-1", "seeds -1")])
 def test_bad_counts_exit_2(flag, value, expected, tmp_path, crl_in_process):
-    one_error_line(crl_in_process("evaluate", "--policy", "scripted", flag, value, "--preset", "smoke", "--out", str(tmp_path)),
+    one_error_line(crl_in_process("evaluate", "--policy", "scripted", flag, value,
+                                  "--preset", "smoke", "--out", str(tmp_path)),
                    expected)
 
 

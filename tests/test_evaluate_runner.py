@@ -167,7 +167,8 @@ def test_a_trained_policy_acting_on_the_flying_uavs_only_flies_the_same_trials(s
                 sim={"num_uavs": 4, "max_steps": 30})
     task = plan_tasks(cfg, parse_policies(cfg.policies))[0]
     act, masks = TrainedPolicy.act, []
-    monkeypatch.setattr(TrainedPolicy, "act", lambda self, obs, flying=None: masks.append(flying) or act(self, obs, flying))
+    monkeypatch.setattr(TrainedPolicy, "act",
+                        lambda self, obs, flying=None: masks.append(flying) or act(self, obs, flying))
     flown = {}
     for flag in (True, False):
         monkeypatch.setattr(TrainedPolicy, "acts_on_flying", flag)

@@ -317,7 +317,8 @@ def test_an_encoder_of_your_own_is_probed_finetuned_and_evaluated(smoke_dataset,
 def test_an_encoder_of_your_own_that_does_not_fit_is_one_line_exit_2(smoke_dataset, tmp_path, crl_in_process,
                                                                         factory, said):
     (tmp_path / "mine.py").write_text("from torch import nn\n\n"
-                                      "def fixed84():\n    return nn.Sequential(nn.Flatten(), nn.Linear(4 * 84 * 84, 8))\n\n"
+                                      "def fixed84():\n"
+                                      "    return nn.Sequential(nn.Flatten(), nn.Linear(4 * 84 * 84, 8))\n\n"
                                       "def not_a_module():\n    return 3\n")
     source = f"{tmp_path / 'mine.py'}:{factory}"
     for args in (("probe", source, str(smoke_dataset), "--out", str(tmp_path / "probe")),
@@ -414,7 +415,8 @@ def test_an_encoder_of_your_own_takes_keyword_arguments_weights_and_an_entry_poi
     assert flown.returncode == 0, flown.stderr
     for bad, said in (("mine.py:wide(16)", "must be keywords with literal values"),
                       ("mine.py:wide(features=16, weights='absent.pt')", "do not load into the module"),
-                      ("entry:nobody", f"no installed package declares 'nobody' in the entry-point group {ENTRY_POINTS!r}")):
+                      ("entry:nobody",
+                       f"no installed package declares 'nobody' in the entry-point group {ENTRY_POINTS!r}")):
         refused = crl_in_process("probe", bad, str(smoke_dataset), "--out", str(tmp_path / "probe"))
         assert refused.returncode == 2 and said in refused.stderr and len(refused.stderr.strip().splitlines()) == 1
     point = importlib.metadata.EntryPoint("theirs", "mine_package:wide", ENTRY_POINTS)

@@ -34,7 +34,8 @@ def test_a_study_run_that_diverges_keeps_its_validated_policies(diverges_in_epis
     record = json.loads((tmp_path / "run" / "diverged.json").read_text())
     assert record["episode"] == 2 and "nan" in record["error"] and "diverged in episode 2" in result.diverged
     assert result.episodes == 1 and [e["episode"] for e in result.evaluations] == [0, 1]
-    assert sorted(p.name for p in (tmp_path / "run" / "policies").glob("*.pt")) == ["episode-00000.pt", "episode-00001.pt"]
+    assert sorted(p.name for p in (tmp_path / "run" / "policies").glob("*.pt")) \
+        == ["episode-00000.pt", "episode-00001.pt"]
 
 
 def test_alone_a_diverging_run_fails_with_the_loss_named(diverges_in_episode_two, tmp_path, smoke_encoder):

@@ -90,7 +90,8 @@ def test_wandb_offline_run_gets_the_finetune_curves(tmp_path):
     result = subprocess.run(  # its own process: wandb's service finishes the run log at exit
         [sys.executable, "-m", "crl", "finetune", "--preset", "smoke", "--out", str(out), "--encoder-mode", "scratch",
          "--no-progress", "--set", "wandb_project=crl-test"],
-        capture_output=True, text=True, timeout=300, env={**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"})
+        capture_output=True, text=True, timeout=300,
+        env={**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"})
     assert result.returncode == 0, result.stderr[-3000:]
     (log,) = (out / "wandb").glob("offline-run-*/run-*.wandb")
     recorded = log.read_bytes()

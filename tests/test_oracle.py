@@ -63,7 +63,8 @@ def test_the_oracle_never_crashes_where_a_collision_free_flight_exists():
             obs, *_ = env.step(oracle.act(obs))
             flying = env.active
             if flying.any():
-                closest = min(closest, obstacle_surface_distance(env.state.position[flying], scene.obstacles(cfg)).min())
+                closest = min(closest,
+                              obstacle_surface_distance(env.state.position[flying], scene.obstacles(cfg)).min())
         assert env.outcomes == ["arrived", "arrived"]
         assert closest > cfg.collision_radius
 

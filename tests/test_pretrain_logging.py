@@ -22,7 +22,8 @@ def test_hparams_tab_gets_the_settings_and_the_final_probes(smoke_encoder):
 
     run = tensorboard_run(smoke_encoder.parent)
     scalars = run.Tags()["scalars"]
-    for name in ("probe/invariance_ratio", "probe/shape_probe_accuracy", "probe/d_min_r2", "probe/mean_abs_correlation"):
+    for name in ("probe/invariance_ratio", "probe/shape_probe_accuracy", "probe/d_min_r2",
+                 "probe/mean_abs_correlation"):
         assert name in scalars
     assert "hp_metric" not in scalars  # Lightning's -1 placeholder is gone
     plugin = run.PluginTagToContent("hparams")
@@ -84,7 +85,8 @@ def test_wandb_offline_run_gets_the_curves_and_the_probes(smoke_dataset, tmp_pat
     result = subprocess.run(
         [sys.executable, "-m", "crl", "pretrain", str(smoke_dataset), "--preset", "smoke", "--out", str(out),
          "--max-steps", "2", "--set", "wandb_project=crl-test"],
-        capture_output=True, text=True, timeout=300, env={**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"})
+        capture_output=True, text=True, timeout=300,
+        env={**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"})
     assert result.returncode == 0, result.stderr[-3000:]
     (log,) = (out / "wandb").glob("offline-run-*/run-*.wandb")
     recorded = log.read_bytes()  # wandb's protobuf log keeps metric names as plain UTF-8

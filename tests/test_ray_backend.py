@@ -17,7 +17,8 @@ from crl.collect import collect
 from crl.config import CollectConfig, build
 from crl.run_files import STAGES_DIR, STUDY_JSON
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("studies")]  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
+# end-to-end: `pytest -m 'not slow'` is the fast inner loop
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("studies")]
 
 ray = pytest.importorskip("ray")
 

@@ -19,11 +19,13 @@ from crl.evaluate.suites import SUITES
 from crl.reproduce import makespan, plan, reproduce
 from crl.reproduce.report import outcome_summary
 
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("studies")]  # end-to-end: `pytest -m 'not slow'` is the fast inner loop
+# end-to-end: `pytest -m 'not slow'` is the fast inner loop
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("studies")]
 
 STAGES = ["collect"] + [stage for o in ("rae-flown", "crl", "inv", "decor")
                          for stage in (f"pretrain-{o}-p0", f"finetune-{o}-frozen-p0-f0")] \
-    + [f"finetune-{b}-scratch-f0" for b in ("autoaugment", "drac", "se")] + ["finetune-random-frozen-f0", "finetune-control-frozen-p0-f0"] \
+    + [f"finetune-{b}-scratch-f0" for b in ("autoaugment", "drac", "se")] \
+    + ["finetune-random-frozen-f0", "finetune-control-frozen-p0-f0"] \
     + [f"evaluate-{s}" for s in ("generalisation", "shapes", "weather", "cuboids", "scale-uavs", "scale-obstacles")]
 
 
@@ -124,8 +126,8 @@ def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path, crl_in_process):
     assert "estimated time left" in result.stdout and "reduced against the paper's scale" in result.stdout
     assert "reproduce.baselines: paper ['autoaugment', 'drac', 'se'] -> []" in result.stdout
     assert "with --jobs 2" in result.stdout
-    assert "design: 2 pretrain x 5 finetune seeds = 10 runs per arm (rae-flown, crl), trained by DAgger from the oracle" \
-        in result.stdout
+    assert "design: 2 pretrain x 5 finetune seeds = 10 runs per arm (rae-flown, crl), trained by DAgger " \
+        "from the oracle" in result.stdout
     for stage in ("collect", "pretrain-crl-p1", "finetune-rae-flown-frozen-p1-f2", "evaluate-generalisation"):
         assert stage in result.stdout
     assert not (tmp_path / "never").exists()
@@ -164,7 +166,8 @@ def test_smoke_reproduce_writes_every_table_and_figure(smoke_run):
         assert (out / "configs" / f"{stage}.yaml").is_file()
     assert (out / "finetune" / "crl-frozen-p0-f0" / "policy.pt").is_file()
     assert (out / "finetune" / "crl-frozen-p0-f0" / "policies" / "episode-00002.pt").is_file()
-    assert report.index("Decision rule") < report.index("**Main effect** (primary)")  # the rule comes before the numbers
+    # the rule comes before the numbers
+    assert report.index("Decision rule") < report.index("**Main effect** (primary)")
 
 
 def test_every_json_artifact_parses_strictly(smoke_run):

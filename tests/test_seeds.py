@@ -21,10 +21,12 @@ def layouts_of(preset: str) -> dict[str, set[int]]:
     test_episodes = max(study.eval_episodes, evaluate.episodes, 50)
     return {
         "train": {seeds.training_episode(s, k) for s in finetune_seeds for k in range(episodes)},
-        "validation": {seeds.validation_episode(s, k) for s in finetune_seeds for k in range(max(finetune.eval_episodes, 20))},
+        "validation": {seeds.validation_episode(s, k) for s in finetune_seeds
+                       for k in range(max(finetune.eval_episodes, 20))},
         "collect": {seeds.collect_episode(s, k)[0] for s in (0, 1, 2) for k in range(200)},
         "test": {seeds.evaluation_episode(evaluate.seed + b, j, k)[0]
-                 for b in (0, 1) for j in range(max(study.eval_seeds, evaluate.seeds, 3)) for k in range(test_episodes)},
+                 for b in (0, 1)
+                 for j in range(max(study.eval_seeds, evaluate.seeds, 3)) for k in range(test_episodes)},
     }
 
 

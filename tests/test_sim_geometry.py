@@ -86,8 +86,9 @@ def test_the_floor_stays_a_crash_and_the_ceiling_sits_above_the_band():
     cfg = SimConfig()
     scene = sample_scene(cfg, np.random.default_rng(0))
     positions = np.array([[0.0, 0.0, 0.05], [0.0, 0.0, 8.5], [0.0, 0.0, 9.5]])
-    kinds = detect_crashes(positions, np.ones(3, bool), dataclasses.replace(scene, obstacle_positions=np.zeros((0, 3)),
-                                                                          obstacle_yaws=np.zeros(0), obstacle_shapes=[]), cfg)
+    kinds = detect_crashes(positions, np.ones(3, bool),
+                           dataclasses.replace(scene, obstacle_positions=np.zeros((0, 3)), obstacle_yaws=np.zeros(0),
+                                               obstacle_shapes=[]), cfg)
     assert kinds == ["floor", "", "out_of_volume"]
 
 

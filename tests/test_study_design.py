@@ -215,7 +215,8 @@ def test_what_a_target_half_width_needs():
     assert cheapest_design(rows, "main_effect", 0.06) is None  # 12 finetune seeds at most among the candidates
     reachable = cheapest_design(rows, "main_effect", 0.12)
     assert reachable["endpoints"]["main_effect"]["half_width"] <= 0.12
-    assert all(r["seconds"] >= reachable["seconds"] for r in rows if r["endpoints"]["main_effect"]["half_width"] <= 0.12)
+    assert all(r["seconds"] >= reachable["seconds"] for r in rows
+               if r["endpoints"]["main_effect"]["half_width"] <= 0.12)
 
 
 def test_the_gpu_preset_meets_the_pilots_3pp_sizing_and_plans_without_a_gpu(tmp_path, monkeypatch):

@@ -114,6 +114,7 @@ def test_a_policy_flown_in_another_world_is_labelled_transfer(smoke_policy, tmp_
     assert not any(t["transfer"] for t in home_trials)
     assert all(t["transfer"] == (t["policy"] == "sac") for t in away_trials)
     assert {t["world_id"] for t in home_trials} != {t["world_id"] for t in away_trials}
-    assert "(transfer)" in (away.out / "table.md").read_text() and "(transfer)" not in (home.out / "table.md").read_text()
+    assert "(transfer)" in (away.out / "table.md").read_text() \
+        and "(transfer)" not in (home.out / "table.md").read_text()
     checkpoint = next(t["checkpoint"] for t in home_trials if t["policy"] == "sac")
     assert not checkpoint.startswith("/") and (home.out / checkpoint).resolve() == smoke_policy.resolve()

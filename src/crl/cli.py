@@ -43,7 +43,8 @@ load_plugins()  # entry-point plug-ins register before the help texts below read
 CHOICES = {
     "shapes": SHAPES.names() + SCENE_VARIANTS[:1], "weathers": WEATHERS.names(), "variants": variant_names(),
     "policies": BUILT_IN_POLICIES, "objectives": OBJECTIVES.names(), "loss_forms": LOSS_FORMS.names(),
-    "encoder_modes": ENCODER_MODES, "methods": METHODS.names(), "algorithms": ALGORITHMS.names(), "suites": SUITES.names(), "scenes": SCENES.names(),
+    "encoder_modes": ENCODER_MODES, "methods": METHODS.names(), "algorithms": ALGORITHMS.names(),
+    "suites": SUITES.names(), "scenes": SCENES.names(),
 }
 """The registries' names that the config fields' help templates (``Flag("{objectives}.")``) name."""
 

@@ -104,7 +104,8 @@ def data_card(
 def data_view(
     path: Path = DatasetArgument,
     out: Optional[Path] = typer.Option(
-        None, "--out", help="PNG of rows (default pairs.png), or with --episode an .mp4 or .gif (default episode-K.mp4)."),
+        None, "--out",
+        help="PNG of rows (default pairs.png), or with --episode an .mp4 or .gif (default episode-K.mp4)."),
     rows: Optional[str] = typer.Option(None, "--rows", help="Comma list of dataset rows (default: spread)."),
     count: int = typer.Option(4, "--count", help="How many rows when --rows is not given."),
     episode: Optional[int] = typer.Option(
@@ -159,7 +160,8 @@ EXPORT_FORMATS = ("minari",)
 def data_export(
     path: Path = DatasetArgument,
     format: str = typer.Option("minari", "--format", help=f"{_one_of(EXPORT_FORMATS)}."),
-    variant: Optional[str] = typer.Option(None, "--variant", help="Obstacle variant to export (default: the flown one)."),
+    variant: Optional[str] = typer.Option(None, "--variant",
+                                          help="Obstacle variant to export (default: the flown one)."),
     dataset_id: Optional[str] = typer.Option(
         None, "--dataset-id", help="Minari id (default crl/NAME-VARIANT-v0), written under MINARI_DATASETS_PATH."),
     author: Optional[str] = typer.Option(

@@ -26,7 +26,8 @@ def flat_settings(config: dict, prefix: str = "") -> dict[str, int | float | str
 
 
 def write_hparams(writer, config: dict, metric_tags: Iterable[str], step: int = 0) -> None:
-    """The hparams tab of the run ``writer`` (a ``SummaryWriter``) logs: ``config``'s settings beside ``metric_tags``."""
+    """The hparams tab of the run ``writer`` (a ``SummaryWriter``) logs: ``config``'s settings
+    beside ``metric_tags``."""
     from torch.utils.tensorboard.summary import hparams
 
     summaries = hparams(flat_settings(config), dict.fromkeys(metric_tags, 0.0))

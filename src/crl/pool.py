@@ -3,8 +3,8 @@
 Collection (shards) and evaluation (scenario x seed) share this: one worker runs in this
 process; more are spawned (never forked: PyBullet and torch state must not be copied). A task
 is ``run(task, report)`` (entry-point plug-ins are loaded in each worker; a plug-in registered
-by a script itself is not, so run such a script with one worker), where ``report(n)`` forwards progress to the parent's ``on_progress``
-through a queue; ``on_result(index, result)`` is called as each task finishes.
+by a script itself is not, so run such a script with one worker), where ``report(n)`` forwards progress
+to the parent's ``on_progress`` through a queue; ``on_result(index, result)`` is called as each task finishes.
 """
 
 from __future__ import annotations

@@ -71,8 +71,8 @@ RUN_FOLDERS = {
     "finetune run": ((CONFIG_YAML, CHECKPOINTS_DIR, METRICS_CSV, EVALUATIONS_CSV, POLICIES_DIR, LEARNING_CURVE_PNG,
                       TENSORBOARD_DIR, POLICY_PT, f"{POLICY_PT}.sha256", DIVERGED_JSON, "wandb"),
                      (CONFIG_YAML, CHECKPOINTS_DIR)),
-    "study": ((REPORT_MD, REPRODUCE_YAML, STAGES_DIR, CONFIGS_DIR, FIGURES_DIR, STUDY_JSON, PILOT_MD, "data", "pretrain",
-               "finetune", "eval"), (REPRODUCE_YAML, STAGES_DIR)),
+    "study": ((REPORT_MD, REPRODUCE_YAML, STAGES_DIR, CONFIGS_DIR, FIGURES_DIR, STUDY_JSON, PILOT_MD,
+               "data", "pretrain", "finetune", "eval"), (REPRODUCE_YAML, STAGES_DIR)),
 }
 """Per kind of run folder: the names crl writes at its top, and the ones that together say an older crl made it
 (before folders carried a marker)."""

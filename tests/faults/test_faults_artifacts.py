@@ -268,7 +268,7 @@ def test_a_checksummed_policy_that_cannot_fly_is_one_line_exit_2(policy_run, crl
     change, said = DAMAGE[damage]
     policy = policy_run / "policy.pt"
     _rewritten(policy, change)
-    result = crl_in_process("evaluate", "--preset", "smoke", "--policy", f"x={policy}", "--episodes", "1", "--seeds", "1",
-                     "--out", str(policy_run.parent / "eval"))
+    result = crl_in_process("evaluate", "--preset", "smoke", "--policy", f"x={policy}", "--episodes", "1",
+                            "--seeds", "1", "--out", str(policy_run.parent / "eval"))
     assert result.returncode == 2 and len(result.stderr.strip().splitlines()) == 1, result.stderr
     assert said in result.stderr and str(policy) in result.stderr

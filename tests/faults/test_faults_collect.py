@@ -34,7 +34,8 @@ def reference(tmp_path_factory):
 
 
 def collect_args(out, *extra):
-    return ["collect", "--preset", "smoke", "--episodes", EPISODES, "--set", "episodes_per_shard=1", "--out", out, *extra]
+    return ["collect", "--preset", "smoke", "--episodes", EPISODES, "--set", "episodes_per_shard=1",
+            "--out", out, *extra]
 
 
 def test_start_up_window_leftovers_are_accepted_by_a_rerun_and_by_overwrite(tmp_path, reference):
@@ -125,7 +126,8 @@ def test_huge_episode_counts_are_refused_at_once():
     started = time.perf_counter()
     with pytest.raises(UserError, match="episodes 100000000 is out of range"):
         build(CollectConfig, "smoke", episodes=100_000_000)
-    assert time.perf_counter() - started < 10.0  # a refusal, not a hang (the hang was minutes); generous for a loaded machine
+    # a refusal, not a hang (the hang was minutes); generous for a loaded machine
+    assert time.perf_counter() - started < 10.0
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="mounting a small tmpfs needs root")
@@ -189,8 +191,8 @@ def test_two_concurrent_collects_one_is_refused_the_other_finishes(tmp_path):
 @pytest.mark.slow
 def test_workers_and_resource_tracker_end_with_a_killed_parent(tmp_path):
     out = tmp_path / "orphans"
-    parent = start_crl("collect", "--preset", "smoke", "--episodes", 400, "--set", "episodes_per_shard=2", "--workers", 2,
-                       "--out", out)
+    parent = start_crl("collect", "--preset", "smoke", "--episodes", 400, "--set", "episodes_per_shard=2",
+                       "--workers", 2, "--out", out)
     assert wait_for(lambda: len(descendants(parent.pid)) >= 3, process=parent)  # two workers and the resource tracker
     spawned = descendants(parent.pid)
     kill9(parent)

@@ -186,17 +186,17 @@ READERS = {
     "packed check": Reader(lambda w, _: invoke("data", "check", w / "packed.h5")),
     "packed info": Reader(lambda w, _: invoke("data", "info", w / "packed.h5")),
     "packed reader": Reader(lambda w, _: read_pairs(w / "packed.h5")),
-    "finetune --encoder": Reader(lambda w, out: invoke("finetune", "--encoder", w / "pretrain" / "encoder.pt", "--out", out,
-                                                       "--episodes", 1, *FINETUNE), ("policy.pt",)),
-    "evaluate": Reader(lambda w, out: invoke("evaluate", "--policy", w / "finetune" / "policy.pt", "--out", out, *EVALUATE),
-                       ("trials.csv",)),
+    "finetune --encoder": Reader(lambda w, out: invoke("finetune", "--encoder", w / "pretrain" / "encoder.pt",
+                                                       "--out", out, "--episodes", 1, *FINETUNE), ("policy.pt",)),
+    "evaluate": Reader(lambda w, out: invoke("evaluate", "--policy", w / "finetune" / "policy.pt",
+                                             "--out", out, *EVALUATE), ("trials.csv",)),
     "evaluate RUN:last": Reader(lambda w, out: invoke("evaluate", "--policy", f"a={w / 'finetune'}:last", "--out", out,
                                                       *EVALUATE), ("trials.csv",)),
     "finetune --resume": Reader(lambda w, out: invoke("finetune", "--encoder", w / "pretrain" / "encoder.pt", "--out",
                                                       w / "finetune", "--episodes", 2, "--resume", *FINETUNE),
                                 writes=True),
-    "pretrain --resume": Reader(lambda w, out: invoke("pretrain", w / "paired", "--out", w / "pretrain", "--resume", "last",
-                                                      "--max-steps", 2, "--quiet"), writes=True),
+    "pretrain --resume": Reader(lambda w, out: invoke("pretrain", w / "paired", "--out", w / "pretrain",
+                                                      "--resume", "last", "--max-steps", 2, "--quiet"), writes=True),
     "study report's read_trials": Reader(lambda w, _: read_trials(w / "evaluation" / "trials.csv")),
 }
 """``finetune --resume`` and ``pretrain --resume`` resume at the end of the run, so an accepted copy writes the
@@ -242,7 +242,8 @@ exhaustive = [pytest.mark.slow, pytest.mark.exhaustive]
 Known open (docs/reliability.md): dense shard metadata flips that change ``data info``'s output, damaged
 ``last.ckpt`` / ``config.yaml`` resumes that finish with another encoder."""
 CASES = [
-    pytest.param("shard", "data check", marks=exhaustive),  # a listed shard's sha256 refuses any flip: long, not telling
+    # a listed shard's sha256 refuses any flip: long, not telling
+    pytest.param("shard", "data check", marks=exhaustive),
     *(pytest.param("shard", reader) for reader in ("data info", "dataset reader")),
     pytest.param("shard (dense)", "dataset reader", marks=exhaustive),
     pytest.param("shard (dense)", "data info", marks=exhaustive),

@@ -29,8 +29,8 @@ def test_a_symlinked_lock_is_refused_and_its_target_left_as_it_was(tmp_path, crl
         with pytest.raises(UserError, match="is a symbolic link"):
             call()
     assert victim.read_text() == "my notes"
-    one_error_line(crl_in_process("evaluate", "--policy", "scripted", "--preset", "smoke", "--episodes", "1", "--seeds", "1",
-                           "--out", folder), "is a symbolic link", "remove it")
+    one_error_line(crl_in_process("evaluate", "--policy", "scripted", "--preset", "smoke", "--episodes", "1",
+                                  "--seeds", "1", "--out", folder), "is a symbolic link", "remove it")
     assert victim.read_text() == "my notes"
 
 
@@ -50,7 +50,8 @@ def test_a_resumed_runs_symlinked_log_is_replaced_not_written_through(tmp_path):
     (out / METRICS_CSV).symlink_to(victim)
     RunLog(out, resume_episode=0).tensorboard.close()
     assert victim.read_text() == "episode,mine\n1,kept\n"
-    assert not (out / METRICS_CSV).is_symlink() and "episode" in (out / METRICS_CSV).read_text().splitlines()[0].split(",")
+    assert not (out / METRICS_CSV).is_symlink() \
+        and "episode" in (out / METRICS_CSV).read_text().splitlines()[0].split(",")
 
 
 @pytest.mark.parametrize("dataset_id", ["crl/../../escape-v0", "/tmp/escape-v0", "crl/..-v0", "crl/paired",
@@ -77,8 +78,10 @@ def test_preview_refuses_existing_files_unless_told_to_overwrite(tmp_path, crl_i
     picture, video = tmp_path / "mine.png", tmp_path / "vid.mp4"
     picture.write_bytes(b"my picture")
     video.write_bytes(b"my video")
-    one_error_line(crl_in_process("sim", "preview", "--preset", "smoke", "--out", picture), "already exists", "--overwrite")
-    one_error_line(crl_in_process("sim", "preview", "--preset", "smoke", "--out", tmp_path / "new.png", "--video", video),
+    one_error_line(crl_in_process("sim", "preview", "--preset", "smoke", "--out", picture),
+                   "already exists", "--overwrite")
+    one_error_line(crl_in_process("sim", "preview", "--preset", "smoke", "--out", tmp_path / "new.png",
+                                  "--video", video),
                    "already exists")
     assert picture.read_bytes() == b"my picture" and video.read_bytes() == b"my video"
     assert not (tmp_path / "new.png").exists()  # refused before anything was written

@@ -26,7 +26,8 @@ def commands_with_out() -> list[list[str]]:
 
 
 def test_every_command_with_out_is_found():
-    assert {" ".join(c) for c in commands_with_out()} >= {"collect", "evaluate", "reproduce", "sim preview", "data view"}
+    assert {" ".join(c) for c in commands_with_out()} >= {"collect", "evaluate", "reproduce",
+                                                          "sim preview", "data view"}
 
 
 @pytest.mark.parametrize("command", commands_with_out(), ids=" ".join)
@@ -106,7 +107,8 @@ def test_a_full_disk_during_reproduce_names_the_stage_folder_and_says_the_same_c
         with pytest.raises(DiskFullError) as error:
             running.run_stage(stages[kind], show_progress=False)
         assert str(error.value) == (f"no space left writing {str(where)!r} (No space left on device); stage "
-                                    f"{stages[kind].id} did not finish and resumes from what it kept; {running.STUDY_KEPT}")
+                                    f"{stages[kind].id} did not finish and "
+                                    f"resumes from what it kept; {running.STUDY_KEPT}")
     with pytest.raises(DiskFullError, match="stage .* finished but has no marker, so it runs again") as error:
         running._mark(tmp_path / "study", stages["collect"], 1.0, "done")
     assert error.value.where == str(running._marker(tmp_path / "study", stages["collect"]))

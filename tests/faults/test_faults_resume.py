@@ -19,7 +19,8 @@ from .faults_helpers import CRL, kill9, wait_for
 
 ONE_THREAD = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
 PRETRAIN = ["--preset", "smoke", "--max-epochs", "4", "--max-steps", "-1", "--batch-size", "4"]
-FINETUNE = ["--preset", "smoke", "--episodes", "4", "--encoder-mode", "frozen", "--set", "save_replay=true", "--no-progress"]
+FINETUNE = ["--preset", "smoke", "--episodes", "4", "--encoder-mode", "frozen", "--set", "save_replay=true",
+            "--no-progress"]
 
 
 def start(*args) -> subprocess.Popen:

@@ -53,7 +53,8 @@ def test_evaluate_refuses_a_folder_crl_did_not_write_in_one_line(user_folder):
 
 
 def test_overwrite_never_replaces_a_users_file(user_folder):
-    with pytest.raises(UserError, match="holds metrics.json, table.md, trajectories.png, trials.csv, which crl did not"):
+    with pytest.raises(UserError,
+                       match="holds metrics.json, table.md, trajectories.png, trials.csv, which crl did not"):
         evaluate(smoke_evaluation(user_folder, plots=False), show_progress=False, overwrite=True)
     assert not (user_folder / OUTPUTS_MARKER).exists()
 

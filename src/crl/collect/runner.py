@@ -64,7 +64,8 @@ class CollectResult:
         return self.rows_written / max(self.seconds, 1e-9)
 
     def summary(self) -> str:
-        return (f"{self.out}: {self.episodes} episodes, {self.rows} rows in {self.shards_written + self.shards_skipped} "
+        return (f"{self.out}: {self.episodes} episodes, {self.rows} rows in "
+                f"{self.shards_written + self.shards_skipped} "
                 f"shards ({self.shards_skipped} kept from before), {self.bytes_on_disk / 2**20:.1f} MiB; "
                 f"wrote {self.rows_written} rows in {self.seconds:.1f} s ({self.rows_per_second:.0f} rows/s)")
 
@@ -226,7 +227,8 @@ def start_over(folder: Path, has_manifest: bool) -> None:
             raise UserError(f"--out {str(folder)!r} holds a {MANIFEST_NAME} that crl did not write, so crl deletes "
                             "nothing there, --overwrite or not; choose a new or empty folder")
         shards = existing.get("shards")
-        listed = {entry.get("name") for entry in shards if isinstance(entry, dict)} if isinstance(shards, list) else set()
+        listed = {entry.get("name") for entry in shards if isinstance(entry, dict)} \
+            if isinstance(shards, list) else set()
     shards_dir = folder / SHARDS_DIR
     for path in sorted(shards_dir.iterdir()) if shards_dir.is_dir() else ():
         if path.is_file() and (path.name in listed or is_shard_name(path.name) or is_temporary(path.name)):

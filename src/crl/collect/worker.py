@@ -93,9 +93,10 @@ def collect_shard(task: ShardTask, on_episode: Callable[[int], None] | None = No
     config = task.config
     policy_for = behaviour_policy(config.policy, config.sim)
     # Only the settings that decide the data: a shard's bytes don't depend on where or how it was made.
-    attrs = {schema.ATTR_CONFIG: strict_dumps(data_settings(to_dict(config))), schema.ATTR_FINGERPRINT: task.fingerprint,
-             schema.ATTR_FIRST_EPISODE: task.first_episode}
-    with MultiUAVEnv(config.sim) as env, ShardWriter(task.path, layout_for(config), config.compression, attrs) as writer:
+    attrs = {schema.ATTR_CONFIG: strict_dumps(data_settings(to_dict(config))),
+             schema.ATTR_FINGERPRINT: task.fingerprint, schema.ATTR_FIRST_EPISODE: task.first_episode}
+    with MultiUAVEnv(config.sim) as env, ShardWriter(task.path, layout_for(config),
+                                                     config.compression, attrs) as writer:
         for episode in range(task.first_episode, task.first_episode + task.episodes):
             rows, entry, final = rollout_episode(env, policy_for, config.variants, episode, config.seed)
             writer.append_episode(rows, entry, final)

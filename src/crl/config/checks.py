@@ -43,7 +43,8 @@ def within(section: str, config, ranges: dict[str, tuple]) -> None:
         if value is None:
             continue
         above = isinstance(low, Above)
-        if (low is not None and not (value > low if above else value >= low)) or (high is not None and not value <= high):
+        if (low is not None and not (value > low if above else value >= low)) or (
+                high is not None and not value <= high):
             key = f"{section}.{name}" if section else name
             if above:
                 accepted = f"> {float(low)}" + (f" and <= {high}" if high is not None else "")

@@ -26,13 +26,16 @@ class CollectConfig:
     episodes: int = field(default=20, metadata={"range": (1, MAX_EPISODES),
         "role": "resume-safe", "flag": Flag("Episodes to collect (more extends a dataset).")})
     episodes_per_shard: int = field(default=10, metadata={"range": (1, 10_000)})
-    workers: int = field(default=1, metadata={"range": (1, MAX_WORKERS), "role": "machine", "flag": Flag("Parallel worker processes (or Ray CPUs).")})
+    workers: int = field(default=1, metadata={
+        "range": (1, MAX_WORKERS), "role": "machine", "flag": Flag("Parallel worker processes (or Ray CPUs).")})
     variants: list[str] = field(default_factory=lambda: list(INTERVENTION_VARIANTS), metadata={
         "flag": Flag("Comma list of {variants}; the first is flown.")})
-    """Obstacle variants rendered at every instant; the first is the one the UAVs fly with (authors: cube, sphere, none)."""
+    """Obstacle variants rendered at every instant; the first is the one the UAVs fly with
+    (authors: cube, sphere, none)."""
     policy: str = field(default="scripted", metadata={
         "flag": Flag("{policies} (built in; seeker is blind to obstacles) or a policy checkpoint PATH.")})
-    """``scripted``, ``seeker`` (goal seeking blind to obstacles), ``random`` or a policy checkpoint from ``crl finetune``."""
+    """``scripted``, ``seeker`` (goal seeking blind to obstacles), ``random`` or
+    a policy checkpoint from ``crl finetune``."""
     backend: str = field(default="process", metadata={"role": "machine", "flag": Flag()})
     """``process`` (local worker processes) or ``ray`` (the same shard tasks on a Ray cluster)."""
     ray_address: str | None = field(default=None, metadata={"role": "machine", "flag": Flag()})

@@ -50,7 +50,8 @@ class YamlLoader(yaml.SafeLoader):
             try:
                 if key in seen:
                     raise yaml.constructor.ConstructorError(
-                        None, None, f"the key {key!r} is given twice (lines {seen[key]} and {line})", key_node.start_mark)
+                        None, None, f"the key {key!r} is given twice (lines {seen[key]} and {line})",
+                        key_node.start_mark)
                 seen[key] = line
             except TypeError:  # an unhashable key: SafeLoader refuses it below
                 continue

@@ -117,7 +117,8 @@ class FinetuneConfig:
     device: str = field(default="auto", metadata={"role": "machine", "flag": Flag()})
     """``cpu``, ``cuda``, ``cuda:N`` or ``auto`` (CUDA when present)."""
     torch_threads: int = field(default=1, metadata={"range": (0, 1024), "role": "machine"})
-    """CPU threads for torch (0: torch's default); one is fastest on a small CPU machine (measured: docs/finetune.md)."""
+    """CPU threads for torch (0: torch's default); one is fastest on a small CPU machine
+    (measured: docs/finetune.md)."""
     resume: bool = field(default=False, metadata={"role": "run", "flag": Flag()})
     """Continue the run in ``out`` from its last checkpoint."""
     wandb_project: str | None = None
@@ -158,7 +159,8 @@ class FinetuneConfig:
         if not self.validation_weathers:
             raise UserError("validation_weathers is empty; give at least one seen weather, e.g. clear,rain")
         if not self.validation_shapes or "mixed" in self.validation_shapes or "none" in self.validation_shapes:
-            raise UserError(f"validation_shapes {self.validation_shapes} is not valid; name seen shapes, e.g. cube,sphere")
+            raise UserError(f"validation_shapes {self.validation_shapes} is not valid; "
+                            "name seen shapes, e.g. cube,sphere")
         check_device(self.device)
 
     @property

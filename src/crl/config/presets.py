@@ -34,8 +34,8 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
         # suite on 10 shared layouts, the positive control (the gate) and the random-encoder anchor 3 runs each:
         # what one 3-hour session of this 2-core machine fits beside the work around it (a stage here takes 1.5-2.5x
         # the time model's estimate; docs/cpu_study/REPORT.md). inv, decor and table 7's baselines are left out.
-        "reproduce": {"preset": "cpu", "objectives": ["rae-flown", "crl"], "baselines": [], "suites": ["generalisation"],
-                      "study_scenes": ["paper"],
+        "reproduce": {"preset": "cpu", "objectives": ["rae-flown", "crl"], "baselines": [],
+                      "suites": ["generalisation"], "study_scenes": ["paper"],
                       "pretrain_seeds": [0, 1], "finetune_seeds": [0, 1, 2, 3, 4], "encoder_mode": "frozen",
                       "eval_episodes": 10, "eval_seeds": 1, "workers": 2, "jobs": 2, "anchor_runs": 3,
                       "sensitivity_last": False,
@@ -47,14 +47,15 @@ PRESETS: dict[str, dict[str, dict[str, Any]]] = {
     "paper": {},
     # A powered study for one GPU node of 16 cores (docs/gpu.md): the cpu study's design at the paper's training
     # budget (the defaults: 150 finetune episodes x 400 updates, 20 pretrain epochs), sized from the pilot
-    # (docs/cpu_study_sac/pilot/study.json) by between_runs.plan_from_pilot: 17 pretrain x 29 finetune seeds (493 runs per
-    # arm) on 20 layouts is the quickest design, on the time model with its assumed GPU rates, whose main effect has
+    # (docs/cpu_study_sac/pilot/study.json) by between_runs.plan_from_pilot: 17 pretrain x 29 finetune seeds (493 runs
+    # per arm) on 20 layouts is the quickest design, on the time model with its assumed GPU rates, whose main effect has
     # an expected 95 % half-width <= 3 pp (2.98 pp); the pilot's parts need at least 9 pretrain and 15 finetune seeds
     # whatever the rest. lr 3e-4 as in the pilot, a validation every 30 episodes (5 a run) for the best policy; 15
     # random-encoder runs: that arm's runs spread by ~19 pp (the cpu study's 3), and the world check wants its
     # mean within ~10 pp.
     "gpu": {
-        "reproduce": {"preset": "gpu", "objectives": ["rae-flown", "crl"], "baselines": [], "suites": ["generalisation"],
+        "reproduce": {"preset": "gpu", "objectives": ["rae-flown", "crl"], "baselines": [],
+                      "suites": ["generalisation"],
                       "pretrain_seeds": list(range(17)), "finetune_seeds": list(range(29)), "encoder_mode": "frozen",
                       "eval_episodes": 20, "anchor_runs": 15, "device": "cuda", "jobs": 16, "workers": 16,
                       "finetune": {"lr": 3e-4, "eval_every": 30, "eval_episodes": 8}},

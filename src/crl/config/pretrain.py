@@ -35,11 +35,13 @@ class PretrainConfig:
     """Frames per observation; None takes the dataset's ``sim.stack`` so finetune's spec matches."""
     feature_dim: int = field(default=50, metadata={"range": (1, 4096)})
     max_epochs: int = field(default=20, metadata={"range": (-1, 1_000_000), "role": "resume-safe", "flag": Flag()})
-    max_steps: int = field(default=-1, metadata={"range": (-1, 10**9), "role": "resume-safe", "flag": Flag("-1: no step limit.")})
+    max_steps: int = field(default=-1, metadata={
+        "range": (-1, 10**9), "role": "resume-safe", "flag": Flag("-1: no step limit.")})
     batch_size: int = field(default=128, metadata={"range": (2, 65_536), "flag": Flag("Pairs per batch.")})
     lr: float = field(default=1e-3, metadata={"range": (None, 1.0), "flag": Flag("Adam learning rate.")})
     loss: LossConfig = field(default_factory=LossConfig, metadata={"flag": Flag()})
-    """The loss form and its weights; online-crl finetuning from this encoder reads the same (``FinetuneConfig.loss``)."""
+    """The loss form and its weights; online-crl finetuning from this encoder reads the same
+    (``FinetuneConfig.loss``)."""
     decoder_weight_decay: float = field(default=1e-7, metadata={"range": (0.0, 1e6)})
     val_fraction: float = 0.1
     shuffle_block_rows: int = field(default=1, metadata={"range": (1, 4096)})

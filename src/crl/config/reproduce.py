@@ -76,7 +76,8 @@ class ReproduceConfig:
     where obstacles decide more outcomes, so that shapes have more to decide)."""
     eval_episodes: int = field(default=50, metadata={"range": (1, 1_000_000), "role": "scale",
         "sets": ("evaluate.episodes",), "flag": Flag("Episodes per scenario and seed.")})
-    """Episodes per scenario of every evaluate stage (``sets``: the stage settings it decides, listed once as its own)."""
+    """Episodes per scenario of every evaluate stage (``sets``: the stage settings it decides,
+    listed once as its own)."""
     eval_seeds: int = field(default=1, metadata={"range": (1, 1000), "role": "scale", "sets": ("evaluate.seeds",)})
     """Evaluation seeds per trained policy (episode sets); seed-to-seed spread comes from the training seeds."""
     workers: int = field(default=1, metadata={"range": (1, MAX_WORKERS), "role": "machine", "flag": Flag()})
@@ -114,7 +115,8 @@ class ReproduceConfig:
         if not self.objectives:
             raise UserError("objectives is empty; give e.g. rae,crl,inv,decor")
         if not self.study_scenes or len(set(self.study_scenes)) != len(self.study_scenes):
-            raise UserError(f"study_scenes {self.study_scenes} must name one or more scenes, each once (e.g. paper,hard)")
+            raise UserError(f"study_scenes {self.study_scenes} must name one or more scenes, "
+                            "each once (e.g. paper,hard)")
         if len(set(self.objectives)) != len(self.objectives):
             raise UserError(f"objectives {','.join(self.objectives)} repeat a name; give each once")
         check_choice("encoder mode", self.encoder_mode, ("frozen", "slow", "online-crl"))

@@ -123,7 +123,8 @@ class SimConfig:
         if self.sensor_noise < 0:
             raise UserError(f"sensor noise {self.sensor_noise} must be >= 0")
         if not self.mixed_shapes or "mixed" in self.mixed_shapes or "none" in self.mixed_shapes:
-            raise UserError(f"mixed_shapes {self.mixed_shapes} is not valid; name one or more shapes, e.g. triangle,cuboid")
+            raise UserError(f"mixed_shapes {self.mixed_shapes} is not valid; "
+                            "name one or more shapes, e.g. triangle,cuboid")
         if len(self.arena) != 2 or any(a <= 0 for a in self.arena):
             raise UserError(f"arena {list(self.arena)} is not valid; give a positive x, y size in metres such as 16,16")
         low, high = (tuple(self.flight_band) + (None, None))[:2]
@@ -134,8 +135,8 @@ class SimConfig:
         shortest, longest = (tuple(self.start_goal_distance) + (None, None))[:2]
         if len(self.start_goal_distance) != 2 or not 0 <= shortest <= longest:
             raise UserError(
-                f"start-goal distance {list(self.start_goal_distance)} is not valid; give a horizontal range in metres, "
-                "0 <= shortest <= longest, such as 8,10")
+                f"start-goal distance {list(self.start_goal_distance)} is not valid; "
+                "give a horizontal range in metres, 0 <= shortest <= longest, such as 8,10")
         if len(self.body_size) != 3:
             raise UserError(f"sim.body_size {list(self.body_size)} is not valid; need 3 numbers: x, y and z")
         check_ranges("sim", self)  # each field's own range (its metadata)
@@ -146,6 +147,6 @@ class SimConfig:
         substeps = self.physics_hz * self.control_period
         if not 1 <= substeps <= MAX_SUBSTEPS:
             raise UserError(
-                f"sim.physics_hz {self.physics_hz} x sim.control_period {self.control_period} gives {substeps:g} physics "
-                f"steps per control step; need 1..{MAX_SUBSTEPS} (the default is 240 Hz x 0.2 s = 48)"
+                f"sim.physics_hz {self.physics_hz} x sim.control_period {self.control_period} gives {substeps:g} "
+                f"physics steps per control step; need 1..{MAX_SUBSTEPS} (the default is 240 Hz x 0.2 s = 48)"
             )

@@ -154,7 +154,8 @@ def card_text(name: str, manifest: dict, stats: dict, fields: CardFields) -> str
         f"\"at depth_max\" is the share of pixels at the {_number(stats['depth_max'])} m clip, where nothing is in "
         "range.", "",
         "| variant | mean | std | min | p5 | p50 | p95 | max | at depth_max |", "|---|---|---|---|---|---|---|---|---|",
-        *[f"| {variant} | " + " | ".join(_number(depth[key]) for key in ("mean", "std", "min", "p5", "p50", "p95", "max"))
+        *[f"| {variant} | " + " | ".join(_number(depth[key])
+                                         for key in ("mean", "std", "min", "p5", "p50", "p95", "max"))
           + f" | {_share(depth['at_depth_max'])} |" for variant, depth in stats["depth"].items()], "",
         "## Licence and author", "",
         f"Licence: {fields.license or 'unknown (not given)'}. Author: {fields.author or 'not given'}"

@@ -64,7 +64,8 @@ class DatasetInfo:
             f"format       {m['format']} v{m['version']}, written by crl {m['crl_version']} at {m['created']}",
             f"status       {status}",
             f"rows         {m['rows']} (one UAV at one step)",
-            f"episodes     {m['episodes']} in {self.files} file(s), {m['num_uavs']} UAVs, {m['num_obstacles']} obstacles",
+            f"episodes     {m['episodes']} in {self.files} file(s), "
+            f"{m['num_uavs']} UAVs, {m['num_obstacles']} obstacles",
             f"variants     {', '.join(m['variants'])} (first is the one flown)",
             f"image size   {m['image_size']} x {m['image_size']} px, stored as uint16 mm",
             f"on disk      {_size(self.bytes_on_disk)} ({self.bytes_on_disk / rows:.0f} B/row), "

@@ -136,7 +136,8 @@ def manifest_problems(manifest: dict) -> list[str]:
     missing = [key for key in MANIFEST_KEYS if key not in manifest]
     if missing:
         return [f"manifest lacks {', '.join(missing)}"]
-    problems = [f"manifest {key} {manifest[key]!r} is not a count" for key in COUNT_KEYS if not _is_count(manifest[key])]
+    problems = [f"manifest {key} {manifest[key]!r} is not a count"
+                for key in COUNT_KEYS if not _is_count(manifest[key])]
     if not isinstance(manifest["config"], dict):
         problems.append(f"manifest config {manifest['config']!r} is not a mapping of settings")
     if not isinstance(manifest["complete"], bool):

@@ -109,7 +109,8 @@ _ROW_FIELD = {f.name: f for f in ROW_FIELDS}
 FINAL_FIELDS = (
     _ROW_FIELD["episode"], _ROW_FIELD["agent"],
     Field("row", I64, "-", "the UAV's last row in this file (its terminal or truncated row)"),
-) + tuple(dataclasses.replace(_ROW_FIELD[name], description=f"after the UAV's last action: {_ROW_FIELD[name].description}")
+) + tuple(dataclasses.replace(_ROW_FIELD[name],
+                              description=f"after the UAV's last action: {_ROW_FIELD[name].description}")
           for name in FINAL_OBSERVATION)
 FINAL_FIELD_NAMES = tuple(f.name for f in FINAL_FIELDS)
 FINAL_GROUP = "final"
@@ -199,6 +200,7 @@ def dataset_options(compression: str) -> dict:
 
 
 def rows_per_chunk(layout: Layout, target_bytes: int = 128 * 1024) -> int:
-    """Whole rows per depth chunk, close to ``target_bytes`` (64-256 KiB: large enough to compress well, small enough to read one row cheaply)."""
+    """Whole rows per depth chunk, close to ``target_bytes`` (64-256 KiB: large enough to compress well,
+    small enough to read one row cheaply)."""
     row_bytes = len(layout.variants) * layout.image_size**2 * 2
     return max(1, target_bytes // row_bytes)

@@ -51,7 +51,8 @@ def parse_policies(specs: list[str | PolicySpec]) -> list[PolicyEntry]:
         label = label.strip()
         source = resolve_policy_source(source)
         if not label or not source:
-            raise UserError(f"policy {spec!r} is not valid; give {', '.join(BUILT_IN)}, PATH, sb3:PATH (sb3-trusted:PATH) or LABEL=PATH")
+            raise UserError(f"policy {spec!r} is not valid; "
+                            f"give {', '.join(BUILT_IN)}, PATH, sb3:PATH (sb3-trusted:PATH) or LABEL=PATH")
         entries.append(PolicyEntry(label, source, counts.get(label, 0), run=run))
         counts[label] = counts.get(label, 0) + 1
     return entries
@@ -85,7 +86,8 @@ def checked_policy(entry: PolicyEntry, sim: SimConfig) -> PolicyEntry:
         raise UserError(
             f"policy {entry.source!r} was trained on {trained.describe()} but this evaluation renders "
             f"{rendered.describe()} (differs in {', '.join(differs)}); evaluate at the preset it was trained with "
-            + (f"or pass --set sim.image_size={trained.image_size}" if "image_size" in differs else "or with its sim settings"))
+            + (f"or pass --set sim.image_size={trained.image_size}"
+               if "image_size" in differs else "or with its sim settings"))
     make_policy(entry.source, sim, 0)  # the whole file loads
     return dataclasses.replace(entry, world_id=world_id(from_dict(SimConfig, payload["sim"])),
                                run=checked_run(entry, payload))
@@ -102,8 +104,8 @@ def checked_run(entry: PolicyEntry, payload: dict) -> Run:
                             f"{entry.run.name!r} (finetune seed {entry.run.finetune_seed}); fix the entry's run")
         return entry.run
     return Run(entry.label, metadata.get("encoder_pretrain_seed"), int(seed or 0),
-               objective=str(metadata.get("encoder_objective") or ""), encoder_mode=str(payload.get("encoder_mode", "")),
-               algorithm=str(payload.get("algorithm", "")))
+               objective=str(metadata.get("encoder_objective") or ""),
+               encoder_mode=str(payload.get("encoder_mode", "")), algorithm=str(payload.get("algorithm", "")))
 
 
 @dataclass(frozen=True)

@@ -32,7 +32,8 @@ def plot_trajectories(trajectories: dict[str, dict[str, np.ndarray]], path: Path
         colours = plt.cm.tab20(np.arange(n) % 20)
         obstacles = traj["obstacle_positions"]
         # Per obstacle under matched sizing; trajectories written before it hold one size for all.
-        sizes = traj["obstacle_sizes"] if "obstacle_sizes" in traj else np.full(len(obstacles), float(traj["obstacle_size"]))
+        sizes = traj["obstacle_sizes"] if "obstacle_sizes" in traj \
+            else np.full(len(obstacles), float(traj["obstacle_size"]))
         axes = [fig.add_subplot(len(labels), 4, 4 * row + 1, projection="3d")]
         axes += [fig.add_subplot(len(labels), 4, 4 * row + c) for c in (2, 3, 4)]
         views = [None, (0, 1, "top: x-y"), (0, 2, "front: x-z"), (1, 2, "side: y-z")]
@@ -75,7 +76,8 @@ def plot_distance_speed(doc: dict, path: Path) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(max(8, 1.4 * len(scenarios) * 2), 3.8), dpi=90)
     x = np.arange(len(scenarios))
     width = 0.8 / len(labels)
-    for ax, metric, unit in zip(axes, ("extra_distance", "avg_velocity"), ("Extra distance (m)", "Average velocity (m/s)")):
+    for ax, metric, unit in zip(axes, ("extra_distance", "avg_velocity"),
+                                ("Extra distance (m)", "Average velocity (m/s)")):
         for m, label in enumerate(labels):
             stats = [s["results"][label][metric] for s in scenarios]
             means = np.array([s["mean"] for s in stats], dtype=float)

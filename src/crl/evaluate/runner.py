@@ -87,7 +87,8 @@ def evaluate(cfg: EvaluateConfig, show_progress: bool = True, overwrite: bool = 
 def _claimed_evaluation_folder(cfg: EvaluateConfig, overwrite: bool):
     """The folder's writer lock, a full disk as one line, and a previous evaluation's files there gone."""
     with folder_lock(cfg.out, "evaluation folder"), disk_full_is_user_error(
-            cfg.out, "an evaluation writes its files at its end, so none is complete: free some space and run it again"):
+            cfg.out,
+            "an evaluation writes its files at its end, so none is complete: free some space and run it again"):
         claim_output_folder(cfg.out, "evaluation", OUTPUT_FILES + FIGURES, overwrite,
                             earlier_evaluation(Path(cfg.out))).clear()
         yield

@@ -1,8 +1,8 @@
 """Scenario suites (paper 4.3, tables 5-8, figure 7), registered by name, and the episode seeds every method meets.
 
 A scenario is a name and a few ``SimConfig`` overrides on top of the preset's world. Episode k
-of evaluation seed j is seeded from (base seed, j, k) alone (the ``test`` stream of ``crl.seeds``), never from the method or the
-scenario, so every method meets exactly the same episodes, and the scenarios of one suite that
+of evaluation seed j is seeded from (base seed, j, k) alone (the ``test`` stream of ``crl.seeds``), never from
+the method or the scenario, so every method meets exactly the same episodes, and the scenarios of one suite that
 keep the UAV and obstacle counts (shapes, weather) share the same layouts too: only the obstacle
 shape or the weather differs between them.
 
@@ -111,7 +111,8 @@ def generalisation(**counts) -> list[Scenario]:
     is the shape effect, SR(sphere) - SR(cube) a seen-shape control (near 0 once shapes block alike) and
     SR(no obstacles) - SR(cube) what obstacles decide at all."""
     return [Scenario("generalisation", "cube", "Cube", True, {"shape": "cube", "weather": "clear"}),
-            Scenario("generalisation", "sphere", "Sphere (seen control)", True, {"shape": "sphere", "weather": "clear"}),
+            Scenario("generalisation", "sphere", "Sphere (seen control)", True,
+                     {"shape": "sphere", "weather": "clear"}),
             Scenario("generalisation", "mixed", "Unseen shapes (mixed)", False, {"shape": "mixed", "weather": "clear"}),
             Scenario("generalisation", "no-obstacles", "No obstacles", None,
                      {"shape": "cube", "weather": "clear", "num_obstacles": 0})]

@@ -249,7 +249,8 @@ class SACAgent(nn.Module):
         parts["loss"].backward()
         self.optimizers["encoder"].step()
         self.optimizers["decoder"].step()
-        return {"representation": parts["loss"].item(), **{name: parts[name].item() for name in logged_terms(objective)}}
+        return {"representation": parts["loss"].item(),
+                **{name: parts[name].item() for name in logged_terms(objective)}}
 
     def update_targets(self) -> None:
         soft_update(self.critic_target, self.critic, self.cfg.tau_q)

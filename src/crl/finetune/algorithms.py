@@ -71,7 +71,8 @@ def check_algorithm(cfg: FinetuneConfig) -> TrainingAlgorithm:
         get_algorithm(name).settings_of(cfg)
     if algorithm.frozen_only and cfg.mode_name != "frozen":
         raise UserError(f"algorithm {algorithm.name!r} trains the policy head on a frozen encoder's features, but "
-                        f"encoder mode is {cfg.mode_name!r}; give --encoder-mode frozen with --encoder PATH (or random)")
+                        f"encoder mode is {cfg.mode_name!r}; "
+                        "give --encoder-mode frozen with --encoder PATH (or random)")
     return algorithm
 
 

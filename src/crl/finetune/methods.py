@@ -187,7 +187,8 @@ register_method(FinetuneMethod("rae", "SAC + RAE"))
 register_method(FinetuneMethod("autoaugment", "SAC + RAE + AutoAugment", augments=True,
                                prepare_batch=_augment_observations))
 register_method(FinetuneMethod("drac", "SAC + RAE + DrAC", augments=True, prepare_batch=_add_augmented_view,
-                               critic_regulariser=_drac_critic, actor_regulariser=_drac_actor, log_columns=("drac_critic", "drac_actor"), settings=DracSettings,
+                               critic_regulariser=_drac_critic, actor_regulariser=_drac_actor,
+                               log_columns=("drac_critic", "drac_actor"), settings=DracSettings,
                                former_fields=(("drac_coef", "coef"),)))
 register_method(FinetuneMethod("se", "SAC + RAE + SE", build_encoder=_squeeze_excitation_encoder,
                                settings=SqueezeExcitationSettings, former_fields=(("se_reduction", "reduction"),)))

@@ -92,7 +92,8 @@ class ReplayBuffer:
     def save(self, path: str | Path) -> Path:
         """Write the filled part of the ring to ``path`` (.npz, written under a temporary name first)."""
         return atomic_write(path, lambda temporary: np.savez(
-            temporary, **{name: array[: self.size] for name, array in self.arrays.items()}), suffix=".npz", checksum=True)
+            temporary, **{name: array[: self.size] for name, array in self.arrays.items()}),
+                            suffix=".npz", checksum=True)
 
     def load(self, path: str | Path) -> None:
         """Fill the ring from ``path``; a missing, damaged or foreign file is a UserError."""
@@ -110,7 +111,8 @@ class ReplayBuffer:
             for name, array in self.arrays.items():
                 values = stored[name]
                 if values.shape[1:] != array.shape[1:]:
-                    raise ValueError(f"replay file {path} holds {name} of shape {values.shape[1:]}, not {array.shape[1:]}")
+                    raise ValueError(f"replay file {path} holds {name} of shape {values.shape[1:]}, "
+                                     f"not {array.shape[1:]}")
                 array[: len(values)] = values
 
 
@@ -126,7 +128,8 @@ class LatentReplayBuffer(ReplayBuffer):
         for name in ("reward", "not_done"):
             self._allocate(name, (1,), np.float32)
 
-    def add(self, features, goal, velocity, action, reward, terminated, next_features, next_goal, next_velocity) -> None:
+    def add(self, features, goal, velocity, action, reward, terminated,
+            next_features, next_goal, next_velocity) -> None:
         """Append one transition per row (one row per UAV that was flying)."""
         values = self._common(goal, velocity, action, reward, terminated, next_goal, next_velocity)
         values.update(features=features, next_features=next_features)
@@ -155,7 +158,8 @@ class ImageReplayBuffer(ReplayBuffer):
 
     def add(self, depth, goal, velocity, action, reward, terminated, next_depth, next_goal, next_velocity,
             variants=None) -> None:
-        """Append one transition per row; ``depth``/``next_depth`` [n, stack, H, W] metres, ``variants`` [n, V, stack, H, W]."""
+        """Append one transition per row; ``depth``/``next_depth`` [n, stack, H, W] metres,
+        ``variants`` [n, V, stack, H, W]."""
         depth, next_depth = np.asarray(depth), np.asarray(next_depth)
         if self.stack > 1 and not np.array_equal(next_depth[:, :-1], depth[:, 1:]):
             raise ValueError("next_depth must be depth shifted by one frame (a flying UAV's next stack)")

@@ -96,7 +96,8 @@ def resolve_device(name: str) -> torch.device:
 
 
 def load_pretrained(cfg: FinetuneConfig):
-    """(spec, encoder, decoder, metadata) for the run: the pretrained file's, checked against the sim, or a fresh spec."""
+    """(spec, encoder, decoder, metadata) for the run: the pretrained file's, checked against the sim,
+    or a fresh spec."""
     expected = EncoderSpec.from_sim(cfg.sim, feature_dim=cfg.feature_dim)
     if not cfg.encoder:
         return expected, None, None, EncoderMetadata()
@@ -336,7 +337,8 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneRes
 
         require_wandb()  # a missing extra fails before any work
     if not cfg.resume and checkpoint_path(out).exists():
-        raise UserError(f"{str(out)!r} already holds a finetune run; continue it with --resume, or choose another --out")
+        raise UserError(f"{str(out)!r} already holds a finetune run; "
+                        "continue it with --resume, or choose another --out")
     runner = Finetuner(cfg)
     cfg = runner.cfg  # with the defaults that depend on the encoder filled in
     resumed_from = None

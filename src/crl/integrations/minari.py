@@ -93,7 +93,8 @@ class Provenance:
     code_permalink: str | None = None
 
     def missing(self) -> list[str]:
-        return [f"--{field.name.replace('_', '-')}" for field in dataclasses.fields(self) if getattr(self, field.name) is None]
+        return [f"--{field.name.replace('_', '-')}"
+                for field in dataclasses.fields(self) if getattr(self, field.name) is None]
 
 
 def episode_infos(uav_episode) -> dict[str, np.ndarray]:

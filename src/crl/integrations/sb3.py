@@ -62,7 +62,8 @@ class EncoderFeaturesExtractor(BaseFeaturesExtractor):
             encoder = Encoder(spec)
         else:
             encoder = load_encoder(encoder_path)
-            mismatched = [name for name in ("image_size", "stack") if getattr(encoder.spec, name) != getattr(spec, name)]
+            mismatched = [name for name in ("image_size", "stack")
+                          if getattr(encoder.spec, name) != getattr(spec, name)]
             if mismatched:
                 raise UserError(f"encoder {str(encoder_path)!r} expects {encoder.spec.describe()} but the env gives "
                                 f"{spec.stack} x {spec.image_size} px depth (differs in {', '.join(mismatched)})")

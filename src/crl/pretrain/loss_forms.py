@@ -105,4 +105,5 @@ class LossWeights:
     @classmethod
     def from_config(cls, loss: LossConfig) -> LossWeights:
         resolved = resolve_loss(loss)
-        return cls(resolved.rec_weight, resolved.latent_weight, resolved.beta, resolved.inv_weight, resolved.decor_lambda)
+        return cls(resolved.rec_weight, resolved.latent_weight, resolved.beta,
+                   resolved.inv_weight, resolved.decor_lambda)

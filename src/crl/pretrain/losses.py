@@ -105,7 +105,8 @@ def latent_penalty(h: torch.Tensor) -> torch.Tensor:
     return 0.5 * h.pow(2).sum(dim=-1).mean()
 
 
-def normalised_pair_terms(h_a: torch.Tensor, h_b: torch.Tensor, instance_norm: bool) -> tuple[torch.Tensor, torch.Tensor]:
+def normalised_pair_terms(h_a: torch.Tensor, h_b: torch.Tensor,
+                          instance_norm: bool) -> tuple[torch.Tensor, torch.Tensor]:
     """The ``normalised`` form's (L_inv, L_decor(a) + L_decor(b)) of two views' raw features."""
     z_a, z_b = normalise_features(h_a, instance_norm), normalise_features(h_b, instance_norm)
     return invariance_loss(z_a, z_b), decorrelation_loss(z_a) + decorrelation_loss(z_b)
@@ -129,7 +130,8 @@ def causal_terms(features: torch.Tensor, form: LossForm, instance_norm: bool = F
     num_variants = features.shape[1]
     pairs = list(combinations(range(num_variants), 2))
     if not pairs:
-        return {"inv": features.new_zeros(()), "decor": pair_terms(features[:, 0], features[:, 0], instance_norm)[1] / 2}
+        return {"inv": features.new_zeros(()),
+                "decor": pair_terms(features[:, 0], features[:, 0], instance_norm)[1] / 2}
     terms = [pair_terms(features[:, a], features[:, b], instance_norm) for a, b in pairs]
     return {"inv": sum(inv for inv, _ in terms), "decor": sum(decor for _, decor in terms)}
 

@@ -267,7 +267,8 @@ def linear_probes(fitting: Embeddings, scoring: Embeddings) -> dict:
     obstacle_fit, obstacle_score = fitting.obstacle_rows(), scoring.obstacle_rows()
     if obstacle_fit is not None and obstacle_score is not None:
         result["obstacle_row_share"] = float(obstacle_score.mean())
-        result["d_min_obstacle_r2"] = masked_r2(fitting, scoring, fitting.d_min, scoring.d_min, obstacle_fit, obstacle_score)
+        result["d_min_obstacle_r2"] = masked_r2(fitting, scoring, fitting.d_min, scoring.d_min,
+                                                obstacle_fit, obstacle_score)
     if fitting.surface_distance is not None and scoring.surface_distance is not None:
         result["surface_distance_r2"] = masked_r2(
             fitting, scoring, fitting.surface_distance, scoring.surface_distance,

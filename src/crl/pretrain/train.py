@@ -1,10 +1,9 @@
 """``pretrain(cfg)``: train the encoder with Lightning, export ``encoder.pt``, probe it.
 
-The run folder holds ``config.yaml``, ``data_fingerprint.txt`` (the dataset's), ``checkpoints/`` (``last.ckpt`` and the newest epoch's),
-``logs/version_N/metrics.csv`` and ``tensorboard/version_N/`` (one version per launch, one event file, each
-point once; its hparams tab holds the settings beside the final metrics and probes), ``wandb/`` with
-``wandb_project`` set, the
-exported ``encoder.pt`` and the probes (``probe.json`` and PNGs) on the validation split.
+The run folder holds ``config.yaml``, ``data_fingerprint.txt`` (the dataset's), ``checkpoints/`` (``last.ckpt`` and the
+newest epoch's), ``logs/version_N/metrics.csv`` and ``tensorboard/version_N/`` (one version per launch, one event file,
+each point once; its hparams tab holds the settings beside the final metrics and probes), ``wandb/`` with
+``wandb_project`` set, the exported ``encoder.pt`` and the probes (``probe.json`` and PNGs) on the validation split.
 """
 
 from __future__ import annotations
@@ -115,13 +114,15 @@ def check_resumable(cfg: PretrainConfig, checkpoint: str) -> None:
     import yaml
 
     run = Path(checkpoint).parent.parent
-    if not (run / CONFIG_YAML).is_file() and not (run / LOCK_NAME).exists() and run.resolve() != Path(cfg.out).resolve():
+    if not (run / CONFIG_YAML).is_file() and not (run / LOCK_NAME).exists() \
+            and run.resolve() != Path(cfg.out).resolve():
         return  # a checkpoint from outside any crl run: Lightning checks that its weights fit
     stored_path = run_config_for_resume(run)
     try:
         stored = yaml.safe_load(stored_path.read_text()) or {}
     except (yaml.YAMLError, UnicodeDecodeError):
-        raise UserError(f"--resume: {str(stored_path)!r} is not readable YAML; start a new run in another --out") from None
+        raise UserError(f"--resume: {str(stored_path)!r} is not readable YAML; "
+                        "start a new run in another --out") from None
     current = to_dict(cfg)
     trained_on = stored_data_fingerprint(stored_path.parent)
     same_data = trained_on == open_dataset(cfg.data).manifest["fingerprint"]

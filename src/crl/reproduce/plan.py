@@ -123,8 +123,8 @@ def arms(cfg: ReproduceConfig) -> list[Arm]:
         reference = control_objective(cfg)
         if reference is not None:
             out.append(Arm(f"{CONTROL_ANCHOR}-frozen", CONTROL_ANCHOR, "frozen",
-                           f"positive control: the {reference} encoder on each frame's mean depth, frozen (the gate)", (int(cfg.pretrain_seeds[0]),),
-                           finetune_seeds[:cfg.anchor_runs]))
+                           f"positive control: the {reference} encoder on each frame's mean depth, frozen (the gate)",
+                           (int(cfg.pretrain_seeds[0]),), finetune_seeds[:cfg.anchor_runs]))
     return out
 
 
@@ -211,7 +211,8 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and t
                                         out=str(out / "finetune" / name), seed=finetune_seed, device=cfg.device,
                                         keep_on_divergence=True, **settings)
                 stage = _stage(cfg, f"finetune-{name}", "finetune", finetune,
-                               f"{arm.describe}; {get_algorithm(finetune.algorithm).label}, finetune seed {finetune_seed}, "
+                               f"{arm.describe}; {get_algorithm(finetune.algorithm).label}, "
+                               f"finetune seed {finetune_seed}, "
                                f"{finetune.episodes} episodes x {finetune.updates_per_episode} updates, "
                                f"hidden {finetune.hidden_dim}",
                                estimate_finetune(finetune), needs=needs,
@@ -230,7 +231,8 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and t
         specs: list[str | PolicySpec] = [PolicySpec(f"{run.config.out}:{cfg.selection}", label, run.run)
                                           for label in labels for run in runs[label]]
         if suite == STUDY_SUITE and cfg.sensitivity_last and cfg.selection != "last":
-            specs += [PolicySpec(f"{run.config.out}:last", f"{label}-last", run.run) for label in main for run in runs[label]]
+            specs += [PolicySpec(f"{run.config.out}:last", f"{label}-last", run.run)
+                      for label in main for run in runs[label]]
         if ablation:
             specs += list(REFERENCE_POLICIES)
         if suite == STUDY_SUITE and cfg.anchors:

@@ -57,11 +57,13 @@ def answer(doc: dict | None) -> list[str]:
         lines.append(f"- **{name}** on the unseen shapes ({', '.join(pooled['scenarios'])}; "
                      f"{c['trials']} UAV trials per method): CRL {100 * crl_mean:.1f}% vs RAE {100 * rae_mean:.1f}%, "
                      f"difference **{100 * c['difference']:+.1f} pp**, 95% bootstrap interval "
-                     f"[{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp (paired, episodes resampled: within-run only); "
+                     f"[{100 * c['ci_low']:+.1f}, {100 * c['ci_high']:+.1f}] pp "
+                     "(paired, episodes resampled: within-run only); "
                      f"{spread}. The paper: {paper[metric]:+.1f} pp (table 5, mean of its unseen rows).")
     lines.append("- **How those trials ended**, which says whether obstacles (where shape could matter) are what "
                  "separates the methods: " + "; ".join(
-                     f"{name} {outcome_summary(results[label]['outcomes'])}" for name, label in (("RAE", rae), ("CRL", crl))) + ".")
+                     f"{name} {outcome_summary(results[label]['outcomes'])}"
+                     for name, label in (("RAE", rae), ("CRL", crl))) + ".")
     sr = comparison["success_rate"]
     if not _finite(sr["difference"]):
         reading = "No difference could be computed."

@@ -70,7 +70,8 @@ def pilot_lines(pilot: dict, plan: dict) -> list[str]:
     if chosen:
         e = chosen["endpoints"]
         lines += [f"Chosen: {chosen['pretrain_seeds']} pretrain x {chosen['finetune_seeds']} finetune seeds, "
-                  f"{chosen['layouts']} layouts ({chosen['seconds'] / 3600:.2f} h with --jobs 2): main effect half-width "
+                  f"{chosen['layouts']} layouts ({chosen['seconds'] / 3600:.2f} h with --jobs 2): "
+                  "main effect half-width "
                   f"{pp(e['main_effect']['half_width'], False)} pp, detectable {pp(e['main_effect']['mde'], False)} pp"
                   + (f"; DiD {pp(e['did']['half_width'], False)} pp, detectable {pp(e['did']['mde'], False)} pp"
                      if "did" in e else "") + ".", ""]
@@ -78,7 +79,8 @@ def pilot_lines(pilot: dict, plan: dict) -> list[str]:
         what = f"A {pp(need['target'], False)} pp half-width on the {ENDPOINT_NAMES[name]}"
         row, least = need["cheapest"], need["at_least"]
         if row:
-            lines.append(f"- {what}: {row['pretrain_seeds']} x {row['finetune_seeds']} seeds, {row['layouts']} layouts, "
+            lines.append(f"- {what}: {row['pretrain_seeds']} x {row['finetune_seeds']} seeds, "
+                         f"{row['layouts']} layouts, "
                          f"{row['seconds'] / 3600:.2f} h with --jobs 2 (the quickest candidate that reaches it).")
         elif least:
             lines.append(f"- {what}: no candidate design reaches it; any design needs at least "

@@ -138,7 +138,8 @@ def study_section(cfg: ReproduceConfig, stages: list[Stage], statistics: dict[st
              "**Decision rule, fixed before the run** (`crl.evaluate.between_runs.DECISION_RULE`): "
              + between_runs.DECISION_RULE, "",
              f"**Gates, fixed before the run** (`crl.evaluate.between_runs.GATE_RULE`): {between_runs.GATE_RULE}", "",
-             f"**Checkpoint selection, fixed before the run** (`crl.finetune.selection`): {SELECTION_RULE}. This report tests the "
+             f"**Checkpoint selection, fixed before the run** (`crl.finetune.selection`): {SELECTION_RULE}. "
+             "This report tests the "
              f"`{cfg.selection}` policy of every run; the last policy is reported beside it.", ""]
     if not ran:
         reason = (primary or {}).get("error", f"the {between_runs.STUDY_SUITE} suite with rae and crl arms did not run")
@@ -148,7 +149,8 @@ def study_section(cfg: ReproduceConfig, stages: list[Stage], statistics: dict[st
     worlds = primary.get("worlds") or []
     lines += [f"This run: {len(primary['per_run']) // len(arms)} runs per arm, tested on {primary['layouts']} shared "
               f"layouts in the scenes {', '.join(primary.get('scenarios', []))}"
-              + (f", in the world{'s' if len(worlds) > 1 else ''} {', '.join(f'`{w}`' for w in worlds)}" if worlds else "")
+              + (f", in the world{'s' if len(worlds) > 1 else ''} {', '.join(f'`{w}`' for w in worlds)}"
+                 if worlds else "")
               + (" (**transfer**: flown in another world than the one the policies were trained in)"
                  if primary.get("transfer") else "")
               + f". Runs are paired across arms by (pretrain seed, finetune seed): "
@@ -313,7 +315,8 @@ def endpoint_lines(result: dict, which: str) -> list[str]:
         text = (f"**Verdict ({which} policies).** No verdict: " + "; ".join(verdict.get("reasons", [])) + ".")
     reference, treatment = result["reference"], result["treatment"]
     return [*_table(["Endpoint", "pp [95% crossed interval]", "Within-run only (episodes resampled, runs fixed)",
-                     "Nested (layouts drawn afresh within each run: the former interval, for contrast)"], rows), "", text, "",
+                     "Nested (layouts drawn afresh within each run: the former interval, for contrast)"], rows),
+            "", text, "",
             between_runs.gap_reading({method_name(k): v for k, v in result["arms"].items()}, method_name(reference),
                                      method_name(treatment)), ""]
 

@@ -223,7 +223,8 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
                     start = started(stage)
                     # Its process ends with this one, even on kill -9 (crl.orphans), as collect's workers do.
                     executor = ProcessPoolExecutor(1, mp_context=context, initializer=exit_with_parent)
-                    running[executor.submit(run_stage_alone, stage, cfg.torch_threads, log_level)] = (stage, executor, start)
+                    running[executor.submit(run_stage_alone, stage,
+                                            cfg.torch_threads, log_level)] = (stage, executor, start)
                     waiting.remove(stage)
             if not running:
                 break

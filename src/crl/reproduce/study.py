@@ -39,7 +39,8 @@ def format_plan(cfg: ReproduceConfig, stages: list[Stage], done: set[str]) -> st
     remaining = sum(s.estimate_s for s in stages if s.id not in done)
     wall = makespan(stages, cfg.jobs, done)
     gpu_note = ", with GPU rates assumed, not measured, for the stages on CUDA" if cfg.device.startswith("cuda") else ""
-    lines.append(f"estimated time left: {_duration(wall)} with --jobs {cfg.jobs} ({_duration(remaining)} of stage time) "
+    lines.append(f"estimated time left: {_duration(wall)} with --jobs {cfg.jobs} "
+                 f"({_duration(remaining)} of stage time) "
                  f"on a free machine of {plan_cores()} cores (a model of CPU costs per unit of work measured on 2 "
                  f"cores{gpu_note}, torch on {cfg.torch_threads or 'all'} thread(s) per stage, collection and "
                  f"evaluation in {cfg.workers} worker(s); not a measurement of this run)")

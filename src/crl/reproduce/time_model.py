@@ -242,8 +242,8 @@ def pilot_costs(stages: list[Stage], seconds: Mapping[str, float], suite: str) -
     """``design_seconds``' per-stage estimates from a finished pilot (keyword arguments, bar the design):
     ``seconds`` (stage id -> wall seconds, as ``crl reproduce`` measures them; a stage without one counts its
     estimate); per arm the mean pretraining and finetune, the random-encoder anchor's and the positive control's runs
-    apart (their number does not grow with the design); the evaluation of ``suite`` per (run, layout) on one core (its wall time x its cores,
-    built-in anchors and every scene included)."""
+    apart (their number does not grow with the design); the evaluation of ``suite`` per (run, layout) on one core
+    (its wall time x its cores, built-in anchors and every scene included)."""
     def took(stage: Stage) -> float:
         return float(seconds.get(stage.id, stage.estimate_s))
 

@@ -148,7 +148,8 @@ def _integrate(pos, vel, euler, omega, integ, command, moving, dt, steps, params
                 wrench[a + 1] = rate_kp * (rate_sp[a] - omega[i, a])
             # Motor mixer with per-rotor thrust limits, then the wrench the rotors really make.
             for r in range(4):
-                f = unmix[r, 0] * wrench[0] + unmix[r, 1] * wrench[1] + unmix[r, 2] * wrench[2] + unmix[r, 3] * wrench[3]
+                f = unmix[r, 0] * wrench[0] + unmix[r, 1] * wrench[1] + unmix[r, 2] * wrench[2] \
+                    + unmix[r, 3] * wrench[3]
                 rotor[r] = min(max(f, 0.0), max_rotor)
             for a in range(4):
                 wrench[a] = mix[a, 0] * rotor[0] + mix[a, 1] * rotor[1] + mix[a, 2] * rotor[2] + mix[a, 3] * rotor[3]

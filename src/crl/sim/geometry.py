@@ -131,8 +131,8 @@ def floor_distance_in_view(position: np.ndarray, euler: np.ndarray, fov_deg: flo
     return nearest
 
 
-def blocked_area(distance, reach: float, clearance: float, yaws: int = 16, tilts: tuple[float, ...] = (-0.25, 0.0, 0.25),
-                 grid: int = 40, samples: int = 80) -> float:
+def blocked_area(distance, reach: float, clearance: float, yaws: int = 16,
+                 tilts: tuple[float, ...] = (-0.25, 0.0, 0.25), grid: int = 40, samples: int = 80) -> float:
     """Mean area (m^2) of the cross-section in which a straight flight line passes within ``clearance`` of a shape.
 
     ``distance`` maps local points [..., 3] to the signed surface distance of a shape centred at the origin;

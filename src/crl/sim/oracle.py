@@ -157,7 +157,8 @@ class CostToGo:
         return value + np.abs(self.goals[uavs, None, 2] - points[..., 2])
 
 
-def surface_clearance(points: np.ndarray, obstacles: list[tuple[Shape, np.ndarray, float]], cutoff: float) -> np.ndarray:
+def surface_clearance(points: np.ndarray, obstacles: list[tuple[Shape, np.ndarray, float]],
+                      cutoff: float) -> np.ndarray:
     """Distance from each point [P, 3] to the nearest obstacle surface, exact (``Shape.distance``, the simulator's
     crash test) within ``cutoff`` of an obstacle's bounding sphere and a lower bound beyond it, where no cost of
     the planner depends on it; inf without obstacles."""

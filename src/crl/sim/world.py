@@ -178,7 +178,8 @@ def detect_crashes(positions: np.ndarray, active: np.ndarray, scene: Scene, conf
             if len(close):
                 hit = shape.distance(geometry.to_local(positions[close], centre, yaw)) < radius
                 near_obstacle[close[hit]] = True
-    distances = geometry.pairwise_distances(np.where(active[:, None], positions, 1e9 * np.arange(1, len(positions) + 1)[:, None]))
+    distances = geometry.pairwise_distances(np.where(active[:, None], positions,
+                                                     1e9 * np.arange(1, len(positions) + 1)[:, None]))
     near_uav = (distances < 2 * radius).any(axis=1)
     half_x = config.arena[0] / 2 + config.volume_margin
     half_y = config.arena[1] / 2 + config.volume_margin

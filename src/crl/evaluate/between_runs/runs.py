@@ -55,7 +55,8 @@ def rate_matrix(table: dict, runs: Sequence[Run], scenario: str, layouts: Sequen
     return np.array([[np.mean(table[run][scenario][layout]) for layout in layouts] for run in runs])
 
 
-def flip_matrix(table: dict, runs: Sequence[Run], layouts: Sequence[tuple], a: str = SEEN, b: str = UNSEEN) -> np.ndarray:
+def flip_matrix(table: dict, runs: Sequence[Run], layouts: Sequence[tuple],
+                a: str = SEEN, b: str = UNSEEN) -> np.ndarray:
     """[runs, layouts]: share of the layout's UAVs whose success differs between scenarios ``a`` and ``b``."""
     return np.array([[np.mean(np.array(table[run][a][layout]) != np.array(table[run][b][layout]))
                       for layout in layouts] for run in runs])
