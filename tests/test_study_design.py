@@ -189,7 +189,7 @@ def test_design_seconds_follows_the_scheduler():
 
 def test_plan_from_pilot_picks_within_the_budget():
     arms = {"rae-flown-frozen": rates(0.6, 0.62, 0.9), "crl-frozen": rates(0.66, 0.7, 0.92)}
-    pilot = study(synthetic_trials(arms, (0, 1), (0, 1), run_sd=0.05, layout_sd=0.05, seed=8), {},
+    pilot = study(synthetic_trials(arms, (0, 1), (0, 1), run_sd=0.05, layout_sd=0.05, seed=8),
                   "rae-flown-frozen", "crl-frozen", resamples=200)
     plan = plan_from_pilot(pilot, lambda d: 500.0 * d.runs_per_arm + 10.0 * d.layouts, budget_s=5000.0)
     assert plan["chosen"]["seconds"] <= 5000.0 and len(plan["designs"]) == len(candidate_designs())
