@@ -60,7 +60,7 @@ def parse(source: str) -> Factory:
     if match["kwargs"] is not None and match["kwargs"].strip():
         try:
             call = ast.parse(f"f({match['kwargs']})", mode="eval").body
-            if call.args:
+            if not isinstance(call, ast.Call) or call.args:
                 raise ValueError("positional arguments")
             kwargs = {k.arg: ast.literal_eval(k.value) for k in call.keywords}
             if None in kwargs:
@@ -110,6 +110,8 @@ def _module(name: str, source: str):
         if module_name in sys.modules:
             return sys.modules[module_name]
         spec = importlib.util.spec_from_file_location(module_name, path)
+        if spec is None or spec.loader is None:
+            raise UserError(f"encoder factory {source!r}: {str(path)!r} is not a Python module")
         module = importlib.util.module_from_spec(spec)
         sys.modules[module_name] = module
         try:

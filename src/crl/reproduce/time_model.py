@@ -31,20 +31,21 @@ from crl.reproduce.stages import Stage
 # per flown UAV-step; the policy acts for the whole batch of UAVs every step). Pretraining was refitted on
 # the cpu study (300 steps of 64 instants x 3 views at 84 px, --jobs 2 on a quiet machine): CRL 617-632 s,
 # the flown-view RAE, which encodes one view of the three it reads, 280-307 s.
-SECONDS = {
+SECONDS: dict[str, float] = {
     "collect_row": 2.5e-3,
     "pretrain_image": 2.2 / 256,  # per image the objective encodes, forward + backward
     "pretrain_read": 0.43 / 256,  # per image of every variant read from the dataset
     "pretrain_overhead": 15.0,  # Lightning start, validation, export, probes
     "sac_latent_base": 2.0e-3,
     "sac_latent_hidden": 48e-3,  # x (hidden / 1024)^2 x batch / 128
-    "sac_image": {"online-crl": 3.4, "scratch": 2.4, "slow": 1.5},  # per update of 128 stacks
     "uav_step_trained": 2.8e-3,  # env + policy (+ replay while training), per flown UAV-step
     "uav_step_scripted": 0.8e-3,
     "oracle_plan": 1.2e-3,  # the oracle's planning per UAV-step, timed in flight (benchmarks/bench_flight.py: 1.13 ms)
     "run_overhead": 3.0,
     "evaluate_start": 12.0,  # worker processes starting, each task building its world (a study-world residual)
 }
+SAC_IMAGE_SECONDS = {"online-crl": 3.4, "scratch": 2.4, "slow": 1.5}
+"""SAC on images, per update of 128 stacks, by encoder mode (the rest of ``SECONDS`` is per unit of its own)."""
 FLIGHT_FRACTION = {"collect": 0.25, "finetune": 0.6, "evaluate": 0.3}
 """Mean share of the step limit a UAV flies in the default world (measured: scripted collection 33 of 150 steps, an
 early finetune 0.54; evaluated policies 0.52 when young, 0.26 when trained, as in the cpu study's 91-94 % success).
@@ -130,7 +131,7 @@ def estimate_finetune(cfg: FinetuneConfig) -> float:
         update = (SECONDS["sac_latent_base"]
                   + SECONDS["sac_latent_hidden"] * (cfg.hidden_dim / 1024) ** 2 * cfg.batch_size / 128)
     else:
-        update = SECONDS["sac_image"][mode] * cfg.batch_size / 128 * _pixels(cfg.sim)
+        update = SAC_IMAGE_SECONDS[mode] * cfg.batch_size / 128 * _pixels(cfg.sim)
     episodes = cfg.episodes + cfg.eval_episodes * (1 + (cfg.episodes // cfg.eval_every if cfg.eval_every else 0))
     flying = episodes * cfg.sim.num_uavs * cfg.sim.max_steps * flight_fraction(cfg.sim, "finetune")
     # an imitation algorithm's teacher plans every training step the student flies
@@ -183,7 +184,7 @@ def startable(waiting: list[Stage], running: list[Stage], finished: set[str], jo
     return chosen
 
 
-def makespan(stages: list[Stage], jobs: int, done: set[str] = frozenset()) -> float:
+def makespan(stages: list[Stage], jobs: int, done: set[str] | frozenset[str] = frozenset()) -> float:
     """Wall time of the stages left when up to ``jobs`` cores' worth run at once: the scheduler's own rule
     (``startable``: a stage starts once what it needs has finished and its cores are free, longest critical path
     first), on the estimates."""
