@@ -126,7 +126,7 @@ def study_section(cfg: ReproduceConfig, stages: list[Stage], statistics: dict[st
     if pilot:
         components, source = pilot, "from the pilot's variance components"
     else:
-        components = between_runs.components_of(primary) if ran else {}
+        components = between_runs.components_of(primary) if ran and primary else {}
         source = "from this study's own spread (computed after the run; a pilot states it before)"
     protocol = (primary or {}).get("protocol")
     lines = [title or ("## The study" + (f" ({protocol})" if protocol else "")
@@ -145,6 +145,7 @@ def study_section(cfg: ReproduceConfig, stages: list[Stage], statistics: dict[st
         reason = (primary or {}).get("error", f"the {between_runs.STUDY_SUITE} suite with rae and crl arms did not run")
         check = (primary or {}).get("world_check")
         return lines + (anchor_lines(check) if check else []) + [f"**Verdict.** No verdict: {reason}.", ""]
+    assert primary is not None  # ran
     arms = list(primary["arms"])
     worlds = primary.get("worlds") or []
     lines += [f"This run: {len(primary['per_run']) // len(arms)} runs per arm, tested on {primary['layouts']} shared "
