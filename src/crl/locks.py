@@ -58,14 +58,21 @@ def lock_holder(folder: str | Path) -> str | None:
     if the folder were busy.
     """
     check_lock_file(folder)
+    return _probe(lock_path(folder))
+
+
+def _probe(path: Path) -> str | None:
+    """What the lock file at ``path`` says of its holder while one holds it, else None (none there either)."""
     try:
-        handle = os.open(lock_path(folder), os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        handle = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except OSError:  # no lock file: nobody has written there since locks exist
         return None
     try:
         fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
     except BlockingIOError:
         return os.pread(handle, 200, 0).decode(errors="replace").strip() or "unknown"
+    except OSError:
+        return None
     finally:
         os.close(handle)  # releases a lock it got
     return None
@@ -104,19 +111,10 @@ def _held_by_another(folder: Path) -> str | None:
     try:
         if not stat.S_ISREG(os.lstat(path).st_mode):
             return None
-        handle = os.open(path, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except OSError:
         return None
-    try:
-        fcntl.flock(handle, fcntl.LOCK_SH | fcntl.LOCK_NB)
-    except BlockingIOError:
-        holder = os.pread(handle, 200, 0).decode(errors="replace").strip() or "unknown"
-        return None if holder.startswith(f"pid {os.getpid()}:") else holder
-    except OSError:
-        return None
-    finally:
-        os.close(handle)
-    return None
+    holder = _probe(path)
+    return None if holder is None or holder.startswith(f"pid {os.getpid()}:") else holder
 
 
 @contextlib.contextmanager

@@ -12,7 +12,6 @@ from crl.config.worlds import world_id, world_name
 from crl.evaluate.planning import PolicyEntry, Task
 from crl.policy_source import BUILT_IN, make_policy
 from crl.pool import run_tasks
-from crl.run_identity import Run
 from crl.sim.builtin_policies import bind_world
 from crl.sim.env import MultiUAVEnv
 
@@ -54,7 +53,7 @@ def run_task(task: Task, on_episode: Callable[[int], None] | None = None) -> Tas
     with MultiUAVEnv(cfg) as env:
         for entry in task.policies:
             loaded = None if entry.source in BUILT_IN else make_policy(entry.source, cfg, task.episodes[0][1])
-            identity = (entry.run or Run(entry.label, None, entry.index)).columns()
+            identity = entry.identity.columns()
             for k, (reset_seed, policy_seed) in enumerate(task.episodes):
                 if loaded is None:
                     policy = make_policy(entry.source, cfg, policy_seed)  # a fresh, episode-seeded policy

@@ -33,6 +33,11 @@ class PolicyEntry:
     """The run it comes from, written into its trials: a structured entry's, else (``checked_policy``) the policy
     file's own record of its seeds and training."""
 
+    @property
+    def identity(self) -> Run:
+        """``run``, or for a built-in or SB3 policy (no record of its own) a run of its own: label and index."""
+        return self.run or Run(self.label, None, self.index)
+
 
 def parse_policies(specs: list[str | PolicySpec]) -> list[PolicyEntry]:
     """``scripted``, ``random``, ``PATH``, ``sb3:PATH`` or ``LABEL=`` one of those; a PATH alone is labelled
@@ -70,10 +75,10 @@ def checked_policy(entry: PolicyEntry, sim: SimConfig) -> PolicyEntry:
     """``entry`` with the world its checkpoint was trained in (a file from before worlds: its stored sim's), after
     failing before any episode if the checkpoint is missing or was trained for other observations."""
     if entry.source in BUILT_IN:
-        return dataclasses.replace(entry, run=entry.run or Run(entry.label, None, entry.index))
+        return entry
     if sb3_source(entry.source):
         make_policy(entry.source, sim, 0)  # loads the model and checks its observation space
-        return dataclasses.replace(entry, run=entry.run or Run(entry.label, None, entry.index))
+        return entry
     if not Path(entry.source).is_file():
         raise UserError(
             f"policy checkpoint {entry.source!r} does not exist; pass {', '.join(BUILT_IN)} or the policy file "

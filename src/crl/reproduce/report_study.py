@@ -345,9 +345,8 @@ def own_encoder_section(stages: list[Stage]) -> list[str]:
     found = _study_trials(stages, None)
     if found is None:
         return []
-    trials, labels, reference, options = found
-    own = [label for label in labels if any(t["policy"] == label and t.get("objective") == OWN_ENCODER
-                                            for t in trials)]
+    trials, _, reference, options = found
+    own = list(dict.fromkeys(t["policy"] for t in trials if t.get("objective") == OWN_ENCODER))
     rows = []
     for label in own:
         result = between_runs.study(trials, reference, label, **options)
