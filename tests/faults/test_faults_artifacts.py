@@ -233,6 +233,10 @@ def test_finetune_resume_takes_its_encoder_however_spelt_and_refuses_another(smo
     assert run("encoder.pt", 6).resumed_from_episode == 5
     with pytest.raises(UserError, match=r"was made with other settings \(encoder\)"):
         run(str(tmp_path / "other.pt"), 7)
+    shutil.copy(tmp_path / "other.pt", tmp_path / "pre" / "encoder.pt")  # trained again at the same path
+    shutil.copy(tmp_path / "other.pt.sha256", tmp_path / "pre" / "encoder.pt.sha256")
+    with pytest.raises(UserError, match=r"is not the file the run .* started with \(its sha256 differs"):
+        run("encoder.pt", 7)
 
 
 def _rewritten(path, change) -> None:

@@ -248,3 +248,35 @@ def test_ctrl_c_during_pack_stops_it_and_leaves_no_file(smoke_dataset, tmp_path,
     with pytest.raises(KeyboardInterrupt):
         pack(smoke_dataset, tmp_path / "packed.h5")
     assert list(tmp_path.iterdir()) == [] and not interrupt._requested.is_set()
+
+
+@pytest.mark.parametrize("source", ["other dataset", "same dataset"])
+def test_a_swapped_shard_listed_with_its_own_sha256_is_refused_by_readers_and_pack(dataset, tmp_path, source):
+    """Issue 35: such a shard was flagged by data check but read by pretrain and packed."""
+    from crl.checksums import sha256_of
+    from crl.collect import collect
+    from crl.config import CollectConfig, build
+    from crl.data.reader import PairedDepthDataset
+
+    if source == "other dataset":  # the same settings but the seed: another collection's first shard
+        other = tmp_path / "other"
+        collect(build(CollectConfig, "smoke", out=str(other), seed=5), show_progress=False)
+        swapped = other / "shards" / "shard-00000.h5"
+    else:  # this dataset's second shard where its first should be
+        swapped = dataset / "shards" / "shard-00001.h5"
+    target = dataset / "shards" / "shard-00000.h5"
+    shutil.copy(swapped, tmp_path / "swapped.h5")
+    shutil.copy(tmp_path / "swapped.h5", target)
+
+    def relist(manifest):
+        entry = manifest["shards"][0]
+        entry["sha256"] = sha256_of(target)
+        entry["bytes"] = target.stat().st_size
+
+    edit_manifest(dataset, relist)
+    assert not check(dataset).ok
+    with pytest.raises(UserError, match="is not the dataset's own shard; crl data check"):
+        PairedDepthDataset(dataset)
+    with pytest.raises(UserError, match="shard-00000.h5 of .* is not the dataset's own shard; run crl data check"):
+        pack(dataset, tmp_path / "packed.h5")
+    assert not (tmp_path / "packed.h5").exists()

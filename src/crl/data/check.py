@@ -4,7 +4,6 @@ anyway (no second pass)."""
 
 from __future__ import annotations
 
-import json
 import signal
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,8 +13,8 @@ import numpy as np
 from crl.data import schema
 from crl.data.manifest import (
     SHARDS_DIR,
-    fingerprint,
     fingerprint_problem,
+    foreign_shard_problem,
     layout_of,
     load_manifest,
     manifest_problems,
@@ -233,10 +232,9 @@ def _check_open_file(handle, name: str, manifest: dict, first_episode: int, epis
     problems = []
     if list(attrs.get(schema.ATTR_VARIANTS, [])) != list(manifest["variants"]):
         problems.append(f"{name} variants {list(attrs.get(schema.ATTR_VARIANTS, []))} differ from the manifest's")
-    if attrs.get(schema.ATTR_FINGERPRINT) != manifest["fingerprint"]:
-        problems.append(f"{name} was made with other settings than the manifest's (fingerprint differs)")
-    elif _attr_fingerprint(attrs, manifest) != manifest["fingerprint"]:
-        problems.append(f"{name} config attribute does not match its fingerprint (its settings were edited)")
+    foreign = foreign_shard_problem(attrs, manifest)
+    if foreign is not None:
+        problems.append(f"{name} {foreign}")
     layout = layout_of(manifest)
     problems += _check_shapes(handle, name, layout, rows, episodes, version)
     if problems:
@@ -248,13 +246,6 @@ def _check_open_file(handle, name: str, manifest: dict, first_episode: int, epis
     if schema.ATTR_CONTENT_SHA256 in attrs and attrs[schema.ATTR_CONTENT_SHA256] != content_sha256(handle, BLOCK_ROWS):
         problems.append(f"{name} is altered (its arrays' sha256 differs from its content_sha256 attribute)")
     return problems
-
-
-def _attr_fingerprint(attrs, manifest: dict) -> str | None:
-    try:
-        return fingerprint(json.loads(attrs.get(schema.ATTR_CONFIG, "")), manifest.get("policy_sha256"))
-    except (json.JSONDecodeError, TypeError, AttributeError):
-        return None
 
 
 def _check_shapes(handle, name: str, layout: schema.Layout, rows: int, episodes: int, version: int) -> list[str]:

@@ -175,6 +175,34 @@ def fingerprint_problem(manifest: dict) -> str | None:
     return None
 
 
+def foreign_shard_problem(attrs, manifest: dict) -> str | None:
+    """Whether a shard (its HDF5 attributes) was made by this dataset's collection: its fingerprint is the
+    manifest's and its own settings hash to it. A shard of another dataset, renamed and listed with its sha256,
+    passes every size and digest test and fails here."""
+    if attrs.get(schema.ATTR_FINGERPRINT) != manifest["fingerprint"]:
+        return "was made with other settings than the manifest's (fingerprint differs)"
+    try:
+        own = fingerprint(json.loads(attrs.get(schema.ATTR_CONFIG, "")), manifest.get("policy_sha256"))
+    except (json.JSONDecodeError, TypeError, AttributeError):
+        own = None
+    if own != manifest["fingerprint"]:
+        return "config attribute does not match its fingerprint (its settings were edited)"
+    return None
+
+
+def unlisted_shard_problem(attrs, episodes, manifest: dict, entry: dict | None) -> str | None:
+    """Whether a shard (its attributes and its rows' episode numbers) is the one the manifest's ``entry`` lists
+    (None: a packed file, the whole dataset): ``foreign_shard_problem``, and the listed episodes, no others. What
+    readers check of ``crl data check``'s work: sizes and sha256 only the manifest vouches for, and only check
+    hashes every shard."""
+    problem = foreign_shard_problem(attrs, manifest)
+    if problem is None and entry is not None:
+        listed = range(entry["first_episode"], entry["first_episode"] + entry["episodes"])
+        if sorted({int(e) for e in episodes}) != list(listed):
+            problem = f"holds other episodes than the manifest lists for it ({entry['first_episode']} on)"
+    return problem
+
+
 def copy_problem(manifest: dict) -> str | None:
     """The entries that repeat a setting of the config (which the fingerprint covers) or add up the shard entries
     must agree with them: readers take the seed, variants and sizes from these, and a flipped digit there would

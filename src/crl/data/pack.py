@@ -17,8 +17,8 @@ from pathlib import Path
 
 from crl.data import schema
 from crl.data.card import dataset_folder
-from crl.data.manifest import layout_of, open_dataset
-from crl.data.shard import ShardWriter, iter_episodes, sha256_of
+from crl.data.manifest import layout_of, open_dataset, unlisted_shard_problem
+from crl.data.shard import ShardWriter, iter_episodes, open_h5, sha256_of
 from crl.data.stats import STATS_NAME, dataset_stats, read_stats
 from crl.errors import UserError
 from crl.files import temporaries_of
@@ -40,6 +40,11 @@ def pack(folder: str | Path, out: str | Path) -> Path:
     for entry, path in zip(manifest["shards"], dataset.files):
         if not path.is_file() or path.stat().st_size != entry["bytes"] or sha256_of(path) != entry["sha256"]:
             raise UserError(f"{path.name} of {str(folder)!r} is missing or damaged; run crl data check")
+        with open_h5(path) as handle:  # another shard, listed with its own sha256
+            problem = unlisted_shard_problem(handle.attrs, handle["episode"][:], manifest, entry)
+        if problem is not None:
+            raise UserError(f"{path.name} of {str(folder)!r} {problem}: it is not the dataset's own shard; run "
+                            "crl data check")
     attrs = {
         schema.ATTR_CONFIG: strict_dumps(manifest["config"]),
         schema.ATTR_FINGERPRINT: manifest["fingerprint"],

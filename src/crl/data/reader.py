@@ -20,7 +20,7 @@ import torch
 from crl.config import CollectConfig, SimConfig, from_dict
 from crl.data import schema
 from crl.data.card import dataset_folder
-from crl.data.manifest import DatasetFiles, layout_of, open_dataset
+from crl.data.manifest import DatasetFiles, layout_of, open_dataset, unlisted_shard_problem
 from crl.data.row_index import load_row_index, save_row_index
 from crl.data.shard import open_h5
 from crl.errors import UserError, check_choice
@@ -91,11 +91,16 @@ def _crl_dataset_folder(folder: Path) -> OutputFolder | None:
 def _read_rows(dataset: DatasetFiles) -> DatasetIndex:
     parts: dict[str, list[np.ndarray]] = {name: [] for name in LOW_DIMENSIONAL}
     file_of_row, row_in_file = [], []
-    for index, file in enumerate(dataset.files):
+    entries = [None] if dataset.packed else dataset.manifest["shards"]
+    for index, (file, entry) in enumerate(zip(dataset.files, entries)):
         with open_h5(file) as handle:
             for name in LOW_DIMENSIONAL:
                 parts[name].append(handle[name][:])
             rows = handle["episode"].shape[0]
+            problem = unlisted_shard_problem(handle.attrs, parts["episode"][-1], dataset.manifest, entry)
+        if problem is not None:
+            raise UserError(f"{str(file)!r} {problem}: it is not the dataset's own shard; crl data check "
+                            f"{str(file.parent.parent)!r} names every problem")
         file_of_row.append(np.full(rows, index, dtype=np.int32))
         row_in_file.append(np.arange(rows, dtype=np.int64))
     fields = {name: np.concatenate(values) for name, values in parts.items()}

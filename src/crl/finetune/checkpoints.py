@@ -77,8 +77,14 @@ def check_resumable(cfg: FinetuneConfig, state: dict) -> None:
     run_config_for_resume(cfg.out)  # as pretrain: a run folder without its settings is not one crl left whole
     stored, current = stored_finetune_config(state["config"]), to_dict(cfg)
     differing = differences(stored, current, RESUME_MAY_CHANGE, FinetuneConfig)
-    if _same_file(stored.get("encoder"), current["encoder"]) or (
-            state.get("encoder_sha256") is not None and state["encoder_sha256"] == encoder_digest(current["encoder"])):
+    recorded = state.get("encoder_sha256")
+    if recorded is not None:  # the encoder is its bytes: the same path holding another file is another encoder
+        if recorded == encoder_digest(current["encoder"]):
+            differing.pop("encoder", None)
+        elif _same_file(stored.get("encoder"), current["encoder"]):
+            raise UserError(f"--resume: the encoder {current['encoder']!r} is not the file the run in {cfg.out!r} "
+                            "started with (its sha256 differs: trained again?); start a new run in another --out")
+    elif _same_file(stored.get("encoder"), current["encoder"]):  # a checkpoint from before digests were kept
         differing.pop("encoder", None)
     if differing:
         raise UserError(
