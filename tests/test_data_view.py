@@ -1,5 +1,6 @@
 """``crl data view --episode``: one frame per stored step, of the size it reports, showing the stored depth;
-``--overwrite`` for an existing output; ``crl data info --json``."""
+near bright in the video and in the PNG of rows alike; ``--overwrite`` for an existing output;
+``crl data info --json``."""
 
 import json
 import subprocess
@@ -8,11 +9,12 @@ import sys
 import cv2
 import numpy as np
 import pytest
+from matplotlib.axes import Axes
 from typer.testing import CliRunner
 
 from crl.cli import app
-from crl.data import info, iterate_episodes, schema
-from crl.data.view import LABEL, TILE, VIRIDIS, episode_frames, read_episode
+from crl.data import PairedDepthDataset, info, iterate_episodes, schema
+from crl.data.view import LABEL, TILE, Tile, depth_image, episode_frames, flight_picture, read_episode, view
 
 runner = CliRunner()
 
@@ -57,11 +59,37 @@ def test_a_frame_shows_each_variant_of_the_stored_row(smoke_dataset):
     frame = list(episode_frames(stored))[step]
     for v in range(len(stored.variants)):
         depth = schema.millimetres_to_metres(first.depth[step, v])
-        levels = np.rint((1.0 - np.clip(depth / stored.depth_max, 0.0, 1.0)) * 255).astype(np.uint8)
-        expected = cv2.resize(VIRIDIS[levels], (TILE, TILE), interpolation=cv2.INTER_NEAREST)
+        expected = cv2.resize(depth_image(depth, stored.depth_max), (TILE, TILE), interpolation=cv2.INTER_NEAREST)
         tile = frame[LABEL:LABEL + TILE, v * TILE:(v + 1) * TILE]
         middle = slice(16, TILE - 16)  # the notes are written on the tile's top and bottom
         np.testing.assert_array_equal(tile[middle], expected[middle])
+
+
+def luminance(rgb: np.ndarray) -> float:
+    return float(np.asarray(rgb, np.float64)[:3] @ [0.299, 0.587, 0.114])
+
+
+def test_near_is_bright_in_the_episode_video_and_in_the_pairs_png(smoke_dataset, tmp_path, monkeypatch):
+    """Issue 33: the video drew near bright and the PNG of rows near dark; both colour through ``depth_image``."""
+    depth = np.full((8, 8), 18.0, np.float32)
+    depth[:4] = 1.0  # near above, far below
+    frame = flight_picture([[Tile(depth, "uav 0")]], 20.0, np.full((256, 256, 3), 255, np.uint8))
+    tile = frame[LABEL:LABEL + TILE, :TILE]
+    assert luminance(tile[TILE // 4, TILE // 2]) > luminance(tile[3 * TILE // 4, TILE // 2]) + 100
+
+    shown, imshow = [], Axes.imshow
+    monkeypatch.setattr(Axes, "imshow", lambda axes, image, *args, **kwargs: (
+        shown.append(np.asarray(image)), imshow(axes, image, *args, **kwargs))[1])
+    view(smoke_dataset, tmp_path / "pairs.png", rows=[0])
+    dataset = PairedDepthDataset(smoke_dataset, stack=1, split="all")
+    stored = dataset[0]["depth"][:, -1].numpy()
+    dataset.close()
+    assert len(shown) == len(stored)
+    for image, depth in zip(shown, stored):
+        near = np.unravel_index(depth.argmin(), depth.shape)
+        far = np.unravel_index(depth.argmax(), depth.shape)
+        assert depth[near] < depth[far] and image.shape == (*depth.shape, 3)
+        assert luminance(image[near]) > luminance(image[far])
 
 
 def test_an_existing_output_needs_overwrite(smoke_dataset, tmp_path):

@@ -3,6 +3,7 @@
 import csv
 import math
 import sys
+import types
 
 import pytest
 
@@ -78,6 +79,35 @@ def test_wandb_missing_is_one_line_for_finetune(tmp_path, monkeypatch):
     with pytest.raises(UserError, match=r"pip install 'crl\[wandb\]'"):
         finetune(build(FinetuneConfig, "smoke", out=str(tmp_path / "run"), encoder_mode="scratch",
                        wandb_project="crl-test"), show_progress=False)
+
+
+class FakeWandb(types.ModuleType):
+    """A stand-in ``wandb`` module (the extra is optional): records each ``init``'s arguments."""
+
+    def __init__(self):
+        super().__init__("wandb")
+        self.inits: list[dict] = []
+
+    def init(self, **kwargs):
+        self.inits.append(kwargs)
+        return types.SimpleNamespace(id=kwargs.get("id") or "fake-run", log=lambda *args, **kw: None,
+                                     finish=lambda: None)
+
+
+def test_a_finetune_run_goes_into_its_wandb_group(tmp_path, monkeypatch):
+    """Issue 33: W&B runs had no group, so a study's runs of one arm did not show together."""
+    from crl.config import FinetuneConfig, build
+    from crl.finetune import finetune
+
+    assert FinetuneConfig().wandb_group is None
+    fake = FakeWandb()
+    monkeypatch.setitem(sys.modules, "wandb", fake)
+    out = tmp_path / "crl-frozen-p0-f0"
+    finetune(build(FinetuneConfig, "smoke", out=str(out), encoder_mode="scratch", wandb_project="crl-test",
+                   wandb_group="crl-frozen"), show_progress=False)
+    (init,) = fake.inits
+    assert (init["project"], init["group"], init["name"]) == ("crl-test", "crl-frozen", out.name)
+    assert (out / "wandb_run_id").read_text() == "fake-run\n"
 
 
 @pytest.mark.slow

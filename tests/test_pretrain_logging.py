@@ -2,6 +2,7 @@
 
 import subprocess
 import sys
+import types
 
 import pytest
 
@@ -73,6 +74,39 @@ def test_wandb_is_off_by_default_and_a_missing_install_is_one_line(smoke_dataset
     with pytest.raises(UserError, match=r"pip install 'crl\[wandb\]'"):
         pretrain(build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(tmp_path / "run"), max_steps=1,
                        wandb_project="crl-test"))
+
+
+def test_a_pretrain_run_goes_into_its_wandb_group(smoke_dataset, tmp_path, monkeypatch):
+    """Issue 33: W&B runs had no group. wandb is an optional extra, so the module and Lightning's WandbLogger are
+    stand-ins here: a CSV logger that records what WandbLogger was given."""
+    import lightning.pytorch.loggers
+    from lightning.pytorch.loggers import CSVLogger
+
+    from crl.config import PretrainConfig, build
+    from crl.pretrain import pretrain
+
+    made, finished = [], []
+
+    class RecordingLogger(CSVLogger):
+        def __init__(self, **kwargs):
+            made.append(kwargs)
+            super().__init__(kwargs["save_dir"], name="wandb-stand-in")
+
+        @property
+        def experiment(self):
+            writer = super().experiment
+            writer.finish = lambda: finished.append(True)
+            return writer
+
+    assert PretrainConfig().wandb_group is None
+    monkeypatch.setitem(sys.modules, "wandb", types.ModuleType("wandb"))
+    monkeypatch.setattr(lightning.pytorch.loggers, "WandbLogger", RecordingLogger)
+    out = tmp_path / "crl-p0"
+    pretrain(build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(out), max_steps=1,
+                   wandb_project="crl-test", wandb_group="crl"))
+    (kwargs,) = made
+    assert (kwargs["project"], kwargs["group"], kwargs["name"]) == ("crl-test", "crl", out.name)
+    assert finished  # the run is closed at the end, as a real W&B run is
 
 
 @pytest.mark.slow

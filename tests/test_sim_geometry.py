@@ -49,6 +49,73 @@ def test_shapes_have_comparable_size_and_a_surface(name):
     assert shape.bounding_radius >= np.abs(shape.distance(np.zeros((1, 3))))[0]
 
 
+def test_convex_hull_2d_drops_inner_and_edge_points_and_runs_counter_clockwise():
+    points = np.array([[1, 1], [0, 0], [2, 0], [2, 2], [0, 2], [1, 0], [0.5, 1.5]])
+    np.testing.assert_array_equal(geometry.convex_hull_2d(points), [[0, 0], [2, 0], [2, 2], [0, 2]])
+
+
+def test_to_world_undoes_to_local():
+    points, centre = np.random.default_rng(0).normal(size=(5, 3)), np.array([1.0, -2.0, 4.0])
+    np.testing.assert_allclose(geometry.to_world(geometry.to_local(points, centre, 0.7), centre, 0.7), points)
+
+
+def test_a_triangle_prism_is_drawn_as_its_turned_triangle_from_above_and_a_rectangle_from_the_side():
+    """Issue 33: the trajectory figure drew a triangle prism as a square. Its outline is the simulator's own
+    triangle, placed as PyBullet places the visual (``quaternion_from_euler(0, 0, yaw)``, i.e. Rz(yaw))."""
+    shape, centre, yaw = SHAPES.get("triangle")(2.0), np.array([1.0, -3.0, 5.0]), 0.7
+    vertices, _ = shape.mesh()
+    placed = vertices @ geometry.rotation_matrices(np.zeros(1), np.zeros(1), np.array([yaw]))[0].T + centre
+    top = shape.outline(centre, yaw, (0, 1))
+    assert len(top) == 3
+    np.testing.assert_allclose(np.sort(top, axis=0), np.sort(placed[:3, :2], axis=0), atol=1e-12)
+    # On the crash geometry's surface at every height of the prism, and just outside it beyond each corner.
+    for z in (centre[2] - 0.9, centre[2], centre[2] + 0.9):
+        corners = np.c_[top, np.full(3, z)]
+        np.testing.assert_allclose(shape.distance(geometry.to_local(corners, centre, yaw)), 0.0, atol=1e-9)
+        beyond = centre + 1.01 * (corners - centre) * [1, 1, 0] + [0, 0, z - centre[2]]
+        assert (shape.distance(geometry.to_local(beyond, centre, yaw)) > 0).all()
+    front = shape.outline(centre, yaw, (0, 2))
+    x, z = placed[:, 0], placed[:, 2]
+    np.testing.assert_allclose(np.sort(front, axis=0), [[x.min(), z.min()], [x.min(), z.min()],
+                                                        [x.max(), z.max()], [x.max(), z.max()]], atol=1e-12)
+
+
+@pytest.mark.parametrize("name", SHAPES)
+def test_every_shape_is_drawn_from_a_closed_outward_surface_on_its_crash_geometry(name):
+    shape, centre, yaw = SHAPES.get(name)(2.0), np.array([0.5, 1.0, 4.0]), -1.2
+    vertices, triangles = shape.surface()
+    np.testing.assert_allclose(shape.distance(vertices), 0.0, atol=1e-9)  # the vertices lie on the shape
+    a, b, c = vertices[triangles[:, 0]], vertices[triangles[:, 1]], vertices[triangles[:, 2]]
+    assert (np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) > 0).all()  # every triangle faces out
+    grid = (np.arange(64) + 0.5) / 16 - 2  # cells of 1/16 m over [-2, 2]^3: the shape's volume counted
+    inside = (shape.distance(np.stack(np.meshgrid(grid, grid, grid), -1)) < 0).sum() / 16 ** 3
+    volume = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6  # closed: the divergence theorem holds
+    assert volume == pytest.approx(inside, rel=0.03)
+    for axes in ((0, 1), (0, 2), (1, 2)):
+        outline = shape.outline(centre, yaw, axes)
+        x, y = outline.T
+        assert len(outline) >= 3 and np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)) > 0  # counter-clockwise
+        corners = np.zeros((len(outline), 3))
+        corners[:, list(axes)] = outline
+        other = 3 - sum(axes)
+        # Each corner of the silhouette is a surface point seen edge-on: some depth along the hidden axis touches it.
+        depths = centre[other] + np.linspace(-2, 2, 801)
+        seen = np.repeat(corners[:, None], len(depths), axis=1)
+        seen[..., other] = depths
+        touching = np.abs(shape.distance(geometry.to_local(seen, centre, yaw))).min(axis=1)
+        assert touching.max() < 0.01
+
+
+def test_a_cube_turned_by_a_quarter_turn_has_the_same_square_from_above():
+    cube = SHAPES.get("cube")(2.0)
+    square = [[-1, -1], [1, -1], [1, 1], [-1, 1]]
+    np.testing.assert_allclose(cube.outline(np.zeros(3), 0.0, (0, 1)), square, atol=1e-12)
+    np.testing.assert_allclose(np.sort(cube.outline(np.zeros(3), np.pi / 2, (0, 1)), axis=0), np.sort(square, axis=0),
+                               atol=1e-12)
+    diamond = cube.outline(np.zeros(3), np.pi / 4, (0, 1))
+    np.testing.assert_allclose(np.abs(diamond).max(axis=0), [np.sqrt(2), np.sqrt(2)])
+
+
 def test_box_and_sphere_distances_are_exact():
     cube, sphere = make_shape("cube", 1.0), make_shape("sphere", 1.0)
     assert cube.distance(np.array([[1.5, 1.5, 0.0]]))[0] == pytest.approx(np.sqrt(2))

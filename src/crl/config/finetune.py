@@ -124,6 +124,9 @@ class FinetuneConfig:
     wandb_project: str | None = None
     """Also log to this Weights & Biases project (extra ``crl[wandb]``; ``WANDB_MODE=offline`` works
     without an account). None: off."""
+    wandb_group: str | None = None
+    """With ``wandb_project``: the W&B group of this run, so that the runs of one arm of a study show together
+    (``crl reproduce`` gives its finetune stages their arm's label, ``crl-frozen``). None: no group."""
     seed: int = field(default=0, metadata={"range": (0, MAX_SEED), "role": "arm", "flag": Flag()})
 
     def validate(self) -> None:

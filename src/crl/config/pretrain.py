@@ -61,6 +61,9 @@ class PretrainConfig:
     wandb_project: str | None = None
     """Also log to this Weights & Biases project (extra ``crl[wandb]``; ``WANDB_MODE=offline`` works
     without an account). None: off."""
+    wandb_group: str | None = None
+    """With ``wandb_project``: the W&B group of this run, so that a study's pretraining runs of one objective show
+    together (``crl reproduce`` gives its pretrain stages their objective, ``crl``). None: no group."""
     seed: int = field(default=0, metadata={"range": (0, MAX_SEED), "role": "arm", "flag": Flag()})
 
     def lightning_devices(self) -> str | int | list[int]:

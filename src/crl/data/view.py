@@ -47,6 +47,23 @@ VIRIDIS = cv2.cvtColor(cv2.applyColorMap(np.arange(256, dtype=np.uint8)[:, None]
 """RGB of each uint8 level; indexing it is several times faster than ``cv2.applyColorMap`` per frame."""
 
 
+def depth_image(depth: np.ndarray, depth_max: float) -> np.ndarray:
+    """uint8 RGB [..., 3] of depth in metres [...], the one colouring of every depth picture crl draws: viridis
+    with near bright (yellow at 0 m) and far dark (purple at ``depth_max`` and beyond), as a depth camera's
+    inverse-depth view reads."""
+    levels = np.rint((1.0 - np.clip(np.asarray(depth) / depth_max, 0.0, 1.0)) * 255)
+    return VIRIDIS[levels.astype(np.uint8)]
+
+
+def depth_colourbar(figure, axes, depth_max: float) -> None:
+    """A matplotlib colour bar beside ``axes`` for pictures of ``depth_image``: its colours, 0 m at the bright end."""
+    from matplotlib.cm import ScalarMappable
+    from matplotlib.colors import ListedColormap, Normalize
+
+    scale = ScalarMappable(Normalize(0.0, depth_max), ListedColormap(VIRIDIS[::-1] / 255.0))
+    figure.colorbar(scale, ax=axes, shrink=0.8, label="depth (m): near bright, far dark")
+
+
 @dataclass
 class Tile:
     """One depth frame of a picture: ``label`` above it, the notes ``top`` and ``bottom`` on it."""
@@ -118,15 +135,14 @@ def _text_centred(image: np.ndarray, text: str, at: np.ndarray) -> None:
 
 
 def flight_picture(rows: list[list[Tile]], depth_max: float, top_down: np.ndarray) -> np.ndarray:
-    """uint8 RGB: the tiles in rows left of the map, depth near bright and far dark (viridis on
-    0..``depth_max``); even sides, as video codecs want. Drawn into one canvas: this runs every step."""
+    """uint8 RGB: the tiles in rows left of the map, depth near bright and far dark (``depth_image``);
+    even sides, as video codecs want. Drawn into one canvas: this runs every step."""
     columns = max(len(row) for row in rows)
     height = max(len(rows) * (TILE + LABEL), top_down.shape[0])
     height += height % 2
     picture = np.full((height, columns * TILE + top_down.shape[1], 3), BACKGROUND, np.uint8)
     tiles = [tile for row in rows for tile in row]
-    levels = np.rint((1.0 - np.clip(np.stack([t.depth for t in tiles]) / depth_max, 0.0, 1.0)) * 255)
-    coloured = VIRIDIS[levels.astype(np.uint8)]
+    coloured = depth_image(np.stack([t.depth for t in tiles]), depth_max)
     corners = [(r * (TILE + LABEL), c * TILE) for r, row in enumerate(rows) for c in range(len(row))]
     for tile, image, (y, x) in zip(tiles, coloured, corners):
         picture[y + LABEL:y + LABEL + TILE, x:x + TILE] = cv2.resize(image, (TILE, TILE),
@@ -290,7 +306,7 @@ def view_episode(path: str | Path, episode: int, out: str | Path, uav: int | Non
 def view(path: str | Path, out: str | Path = "pairs.png", rows: list[int] | None = None, count: int = 4,
          overwrite: bool = False) -> Path:
     """Write ``out``: one line per dataset row (``rows``, or ``count`` spread over the dataset), one
-    column per variant, each frame in metres on the same colour scale."""
+    column per variant, each frame in metres on the same colour scale (``depth_image``: near bright)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -318,7 +334,7 @@ def view(path: str | Path, out: str | Path = "pairs.png", rows: list[int] | None
         sample = dataset[row]
         for column, name in enumerate(variants):
             axis = axes[line, column]
-            axis.imshow(sample["depth"][column, -1].numpy(), cmap="viridis", vmin=0.0, vmax=depth_max)
+            axis.imshow(depth_image(sample["depth"][column, -1].numpy(), depth_max))
             axis.set_xticks([])
             axis.set_yticks([])
             if line == 0:
@@ -326,8 +342,9 @@ def view(path: str | Path, out: str | Path = "pairs.png", rows: list[int] | None
             if column == 0:
                 axis.set_ylabel(f"ep {int(sample['episode'])} uav {int(sample['agent'])}\nstep {int(sample['step'])}",
                                 fontsize=8)
-    figure.suptitle(f"{Path(path).name}: paired depth (0..{depth_max:g} m)", fontsize=9)
+    figure.suptitle(f"{Path(path).name}: paired depth (0..{depth_max:g} m, near bright)", fontsize=9)
     figure.tight_layout()
+    depth_colourbar(figure, axes, depth_max)
     out.parent.mkdir(parents=True, exist_ok=True)
     figure.savefig(out, dpi=100)
     plt.close(figure)

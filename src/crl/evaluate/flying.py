@@ -38,10 +38,12 @@ def fly_episode(env: MultiUAVEnv, policy, reset_seed: int, record: bool = False)
     trajectory = None
     if record:
         scene = env.scene
+        obstacles = scene.obstacles(env.config)  # (shape, centre, yaw) as the crash checks and the camera use them
         trajectory = {"positions": np.array(positions), "flying": np.array(flying), "starts": scene.starts,
                       "goals": scene.goals, "obstacle_positions": scene.obstacle_positions,
                       "obstacle_shapes": np.array(scene.obstacle_shapes, dtype=str),
-                      "obstacle_sizes": np.array([shape.size for shape, _, _ in scene.obstacles(env.config)])}
+                      "obstacle_sizes": np.array([shape.size for shape, _, _ in obstacles]),
+                      "obstacle_yaws": np.array([yaw for _, _, yaw in obstacles])}
     return env.records(), trajectory
 
 

@@ -12,6 +12,8 @@ import numpy as np
 from crl import learning_curves
 from crl.evaluate.tables import first_column, method_name
 from crl.learning_curves import pyplot, save_figure
+from crl.sim.geometry import to_world
+from crl.sim.shapes import SHAPES, Shape
 
 TRAJECTORIES_PNG = "trajectories.png"
 DISTANCE_SPEED_PNG = "distance_speed.png"
@@ -19,10 +21,25 @@ SCALABILITY_PNG = "scalability.png"
 LEARNING_CURVES_PNG = "learning_curves.png"
 
 
+def trajectory_obstacles(trajectory: dict[str, np.ndarray]) -> list[tuple[Shape, np.ndarray, float]]:
+    """(shape, centre, yaw) of each obstacle of a recorded episode, at the size it was flown. Trajectories written
+    before shapes, sizes or yaws were recorded read as cubes, of the one ``obstacle_size``, unturned."""
+    centres = trajectory["obstacle_positions"]
+    names = trajectory.get("obstacle_shapes", np.full(len(centres), "cube"))
+    sizes = trajectory["obstacle_sizes"] if "obstacle_sizes" in trajectory \
+        else np.full(len(centres), float(trajectory["obstacle_size"]))
+    yaws = trajectory.get("obstacle_yaws", np.zeros(len(centres)))
+    return [(SHAPES.get(str(name))(float(size)), centre, float(yaw))
+            for name, size, centre, yaw in zip(names, sizes, centres, yaws)]
+
+
 def plot_trajectories(trajectories: dict[str, dict[str, np.ndarray]], path: Path, title: str = "") -> Path:
     """One row per method: perspective, top (x-y), front (x-z) and side (y-z) views of one episode,
-    one colour per UAV; starts are circles, goals stars, obstacles grey squares."""
+    one colour per UAV; starts are circles, goals stars, obstacles grey in their true shape and yaw (the
+    simulator's own surface, ``Shape.surface``; its silhouette in each view, ``Shape.outline``)."""
     plt = pyplot()
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
     labels = list(trajectories)
     fig = plt.figure(figsize=(16, 3.8 * len(labels)), dpi=90)
     for row, label in enumerate(labels):
@@ -30,10 +47,6 @@ def plot_trajectories(trajectories: dict[str, dict[str, np.ndarray]], path: Path
         positions, flying = traj["positions"], traj["flying"]
         n = positions.shape[1]
         colours = plt.cm.tab20(np.arange(n) % 20)
-        obstacles = traj["obstacle_positions"]
-        # Per obstacle under matched sizing; trajectories written before it hold one size for all.
-        sizes = traj["obstacle_sizes"] if "obstacle_sizes" in traj \
-            else np.full(len(obstacles), float(traj["obstacle_size"]))
         axes = [fig.add_subplot(len(labels), 4, 4 * row + 1, projection="3d")]
         axes += [fig.add_subplot(len(labels), 4, 4 * row + c) for c in (2, 3, 4)]
         views = [None, (0, 1, "top: x-y"), (0, 2, "front: x-z"), (1, 2, "side: y-z")]
@@ -46,12 +59,12 @@ def plot_trajectories(trajectories: dict[str, dict[str, np.ndarray]], path: Path
                 ax.plot(flown[:, a], flown[:, b], color=colours[i], lw=1.2)
                 ax.plot(traj["starts"][i, a], traj["starts"][i, b], "o", color=colours[i], ms=4)
                 ax.plot(traj["goals"][i, a], traj["goals"][i, b], "*", color=colours[i], ms=8)
-        if len(obstacles):
-            axes[0].scatter(*obstacles.T, color="grey", marker="s", s=120 * sizes, alpha=0.6)
+        for shape, centre, yaw in trajectory_obstacles(traj):
+            vertices, triangles = shape.surface()
+            axes[0].add_collection3d(Poly3DCollection(to_world(vertices, centre, yaw)[triangles], facecolors="grey",
+                                                      edgecolor="none", alpha=0.35, shade=True))
             for ax, (a, b, _) in zip(axes[1:], views[1:]):
-                for centre, size in zip(obstacles, sizes):
-                    ax.add_patch(plt.Rectangle((centre[a] - size / 2, centre[b] - size / 2), size, size,
-                                               color="grey", alpha=0.6))
+                ax.add_patch(plt.Polygon(shape.outline(centre, yaw, (a, b)), closed=True, color="grey", alpha=0.6))
         axes[0].set_title(f"{method_name(label)}: perspective", fontsize=9)
         axes[0].set_xlabel("x (m)")
         axes[0].set_ylabel("y (m)")

@@ -194,7 +194,9 @@ def notes(doc: dict) -> list[str]:
         "within-run only: they hold the training runs fixed, so they compare these networks, not the methods (the "
         "study's crossed intervals resample runs and layouts).",
         "Extra distance (path minus straight start-goal distance) and average velocity (path / flight time): "
-        "mean/std over the successful trials.",
+        "mean/std over the successful trials. Extra distance is the paper's definition, so the tables compare; a "
+        "flight arrives within the arrival radius of its goal (sim.arrival_radius, 0.5 m by default), so it can be "
+        "negative by up to that radius.",
         "Columns headed 'Paper' are the paper's own numbers (AirSim, 8 UAVs, 4 obstacles), printed for "
         "reference; they are not ours and were not measured here.",
     ]

@@ -353,7 +353,7 @@ def _finetune(cfg: FinetuneConfig, show_progress: bool, lock_out) -> FinetuneRes
         if cfg.wandb_project:
             from crl.integrations.wandb import start_run
 
-            wandb_run = start_run(cfg.wandb_project, out, to_dict(cfg), resume=cfg.resume)
+            wandb_run = start_run(cfg.wandb_project, out, to_dict(cfg), resume=cfg.resume, group=cfg.wandb_group)
         log = RunLog(out, resumed_from, resume_step=runner.state.uav_steps, wandb_run=wandb_run, settings=to_dict(cfg),
                      num_uavs=cfg.sim.num_uavs)
         diverged = None

@@ -1,7 +1,7 @@
 """Weights & Biases, off unless a config names a ``wandb_project`` (extra ``crl[wandb]``).
 
 Runs are written under the run folder (``out/wandb/``); ``WANDB_MODE=offline`` keeps them there
-for a later ``wandb sync``.
+for a later ``wandb sync``. A config's ``wandb_group`` puts the run in a W&B group (a study's arm).
 """
 
 from __future__ import annotations
@@ -24,12 +24,12 @@ def require_wandb():
     return wandb
 
 
-def lightning_logger(project: str, out: Path, config: dict):
-    """Lightning's WandbLogger for ``crl pretrain``, named after the run folder."""
+def lightning_logger(project: str, out: Path, config: dict, group: str | None = None):
+    """Lightning's WandbLogger for ``crl pretrain``, named after the run folder, in W&B group ``group``."""
     require_wandb()
     from lightning.pytorch.loggers import WandbLogger
 
-    return WandbLogger(project=project, name=out.name, save_dir=str(out), config=config)
+    return WandbLogger(project=project, name=out.name, save_dir=str(out), config=config, group=group)
 
 
 def finish_lightning_runs(loggers) -> None:
@@ -42,12 +42,13 @@ def finish_lightning_runs(loggers) -> None:
             logger.experiment.finish()
 
 
-def start_run(project: str, out: Path, config: dict, resume: bool):
-    """A wandb run for ``crl finetune``; a resumed finetune continues the same run id."""
+def start_run(project: str, out: Path, config: dict, resume: bool, group: str | None = None):
+    """A wandb run for ``crl finetune`` in W&B group ``group`` (a study's arm); a resumed finetune continues the
+    same run id."""
     wandb = require_wandb()
     id_file = out / RUN_ID_FILE
     run_id = id_file.read_text().strip() if resume and id_file.is_file() else None
-    run = wandb.init(project=project, name=out.name, dir=str(out), config=config, id=run_id,
+    run = wandb.init(project=project, name=out.name, dir=str(out), config=config, group=group, id=run_id,
                      resume="allow" if run_id else None)
     id_file.write_text(run.id + "\n")
     return run

@@ -29,6 +29,7 @@ import torch
 from crl import seeds
 from crl.data import PairedDepthDataset
 from crl.data.reader import read_index
+from crl.data.view import depth_image
 from crl.errors import UserError
 from crl.external_encoders import build, is_factory
 from crl.files import OutputFolder, claim_output_folder
@@ -227,7 +228,8 @@ def plot_correlation(correlation: np.ndarray, path: Path) -> None:
 
 def plot_reconstructions(encoder: Encoder, decoder: Decoder, examples: torch.Tensor, variants: list[str],
                          path: Path, device: str | torch.device = "cpu") -> None:
-    """Newest frame of each example and variant (scaled to [0, 1]) above its reconstruction."""
+    """Newest frame of each example and variant (scaled to [0, 1], coloured as every depth picture: ``depth_image``)
+    above its reconstruction."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -244,12 +246,12 @@ def plot_reconstructions(encoder: Encoder, decoder: Decoder, examples: torch.Ten
         for variant in range(v):
             for offset, (images, label) in enumerate(((inputs, "input"), (rebuilt, "recon"))):
                 ax = axes[2 * variant + offset, column]
-                ax.imshow(images[column, variant].numpy(), vmin=0, vmax=1, cmap="viridis")
+                ax.imshow(depth_image(images[column, variant].numpy(), 1.0))
                 ax.set_xticks([])
                 ax.set_yticks([])
                 if column == 0:
                     ax.set_ylabel(f"{variants[variant]}\n{label}", fontsize=8)
-    figure.suptitle("depth (newest frame, scaled) and reconstruction")
+    figure.suptitle("depth (newest frame, scaled; near bright) and reconstruction")
     figure.tight_layout()
     figure.savefig(path, dpi=80)
     plt.close(figure)

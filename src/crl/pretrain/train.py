@@ -258,7 +258,7 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
     if cfg.wandb_project:
         from crl.integrations.wandb import lightning_logger
 
-        loggers.append(lightning_logger(cfg.wandb_project, out, to_dict(cfg)))
+        loggers.append(lightning_logger(cfg.wandb_project, out, to_dict(cfg), group=cfg.wandb_group))
     bar = show_progress and interactive()
     try:
         trainer = pl.Trainer(

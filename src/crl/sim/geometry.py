@@ -97,6 +97,36 @@ def to_local(points: np.ndarray, centre: np.ndarray, yaw: float) -> np.ndarray:
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1], d[..., 2]], -1)
 
 
+def to_world(local: np.ndarray, centre: np.ndarray, yaw: float) -> np.ndarray:
+    """Points [..., 3] of an obstacle frame rotated by ``yaw`` about z into the world (``to_local``'s inverse)."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    x, y = local[..., 0], local[..., 1]
+    return np.stack([c * x - s * y, s * x + c * y, local[..., 2]], -1) + centre
+
+
+def convex_hull_2d(points: np.ndarray) -> np.ndarray:
+    """The corners [K, 2] of the convex hull of points [N, 2], counter-clockwise from the lowest-leftmost, without
+    points on its edges (Andrew's monotone chain)."""
+    unique = np.unique(np.round(np.asarray(points, np.float64), 12), axis=0)  # sorted by x, then y
+    if len(unique) < 3:
+        return unique
+
+    def half(ordered: np.ndarray) -> list[np.ndarray]:
+        chain: list[np.ndarray] = []
+        for point in ordered:
+            while len(chain) >= 2 and _turn(chain[-2], chain[-1], point) <= 1e-12:  # not a left turn
+                chain.pop()
+            chain.append(point)
+        return chain[:-1]  # its last point starts the other half
+
+    return np.array(half(unique) + half(unique[::-1]))
+
+
+def _turn(a: np.ndarray, b: np.ndarray, c: np.ndarray) -> float:
+    """z of (b - a) x (c - a): positive when a -> b -> c turns left."""
+    return float((b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]))
+
+
 def pairwise_distances(points: np.ndarray) -> np.ndarray:
     """[N, N] Euclidean distances, +inf on the diagonal."""
     d = np.linalg.norm(points[:, None, :] - points[None, :, :], axis=-1)

@@ -13,8 +13,9 @@ with it mean what they meant) scales by ``blocking_scale``, matched on straight 
 window (``geometry.blocked_area``), which undercounts how often flat-topped and low shapes meet a path.
 
 A new shape is one class decorated with ``@register_shape("name")``: a convex polytope gives
-only ``mesh`` (distance, bounding radius and visual follow from it); a curved shape gives
-``distance``, ``bounding_radius`` and ``create_visual``. Registering a shape changes no existing
+only ``mesh`` (distance, bounding radius, visual and the figures' outlines follow from it); a curved
+shape gives ``distance``, ``bounding_radius``, ``create_visual`` and ``surface`` (a tessellation the
+figures draw; without it they draw its bounding sphere). Registering a shape changes no existing
 scene: ``mixed`` draws from the names in ``SimConfig.mixed_shapes``, not from this registry.
 """
 
@@ -34,6 +35,10 @@ NAME_BYTES = 16
 SCENE_VARIANTS = ("mixed", "none")
 """Scene variants beside the shapes: ``mixed`` draws one of ``SimConfig.mixed_shapes`` per obstacle, ``none``
 renders no obstacles."""
+
+
+SURFACE_SEGMENTS = 48
+"""Segments around a curved shape's ``surface``: its outline is within 0.25 % of the true circle."""
 
 
 def _check_shape_name(name: str) -> None:
@@ -75,6 +80,20 @@ class Shape:
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
         """Vertices [V, 3] and outward-wound triangles [T, 3] of a polytope shape."""
         raise ValueError(f"{self.name} has an analytic shape, not a mesh")
+
+    def surface(self) -> tuple[np.ndarray, np.ndarray]:
+        """Vertices [V, 3] and outward-wound triangles [T, 3] of the surface the figures draw: a polytope's
+        ``mesh``; a curved shape's tessellation (``SURFACE_SEGMENTS`` around)."""
+        if type(self).mesh is Shape.mesh:  # a curved plug-in shape that tessellates nothing
+            return sphere_surface(self.bounding_radius)
+        return self.mesh()
+
+    def outline(self, centre: np.ndarray, yaw: float, axes: tuple[int, int] = (0, 1)) -> np.ndarray:
+        """The obstacle at ``centre`` turned by ``yaw`` (as the world places it), seen along the world axis not in
+        ``axes``: the corners [K, 2] of its silhouette in world coordinates ``axes``, counter-clockwise. The shapes
+        are convex, so the silhouette is the hull of the projected ``surface`` vertices."""
+        vertices = geometry.to_world(self.surface()[0], np.asarray(centre, np.float64), yaw)
+        return geometry.convex_hull_2d(vertices[:, list(axes)])
 
     def create_visual(self, client) -> int:
         """A PyBullet visual shape (no collision: crashes are checked geometrically)."""
@@ -151,6 +170,49 @@ def variant_names() -> tuple[str, ...]:
     return SHAPES.names() + SCENE_VARIANTS
 
 
+def _outward(vertices: np.ndarray, triangles: list[list[int]]) -> tuple[np.ndarray, np.ndarray]:
+    """``vertices`` and ``triangles`` of a convex surface about the origin, each triangle wound to face outward."""
+    wound = np.array(triangles)
+    a, b, c = vertices[wound[:, 0]], vertices[wound[:, 1]], vertices[wound[:, 2]]
+    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a + b + c) < 0
+    wound[inward] = wound[inward][:, ::-1]
+    return vertices, wound
+
+
+def revolved_surface(radii: np.ndarray, heights: np.ndarray,
+                     segments: int = SURFACE_SEGMENTS) -> tuple[np.ndarray, np.ndarray]:
+    """The surface swept about z by the profile (``radii``, ``heights``), bottom to top: a ring of ``segments``
+    vertices per profile point, one vertex where the radius is 0 (a pole or a cap's centre)."""
+    angles = 2 * np.pi * np.arange(segments) / segments
+    vertices: list[np.ndarray] = []
+    rings = []
+    for radius, height in zip(radii, heights):
+        if radius == 0:
+            rings.append([len(vertices)] * segments)
+            vertices.append(np.array([0.0, 0.0, height]))
+        else:
+            rings.append(list(range(len(vertices), len(vertices) + segments)))
+            ring = np.stack([radius * np.cos(angles), radius * np.sin(angles), np.full(segments, height)], -1)
+            vertices += list(ring)
+    triangles = []
+    for lower, upper in zip(rings, rings[1:]):
+        for j in range(segments):
+            k = (j + 1) % segments
+            if lower[j] != lower[k]:
+                triangles.append([lower[j], lower[k], upper[k]])
+            if upper[j] != upper[k]:
+                triangles.append([lower[j], upper[k], upper[j]])
+    return _outward(np.array(vertices), triangles)
+
+
+def sphere_surface(radius: float, segments: int = SURFACE_SEGMENTS) -> tuple[np.ndarray, np.ndarray]:
+    """A UV sphere: ``segments`` around, ``segments // 2`` bands from pole to pole (the equator a ring of it)."""
+    polar = np.pi * np.arange(segments // 2 + 1) / (segments // 2)
+    radii = radius * np.sin(polar)
+    radii[[0, -1]] = 0.0
+    return revolved_surface(radii, -radius * np.cos(polar), segments)
+
+
 def _planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Unit outward normals and offsets of a convex mesh's faces."""
     a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
@@ -162,6 +224,12 @@ def _planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.nda
 class _Box(Shape):
     def half_extents(self) -> np.ndarray:
         raise NotImplementedError
+
+    def mesh(self) -> tuple[np.ndarray, np.ndarray]:
+        corners = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * self.half_extents()
+        # Corner i is at + along x, y, z where bit 2, 1, 0 of i is set; the sides -x, +x, -y, +y, -z, +z:
+        sides = [[0, 1, 3, 2], [4, 6, 7, 5], [0, 4, 5, 1], [2, 3, 7, 6], [0, 2, 6, 4], [1, 5, 7, 3]]
+        return _outward(corners, [triangle for a, b, c, d in sides for triangle in ([a, b, c], [a, c, d])])
 
     @functools.cached_property
     def bounding_radius(self) -> float:
@@ -197,6 +265,9 @@ class Sphere(Shape):
     def distance(self, local: np.ndarray) -> np.ndarray:
         return geometry.sphere_distance(local, self.size / 2)
 
+    def surface(self) -> tuple[np.ndarray, np.ndarray]:
+        return sphere_surface(self.size / 2)
+
     def create_visual(self, client) -> int:
         import pybullet as p
 
@@ -225,6 +296,10 @@ class Cylinder(Shape):
 
     def distance(self, local: np.ndarray) -> np.ndarray:
         return geometry.cylinder_distance(local, self.size / 2, self.size / 2)
+
+    def surface(self) -> tuple[np.ndarray, np.ndarray]:
+        r = h = self.size / 2
+        return revolved_surface(np.array([0.0, r, r, 0.0]), np.array([-h, -h, h, h]))
 
     def create_visual(self, client) -> int:
         import pybullet as p
