@@ -1,4 +1,4 @@
-"""The 17 fault cases of issue 25 and eight of issue 35 (18-25), rerun against a crl source tree: one row each.
+"""The 17 fault cases of issue 25 and eleven of issue 35 (18-28), rerun against a crl source tree: one row each.
 
 Each case is run as the issue describes it, through ``python -m crl`` with ``PYTHONPATH=SRC/src`` (so one venv
 serves any tree), at the smoke preset on tiny real artifacts that the tree under test makes itself: a dataset
@@ -645,9 +645,73 @@ def case_25(crl: Crl, artifacts: Artifacts) -> Outcome:
     return crl.row(25, "a policy missing a tensor (valid sidecar)", ran, effect, ran.code == 2 and not lines)
 
 
+def _other_encoder(crl: Crl, artifacts: Artifacts, folder: Path) -> Path:
+    """A second valid encoder of the same shape (another pretrain seed), its sidecar beside it."""
+    crl.run("pretrain", artifacts.data, "--preset", "smoke", "--out", folder / "other", "--seed", 3, "--max-steps", 1,
+            "-q")
+    return folder / "other" / "encoder.pt"
+
+
+def _replace_with(source: Path, target: Path) -> None:
+    for suffix in ("", ".sha256"):
+        shutil.copy(f"{source}{suffix}", f"{target}{suffix}")
+
+
+def case_26(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c26")
+    study = folder / "study"
+    lean, first = _lean_study(crl, study)
+    if first.code != 0:
+        return crl.row(26, "a finished study's encoder replaced: its finetune is skipped", first,
+                       "the study did not run", False)
+    _replace_with(_other_encoder(crl, artifacts, folder), study / "pretrain" / "rae-flown-p0" / "encoder.pt")
+    again = crl.run(*lean)
+    skipped = " ran 0 stage(s)" in again.stdout
+    effect = ("every stage skipped: the policy trained on the old encoder reported" if skipped else
+              "the finetune and the evaluation ran again, the old run set aside"
+              if (study / "finetune" / "rae-flown-frozen-p0-f0.superseded-1").is_dir() else "ran again")
+    return crl.row(26, "a finished study's encoder replaced: its finetune is skipped", again, effect,
+                   again.code == 0 and not skipped)
+
+
+def case_27(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c27")
+    data, other = folder / "data", folder / "other"
+    shutil.copytree(artifacts.data, data)
+    crl.run("collect", "--preset", "smoke", "--out", other, "--seed", 5, "-q")
+    target = data / "shards" / "shard-00000.h5"
+    shutil.copy(other / "shards" / "shard-00000.h5", target)
+    manifest = json.loads((data / "manifest.json").read_text())
+    manifest["shards"][0].update(sha256=sha256_file(target), bytes=target.stat().st_size)
+    (data / "manifest.json").write_text(json.dumps(manifest))
+    ran = crl.run("pretrain", data, "--preset", "smoke", "--out", folder / "run", "--max-steps", 1, "-q")
+    effect = "trained on it" if ran.code == 0 else "refused, nothing trained"
+    return crl.row(27, "a swapped shard listed with its own sha256 is read by pretrain", ran, effect, ran.code == 2)
+
+
+def sha256_file(path: Path) -> str:
+    import hashlib
+
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def case_28(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c28")
+    encoder = folder / "pre" / "encoder.pt"
+    encoder.parent.mkdir()
+    _replace_with(artifacts.run / "encoder.pt", encoder)
+    common = ("finetune", "--preset", "smoke", "--encoder", encoder, "--out", folder / "run", "-q", "--no-progress")
+    crl.run(*common, "--episodes", 1)
+    _replace_with(_other_encoder(crl, artifacts, folder), encoder)  # trained again at the same path
+    ran = crl.run(*common, "--episodes", 2, "--resume")
+    effect = "resumed on the other encoder" if ran.code == 0 else "refused, run unchanged"
+    return crl.row(28, "finetune --resume after its encoder's file changed", ran, effect, ran.code == 2)
+
+
 CASES = [case_1, case_2, case_3, case_4, case_5, case_6, case_7, case_8, case_9, case_10, case_11, case_12, case_13,
-         case_14, case_15, case_16, case_17, case_18, case_19, case_20, case_21, case_22, case_23, case_24, case_25]
-NEEDS_ARTIFACTS = {3, 4, 5, 6, 8, 11, 13, 18, 19, 23, 25}
+         case_14, case_15, case_16, case_17, case_18, case_19, case_20, case_21, case_22, case_23, case_24, case_25,
+         case_26, case_27, case_28]
+NEEDS_ARTIFACTS = {3, 4, 5, 6, 8, 11, 13, 18, 19, 23, 25, 26, 27, 28}
 
 
 # --- output ---------------------------------------------------------------------------------------------------
@@ -703,7 +767,7 @@ def probe(src: Path, work: Path, only: set[int]) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--src", type=Path, help="crl source tree (its src/ goes on PYTHONPATH)")
-    parser.add_argument("--cases", default="", help="comma list of case numbers (default: all 25)")
+    parser.add_argument("--cases", default="", help="comma list of case numbers (default: all)")
     parser.add_argument("--json", type=Path, help="also write the rows to this JSON file")
     parser.add_argument("--keep", action="store_true", help="keep the work folder")
     parser.add_argument("--table", nargs=2, type=Path, metavar=("BEFORE", "AFTER"),

@@ -120,6 +120,15 @@ def test_online_setting_keeps_each_objectives_terms():
         assert stages[f"finetune-{baseline}-scratch-f0"].method == baseline
 
 
+def test_a_study_logging_to_wandb_puts_each_arms_runs_in_one_group():
+    logged = plan(build(ReproduceConfig, "smoke", out="s", finetune={"wandb_project": "p"},
+                        pretrain={"wandb_project": "p"}))
+    groups = {s.id: s.config.wandb_group for s in logged if s.kind in ("pretrain", "finetune")}
+    assert groups["pretrain-crl-p0"] == "crl" and groups["finetune-crl-frozen-p0-f0"] == "crl-frozen"
+    assert groups["finetune-random-frozen-f0"] == "random-frozen"
+    assert {getattr(s.config, "wandb_group", None) for s in plan(build(ReproduceConfig, "smoke", out="s"))} == {None}
+
+
 def test_dry_run_prints_the_plan_and_runs_nothing(tmp_path, crl_in_process):
     result = crl_in_process("reproduce", "--preset", "cpu", "--out", str(tmp_path / "never"), "--dry-run")
     assert result.returncode == 0, result.stderr
@@ -229,6 +238,39 @@ def test_a_finished_stage_with_damaged_outputs_is_redone_and_reported(smoke_run)
     for stage in result.ran:
         assert result.notes[stage].startswith("redone: its outputs were damaged") and result.notes[stage] in report
     assert "resumed from last.ckpt" in result.notes["pretrain-rae-flown-p0"]
+
+
+def test_a_stage_run_again_with_the_same_output_keeps_every_stage_made_from_it(smoke_run, tmp_path):
+    out = tmp_path / "study"
+    shutil.copytree(smoke_run[0], out)
+    (out / "stages" / "collect.json").unlink()  # as a damaged marker's message advises
+    result = reproduce(build(ReproduceConfig, "smoke", out=str(out)), show_progress=False, echo=lambda line: None)
+    assert result.ran == ["collect"] and sorted(result.skipped) == sorted(STAGES[1:])
+    for stage in ("pretrain-crl-p0", "finetune-crl-frozen-p0-f0", "evaluate-shapes"):
+        assert result.notes[stage].startswith("kept: what it was made from is unchanged")
+
+
+def test_a_changed_input_reruns_every_stage_made_from_it_and_sets_its_old_run_aside(smoke_run, tmp_path):
+    """Issue 35: after an input changed, the stages trained on the old one were skipped."""
+    out = tmp_path / "study"
+    shutil.copytree(smoke_run[0], out)
+    for name in ("encoder.pt", "encoder.pt.sha256"):  # another valid encoder where crl-p0's was
+        shutil.copy(out / "pretrain" / "inv-p0" / name, out / "pretrain" / "crl-p0" / name)
+    old_policy = (out / "finetune" / "crl-frozen-p0-f0" / "policy.pt").read_bytes()
+    result = reproduce(build(ReproduceConfig, "smoke", out=str(out)), show_progress=False, echo=lambda line: None)
+    assert result.ran == ["finetune-crl-frozen-p0-f0", *STAGES[-6:]]  # every suite flies the crl arm
+    note = result.notes["finetune-crl-frozen-p0-f0"]
+    assert note.startswith("runs again: the output of pretrain-crl-p0, which it was made from, has changed")
+    assert "moved to crl-frozen-p0-f0.superseded-1" in note and note in (out / "REPORT.md").read_text()
+    assert (out / "finetune" / "crl-frozen-p0-f0.superseded-1" / "policy.pt").read_bytes() == old_policy  # kept
+
+    stage = "finetune-rae-flown-frozen-p0-f0"  # killed mid-way, and what it started from changed since
+    (out / "stages" / f"{stage}.json").unlink()
+    (out / "stages" / f"{stage}.started.json").write_text(json.dumps({"inputs": {"pretrain-rae-flown-p0": "0"}}))
+    result = reproduce(build(ReproduceConfig, "smoke", out=str(out)), show_progress=False, echo=lambda line: None)
+    assert result.ran[0] == stage and "resumed" not in result.notes[stage]
+    assert result.notes[stage].startswith("started afresh: the run made from other inputs was moved")
+    assert not (out / "stages" / f"{stage}.started.json").exists()
 
 
 def test_a_moved_folder_still_skips_and_other_settings_exit_2(smoke_run, tmp_path, crl_in_process):

@@ -87,6 +87,16 @@ def atomic_write_text(path: str | Path, text: str, checksum: bool = False) -> Pa
     return atomic_write(path, lambda temporary: temporary.write_text(text), checksum=checksum)
 
 
+def set_aside(path: Path) -> Path:
+    """Rename ``path`` to the first free ``NAME.superseded-N`` beside it, and return that: what a study does with a
+    run made from inputs that have changed since, so that nothing the folder holds is lost."""
+    number = 1
+    while (moved := path.with_name(f"{path.name}.superseded-{number}")).exists() or moved.is_symlink():
+        number += 1
+    path.rename(moved)
+    return moved
+
+
 class OutputFolder:
     """An output folder a command may write: ``owned`` are the names crl's marker lists there."""
 

@@ -152,6 +152,12 @@ def _stage(cfg: ReproduceConfig, stage_id: str, kind: str, config, describe: str
                  str(Path(cfg.out).resolve()))
 
 
+def wandb_group(settings: dict, group: str) -> dict:
+    """W&B runs of one arm (one objective, for pretraining) in one group, where the study logs to W&B at all: a
+    group set without a project would make every finished stage of an earlier study read as other settings."""
+    return {"wandb_group": group} if settings.get("wandb_project") else {}
+
+
 def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and their runs; to split)
     """Every stage of the study, in an order that respects what each needs, with its config and estimated time."""
     validate(cfg)
@@ -182,7 +188,8 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and t
                 if f"pretrain-{name}" not in pretrained:
                     pretrain = stage_config(PretrainConfig, cfg, cfg.pretrain, data=collect.out,
                                             out=str(out / "pretrain" / name), objective=objective,
-                                            seed=pretrain_seed, **lightning_device(cfg.device))
+                                            seed=pretrain_seed, **lightning_device(cfg.device),
+                                            **wandb_group(cfg.pretrain, objective))
                     steps = "" if pretrain.max_steps < 0 else f", at most {pretrain.max_steps} steps"
                     stages.append(_stage(cfg, f"pretrain-{name}", "pretrain", pretrain,
                                          f"{objective}, pretrain seed {pretrain_seed}, {pretrain.max_epochs} epochs"
@@ -205,11 +212,11 @@ def plan(cfg: ReproduceConfig) -> list[Stage]:  # noqa: C901 (19: the arms and t
                     settings = dict(overrides=cfg.baseline_finetune, method=arm.method, encoder_mode="scratch")
                 else:  # the finetune method is "crl" for every pretrained encoder; its objective is the arm
                     settings = dict(encoder=encoder, encoder_mode=arm.mode, method="crl", **online)
-                overrides = settings.pop("overrides", {})
+                base: dict = {**cfg.finetune, **settings.pop("overrides", {})}
                 # One unstable run must not stop a study of many: it ends, is counted and its validated best tested.
-                finetune = stage_config(FinetuneConfig, cfg, {**cfg.finetune, **overrides},
-                                        out=str(out / "finetune" / name), seed=finetune_seed, device=cfg.device,
-                                        keep_on_divergence=True, **settings)
+                finetune = stage_config(FinetuneConfig, cfg, base, out=str(out / "finetune" / name),
+                                        seed=finetune_seed, device=cfg.device, keep_on_divergence=True, **settings,
+                                        **wandb_group(base, arm.label))
                 stage = _stage(cfg, f"finetune-{name}", "finetune", finetune,
                                f"{arm.describe}; {get_algorithm(finetune.algorithm).label}, "
                                f"finetune seed {finetune_seed}, "

@@ -69,6 +69,68 @@ def _marker(out: Path, stage: Stage) -> Path:
     return out / STAGES_DIR / f"{stage.id}.json"
 
 
+def _started(out: Path, stage: Stage) -> Path:
+    """What a started stage was made from, written before it runs: a run killed mid-way is resumed only on those."""
+    return out / STAGES_DIR / f"{stage.id}.started.json"
+
+
+def inputs_of(stage: Stage, by_id: dict[str, Stage]) -> dict[str, str]:
+    """Per stage it needs, the digest of what it reads of that stage (``StageKind.output_digest``)."""
+    return {need: by_id[need].protocol.output_digest(by_id[need].config) for need in stage.needs}
+
+
+def recorded_inputs(out: Path, stage: Stage) -> dict | None:
+    """The inputs its marker (else its started record) says it was made from; None where neither says (a stage
+    never started, or finished by a crl from before inputs were recorded)."""
+    if _marker(out, stage).is_file():
+        return read_marker(out, stage).get("inputs")
+    if _started(out, stage).is_file():
+        return read_record(_started(out, stage), f"stage {stage.id}'s start record", "delete it to run the stage "
+                           "afresh", keys=("inputs",))["inputs"]
+    return None
+
+
+def stale_needs(out: Path, stages: list[Stage], done: set[str]) -> dict[str, str]:
+    """Which finished stages must run again because what they were made from will change or has: a stage they need
+    runs again, or its outputs differ from those recorded in their marker. Per such stage, why."""
+    by_id = {s.id: s for s in stages}
+    why: dict[str, str] = {}
+    for stage in stages:  # in the plan's order: every stage after the ones it needs
+        if stage.id not in done:
+            continue
+        again = [need for need in stage.needs if need not in done]
+        recorded = recorded_inputs(out, stage)
+        changed = [need for need, digest in inputs_of(stage, by_id).items()
+                   if recorded is not None and recorded.get(need) != digest] if not again else []
+        if again or changed:
+            done.discard(stage.id)
+            why[stage.id] = (f"made from {again[0]}, which runs again: kept if that gives the same output" if again
+                             else f"runs again: the output of {changed[0]}, which it was made from, has changed")
+    return why
+
+
+def prepare_stage(out: Path, stage: Stage, by_id: dict[str, Stage]) -> tuple[str | None, str | None]:
+    """Just before a stage runs, what it needs having finished: an earlier finished run made from the same inputs
+    is kept (nothing runs), one made from other inputs (or from unrecorded ones) is set aside so that it is not
+    resumed; then the inputs it starts from are recorded. Returns the kept run's summary (None: run it) and a note
+    for REPORT.md."""
+    inputs = inputs_of(stage, by_id)
+    recorded = recorded_inputs(out, stage)
+    marker = _marker(out, stage)
+    if marker.is_file() and recorded == inputs and outputs_problem(stage) is None:
+        return str(read_marker(out, stage).get("summary", "")), "kept: what it was made from is unchanged"
+    note = None
+    if recorded != inputs and (recorded is not None or marker.is_file()):
+        moved = stage.protocol.set_aside(stage.config)
+        marker.unlink(missing_ok=True)
+        if moved is not None:
+            note = f"started afresh: the run made from other inputs was moved to {moved.name}"
+    started = _started(out, stage)
+    started.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(started, strict_dumps({"id": stage.id, "inputs": inputs}, indent=1))
+    return None, note
+
+
 def read_marker(out: Path, stage: Stage) -> dict:
     """A finished stage's marker; a damaged one is one line that says how to run the stage again."""
     path = _marker(out, stage)
@@ -115,14 +177,16 @@ def finished(out: Path, stage: Stage) -> bool:
     return True
 
 
-def _mark(out: Path, stage: Stage, seconds: float, summary: str) -> None:
+def _mark(out: Path, stage: Stage, seconds: float, summary: str, inputs: dict[str, str]) -> None:
+    """The finished stage's marker: its settings, and the digests of the inputs it was made from."""
     marker = _marker(out, stage)
     with disk_full_in_study(marker, f"stage {stage.id} finished but has no marker, so it runs again; {STUDY_KEPT}"):
         marker.parent.mkdir(parents=True, exist_ok=True)
         atomic_write_text(marker, strict_dumps({"id": stage.id, "seconds": seconds,
                                               "finished_at": time.strftime("%Y-%m-%d %H:%M:%S"),
-                                              "summary": summary, "out": str(out), "config": to_dict(stage.config)},
-                                             indent=1))
+                                              "summary": summary, "out": str(out), "config": to_dict(stage.config),
+                                              "inputs": inputs}, indent=1))
+        _started(out, stage).unlink(missing_ok=True)
 
 
 def outputs_problem(stage: Stage) -> str | None:
@@ -181,20 +245,33 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
     call (pretrain and finetune from their checkpoint)."""
     out = Path(cfg.out)
     number = {s.id: i for i, s in enumerate(stages, 1)}
+    by_id = {s.id: s for s in stages}
     total = len(stages)
 
-    def started(stage: Stage) -> float:
+    def note(stage: Stage, text: str | None) -> None:
+        if text:
+            result.notes[stage.id] = f"{result.notes[stage.id]}; {text}" if stage.id in result.notes else text
+
+    def started(stage: Stage) -> float | None:
+        """Its start time; None where its earlier run is kept (it is then marked finished without running)."""
         echo(f"[{number[stage.id]}/{total}] {stage.id}: {stage.describe} (estimated {_duration(stage.estimate_s)})")
-        if stage.id in result.notes:  # redone: its outputs were damaged
+        kept, how = prepare_stage(out, stage, by_id)
+        if kept is not None:  # its marker stands as it was written
+            result.notes[stage.id] = str(how)  # in place of the plan's "kept if ..."
+            result.skipped.append(stage.id)
+            result.seconds[stage.id] = read_marker(out, stage)["seconds"]
+            echo(f"[{number[stage.id]}/{total}] {stage.id}: {how}")
+            return None
+        note(stage, how)
+        if stage.id in result.notes:  # redone: its outputs were damaged, or what it was made from changed
             echo(f"[{number[stage.id]}/{total}] {stage.id}: {result.notes[stage.id]}")
         return time.perf_counter()
 
     def finish(stage: Stage, start: float, outcome: tuple[str, str | None], seconds: float | None = None) -> None:
-        summary, note = outcome  # how it resumed, for REPORT.md
-        if note:
-            result.notes[stage.id] = f"{result.notes[stage.id]}; {note}" if stage.id in result.notes else note
+        summary, how = outcome  # how it resumed, for REPORT.md
+        note(stage, how)
         seconds = time.perf_counter() - start if seconds is None else seconds
-        _mark(out, stage, seconds, summary)
+        _mark(out, stage, seconds, summary, inputs_of(stage, by_id))
         result.ran.append(stage.id)
         result.seconds[stage.id] = seconds
         echo(f"[{number[stage.id]}/{total}] {stage.id}: done in {_duration(seconds)}")
@@ -206,6 +283,8 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
     if cfg.jobs == 1:
         for stage in waiting:
             start = started(stage)
+            if start is None:
+                continue
             with torch_threads(cfg.torch_threads):
                 outcome = run_stage(stage, show_progress)
             finish(stage, start, outcome)
@@ -218,14 +297,21 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
     previous = signal.signal(signal.SIGTERM, _exit_on_sigterm)
     try:
         while waiting or running:
+            kept_one = False
             if not failures:
                 for stage in startable(waiting, [s for s, _, _ in running.values()], finished_ids, cfg.jobs, paths):
+                    waiting.remove(stage)
                     start = started(stage)
+                    if start is None:  # kept: what waited on it may start now
+                        finished_ids.add(stage.id)
+                        kept_one = True
+                        continue
                     # Its process ends with this one, even on kill -9 (crl.orphans), as collect's workers do.
                     executor = ProcessPoolExecutor(1, mp_context=context, initializer=exit_with_parent)
                     running[executor.submit(run_stage_alone, stage,
                                             cfg.torch_threads, log_level)] = (stage, executor, start)
-                    waiting.remove(stage)
+            if kept_one:
+                continue
             if not running:
                 break
             ended, _ = wait(running, return_when=FIRST_COMPLETED)
@@ -287,11 +373,18 @@ def run_on_ray(cfg: ReproduceConfig, stages: list[Stage], waiting: list[Stage], 
         try:
             while waiting or running:
                 ready = [] if failures else [s for s in waiting if all(n in finished_ids for n in s.needs)]
+                kept_one = False
                 for stage in sorted(ready, key=lambda s: -paths[s.id]):
+                    waiting.remove(stage)
                     start = started(stage)
+                    if start is None:  # kept: what waited on it may start now
+                        finished_ids.add(stage.id)
+                        kept_one = True
+                        continue
                     options = stage.protocol.resources(stage.cores, cfg.device, cluster.get("CPU", 1))
                     running[remote.options(**options).remote(stage, cfg.torch_threads, log_level)] = (stage, start)
-                    waiting.remove(stage)
+                if kept_one:
+                    continue
                 if not running:
                     break
                 ended, _ = ray.wait(list(running), num_returns=1, timeout=1.0)  # a timeout: Ctrl-C is seen here

@@ -9,17 +9,20 @@ A new kind is one subclass registered in ``STAGE_KINDS`` under the name a ``Stag
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, ClassVar
 
-from crl.checksums import verify_checksum
+from crl.checksums import sha256_of, verify_checksum
 from crl.collect import collect
 from crl.data import open_dataset
+from crl.data.manifest import MANIFEST_NAME
 from crl.errors import UserError
 from crl.evaluate import evaluate
+from crl.files import set_aside
 from crl.finetune import finetune
 from crl.jsonio import read_record
 from crl.pretrain import pretrain
@@ -28,6 +31,7 @@ from crl.run_files import (
     CHECKPOINTS_DIR,
     DIVERGED_JSON,
     ENCODER_PT,
+    EVALUATIONS_CSV,
     LAST_CKPT,
     LAST_PT,
     METRICS_CSV,
@@ -56,6 +60,8 @@ class StageKind(ABC):
     seed_role: ClassVar[str | None] = None
     """What REPORT.md's seeds line calls its config's ``seed`` where the study's settings do not list that seed
     (``collection``, ``test``); None for the kinds whose seeds are the study's own (pretrain, finetune)."""
+    read_downstream: ClassVar[tuple[str, ...]] = ()
+    """The files in its folder that the stages needing it read: their digest is what those stages were made from."""
 
     def cores(self, config: Any, jobs: int) -> int:
         """Cores the stage keeps busy, at most ``jobs`` (a stage wanting more than the study runs at once could
@@ -110,6 +116,24 @@ class StageKind(ABC):
     def check_outputs(self, out: Path) -> str | None:
         """What is wrong with the outputs in ``out``, or None; a UserError says it as well."""
 
+    def output_digest(self, config: Any) -> str:
+        """One sha256 over the files of ``read_downstream`` (an absent one counts as absent): a stage that needs
+        this one records it, and runs again where it has changed."""
+        digest = hashlib.sha256()
+        for name in self.read_downstream:
+            path = Path(config.out) / name
+            digest.update(f"{name}:{self.file_digest(path) if path.is_file() else '-'}\n".encode())
+        return digest.hexdigest()
+
+    def file_digest(self, path: Path) -> str:
+        """What of one such file the stages after it read, as a sha256: its bytes, unless a kind says less."""
+        return sha256_of(path)
+
+    def set_aside(self, config: Any) -> Path | None:
+        """Before it runs again on other inputs: move what an earlier run left out of the way, where that would
+        otherwise be resumed (the new folder name), else None. Kinds that rewrite every output leave it."""
+        return None
+
     def recorded_settings(self, recorded: dict[str, Any], planned: dict[str, Any]) -> dict[str, Any]:
         """A finished stage's stored settings in today's form, to compare with ``planned`` (both plain data)."""
         return recorded
@@ -133,6 +157,32 @@ class StageKind(ABC):
         return None
 
 
+def weights_digest(value) -> str:
+    """sha256 of nested dicts and lists of tensors and plain values, whatever their order of insertion."""
+    import torch
+
+    digest = hashlib.sha256()
+
+    def feed(item) -> None:
+        if isinstance(item, dict):
+            for key in sorted(item, key=str):
+                digest.update(f"{key!s}:".encode())
+                feed(item[key])
+        elif isinstance(item, list | tuple):
+            for element in item:
+                feed(element)
+        elif isinstance(item, torch.Tensor):
+            tensor = item.detach().cpu().contiguous()
+            digest.update(f"{tensor.dtype}{list(tensor.shape)}".encode())
+            digest.update(tensor.view(-1).view(torch.uint8).numpy().tobytes() if tensor.numel() else b"")
+        else:
+            digest.update(json.dumps(item, sort_keys=True, default=str).encode())
+        digest.update(b";")
+
+    feed(value)
+    return digest.hexdigest()
+
+
 REDO = "running the stage again"
 """What a damaged output's message advises: the study's next call redoes the stage."""
 PROBE_KEYS = ("invariance_ratio", "shape_probe_accuracy", "shape_chance", "d_min_r2", "mean_abs_correlation")
@@ -154,6 +204,17 @@ class CollectStage(StageKind):
     name = "collect"
     runs_workers = True
     seed_role = "collection"
+    read_downstream = (MANIFEST_NAME,)
+
+    def output_digest(self, config):
+        """The dataset as its manifest names it (its fingerprint, every shard's name and sha256), not the manifest's
+        bytes: a rerun that keeps every shard rewrites the manifest and is the same dataset."""
+        try:
+            manifest = json.loads((Path(config.out) / MANIFEST_NAME).read_text())
+            named = [manifest["fingerprint"], *[(shard["name"], shard["sha256"]) for shard in manifest["shards"]]]
+        except (OSError, ValueError, KeyError, TypeError):
+            named = ["-"]
+        return hashlib.sha256(json.dumps(named).encode()).hexdigest()
 
     def call(self, config, show_progress):
         return collect(config, show_progress=show_progress)
@@ -176,11 +237,31 @@ class TrainingStage(StageKind):
     """Its last checkpoint in ``checkpoints/``: where it is, the stage resumes."""
     resume: ClassVar[Any]
     """The config's ``resume`` value that continues from ``checkpoint``."""
+    weight_entries: ClassVar[tuple[str, ...]]
+    """The entries of ``weights`` that the stages after it use: their digest is its output's (``file_digest``)."""
+
+    def file_digest(self, path):
+        """The weights file as its networks and spec, not its bytes: a run redone by resuming its last checkpoint
+        writes the same weights with other records beside them (that it resumed), and is the same output."""
+        if path.name != self.weights:
+            return super().file_digest(path)
+        import torch
+
+        try:
+            payload = torch.load(path, map_location="cpu", weights_only=True)
+            return weights_digest({key: payload.get(key) for key in self.weight_entries})
+        except Exception:  # noqa: BLE001 - a file that does not load is damaged: check_outputs says how
+            return "-"
 
     def resumed(self, config):
         if (Path(config.out) / CHECKPOINTS_DIR / self.checkpoint).is_file():
             return dataclasses.replace(config, resume=self.resume)
         return config
+
+    def set_aside(self, config):
+        """A training run resumes from its checkpoint, so a run made from other inputs is moved away whole (kept,
+        never deleted: it may hold the user's files), and the stage starts afresh."""
+        return set_aside(Path(config.out)) if Path(config.out).exists() else None
 
     def check_outputs(self, out):
         path = out / self.weights
@@ -194,6 +275,8 @@ class TrainingStage(StageKind):
 class PretrainStage(TrainingStage):
     name = "pretrain"
     weights, checkpoint, resume = ENCODER_PT, LAST_CKPT, "last"
+    weight_entries = ("spec", "encoder", "decoder")
+    read_downstream = (ENCODER_PT,)
 
     def command(self, config, config_file):
         return f"crl pretrain {config.data} --config {config_file}"
@@ -218,6 +301,8 @@ class PretrainStage(TrainingStage):
 class FinetuneStage(TrainingStage):
     name = "finetune"
     weights, checkpoint, resume = POLICY_PT, LAST_PT, True
+    weight_entries = ("spec", "encoder", "encoder_factory", "actor")
+    read_downstream = (POLICY_PT, EVALUATIONS_CSV)  # RUN:best flies the validation evaluations.csv selects
 
     def call(self, config, show_progress):
         return finetune(config, show_progress=show_progress)
@@ -245,6 +330,7 @@ class EvaluateStage(StageKind):
     runs_workers = True
     seed_role = "test"
     outputs: ClassVar[tuple[str, ...]] = (METRICS_JSON, TABLE_MD)
+    read_downstream = (METRICS_JSON, TRIALS_CSV)
 
     def call(self, config, show_progress):
         return evaluate(config, show_progress=show_progress)

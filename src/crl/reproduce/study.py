@@ -21,7 +21,15 @@ from crl.reproduce.plan import plan, reductions
 from crl.reproduce.report import write_report
 from crl.reproduce.report_designs import pilot_lines
 from crl.reproduce.report_study import study_statistics
-from crl.reproduce.running import ReproduceResult, finished, outputs_problem, read_marker, run_stages, stage_span
+from crl.reproduce.running import (
+    ReproduceResult,
+    finished,
+    outputs_problem,
+    read_marker,
+    run_stages,
+    stage_span,
+    stale_needs,
+)
 from crl.reproduce.stages import Stage
 from crl.reproduce.time_model import confirm_long_run, design_seconds, makespan, pilot_costs, plan_cores
 from crl.run_files import CONFIGS_DIR, PILOT_MD, REPRODUCE_YAML, locked_run_folder
@@ -94,6 +102,7 @@ def _reproduce(cfg: ReproduceConfig, stages: list[Stage], out: Path, show_progre
         if problem is not None:
             done.discard(stage.id)
             notes[stage.id] = f"redone: its outputs were damaged ({problem})"
+    notes.update(stale_needs(out, stages, done))
     echo(format_plan(cfg, stages, done))
     result = ReproduceResult(out, None, estimate_s=makespan(stages, cfg.jobs, done), notes=notes)
     if cfg.dry_run:
