@@ -98,9 +98,11 @@ def logging_level() -> int | None:
 
 
 LIGHTNING_NOISE = ((r"`isinstance\(treespec, LeafSpec\)` is deprecated", FutureWarning),
-                   (r"Checkpoint directory .* exists and is not empty", UserWarning))
+                   (r"Checkpoint directory .* exists and is not empty", UserWarning),
+                   (r"The dirpath has changed from .* won't be reloaded", UserWarning))
 """Warnings Lightning gives on every crl pretrain that no user can act on: a deprecation inside Lightning itself
-(shown even under ``--quiet``), and the run folder's checkpoints found again on ``--resume``, which crl wants."""
+(shown even under ``--quiet``), the run folder's checkpoints found again on ``--resume``, which crl wants, and a
+run folder resumed where it was moved or copied to (its ``last.ckpt`` is rewritten in place, not versioned)."""
 
 
 def adopt_lightning_logging() -> None:

@@ -90,6 +90,19 @@ def claim_run_folder(out: str | Path, kind: str) -> None:
     claim_output_folder(folder, kind, names, earlier=earlier, offers_overwrite=False)
 
 
+def check_apart(out: str | Path, inputs: dict[str, str | Path]) -> None:
+    """A run folder inside one of its inputs (``pretrain D --out D/shards/run``), or holding one, is refused: a
+    later rewrite of either (``collect --overwrite``, a rerun) would reach into the other. ``inputs``: what each is
+    called in the message, and its path."""
+    folder = Path(out).expanduser().resolve()
+    for what, path in inputs.items():
+        given = Path(path).expanduser().resolve()
+        if folder == given or folder.is_relative_to(given) or given.is_relative_to(folder):
+            inside = "is inside" if folder.is_relative_to(given) and folder != given else "holds"
+            raise UserError(f"--out {str(out)!r} {inside if folder != given else 'is'} the {what} {str(path)!r}; "
+                            "choose an --out outside it")
+
+
 @contextlib.contextmanager
 def locked_run_folder(out: str | Path, kind: str):
     """Hold ``out``'s writer lock for the block and claim it as a ``kind`` folder (``claim_run_folder``): what a

@@ -174,6 +174,20 @@ def test_pretrain_resume_last_skips_a_truncated_last_checkpoint(encoder_run):
         resolve_resume("last", encoder_run)
 
 
+def test_a_pretrain_run_copied_elsewhere_resumes_from_its_newest_checkpoint_each_time(encoder_run, smoke_dataset):
+    """Issue 35: the copy wrote last-v1.ckpt beside the copied last.ckpt, and its next resume read the stale one."""
+    from crl.pretrain import pretrain
+
+    def resumed(steps: int):
+        return pretrain(build(PretrainConfig, "smoke", data=str(smoke_dataset), out=str(encoder_run), resume="last",
+                              max_epochs=20, max_steps=steps), show_progress=False)
+
+    first = resumed(8)
+    second = resumed(12)  # encoder_run is a copy of another run's folder
+    assert first.global_step == 8 and second.global_step == 12
+    assert not list((encoder_run / "checkpoints").glob("last-v*.ckpt"))
+
+
 def test_a_run_without_its_config_yaml_refuses_resume(encoder_run, policy_run, smoke_dataset, smoke_encoder):
     """Case 6: without config.yaml, `--resume last --objective rae` continued a crl run as rae."""
     from crl.finetune import finetune

@@ -107,3 +107,19 @@ def test_a_running_study_holds_its_folder_against_other_commands_but_not_its_sta
         holder.kill()
         holder.wait()
     evaluate(smoke_evaluation(study / "eval" / "mine"), show_progress=False)  # the study ended: free again
+
+
+@pytest.mark.parametrize("where", ["inside", "around"])
+def test_a_run_folder_inside_its_dataset_or_holding_it_is_refused_before_anything_is_written(smoke_dataset, tmp_path,
+                                                                                              where):
+    """Issue 35: `pretrain D --out D/shards/run` was accepted, and `collect --out D --overwrite` took the run."""
+    import shutil
+
+    data = tmp_path / "paired"
+    shutil.copytree(smoke_dataset, data)
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    out = data / "shards" / "run" if where == "inside" else tmp_path
+    for command in (["pretrain", data, "--preset", "smoke", "--out", out],
+                    ["probe", smoke_dataset.parent / "no-such-encoder.pt", data, "--out", out]):
+        one_error_line(run_crl(*command), "is inside the dataset" if where == "inside" else "holds the dataset")
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before

@@ -53,7 +53,7 @@ from crl.pretrain.probe_fits import (  # noqa: F401
     sample_indices,
     surface_distances,
 )
-from crl.run_files import PROBE_JSON
+from crl.run_files import PROBE_JSON, check_apart
 
 PROBE_FILE = PROBE_JSON
 CORRELATION_PNG = "probe_correlation.png"
@@ -121,6 +121,7 @@ def probe(
     out = Path(out) if out is not None else run
     if out is None:
         raise UserError(f"probing the encoder factory {str(encoder_path)!r} needs --out")
+    check_apart(out, {"dataset": data_path})
     with contextlib.ExitStack() as held:
         # The encoder's run folder is locked while it is read and probed, so `pretrain --resume` cannot
         # replace it under the probe (a probe.json of the old encoder beside the new one); read-only: nobody can.

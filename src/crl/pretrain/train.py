@@ -31,6 +31,7 @@ from crl.run_files import (
     DATA_FINGERPRINT_TXT,
     ENCODER_PT,
     LAST_CKPT,
+    check_apart,
     locked_run_folder,
     run_config_for_resume,
 )
@@ -190,6 +191,8 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
     validate(cfg)
     get_objective(cfg.objective)
     open_dataset(cfg.data)  # a missing or foreign dataset fails here, before Lightning is imported or a file written
+    check_apart(cfg.out, {"dataset": cfg.data})
+
     def lock() -> contextlib.AbstractContextManager:
         return contextlib.nullcontext() if is_secondary_rank() else locked_run_folder(cfg.out, "pretrain run")
 
@@ -247,8 +250,8 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
     # The newest epoch's checkpoint plus last.ckpt (also written when max_steps stops mid-epoch).
     checkpoints = ModelCheckpoint(
         dirpath=out / CHECKPOINTS_DIR, filename="epoch{epoch:03d}-step{step:06d}", auto_insert_metric_name=False,
-        save_last=True,
-    )
+        save_last=True, enable_version_counter=False,  # a run resumed where it was copied to: last.ckpt, never
+    )                                                   # last-v1.ckpt beside a stale last.ckpt that resume would read
     devices = cfg.lightning_devices()
     if isinstance(devices, list) and not (accelerator_is_gpu and torch.cuda.is_available()):
         raise UserError(f"devices {cfg.devices!r} names GPU indices but this run trains on the CPU (no CUDA device "
