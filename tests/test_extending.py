@@ -309,6 +309,43 @@ def test_an_encoder_of_your_own_is_probed_finetuned_and_evaluated(smoke_dataset,
         assert {row["policy"] for row in csv.DictReader(handle)} == {"own"}
 
 
+def test_an_encoder_of_your_own_is_pretrained_with_an_objective_and_then_used_like_crls(smoke_dataset, tmp_path,
+                                                                                       crl_in_process):
+    """Issue 33: crl pretrain trains a researcher's module (crl's decoder on its features); its encoder.pt records
+    the factory, so probe, finetune (frozen), evaluate and a resumed pretrain take it as they take crl's."""
+    pre = tmp_path / "pre"
+    pretrained = crl_in_process("pretrain", str(smoke_dataset), "--preset", "smoke", "--encoder", OWN_ENCODER,
+                                "--objective", "crl", "--out", str(pre), "--max-steps", "2", "--quiet")
+    assert pretrained.returncode == 0, pretrained.stderr
+    from crl.nets import read_encoder_file
+
+    loaded = read_encoder_file(pre / "encoder.pt")
+    assert loaded.metadata.factory == OWN_ENCODER and type(loaded.encoder).__name__ == "SmallCNN"
+    assert loaded.spec.feature_dim == 32 and loaded.decoder is not None
+    checkpoint = torch.load(pre / "checkpoints" / "last.ckpt", weights_only=False)  # Lightning's own file
+    assert checkpoint["hyper_parameters"]["encoder_factory"] == OWN_ENCODER  # a resume rebuilds the same module
+    resumed = crl_in_process("pretrain", str(smoke_dataset), "--preset", "smoke", "--encoder", OWN_ENCODER,
+                             "--objective", "crl", "--out", str(pre), "--max-steps", "3", "--max-epochs", "9",
+                             "--resume", "last", "-q")
+    assert resumed.returncode == 0, resumed.stderr
+    assert read_encoder_file(pre / "encoder.pt").metadata.global_step == 3
+    assert crl_in_process("probe", str(pre / "encoder.pt"), str(smoke_dataset), "--out",
+                          str(tmp_path / "probe")).returncode == 0
+    trained = crl_in_process("finetune", "--preset", "smoke", "--encoder", str(pre / "encoder.pt"), "--encoder-mode",
+                             "frozen", "--out", str(tmp_path / "own"), "--quiet")
+    assert trained.returncode == 0, trained.stderr
+    payload = torch.load(tmp_path / "own" / "policy.pt", weights_only=True)
+    assert payload["encoder_factory"] == OWN_ENCODER
+    resumed_weights = read_encoder_file(pre / "encoder.pt").encoder.state_dict()
+    assert all(torch.equal(payload["encoder"][k], v) for k, v in resumed_weights.items())  # frozen: as pretrained
+    flown = crl_in_process("evaluate", "--preset", "smoke", "--policy", f"own={tmp_path / 'own' / 'policy.pt'}",
+                           "--episodes", "1", "--seeds", "1", "--out", str(tmp_path / "eval"), "--quiet")
+    assert flown.returncode == 0, flown.stderr
+    slow = crl_in_process("finetune", "--preset", "smoke", "--encoder", str(pre / "encoder.pt"), "--encoder-mode",
+                          "slow", "--out", str(tmp_path / "slow"))
+    assert slow.returncode == 2 and "give --encoder-mode frozen" in slow.stderr
+
+
 @pytest.mark.parametrize("factory, said", [
     ("fixed84", "does not take depth of shape [2, 4, 32, 32]"),
     ("not_a_module", "returned a int, not a torch.nn.Module"),
@@ -322,10 +359,13 @@ def test_an_encoder_of_your_own_that_does_not_fit_is_one_line_exit_2(smoke_datas
                                       "def not_a_module():\n    return 3\n")
     source = f"{tmp_path / 'mine.py'}:{factory}"
     for args in (("probe", source, str(smoke_dataset), "--out", str(tmp_path / "probe")),
-                 ("finetune", "--preset", "smoke", "--encoder", source, "--out", str(tmp_path / "own"))):
+                 ("finetune", "--preset", "smoke", "--encoder", source, "--out", str(tmp_path / "own")),
+                 ("pretrain", str(smoke_dataset), "--preset", "smoke", "--encoder", source, "--out",
+                  str(tmp_path / "pre"))):
         result = crl_in_process(*args)
         assert result.returncode == 2 and said in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "own").exists() and not (tmp_path / "probe" / "probe.json").exists()
+    assert not (tmp_path / "pre" / "encoder.pt").exists()
 
 
 def test_a_suite_s_registry_attributes_decide_its_report_sections_and_plan():

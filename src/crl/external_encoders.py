@@ -4,8 +4,9 @@
 
 The factory is called with the keyword arguments (literals) and returns a ``torch.nn.Module``; ``weights``, crl's own
 keyword, is a state-dict file loaded into it afterwards. The module maps depth stacks in metres ``[B, stack, H, W]``
-to features ``[B, d]``. ``crl probe`` probes it, ``crl finetune --encoder-mode frozen`` trains the policy head on its
-features, and the policy file records
+to features ``[B, d]``. ``crl probe`` probes it, ``crl pretrain --encoder`` trains it with an objective (crl's decoder
+on its features), ``crl finetune --encoder-mode frozen`` trains the policy head on its features, and the policy file
+records
 the factory and the module's weights, so ``crl evaluate`` flies it like any other policy. Its input is checked by
 one pass on the dataset's or world's shape before any work: a module that cannot take it is one line, exit 2.
 """
@@ -22,8 +23,12 @@ import re
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from crl.errors import UserError
+
+if TYPE_CHECKING:
+    import torch
 
 FACTORY = re.compile(r"^(?P<module>[A-Za-z_][\w.]*|.+?\.py):(?P<function>[A-Za-z_]\w*)(?:\((?P<kwargs>.*)\))?$",
                      re.DOTALL)
@@ -132,7 +137,7 @@ def _module(name: str, source: str):
 class ExternalEncoder:
     """What ``build`` gives: the module and how many features it gives."""
 
-    module: object
+    module: torch.nn.Module
     feature_dim: int
 
 

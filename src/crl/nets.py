@@ -115,6 +115,13 @@ def normalise_depth(depth: torch.Tensor, depth_min: float, depth_max: float) -> 
     return (depth.clamp(depth_min, depth_max) - depth_min) / (depth_max - depth_min)
 
 
+def scaled_input(depth: torch.Tensor, spec: EncoderSpec) -> torch.Tensor:
+    """Depth in metres as ``spec``'s encoder sees it ([0, 1], block-averaged where it pools), and so what a decoder
+    of the same spec rebuilds."""
+    x = normalise_depth(depth, spec.depth_min, spec.depth_max)
+    return x if spec.input_pooling == 1 else block_average(x, spec.input_pooling)
+
+
 def block_average(images: torch.Tensor, block: int) -> torch.Tensor:
     """Each ``block`` x ``block`` tile of images [..., H, W] replaced by its mean (the last tiles may be partial),
     at the same size, so the network after it is unchanged."""
@@ -162,8 +169,7 @@ class Encoder(nn.Module):
         return self.spec.feature_dim
 
     def normalise(self, depth: torch.Tensor) -> torch.Tensor:
-        x = normalise_depth(depth, self.spec.depth_min, self.spec.depth_max)
-        return x if self.spec.input_pooling == 1 else block_average(x, self.spec.input_pooling)
+        return scaled_input(depth, self.spec)
 
     def forward_conv(self, depth: torch.Tensor) -> torch.Tensor:
         x = self.normalise(depth)
@@ -334,6 +340,9 @@ class EncoderMetadata:
     variants: list[str] | None = None
     world: str | None = None
     world_id: str | None = None
+    factory: str | None = None
+    """A researcher's own encoder (``crl.external_encoders``): the factory that builds the module its weights go
+    into; None for crl's ``Encoder``."""
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EncoderMetadata:
@@ -353,7 +362,8 @@ class EncoderFile:
     """The contents of an exported ``encoder.pt``."""
 
     spec: EncoderSpec
-    encoder: Encoder
+    encoder: nn.Module
+    """crl's ``Encoder``, or a researcher's own module (``metadata.factory``)."""
     decoder: Decoder | None
     metadata: EncoderMetadata
 
@@ -401,11 +411,16 @@ def cpu_state_dict(module: nn.Module) -> dict[str, torch.Tensor]:
 
 
 def save_encoder(
-    path: str | Path, encoder: Encoder, decoder: Decoder | None = None, metadata: EncoderMetadata | None = None,
+    path: str | Path, encoder: nn.Module, decoder: Decoder | None = None, metadata: EncoderMetadata | None = None,
+    spec: EncoderSpec | None = None,
 ) -> Path:
-    """Write the encoder (and optionally its decoder) with its spec and metadata (``crl.artifacts``)."""
+    """Write the encoder (and optionally its decoder) with its spec and metadata (``crl.artifacts``); ``spec`` for a
+    module of a researcher's own, which has none of its own (``metadata.factory`` names it)."""
+    if spec is None:
+        assert isinstance(encoder, Encoder), "a module of a researcher's own is saved with its spec"
+        spec = encoder.spec
     return write_artifact(path, ENCODER_FILE, {
-        "spec": encoder.spec.to_dict(),
+        "spec": spec.to_dict(),
         "encoder": cpu_state_dict(encoder),
         "decoder": None if decoder is None else cpu_state_dict(decoder),
         "metadata": (metadata or EncoderMetadata()).to_dict(),
@@ -417,11 +432,26 @@ def read_encoder_file(path: str | Path, map_location: str | torch.device = "cpu"
     payload = read_artifact(path, ENCODER_FILE, map_location)
     with holding(path, ENCODER_FILE):
         spec = EncoderSpec.from_dict(payload["spec"])
-        encoder = built_with(payload["encoder"], lambda: Encoder(spec))
+        metadata = EncoderMetadata.from_dict(payload.get("metadata") or {})
+        if metadata.factory:  # a researcher's own module, trained by crl pretrain
+            encoder = own_module(metadata.factory, spec, payload["encoder"])
+        else:
+            encoder = built_with(payload["encoder"], lambda: Encoder(spec))
         decoder = None
         if payload.get("decoder") is not None:
             decoder = built_with(payload["decoder"], lambda: Decoder(spec))
-        return EncoderFile(spec, encoder, decoder, EncoderMetadata.from_dict(payload.get("metadata") or {}))
+        return EncoderFile(spec, encoder, decoder, metadata)
+
+
+def own_module(factory: str, spec: EncoderSpec, state: dict[str, torch.Tensor]) -> nn.Module:
+    """A researcher's own encoder rebuilt by its factory (without its ``weights`` file: ``state`` is the trained
+    one) for depth of ``spec``'s shape."""
+    from crl.external_encoders import build
+
+    module = build(factory, spec.stack, spec.image_size, load_weights=False).module
+    module.load_state_dict(state)
+    check_finite_weights(module)
+    return module
 
 
 def check_spec(found: EncoderSpec, expected: EncoderSpec, where: str = "encoder") -> None:
@@ -436,7 +466,7 @@ def check_spec(found: EncoderSpec, expected: EncoderSpec, where: str = "encoder"
 
 def load_encoder(
     path: str | Path, expected_spec: EncoderSpec | None = None, map_location: str | torch.device = "cpu",
-) -> Encoder:
+) -> nn.Module:
     """The encoder in ``path``; with ``expected_spec``, its input spec must match it."""
     loaded = read_encoder_file(path, map_location)
     if expected_spec is not None:

@@ -28,6 +28,11 @@ class PretrainConfig:
     objective: str = field(default="crl", metadata={"role": "arm", "flag": Flag("{objectives}.")})
     """A registered objective (``crl.pretrain.objectives``): ``crl`` (rec + inv + decor), ``rae`` (rec of every view),
     ``rae-flown`` (rec of the flown view only: the paper's SAC+RAE), ``inv`` or ``decor`` (table 8 ablations)."""
+    encoder: str | None = field(default=None, metadata={"role": "arm", "flag": Flag(
+        "Your own encoder to train, as module:function or file.py:function (docs/extending.md).")})
+    """A researcher's own encoder (``crl.external_encoders``) trained with ``objective`` in place of crl's: crl's
+    decoder is built on its features for the reconstruction terms, and ``encoder.pt`` records the factory, so
+    probe, finetune (frozen) and evaluate take the trained module like crl's own. None: crl's encoder."""
     variants: list[str] | None = field(default=None, metadata={
         "flag": Flag("Comma-separated variants to pair (default: all).")})
     """Variants to pair (default: all the dataset has); inv and crl need two or more."""

@@ -20,24 +20,25 @@ from crl.artifacts import ArtifactFormat, holding, read_artifact, write_artifact
 from crl.config import FinetuneConfig, SimConfig, from_dict, to_dict
 from crl.config.worlds import world_record
 from crl.errors import UserError
-from crl.external_encoders import build, canonical, is_factory
 from crl.finetune.methods import get_method, stored_finetune_config
 from crl.nets import (
     Actor,
     Encoder,
     EncoderSpec,
     built_with,
-    check_finite_weights,
     check_spec,
     cpu_state_dict,
+    own_module,
     torch_threads,
 )
 
 POLICY_FILE = ArtifactFormat("crl-policy", 1, "policy file", "pass the policy.pt that `crl finetune` wrote")
 
 
-def save_policy(path: str | Path, agent, cfg: FinetuneConfig, metadata: dict[str, Any] | None = None) -> Path:
-    """Write the agent's actor and actor encoder with the spec and configs (``crl.artifacts``)."""
+def save_policy(path: str | Path, agent, cfg: FinetuneConfig, metadata: dict[str, Any] | None = None,
+                encoder_factory: str | None = None) -> Path:
+    """Write the agent's actor and actor encoder with the spec and configs (``crl.artifacts``); ``encoder_factory``
+    where the encoder is a researcher's own module (``EncoderMetadata.factory``), which rebuilds it."""
     return write_artifact(path, POLICY_FILE, {
         "spec": agent.spec.to_dict(),
         "sim": to_dict(cfg.sim),
@@ -49,8 +50,7 @@ def save_policy(path: str | Path, agent, cfg: FinetuneConfig, metadata: dict[str
         "hidden_dim": cfg.hidden_dim,
         "log_std_bounds": [cfg.log_std_min, cfg.log_std_max],
         "encoder": cpu_state_dict(agent.actor_encoder),
-        # a researcher's own encoder: its factory rebuilds the module the weights go into
-        "encoder_factory": canonical(cfg.encoder) if is_factory(cfg.encoder) else None,
+        "encoder_factory": encoder_factory,
         "actor": cpu_state_dict(agent.actor),
         "metadata": metadata or {},
     })
@@ -111,9 +111,7 @@ def load_policy(path: str | Path, sim_config: SimConfig | None = None,
             check_spec(spec, EncoderSpec.from_sim(sim_config), where=f"policy {str(path)!r}")
         method = get_method(payload["method"])
         if payload.get("encoder_factory"):
-            encoder = build(payload["encoder_factory"], spec.stack, spec.image_size, load_weights=False).module
-            encoder.load_state_dict(payload["encoder"])
-            check_finite_weights(encoder)
+            encoder = own_module(payload["encoder_factory"], spec, payload["encoder"])
         elif method.build_encoder is None:
             encoder = built_with(payload["encoder"], lambda: Encoder(spec))
         else:

@@ -32,7 +32,7 @@ from crl import seeds
 from crl.config import RANDOM_ENCODER, FinetuneConfig, LossConfig, dump_yaml, from_dict, to_dict, validate
 from crl.config.worlds import world_id, world_name
 from crl.errors import UserError, disk_full_is_user_error
-from crl.external_encoders import build, is_factory
+from crl.external_encoders import build, canonical, is_factory
 from crl.files import atomic_write_text
 from crl.finetune.agent import LossNotFinite, SACAgent
 from crl.finetune.algorithms import check_algorithm, get_algorithm
@@ -105,7 +105,8 @@ def load_pretrained(cfg: FinetuneConfig):
         return expected, None, None, EncoderMetadata(objective=RANDOM_ENCODER)
     if is_factory(cfg.encoder):  # a researcher's own module, checked by one pass on the world's depth
         built = build(cfg.encoder, cfg.sim.stack, cfg.sim.image_size)
-        return dataclasses.replace(expected, feature_dim=built.feature_dim), built.module, None, EncoderMetadata()
+        return (dataclasses.replace(expected, feature_dim=built.feature_dim), built.module, None,
+                EncoderMetadata(factory=canonical(cfg.encoder)))
     loaded = read_encoder_file(cfg.encoder)
     check_spec(loaded.spec, expected, where=f"encoder {cfg.encoder!r}")
     warn_other_world(loaded.metadata, cfg)
@@ -207,7 +208,7 @@ class Finetuner:
             "encoder_objective": self.encoder_metadata.objective,
             "encoder_pretrain_seed": self.encoder_metadata.config.get("seed"), "crl_version": crl.__version__,
             "seed_streams": seeds.record(FINETUNE_STREAMS, self.cfg.seed),
-        })
+        }, encoder_factory=self.encoder_metadata.factory)
 
     def load_checkpoint(self) -> None:
         """Continue from ``last.pt``; ``resume_note`` says whether exactly (with its replay buffer)."""

@@ -28,6 +28,7 @@ from typing import TYPE_CHECKING
 import torch
 from torch.nn import functional as F
 
+from crl.nets import scaled_input
 from crl.pretrain.objectives import get_objective
 from crl.registry import Registry
 
@@ -263,9 +264,9 @@ def representation_loss(
     features = encoder(views.flatten(0, 1)).view(size, variants, -1)
     rebuilt = views[:, :1] if reconstructs_flown_view_only(objective, form) else views
     reconstruction = decoder(features[:, :rebuilt.shape[1]].flatten(0, 1))
-    target = encoder.normalise(rebuilt.flatten(0, 1))
+    target = scaled_input(rebuilt.flatten(0, 1), decoder.spec)  # the decoder's spec: any encoder's own or not
     return objective_loss(
         objective, features, reconstruction.view(size, -1, *reconstruction.shape[1:]),
         target.view(size, -1, *target.shape[1:]), weights, form, instance_norm,
-        depth_range=encoder.spec.depth_max - encoder.spec.depth_min,
+        depth_range=decoder.spec.depth_max - decoder.spec.depth_min,
     )

@@ -6,10 +6,13 @@ Trainer's. A batch is a ``PairedDepthDataset`` batch: ``depth`` [B, V, stack, H,
 
 from __future__ import annotations
 
+import dataclasses
+
 import lightning.pytorch as pl
 import torch
 
 from crl.config import LossConfig, from_dict, to_dict
+from crl.external_encoders import build, canonical
 from crl.locks import is_secondary_rank
 from crl.nets import Decoder, Encoder, EncoderSpec
 from crl.orphans import exit_with_parent
@@ -21,9 +24,11 @@ from crl.pretrain.objectives import get_objective
 class PretrainModule(pl.LightningModule):
     def __init__(
         self, spec: dict, objective: str = "crl", loss: dict | None = None, lr: float = 1e-3,
-        decoder_weight_decay: float = 1e-7,
+        decoder_weight_decay: float = 1e-7, encoder_factory: str | None = None,
     ):
-        """``spec`` and ``loss`` (a ``LossConfig``) are plain dicts so that checkpoints hold plain hyperparameters."""
+        """``spec`` and ``loss`` (a ``LossConfig``) are plain dicts so that checkpoints hold plain hyperparameters.
+        ``encoder_factory``: a researcher's own encoder (``crl.external_encoders``) in place of crl's; the decoder is
+        crl's, on its features."""
         super().__init__()
         if is_secondary_rank():  # a DDP rank Lightning started (crl.orphans): it ends with rank 0, kill -9 included
             exit_with_parent()
@@ -36,7 +41,12 @@ class PretrainModule(pl.LightningModule):
         self.loss_form = LOSS_FORMS.get(self.loss_config.form)
         self.lr = lr
         self.decoder_weight_decay = decoder_weight_decay
-        self.encoder = Encoder(self.spec)
+        if encoder_factory:
+            built = build(encoder_factory, self.spec.stack, self.spec.image_size)
+            self.encoder = built.module.train()
+            self.spec = dataclasses.replace(self.spec, feature_dim=built.feature_dim)
+        else:
+            self.encoder = Encoder(self.spec)
         self.decoder = Decoder(self.spec)
 
     def forward(self, depth: torch.Tensor) -> torch.Tensor:
@@ -68,4 +78,5 @@ class PretrainModule(pl.LightningModule):
 
     @classmethod
     def from_config(cls, cfg, spec: EncoderSpec) -> PretrainModule:
-        return cls(spec.to_dict(), cfg.objective, to_dict(cfg.loss), cfg.lr, cfg.decoder_weight_decay)
+        return cls(spec.to_dict(), cfg.objective, to_dict(cfg.loss), cfg.lr, cfg.decoder_weight_decay,
+                   canonical(cfg.encoder) if cfg.encoder else None)

@@ -35,7 +35,7 @@ from crl.external_encoders import build, is_factory
 from crl.files import OutputFolder, claim_output_folder
 from crl.jsonio import strict_dumps
 from crl.locks import folder_lock
-from crl.nets import Decoder, Encoder, EncoderSpec, check_spec, read_encoder_file
+from crl.nets import Decoder, Encoder, EncoderSpec, check_spec, read_encoder_file, scaled_input
 from crl.pretrain.probe_fits import (  # noqa: F401
     OBSTACLE_MARGIN,
     Embeddings,
@@ -240,7 +240,7 @@ def plot_reconstructions(encoder: Encoder, decoder: Decoder, examples: torch.Ten
     decoder = decoder.to(device).eval()
     with torch.no_grad():
         views = examples.flatten(0, 1).to(device)
-        inputs = encoder.normalise(views)[:, -1].cpu().view(k, v, *views.shape[-2:])
+        inputs = scaled_input(views, decoder.spec)[:, -1].cpu().view(k, v, *views.shape[-2:])  # what it rebuilds
         rebuilt = decoder(encoder(views))[:, -1].clamp(0, 1).cpu().view(k, v, *views.shape[-2:])
     figure, axes = plt.subplots(2 * v, k, figsize=(1.6 * k, 1.7 * 2 * v), squeeze=False)
     for column in range(k):

@@ -309,9 +309,9 @@ def _pretrain(cfg: PretrainConfig, lock_out, show_progress: bool) -> PretrainRes
             crl_version=crl.__version__, objective=cfg.objective, config=to_dict(cfg), loss=to_dict(loss),
             global_step=int(trainer.global_step), seed_streams=seeds.record(["pretrain"], cfg.seed),
             dataset=str(cfg.data), variants=list(data.train_set.variants),
-            **world_record(data.train_set.sim_config),
+            **world_record(data.train_set.sim_config), factory=module.hparams.encoder_factory,
         )
-        save_encoder(encoder_path, encoder, decoder, metadata)
+        save_encoder(encoder_path, encoder, decoder, metadata, spec=module.spec)
         if data.has_validation:  # linear probes fit on the training episodes, score on the held-out ones
             probe_set, probe_split, fit_set = data.val_set, "val", data.train_set
         else:
