@@ -312,7 +312,7 @@ def test_an_encoder_of_your_own_is_probed_finetuned_and_evaluated(smoke_dataset,
 def test_an_encoder_of_your_own_is_pretrained_with_an_objective_and_then_used_like_crls(smoke_dataset, tmp_path,
                                                                                        crl_in_process):
     """Issue 33: crl pretrain trains a researcher's module (crl's decoder on its features); its encoder.pt records
-    the factory, so probe, finetune (frozen), evaluate and a resumed pretrain take it as they take crl's."""
+    the factory, so probe, finetune (frozen, slow, online-crl), evaluate and a resumed pretrain take it as crl's."""
     pre = tmp_path / "pre"
     pretrained = crl_in_process("pretrain", str(smoke_dataset), "--preset", "smoke", "--encoder", OWN_ENCODER,
                                 "--objective", "crl", "--out", str(pre), "--max-steps", "2", "--quiet")
@@ -341,9 +341,16 @@ def test_an_encoder_of_your_own_is_pretrained_with_an_objective_and_then_used_li
     flown = crl_in_process("evaluate", "--preset", "smoke", "--policy", f"own={tmp_path / 'own' / 'policy.pt'}",
                            "--episodes", "1", "--seeds", "1", "--out", str(tmp_path / "eval"), "--quiet")
     assert flown.returncode == 0, flown.stderr
-    slow = crl_in_process("finetune", "--preset", "smoke", "--encoder", str(pre / "encoder.pt"), "--encoder-mode",
-                          "slow", "--out", str(tmp_path / "slow"))
-    assert slow.returncode == 2 and "give --encoder-mode frozen" in slow.stderr
+    for mode in ("slow", "online-crl"):  # SAC trains the module too: the actor reads it detached
+        tuned = crl_in_process("finetune", "--preset", "smoke", "--encoder", str(pre / "encoder.pt"),
+                               "--encoder-mode", mode, "--out", str(tmp_path / mode), "--quiet")
+        assert tuned.returncode == 0, tuned.stderr
+        payload = torch.load(tmp_path / mode / "policy.pt", weights_only=True)
+        assert payload["encoder_factory"] == OWN_ENCODER
+        assert not all(torch.equal(payload["encoder"][k], v) for k, v in resumed_weights.items())
+    flown = crl_in_process("evaluate", "--preset", "smoke", "--policy", f"slow={tmp_path / 'slow'}:best",
+                           "--episodes", "1", "--seeds", "1", "--out", str(tmp_path / "eval-slow"), "--quiet")
+    assert flown.returncode == 0, flown.stderr
 
 
 @pytest.mark.parametrize("factory, said", [

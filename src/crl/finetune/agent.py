@@ -9,7 +9,10 @@
   decorrelation terms on the intervention views kept in the replay buffer (paper algorithm 1).
 
 As in SAC+AE the actor has its own encoder head (fc + LayerNorm) on the critic's conv layers,
-which it never updates (``detach_conv``); the critic's target holds its own encoder copy.
+which it never updates (``detach_conv``); the critic's target holds its own encoder copy. A
+researcher's own module (``crl.external_encoders``) has no such split: under ``slow`` and
+``online-crl`` the actor reads the critic's module with its features detached, so only the critic
+loss (and online-crl's representation terms) train it.
 
 The table 7 baselines are SAC+RAE (``scratch``) plus one technique, chosen by ``method`` (the
 registry in ``crl.finetune.methods``): ``autoaugment`` trains on augmented replay samples
@@ -91,10 +94,8 @@ class SACAgent(nn.Module):
         """The method's own settings (``crl.finetune.methods``), or None."""
         self.online_objective = cfg.online_objective or "crl"
 
-        if encoder is not None and not isinstance(encoder, Encoder):  # a researcher's own (crl.external_encoders)
-            if self.mode != "frozen":
-                raise UserError(f"an encoder of your own trains only the policy head on its features: give "
-                                f"--encoder-mode frozen (not {self.mode})")
+        own = encoder is not None and not isinstance(encoder, Encoder)  # a researcher's own (crl.external_encoders)
+        if own:
             self.encoder = encoder
         else:
             self.encoder = self.make_encoder()
@@ -106,9 +107,12 @@ class SACAgent(nn.Module):
             self.actor_encoder = self.encoder
             self.target_encoder = None
         else:
-            self.actor_encoder = self.make_encoder()
-            self.actor_encoder.load_state_dict(self.encoder.state_dict())
-            self.actor_encoder.copy_conv_weights_from(self.encoder)
+            if own:  # no conv trunk to share apart from a head: the actor reads the critic's module, detached
+                self.actor_encoder = self.encoder
+            else:
+                self.actor_encoder = self.make_encoder()
+                self.actor_encoder.load_state_dict(self.encoder.state_dict())
+                self.actor_encoder.copy_conv_weights_from(self.encoder)
             self.target_encoder = copy.deepcopy(self.encoder)
             self.target_encoder.requires_grad_(False)
 
@@ -190,11 +194,15 @@ class SACAgent(nn.Module):
         return pi if sample else mu
 
     # ---------------------------------------------------------------- learning
-    def _features(self, batch: dict, encoder: Encoder | None, next_: bool = False,
+    def _features(self, batch: dict, encoder: nn.Module | None, next_: bool = False,
                   detach_conv: bool = False) -> torch.Tensor:
         if self.mode == "frozen":
             return batch["next_features" if next_ else "features"]
-        return encoder(batch["next_depth" if next_ else "depth"], detach_conv=detach_conv)
+        depth = batch["next_depth" if next_ else "depth"]
+        if isinstance(encoder, Encoder):
+            return encoder(depth, detach_conv=detach_conv)
+        features = encoder(depth)  # a module of a researcher's own: detached whole where crl's detaches its convs
+        return features.detach() if detach_conv else features
 
     def update_critic(self, batch: dict) -> dict[str, float]:
         with torch.no_grad():
