@@ -108,12 +108,14 @@ def test_evaluate_refuses_an_sb3_model_for_other_observations(tmp_path):
 
 
 def test_on_and_off_policy_models_both_load_with_their_algorithm(tmp_path):
-    """PPO's and A2C's policies live in stable_baselines3.common: their algorithm is read from their settings."""
-    from stable_baselines3 import A2C, PPO
+    """PPO's and A2C's policies live in stable_baselines3.common: their algorithm is read from their settings. Every
+    algorithm SB3 ships for continuous actions loads (DQN's are discrete: no crl world flies them)."""
+    from stable_baselines3 import A2C, DDPG, PPO, TD3
 
     env = gymnasium.make(SINGLE_UAV_ID, **SMOKE_SIM)
-    for algorithm in (PPO, A2C, SAC):
-        extra = {SAC: {"buffer_size": 10}, PPO: {"n_steps": 8, "batch_size": 8}, A2C: {"n_steps": 8}}[algorithm]
+    for algorithm in (PPO, A2C, SAC, TD3, DDPG):
+        extra = {SAC: {"buffer_size": 10}, TD3: {"buffer_size": 10}, DDPG: {"buffer_size": 10},
+                 PPO: {"n_steps": 8, "batch_size": 8}, A2C: {"n_steps": 8}}[algorithm]
         algorithm("MultiInputPolicy", env, policy_kwargs={"net_arch": [8]}, **extra).save(tmp_path / "model.zip")
         policy = load_sb3_policy(f"sb3:{tmp_path / 'model.zip'}", env.unwrapped.config)
         assert type(policy.model) is algorithm

@@ -146,7 +146,10 @@ def sb3_algorithm(data: dict) -> str:
     """The SB3 algorithm class name of a model's saved data; "" when it cannot be told."""
     module = getattr(data.get("policy_class"), "__module__", "")  # stable_baselines3.sac.policies
     if module.startswith("stable_baselines3.") and not module.startswith("stable_baselines3.common."):
-        return module.split(".")[1].upper()
+        name = module.split(".")[1].upper()
+        if name == "TD3" and data.get("policy_delay") == 1 and data.get("target_noise_clip") == 0.0:
+            return "DDPG"  # TD3's policy class with DDPG's settings: SB3's DDPG is that TD3
+        return name
     return next((name for key, name in ON_POLICY_SIGNATURES if key in data), "")
 
 
