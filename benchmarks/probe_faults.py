@@ -1,4 +1,4 @@
-"""The 17 fault cases of issue 25 and eleven of issue 35 (18-28), rerun against a crl source tree: one row each.
+"""The 17 fault cases of issue 25 and 22 of issue 35 (18-39), rerun against a crl source tree: one row each.
 
 Each case is run as the issue describes it, through ``python -m crl`` with ``PYTHONPATH=SRC/src`` (so one venv
 serves any tree), at the smoke preset on tiny real artifacts that the tree under test makes itself: a dataset
@@ -10,8 +10,8 @@ kept or deleted, survivors of a kill, ...) and whether the fault is gone (held) 
 Case 12 (an alias bomb) runs under a time limit so that a tree that hangs on it does not hang this script; cases
 10 and 11 (kill -9 of ``reproduce --jobs 2`` and of a two-rank DDP pretrain on CPU, gloo) scan for survivors 10 s
 and, where some are left, 30 s after the kill, then kill them: every command here runs in its own process group,
-and only those groups and the processes that name the work folder are ever killed. Case 15 mounts a 64 KiB tmpfs
-(root only; the row says so otherwise).
+and only those groups and the processes that name the work folder are ever killed. Cases 15 and 36 mount a tmpfs
+of 64 and 256 KiB, case 38 makes a file immutable (chattr +i): root only, the row says so otherwise.
 
     nice -n 10 python benchmarks/probe_faults.py --src /work/before25 --json before.json
     nice -n 10 python benchmarks/probe_faults.py --src /work/main --json after.json
@@ -75,6 +75,12 @@ class Ran:
     def traceback_lines(self) -> int:
         text = self.stderr
         return len(text[text.index("Traceback"):].splitlines()) if "Traceback" in text else 0
+
+    @property
+    def said(self) -> str:
+        """How much it said on stderr: a traceback's length, else its lines."""
+        lines = self.traceback_lines
+        return f"a traceback of {lines} lines" if lines else f"{len(self.stderr.strip().splitlines())} line(s)"
 
 
 class Crl:
@@ -410,28 +416,27 @@ def case_13(crl: Crl, artifacts: Artifacts) -> Outcome:
     folder = fresh(crl, "c13")
     run = folder / "run"
     shutil.copytree(artifacts.policy_run, run)
-    path = run / "evaluations.csv"
+    set_first_cell(run / "evaluations.csv", "episode", "two")
+    ran = crl.run("evaluate", "--policy", f"a={run}:last", "--episodes", 1, "--out", folder / "eval")
+    return crl.row(13, "a non-number in a run's evaluations.csv", ran, ran.said,
+                   ran.code != 0 and not ran.traceback_lines)
+
+
+def set_first_cell(path: Path, column: str, value: str) -> None:
+    """``column``'s cell of the first row of the CSV file at ``path`` becomes ``value``."""
     lines = path.read_text().splitlines(keepends=True)
     header = lines[0].rstrip("\n").split(",")
     cells = lines[1].rstrip("\n").split(",")
-    cells[header.index("episode")] = "two"
+    cells[header.index(column)] = value
     lines[1] = ",".join(cells) + "\n"
     path.write_text("".join(lines))
-    ran = crl.run("evaluate", "--policy", f"a={run}:last", "--episodes", 1, "--out", folder / "eval")
-    lines_out = ran.traceback_lines
-    effect = f"a traceback of {lines_out} lines" if lines_out else f"{len(ran.stderr.strip().splitlines())} line(s)"
-    return crl.row(13, "a non-number in a run's evaluations.csv", ran, effect, ran.code != 0 and not lines_out)
 
 
 def case_14(crl: Crl, artifacts: Artifacts) -> Outcome:
     """Two crl.plugins entry points on the path: a missing module and a module that raises on import."""
-    site = fresh(crl, "c14") / "site"
-    info = site / "broken_crl_plugins-1.0.dist-info"
-    info.mkdir(parents=True)
-    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: broken-crl-plugins\nVersion: 1.0\n")
-    (info / "entry_points.txt").write_text("[crl.plugins]\nmissing = no_such_module\nraising = raising_plugin\n")
-    (site / "raising_plugin.py").write_text("raise RuntimeError('broken on import')\n")
-    env = {**crl.env, "PYTHONPATH": os.pathsep.join([str(site), crl.env["PYTHONPATH"]])}
+    raising = "raise RuntimeError('broken on import')\n"
+    env = plugin_env(crl, fresh(crl, "c14") / "site",
+                     {"missing": ("no_such_module", None), "raising": ("raising_plugin", raising)})
     ran = crl.run("--help", env=env)
     warnings = [line for line in ran.stderr.splitlines() if line.startswith("warning:")]
     effect = (f"a traceback of {ran.traceback_lines} lines, no help" if ran.traceback_lines
@@ -442,21 +447,44 @@ def case_14(crl: Crl, artifacts: Artifacts) -> Outcome:
     return outcome
 
 
+def plugin_env(crl: Crl, site: Path, entries: dict[str, tuple[str, str | None]]) -> dict:
+    """crl's environment with ``site`` first on its path, holding a ``crl.plugins`` entry point ``NAME = MODULE`` per
+    item of ``entries`` (NAME: (MODULE, its source or None for a module that does not exist))."""
+    info = site / "probe_crl_plugins-1.0.dist-info"
+    info.mkdir(parents=True)
+    (info / "METADATA").write_text("Metadata-Version: 2.1\nName: probe-crl-plugins\nVersion: 1.0\n")
+    (info / "entry_points.txt").write_text(
+        "[crl.plugins]\n" + "".join(f"{name} = {module}\n" for name, (module, _) in entries.items()))
+    for module, source in entries.values():
+        if source is not None:
+            (site / f"{module}.py").write_text(source)
+    return {**crl.env, "PYTHONPATH": os.pathsep.join([str(site), crl.env["PYTHONPATH"]])}
+
+
+@contextlib.contextmanager
+def tmpfs(mount: Path, size: str):
+    """A tmpfs of ``size`` mounted at ``mount`` (made here) for the block: yields why it could not be (root only),
+    or "" when it is."""
+    mount.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(mount)], capture_output=True,
+                             text=True)
+    try:
+        yield (mounted.stderr.strip()[:LINE_WIDTH] or "mount failed") if mounted.returncode else ""
+    finally:
+        if mounted.returncode == 0:
+            subprocess.run(["umount", str(mount)], check=False)
+
+
 def case_15(crl: Crl, artifacts: Artifacts) -> Outcome:
     """A real full disk: the evaluation's folder on a 64 KiB tmpfs (its trials fit, its figures do not)."""
     mount = fresh(crl, "c15") / "disk"
-    mount.mkdir()
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(mount)], capture_output=True,
-                             text=True)
-    if mounted.returncode != 0:
-        return Outcome(15, "a full disk during evaluate names no path", "-", mounted.stderr.strip()[:LINE_WIDTH],
-                       "could not mount a tmpfs (needs root), case not run", False)
-    try:
+    with tmpfs(mount, "64k") as refused:
+        if refused:
+            return Outcome(15, "a full disk during evaluate names no path", "-", refused,
+                           "could not mount a tmpfs (needs root), case not run", False)
         out = mount / "eval"
         ran = crl.run("evaluate", "--policy", "scripted", "--episodes", 1, "--out", out)
         kept = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
-    finally:
-        subprocess.run(["umount", str(mount)], check=False)
     named = str(out) in ran.stderr
     effect = ("the message names the folder" if named else "no path in the message") + f"; left {', '.join(kept)}"
     return crl.row(15, "a full disk during evaluate names no path", ran, effect, ran.code == 1 and named)
@@ -629,9 +657,8 @@ def case_24(crl: Crl, artifacts: Artifacts) -> Outcome:
         return crl.row(24, "a truncated stage marker on a reproduce rerun", first, "the study did not run", False)
     marker.write_text(marker.read_text()[:40])
     again = crl.run(*lean)
-    lines = again.traceback_lines
-    effect = f"a traceback of {lines} lines" if lines else f"{len(again.stderr.strip().splitlines())} line(s)"
-    return crl.row(24, "a truncated stage marker on a reproduce rerun", again, effect, again.code == 2 and not lines)
+    return crl.row(24, "a truncated stage marker on a reproduce rerun", again, again.said,
+                   again.code == 2 and not again.traceback_lines)
 
 
 def case_25(crl: Crl, artifacts: Artifacts) -> Outcome:
@@ -640,9 +667,8 @@ def case_25(crl: Crl, artifacts: Artifacts) -> Outcome:
     policy = folder / "run" / "policy.pt"
     _rewritten_payload(policy, lambda p: p["actor"].pop(next(iter(p["actor"]))))
     ran = crl.run("evaluate", "--policy", f"x={policy}", "--episodes", 1, "--out", folder / "eval")
-    lines = ran.traceback_lines
-    effect = f"a traceback of {lines} lines" if lines else f"{len(ran.stderr.strip().splitlines())} line(s)"
-    return crl.row(25, "a policy missing a tensor (valid sidecar)", ran, effect, ran.code == 2 and not lines)
+    return crl.row(25, "a policy missing a tensor (valid sidecar)", ran, ran.said,
+                   ran.code == 2 and not ran.traceback_lines)
 
 
 def _other_encoder(crl: Crl, artifacts: Artifacts, folder: Path) -> Path:
@@ -708,10 +734,152 @@ def case_28(crl: Crl, artifacts: Artifacts) -> Outcome:
     return crl.row(28, "finetune --resume after its encoder's file changed", ran, effect, ran.code == 2)
 
 
+# --- issue 35's cases that the next round closed ------------------------------------------------------------
+
+def case_29(crl: Crl, artifacts: Artifacts) -> Outcome:
+    """An evaluation's marker edited to list lnk/victim.txt, where lnk is a link in the folder to a folder outside."""
+    name = "a marker listing a name through a link in its folder"
+    folder = fresh(crl, "c29")
+    out, outside = folder / "eval", folder / "outside"
+    evaluate = ("evaluate", "--policy", "scripted", "--episodes", 1, "--seeds", 1, "--out", out)
+    first = crl.run(*evaluate, "-q")
+    if first.code != 0:
+        return crl.row(29, name, first, "the first evaluation failed, case not run", False)
+    outside.mkdir()
+    (outside / "victim.txt").write_text("mine")
+    (out / "lnk").symlink_to(outside)
+    marker = json.loads((out / ".crl-outputs.json").read_text())
+    (out / ".crl-outputs.json").write_text(json.dumps({**marker, "files": [*marker["files"], "lnk/victim.txt"]}))
+    ran = crl.run(*evaluate)
+    kept = (outside / "victim.txt").is_file()
+    return crl.row(29, name, ran, "outside/victim.txt kept" if kept else "outside/victim.txt deleted", kept)
+
+
+def _dataset_copy(crl: Crl, artifacts: Artifacts, name: str) -> Path:
+    data = fresh(crl, name) / "data"
+    shutil.copytree(artifacts.data, data)
+    return data
+
+
+def case_30(crl: Crl, artifacts: Artifacts) -> Outcome:
+    data = _dataset_copy(crl, artifacts, "c30")
+    notes = data.parent / "notes.txt"
+    notes.write_text("my notes\n")
+    (data / ".crl-lock").unlink(missing_ok=True)
+    os.link(notes, data / ".crl-lock")
+    ran = crl.run("collect", "--preset", "smoke", "--out", data)
+    kept = notes.read_text() == "my notes\n"
+    effect = "notes.txt kept" if kept else f"notes.txt now reads {notes.read_text().strip()[:60]!r}"
+    return crl.row(30, "collect writes its pid into a user's file hard-linked as .crl-lock", ran, effect,
+                   kept and ran.code == 2)
+
+
+def case_31(crl: Crl, artifacts: Artifacts) -> Outcome:
+    data = _dataset_copy(crl, artifacts, "c31")
+    with (data / "README.md").open("ab") as card:
+        card.write(b"\xff\xfe bad \x80\n")
+    ran = crl.run("data", "card", data)
+    return crl.row(31, "data card on a README that is not UTF-8", ran, ran.said,
+                   ran.code == 2 and not ran.traceback_lines)
+
+
+def case_32(crl: Crl, artifacts: Artifacts) -> Outcome:
+    run = fresh(crl, "c32") / "run"
+    shutil.copytree(artifacts.policy_run, run)
+    set_first_cell(run / "metrics.csv", "episode", "x5")
+    ran = crl.run("finetune", "--preset", "smoke", "--encoder", artifacts.run / "encoder.pt", "--out", run, "--resume",
+                  "--episodes", 4, "-q", "--no-progress")
+    return crl.row(32, "finetune --resume on an x5 in metrics.csv", ran, ran.said,
+                   ran.code == 2 and not ran.traceback_lines)
+
+
+def case_33(crl: Crl, artifacts: Artifacts) -> Outcome:
+    env = plugin_env(crl, fresh(crl, "c33") / "site", {"ki": ("plug_ki", "raise KeyboardInterrupt\n")})
+    ran = crl.run("config", "show", "collect", env=env)
+    return crl.row(33, "a plug-in raising KeyboardInterrupt at import", ran, ran.said,
+                   ran.code == 130 and not ran.traceback_lines)
+
+
+def case_34(crl: Crl, artifacts: Artifacts) -> Outcome:
+    env = plugin_env(crl, fresh(crl, "c34") / "site", {"exit3": ("plug_exit3", "import sys\nsys.exit(3)\n")})
+    ran = crl.run("config", "show", "collect", env=env)
+    warned = [line for line in ran.stderr.splitlines() if line.startswith("warning: plug-in 'exit3'")]
+    effect = "warned, the command ran" if ran.code == 0 and warned else f"exit {ran.code}, {ran.said}"
+    outcome = crl.row(34, "a plug-in calling sys.exit(3) at import", ran, effect, ran.code == 0 and bool(warned))
+    if warned:
+        outcome.line = warned[0][:LINE_WIDTH]  # the command's own last line is its YAML; the warning is the news
+    return outcome
+
+
+def case_35(crl: Crl, artifacts: Artifacts) -> Outcome:
+    folder = fresh(crl, "c35")
+    env = plugin_env(crl, folder / "site", {"printer": ("plug_printer", "print('hello from plugin')\n")})
+    shown = crl.run("config", "show", "collect", env=env)
+    (folder / "shown.yaml").write_text(shown.stdout)
+    again = crl.run("config", "show", "collect", "--config", folder / "shown.yaml", env=env)
+    polluted = "hello from plugin" in shown.stdout
+    effect = ("the print went to stdout" if polluted else "the print went to stderr") + (
+        f"; config show > FILE then --config FILE: exit {again.code}")
+    return crl.row(35, "a plug-in printing at import", again, effect, not polluted and again.code == 0)
+
+
+def case_36(crl: Crl, artifacts: Artifacts) -> Outcome:
+    """A real full disk: the finetune run's folder on a 256 KiB tmpfs (its logs fit, its checkpoint does not)."""
+    name = "finetune on a full disk"
+    mount = fresh(crl, "c36") / "disk"
+    with tmpfs(mount, "256k") as refused:
+        if refused:
+            return Outcome(36, name, "-", refused, "could not mount a tmpfs (needs root), case not run", False)
+        ran = crl.run("finetune", "--preset", "smoke", "--encoder", artifacts.run / "encoder.pt", "--out",
+                      mount / "run", "--no-progress")
+    named = "no space left writing" in ran.stderr and str(mount / "run") in ran.stderr
+    effect = ran.said + ("; the message names the folder" if named else "")
+    return crl.row(36, name, ran, effect, ran.code == 1 and named and not ran.traceback_lines)
+
+
+def case_37(crl: Crl, artifacts: Artifacts) -> Outcome:
+    dotted = fresh(crl, "c37") / "dotted.yaml"
+    dotted.write_text("sim.num_uavs: 2\n")
+    ran = crl.run("config", "show", "collect", "--config", dotted)
+    value = shown(ran, "sim.num_uavs") if ran.code == 0 else ""
+    return crl.row(37, "a dotted key (sim.num_uavs: 2) in a --config file", ran,
+                   f"read as sim.num_uavs {value}" if value else "refused", value == "2")
+
+
+def case_38(crl: Crl, artifacts: Artifacts) -> Outcome:
+    """An immutable .crl-lock (chattr +i: root ignores a mode of 444) in a dataset folder, then data card."""
+    name = "a .crl-lock that can't be written is blamed on its folder"
+    data = _dataset_copy(crl, artifacts, "c38")
+    lock = data / ".crl-lock"
+    lock.touch()
+    made = subprocess.run(["chattr", "+i", str(lock)], capture_output=True, text=True)
+    if made.returncode != 0:
+        return Outcome(38, name, "-", made.stderr.strip()[:LINE_WIDTH], "chattr +i is not possible here, case not run",
+                       False)
+    try:
+        ran = crl.run("data", "card", data)
+    finally:
+        subprocess.run(["chattr", "-i", str(lock)], check=False)
+    named = "lock file" in ran.stderr
+    return crl.row(38, name, ran, "the message names the lock file" if named else "the message blames the folder",
+                   ran.code == 1 and named)
+
+
+def case_39(crl: Crl, artifacts: Artifacts) -> Outcome:
+    data = _dataset_copy(crl, artifacts, "c39")
+    card = data / "README.md"
+    card.write_text(card.read_text().replace("license: unknown", "license: [unclosed", 1))
+    ran = crl.run("data", "card", data, "--license", "cc-by-4.0", "--author", "me", "--author-email", "me@x.org")
+    replaced = ran.code == 0 and "license: cc-by-4.0" in card.read_text()
+    return crl.row(39, "invalid README front matter, then the three flags its error advises", ran,
+                   "the card was replaced" if replaced else "the same error again", replaced)
+
+
 CASES = [case_1, case_2, case_3, case_4, case_5, case_6, case_7, case_8, case_9, case_10, case_11, case_12, case_13,
          case_14, case_15, case_16, case_17, case_18, case_19, case_20, case_21, case_22, case_23, case_24, case_25,
-         case_26, case_27, case_28]
-NEEDS_ARTIFACTS = {3, 4, 5, 6, 8, 11, 13, 18, 19, 23, 25, 26, 27, 28}
+         case_26, case_27, case_28, case_29, case_30, case_31, case_32, case_33, case_34, case_35, case_36, case_37,
+         case_38, case_39]
+NEEDS_ARTIFACTS = {3, 4, 5, 6, 8, 11, 13, 18, 19, 23, 25, 26, 27, 28, 30, 31, 32, 36, 38, 39}
 
 
 # --- output ---------------------------------------------------------------------------------------------------

@@ -13,6 +13,7 @@ beyond the format and version is its owner's (``crl.nets``, ``crl.finetune.polic
 from __future__ import annotations
 
 import contextlib
+import io
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,11 +42,17 @@ class ArtifactFormat:
 
 
 def write_artifact(path: str | Path, file_format: ArtifactFormat, contents: dict[str, Any]) -> Path:
-    """``{"format", "version", **contents}`` to ``path`` (its folder made), atomically, with its sha256 sidecar."""
+    """``{"format", "version", **contents}`` to ``path`` (its folder made), atomically, with its sha256 sidecar.
+
+    The file is built in memory and written by Python: torch's own writer reports a full disk as a RuntimeError
+    (``file write failed``) that no disk-full handling recognises, Python's as an ``OSError`` with its errno.
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": file_format.name, "version": file_format.version, **contents}
-    return atomic_write(path, lambda temporary: torch.save(payload, temporary), checksum=True)
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
+    return atomic_write(path, lambda temporary: temporary.write_bytes(buffer.getbuffer()), checksum=True)
 
 
 def read_artifact(path: str | Path, file_format: ArtifactFormat,

@@ -38,7 +38,11 @@ from crl.sim.builtin_policies import BUILT_IN_POLICIES
 from crl.sim.shapes import SCENE_VARIANTS, SHAPES, variant_names
 from crl.sim.weather import WEATHERS
 
-load_plugins()  # entry-point plug-ins register before the help texts below read the registries
+try:
+    load_plugins()  # entry-point plug-ins register before the help texts below read the registries
+except KeyboardInterrupt:  # a Ctrl-C while a plug-in imports: before main() can catch it
+    typer.echo("interrupted", err=True)
+    sys.exit(130)
 
 CHOICES = {
     "shapes": SHAPES.names() + SCENE_VARIANTS[:1], "weathers": WEATHERS.names(), "variants": variant_names(),

@@ -8,6 +8,7 @@ other exception is a bug and keeps its traceback.
 import contextlib
 import errno
 import math
+from collections.abc import Callable
 
 
 class UserError(Exception):
@@ -42,14 +43,15 @@ DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG)
 
 
 @contextlib.contextmanager
-def disk_full_is_user_error(where, kept: str):
-    """Turn "no space left" while writing ``where`` into one line saying what was kept and how to go on."""
+def disk_full_is_user_error(where, kept: str | Callable[[], str]):
+    """Turn "no space left" while writing ``where`` into one line saying what was kept and how to go on; ``kept``
+    as a function where that depends on how far the work got (a checkpoint written yet, or not)."""
     try:
         yield
     except OSError as error:
         if error.errno not in DISK_FULL_ERRNOS:
             raise
-        raise DiskFullError(where, error.strerror or str(error), kept) from None
+        raise DiskFullError(where, error.strerror or str(error), kept() if callable(kept) else kept) from None
 
 
 def csv_number(row: dict, column: str, kind: type, source: str, row_number: int, line: int):

@@ -58,6 +58,13 @@ def is_inside_name(name: str) -> bool:
         and all(part not in ("..", ".") for part in parts)
 
 
+def passes_through_link(folder: Path, name: str) -> bool:
+    """Whether a folder on the way from ``folder`` to its file ``name`` is a symbolic link: crl writes no link, so
+    deleting by such a name would delete a file somewhere else."""
+    parents = PurePosixPath(name).parts[:-1]
+    return any(folder.joinpath(*parents[:depth]).is_symlink() for depth in range(1, len(parents) + 1))
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | Path, suffix: str = "", checksum: bool = False) -> Iterator[Path]:
     """Yield a temporary path to write; on success it replaces ``path``, on an exception it is deleted.
@@ -113,7 +120,8 @@ class OutputFolder:
         if marker["kind"] != kind:
             raise UserError(f"{str(folder)!r} holds crl {marker['kind']} output, not {kind} output; "
                             f"choose another {choose}")
-        escaping = [name for name in marker["files"] if not isinstance(name, str) or not is_inside_name(name)]
+        escaping = [name for name in marker["files"] if not isinstance(name, str) or not is_inside_name(name)
+                    or passes_through_link(folder, name)]
         if escaping:  # damage, never an instruction: crl deletes nothing by such a listing
             raise UserError(f"{str(folder / OUTPUTS_MARKER)!r} lists {escaping[0]!r}, which is not a file inside "
                             f"{str(folder)!r}; the marker is damaged or not crl's, so nothing was deleted; remove "

@@ -38,15 +38,20 @@ def is_secondary_rank() -> bool:
 
 
 def check_lock_file(folder: str | Path) -> None:
-    """A lock file crl did not make (a symbolic link to a user's file, a FIFO) is refused, never followed: crl
-    would otherwise truncate the link's target, or hang opening a FIFO. A folder there stays an OS error (exit 1)."""
+    """A lock file crl did not make (a symbolic or hard link to a user's file, a FIFO) is refused, never followed:
+    crl would otherwise write its pid into the user's file, or hang opening a FIFO. A folder there stays an OS error
+    (exit 1)."""
     path = lock_path(folder)
     try:
-        mode = os.lstat(path).st_mode
+        found = os.lstat(path)
     except OSError:  # none yet (or unreadable: the open that follows says so)
         return
-    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):  # a folder: the open that follows fails, an OS error
-        kind = "a symbolic link" if stat.S_ISLNK(mode) else "not a regular file"
+    mode = found.st_mode
+    if stat.S_ISDIR(mode):  # the open that follows fails, an OS error
+        return
+    kind = ("a symbolic link" if stat.S_ISLNK(mode) else "not a regular file" if not stat.S_ISREG(mode)
+            else f"a hard link ({found.st_nlink} names for one file)" if found.st_nlink > 1 else "")
+    if kind:
         raise UserError(f"{str(path)!r} is {kind}: crl keeps its own lock file there and follows no link; "
                         "remove it and run again")
 
@@ -141,8 +146,10 @@ def folder_lock(folder: str | Path, what: str, allow_read_only: bool = False):
         if error.errno in READ_ONLY_ERRORS and allow_read_only and folder.is_dir():
             yield False
             return
-        # The machine refused, not the input (a read-only --out, a lock file that is a folder): exit 1.
-        raise OSError(error.errno, f"can't write {what} ({(error.strerror or str(error)).lower()})",
+        # The machine refused, not the input (a read-only --out, a lock file that is a folder): exit 1. Where the
+        # lock file is there, it is what can't be written, not the folder.
+        target = f"{what}'s lock file" if os.path.lexists(lock_path(folder)) else what
+        raise OSError(error.errno, f"can't write {target} ({(error.strerror or str(error)).lower()})",
                       error.filename or str(folder)) from None
     try:
         try:

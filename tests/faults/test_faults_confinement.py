@@ -19,14 +19,17 @@ def smoke_evaluation(out) -> EvaluateConfig:
     return build(EvaluateConfig, "smoke", policies=["scripted"], out=str(out), episodes=1, seeds=1, plots=False)
 
 
-def test_a_marker_listing_a_name_outside_its_folder_deletes_nothing(tmp_path):
-    """The probe's case: a rerun deleted ../victim.txt (and an absolute path), then ended in a traceback."""
+@pytest.mark.parametrize("listed", ["../victim.txt", "up/victim.txt"])
+def test_a_marker_listing_a_name_outside_its_folder_deletes_nothing(tmp_path, listed):
+    """The probe's cases: a rerun deleted ../victim.txt (and an absolute path), then ended in a traceback; and
+    (issue 35, 1b) up/victim.txt, where up is a link in the folder to the folder above."""
     victim = tmp_path / "victim.txt"
     victim.write_text("mine")
     out = tmp_path / "eval"
     evaluate(smoke_evaluation(out), show_progress=False)
+    (out / "up").symlink_to(tmp_path)
     marker = json.loads((out / OUTPUTS_MARKER).read_text())
-    (out / OUTPUTS_MARKER).write_text(json.dumps({**marker, "files": [*marker["files"], "../victim.txt"]}))
+    (out / OUTPUTS_MARKER).write_text(json.dumps({**marker, "files": [*marker["files"], listed]}))
     result = run_crl("evaluate", "--policy", "scripted", "--episodes", "1", "--seeds", "1", "--out", out)
     one_error_line(result, "is not a file inside", "nothing was deleted")
     assert victim.read_text() == "mine" and (out / "trials.csv").exists()

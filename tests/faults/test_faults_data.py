@@ -280,3 +280,22 @@ def test_a_swapped_shard_listed_with_its_own_sha256_is_refused_by_readers_and_pa
     with pytest.raises(UserError, match="shard-00000.h5 of .* is not the dataset's own shard; run crl data check"):
         pack(dataset, tmp_path / "packed.h5")
     assert not (tmp_path / "packed.h5").exists()
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda data: data + b"\xff\xfe bad \x80\n", "is not UTF-8 text (byte"),
+    (lambda data: data.replace(b"license: unknown", b"license: [unclosed", 1), "front matter is not YAML"),
+], ids=["not UTF-8", "front matter not YAML"])
+def test_a_damaged_card_is_one_line_and_the_three_fields_it_advises_replace_it(dataset, damage, message):
+    """Issue 35, 12a and 13e: a non-UTF-8 README ended `crl data card` in a UnicodeDecodeError traceback, and the
+    advice to give --license, --author and --author-email brought the same error back."""
+    from crl.data.card import CARD_NAME, CardFields, card
+
+    path = dataset / CARD_NAME
+    path.write_bytes(damage(path.read_bytes()))
+    with pytest.raises(UserError) as error:
+        card(dataset)
+    assert message in str(error.value) and str(path) in str(error.value) and "\n" not in str(error.value)
+    assert "--license ID --author NAME --author-email ADDRESS" in str(error.value)
+    card(dataset, CardFields(license="cc-by-4.0", author="me", author_email="me@example.org"))
+    assert "license: cc-by-4.0" in path.read_text()

@@ -5,6 +5,7 @@ CRL_PROGRESS_INTERVAL is one line."""
 from __future__ import annotations
 
 import os
+import re
 
 import pytest
 
@@ -18,19 +19,22 @@ from crl.run_files import METRICS_CSV
 from .faults_helpers import one_error_line, run_crl
 
 
-def test_a_symlinked_lock_is_refused_and_its_target_left_as_it_was(tmp_path, crl_in_process):
-    """The probe's case: collect, data card and an evaluate rerun truncated the target and wrote 'pid N' in it."""
+@pytest.mark.parametrize("link, kind", [("symlink_to", "is a symbolic link"),
+                                        ("hardlink_to", "is a hard link (2 names for one file)")])
+def test_a_linked_lock_is_refused_and_its_target_left_as_it_was(tmp_path, crl_in_process, link, kind):
+    """The probe's cases: collect, data card and an evaluate rerun truncated a symlinked lock's target and wrote
+    'pid N' in it; a hard-linked one (issue 35, 2b) had `pid N: crl collect` written into the user's file."""
     victim = tmp_path / "notes.txt"
     victim.write_text("my notes")
     folder = tmp_path / "out"
     folder.mkdir()
-    (folder / LOCK_NAME).symlink_to(victim)
+    getattr(folder / LOCK_NAME, link)(victim)
     for call in (lambda: folder_lock(folder, "output folder").__enter__(), lambda: lock_holder(folder)):
-        with pytest.raises(UserError, match="is a symbolic link"):
+        with pytest.raises(UserError, match=re.escape(kind)):
             call()
     assert victim.read_text() == "my notes"
     one_error_line(crl_in_process("evaluate", "--policy", "scripted", "--preset", "smoke", "--episodes", "1",
-                                  "--seeds", "1", "--out", folder), "is a symbolic link", "remove it")
+                                  "--seeds", "1", "--out", folder), kind, "remove it")
     assert victim.read_text() == "my notes"
 
 

@@ -4,6 +4,7 @@ machine refuses is one line naming the path and exit 1; `config show` refuses wh
 from __future__ import annotations
 
 import errno
+import subprocess
 import sys
 from pathlib import Path
 
@@ -61,15 +62,54 @@ def test_config_show_refuses_a_study_stage_setting_that_reproduce_refuses(tmp_pa
 
 
 def test_a_lock_file_that_is_a_folder_is_an_os_error(tmp_path):
-    """Case 16: it exited 2 as if the input were bad."""
+    """Case 16: it exited 2 as if the input were bad. Issue 35, 13d: it blamed the folder, not its lock file."""
     (tmp_path / "eval" / ".crl-lock").mkdir(parents=True)
     result = run_crl("evaluate", "--policy", "scripted", "--episodes", "1", "--out", tmp_path / "eval")
-    one_error_line(result, "can't write evaluation folder (is a directory)", str(tmp_path / "eval" / ".crl-lock"),
-                   code=1)
+    one_error_line(result, "can't write evaluation folder's lock file (is a directory)",
+                   str(tmp_path / "eval" / ".crl-lock"), code=1)
+
+
+FULL_ARTIFACT_WRITE = """
+import resource, signal, sys
+import torch
+from crl.artifacts import ArtifactFormat, write_artifact
+from crl.errors import DiskFullError, disk_full_is_user_error
+signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG instead of killing
+resource.setrlimit(resource.RLIMIT_FSIZE, (64 * 1024, resource.RLIM_INFINITY))
+try:
+    with disk_full_is_user_error(sys.argv[1], "kept"):
+        write_artifact(sys.argv[1] + "/policy.pt", ArtifactFormat("f", 1, "file", "-"), {"w": torch.zeros(100_000)})
+except DiskFullError as error:
+    print(error)
+"""
+
+
+def test_a_full_disk_while_an_artifact_is_written_is_the_disk_full_line(tmp_path):
+    """Issue 35, 12f: torch.save reports a full disk as a RuntimeError (`file write failed`), which reached the user
+    as a 27-line traceback from finetune; a file size limit fails a write as a full disk does (EFBIG)."""
+    result = subprocess.run([sys.executable, "-c", FULL_ARTIFACT_WRITE, str(tmp_path)], capture_output=True,
+                            text=True, timeout=120)
+    assert result.returncode == 0 and "Traceback" not in result.stderr, result.stderr[-2000:]
+    assert result.stdout == f"no space left writing {str(tmp_path)!r} (File too large); kept\n"
+    assert sorted(path.name for path in tmp_path.iterdir()) == []  # nor a temporary left
 
 
 def no_space(*args, **kwargs):
     raise OSError(errno.ENOSPC, "No space left on device")  # as write() reports it: no file name
+
+
+def test_a_full_disk_before_a_finetunes_first_checkpoint_does_not_advise_resume(tmp_path, monkeypatch):
+    """Issue 35: it advised --resume, which a run without a checkpoint then refuses."""
+    from crl.config import FinetuneConfig, build
+    from crl.errors import DiskFullError
+    from crl.finetune import train
+
+    monkeypatch.setattr(train, "write_checkpoint", no_space)
+    with pytest.raises(DiskFullError) as error:
+        train.finetune(build(FinetuneConfig, "smoke", out=str(tmp_path / "run"), eval_episodes=0, encoder="random"),
+                       show_progress=False)
+    assert str(error.value).endswith("no checkpoint was written yet: free some space and run it again (without "
+                                     "--resume)")
 
 
 def test_a_full_disk_during_evaluate_names_the_folder_and_what_was_kept(tmp_path, monkeypatch, capsys):
@@ -110,7 +150,7 @@ def test_a_full_disk_during_reproduce_names_the_stage_folder_and_says_the_same_c
                                     f"{stages[kind].id} did not finish and "
                                     f"resumes from what it kept; {running.STUDY_KEPT}")
     with pytest.raises(DiskFullError, match="stage .* finished but has no marker, so it runs again") as error:
-        running._mark(tmp_path / "study", stages["collect"], 1.0, "done")
+        running._mark(tmp_path / "study", stages["collect"], 1.0, "done", {})
     assert error.value.where == str(running._marker(tmp_path / "study", stages["collect"]))
 
 

@@ -237,15 +237,45 @@ def parse_sets(cls, assignments: list[str] | None) -> dict[str, Any]:
         key = key.strip()
         if not equals or not key:
             raise UserError(f"--set {assignment!r} is not KEY=VALUE; e.g. --set sim.num_uavs=4")
-        first, _, rest = key.partition(".")
-        if rest and first == cls.section and first not in {f.name for f in dataclasses.fields(cls)}:
-            key = rest
         try:
             value = yaml.load(text, YamlLoader) if text.strip() else None
         except yaml.YAMLError:
             value = text
-        flat[key] = value
-    return _nest(flat)
+        flat[key] = value  # the same key twice: the last wins, as with any repeated flag
+    return nested(flat, "--set", cls)
+
+
+def nested(settings: dict[str, Any], where: str, cls=None) -> dict[str, Any]:
+    """Dotted keys (``sim.num_uavs: 2``) as nested mappings, at any depth, in a config file as on ``--set``; a top
+    key may start with ``cls``'s own section (``collect.episodes`` for CollectConfig). A setting given both dotted and
+    nested (``sim.num_uavs`` beside ``sim: {num_uavs: 3}``) is refused: neither would be seen to win."""
+    names = {f.name for f in dataclasses.fields(cls)} if cls is not None else set()
+    result: dict[str, Any] = {}
+    for key, value in settings.items():
+        path = str(key).split(".") if isinstance(key, str) else [key]
+        if cls is not None and len(path) > 1 and path[0] == cls.section and path[0] not in names:
+            path = path[1:]
+        _put(result, path, nested(value, where) if isinstance(value, dict) else value, where)
+    return result
+
+
+def _put(target: dict, path: list, value: Any, where: str, above: str = "") -> None:
+    """``value`` at ``path`` in ``target``; a mapping is merged into one already there, any other meeting is a
+    setting given twice."""
+    head, *rest = path
+    name = f"{above}.{head}" if above else str(head)
+    if rest:
+        inner = target.setdefault(head, {})
+        if not isinstance(inner, dict):
+            raise UserError(f"{where} gives {name} both a value and settings inside it; keep one")
+        _put(inner, rest, value, where, name)
+    elif isinstance(value, dict) and isinstance(target.get(head), dict):
+        for key, item in value.items():
+            _put(target[head], [key], item, where, name)
+    elif head in target:
+        raise UserError(f"{where} gives {name} twice (once as a dotted key); keep one")
+    else:
+        target[head] = value
 
 
 def preset_overrides(cls, preset: str) -> dict[str, Any]:
@@ -284,26 +314,14 @@ def build(cls, preset: str = "paper", config_file: str | Path | None = None, set
     """defaults < preset < YAML file < flags (flags given as None are left out) < ``--set KEY=VALUE``."""
     config = merge(cls(), preset_overrides(cls, preset))
     if config_file is not None:
-        config = merge(config, load_yaml(config_file))
-    config = merge(config, _nest({k: v for k, v in flags.items() if v is not None}))
+        config = merge(config, nested(load_yaml(config_file), f"config file {str(config_file)!r}", cls))
+    config = merge(config, nested({k: v for k, v in flags.items() if v is not None}, "the flags"))
     config = merge(config, parse_sets(cls, sets))
     if check:
         validate(config)
     logging.getLogger(__name__).debug("%s settings (--preset %s):\n%s", cls.section, preset,
                                       config_yaml(config).rstrip())
     return config
-
-
-def _nest(flat: dict[str, Any]) -> dict[str, Any]:
-    """``{"sim.num_uavs": 4}`` -> ``{"sim": {"num_uavs": 4}}``."""
-    nested: dict[str, Any] = {}
-    for key, value in flat.items():
-        *parents, leaf = key.split(".")
-        target = nested
-        for parent in parents:
-            target = target.setdefault(parent, {})
-        target[leaf] = value
-    return nested
 
 
 def validate(config) -> None:

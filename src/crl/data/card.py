@@ -42,6 +42,10 @@ class CardFields:
     author: str | None = None
     author_email: str | None = None
 
+    def complete(self) -> bool:
+        """Every field given: the card's own are not needed (nor read, so a damaged card can be replaced)."""
+        return all(getattr(self, f.name) is not None for f in dataclasses.fields(self))
+
     def over(self, earlier: CardFields) -> CardFields:
         """These fields where given, else ``earlier``'s."""
         return CardFields(**{f.name: getattr(self, f.name) if getattr(self, f.name) is not None
@@ -64,13 +68,17 @@ def read_card_fields(folder: Path) -> CardFields:
     path = folder / CARD_NAME
     if CARD_NAME not in dataset_folder(folder).owned or not path.is_file():
         return CardFields()
-    text = path.read_text()
+    replace = (f"fix it, or replace the card with `crl data card {folder} --license ID --author NAME "
+               "--author-email ADDRESS` (all three: the card is then not read)")
+    try:
+        text = path.read_text()
+    except UnicodeDecodeError as error:
+        raise UserError(f"{str(path)!r} is not UTF-8 text (byte {error.start}); {replace}") from None
     front = text.split("---\n", 2)[1] if text.startswith("---\n") and text.count("---\n") >= 2 else ""
     try:
         found = yaml.safe_load(front) or {}
     except yaml.YAMLError as error:
-        raise UserError(f"{str(path)!r} front matter is not YAML ({str(error).splitlines()[0]}); fix it or give "
-                        "--license, --author and --author-email to replace it") from None
+        raise UserError(f"{str(path)!r} front matter is not YAML ({str(error).splitlines()[0]}); {replace}") from None
     if not isinstance(found, dict):
         found = {}
     values = {f.name: found.get(f.name) for f in dataclasses.fields(CardFields)}
@@ -95,7 +103,8 @@ def write_card(folder: str | Path, fields: CardFields | None = None) -> list[Pat
     if foreign:
         raise UserError(f"{str(folder)!r} holds {', '.join(foreign)}, which crl did not write and will not replace; "
                         "move it away and run crl data card again")
-    fields = (fields or CardFields()).over(read_card_fields(folder))
+    fields = fields or CardFields()
+    fields = fields if fields.complete() else fields.over(read_card_fields(folder))
     manifest = open_dataset(folder).manifest
     stats = dataset_stats(folder)
     output = dataset_folder(folder)

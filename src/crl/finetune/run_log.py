@@ -21,6 +21,7 @@ import math
 from collections import deque
 from pathlib import Path
 
+from crl.errors import csv_number
 from crl.files import atomic_path
 from crl.finetune.algorithms import ALGORITHMS
 from crl.finetune.methods import METHODS
@@ -81,6 +82,18 @@ def read_csv(path: Path) -> list[dict]:
         return list(csv.DictReader(handle))
 
 
+def rows_until(path: Path, episode: int, numbers: tuple[str, ...] = ()) -> list[dict]:
+    """The rows of a run's log up to ``episode`` (a resume drops what was logged after its checkpoint), checked to
+    hold a number as their ``episode`` and ``numbers``: a cell that does not is one line naming the file and row."""
+    kept, source = [], repr(str(path))
+    for number, row in enumerate(read_csv(path), start=1):
+        if csv_number(row, "episode", int, source, number, number + 1) <= episode:
+            for column in numbers:
+                csv_number(row, column, float, source, number, number + 1)
+            kept.append(row)
+    return kept
+
+
 class RunLog:
     """metrics.csv, evaluations.csv and TensorBoard; a resumed run drops rows after its checkpoint."""
 
@@ -94,18 +107,18 @@ class RunLog:
         self.metric_columns, self.loss_columns = metric_columns(), loss_columns()
         self.metrics_path, self.evaluations_path = out / METRICS_CSV, out / EVALUATIONS_CSV
         self.recent_returns: deque[float] = deque(maxlen=math.ceil(SB3_EPISODES / max(1, num_uavs)))
-        for path, columns in ((self.metrics_path, self.metric_columns), (self.evaluations_path, EVALUATION_COLUMNS)):
-            kept = []
-            if resume_episode is not None and path.exists():
-                kept = [row for row in read_csv(path) if int(row["episode"]) <= resume_episode]
-            if path == self.metrics_path:  # the window SB3's ep_rew_mean averages over goes on where it was
-                self.recent_returns.extend(float(row["return"]) for row in kept)
+        logs = ((self.metrics_path, self.metric_columns, ("return",)), (self.evaluations_path, EVALUATION_COLUMNS, ()))
+        kept = {path: [] if resume_episode is None else rows_until(path, resume_episode, numbers)
+                for path, _, numbers in logs}
+        # the window SB3's ep_rew_mean averages over goes on where it was
+        self.recent_returns.extend(float(row["return"]) for row in kept[self.metrics_path])
+        for path, columns, _ in logs:  # both read (and checked) before either is rewritten
             with atomic_path(path) as temporary, temporary.open("w", newline="") as handle:
                 # A new file put in place, never one opened through a link: a symlink there is replaced, and
                 # the file it pointed at (crl did not write it) is left as it was.
                 writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
                 writer.writeheader()
-                writer.writerows(kept)
+                writer.writerows(kept[path])
         purge = None if resume_episode is None else resume_step + 1
         self.tensorboard = SummaryWriter(str(out / TENSORBOARD_DIR), purge_step=purge)
         if settings is not None and resume_episode is None:  # a resumed run's first event file has it

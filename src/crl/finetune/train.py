@@ -325,7 +325,12 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
     check_finetune(cfg)
     check_algorithm(cfg)
     threads = torch_threads(cfg.torch_threads) if cfg.torch_threads else contextlib.nullcontext()
-    kept = "the last checkpoint is kept: free some space and continue with --resume"
+
+    def kept() -> str:
+        if checkpoint_path(Path(cfg.out)).is_file():
+            return "the last checkpoint is kept: free some space and continue with --resume"
+        return "no checkpoint was written yet: free some space and run it again (without --resume)"
+
     with held_from_first_write(lambda: locked_run_folder(cfg.out, "finetune run")) as lock_out, threads, \
             disk_full_is_user_error(cfg.out, kept):
         return _finetune(cfg, show_progress, lock_out)

@@ -196,7 +196,12 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
     def lock() -> contextlib.AbstractContextManager:
         return contextlib.nullcontext() if is_secondary_rank() else locked_run_folder(cfg.out, "pretrain run")
 
-    with held_from_first_write(lock) as lock_out, disk_full_is_user_error(cfg.out, "continue with --resume last"):
+    def kept() -> str:
+        if (Path(cfg.out) / CHECKPOINTS_DIR / LAST_CKPT).is_file():
+            return "continue with --resume last"
+        return "no checkpoint was written yet: free some space and run it again (without --resume)"
+
+    with held_from_first_write(lock) as lock_out, disk_full_is_user_error(cfg.out, kept):
         return _pretrain(cfg, lock_out, show_progress)
 
 
