@@ -112,6 +112,22 @@ def test_a_full_disk_before_a_finetunes_first_checkpoint_does_not_advise_resume(
                                      "--resume)")
 
 
+def test_a_full_disk_in_view_and_probe_names_the_output_and_leaves_no_picture(smoke_dataset, smoke_encoder,
+                                                                               tmp_path, monkeypatch):
+    """Issue 35: both said only 'File too large' (view could leave a 0-byte PNG)."""
+    from crl.data.view import view
+    from crl.errors import DiskFullError
+    from crl.pretrain import probes
+
+    monkeypatch.setattr("matplotlib.figure.Figure.savefig", no_space)
+    with pytest.raises(DiskFullError, match=r"no space left writing .*pairs.png.*nothing was written"):
+        view(smoke_dataset, tmp_path / "pairs.png")
+    assert not list(tmp_path.iterdir())
+    monkeypatch.setattr(probes, "_probe", no_space)
+    with pytest.raises(DiskFullError, match=r"no space left writing .*probe.* probe.json is written last"):
+        probes.probe(smoke_encoder, smoke_dataset, tmp_path / "probe")
+
+
 def test_a_full_disk_during_evaluate_names_the_folder_and_what_was_kept(tmp_path, monkeypatch, capsys):
     """Case 15: it printed 'No space left on device' alone."""
     from crl.evaluate import runner

@@ -20,8 +20,8 @@ from crl.config import SimConfig, from_dict
 from crl.data import schema
 from crl.data.manifest import open_dataset
 from crl.data.shard import open_h5
-from crl.errors import UserError
-from crl.files import atomic_path
+from crl.errors import UserError, disk_full_is_user_error
+from crl.files import atomic_path, atomic_write
 
 TILE = 96
 """Side of one depth tile in pixels (depth images are scaled to it, nearest neighbour). Small pictures
@@ -346,7 +346,8 @@ def view(path: str | Path, out: str | Path = "pairs.png", rows: list[int] | None
     figure.tight_layout()
     depth_colourbar(figure, axes, depth_max)
     out.parent.mkdir(parents=True, exist_ok=True)
-    figure.savefig(out, dpi=100)
+    with disk_full_is_user_error(out, "nothing was written: free some space and run it again"):
+        atomic_write(out, lambda temporary: figure.savefig(temporary, dpi=100), suffix=out.suffix)  # whole or absent
     plt.close(figure)
     dataset.close()
     return out

@@ -30,7 +30,7 @@ from crl import seeds
 from crl.data import PairedDepthDataset
 from crl.data.reader import read_index
 from crl.data.view import depth_image
-from crl.errors import UserError
+from crl.errors import UserError, disk_full_is_user_error
 from crl.external_encoders import build, is_factory
 from crl.files import OutputFolder, claim_output_folder
 from crl.jsonio import strict_dumps
@@ -131,8 +131,10 @@ def probe(
         if run is None or out.resolve() != run.resolve():
             held.enter_context(folder_lock(out, "probe folder"))
             claim = functools.partial(claim_output_folder, out, "probe", PROBE_OUTPUTS, overwrite)
-        return _probe(encoder_path, data_path, out, split, val_fraction, seed, max_samples, batch_size, device,
-                      claim)
+        with disk_full_is_user_error(out, "probe.json is written last, so none is complete: free some space and "
+                                          "run it again"):
+            return _probe(encoder_path, data_path, out, split, val_fraction, seed, max_samples, batch_size, device,
+                          claim)
 
 
 def _probe(encoder_path, data_path, out: Path, split, val_fraction, seed, max_samples, batch_size, device,
