@@ -37,10 +37,12 @@ def policy_run(smoke_policy, tmp_path):
 def test_a_byte_flipped_encoder_policy_or_checkpoint_is_refused(encoder_run, policy_run):
     from crl.finetune import load_policy
     from crl.finetune.checkpoints import read_checkpoint
+    from crl.finetune.selection import read_scores
     from crl.nets import read_encoder_file
 
     for path, load in ((encoder_run / "encoder.pt", read_encoder_file), (policy_run / "policy.pt", load_policy),
-                       (policy_run / "checkpoints" / "last.pt", read_checkpoint)):
+                       (policy_run / "checkpoints" / "last.pt", read_checkpoint),
+                       (policy_run / "evaluations.csv", lambda path: read_scores(path.parent))):  # RUN:best reads it
         load(path)  # intact: loads
         flip_byte(path)
         with pytest.raises(UserError, match="is damaged or was not written completely") as error:

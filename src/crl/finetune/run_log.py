@@ -21,6 +21,7 @@ import math
 from collections import deque
 from pathlib import Path
 
+from crl.checksums import verify_checksum
 from crl.errors import csv_number
 from crl.files import atomic_path
 from crl.finetune.algorithms import ALGORITHMS
@@ -108,22 +109,30 @@ class RunLog:
         self.metrics_path, self.evaluations_path = out / METRICS_CSV, out / EVALUATIONS_CSV
         self.recent_returns: deque[float] = deque(maxlen=math.ceil(SB3_EPISODES / max(1, num_uavs)))
         logs = ((self.metrics_path, self.metric_columns, ("return",)), (self.evaluations_path, EVALUATION_COLUMNS, ()))
+        if resume_episode is not None:  # RUN:best selects by it: a damaged one must not be rewritten as whole
+            verify_checksum(self.evaluations_path, EVALUATIONS_CSV, "start a new run in another --out")
         kept = {path: [] if resume_episode is None else rows_until(path, resume_episode, numbers)
                 for path, _, numbers in logs}
         # the window SB3's ep_rew_mean averages over goes on where it was
         self.recent_returns.extend(float(row["return"]) for row in kept[self.metrics_path])
+        self.evaluation_rows = kept[self.evaluations_path]
         for path, columns, _ in logs:  # both read (and checked) before either is rewritten
-            with atomic_path(path) as temporary, temporary.open("w", newline="") as handle:
-                # A new file put in place, never one opened through a link: a symlink there is replaced, and
-                # the file it pointed at (crl did not write it) is left as it was.
-                writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
-                writer.writeheader()
-                writer.writerows(kept[path])
+            self._rewrite(path, columns, kept[path])
         purge = None if resume_episode is None else resume_step + 1
         self.tensorboard = SummaryWriter(str(out / TENSORBOARD_DIR), purge_step=purge)
         if settings is not None and resume_episode is None:  # a resumed run's first event file has it
             write_hparams(self.tensorboard, settings, HPARAMS_METRICS)
         self.wandb_run = wandb_run
+
+    def _rewrite(self, path: Path, columns, rows: list[dict]) -> None:
+        """A new file put in place, never one opened through a link: a symlink there is replaced, and the file it
+        pointed at (crl did not write it) is left as it was. evaluations.csv gets its sha256 sidecar: ``RUN:best``
+        selects by it, so a flipped digit must not pick another policy unseen."""
+        with atomic_path(path, checksum=path == self.evaluations_path) as temporary, \
+                temporary.open("w", newline="") as handle:
+            writer = csv.DictWriter(handle, fieldnames=columns, extrasaction="ignore")
+            writer.writeheader()
+            writer.writerows(rows)
 
     def _append(self, path: Path, columns, row: dict) -> None:
         with path.open("a", newline="") as handle:
@@ -138,8 +147,8 @@ class RunLog:
         self._scalars(scalars, int(row[STEP]))
 
     def evaluation(self, rows: list[dict]) -> None:
-        for row in rows:
-            self._append(self.evaluations_path, EVALUATION_COLUMNS, row)
+        self.evaluation_rows += [{k: row.get(k, "") for k in EVALUATION_COLUMNS} for row in rows]
+        self._rewrite(self.evaluations_path, EVALUATION_COLUMNS, self.evaluation_rows)  # a few rows per validation
         self._scalars({name: sum(r[key] for r in rows) / len(rows) for key, name in EVALUATION_TAGS.items()},
                       int(rows[0][STEP]))
 

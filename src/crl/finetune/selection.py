@@ -16,6 +16,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from crl.checksums import verify_checksum
 from crl.errors import UserError, csv_number
 from crl.run_files import EVALUATIONS_CSV, POLICIES_DIR
 
@@ -89,6 +90,7 @@ def read_scores(run: str | Path) -> list[ValidationScore]:
     path = Path(run) / EVALUATIONS_CSV
     if not path.is_file():
         raise UserError(f"finetune run {str(run)!r} has no evaluations.csv to select a checkpoint by")
+    verify_checksum(path, EVALUATIONS_CSV, "it cannot select a policy; use a policy file of the run instead")
     try:
         text = path.read_bytes().decode()
     except UnicodeDecodeError as error:
