@@ -4,6 +4,7 @@ the verdict, where the variance is, per run and per arm, and the same again in e
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 from crl.config import ReproduceConfig
@@ -42,12 +43,22 @@ def _study_trials(stages: list[Stage], stage: Stage | None) -> tuple[list[dict],
     stage = stage or next(iter(study_stages(stages)), None)
     if stage is None or not (Path(stage.config.out) / "trials.csv").is_file():
         return None
-    trials = read_trials(Path(stage.config.out) / "trials.csv")
+    path = Path(stage.config.out) / "trials.csv"
+    state = path.stat()
+    trials = _trials_of(str(path), state.st_mtime_ns, state.st_size)
     labels = list(dict.fromkeys(t["policy"] for t in trials))
     reference = next((label for label in labels if not label.endswith("-last") and is_rae_arm(label)), None)
     options = dict(confidence=stage.config.confidence, resamples=stage.config.bootstrap_resamples,
                    seed=stage.config.seed)
     return None if reference is None else (trials, labels, reference, options)
+
+
+@functools.lru_cache(maxsize=8)
+def _trials_of(path: str, mtime_ns: int, size: int) -> list[dict]:
+    """A study evaluation's trials, read (and their checksum verified) once for the report's several sections and
+    the next study's design; the file's time and size are in the key, so a rewritten file is read again. Readers
+    never change the rows."""
+    return read_trials(Path(path))
 
 
 def study_statistics(stages: list[Stage], selection: str, stage: Stage | None = None) -> dict[str, dict]:
