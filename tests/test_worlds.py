@@ -4,12 +4,15 @@ import dataclasses
 import json
 import shutil
 
+import h5py
 import pytest
 import torch
 
+from crl.checksums import sha256_of
 from crl.config import EvaluateConfig, SimConfig, build, from_dict, to_dict
 from crl.config.worlds import WORLDS, world_config, world_id, world_name, world_record
 from crl.data import manifest as manifest_module
+from crl.data import schema
 from crl.data.reader import PairedDepthDataset
 from crl.evaluate.runner import evaluate
 from crl.evaluate.trials_file import read_trials
@@ -89,6 +92,12 @@ def test_an_old_dataset_loads_under_its_old_sizing_rule(smoke_dataset, tmp_path)
     for key in ("world", "world_id"):
         document.pop(key)
     document["fingerprint"] = manifest_module.fingerprint(document["config"], document.get("policy_sha256"))
+    for entry in document["shards"]:  # an old collection's shards carry its settings and fingerprint too
+        shard = copy / "shards" / entry["name"]
+        with h5py.File(shard, "a") as handle:
+            handle.attrs[schema.ATTR_CONFIG] = json.dumps(document["config"])
+            handle.attrs[schema.ATTR_FINGERPRINT] = document["fingerprint"]
+        entry.update(sha256=sha256_of(shard), bytes=shard.stat().st_size)
     (copy / "manifest.json").write_text(json.dumps(document))
     assert PairedDepthDataset(copy).sim_config.shape_sizing == "equal"
     assert PairedDepthDataset(smoke_dataset).sim_config.shape_sizing == "paths"
