@@ -9,6 +9,7 @@ import contextlib
 import errno
 import math
 from collections.abc import Callable
+from pathlib import Path
 
 
 class UserError(Exception):
@@ -52,6 +53,17 @@ def disk_full_is_user_error(where, kept: str | Callable[[], str]):
         if error.errno not in DISK_FULL_ERRNOS:
             raise
         raise DiskFullError(where, error.strerror or str(error), kept() if callable(kept) else kept) from None
+
+
+def resume_advice(checkpoint: Path, resume: str) -> Callable[[], str]:
+    """What a full disk's line advises a training run, as ``disk_full_is_user_error`` takes it: ``resume`` where its
+    ``checkpoint`` was written by then, else to run it again (a resume of nothing is refused)."""
+    def advice() -> str:
+        if checkpoint.is_file():
+            return resume
+        return "no checkpoint was written yet: free some space and run it again (without --resume)"
+
+    return advice
 
 
 def csv_number(row: dict, column: str, kind: type, source: str, row_number: int, line: int):

@@ -98,10 +98,10 @@ def check_apart(out: str | Path, inputs: dict[str, str | Path]) -> None:
     folder = Path(out).expanduser().resolve()
     for what, path in inputs.items():
         given = Path(path).expanduser().resolve()
-        if folder == given or folder.is_relative_to(given) or given.is_relative_to(folder):
-            inside = "is inside" if folder.is_relative_to(given) and folder != given else "holds"
-            raise UserError(f"--out {str(out)!r} {inside if folder != given else 'is'} the {what} {str(path)!r}; "
-                            "choose an --out outside it")
+        relation = ("is" if folder == given else "is inside" if folder.is_relative_to(given)
+                    else "holds" if given.is_relative_to(folder) else None)
+        if relation:
+            raise UserError(f"--out {str(out)!r} {relation} the {what} {str(path)!r}; choose an --out outside it")
 
 
 @contextlib.contextmanager

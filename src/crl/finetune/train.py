@@ -31,7 +31,7 @@ import crl
 from crl import seeds
 from crl.config import RANDOM_ENCODER, FinetuneConfig, LossConfig, dump_yaml, from_dict, to_dict, validate
 from crl.config.worlds import world_id, world_name
-from crl.errors import UserError, disk_full_is_user_error
+from crl.errors import UserError, disk_full_is_user_error, resume_advice
 from crl.external_encoders import build, canonical, is_factory
 from crl.files import atomic_write_text
 from crl.finetune.agent import LossNotFinite, SACAgent
@@ -325,12 +325,8 @@ def finetune(cfg: FinetuneConfig, show_progress: bool = True) -> FinetuneResult:
     check_finetune(cfg)
     check_algorithm(cfg)
     threads = torch_threads(cfg.torch_threads) if cfg.torch_threads else contextlib.nullcontext()
-
-    def kept() -> str:
-        if checkpoint_path(Path(cfg.out)).is_file():
-            return "the last checkpoint is kept: free some space and continue with --resume"
-        return "no checkpoint was written yet: free some space and run it again (without --resume)"
-
+    kept = resume_advice(checkpoint_path(Path(cfg.out)),
+                         "the last checkpoint is kept: free some space and continue with --resume")
     with held_from_first_write(lambda: locked_run_folder(cfg.out, "finetune run")) as lock_out, threads, \
             disk_full_is_user_error(cfg.out, kept):
         return _finetune(cfg, show_progress, lock_out)

@@ -19,7 +19,7 @@ from crl import seeds
 from crl.config import RESUME_MAY_CHANGE, PretrainConfig, differences, dump_yaml, to_dict, validate
 from crl.config.worlds import world_record
 from crl.data import open_dataset
-from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error
+from crl.errors import DISK_FULL_ERRNOS, UserError, disk_full_is_user_error, resume_advice
 from crl.interrupt import interrupt_at_safe_points, raise_if_interrupted
 from crl.locks import LOCK_NAME, held_from_first_write, is_secondary_rank
 from crl.pretrain.loss_forms import resolve_loss
@@ -196,11 +196,7 @@ def pretrain(cfg: PretrainConfig, show_progress: bool = True) -> PretrainResult:
     def lock() -> contextlib.AbstractContextManager:
         return contextlib.nullcontext() if is_secondary_rank() else locked_run_folder(cfg.out, "pretrain run")
 
-    def kept() -> str:
-        if (Path(cfg.out) / CHECKPOINTS_DIR / LAST_CKPT).is_file():
-            return "continue with --resume last"
-        return "no checkpoint was written yet: free some space and run it again (without --resume)"
-
+    kept = resume_advice(Path(cfg.out) / CHECKPOINTS_DIR / LAST_CKPT, "continue with --resume last")
     with held_from_first_write(lock) as lock_out, disk_full_is_user_error(cfg.out, kept):
         return _pretrain(cfg, lock_out, show_progress)
 

@@ -74,9 +74,13 @@ def _started(out: Path, stage: Stage) -> Path:
     return out / STAGES_DIR / f"{stage.id}.started.json"
 
 
-def inputs_of(stage: Stage, by_id: dict[str, Stage]) -> dict[str, str]:
-    """Per stage it needs, the digest of what it reads of that stage (``StageKind.output_digest``)."""
-    return {need: by_id[need].protocol.output_digest(by_id[need].config) for need in stage.needs}
+def inputs_of(stage: Stage, by_id: dict[str, Stage], digests: dict[str, str]) -> dict[str, str]:
+    """Per stage it needs, the digest of what it reads of that stage (``StageKind.output_digest``). ``digests``
+    keeps each one taken: a finished stage's outputs no longer change, and an evaluation needs every run."""
+    for need in stage.needs:
+        if need not in digests:
+            digests[need] = by_id[need].protocol.output_digest(by_id[need].config)
+    return {need: digests[need] for need in stage.needs}
 
 
 def recorded_inputs(out: Path, stage: Stage) -> dict | None:
@@ -95,13 +99,16 @@ def stale_needs(out: Path, stages: list[Stage], done: set[str]) -> dict[str, str
     runs again, or its outputs differ from those recorded in their marker. Per such stage, why."""
     by_id = {s.id: s for s in stages}
     why: dict[str, str] = {}
+    digests: dict[str, str] = {}  # only of stages that stay done
     for stage in stages:  # in the plan's order: every stage after the ones it needs
         if stage.id not in done:
             continue
         again = [need for need in stage.needs if need not in done]
         recorded = recorded_inputs(out, stage)
-        changed = [need for need, digest in inputs_of(stage, by_id).items()
-                   if recorded is not None and recorded.get(need) != digest] if not again else []
+        changed = []
+        if not again and recorded is not None:  # a marker from before inputs were recorded is trusted
+            changed = [need for need, digest in inputs_of(stage, by_id, digests).items()
+                       if recorded.get(need) != digest]
         if again or changed:
             done.discard(stage.id)
             why[stage.id] = (f"made from {again[0]}, which runs again: kept if that gives the same output" if again
@@ -109,16 +116,15 @@ def stale_needs(out: Path, stages: list[Stage], done: set[str]) -> dict[str, str
     return why
 
 
-def prepare_stage(out: Path, stage: Stage, by_id: dict[str, Stage]) -> tuple[str | None, str | None]:
-    """Just before a stage runs, what it needs having finished: an earlier finished run made from the same inputs
-    is kept (nothing runs), one made from other inputs (or from unrecorded ones) is set aside so that it is not
-    resumed; then the inputs it starts from are recorded. Returns the kept run's summary (None: run it) and a note
-    for REPORT.md."""
-    inputs = inputs_of(stage, by_id)
+def prepare_stage(out: Path, stage: Stage, inputs: dict[str, str]) -> tuple[bool, str | None]:
+    """Just before a stage runs, what it needs having finished (``inputs``: their digests now): an earlier finished
+    run made from the same inputs is kept (nothing runs), one made from other inputs (or from unrecorded ones) is
+    set aside so that it is not resumed; then the inputs it starts from are recorded. Returns whether the earlier
+    run is kept, and a note for REPORT.md."""
     recorded = recorded_inputs(out, stage)
     marker = _marker(out, stage)
     if marker.is_file() and recorded == inputs and outputs_problem(stage) is None:
-        return str(read_marker(out, stage).get("summary", "")), "kept: what it was made from is unchanged"
+        return True, "kept: what it was made from is unchanged"
     note = None
     if recorded != inputs and (recorded is not None or marker.is_file()):
         moved = stage.protocol.set_aside(stage.config)
@@ -128,7 +134,7 @@ def prepare_stage(out: Path, stage: Stage, by_id: dict[str, Stage]) -> tuple[str
     started = _started(out, stage)
     started.parent.mkdir(parents=True, exist_ok=True)
     atomic_write_text(started, strict_dumps({"id": stage.id, "inputs": inputs}, indent=1))
-    return None, note
+    return False, note
 
 
 def read_marker(out: Path, stage: Stage) -> dict:
@@ -246,6 +252,8 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
     out = Path(cfg.out)
     number = {s.id: i for i, s in enumerate(stages, 1)}
     by_id = {s.id: s for s in stages}
+    digests: dict[str, str] = {}  # of the stages finished, taken once each
+    begun: dict[str, dict[str, str]] = {}  # per stage under way, the inputs it started from: its marker's
     total = len(stages)
 
     def note(stage: Stage, text: str | None) -> None:
@@ -255,13 +263,15 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
     def started(stage: Stage) -> float | None:
         """Its start time; None where its earlier run is kept (it is then marked finished without running)."""
         echo(f"[{number[stage.id]}/{total}] {stage.id}: {stage.describe} (estimated {_duration(stage.estimate_s)})")
-        kept, how = prepare_stage(out, stage, by_id)
-        if kept is not None:  # its marker stands as it was written
+        inputs = inputs_of(stage, by_id, digests)
+        kept, how = prepare_stage(out, stage, inputs)
+        if kept:  # its marker stands as it was written
             result.notes[stage.id] = str(how)  # in place of the plan's "kept if ..."
             result.skipped.append(stage.id)
             result.seconds[stage.id] = read_marker(out, stage)["seconds"]
             echo(f"[{number[stage.id]}/{total}] {stage.id}: {how}")
             return None
+        begun[stage.id] = inputs
         note(stage, how)
         if stage.id in result.notes:  # redone: its outputs were damaged, or what it was made from changed
             echo(f"[{number[stage.id]}/{total}] {stage.id}: {result.notes[stage.id]}")
@@ -271,7 +281,7 @@ def run_stages(cfg: ReproduceConfig, stages: list[Stage], done: set[str], result
         summary, how = outcome  # how it resumed, for REPORT.md
         note(stage, how)
         seconds = time.perf_counter() - start if seconds is None else seconds
-        _mark(out, stage, seconds, summary, inputs_of(stage, by_id))
+        _mark(out, stage, seconds, summary, begun.pop(stage.id))
         result.ran.append(stage.id)
         result.seconds[stage.id] = seconds
         echo(f"[{number[stage.id]}/{total}] {stage.id}: done in {_duration(seconds)}")
